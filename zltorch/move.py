@@ -29,7 +29,7 @@ from typing import Optional
 
 import torch
 
-from .network import StepRandom, ZLState, draw_step_random, zl_step
+from .network import Relaxation, StepRandom, ZLState, draw_step_random, zl_step
 from .params import ZLParams
 
 BACKENDS = ("auto", "torch", "fused")
@@ -90,7 +90,8 @@ def _check_inputs(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: tor
 
 
 def run_move_torch(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
-                   rand: MoveRandom, aversive: bool = True, record: bool = False) -> MoveResult:
+                   rand: MoveRandom, aversive: bool = True, record: bool = False,
+                   relax: Optional[Relaxation] = None) -> MoveResult:
     """The reference move: a Python loop over the 60 steps of :func:`zl_step`, batched over
     agents, differentiable through its continuous parts."""
     B, n_r = state.batch_size, state.n_responses
@@ -127,7 +128,7 @@ def run_move_torch(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: to
             ovr = torch.where(force, forced_override, override)
         out, state = zl_step(tp, params, aversive, cs_t, us_t, state,
                              StepRandom(noise=rand.noise[t], pick=rand.pick[t]),
-                             noise_level, can, ovr, force)
+                             noise_level, can, ovr, force, relax)
         new = out.response >= 0
         if bool(new.any()):
             response = torch.where(new, out.response, response)
@@ -148,7 +149,7 @@ def run_move_torch(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: to
 def run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor, *,
              aversive: bool = True, random_prob=0.0, generator: Optional[torch.Generator] = None,
              rand: Optional[MoveRandom] = None, backend: str = "auto",
-             record: bool = False) -> MoveResult:
+             record: bool = False, relax: Optional[Relaxation] = None) -> MoveResult:
     """Run one move of Table 2 for B agents (see the module docstring for the timeline).
 
     Args:
@@ -161,6 +162,7 @@ def run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Te
         backend: "torch" (reference loop), "fused" (compiled kernel), or "auto" (fused where it is
             available and nothing needs gradients or recordings, else torch).
         record: keep P and Y of every step (torch backend only).
+        relax: a :class:`~zltorch.network.Relaxation` for gradient-based fitting (torch backend).
 
     Returns: :class:`MoveResult`.
     """
@@ -176,6 +178,8 @@ def run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Te
             state.w.requires_grad or state.vx.requires_grad
             or any(isinstance(v, torch.Tensor) and v.requires_grad
                    for v in params.numeric().values()))
-        if backend == "fused" or (fused_available() and not needs_grad and not record):
+        if backend == "fused" or (fused_available() and not needs_grad and not record
+                                  and relax is None):
             return run_move_fused(params, state, cs, us_if, rand, aversive=aversive)
-    return run_move_torch(params, state, cs, us_if, rand, aversive=aversive, record=record)
+    return run_move_torch(params, state, cs, us_if, rand, aversive=aversive, record=record,
+                          relax=relax)

@@ -143,6 +143,25 @@ class StepRandom:
     pick: torch.Tensor
 
 
+@dataclass(frozen=True)
+class Relaxation:
+    """A differentiable relaxation of the step, for gradient-based fitting (docs/fitting.md).
+
+    omega_temperature: Eq. 9's coefficient switches from +λ_pos to -λ_neg (aversive) through
+        sigmoid((P - Ω) / omega_temperature) instead of a step at Ω (0: the exact step).
+    mean_field_pick: Eq. 9's asynchronous update of one random neuron is replaced by its
+        expectation over the pick: every neuron moves 1/n_r of the way to its updated weights.
+    """
+
+    omega_temperature: float = 0.0
+    mean_field_pick: bool = False
+
+    def __post_init__(self):
+        if not (self.omega_temperature >= 0.0) or self.omega_temperature == float("inf"):
+            raise ValueError(f"Relaxation.omega_temperature: {self.omega_temperature!r}; expected "
+                             f"a finite value >= 0")
+
+
 def draw_step_random(batch: int, n_r: int, noise_dist: str, generator: Optional[torch.Generator],
                      dtype: torch.dtype = torch.float32, steps: Optional[int] = None) -> StepRandom:
     """Draw the random numbers of one step (or of ``steps`` steps, time-major (S, B, ...))."""
@@ -184,7 +203,8 @@ def _stimulus_trace(trace: torch.Tensor, s: torch.Tensor, eps: torch.Tensor,
 def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor, us: torch.Tensor,
             state: ZLState, rand: StepRandom, noise_level: torch.Tensor | float = 0.0,
             can_respond: Optional[torch.Tensor] = None, override: Optional[torch.Tensor] = None,
-            force: Optional[torch.Tensor] = None) -> tuple[ZLOutput, ZLState]:
+            force: Optional[torch.Tensor] = None,
+            relax: Optional[Relaxation] = None) -> tuple[ZLOutput, ZLState]:
     """One time step of Eqs. 1-9 for B agents (see the module docstring for the equations).
 
     Args:
@@ -201,6 +221,7 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
             whenever one is triggered (§4.3 random responses).
         force: (B,) bool, trigger a response now even if no Y_j crossed μ (the executed response is
             ``override`` where >= 0, else the largest Y_j).
+        relax: an optional :class:`Relaxation` of Eq. 9 for gradient-based fitting (None: exact).
 
     Returns: (ZLOutput, new ZLState).  Example shapes for B=8, n_cs=4, n_r=3: ``out.y`` (8, 3),
     ``state.w`` (8, 3, 6).
@@ -262,19 +283,32 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
                                                         torch.full_like(choice, -1)))
 
     # Eq. 9: the randomly picked neuron j only: W_j = Ψ W_j + φ Ω(P) Q T_Rj.
-    below = p < tp.omega
-    if aversive:
-        coef = torch.where(below, tp.lambda_pos, -tp.lambda_neg)
+    lam_below, lam_above = (tp.lambda_pos, -tp.lambda_neg) if aversive else (-tp.lambda_pos,
+                                                                             tp.lambda_neg)
+    if relax is not None and relax.omega_temperature > 0:
+        above = torch.sigmoid((p - tp.omega) / relax.omega_temperature)
+        coef = lam_below * (1 - above) + lam_above * above
     else:
-        coef = torch.where(below, -tp.lambda_pos, tp.lambda_neg)
-    pick = rand.pick
-    t_r_pick = t_r.gather(1, pick[:, None]).squeeze(1)                        # (B,)
-    w_pick = state.w.gather(1, pick[:, None, None].expand(B, 1, state.w.shape[2])).squeeze(1)
-    w_new_row = tp.psi[:, None] * w_pick + (tp.phi * coef * t_r_pick)[:, None] * q_in
-    if params.w_bound == "clip":
-        w_new_row = torch.maximum(torch.minimum(w_new_row, tp.w_max[:, None]), -tp.w_max[:, None])
-    onehot = torch.nn.functional.one_hot(pick, n_r).to(dt)[:, :, None]        # (B, n_r, 1)
-    w = state.w + onehot * (w_new_row[:, None, :] - state.w)
+        coef = torch.where(p < tp.omega, lam_below, lam_above)
+    gain = tp.phi * coef                                                      # (B,)
+    if relax is not None and relax.mean_field_pick:
+        # Expectation over the pick: each neuron is the updated one with probability 1/n_r.
+        w_upd = (tp.psi[:, None, None] * state.w
+                 + (gain[:, None] * t_r)[:, :, None] * q_in[:, None, :])     # (B, n_r, 2 + n_cs)
+        if params.w_bound == "clip":
+            w_upd = torch.maximum(torch.minimum(w_upd, tp.w_max[:, None, None]),
+                                  -tp.w_max[:, None, None])
+        w = state.w + (w_upd - state.w) / n_r
+    else:
+        pick = rand.pick
+        t_r_pick = t_r.gather(1, pick[:, None]).squeeze(1)                    # (B,)
+        w_pick = state.w.gather(1, pick[:, None, None].expand(B, 1, state.w.shape[2])).squeeze(1)
+        w_new_row = tp.psi[:, None] * w_pick + (gain * t_r_pick)[:, None] * q_in
+        if params.w_bound == "clip":
+            w_new_row = torch.maximum(torch.minimum(w_new_row, tp.w_max[:, None]),
+                                      -tp.w_max[:, None])
+        onehot = torch.nn.functional.one_hot(pick, n_r).to(dt)[:, :, None]    # (B, n_r, 1)
+        w = state.w + onehot * (w_new_row[:, None, :] - state.w)
 
     out = ZLOutput(p=p, x=x, y=y, r=r, response=response)
     new = ZLState(t_cs=t_cs, t_us=t_us, t_r=t_r, vx=vx, w=w, r_active=r_active, r_left=r_left)
