@@ -1,0 +1,171 @@
+#!/usr/bin/env python
+"""Parameter recovery for the relaxed ZL choice model: simulate, fit (gradient and Optuna), correlate.
+
+Draws --sets parameter sets from the declared space (zltorch/fit/likelihood.py, FIT_SPACE; the
+sample boxes), simulates each on a two-armed bandit (reward probabilities --probs, 100 trials,
+outcome +1 / -1), fits each by Adam through the relaxed network (all sets in one batch) and by a
+small Optuna TPE study per set (asked and told in lockstep, one batched evaluation per round), and
+reports per-parameter Pearson r (on the fitting scale: log, log(1 - psi), linear).
+
+Outputs in --out: recovery.csv (true and fitted values per set), recovery.json (r per parameter
+and method, identification verdicts, timing), recovery.png (true vs fitted scatter with the
+identity line, one panel per parameter and method).
+
+Examples:
+    python fitting/recover.py                      # 50 sets, default settings
+    python fitting/recover.py --sets 8 --quick     # smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _fail(msg: str) -> None:
+    print(f"recover.py: error: {msg}", file=sys.stderr)
+    sys.exit(2)
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]))
+    ap.add_argument("--out", default=str(REPO / "results" / "recovery"), help="output directory")
+    ap.add_argument("--sets", type=int, default=50, help="number of simulated parameter sets")
+    ap.add_argument("--trials", type=int, default=100, help="bandit trials per set")
+    ap.add_argument("--probs", default="0.7,0.3", help="reward probability of each arm")
+    ap.add_argument("--params", default=None, help="comma-separated fitted parameters (default DEFAULT_FIT)")
+    ap.add_argument("--starts", type=int, default=3, help="gradient random starts per set")
+    ap.add_argument("--iters", type=int, default=40, help="Adam iterations")
+    ap.add_argument("--lr", type=float, default=0.1, help="Adam learning rate")
+    ap.add_argument("--optuna-rounds", type=int, default=15, help="lockstep rounds of the TPE studies")
+    ap.add_argument("--optuna-per-round", type=int, default=4, help="trials asked per study per round")
+    ap.add_argument("--no-optuna", action="store_true", help="gradient fits only")
+    ap.add_argument("--seed", type=int, default=0, help="seed (true values, simulation, starts, TPE)")
+    ap.add_argument("--quick", action="store_true", help="smoke run: 30 trials, 2 starts, 3 iterations, 2x2 TPE")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.quick:
+        args.trials, args.starts, args.iters = min(args.trials, 30), 2, 3
+        args.optuna_rounds, args.optuna_per_round = 2, 2
+    for name in ("sets", "trials", "starts", "optuna_rounds", "optuna_per_round"):
+        if getattr(args, name) < 1:
+            _fail(f"--{name.replace('_', '-')} {getattr(args, name)!r}: expected >= 1")
+    if args.sets < 3:
+        _fail(f"--sets {args.sets}: a correlation needs at least 3 sets")
+    try:
+        probs = [float(x) for x in args.probs.split(",")]
+    except ValueError:
+        _fail(f"--probs {args.probs!r}: expected comma-separated probabilities, e.g. 0.7,0.3")
+    if len(probs) < 2 or not all(0.0 <= p <= 1.0 for p in probs):
+        _fail(f"--probs {args.probs!r}: expected at least two probabilities in [0, 1]")
+
+    import torch
+
+    from zltorch.fit.likelihood import DEFAULT_FIT, FIT_SPACE
+    from zltorch.fit.recovery import identification, run_recovery
+
+    torch.set_num_threads(args.threads)
+    names = DEFAULT_FIT if args.params is None else tuple(s.strip() for s in args.params.split(",") if s.strip())
+    for n in names:
+        if n not in FIT_SPACE:
+            _fail(f"--params: unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
+    if "temperature" not in names:
+        _fail("--params must include 'temperature'")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=probs,
+                       seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
+                       optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
+                       progress=not args.no_progress, skip_optuna=args.no_optuna)
+
+    rows = []
+    for i in range(args.sets):
+        r = {"set": i, "ll_true": float(res.loglik_true[i]), "ll_gradient": float(res.loglik_gradient[i]),
+             "ll_optuna": float(res.loglik_optuna[i]),
+             "p_best_arm": float((res.data.responses[i] == 0).double().mean())}
+        for n in names:
+            r[f"true_{n}"] = float(res.true[n][i])
+            r[f"gradient_{n}"] = float(res.gradient[n][i])
+            r[f"optuna_{n}"] = float(res.optuna[n][i])
+        rows.append(r)
+    with open(out / "recovery.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    summary = {
+        "settings": {k: v for k, v in vars(args).items() if k not in ("out",)} | {"params": list(names)},
+        "r_gradient": res.r_gradient, "r_optuna": res.r_optuna,
+        "identified_gradient": {n: identification(res.r_gradient[n]) for n in names},
+        "identified_optuna": {n: identification(res.r_optuna[n]) for n in names},
+        "scale": {n: FIT_SPACE[n].scale for n in names},
+        "sample_box": {n: [FIT_SPACE[n].sample_low, FIT_SPACE[n].sample_high] for n in names},
+        "loglik_total": {"true": float(res.loglik_true.sum()), "gradient": float(res.loglik_gradient.sum()),
+                         "optuna": float(res.loglik_optuna.sum())},
+        "sets_gradient_below_true": int((res.loglik_gradient < res.loglik_true - 1e-6).sum()),
+        "seconds": res.seconds,
+        "mean_p_best_arm": float((res.data.responses == 0).double().mean()),
+    }
+    with open(out / "recovery.json", "w") as f:
+        json.dump(summary, f, indent=2, default=str)
+    _plot(res, names, out / "recovery.png", skip_optuna=args.no_optuna)
+
+    print(f"\n{'parameter':>12} {'scale':>6} {'r gradient':>11} {'r optuna':>9}  verdict (gradient)")
+    for n in names:
+        print(f"{n:>12} {FIT_SPACE[n].scale:>6} {res.r_gradient[n]:11.3f} {res.r_optuna[n]:9.3f}  "
+              f"{identification(res.r_gradient[n])}")
+    lt = summary["loglik_total"]
+    print(f"summed LL: at true {lt['true']:.1f}, gradient fit {lt['gradient']:.1f}, Optuna fit {lt['optuna']:.1f}; "
+          f"{summary['sets_gradient_below_true']}/{args.sets} gradient fits below the true LL")
+    s = res.seconds
+    print(f"seconds: simulate {s['simulate']:.0f}, gradient {s['gradient']:.0f}, Optuna {s['optuna']:.0f}")
+    print(f"wrote {out / 'recovery.csv'}, {out / 'recovery.json'}, {out / 'recovery.png'}")
+    return 0
+
+
+def _plot(res, names, path, skip_optuna=False):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from zltorch.fit.likelihood import FIT_SPACE
+
+    methods = [("gradient", res.gradient, res.r_gradient)]
+    if not skip_optuna:
+        methods.append(("Optuna TPE", res.optuna, res.r_optuna))
+    k = len(names)
+    fig, axes = plt.subplots(len(methods), k, figsize=(3.2 * k, 3.2 * len(methods)), squeeze=False)
+    for row, (label, fitted, rs) in enumerate(methods):
+        for col, n in enumerate(names):
+            p = FIT_SPACE[n]
+            ax = axes[row][col]
+            x = p.fitting_scale(res.true[n]).numpy()
+            y = p.fitting_scale(fitted[n]).numpy()
+            ax.scatter(x, y, s=12, alpha=0.7)
+            lo = min(x.min(), y.min())
+            hi = max(x.max(), y.max())
+            ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+            scale = {"log": f"log {n}", "log1m": f"log(1 - {n})", "linear": n}[p.scale]
+            ax.set_xlabel(f"true {scale}")
+            ax.set_ylabel(f"fitted {scale}")
+            ax.set_title(f"{label}: {n}, r = {rs[n]:.2f}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

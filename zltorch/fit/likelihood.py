@@ -1,0 +1,501 @@
+"""Maximum-likelihood fitting of the ZL network to trial-by-trial choice data, by autograd.
+
+The network is the same :func:`zltorch.network.zl_step` driven by :func:`zltorch.move.run_move`
+(backend "torch"), not a copy of it. docs/fitting.md ("Fitting choice data by gradient") states
+every choice made here; in short:
+
+**Task mapping.** Each trial of a subject is one ZL move (Table 2 timing: 60 steps, CS window
+25, response 5, US 10). The CSs shown during the CS window are the cue one-hot (intensity
+``cs_intensity``) when the data have more than one cue, else one "task" CS of intensity
+``cs_intensity`` (1, Table 3), plus the context CX (``cx_intensity`` 0.15, always on). The
+responses are the arms (n_r = n_responses). Outcome -> US (``TaskMapping.outcome_us``):
+
+* ``"win_appetitive"`` (default): a win (outcome > 0) is an appetitive US (network
+  ``aversive=False``) of intensity ``us_intensity * outcome`` (6 x 1 for hBayesDM's +1); a loss
+  (outcome <= 0) is no US;
+* ``"loss_aversive"``: a loss (outcome < 0) is an aversive US (``aversive=True``) of intensity
+  ``us_intensity * |outcome|``; a win is no US.
+
+**Teacher forcing.** The network executes the subject's own choice: ``MoveRandom`` with
+``random_move=True``, ``random_response = choice`` and no exploration noise (``explore_noise=0``,
+all noise draws 0). The move driver triggers a response when some Y_j crosses μ, or forces it at
+the last CS step, and executes the subject's choice either way; the US of the subject's outcome
+follows it.
+
+**Choice rule (the relaxation).** P(choice = j) = (1 - lapse) softmax_j(Y(t*) / temperature)
++ lapse / n_r, with Y(t*) the noise-free activations at the step t* where the response was
+triggered (``MoveResult.response_step``). This is the argmax of Y + Gumbel(0, temperature) noise:
+a stated stand-in for Eq. 8's Gaussian noise and "the largest Y_j above μ". The timing t* itself
+stays the exact, discrete rule (so the likelihood is piecewise smooth in the parameters). Eq. 9
+is relaxed by :class:`zltorch.network.Relaxation` (a sigmoid switch at Ω, the mean-field pick).
+
+**Parameters.** :data:`FIT_SPACE` declares every fittable parameter with its bounds and scale;
+each is a scaled sigmoid of an unconstrained θ (on the log scale for positive parameters), so
+every value is legal for :data:`zltorch.params.RANGES`. Unfitted ones stay at Table 3.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence
+
+import torch
+
+from ..move import MoveRandom, run_move
+from ..network import Relaxation, ZLState, initial_state
+from ..params import RANGES, ZLParams
+from .choices import ChoiceData
+
+__all__ = [
+    "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
+    "theta_to_values", "values_to_theta", "zl_params_from_values", "zl_trial_logprobs",
+    "zl_loglik", "ZLFit", "fit_zl", "simulate_zl_bandit",
+]
+
+
+# ------------------------------------------------------------------------------------------------
+# The declared parameter space
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FitParam:
+    """One fittable parameter.
+
+    name: a ZLParams field, or "temperature" / "lapse" (choice rule).
+    low, high: bounds of the natural value. scale: "log" (log value uniform in the sigmoid),
+    "linear", or "log1m" (log of 1 - value; for ψ close to 1).
+    sample_low, sample_high: the narrower box that recovery draws true values from.
+    default: the value used when not fitted (Table 3 for network parameters).
+    """
+
+    name: str
+    low: float
+    high: float
+    scale: str
+    default: float
+    sample_low: float
+    sample_high: float
+    doc: str = ""
+
+    def _ends(self, lo: float, hi: float) -> tuple[float, float]:
+        if self.scale == "log":
+            return math.log(lo), math.log(hi)
+        if self.scale == "log1m":
+            return math.log(1 - lo), math.log(1 - hi)
+        return lo, hi
+
+    def to_natural(self, theta: torch.Tensor) -> torch.Tensor:
+        a, b = self._ends(self.low, self.high)
+        z = a + (b - a) * torch.sigmoid(theta)
+        if self.scale == "log":
+            return torch.exp(z)
+        if self.scale == "log1m":
+            return 1 - torch.exp(z)
+        return z
+
+    def to_unit(self, value) -> torch.Tensor:
+        """Position in [0, 1] between the bounds on the fitting scale (sigmoid(θ))."""
+        v = torch.as_tensor(value, dtype=torch.float64)
+        a, b = self._ends(self.low, self.high)
+        z = torch.log(v) if self.scale == "log" else (torch.log(1 - v) if self.scale == "log1m" else v)
+        return (z - a) / (b - a)
+
+    def to_theta(self, value) -> torch.Tensor:
+        u = self.to_unit(value).clamp(1e-6, 1 - 1e-6)
+        return torch.log(u) - torch.log1p(-u)
+
+    def fitting_scale(self, value) -> torch.Tensor:
+        """The value on the scale it is fitted on (log, log(1-v) or linear), for correlations."""
+        v = torch.as_tensor(value, dtype=torch.float64)
+        if self.scale == "log":
+            return torch.log(v)
+        if self.scale == "log1m":
+            return torch.log(1 - v)
+        return v
+
+
+FIT_SPACE: dict[str, FitParam] = {
+    p.name: p for p in [
+        FitParam("lambda_pos", 1e-3, 10.0, "log", 0.16, 0.01, 1.0,
+                 "Eq. 9 coefficient below Ω (appetitive: anti-Hebbian after an unpredicted loss)"),
+        FitParam("lambda_neg", 1e-3, 10.0, "log", 2.0, 0.01, 1.0,
+                 "Eq. 9 coefficient above Ω (appetitive: Hebbian after a predicted win)"),
+        FitParam("psi", 0.9, 1 - 1e-6, "log1m", 0.99977, 0.99, 0.9999,
+                 "Eq. 9 forgetting rate of W per step (fitted as log(1 - ψ))"),
+        FitParam("omega", 0.05, 1.15, "linear", 0.6, 0.2, 1.0,
+                 "Eq. 9 Hebbian threshold on P (P lies in (0, ξ = 1.2))"),
+        FitParam("eta_d", 0.01, 5.0, "log", 1.5, 0.1, 3.0,
+                 "Eq. 6 VX learning rate without US"),
+        FitParam("eta_i", 0.01, 5.0, "log", 0.4, 0.05, 2.0,
+                 "Eq. 6 VX learning rate with US"),
+        FitParam("temperature", 0.01, 10.0, "log", 0.3, 0.05, 1.0,
+                 "softmax temperature of the choice rule on Y(t*)"),
+        FitParam("lapse", 1e-4, 0.5, "log", 0.01, 0.005, 0.1,
+                 "lapse rate: probability of a uniformly random choice"),
+    ]
+}
+for _p in FIT_SPACE.values():  # legality against the network's declared ranges
+    if _p.name in RANGES:
+        _lo, _hi, _lo_in, _hi_in = RANGES[_p.name]
+        assert (_p.low > _lo or (_lo_in and _p.low >= _lo)) and (_p.high < _hi or (_hi_in and _p.high <= _hi)), _p
+    assert _p.low <= _p.sample_low < _p.sample_high <= _p.high, _p
+
+#: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
+DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
+
+#: The relaxation of Eq. 9 used for fitting (docs/fitting.md).
+DEFAULT_RELAX = Relaxation(omega_temperature=0.05, mean_field_pick=True)
+
+#: Table 3, with no exploration noise (teacher forcing: the subject's choice is executed).
+FITTING_BASE = ZLParams(explore_noise=0.0, random_response_prob=0.0)
+
+OUTCOME_US = ("win_appetitive", "loss_aversive")
+
+
+@dataclass(frozen=True)
+class TaskMapping:
+    """How a choice task becomes ZL moves (module docstring).
+
+    outcome_us: "win_appetitive" or "loss_aversive". use_cues: one CS per cue (True), a single
+    task CS (False), or decided by the data (None: cues if the data have more than one)."""
+
+    outcome_us: str = "win_appetitive"
+    use_cues: Optional[bool] = None
+
+    def __post_init__(self):
+        if self.outcome_us not in OUTCOME_US:
+            raise ValueError(f"TaskMapping.outcome_us: {self.outcome_us!r}; expected one of {OUTCOME_US}")
+
+    @property
+    def aversive(self) -> bool:
+        return self.outcome_us == "loss_aversive"
+
+    def n_cs(self, n_cues: int) -> int:
+        return (n_cues if self._cues(n_cues) else 1) + 1
+
+    def _cues(self, n_cues: int) -> bool:
+        return (n_cues > 1) if self.use_cues is None else bool(self.use_cues)
+
+    def cs(self, cues: torch.Tensor, n_cues: int, cs_int: torch.Tensor, cx_int: torch.Tensor) -> torch.Tensor:
+        """(B, n_cs) CS intensities for cues (B,) long: [cue one-hot or task CS] * cs_intensity, CX."""
+        B = cues.shape[0]
+        if self._cues(n_cues):
+            task = torch.nn.functional.one_hot(cues, n_cues).to(cs_int.dtype)
+        else:
+            task = torch.ones(B, 1, dtype=cs_int.dtype)
+        return torch.cat([task * cs_int[:, None], cx_int[:, None]], dim=1)
+
+    def us(self, outcome: torch.Tensor, us_int: torch.Tensor) -> torch.Tensor:
+        """(B,) US intensity of an outcome (B,)."""
+        mag = outcome.clamp(min=0) if not self.aversive else (-outcome).clamp(min=0)
+        return us_int * mag
+
+
+# ------------------------------------------------------------------------------------------------
+# Transforms
+# ------------------------------------------------------------------------------------------------
+def _check_names(names: Sequence[str]) -> tuple[str, ...]:
+    names = tuple(names)
+    for n in names:
+        if n not in FIT_SPACE:
+            raise ValueError(f"fitted parameter {n!r} is not declared; known: {sorted(FIT_SPACE)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"fitted parameters {names} repeat a name")
+    if "temperature" not in names:
+        raise ValueError(f"fitted parameters {names} must include 'temperature'")
+    return names
+
+
+def theta_to_values(theta: torch.Tensor, names: Sequence[str]) -> dict[str, torch.Tensor]:
+    """(B, k) unconstrained θ -> {name: (B,) natural value}."""
+    return {n: FIT_SPACE[n].to_natural(theta[:, i]) for i, n in enumerate(names)}
+
+
+def values_to_theta(values: dict, names: Sequence[str], dtype=torch.float64) -> torch.Tensor:
+    """{name: (B,) value} -> (B, k) θ (values clamped just inside the bounds)."""
+    return torch.stack([FIT_SPACE[n].to_theta(values[n]).to(dtype) for n in names], dim=1)
+
+
+def zl_params_from_values(values: dict, base: ZLParams = FITTING_BASE) -> tuple[ZLParams, torch.Tensor, Optional[torch.Tensor]]:
+    """Split fitted values into (ZLParams with per-agent tensors, temperature (B,), lapse or None)."""
+    net = {k: v for k, v in values.items() if k not in ("temperature", "lapse")}
+    return base.replace(**net), values["temperature"], values.get("lapse")
+
+
+# ------------------------------------------------------------------------------------------------
+# The likelihood
+# ------------------------------------------------------------------------------------------------
+def _teacher_rand(params: ZLParams, B: int, n_r: int, choice: torch.Tensor, dtype) -> MoveRandom:
+    return MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dtype),
+                      pick=torch.zeros(params.move_steps, B, dtype=torch.long),
+                      random_move=torch.ones(B, dtype=torch.bool), random_response=choice)
+
+
+def _choice_logprobs(y_star: torch.Tensor, temperature: torch.Tensor,
+                     lapse: Optional[torch.Tensor]) -> torch.Tensor:
+    logp = torch.log_softmax(y_star / temperature[:, None], dim=1)
+    if lapse is not None:
+        n_r = y_star.shape[1]
+        logp = torch.logaddexp(torch.log1p(-lapse)[:, None] + logp,
+                               (torch.log(lapse) - math.log(n_r))[:, None].expand_as(logp))
+    return logp
+
+
+def _move(params, state, cs, us_scalar, choice, mapping, relax, n_r):
+    B = state.batch_size
+    dt = state.t_us.dtype
+    rand = _teacher_rand(params, B, n_r, choice, dt)
+    us_if = us_scalar[:, None].expand(B, n_r)
+    res = run_move(params, state, cs, us_if, aversive=mapping.aversive, rand=rand,
+                   backend="torch", record=True, relax=relax)
+    t_star = res.response_step
+    if bool((t_star < 0).any()):  # only possible with no_response="wasted"
+        raise ValueError("a move passed with no response (no_response='wasted'); the choice "
+                         "likelihood needs no_response='random'")
+    y_star = res.y[t_star, torch.arange(B)]  # (B, n_r)
+    return res, y_star
+
+
+def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
+                      agent_subject: Optional[torch.Tensor] = None, *,
+                      lapse: Optional[torch.Tensor] = None, mapping: TaskMapping = TaskMapping(),
+                      relax: Optional[Relaxation] = DEFAULT_RELAX,
+                      dtype: torch.dtype = torch.float64,
+                      callback: Optional[Callable[[int], None]] = None) -> torch.Tensor:
+    """(B, T) log-probability of each subject's choice on each trial (0 on padding).
+
+    params: ZLParams whose per-agent tensors have length B (e.g. from
+    :func:`zl_params_from_values`); temperature (B,), lapse (B,) or None.
+    agent_subject (B,) long: which subject of ``data`` agent b plays (default: agent b = subject
+    b), so that one batch holds every subject x start. The network state runs through every real
+    trial; pick trials out of the result with a mask (held-out trials, train trials).
+    """
+    S, T = data.responses.shape
+    if agent_subject is None:
+        agent_subject = torch.arange(S)
+    agent_subject = torch.as_tensor(agent_subject, dtype=torch.long)
+    B = agent_subject.shape[0]
+    n_r = data.n_responses
+    if int(data.responses.max()) >= n_r or int(data.responses.min()) < 0:
+        raise ValueError(f"responses outside 0..{n_r - 1}")
+    temperature = torch.as_tensor(temperature, dtype=dtype).expand(B)
+    if lapse is not None:
+        lapse = torch.as_tensor(lapse, dtype=dtype).expand(B)
+    tp = params.as_tensors(B, dtype)
+    n_cs = mapping.n_cs(data.n_cues)
+    state = initial_state(B, n_cs, n_r, params, dtype=dtype)
+    resp = data.responses[agent_subject]
+    outc = data.outcomes[agent_subject].to(dtype)
+    cues = data.cues[agent_subject]
+    mask = data.mask[agent_subject]
+    out = []
+    for t in range(T):
+        choice = resp[:, t]
+        cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
+        us = mapping.us(outc[:, t], tp.us_intensity)
+        res, y_star = _move(params, state, cs, us, choice, mapping, relax, n_r)
+        logp = _choice_logprobs(y_star, temperature, lapse)
+        valid = mask[:, t]
+        out.append(torch.where(valid, logp.gather(1, choice[:, None])[:, 0], torch.zeros((), dtype=dtype)))
+        state = state.merge(res.state, valid) if not bool(valid.all()) else res.state
+        if callback is not None:
+            callback(t)
+    return torch.stack(out, dim=1)
+
+
+def zl_loglik(values: dict, data: ChoiceData, trial_mask: Optional[torch.Tensor] = None, *,
+              base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
+              relax: Optional[Relaxation] = DEFAULT_RELAX, dtype=torch.float64) -> torch.Tensor:
+    """(S,) log-likelihood of each subject under per-subject values {name: (S,) or float}.
+
+    trial_mask (S, T) bool: trials whose terms are summed (default: every real trial); the state
+    runs through all of them.
+
+    >>> from zltorch.fit.choices import choice_data_from_tensors
+    >>> d = choice_data_from_tensors(torch.tensor([[0]]), torch.tensor([[1.0]]), 2)
+    >>> float(zl_loglik({"temperature": 0.3}, d))      # W = 0 at the start: Y = 0, p = 1/2
+    -0.6931471805599453
+    """
+    S = data.n_subjects
+    vals = {k: torch.as_tensor(v, dtype=dtype).expand(S) for k, v in values.items()}
+    params, temp, lapse = zl_params_from_values(vals, base)
+    lp = zl_trial_logprobs(params, temp, data, lapse=lapse, mapping=mapping, relax=relax, dtype=dtype)
+    m = data.mask if trial_mask is None else (data.mask & trial_mask)
+    return (lp * m.to(dtype)).sum(dim=1)
+
+
+# ------------------------------------------------------------------------------------------------
+# Batched fitting
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class ZLFit:
+    """The best start per subject for one trial mask.
+
+    values {name: (S,)}, loglik (S,) on the fitted trials, aic, bic (S,), n_trials (S,),
+    trial_logp (S, T) log choice probabilities of every trial at the fitted values (held-out
+    scores: sum over a test mask), all_loglik (K, S) best log-likelihood of every start,
+    at_bound (S,) bool some fitted value within 1% of a bound (on the fitting scale)."""
+
+    names: tuple[str, ...]
+    subjects: list[str]
+    values: dict[str, torch.Tensor]
+    loglik: torch.Tensor
+    aic: torch.Tensor
+    bic: torch.Tensor
+    n_trials: torch.Tensor
+    trial_logp: torch.Tensor
+    all_loglik: torch.Tensor
+    at_bound: torch.Tensor
+    k: int
+    seconds: float
+    iters: int
+    history: list = field(default_factory=list)
+
+    def heldout_loglik(self, test_mask: torch.Tensor) -> torch.Tensor:
+        return (self.trial_logp * test_mask.to(self.trial_logp.dtype)).sum(dim=1)
+
+
+def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
+           names: Sequence[str] = DEFAULT_FIT, n_starts: int = 5, iters: int = 60, lr: float = 0.1,
+           seed: int = 0, base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
+           relax: Optional[Relaxation] = DEFAULT_RELAX, dtype: torch.dtype = torch.float64,
+           progress: bool = False, init_values: Optional[dict] = None) -> list[ZLFit]:
+    """Fit the named parameters per subject by maximum likelihood with Adam, for each trial mask.
+
+    One batched run holds every (mask, start, subject) as an agent, B = len(masks) x n_starts x S:
+    the summed negative log-likelihood separates, so its gradient is each agent's own. Start 0 is
+    Table 3 (each parameter's ``default``, or ``init_values``), the others are uniform on the
+    fitting scale between the bounds (the middle 80% of the sigmoid range), from ``seed``. Each
+    iteration's forward pass scores the current θ; the best θ seen per agent is kept (the
+    likelihood is piecewise smooth, so Adam's last iterate is not always its best). Returns one
+    :class:`ZLFit` per mask (default: one mask, every real trial).
+    """
+    names = _check_names(names)
+    if n_starts < 1:
+        raise ValueError(f"n_starts={n_starts!r}; expected >= 1")
+    if iters < 0:
+        raise ValueError(f"iters={iters!r}; expected >= 0")
+    S, T = data.responses.shape
+    if masks is None:
+        masks = [data.mask]
+    masks = [m.bool() & data.mask for m in masks]
+    M, K, k = len(masks), n_starts, len(names)
+    B = M * K * S
+    g = torch.Generator().manual_seed(int(seed))
+    u = 0.1 + 0.8 * torch.rand(K, S, k, generator=g, dtype=torch.float64)
+    theta0 = torch.log(u) - torch.log1p(-u)
+    init = {n: FIT_SPACE[n].default for n in names}
+    if init_values:
+        init.update(init_values)
+    for i, n in enumerate(names):
+        theta0[0, :, i] = FIT_SPACE[n].to_theta(torch.as_tensor(init[n], dtype=torch.float64).expand(S))
+    theta0 = theta0[None].expand(M, K, S, k).reshape(B, k).to(dtype)
+    agent_subject = torch.arange(S).repeat(M * K)
+    agent_mask = torch.stack(masks)[:, None].expand(M, K, S, T).reshape(B, T).to(dtype)
+    theta = theta0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([theta], lr=lr)
+    best_ll = torch.full((B,), -math.inf, dtype=dtype)
+    best_theta = theta0.clone()
+    best_lp = torch.zeros(B, T, dtype=dtype)
+    history = []
+    t0 = time.time()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=iters + 1, desc=f"ZL fit (B={B})", unit="it")
+    for it in range(iters + 1):
+        last = it == iters
+        with torch.set_grad_enabled(not last):
+            values = theta_to_values(theta, names)
+            params, temp, lapse = zl_params_from_values(values, base)
+            lp = zl_trial_logprobs(params, temp, data, agent_subject, lapse=lapse, mapping=mapping,
+                                   relax=relax, dtype=dtype)
+            ll = (lp * agent_mask).sum(dim=1)
+        with torch.no_grad():
+            better = ll.detach() > best_ll
+            best_ll = torch.where(better, ll.detach(), best_ll)
+            best_theta = torch.where(better[:, None], theta.detach(), best_theta)
+            best_lp = torch.where(better[:, None], lp.detach(), best_lp)
+        history.append(float(best_ll.sum()))
+        if not last:
+            opt.zero_grad()
+            (-ll.sum()).backward()
+            opt.step()
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(sumLL=f"{float(ll.detach().sum()):.1f}")
+    if bar is not None:
+        bar.close()
+    seconds = time.time() - t0
+
+    fits = []
+    for m in range(M):
+        sl = slice(m * K * S, (m + 1) * K * S)
+        ll_ks = best_ll[sl].reshape(K, S)
+        best = ll_ks.argmax(dim=0)
+        idx = m * K * S + best * S + torch.arange(S)
+        th = best_theta[idx]
+        vals = {n: v.detach() for n, v in theta_to_values(th, names).items()}
+        unit = torch.sigmoid(th)
+        at_bound = ((unit < 0.01) | (unit > 0.99)).any(dim=1)
+        n = masks[m].sum(dim=1).to(dtype)
+        ll_s = best_ll[idx]
+        fits.append(ZLFit(names=names, subjects=list(data.subjects), values=vals, loglik=ll_s,
+                          aic=2 * k - 2 * ll_s, bic=k * torch.log(n) - 2 * ll_s, n_trials=n.long(),
+                          trial_logp=best_lp[idx], all_loglik=ll_ks, at_bound=at_bound, k=k,
+                          seconds=seconds, iters=iters, history=history))
+    return fits
+
+
+# ------------------------------------------------------------------------------------------------
+# Simulation with the same relaxed choice rule
+# ------------------------------------------------------------------------------------------------
+@torch.no_grad()
+def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 100, *,
+                       generator: Optional[torch.Generator] = None, base: ZLParams = FITTING_BASE,
+                       mapping: TaskMapping = TaskMapping(), relax: Optional[Relaxation] = DEFAULT_RELAX,
+                       win: float = 1.0, loss: float = -1.0, dtype=torch.float64,
+                       progress: bool = False) -> ChoiceData:
+    """Simulate B relaxed-ZL agents on a bandit; values {name: (B,)} as :func:`fit_zl` returns.
+
+    Each trial: every arm's outcome is drawn (win with its reward probability, else loss); the
+    move is run once to find the decision step t* and Y(t*) (they do not depend on the choice:
+    before t* nothing is executing); the choice is drawn from the same relaxed rule the fit uses,
+    softmax(Y(t*) / temperature) with the lapse; the move is then run again from the same state
+    with that choice executed and its outcome's US. Returns ChoiceData (subjects "sim0"...)."""
+    from .choices import choice_data_from_tensors
+
+    B = next(iter(values.values())).shape[0]
+    vals = {k: torch.as_tensor(v, dtype=dtype).expand(B) for k, v in values.items()}
+    if "temperature" not in vals:
+        vals["temperature"] = torch.full((B,), FIT_SPACE["temperature"].default, dtype=dtype)
+    params, temp, lapse = zl_params_from_values(vals, base)
+    p = torch.as_tensor(reward_probs, dtype=torch.float64)
+    n_r = p.shape[-1]
+    if p.dim() == 1:
+        p = p.expand(n_trials, B, n_r)
+    tp = params.as_tensors(B, dtype)
+    state = initial_state(B, mapping.n_cs(1), n_r, params, dtype=dtype)
+    cues = torch.zeros(B, dtype=torch.long)
+    cs = mapping.cs(cues, 1, tp.cs_intensity, tp.cx_intensity)
+    resp = torch.zeros(B, n_trials, dtype=torch.long)
+    outc = torch.zeros(B, n_trials, dtype=dtype)
+    rng = range(n_trials)
+    if progress:
+        from tqdm import tqdm
+        rng = tqdm(rng, desc=f"simulate ZL (B={B})", unit="trial")
+    ar = torch.arange(B)
+    for t in rng:
+        wins = torch.rand(B, n_r, generator=generator, dtype=torch.float64) < p[t]
+        arm_outcome = torch.where(wins, win, loss).to(dtype)                  # (B, n_r)
+        dummy = torch.zeros(B, dtype=torch.long)
+        _, y_star = _move(params, state, cs, torch.zeros(B, dtype=dtype), dummy, mapping, relax, n_r)
+        probs = _choice_logprobs(y_star, temp, lapse).exp()
+        u = torch.rand(B, 1, generator=generator, dtype=torch.float64)
+        choice = (u > probs.cumsum(dim=1)).sum(dim=1).clamp(max=n_r - 1)
+        o = arm_outcome[ar, choice]
+        res, _ = _move(params, state, cs, mapping.us(o, tp.us_intensity), choice, mapping, relax, n_r)
+        state = res.state
+        resp[:, t], outc[:, t] = choice, o
+    return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])
