@@ -1,9 +1,347 @@
-"""Fused move kernel (placeholder until the compiled kernel lands): always unavailable."""
+"""Fused move kernel: the whole move of Table 2 (60 steps of Eqs. 1-9) for B agents in one call.
+
+The kernel is a small C library (``zl_move.c`` + ``zl_move_body.h``, explicitly vectorised over
+agents with GCC vector extensions, float32 and float64 variants) compiled on first use with the
+system C compiler and cached, loaded with :mod:`ctypes` and called on the tensors' memory.  It
+reproduces :func:`zltorch.move.run_move_torch` operation by operation; the pure-torch loop stays
+the reference and the path for autograd and recordings.
+
+>>> from zltorch.kernels import fused_available, run_move_fused
+>>> fused_available()     # builds once per machine / compiler / source   # doctest: +SKIP
+True
+
+Where no compiler is found or the build fails, :func:`fused_available` is False, ONE warning says
+why, and :func:`run_move_fused` runs the pure-torch path (same results, slower).
+
+Environment variables:
+
+* ``ZLTORCH_CACHE``      directory of the compiled library (default ``~/.cache/zltorch``);
+* ``ZLTORCH_CC``         the C compiler (default ``$CC``, else ``cc`` / ``gcc`` / ``clang``);
+* ``ZLTORCH_NO_FUSED=1`` never build or use the kernel (pure-torch path, no warning);
+* ``ZLTORCH_THREADS``    threads for one call (default: 1 below 4096 agents, else
+  ``min(2, torch.get_num_threads())``); results do not depend on it.
+
+Subnormal floats are flushed to zero inside the kernel (x86 MXCSR FTZ+DAZ, set at entry and
+restored at exit); see docs/performance.md, "For docs/model.md".
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import warnings
+import weakref
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+from ..move import MoveRandom, MoveResult, run_move_torch
+from ..network import ZLState
+from ..params import ZLParams
+
+__all__ = ["fused_available", "run_move_fused", "kernel_info", "set_kernel_options",
+           "PARAM_ORDER"]
+
+_HERE = Path(__file__).resolve().parent
+_SOURCES = ("zl_move.c", "zl_move_body.h")
+_ABI_VERSION = 1
+
+#: Rows of the packed (len(PARAM_ORDER), B) parameter table; the enum ZP_* in zl_move.c.
+PARAM_ORDER = ("beta", "epsilon", "xi", "nu", "sigma", "mu", "kappa", "eta_i", "eta_d", "psi",
+               "omega", "lambda_pos", "lambda_neg", "v_us", "vx_max", "w_max", "phi",
+               "explore_noise")
+
+#: Compiler flags.  No -ffast-math (it would break the operation-for-operation equivalence with
+#: torch and NaN semantics); -ffp-contract=off: no fused multiply-add, as in torch's element-wise
+#: ops.  -march=native is in the cache key (with the compiler's version and the CPU flags).
+_BASE_FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-pthread", "-ffp-contract=off",
+               "-fno-math-errno", "-fno-strict-aliasing"]
+_NATIVE_FLAGS = ["-march=native"]
+
+MAX_CS, MAX_R = 16, 8   # ZL_MAX_CS, ZL_MAX_R in zl_move.c
+
+
+_INT_FIELDS = ("B", "n_cs", "n_r", "S", "cs_steps", "resp_steps", "us_steps", "explore_step",
+               "trace_reset_move", "no_resp_random", "clip", "aversive", "ftz", "nthreads")
+_PTR_FIELDS = ("params", "in_t_cs", "in_t_us", "in_t_r", "in_vx", "in_w", "in_r_active",
+               "in_r_left", "cs", "us_if", "noise", "pick", "random_move", "random_response",
+               "out_t_cs", "out_t_us", "out_t_r", "out_vx", "out_w", "out_r_active",
+               "out_r_left", "out_response", "out_response_step", "out_us")
+
+
+class _Args(ctypes.Structure):
+    """Mirror of ``zl_args`` in zl_move.c: 8-byte fields only, so that it is passed as a plain
+    array of int64 (cheaper to build than the Structure)."""
+    _fields_ = ([(n, ctypes.c_int64) for n in _INT_FIELDS]
+                + [(n, ctypes.c_void_p) for n in _PTR_FIELDS])
+
+
+_ArgArray = ctypes.c_int64 * (len(_INT_FIELDS) + len(_PTR_FIELDS))
+
+
+# ------------------------------------------------------------------------------------------------
+# Build and load
+# ------------------------------------------------------------------------------------------------
+_lock = threading.Lock()
+_state: dict = {"tried": False, "lib": None, "reason": None, "path": None, "flags": None,
+                "cc": None, "warned": False}
+_options = {"flush_denormals": True, "threads": None}
+try:
+    _ENV_THREADS = max(1, int(os.environ["ZLTORCH_THREADS"]))
+except (KeyError, ValueError):
+    _ENV_THREADS = None
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get("ZLTORCH_CACHE")
+    if env:
+        return Path(env).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")).expanduser() / "zltorch"
+
+
+def _find_compiler() -> Optional[str]:
+    for cand in (os.environ.get("ZLTORCH_CC"), os.environ.get("CC"), "cc", "gcc", "clang"):
+        if not cand:
+            continue
+        path = shutil.which(cand)
+        if path:
+            return path
+    return None
+
+
+def _cpu_signature() -> str:
+    sig = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features", "model name")):
+                    sig += "|" + line.strip()
+                    if line.startswith(("flags", "Features")):
+                        break
+    except OSError:
+        pass
+    return sig
+
+
+def _compile(cc: str, flags: list[str], out: Path) -> tuple[bool, str]:
+    srcdir = _HERE
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=out.stem + ".", suffix=".so.tmp", dir=out.parent)
+    os.close(fd)
+    cmd = [cc, *flags, "-I", str(srcdir), str(srcdir / "zl_move.c"), "-o", tmp]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except (OSError, subprocess.SubprocessError) as exc:
+        Path(tmp).unlink(missing_ok=True)
+        return False, f"{' '.join(cmd)}: {exc}"
+    if proc.returncode != 0:
+        Path(tmp).unlink(missing_ok=True)
+        return False, f"{' '.join(cmd)} failed:\n{proc.stderr.strip()[-2000:]}"
+    os.replace(tmp, out)   # atomic: concurrent builders do not see half-written files
+    return True, ""
+
+
+def _build_and_load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
+    if os.environ.get("ZLTORCH_NO_FUSED", "") not in ("", "0"):
+        return None, "ZLTORCH_NO_FUSED is set"
+    if sys.byteorder != "little":
+        return None, "big-endian platform"
+    cc = _find_compiler()
+    if cc is None:
+        return None, "no C compiler found (set ZLTORCH_CC or CC, or install gcc)"
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True,
+                                 timeout=60).stdout.strip()
+    except (OSError, subprocess.SubprocessError) as exc:
+        return None, f"cannot run the C compiler {cc}: {exc}"
+    src = b"".join((_HERE / name).read_bytes() for name in _SOURCES)
+    errors = []
+    for flags in (_BASE_FLAGS + _NATIVE_FLAGS, _BASE_FLAGS):
+        key = hashlib.sha256(b"\0".join([src, " ".join(flags).encode(), cc.encode(),
+                                         version.encode(), _cpu_signature().encode(),
+                                         str(_ABI_VERSION).encode()])).hexdigest()[:20]
+        path = _cache_dir() / f"zl_move_{key}.so"
+        if not path.exists():
+            ok, err = _compile(cc, flags, path)
+            if not ok:
+                errors.append(err)
+                continue
+        try:
+            lib = ctypes.CDLL(str(path))
+            if lib.zl_abi_version() != _ABI_VERSION or lib.zl_param_count() != len(PARAM_ORDER):
+                raise OSError("ABI mismatch between the compiled kernel and the loader")
+            if lib.zl_args_size() != ctypes.sizeof(_Args):
+                raise OSError("zl_args layout mismatch")
+        except (OSError, AttributeError) as exc:
+            errors.append(f"loading {path}: {exc}")
+            path.unlink(missing_ok=True)
+            continue
+        for fn in (lib.zl_move_f32, lib.zl_move_f64):
+            fn.argtypes = [ctypes.POINTER(ctypes.c_int64)]
+            fn.restype = ctypes.c_int
+        _state.update(path=str(path), flags=flags, cc=f"{cc} ({version.splitlines()[0]})")
+        return lib, None
+    return None, "the C kernel could not be built: " + " | ".join(errors)
+
+
+def _load() -> Optional[ctypes.CDLL]:
+    if not _state["tried"]:
+        with _lock:
+            if not _state["tried"]:
+                try:
+                    lib, reason = _build_and_load()
+                except Exception as exc:  # any surprise while building: fall back, say why
+                    lib, reason = None, f"{type(exc).__name__}: {exc}"
+                _state.update(lib=lib, reason=reason, tried=True)
+                if lib is None and not _state["warned"] and not (
+                        os.environ.get("ZLTORCH_NO_FUSED", "") not in ("", "0")):
+                    _state["warned"] = True
+                    warnings.warn(f"zltorch: the fused move kernel is not available ({reason}); "
+                                  f"the pure-torch path is used instead (same results, about "
+                                  f"10-100x slower).", RuntimeWarning, stacklevel=3)
+    return _state["lib"]
 
 
 def fused_available() -> bool:
-    return False
+    """Whether the compiled move kernel can be used (builds and loads it on the first call; the
+    answer is cached; on failure one warning says why and that the pure-torch path is used)."""
+    return _load() is not None
 
 
-def run_move_fused(*args, **kwargs):
-    raise RuntimeError("the fused move kernel is not built in this version; use backend='torch'")
+def kernel_info() -> dict:
+    """Where the compiled kernel is, with which compiler and flags (or why it is missing)."""
+    lib = _load()
+    info = {"available": lib is not None, "reason": _state["reason"], "path": _state["path"],
+            "compiler": _state["cc"], "flags": _state["flags"], **_options}
+    if lib is not None:
+        info["group_width_f32"] = lib.zl_group_width(0)
+        info["group_width_f64"] = lib.zl_group_width(1)
+    return info
+
+
+_KEEP = object()
+
+
+def set_kernel_options(flush_denormals: Optional[bool] = None, threads=_KEEP) -> dict:
+    """Set kernel options, returning the previous ones.  ``flush_denormals`` (default True):
+    flush subnormal floats to zero inside the kernel (off only to measure what it saves);
+    ``threads``: threads per call (None: automatic, see the module docstring)."""
+    old = dict(_options)
+    if flush_denormals is not None:
+        _options["flush_denormals"] = bool(flush_denormals)
+    if threads is not _KEEP:
+        _options["threads"] = None if threads is None else int(threads)
+    return old
+
+
+def _threads_for(B: int) -> int:
+    if _options["threads"] is not None:
+        return max(1, int(_options["threads"]))
+    if _ENV_THREADS is not None:
+        return _ENV_THREADS
+    return 1 if B < 4096 else max(1, min(2, torch.get_num_threads()))
+
+
+# ------------------------------------------------------------------------------------------------
+# Packed per-agent parameters, cached per ZLParams object
+# ------------------------------------------------------------------------------------------------
+_param_cache: dict = {}
+_PARAM_CACHE_MAX = 16
+
+
+def _tensor_versions(params: ZLParams) -> tuple:
+    return tuple((v, v._version) for name in PARAM_ORDER
+                 if isinstance(v := getattr(params, name), torch.Tensor))
+
+
+def _packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor:
+    """(len(PARAM_ORDER), B) contiguous table of the per-agent parameters, from
+    ``params.as_tensors(B, dtype)``; cached while the (frozen) ZLParams object lives and its
+    tensors are not modified in place (their version counters are checked)."""
+    key = (id(params), B, dtype)
+    hit = _param_cache.get(key)
+    if hit is not None:
+        ref, tvers, table = hit
+        if ref() is params and all(t._version == v for t, v in tvers):
+            return table
+    tp = params.as_tensors(B, dtype)
+    table = torch.stack([getattr(tp, name).detach().to(dtype) for name in PARAM_ORDER]).contiguous()
+    if len(_param_cache) >= _PARAM_CACHE_MAX:
+        dead = [k for k, (r, _, _) in _param_cache.items() if r() is None]
+        for k in dead or list(_param_cache)[:1]:
+            _param_cache.pop(k, None)
+    _param_cache[key] = (weakref.ref(params), _tensor_versions(params), table)
+    return table
+
+
+# ------------------------------------------------------------------------------------------------
+# The move
+# ------------------------------------------------------------------------------------------------
+def _c(t: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    if t.dtype != dtype:
+        t = t.to(dtype)
+    if not t.is_contiguous():
+        t = t.contiguous()
+    return t
+
+
+def run_move_fused(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
+                   rand: MoveRandom, aversive: bool = True) -> MoveResult:
+    """One move for B agents in one call of the compiled kernel.
+
+    Exactly the semantics of :func:`zltorch.move.run_move_torch` (``record=False``): same trace
+    reset, exploration noise and random-response timing, override / force rules, US timing,
+    Eq. 9 update of the neuron ``rand.pick`` and W bound.  Returns a NEW :class:`ZLState` (the
+    input's tensors are not touched) in the state's dtype (float32 or float64); no gradients
+    flow.  ``MoveResult.p`` and ``.y`` are None.  Falls back to the pure-torch path where the
+    kernel is unavailable, for other dtypes or devices, or beyond 16 CSs / 8 responses.
+    """
+    lib = _load()
+    dt = state.t_us.dtype
+    B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
+    S = params.move_steps
+    if (lib is None or dt not in (torch.float32, torch.float64) or n_cs > MAX_CS
+            or n_r > MAX_R or state.t_us.device.type != "cpu"):
+        return run_move_torch(params, state, cs, us_if, rand, aversive=aversive)
+    if cs.shape != (B, n_cs):
+        raise ValueError(f"cs has shape {tuple(cs.shape)}; expected ({B}, {n_cs})")
+    if us_if.shape != (B, n_r):
+        raise ValueError(f"us_if has shape {tuple(us_if.shape)}; expected ({B}, {n_r})")
+    if rand.noise.shape != (S, B, n_r) or rand.pick.shape != (S, B):
+        raise ValueError(f"rand.noise / rand.pick have shapes {tuple(rand.noise.shape)} / "
+                         f"{tuple(rand.pick.shape)}; expected ({S}, {B}, {n_r}) / ({S}, {B})")
+    if rand.random_move.shape != (B,) or rand.random_response.shape != (B,):
+        raise ValueError(f"rand.random_move / rand.random_response must have shape ({B},)")
+    long, f = torch.long, dt
+    empty = torch.empty
+    t_cs, t_us, t_r = empty((B, n_cs), dtype=f), empty(B, dtype=f), empty((B, n_r), dtype=f)
+    vx, w = empty((B, n_cs + n_r), dtype=f), empty((B, n_r, 2 + n_cs), dtype=f)
+    r_active, r_left = empty(B, dtype=long), empty(B, dtype=long)
+    response, response_step = empty(B, dtype=long), empty(B, dtype=long)
+    us = empty(B, dtype=torch.bool)
+    # converted inputs (copies only where dtype or layout differ), held until the call returns
+    ins = (_packed_params(params, B, dt), _c(state.t_cs, f), _c(state.t_us, f),
+           _c(state.t_r, f), _c(state.vx, f), _c(state.w, f), _c(state.r_active, long),
+           _c(state.r_left, long), _c(cs, f), _c(us_if, f), _c(rand.noise, f),
+           _c(rand.pick, long), _c(rand.random_move, torch.bool),
+           _c(rand.random_response, long))
+    outs = (t_cs, t_us, t_r, vx, w, r_active, r_left, response, response_step, us)
+    ptrs = [t.data_ptr() for t in ins] + [t.data_ptr() for t in outs]
+    args = _ArgArray(B, n_cs, n_r, S, params.cs_steps, params.response_steps, params.us_steps,
+                     params.explore_noise_step, params.trace_reset == "move",
+                     params.no_response == "random", params.w_bound == "clip", bool(aversive),
+                     _options["flush_denormals"], _threads_for(B), *ptrs)
+    fn = lib.zl_move_f64 if dt == torch.float64 else lib.zl_move_f32
+    if B > 0 and fn(args) != 0:
+        raise RuntimeError("zl_move kernel rejected its arguments")
+    new = ZLState(t_cs=t_cs, t_us=t_us, t_r=t_r, vx=vx, w=w, r_active=r_active, r_left=r_left)
+    return MoveResult(response=response, response_step=response_step, us=us, state=new,
+                      p=None, y=None)
