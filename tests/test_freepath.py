@@ -49,3 +49,16 @@ def test_free_path_and_cs_vector():
             expect[c] = 1.0
         assert cs[i, :3].tolist() == expect
     assert free_path_cs(ALL[:2], cs_intensity=2.0, cx_intensity=0.3, dtype=torch.float64)[:, 3].tolist() == [0.3, 0.3]
+
+
+def test_docs_model_table_matches_code():
+    """docs/model.md writes the 32-row table out; it must say what the code does."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
+    rows = re.findall(r"^\| (\d+) \| ([01 ]+) \| [^|]* \| (\d) ", doc, flags=re.M)
+    assert len(rows) == 32
+    for raw, bits, code in rows:
+        assert int(code) == int(FREE_PATH_TABLE[int(raw)]), f"raw {raw}"
+        assert [int(b) for b in bits.split()] == [(int(raw) >> k) & 1 for k in range(5)]

@@ -6,7 +6,7 @@ figure holding the table is not in the text, so the table is written out here, o
 ``sum(bit_k << k)`` (columns ``0 left-facing, 1 front-left, 2 front-centre, 3 front-right,
 4 right-facing``; a bit is 1 when the sensor detects an obstacle).
 
-The reading, row by row (docs/freepath_table.md shows the same table):
+The reading, row by row (docs/model.md, "The free-path preprocessing", shows the same table):
 
 * a direction is free when its sensors read 0: *ahead* needs the three front sensors clear, *left*
   the left-facing sensor, *right* the right-facing sensor;
