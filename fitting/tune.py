@@ -1,0 +1,171 @@
+#!/usr/bin/env python
+"""Tune the ZL network's Table 3 parameters with Optuna, batched: each round asks Optuna for K
+parameter sets and scores all of them with one simulation of K x R agents.
+
+    python fitting/tune.py --quick                       # < 1 min, writes every output file
+    python fitting/tune.py --objective fit --rounds 6    # fit the shipped reference curve
+    python fitting/tune.py --objective performance --trials 60 --moves 20
+    python fitting/tune.py --storage postgresql://user:pw@db-host/optuna --study-name s1   # many machines
+
+Outputs in --out: best_params.json, fit_vs_reference.png, optuna_history.png,
+optuna_importance.png, trials.csv (and study.db, the default storage).  docs/fitting.md,
+"Tuning with Optuna", explains the objectives, the search space, storage, resume and pruning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0.csv"
+
+EPILOG = """\
+search space (default; override with --space FILE and/or --params):
+{space}
+  '1-psi' searches 1 - psi on a log scale (Table 3: psi = 0.99977, i.e. 1 - psi = 2.3e-4).
+  --params mu=0.2:0.5 lambda_neg=0.5:5:log 1-psi=drop; --only: the --params alone are the space.
+
+objectives:
+  fit          minimise -sum_t log Binom(k_t; n_t, p_t) of the reference successes k_t of n_t,
+               p_t = (s_t + 1/2)/(R + 1) from the s_t of R simulated repetitions on trial t.
+  performance  maximise the proportion of the last --last trials ending with no collision,
+               x min(1, forward fraction / --min-forward) (an agent that only turns never collides).
+
+storage: default sqlite:///OUT/study.db; any Optuna URL (sqlite:///f.db,
+  postgresql://user:pw@host:5432/db, mysql+pymysql://...) or journal:PATH (Optuna journal file).
+  The same --storage and --study-name resume a study; several workers may share it (give each its
+  own --seed). A bad URL is an error with exit code 2.
+pruning: the R repetitions run as --seed-blocks blocks with different seeds; after each block the
+  MedianPruner stops the sets worse than the median of completed trials (--pruner none: off).
+"""
+
+
+def _space_table() -> str:
+    from zltorch.fit.search_space import DEFAULT_SPACE
+    from zltorch.params import ZLParams
+    rows = []
+    for d in DEFAULT_SPACE:
+        t3 = getattr(ZLParams(), d.field)
+        rows.append(f"  {d.name:<11} {d.low:<8g} {d.high:<8g} {'log' if d.log else 'lin':<4} "
+                    f"(Table 3: {d.from_value(t3):.3g})")
+    return "\n".join(rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fitting/tune.py", description=__doc__.split("\n\n")[0],
+        epilog=EPILOG.format(space=_space_table()),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    a = p.add_argument
+    a("--objective", choices=("fit", "performance"), default="fit",
+      help="fit a reference curve, or maximise task performance (default: fit)")
+    a("--reference", type=Path, default=None,
+      help=f"reference curve CSV for --objective fit (default: "
+           f"{DEFAULT_REFERENCE.relative_to(ROOT)})")
+    a("--reference-agent", default=None, help="curve (agent column) to fit (default: zl, or the only one)")
+    a("--rounds", type=int, default=None, help="rounds run by this invocation (default: 4; --quick: 2)")
+    a("--batch", "-K", type=int, default=None, help="K parameter sets per round (default: 8)")
+    a("--reps", "-R", type=int, default=None, help="R repetitions per set (default: 4; --quick: 2)")
+    a("--trials", type=int, default=None,
+      help="trials per repetition (default: fit: the reference's; performance: 60); with fit, "
+           "fewer trials fit the first TRIALS trials of the reference")
+    a("--moves", type=int, default=None,
+      help="moves per trial (default: fit: the reference's '# moves:' line; performance: 20)")
+    a("--arena", default=None,
+      help="raycast layout name or JSON path, or 'grid' (default: the reference's '# arena:', or paper)")
+    a("--seed", type=int, default=0, help="seed of the sampler and the simulations (default: 0)")
+    a("--seed-blocks", type=int, default=2,
+      help="split the R repetitions into this many seed blocks, pruning after each (default: 2)")
+    a("--pruner", choices=("median", "none"), default="median", help="(default: median)")
+    a("--last", type=int, default=30, help="performance: score the last LAST trials (default: 30)")
+    a("--min-forward", type=float, default=0.3,
+      help="performance: forward-move fraction below which the score is scaled down (default: 0.3; 0: off)")
+    a("--storage", default=None, help="Optuna storage URL (default: sqlite:///OUT/study.db)")
+    a("--study-name", default=None,
+      help="study name (default: zl-fit-<reference stem> or zl-performance-<arena>)")
+    a("--space", type=Path, default=None, help="search-space JSON/TOML file (see zltorch/fit/search_space.py)")
+    a("--params", nargs="+", default=[], metavar="NAME=LOW:HIGH[:log]",
+      help="override/add dimensions (NAME=drop removes one)")
+    a("--only", action="store_true", help="the --params alone make the search space")
+    a("--heartbeat", type=int, default=20,
+      help="seconds between heartbeats of running trials (RDB storages; 0: off; default: 20)")
+    a("--grace", type=int, default=None,
+      help="a running trial with no heartbeat for GRACE s is failed and re-enqueued (default: 4 x heartbeat)")
+    a("--enqueue-table3", action="store_true",
+      help="a new study's first trial is Table 3 itself (how well do the paper's values score?)")
+    a("--out", type=Path, default=None, help="output folder (default: results/tune-<timestamp>)")
+    a("--quick", action="store_true",
+      help="tiny run (first 6 trials, K=8, R=2, 2 rounds): under a minute, every file written")
+    a("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    # imports after parsing, so that --help is fast
+    from zltorch.fit.curves import CurveFormatError
+    from zltorch.fit.optuna_study import StorageError, TuneConfig, run_study, write_outputs
+    from zltorch.fit.search_space import build_space
+
+    defaults = {"rounds": 4, "batch": 8, "reps": 4}
+    if args.quick:
+        defaults = {"rounds": 2, "batch": 8, "reps": 2, "trials": 6}
+    for name, value in defaults.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    out = args.out or ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}"
+    reference = args.reference
+    if args.objective == "fit" and reference is None:
+        reference = DEFAULT_REFERENCE
+    import optuna
+    optuna.logging.set_verbosity(optuna.logging.WARNING)   # tune.py prints its own summary
+    t0 = time.perf_counter()
+    try:
+        space = build_space(args.space, args.params, args.only)
+        from zltorch.fit.optuna_study import load_reference
+        arena = args.arena
+        if arena is None:
+            arena = (load_reference(reference, args.reference_agent).meta.get("arena", "paper")
+                     if args.objective == "fit" else "paper")
+        cfg = TuneConfig(
+            objective=args.objective, reference=reference, reference_agent=args.reference_agent,
+            space=space, arena=arena, trials=args.trials, moves=args.moves, reps=args.reps,
+            batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
+            pruner=args.pruner, last=args.last, min_forward=args.min_forward, storage=args.storage,
+            study_name=args.study_name, out=Path(out), heartbeat=args.heartbeat, grace=args.grace,
+            progress=not args.no_progress, enqueue_base=args.enqueue_table3)
+        cfg.validate()
+        Path(out).mkdir(parents=True, exist_ok=True)
+        study, cfg, ref = run_study(cfg, log=lambda m: print(m, flush=True))
+        summary = write_outputs(study, cfg, ref, Path(out))
+    except (StorageError, CurveFormatError, ValueError) as e:
+        print(f"tune.py: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tune.py: interrupted; completed trials are kept in the storage, rerun the same "
+              "command to resume", file=sys.stderr)
+        return 130
+    wall = time.perf_counter() - t0
+    st = study._last_round_stats
+    print(f"this run: {st.completed} completed, {st.pruned} pruned, {st.failed} failed in "
+          f"{st.wall:.1f} s; study: {summary['n_complete']} complete of {summary['n_trials']}")
+    if summary.get("best_value") is not None:
+        vals = ", ".join(f"{k}={v:.6g}" for k, v in summary["best_values"].items())
+        extra = ""
+        if summary.get("best_forward_fraction") is not None:
+            extra = (f"; last-{min(cfg.last, cfg.trials)} no-collision "
+                     f"{summary['best_p_last']:.3f}, forward fraction "
+                     f"{summary['best_forward_fraction']:.3f}")
+        print(f"best value {summary['best_value']:.5g} (trial {summary['best_trial']}){extra}")
+        print(f"best params: {vals}")
+    print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png, optuna_history.png, "
+          f"optuna_importance.png, trials.csv}} in {wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
