@@ -1,0 +1,341 @@
+"""Obstacle avoidance: the experiment of Gutnisky & Zanutto (2004), §4.3-4.4, Figures 6-10.
+
+The defaults are the paper's experiment: the raycast arena, 50 repetitions x 150 trials x 400 moves
+of four agents (ZL on free-path CSs, 4-state and 32-state Q-learning, ZL on raw sensors), every
+repetition from a naive agent, all in one batch. Writes into ``--out``:
+
+  per_trial.csv        per agent and trial: proportion of repetitions with no collision (95 % CI),
+                       proportion collision-free *and travelling*, mean moves, forward-move
+                       fraction, distance, coverage cells
+  fig9_proportion.png  Fig. 9: proportion vs trial (5-trial bins), with forward fraction and coverage
+  fig10_last30.png     Fig. 10: last 30 trials, 95 % intervals
+  fig6/7/8_route_*.png Figs. 6-8: one collision-free route per agent (q32, q4, zl; route_*.png others)
+  summary.json         config, wall time, per-agent summaries, the §4.4 chi-square between every
+                       pair of agents beside a per-repetition test (Mann-Whitney, permutation)
+
+    python experiments/avoid.py                       # the paper's experiment
+    python experiments/avoid.py --quick --out /tmp/q  # a small run that writes every file
+    python experiments/avoid.py --arena grid --agents zl,q4 --reps 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass, fields
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from zltorch import stats
+from zltorch.experiment import (PAPER_AGENTS, PRESETS, ExperimentConfig, per_trial_rows,
+                                run_experiment, spin_check, travelled)
+from zltorch.params import ZLParams
+
+ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}
+LABELS = {"zl": "ZL (free-path CSs)", "zl_raw": "ZL (raw sensors)", "q4": "Q-learning, 4 states",
+          "q32": "Q-learning, 32 states", "zl_never": "ZL, traces never reset",
+          "zl_trial": "ZL, traces reset per trial", "zl_raw_never": "ZL raw, traces never reset"}
+
+
+@dataclass
+class Args:
+    arena: str = "raycast"          # arena: raycast (continuous, §4.2) or grid
+    layout: str = ""                # layout name or file ("" = the arena's default)
+    agents: str = ",".join(PAPER_AGENTS)  # comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, zl_raw_never)
+    reps: int = 50                  # repetitions, each from a naive agent (§4.3: 50)
+    trials: int = 150               # trials per repetition (§4.3: 150)
+    moves: int = 400                # moves per trial, unless a collision ends it first (§4.3: 400)
+    seed: int = 0                   # one seed fixes every random number of the run
+    out: str = ""                   # output folder ("" = a new folder under results/)
+    quick: bool = False             # a small run (3 reps x 12 trials x 40 moves) that writes every file
+    trace_reset: str = "move"       # ZL reading of the trace reset for zl/zl_raw: move, trial or never
+    step_length: float = 0.0        # raycast arena: forward step in cm (not in the paper; 0 = the arena's default)
+    last: int = 30                  # trials at the end compared in Fig. 10 and the tests (§4.4: 30)
+    bin: int = 5                    # trials per mark in Fig. 9 (§4.4: 5)
+    travel_cells: int = 10          # a collision-free trial "travels" when it visits >= this many coverage cells
+    route_reps: int = 10            # repetitions per agent whose routes are recorded for Figs. 6-8
+    backend: str = "auto"           # ZL move backend: auto, torch or fused
+    threads: int = 1                # torch CPU threads (the machine is shared)
+    n_perm: int = 10000             # permutations of the per-repetition test
+    progress: bool = True           # show a progress bar (--no-progress to hide it)
+
+
+def parse_args(argv=None) -> Args:
+    doc = __doc__.split("\n\n")[0]
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    helps = _field_help()
+    for f in fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=helps[f.name])
+        else:
+            typ = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            kw = {}
+            if f.name == "arena":
+                kw["choices"] = ("raycast", "grid")
+            if f.name == "trace_reset":
+                kw["choices"] = ("move", "trial", "never")
+            if f.name == "backend":
+                kw["choices"] = ("auto", "torch", "fused")
+            p.add_argument(flag, type=typ, default=f.default, help=helps[f.name], **kw)
+    ns = p.parse_args(argv)
+    args = Args(**vars(ns))
+    # --- bad input: a clear message and exit status 2 (argparse's own convention) ---------------
+    for name in ("reps", "trials", "moves", "last", "bin", "route_reps", "threads", "n_perm"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
+    if args.travel_cells < 0:
+        p.error(f"--travel-cells must be >= 0, got {args.travel_cells}")
+    if not (math.isfinite(args.step_length) and args.step_length >= 0):
+        p.error(f"--step-length must be a positive number (or 0 for the arena's default), got {args.step_length}")
+    if args.arena == "grid" and args.step_length > 0:
+        p.error("--step-length applies to the raycast arena only (a grid move is one cell)")
+    names = [a.strip() for a in args.agents.split(",") if a.strip()]
+    bad = [a for a in names if a not in PRESETS]
+    if not names or bad:
+        p.error(f"unknown agent(s) {bad or [args.agents]}; choose from {', '.join(sorted(PRESETS))}")
+    if len(set(names)) != len(names):
+        p.error(f"--agents lists an agent twice: {args.agents}")
+    if args.quick:
+        args.reps, args.trials, args.moves = 3, 12, 40
+    args.agents = ",".join(names)
+    if not args.out:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        args.out = str(Path("results") / f"avoid-{args.arena}-{stamp}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        p.error(f"cannot write to --out {args.out!r}: {err.strerror or err}")
+    try:
+        args._arena = make_arena(args)
+    except (ValueError, ImportError) as err:
+        p.error(f"cannot build the {args.arena} arena: {err}")
+    return args
+
+
+def _field_help() -> dict:
+    """The one-line comment after each Args field is its --help text."""
+    import inspect
+    helps = {}
+    for line in inspect.getsource(Args).splitlines():
+        if ":" in line and "#" in line and "=" in line:
+            name = line.split(":")[0].strip()
+            helps[name] = line.split("#", 1)[1].strip()
+    return helps
+
+
+def make_arena(args: Args):
+    if args.arena == "raycast":
+        from zltorch.arena.raycast import RaycastArena
+        kw = {"step_length": args.step_length} if args.step_length > 0 else {}
+        return RaycastArena(args.layout or "paper", **kw)
+    from zltorch.arena.grid import GridArena
+    return GridArena(args.layout) if args.layout else GridArena()
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def summarise(result, args: Args) -> dict:
+    last = min(args.last, args.trials)
+    succ = {n: result.records[n].success.numpy() for n in result.names}
+    trav = {n: travelled(result.records[n], args.travel_cells).numpy() for n in result.names}
+    agents = {}
+    for n in result.names:
+        r = result.records[n]
+        w = slice(args.trials - last, args.trials)
+        agents[n] = {
+            "label": LABELS.get(n, n),
+            "last_p_no_collision": float(r.success[:, w].double().mean()),
+            "last_p_travel_no_collision": float(trav[n][:, w].mean()),
+            "last_mean_moves": float(r.moves[:, w].double().mean()),
+            "last_forward_fraction": float(r.forward_fraction[:, w].mean()),
+            "last_mean_distance": float(r.distance[:, w].mean()),
+            "last_mean_cells": float(r.cells[:, w].double().mean()),
+            "first30_p_no_collision": float(r.success[:, :min(30, args.trials)].double().mean()),
+            "all_p_no_collision": float(r.success.double().mean()),
+            "route": None if result.routes.get(n) is None else {
+                "repetition": result.routes[n].repetition, "trial": result.routes[n].trial,
+                "collided": result.routes[n].collided, "moves": result.routes[n].moves},
+        }
+    return {
+        "config": {k: getattr(args, k) for k in (f.name for f in fields(Args))},
+        "arena": repr(result.config.arena),
+        "zl_params": result.config.zl_params.to_dict(),
+        "q_params": {f.name: getattr(result.config.q_params, f.name)
+                     for f in fields(result.config.q_params)},
+        "wall_time_s": result.wall_time,
+        "loop_moves": result.loop_moves,
+        "torch_threads": torch.get_num_threads(),
+        "last": last,
+        "agents": agents,
+        "tests": stats.pairwise_tests(succ, last=last, seed=args.seed, n_perm=args.n_perm),
+        "tests_travel": stats.pairwise_tests(trav, last=last, seed=args.seed, n_perm=args.n_perm),
+        "spin": spin_check(result.config.arena),
+    }
+
+
+def plot_fig9(result, args: Args, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    for n in result.names:
+        r = result.records[n]
+        x, p = stats.bin_curve(r.success.double().mean(0).numpy(), args.bin)
+        _, pt = stats.bin_curve(travelled(r, args.travel_cells).double().mean(0).numpy(), args.bin)
+        _, ff = stats.bin_curve(r.forward_fraction.mean(0).numpy(), args.bin)
+        _, cells = stats.bin_curve(r.cells.double().mean(0).numpy(), args.bin)
+        line, = axes[0].plot(x, p, "o-", ms=3, label=LABELS.get(n, n))
+        axes[0].plot(x, pt, "--", color=line.get_color(), lw=1)
+        axes[1].plot(x, ff, "o-", ms=3, color=line.get_color())
+        axes[2].plot(x, cells, "o-", ms=3, color=line.get_color())
+    axes[0].set_ylabel("proportion of repetitions with no collision")
+    axes[0].set_title(f"Fig. 9: no collision (solid); and travelling >= {args.travel_cells} cells (dashed)",
+                      fontsize=9)
+    axes[1].set_ylabel("forward-move fraction")
+    axes[1].set_title("forward moves / moves", fontsize=9)
+    axes[2].set_ylabel("coverage cells visited per trial")
+    axes[2].set_title("area covered (10 cm cells)" if args.arena == "raycast" else "cells visited",
+                      fontsize=9)
+    for ax in axes:
+        ax.set_xlabel(f"trial (mean of {args.bin})")
+        ax.axvline(29.5, color="0.7", lw=0.8, ls=":")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[1].set_ylim(-0.02, 1.02)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{args.arena} arena, {result.config.arena.name if hasattr(result.config.arena, 'name') else ''}"
+                 f" — {args.reps} reps x {args.trials} trials x {args.moves} moves", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_fig10(result, summary: dict, args: Args, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    last = summary["last"]
+    names = result.names
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    xs = np.arange(len(names))
+    for j, (key, title) in enumerate((("tests", "no collision"),
+                                      ("tests_travel", f"no collision and >= {args.travel_cells} cells"))):
+        ag = summary[key]["agents"]
+        p = np.array([ag[n]["proportion"] for n in names])
+        lo = np.array([ag[n]["wilson_ci"][0] for n in names])
+        hi = np.array([ag[n]["wilson_ci"][1] for n in names])
+        # per-repetition mean with a t-interval over repetitions (the honest unit)
+        per = [result.records[n].success[:, -last:].double().mean(1).numpy() if key == "tests" else
+               travelled(result.records[n], args.travel_cells)[:, -last:].double().mean(1).numpy()
+               for n in names]
+        se = np.array([v.std(ddof=1) / math.sqrt(len(v)) if len(v) > 1 else 0.0 for v in per])
+        axes[j].bar(xs, p, color="0.8", edgecolor="0.3")
+        axes[j].errorbar(xs - 0.1, p, yerr=[p - lo, hi - p], fmt="none", ecolor="k", capsize=4,
+                         label="95 % Wilson (pooled trials, as the paper)")
+        axes[j].errorbar(xs + 0.1, p, yerr=1.96 * se, fmt="none", ecolor="tab:red", capsize=4,
+                         label="95 % over repetitions")
+        for i, n in enumerate(names):
+            ff = summary["agents"][n]["last_forward_fraction"]
+            axes[j].text(xs[i], min(hi[i] + 0.03, 0.97), f"fwd {ff:.2f}", ha="center", fontsize=7)
+        axes[j].set_xticks(xs, [LABELS.get(n, n) for n in names], rotation=15, fontsize=8)
+        axes[j].set_ylim(0, 1.05)
+        axes[j].set_ylabel(f"proportion, last {last} trials")
+        axes[j].set_title(f"Fig. 10: {title}", fontsize=9)
+        axes[j].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_routes(result, args: Args, out: Path) -> list[str]:
+    from zltorch.arena.draw import draw_arena
+    written = []
+    for n in result.names:
+        route = result.routes.get(n)
+        fname = ROUTE_FIGS.get(n, f"route_{n}.png")
+        if route is None:
+            draw_arena(result.config.arena, [], out / fname, title=f"{LABELS.get(n, n)}: no route recorded")
+        else:
+            tag = ("NO collision-free trial recorded: the longest one, which collided"
+                   if route.collided else "a collision-free route")
+            d = float(result.records[n].distance[route.repetition, route.trial])
+            title = (f"{LABELS.get(n, n)}: {tag}\nrepetition {route.repetition}, trial {route.trial}, "
+                     f"{route.moves} moves, {int(result.records[n].forward[route.repetition, route.trial])} "
+                     f"forward, {int(result.records[n].cells[route.repetition, route.trial])} cells, "
+                     f"distance {d:.0f}")
+            draw_arena(result.config.arena, [route.poses], out / fname, title=title)
+        written.append(fname)
+    return written
+
+
+def print_table(summary: dict, names: list[str]) -> None:
+    last = summary["last"]
+    print(f"\nLast {last} trials, per agent (wall time {summary['wall_time_s']:.1f} s, "
+          f"{summary['loop_moves']} loop moves)")
+    head = f"{'agent':<14}{'P(no coll.)':>12}{'95% CI':>16}{'per-rep sd':>11}{'P(travel)':>10}" \
+           f"{'fwd frac':>9}{'cells':>7}{'moves':>7}"
+    print(head)
+    print("-" * len(head))
+    for n in names:
+        a, t = summary["agents"][n], summary["tests"]["agents"][n]
+        print(f"{n:<14}{a['last_p_no_collision']:>12.3f}{'[%.3f, %.3f]' % tuple(t['wilson_ci']):>16}"
+              f"{t['per_rep_sd']:>11.3f}{a['last_p_travel_no_collision']:>10.3f}"
+              f"{a['last_forward_fraction']:>9.2f}{a['last_mean_cells']:>7.1f}{a['last_mean_moves']:>7.1f}")
+    print(f"\nPairwise tests on the last {last} trials (no collision | travelling)")
+    print(f"{'pair':<18}{'chi2 p (pooled)':>16}{'MW p (per rep)':>16}{'perm p':>9}   "
+          f"{'chi2 p':>9}{'MW p':>9}")
+    for pr, pt in zip(summary["tests"]["pairs"], summary["tests_travel"]["pairs"]):
+        print(f"{pr['a'] + ' vs ' + pr['b']:<18}{pr['pooled_chi2']['yates']['p']:>16.3g}"
+              f"{pr['per_repetition']['mannwhitney_p']:>16.3g}{pr['per_repetition']['permutation_p']:>9.3g}   "
+              f"{pt['pooled_chi2']['yates']['p']:>9.3g}{pt['per_repetition']['mannwhitney_p']:>9.3g}")
+    sp = summary["spin"]
+    print(f"\nSpinning in place: collision-free at the start pose: left {sp['spin_left_safe_at_start']}, "
+          f"right {sp['spin_right_safe_at_start']}; at {sp['spin_left_safe_fraction']:.0%} (left) / "
+          f"{sp['spin_right_safe_fraction']:.0%} (right) of {sp['poses']} free poses")
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    arena = args._arena
+    zl = ZLParams(trace_reset=args.trace_reset)
+    config = ExperimentConfig(agents=tuple(args.agents.split(",")), reps=args.reps,
+                              trials=args.trials, moves=args.moves, seed=args.seed, arena=arena,
+                              zl_params=zl, backend=args.backend, route_reps=args.route_reps,
+                              route_last=min(args.last, args.trials))
+    print(f"{arena!r}\n{args.reps} reps x {args.trials} trials x {args.moves} moves of "
+          f"{args.agents}; ZL trace reset {args.trace_reset!r}; out {out}")
+    result = run_experiment(config, progress=args.progress)
+    rows = per_trial_rows(result, args.travel_cells)
+    write_csv(out / "per_trial.csv", rows)
+    summary = summarise(result, args)
+    summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
+                        *plot_routes(result, args, out), "summary.json"]
+    plot_fig9(result, args, out / "fig9_proportion.png")
+    plot_fig10(result, summary, args, out / "fig10_last30.png")
+    with open(out / "summary.json", "w") as fh:
+        json.dump(summary, fh, indent=1, default=float)
+    print_table(summary, result.names)
+    print(f"\nwrote {', '.join(summary['files'])} to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The four controllers of Gutnisky & Zanutto (2004), §4.2-4.4, behind one interface.
+
+* ``zl``     the ZL operant network on the free-path CSs ``[ahead, left, right, CX]`` (§4.2, Fig. 4);
+* ``zl_raw`` the ZL network on the five raw sensor bits as CSs plus CX (§5, "data not shown");
+* ``q4``     tabular Q-learning (Table 4) on the 4 free-path codes;
+* ``q32``    tabular Q-learning on the 32 raw sensor codes.
+
+Agents of one *family* that share their options run as one batch: ``zl`` and ``zl_raw`` agents share
+one ZL network call with ``n_cs = 6`` columns (free-path agents use ``[ahead, left, right, CX, 0, 0]``,
+raw agents ``[bit0..bit4, CX]``; a CS that is always 0 has trace 0, so its VX never changes and its
+W column never reaches Y — the padding changes nothing); ``q4`` and ``q32`` agents share one Q table
+of 32 states (a ``q4`` agent only ever visits rows 0-3).
+
+One move of the engine, for a group of B agents::
+
+    actions, pending = ctrl.act(cstate, sensors, arena, arena_state, trial, generator)
+    sensors2, collided, arena_state = arena.step(arena_state, actions)
+    cstate = ctrl.learn(cstate, pending, sensors2, collided, active)
+    cstate = ctrl.new_trial(cstate, where=trial_ended)
+
+ZL learns inside ``act`` (the US of a colliding response arrives within the 60-step move, §4.3);
+``learn`` keeps the new state only where ``active``. Q acts greedily (ties random, §4.3) and learns
+in ``learn``. The exploration schedule of §4.3 (random response with probability 0.4 per move during
+trials 0 .. random_response_trials-1) is the operant model's; Q-learning has none (§4.3, "the best
+performance is achieved without forcing any exploration").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import torch
+
+from ..arena.freepath import FREE_PATH_TABLE
+from ..move import run_move
+from ..network import ZLState, initial_state as zl_initial_state
+from ..params import ZLParams
+from . import qlearning as ql
+from .qlearning import QParams
+
+KINDS = ("zl", "zl_raw", "q4", "q32")
+FAMILY = {"zl": "zl", "zl_raw": "zl", "q4": "q", "q32": "q"}
+RAW_KINDS = ("zl_raw", "q32")
+
+_FP = torch.tensor(FREE_PATH_TABLE, dtype=torch.long)          # (32,) raw code -> free-path code
+_BITS = torch.tensor([1, 2, 4, 8, 16], dtype=torch.long)
+
+
+def sensor_codes(sensors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 5) bool sensors -> (raw code (B,) in 0..31, free-path code (B,) in 0..3)."""
+    raw = (sensors.long() * _BITS).sum(dim=1)
+    return raw, _FP[raw]
+
+
+def _cs_tables(n_cs: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """CS patterns of unit intensity per raw code: free-path (32, n_cs) and raw (32, n_cs).
+
+    Free-path rows: one-hot of the free-path code in columns 0-2 (none: no CS), CX in column 3.
+    Raw rows (n_cs = 6 only): the five sensor bits in columns 0-4, CX in column 5."""
+    codes = torch.arange(32)
+    fp = torch.zeros(32, n_cs)
+    has = _FP < 3
+    fp[codes[has], _FP[has]] = 1.0
+    fp[:, 3] = 1.0
+    raw = torch.zeros(32, n_cs)
+    if n_cs == 6:
+        raw[:, :5] = ((codes[:, None] & _BITS) > 0).float()
+        raw[:, 5] = 1.0
+    return fp, raw
+
+
+def _cx_mask(n_cs: int, is_raw: torch.Tensor) -> torch.Tensor:
+    """(B, n_cs) bool: the CX column of each agent."""
+    m = torch.zeros(is_raw.shape[0], n_cs, dtype=torch.bool)
+    m[:, 3] = ~is_raw
+    if n_cs == 6:
+        m[:, 5] = is_raw
+    return m
+
+
+@dataclass
+class ZLController:
+    """ZL agents on free-path CSs (``is_raw`` False) or raw sensor CSs (True), one network batch.
+
+    ``params`` may hold per-agent (B,) tensors. ``backend`` goes to :func:`zltorch.move.run_move`.
+    Trace reset (``params.trace_reset``): "move" is done by run_move itself, "trial" here at each
+    trial start (:meth:`new_trial`), "never" nowhere.
+
+    >>> ctrl = ZLController(ZLParams(), torch.zeros(8, dtype=torch.bool))
+    >>> s = ctrl.init(torch.Generator().manual_seed(0)); s.w.shape
+    torch.Size([8, 3, 6])
+    """
+
+    params: ZLParams
+    is_raw: torch.Tensor                     # (B,) bool
+    backend: str = "auto"
+    dtype: torch.dtype = torch.float32
+    n_cs: Optional[int] = None               # None: 6 if any agent is raw, else 4
+
+    def __post_init__(self) -> None:
+        B = self.is_raw.shape[0]
+        self.n_agents = B
+        if self.n_cs is None:
+            self.n_cs = 6 if bool(self.is_raw.any()) else 4
+        tp = self.params.as_tensors(B, self.dtype)
+        fp, raw = _cs_tables(self.n_cs)
+        self._fp, self._raw = fp.to(self.dtype), raw.to(self.dtype)
+        cx = _cx_mask(self.n_cs, self.is_raw)
+        # (B, n_cs) per-agent intensities: cs_intensity on CS columns, cx_intensity on CX.
+        self._scale = torch.where(cx, tp.cx_intensity[:, None], tp.cs_intensity[:, None])
+        self._us = tp.us_intensity                   # (B,)
+        self._rrp = tp.random_response_prob.double()  # (B,)
+
+    def init(self, generator: Optional[torch.Generator] = None) -> ZLState:
+        """Naive agents (traces 0, VX 0, W = w_init)."""
+        return zl_initial_state(self.n_agents, self.n_cs, 3, self.params, generator, self.dtype)
+
+    def select(self, index: torch.Tensor, cstate: ZLState) -> tuple["ZLController", ZLState]:
+        """The controller and state of a subset of its agents (index (b,) long)."""
+        return (ZLController(self.params.select(index), self.is_raw[index], self.backend,
+                             self.dtype, self.n_cs), cstate.select(index))
+
+    def cs(self, sensors: torch.Tensor) -> torch.Tensor:
+        """(B, 5) sensors -> (B, n_cs) CS intensities."""
+        raw, _ = sensor_codes(sensors)
+        pattern = torch.where(self.is_raw[:, None], self._raw[raw], self._fp[raw])
+        return pattern * self._scale
+
+    needs_outcomes = True   # act() uses arena.outcomes (the engine may pass them precomputed)
+
+    def act(self, cstate: ZLState, sensors: torch.Tensor, arena: Any, arena_state: Any,
+            trial: torch.Tensor, generator: Optional[torch.Generator] = None,
+            outcomes: Optional[torch.Tensor] = None):
+        # §4.3 rule 2: random responses with probability 0.4 per move in trials 0..29, then none.
+        p = torch.where(trial < self.params.random_response_trials, self._rrp,
+                        torch.zeros_like(self._rrp))
+        # The US a response would bring: us_intensity where it would collide (§4.2).
+        if outcomes is None:
+            outcomes = arena.outcomes(arena_state)                                  # (B, 3) bool
+        us_if = self._us[:, None] * outcomes.to(self.dtype)                         # (B, 3)
+        res = run_move(self.params, cstate, self.cs(sensors), us_if, aversive=True,
+                       random_prob=p, generator=generator, backend=self.backend)
+        return res.response, res.state
+
+    def learn(self, cstate: ZLState, pending: ZLState, sensors2, collided, active) -> ZLState:
+        # ZL learned inside the move; finished agents keep their state unchanged.
+        return cstate.merge(pending, active)
+
+    def new_trial(self, cstate: ZLState, where: torch.Tensor) -> ZLState:
+        if self.params.trace_reset == "trial":
+            return cstate.reset_traces(where=where)
+        return cstate
+
+
+@dataclass
+class QController:
+    """Tabular Q agents (Table 4) on 4 free-path states (``is_raw`` False) or 32 raw states (True)."""
+
+    params: QParams
+    is_raw: torch.Tensor                     # (B,) bool
+    dtype: torch.dtype = torch.float32
+    n_states: Optional[int] = None           # None: 32 if any agent is raw, else 4
+
+    def __post_init__(self) -> None:
+        self.n_agents = self.is_raw.shape[0]
+        if self.n_states is None:
+            self.n_states = 32 if bool(self.is_raw.any()) else 4
+
+    def init(self, generator: Optional[torch.Generator] = None) -> ql.QState:
+        return ql.initial_state(self.n_agents, self.n_states, 3, self.dtype)
+
+    def select(self, index: torch.Tensor, cstate: ql.QState) -> tuple["QController", ql.QState]:
+        return (QController(self.params, self.is_raw[index], self.dtype, self.n_states),
+                ql.QState(q=cstate.q[index], n=cstate.n[index]))
+
+    def obs(self, sensors: torch.Tensor) -> torch.Tensor:
+        raw, fp = sensor_codes(sensors)
+        return torch.where(self.is_raw, raw, fp)
+
+    needs_outcomes = False
+
+    def act(self, cstate: ql.QState, sensors: torch.Tensor, arena: Any, arena_state: Any,
+            trial: torch.Tensor, generator: Optional[torch.Generator] = None,
+            outcomes: Optional[torch.Tensor] = None):
+        obs = self.obs(sensors)
+        actions = ql.act(self.params, cstate, obs, generator)
+        return actions, (obs, actions)
+
+    def learn(self, cstate: ql.QState, pending, sensors2, collided, active) -> ql.QState:
+        obs, actions = pending
+        # a collision ends the trial (terminal); a trial cut at M moves bootstraps as usual.
+        return ql.update(self.params, cstate, obs, actions, ql.collision_reward(
+            self.params, collided, self.dtype), self.obs(sensors2), collided, mask=active)
+
+    def new_trial(self, cstate, where):
+        return cstate
+
+
+def make_controller(kinds: list[str], zl_params: ZLParams = ZLParams(), q_params: QParams = QParams(),
+                    backend: str = "auto"):
+    """One controller for a list of per-agent kinds of one family."""
+    fams = {FAMILY[k] for k in kinds}
+    if len(fams) != 1:
+        raise ValueError(f"make_controller: kinds {sorted(set(kinds))} belong to different families")
+    is_raw = torch.tensor([k in RAW_KINDS for k in kinds], dtype=torch.bool)
+    if fams == {"zl"}:
+        return ZLController(zl_params, is_raw, backend=backend)
+    return QController(q_params, is_raw)
