@@ -1,8 +1,12 @@
-"""Arena speed (Gutnisky & Zanutto 2004, §4.2 arena): moves per second, and the ratio of the batched
-raycast to the plain-loop reference raycast of tests/test_arena.py in the same run.
+"""Arena speed (Gutnisky & Zanutto 2004, §4.2 arena): moves per second of both RaycastArena backends
+(the C fast path, zltorch/kernels/arena.c, and the torch reference path) and of GridArena, the
+ratio C / torch, and the ratio of each raycast (sense) to the plain-loop reference raycast of
+tests/test_arena.py in the same run.
 
 A "move" is what the experiment does per agent and move: ``outcomes`` (the US before the move),
-then ``step`` (which senses at the new pose). Run: ``python benchmarks/bench_arena.py [--threads 1]``.
+then ``step`` (which senses at the new pose); "agent-moves/s" also includes drawing the actions and
+the per-agent reset, "arena only" is ``outcomes`` + ``step(outcomes=...)`` per batched move.
+Run: ``python benchmarks/bench_arena.py [--threads 1] [--seconds 1]``.
 """
 
 from __future__ import annotations
@@ -40,6 +44,39 @@ def moves_per_second(arena, n_agents: int, seconds: float = 1.0) -> float:
     return n * n_agents / (time.perf_counter() - t0)
 
 
+def arena_move_seconds(arena, n_agents: int, seconds: float = 1.0) -> float:
+    """Seconds per batched move of ``outcomes`` + ``step(outcomes=...)`` alone, from poses reached by
+    a short random walk (best of a few repeats)."""
+    g = torch.Generator().manual_seed(1)
+    s = arena.reset(n_agents)
+    for _ in range(20):
+        out = arena.outcomes(s)
+        a = torch.randint(0, 3, (n_agents,), generator=g)
+        a = torch.where(out.gather(1, a[:, None])[:, 0], (a + 1) % 3, a)
+        _, col, s = arena.step(s, a, outcomes=out)
+        s = arena.reset(n_agents, state=s, where=col)
+    a = torch.randint(0, 3, (n_agents,), generator=g)
+    best = math.inf
+    for _ in range(3):
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds / 3 or n < 3:
+            out = arena.outcomes(s)
+            arena.step(s, a, outcomes=out)
+            n += 1
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def sense_seconds_per_pose(arena, poses, b: int, seconds: float) -> float:
+    st = arena.make_state(*(torch.tensor(v).repeat(math.ceil(b / len(poses)))[:b] for v in zip(*poses)))
+    arena.sense(st)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds / 2 or n < 3:
+        arena.sense(st)
+        n += 1
+    return (time.perf_counter() - t0) / (n * b)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
@@ -47,25 +84,27 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     ref = load_reference()
-    for name, arena in (("RaycastArena('paper')", RaycastArena()), ("GridArena('paper')", GridArena())):
-        for b in (1, 50, 1024):
-            print(f"{name:22s} B={b:5d}: {moves_per_second(arena, b, args.seconds):12,.0f} agent-moves/s")
-    arena = RaycastArena()
-    poses = ref.random_clear_poses(RaycastArena(dtype=torch.float64), 200, seed=0)
-    state = arena.make_state(*zip(*poses))
+    sizes = (1, 50, 200, 1024)
+    fast, slow, grid = RaycastArena(backend="auto"), RaycastArena(backend="torch"), GridArena()
+    print(f"RaycastArena('paper') backend={fast.backend!r} (auto), torch threads={args.threads}")
+    print(f"{'':6s} {'agent-moves/s: C':>17s} {'torch':>10s} {'C/torch':>8s} {'GridArena':>11s}"
+          f" | {'arena only, us/move: C':>23s} {'torch':>9s} {'C/torch':>8s}")
+    for b in sizes:
+        m_c, m_t = moves_per_second(fast, b, args.seconds), moves_per_second(slow, b, args.seconds)
+        m_g = moves_per_second(grid, b, args.seconds)
+        a_c, a_t = arena_move_seconds(fast, b, args.seconds), arena_move_seconds(slow, b, args.seconds)
+        print(f"B={b:<4d} {m_c:17,.0f} {m_t:10,.0f} {m_c / m_t:7.1f}x {m_g:11,.0f}"
+              f" | {a_c * 1e6:23,.1f} {a_t * 1e6:9,.1f} {a_t / a_c:7.1f}x")
+    poses = ref.random_clear_poses(RaycastArena(dtype=torch.float64, backend="torch"), 200, seed=0)
     t0 = time.perf_counter()
-    ref.reference_energy(arena, poses)
+    ref.reference_energy(slow, poses)
     t_ref = (time.perf_counter() - t0) / len(poses)
-    for b in (1, 50, 1024):
-        st = arena.make_state(*(torch.tensor(v).repeat(math.ceil(b / len(poses)))[:b] for v in zip(*poses)))
-        arena.energy(st)
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < args.seconds / 2 or n < 3:
-            arena.energy(st)
-            n += 1
-        t_fast = (time.perf_counter() - t0) / (n * b)
-        print(f"raycast (sense) B={b:5d}: {1 / t_fast:12,.0f} poses/s, plain-loop reference {1 / t_ref:8,.0f} poses/s, ratio {t_ref / t_fast:8.1f}x")
-    del state
+    print(f"raycast (sense) poses/s; plain-loop reference {1 / t_ref:,.0f} poses/s")
+    for b in sizes:
+        t_c = sense_seconds_per_pose(fast, poses, b, args.seconds)
+        t_t = sense_seconds_per_pose(slow, poses, b, args.seconds)
+        print(f"raycast (sense) B={b:5d}: C {1 / t_c:12,.0f} ({t_ref / t_c:8.1f}x plain loop), "
+              f"torch {1 / t_t:10,.0f} ({t_ref / t_t:7.1f}x plain loop), C/torch {t_t / t_c:6.1f}x")
 
 
 if __name__ == "__main__":

@@ -26,22 +26,54 @@ this misses nothing.
 Everything is batched: one tensor computation over agents × cones × rays × segments. Each agent
 only looks at the segments listed for its 10 cm cell (every segment that can matter from anywhere in
 that cell, precomputed), which keeps the tensors small without changing any result.
+
+Two backends compute the same thing (docs/arena.md, "Fast path"): ``"torch"``, the batched tensor
+code below and the reference, and ``"c"``, ``zltorch/kernels/arena.c``, the same arithmetic one agent
+at a time (about 25x faster at B = 200). ``backend="auto"`` (the default) uses C where it builds
+and otherwise the torch path, with one warning.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .layout import Layout, load_layout
-from .state import ArenaState, check_actions, check_state
+from .state import ArenaState, check_actions, check_batch, check_state
 
 # Sensor columns (docs/architecture.md): 0 left-facing, 1 front-left, 2 front-centre,
 # 3 front-right, 4 right-facing.
 SENSOR_NAMES = ("left", "front_left", "front_centre", "front_right", "right")
+
+BACKENDS = ("auto", "torch", "c")
+_warned_fallback = False
+
+
+def _c_kernel(arena: "RaycastArena", backend: str):
+    """The compiled fast path for ``arena`` (an ArenaKernel), or None for the torch path."""
+    global _warned_fallback
+    if backend == "torch":
+        return None
+    try:
+        from ..kernels.arena_kernel import ArenaKernel, unavailable_reason
+        reason = unavailable_reason()
+        if reason is None:
+            return ArenaKernel(arena)
+    except Exception as exc:  # import / build / layout surprises: fall back and say why
+        reason = f"{type(exc).__name__}: {exc}"
+    if backend == "c":
+        raise RuntimeError(f"RaycastArena(backend='c'): the C arena kernel is not available ({reason})")
+    if not _warned_fallback and os.environ.get("ZLTORCH_NO_ARENA_C", "") in ("", "0"):
+        _warned_fallback = True
+        warnings.warn(f"zltorch: the C arena kernel is not available ({reason}); RaycastArena uses "
+                      f"the pure-torch path instead (same results, about 20x slower).",
+                      RuntimeWarning, stacklevel=3)
+    return None
 
 
 class RaycastArena:
@@ -66,6 +98,10 @@ class RaycastArena:
         side_offset: how far forward of the centre the side sensors sit, cm ("in the front of the
             mobile", Fig. 2; 2.5 = halfway along the front half of each side).
         dtype: float32 (default) or float64.
+        backend: ``"auto"`` (default: the compiled C path where it builds, else torch with one
+            warning), ``"torch"`` (the batched tensor reference) or ``"c"`` (C, error if it does
+            not build). :attr:`backend` says which one is used. Same results either way
+            (docs/arena.md, "Fast path"); the C path runs on CPU tensors only (others use torch).
 
     Example:
         >>> arena = RaycastArena()
@@ -92,6 +128,7 @@ class RaycastArena:
         side_offset: float = 2.5,
         cell_size: float = 10.0,
         dtype: torch.dtype = torch.float32,
+        backend: str = "auto",
     ) -> None:
         for name, value in (
             ("step_length", step_length), ("robot_size", robot_size), ("turn_deg", turn_deg),
@@ -108,6 +145,8 @@ class RaycastArena:
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         if not 0 < turn_deg < 180:
             raise ValueError(f"turn_deg must be in (0, 180), got {turn_deg}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.layout = layout if isinstance(layout, Layout) else load_layout(layout)
         self.name = self.layout.name
         self.size = self.layout.size
@@ -141,6 +180,10 @@ class RaycastArena:
         start = self.make_state(*(torch.tensor([v]) for v in self.start_pose))
         if self._touching(start):
             raise ValueError(f"layout {self.name!r}: the start pose {self.start_pose} touches a wall")
+        self._start_cache: dict[int, ArenaState] = {}
+        self._fast = _c_kernel(self, backend)
+        #: the backend in use, ``"c"`` or ``"torch"``
+        self.backend = "c" if self._fast is not None else "torch"
 
     # ------------------------------------------------------------------ construction helpers
     def _build_cells(self, cell_size: float) -> None:
@@ -207,21 +250,33 @@ class RaycastArena:
         """
         if not isinstance(n_agents, int) or n_agents < 1:
             raise ValueError(f"n_agents must be a positive int, got {n_agents!r}")
-        x, y, th = self.start_pose
-        fresh = self.make_state([x] * n_agents, [y] * n_agents, [th] * n_agents)
         if state is None:
             if where is not None:
                 raise ValueError("reset(where=...) needs the state to reset")
-            return fresh
+            return self._start_state(n_agents)
         b = check_state(state)
         if b != n_agents:
             raise ValueError(f"n_agents={n_agents} does not match the state's batch of {b}")
         if where is None:
-            return fresh
+            return self._start_state(n_agents)
         if not isinstance(where, torch.Tensor) or where.dtype != torch.bool or tuple(where.shape) != (b,):
             got = tuple(where.shape) if isinstance(where, torch.Tensor) else type(where).__name__
             raise ValueError(f"where must be a bool tensor of shape ({b},), got {got}")
+        # The start state of this batch size is cached for the masked reset (every move of the
+        # experiment): torch.where makes new tensors, so the cached ones never leave this method.
+        fresh = self._start_cache.get(n_agents)
+        if fresh is None:
+            if len(self._start_cache) >= 8:
+                self._start_cache.clear()
+            fresh = self._start_cache[n_agents] = self._start_state(n_agents)
         return state.where(where, fresh)
+
+    def _start_state(self, n: int) -> ArenaState:
+        """n agents at the start pose (as ``make_state`` of n copies of it), counters zero."""
+        x, y, th = self.start_pose
+        full = lambda v: torch.full((n,), v, dtype=self.dtype)  # noqa: E731
+        zeros = torch.zeros(n, dtype=torch.long)
+        return ArenaState(full(x), full(y), full(th), torch.zeros(n, dtype=self.dtype), zeros, zeros.clone())
 
     # ------------------------------------------------------------------ geometry
     def _frame(self, state: ArenaState):
@@ -249,9 +304,88 @@ class RaycastArena:
         st = self.make_state([x], [y], [heading])
         return self.robot_corners(st)[0].double().numpy()
 
+    # ------------------------------------------------------------------ backend dispatch
+    def _fast_inputs(self, state: ArenaState):
+        """x, y, heading as contiguous CPU tensors of the arena dtype for the C path, or None
+        (torch backend, other devices, or tensors that require grad: the torch path)."""
+        if self._fast is None:
+            return None
+        out = []
+        for t in (state.x, state.y, state.heading):
+            if t.device.type != "cpu" or t.requires_grad:
+                return None
+            if t.dtype != self.dtype:
+                t = t.to(self.dtype)
+            out.append(t if t.is_contiguous() else t.contiguous())
+        return out
+
     def energy(self, state: ArenaState) -> torch.Tensor:
         """(B, 5) sensor energies ``scale * Σ_rays dθ / h`` (§4.2; module docstring)."""
         check_state(state)
+        fast = self._fast_inputs(state)
+        if fast is not None:
+            return self._fast.energy(*fast)
+        return self._energy_torch(state)
+
+    def sense(self, state: ArenaState) -> torch.Tensor:
+        """(B, 5) bool sensor bits at the current pose: energy above the threshold (Table 1)."""
+        check_state(state)
+        fast = self._fast_inputs(state)
+        if fast is not None:
+            return self._fast.sense(*fast)
+        return self._energy_torch(state) > self.threshold
+
+    def outcomes(self, state: ArenaState) -> torch.Tensor:
+        """(B, 3) bool: whether forward / turn left / turn right would collide from the current
+        pose (no move is made). :meth:`step` reports exactly these flags."""
+        check_state(state)
+        fast = self._fast_inputs(state)
+        if fast is not None:
+            return self._fast.outcomes(*fast)
+        return self._outcomes_torch(state)
+
+    def step(self, state: ArenaState, actions: torch.Tensor, outcomes: torch.Tensor | None = None):
+        """Apply one move per agent (§4.1): ``sensors, collided, new_state``.
+
+        ``outcomes`` may pass in ``self.outcomes(state)`` already computed for this state (the
+        experiment computes it for the US), which saves recomputing it; it must be that tensor.
+
+        ``actions`` (B,) long in {0 forward, 1 turn left 45°, 2 turn right 45°}. A colliding agent
+        stays at its pose before the move (docs/architecture.md); ``collided`` (B,) bool equals
+        ``outcomes(state)[b, actions[b]]``; ``sensors`` (B, 5) bool are read at the new pose.
+        """
+        b = check_state(state)
+        fast = self._fast_inputs(state)
+        if fast is not None and not (
+            state.distance.dtype == self.dtype and state.n_forward.dtype == torch.long
+            and state.n_moves.dtype == torch.long and state.distance.device.type == "cpu"
+        ):
+            fast = None
+        if fast is None:
+            return self._step_torch(state, actions, outcomes)
+        check_batch("actions", actions, b)
+        if actions.dtype.is_floating_point or actions.dtype == torch.bool:
+            check_actions(actions, b)  # raises the interface's error message
+        a = actions if actions.dtype == torch.long else actions.long()
+        out = None if outcomes is None else self._check_outcomes(outcomes, b).contiguous()
+        args = [t if t.is_contiguous() else t.contiguous()
+                for t in (state.distance, state.n_forward, state.n_moves, a)]
+        bad, (x, y, th, dist), (nfwd, nmov), collided, sensors = self._fast.step(*fast, *args, out)
+        if bad >= 0:
+            check_actions(actions, b)  # raises: unknown action ...
+            raise AssertionError("arena.c rejected an action check_actions accepts")  # pragma: no cover
+        return sensors, collided, ArenaState(x=x, y=y, heading=th, distance=dist, n_forward=nfwd, n_moves=nmov)
+
+    @staticmethod
+    def _check_outcomes(outcomes, b: int) -> torch.Tensor:
+        if not isinstance(outcomes, torch.Tensor) or outcomes.dtype != torch.bool or tuple(outcomes.shape) != (b, 3):
+            got = tuple(outcomes.shape) if isinstance(outcomes, torch.Tensor) else type(outcomes).__name__
+            raise ValueError(f"outcomes must be the (B, 3) bool tensor from arena.outcomes(state) with B={b}, got {got}")
+        return outcomes
+
+    # ------------------------------------------------------------------ torch path (the reference)
+    def _energy_torch(self, state: ArenaState) -> torch.Tensor:
+        """Batched tensor version of :meth:`energy`."""
         x, y, c, s = self._frame(state)
         sp = self._sp
         ox = x[:, None] + sp[:, 0] * c[:, None] - sp[:, 1] * s[:, None]  # (B, 5)
@@ -276,10 +410,6 @@ class RaycastArena:
         h_sel = torch.gather(h_line, -1, idx[..., None])[..., 0]
         contrib = torch.where(torch.isfinite(tmin), self.ray_width / h_sel, torch.zeros_like(tmin))
         return self.energy_scale * contrib.sum(dim=-1)
-
-    def sense(self, state: ArenaState) -> torch.Tensor:
-        """(B, 5) bool sensor bits at the current pose: energy above the threshold (Table 1)."""
-        return self.energy(state) > self.threshold
 
     @staticmethod
     def _rect_hits(cx, cy, c, s, hf, hl, seg) -> torch.Tensor:
@@ -313,10 +443,8 @@ class RaycastArena:
             out = out | ((disc >= 0) & (root >= 0) & (root <= 1) & inside)
         return out
 
-    def outcomes(self, state: ArenaState) -> torch.Tensor:
-        """(B, 3) bool: whether forward / turn left / turn right would collide from the current
-        pose (no move is made). :meth:`step` reports exactly these flags."""
-        check_state(state)
+    def _outcomes_torch(self, state: ArenaState) -> torch.Tensor:
+        """Batched tensor version of :meth:`outcomes`."""
         x, y, c, s = self._frame(state)
         seg = self._local_segments(x, y)  # (B, K, 5)
         h, st = self.robot_size / 2, self.step_length
@@ -383,25 +511,11 @@ class RaycastArena:
         nh = torch.stack([th, torch.remainder(thl, two_pi), torch.remainder(thr, two_pi)], dim=1)
         return nx, ny, nh
 
-    def step(self, state: ArenaState, actions: torch.Tensor, outcomes: torch.Tensor | None = None):
-        """Apply one move per agent (§4.1): ``sensors, collided, new_state``.
-
-        ``outcomes`` may pass in ``self.outcomes(state)`` already computed for this state (the
-        experiment computes it for the US), which saves recomputing it; it must be that tensor.
-
-        ``actions`` (B,) long in {0 forward, 1 turn left 45°, 2 turn right 45°}. A colliding agent
-        stays at its pose before the move (docs/architecture.md); ``collided`` (B,) bool equals
-        ``outcomes(state)[b, actions[b]]``; ``sensors`` (B, 5) bool are read at the new pose.
-        """
+    def _step_torch(self, state: ArenaState, actions: torch.Tensor, outcomes: torch.Tensor | None = None):
+        """Batched tensor version of :meth:`step`."""
         b = check_state(state)
         a = check_actions(actions, b)
-        if outcomes is None:
-            out = self.outcomes(state)
-        else:
-            if not isinstance(outcomes, torch.Tensor) or outcomes.dtype != torch.bool or tuple(outcomes.shape) != (b, 3):
-                got = tuple(outcomes.shape) if isinstance(outcomes, torch.Tensor) else type(outcomes).__name__
-                raise ValueError(f"outcomes must be the (B, 3) bool tensor from arena.outcomes(state) with B={b}, got {got}")
-            out = outcomes
+        out = self._outcomes_torch(state) if outcomes is None else self._check_outcomes(outcomes, b)
         collided = out.gather(1, a[:, None])[:, 0]
         nx, ny, nh = self.next_poses(state)
         pick = a[:, None]
@@ -417,10 +531,23 @@ class RaycastArena:
             n_forward=state.n_forward + fwd.long(),
             n_moves=state.n_moves + 1,
         )
-        return self.sense(new), collided, new
+        return self._energy_torch(new) > self.threshold, collided, new
+
+    def __getstate__(self) -> dict:
+        # the compiled kernel (ctypes objects) is not picklable: rebuilt on unpickling
+        d = self.__dict__.copy()
+        d["_fast"], d["_start_cache"] = None, {}
+        return d
+
+    def __setstate__(self, d: dict) -> None:
+        self.__dict__.update(d)
+        if self.backend == "c":
+            self._fast = _c_kernel(self, "auto")
+            self.backend = "c" if self._fast is not None else "torch"
 
     def __repr__(self) -> str:
         return (
             f"RaycastArena(layout={self.name!r}, size={self.size:g} cm, step_length={self.step_length:g} cm, "
-            f"segments={self.segments.shape[0]}, n_rays={self.n_rays}, detection_distance={self.detection_distance:.2f} cm)"
+            f"segments={self.segments.shape[0]}, n_rays={self.n_rays}, detection_distance={self.detection_distance:.2f} cm, "
+            f"backend={self.backend!r})"
         )
