@@ -28,13 +28,7 @@ restored at exit); see docs/performance.md, "For docs/model.md".
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import platform
-import shutil
-import subprocess
-import sys
-import tempfile
 import threading
 import warnings
 import weakref
@@ -46,6 +40,7 @@ import torch
 from ..move import MoveRandom, MoveResult, run_move_torch
 from ..network import ZLState
 from ..params import ZLParams
+from ._build import build_and_load
 
 __all__ = ["fused_available", "run_move_fused", "kernel_info", "set_kernel_options",
            "PARAM_ORDER"]
@@ -100,96 +95,22 @@ except (KeyError, ValueError):
     _ENV_THREADS = None
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get("ZLTORCH_CACHE")
-    if env:
-        return Path(env).expanduser()
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")).expanduser() / "zltorch"
-
-
-def _find_compiler() -> Optional[str]:
-    for cand in (os.environ.get("ZLTORCH_CC"), os.environ.get("CC"), "cc", "gcc", "clang"):
-        if not cand:
-            continue
-        path = shutil.which(cand)
-        if path:
-            return path
-    return None
-
-
-def _cpu_signature() -> str:
-    sig = platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith(("flags", "Features", "model name")):
-                    sig += "|" + line.strip()
-                    if line.startswith(("flags", "Features")):
-                        break
-    except OSError:
-        pass
-    return sig
-
-
-def _compile(cc: str, flags: list[str], out: Path) -> tuple[bool, str]:
-    srcdir = _HERE
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.stem + ".", suffix=".so.tmp", dir=out.parent)
-    os.close(fd)
-    cmd = [cc, *flags, "-I", str(srcdir), str(srcdir / "zl_move.c"), "-o", tmp]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.SubprocessError) as exc:
-        Path(tmp).unlink(missing_ok=True)
-        return False, f"{' '.join(cmd)}: {exc}"
-    if proc.returncode != 0:
-        Path(tmp).unlink(missing_ok=True)
-        return False, f"{' '.join(cmd)} failed:\n{proc.stderr.strip()[-2000:]}"
-    os.replace(tmp, out)   # atomic: concurrent builders do not see half-written files
-    return True, ""
+def _check(lib: ctypes.CDLL) -> None:
+    if lib.zl_abi_version() != _ABI_VERSION or lib.zl_param_count() != len(PARAM_ORDER):
+        raise OSError("ABI mismatch between the compiled kernel and the loader")
+    if lib.zl_args_size() != ctypes.sizeof(_Args):
+        raise OSError("zl_args layout mismatch")
+    for fn in (lib.zl_move_f32, lib.zl_move_f64):
+        fn.argtypes = [ctypes.POINTER(ctypes.c_int64)]
+        fn.restype = ctypes.c_int
 
 
 def _build_and_load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
-    if os.environ.get("ZLTORCH_NO_FUSED", "") not in ("", "0"):
-        return None, "ZLTORCH_NO_FUSED is set"
-    if sys.byteorder != "little":
-        return None, "big-endian platform"
-    cc = _find_compiler()
-    if cc is None:
-        return None, "no C compiler found (set ZLTORCH_CC or CC, or install gcc)"
-    try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True,
-                                 timeout=60).stdout.strip()
-    except (OSError, subprocess.SubprocessError) as exc:
-        return None, f"cannot run the C compiler {cc}: {exc}"
-    src = b"".join((_HERE / name).read_bytes() for name in _SOURCES)
-    errors = []
-    for flags in (_BASE_FLAGS + _NATIVE_FLAGS, _BASE_FLAGS):
-        key = hashlib.sha256(b"\0".join([src, " ".join(flags).encode(), cc.encode(),
-                                         version.encode(), _cpu_signature().encode(),
-                                         str(_ABI_VERSION).encode()])).hexdigest()[:20]
-        path = _cache_dir() / f"zl_move_{key}.so"
-        if not path.exists():
-            ok, err = _compile(cc, flags, path)
-            if not ok:
-                errors.append(err)
-                continue
-        try:
-            lib = ctypes.CDLL(str(path))
-            if lib.zl_abi_version() != _ABI_VERSION or lib.zl_param_count() != len(PARAM_ORDER):
-                raise OSError("ABI mismatch between the compiled kernel and the loader")
-            if lib.zl_args_size() != ctypes.sizeof(_Args):
-                raise OSError("zl_args layout mismatch")
-        except (OSError, AttributeError) as exc:
-            errors.append(f"loading {path}: {exc}")
-            path.unlink(missing_ok=True)
-            continue
-        for fn in (lib.zl_move_f32, lib.zl_move_f64):
-            fn.argtypes = [ctypes.POINTER(ctypes.c_int64)]
-            fn.restype = ctypes.c_int
-        _state.update(path=str(path), flags=flags, cc=f"{cc} ({version.splitlines()[0]})")
-        return lib, None
-    return None, "the C kernel could not be built: " + " | ".join(errors)
+    lib, reason, info = build_and_load("zl_move", _SOURCES, (_BASE_FLAGS + _NATIVE_FLAGS,
+                                                              _BASE_FLAGS),
+                                       _ABI_VERSION, "ZLTORCH_NO_FUSED", _check)
+    _state.update(info)
+    return lib, reason
 
 
 def _load() -> Optional[ctypes.CDLL]:

@@ -16,12 +16,7 @@ never builds or uses it (``RaycastArena(backend="auto")`` then runs the torch pa
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
-import os
-import subprocess
-import sys
-import tempfile
 import threading
 from pathlib import Path
 from typing import Optional
@@ -29,7 +24,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from . import _cache_dir, _cpu_signature, _find_compiler
+from ._build import build_and_load
 
 __all__ = ["arena_kernel_available", "arena_kernel_info", "ArenaKernel"]
 
@@ -66,71 +61,28 @@ class _Geom(ctypes.Structure):
     ]
 
 
-def _compile(cc: str, flags: list[str], out: Path) -> tuple[bool, str]:
-    """Compile arena.c to ``out`` (atomically, as the move kernel's ``_compile`` does)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.stem + ".", suffix=".so.tmp", dir=out.parent)
-    os.close(fd)
-    cmd = [cc, *flags, str(_SOURCE), "-o", tmp, "-lm"]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.SubprocessError) as exc:
-        Path(tmp).unlink(missing_ok=True)
-        return False, f"{' '.join(cmd)}: {exc}"
-    if proc.returncode != 0:
-        Path(tmp).unlink(missing_ok=True)
-        return False, f"{' '.join(cmd)} failed:\n{proc.stderr.strip()[-2000:]}"
-    os.replace(tmp, out)
-    return True, ""
+def _check(lib: ctypes.CDLL) -> None:
+    if lib.arena_abi_version() != _ABI_VERSION:
+        raise OSError("ABI mismatch between the compiled arena kernel and the loader")
+    if lib.arena_geom_size() != ctypes.sizeof(_Geom):
+        raise OSError("arena_geom layout mismatch")
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    for sfx in ("f32", "f64"):
+        fn = getattr(lib, f"arena_sense_{sfx}")
+        fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr, ptr], i64
+        fn = getattr(lib, f"arena_outcomes_{sfx}")
+        fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr], i64
+        fn = getattr(lib, f"arena_step_{sfx}")
+        fn.argtypes, fn.restype = [ptr, i64] + [ptr] * 16, i64
+    lib.arena_max_candidates.restype = lib.arena_max_rays.restype = i64
 
 
 def _build_and_load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
-    if os.environ.get("ZLTORCH_NO_ARENA_C", "") not in ("", "0"):
-        return None, "ZLTORCH_NO_ARENA_C is set"
-    if sys.byteorder != "little":
-        return None, "big-endian platform"
-    cc = _find_compiler()
-    if cc is None:
-        return None, "no C compiler found (set ZLTORCH_CC or CC, or install gcc)"
-    try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True,
-                                 timeout=60).stdout.strip()
-    except (OSError, subprocess.SubprocessError) as exc:
-        return None, f"cannot run the C compiler {cc}: {exc}"
-    src = _SOURCE.read_bytes()
-    errors = []
-    for flags in (_BASE_FLAGS + _NATIVE_FLAGS, _BASE_FLAGS):
-        key = hashlib.sha256(b"\0".join([src, " ".join(flags).encode(), cc.encode(),
-                                         version.encode(), _cpu_signature().encode(),
-                                         str(_ABI_VERSION).encode()])).hexdigest()[:20]
-        path = _cache_dir() / f"arena_{key}.so"
-        if not path.exists():
-            ok, err = _compile(cc, flags, path)
-            if not ok:
-                errors.append(err)
-                continue
-        try:
-            lib = ctypes.CDLL(str(path))
-            if lib.arena_abi_version() != _ABI_VERSION:
-                raise OSError("ABI mismatch between the compiled arena kernel and the loader")
-            if lib.arena_geom_size() != ctypes.sizeof(_Geom):
-                raise OSError("arena_geom layout mismatch")
-        except (OSError, AttributeError) as exc:
-            errors.append(f"loading {path}: {exc}")
-            path.unlink(missing_ok=True)
-            continue
-        i64, ptr = ctypes.c_int64, ctypes.c_void_p
-        for sfx in ("f32", "f64"):
-            fn = getattr(lib, f"arena_sense_{sfx}")
-            fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr, ptr], i64
-            fn = getattr(lib, f"arena_outcomes_{sfx}")
-            fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr], i64
-            fn = getattr(lib, f"arena_step_{sfx}")
-            fn.argtypes, fn.restype = [ptr, i64] + [ptr] * 16, i64
-        lib.arena_max_candidates.restype = lib.arena_max_rays.restype = i64
-        _state.update(path=str(path), flags=flags, cc=f"{cc} ({version.splitlines()[0]})")
-        return lib, None
-    return None, "the C arena kernel could not be built: " + " | ".join(errors)
+    lib, reason, info = build_and_load("arena", ("arena.c",), (_BASE_FLAGS + _NATIVE_FLAGS,
+                                                               _BASE_FLAGS),
+                                       _ABI_VERSION, "ZLTORCH_NO_ARENA_C", _check)
+    _state.update(info)
+    return lib, reason
 
 
 def _load() -> Optional[ctypes.CDLL]:

@@ -1,0 +1,116 @@
+"""Compile a C source of this folder on first use, cache the shared library, load it with ctypes.
+
+Shared by the ZL move kernel (``zl_move.c``) and the arena kernel (``arena.c``).  The library is
+cached under ``$ZLTORCH_CACHE`` (default ``~/.cache/zltorch``) by a hash of the sources, the flags,
+the compiler's version and the CPU's flags, so a new source, compiler or machine builds anew and
+two processes building at once never see a half-written file (atomic rename).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+HERE = Path(__file__).resolve().parent
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("ZLTORCH_CACHE")
+    if env:
+        return Path(env).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")).expanduser() / "zltorch"
+
+
+def find_compiler() -> Optional[str]:
+    for cand in (os.environ.get("ZLTORCH_CC"), os.environ.get("CC"), "cc", "gcc", "clang"):
+        if not cand:
+            continue
+        path = shutil.which(cand)
+        if path:
+            return path
+    return None
+
+
+def cpu_signature() -> str:
+    sig = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features", "model name")):
+                    sig += "|" + line.strip()
+                    if line.startswith(("flags", "Features")):
+                        break
+    except OSError:
+        pass
+    return sig
+
+
+def compile_library(cc: str, flags: Sequence[str], source: Path, out: Path) -> tuple[bool, str]:
+    """Compile ``source`` (with this folder on the include path) to ``out``, atomically."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=out.stem + ".", suffix=".so.tmp", dir=out.parent)
+    os.close(fd)
+    cmd = [cc, *flags, "-I", str(source.parent), str(source), "-o", tmp, "-lm"]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except (OSError, subprocess.SubprocessError) as exc:
+        Path(tmp).unlink(missing_ok=True)
+        return False, f"{' '.join(cmd)}: {exc}"
+    if proc.returncode != 0:
+        Path(tmp).unlink(missing_ok=True)
+        return False, f"{' '.join(cmd)} failed:\n{proc.stderr.strip()[-2000:]}"
+    os.replace(tmp, out)   # atomic: concurrent builders do not see half-written files
+    return True, ""
+
+
+def build_and_load(prefix: str, sources: Sequence[str], flag_sets: Sequence[Sequence[str]],
+                   abi_version: int, disable_env: str,
+                   check: Callable[[ctypes.CDLL], None]) -> tuple[Optional[ctypes.CDLL],
+                                                                  Optional[str], dict]:
+    """Build (or find in the cache) and load ``sources[0]`` (which includes the others).
+
+    ``flag_sets`` are tried in turn (e.g. with and without -march=native); ``check(lib)`` raises
+    OSError or AttributeError where the library does not match its loader (it is then deleted).
+    Returns (library or None, the reason it is None, {path, flags, cc})."""
+    if os.environ.get(disable_env, "") not in ("", "0"):
+        return None, f"{disable_env} is set", {}
+    if sys.byteorder != "little":
+        return None, "big-endian platform", {}
+    cc = find_compiler()
+    if cc is None:
+        return None, "no C compiler found (set ZLTORCH_CC or CC, or install gcc)", {}
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True,
+                                 timeout=60).stdout.strip()
+    except (OSError, subprocess.SubprocessError) as exc:
+        return None, f"cannot run the C compiler {cc}: {exc}", {}
+    src = b"".join((HERE / name).read_bytes() for name in sources)
+    errors = []
+    for flags in flag_sets:
+        key = hashlib.sha256(b"\0".join([src, " ".join(flags).encode(), cc.encode(),
+                                         version.encode(), cpu_signature().encode(),
+                                         str(abi_version).encode()])).hexdigest()[:20]
+        path = cache_dir() / f"{prefix}_{key}.so"
+        if not path.exists():
+            ok, err = compile_library(cc, flags, HERE / sources[0], path)
+            if not ok:
+                errors.append(err)
+                continue
+        try:
+            lib = ctypes.CDLL(str(path))
+            check(lib)
+        except (OSError, AttributeError) as exc:
+            errors.append(f"loading {path}: {exc}")
+            path.unlink(missing_ok=True)
+            continue
+        return lib, None, {"path": str(path), "flags": list(flags),
+                           "cc": f"{cc} ({version.splitlines()[0]})"}
+    return None, f"{sources[0]} could not be built: " + " | ".join(errors), {}
