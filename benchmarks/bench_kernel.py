@@ -267,7 +267,6 @@ def bench_denormal(B: int, repeat: int, dtype=torch.float32):
         aged = None
         m = 0
         for phase, until in (("warm", 1), ("start", n_start), ("skip", late), ("late", late + 10)):
-            t0 = time.perf_counter()
             best = math.inf
             while m < until:
                 cs, us_if = _aged_inputs(B, gg, m, last_shown, dtype)

@@ -85,16 +85,14 @@ def main(argv=None) -> int:
     import torch
 
     from zltorch.fit.choices import ChoiceFormatError, load_choices
-    from zltorch.fit.likelihood import DEFAULT_FIT, FIT_SPACE, TaskMapping, fit_zl
+    from zltorch.fit.likelihood import TaskMapping, fit_zl, parse_fit_names
     from zltorch.fit.rw import fit_rw, heldout_loglik, split_trials
 
     torch.set_num_threads(args.threads)
-    names = DEFAULT_FIT if args.params is None else tuple(s.strip() for s in args.params.split(",") if s.strip())
-    for n in names:
-        if n not in FIT_SPACE:
-            _fail(f"--params: unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
-    if "temperature" not in names:
-        _fail("--params must include 'temperature'")
+    try:
+        names = parse_fit_names(args.params)
+    except ValueError as e:
+        _fail(f"--params: {e}")
     try:
         data = load_choices(args.data)
     except ChoiceFormatError as e:

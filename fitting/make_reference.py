@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         "(the paper's Fig. 9/10 metric), n = repetitions",
         f"command: {cmd}",
         "engine: zltorch.experiment.run_agents('zl', arena, reps, trials, moves, zl_params, seed)",
-        f"agent: zl",
+        "agent: zl",
         f"arena: {args.arena}",
         f"reps: {args.reps}",
         f"trials: {args.trials}",

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -74,16 +73,14 @@ def main(argv=None) -> int:
 
     import torch
 
-    from zltorch.fit.likelihood import DEFAULT_FIT, FIT_SPACE
+    from zltorch.fit.likelihood import FIT_SPACE, parse_fit_names
     from zltorch.fit.recovery import identification, run_recovery
 
     torch.set_num_threads(args.threads)
-    names = DEFAULT_FIT if args.params is None else tuple(s.strip() for s in args.params.split(",") if s.strip())
-    for n in names:
-        if n not in FIT_SPACE:
-            _fail(f"--params: unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
-    if "temperature" not in names:
-        _fail("--params must include 'temperature'")
+    try:
+        names = parse_fit_names(args.params)
+    except ValueError as e:
+        _fail(f"--params: {e}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

@@ -15,7 +15,6 @@ optuna_importance.png, trials.csv (and study.db, the default storage).  docs/fit
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path

@@ -10,7 +10,6 @@ from zltorch.fit.choices import choice_data_from_tensors
 from zltorch.fit.likelihood import (DEFAULT_FIT, FIT_SPACE, FITTING_BASE, TaskMapping, fit_zl,
                                     simulate_zl_bandit, theta_to_values, values_to_theta,
                                     zl_loglik, zl_params_from_values, zl_trial_logprobs)
-from zltorch.network import Relaxation
 from zltorch.params import RANGES, _in_range
 
 # A short move (same structure as Table 2, fewer steps) keeps the finite-difference tests fast.

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from zltorch.fit.likelihood import DEFAULT_FIT, FIT_SPACE
+from zltorch.fit.likelihood import FIT_SPACE
 from zltorch.fit.recovery import identification, pearson_r, run_recovery, sample_true_values
 
 

@@ -194,7 +194,7 @@ def test_fit_objective_and_outputs(tmp_path):
     study, cfg, ref = run_study(cfg, engine=fake_engine(calls), arena=object(), log=lambda m: None)
     assert cfg.moves == 12 and cfg.trials == 8 and len(ref.trials) == 8   # from '# moves: 12'
     assert study.direction.name == "MINIMIZE"
-    summary = write_outputs(study, cfg, ref, tmp_path / "out")
+    write_outputs(study, cfg, ref, tmp_path / "out")
     for f in OUTPUTS:
         assert (tmp_path / "out" / f).stat().st_size > 0, f
     best = json.loads((tmp_path / "out" / "best_params.json").read_text())

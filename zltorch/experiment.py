@@ -47,6 +47,11 @@ PRESETS: dict[str, tuple[str, dict]] = {
     "zl_never": ("zl", {"trace_reset": "never"}),      # ZL, traces carried across moves and trials
     "zl_trial": ("zl", {"trace_reset": "trial"}),      # ZL, traces cleared at each trial start
     "zl_raw_never": ("zl_raw", {"trace_reset": "never"}),
+    # Reading R11 (docs/model.md): the paper bounds W without saying how far.  With |W| <= 1 a
+    # response cannot cross mu on the context CX alone (0.15 x W < 0.35), so in the no-signal
+    # state ZL can only act at random; these two let it learn an action there.
+    "zl_wmax3": ("zl", {"w_max": 3.0}),                # ZL, response weights clipped to ±3
+    "zl_wfree": ("zl", {"w_bound": "none"}),           # ZL, response weights unbounded
 }
 PAPER_AGENTS = ("zl", "q4", "q32", "zl_raw")
 COVER_SIDE = 64   # coverage cells per side (enough for 640 cm at 10 cm, or 64 grid cells)

@@ -94,7 +94,7 @@ def run_move_torch(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: to
                    relax: Optional[Relaxation] = None) -> MoveResult:
     """The reference move: a Python loop over the 60 steps of :func:`zl_step`, batched over
     agents, differentiable through its continuous parts."""
-    B, n_r = state.batch_size, state.n_responses
+    B = state.batch_size
     dt = state.t_us.dtype
     tp = params.as_tensors(B, dt)
     if params.trace_reset == "move":

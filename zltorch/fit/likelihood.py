@@ -44,7 +44,7 @@ from typing import Callable, Optional, Sequence
 import torch
 
 from ..move import MoveRandom, run_move
-from ..network import Relaxation, ZLState, initial_state
+from ..network import Relaxation, initial_state
 from ..params import RANGES, ZLParams
 from .choices import ChoiceData
 
@@ -143,6 +143,22 @@ for _p in FIT_SPACE.values():  # legality against the network's declared ranges
 
 #: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
 DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
+
+
+def parse_fit_names(spec: Optional[str]) -> tuple[str, ...]:
+    """The fitted parameters named by a comma-separated ``spec`` (None: DEFAULT_FIT).
+
+    Raises ValueError naming an unknown parameter, or where 'temperature' (the choice rule's
+    own parameter) is missing."""
+    if spec is None:
+        return DEFAULT_FIT
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    for n in names:
+        if n not in FIT_SPACE:
+            raise ValueError(f"unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
+    if "temperature" not in names:
+        raise ValueError(f"{spec!r} must include 'temperature'")
+    return names
 
 #: The relaxation of Eq. 9 used for fitting (docs/fitting.md).
 DEFAULT_RELAX = Relaxation(omega_temperature=0.05, mean_field_pick=True)

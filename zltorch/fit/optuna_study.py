@@ -522,7 +522,6 @@ def run_study(cfg: TuneConfig, engine: Callable | None = None, arena=None, log=p
 
     ``engine`` defaults to :func:`zltorch.experiment.run_agents` (tests pass a stand-in with the
     same signature); ``arena`` defaults to ``make_arena(cfg.arena)``."""
-    import optuna
     from optuna.trial import TrialState
     cfg.validate()
     cfg, ref = _resolve(cfg)
@@ -582,7 +581,6 @@ def _config_summary(cfg: TuneConfig) -> dict:
 
 
 def _one_round(study, cfg: TuneConfig, ref: Optional[Reference], engine, arena) -> RoundStats:
-    import optuna
     from optuna.trial import TrialState
     K, R, T, M = cfg.batch, cfg.reps, cfg.trials, cfg.moves
     worker = f"{HOST}:{os.getpid()}"
