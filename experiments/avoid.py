@@ -40,14 +40,16 @@ from zltorch.params import ZLParams
 ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}
 LABELS = {"zl": "ZL (free-path CSs)", "zl_raw": "ZL (raw sensors)", "q4": "Q-learning, 4 states",
           "q32": "Q-learning, 32 states", "zl_never": "ZL, traces never reset",
-          "zl_trial": "ZL, traces reset per trial", "zl_raw_never": "ZL raw, traces never reset"}
+          "zl_trial": "ZL, traces reset per trial", "zl_raw_never": "ZL raw, traces never reset",
+          "zl_wmax3": "ZL, |W| <= 3 (reading R11 variant)",
+          "zl_wfree": "ZL, W unbounded (reading R11 variant)"}
 
 
 @dataclass
 class Args:
     arena: str = "raycast"          # arena: raycast (continuous, §4.2) or grid
     layout: str = ""                # layout name or file ("" = the arena's default)
-    agents: str = ",".join(PAPER_AGENTS)  # comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, zl_raw_never)
+    agents: str = ",".join(PAPER_AGENTS)  # comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, zl_raw_never, zl_wmax3, zl_wfree)
     reps: int = 50                  # repetitions, each from a naive agent (§4.3: 50)
     trials: int = 150               # trials per repetition (§4.3: 150)
     moves: int = 400                # moves per trial, unless a collision ends it first (§4.3: 400)
