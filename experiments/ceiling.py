@@ -1,0 +1,84 @@
+"""The best the free-path policy class can do in an arena, without any learning.
+
+A free-path follower executes the action of the free-path CS (ahead / left / right) and, with no
+signal (nothing detected, or no free direction), goes forward with probability --p-forward and
+turns otherwise.  With |W| <= 1 (the default reading R11) the ZL agent cannot cross μ on the context
+CX alone, so in the no-signal state it acts uniformly at random: p_forward = 1/3 is its ceiling.
+Prints, per layout and p_forward, the proportion of agents that survive --moves moves from the
+start pose and their forward fraction (docs/results.md, "Reading R11"); writes ceiling.json.
+
+    python experiments/ceiling.py --out results/ceiling
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from zltorch.arena import GridArena, RaycastArena, free_path
+
+NONE = 3   # free-path code "no signal"
+
+
+def follower(arena, p_forward: float, agents: int, moves: int, seed: int) -> dict:
+    """Survival and forward fraction of the free-path follower, ``agents`` runs of ``moves``."""
+    g = torch.Generator().manual_seed(seed)
+    state = arena.reset(agents)
+    alive = torch.ones(agents, dtype=torch.bool)
+    forward = torch.zeros(agents)
+    for _ in range(moves):
+        code = free_path(arena.sense(state))
+        turn = torch.randint(1, 3, (agents,), generator=g)          # left or right
+        go = torch.rand(agents, generator=g) < p_forward
+        action = torch.where(code == NONE, torch.where(go, torch.zeros_like(turn), turn), code)
+        _, collided, state = arena.step(state, action)
+        forward += ((action == 0) & alive).float()
+        alive &= ~collided
+    return {"survived": alive.float().mean().item(), "forward_fraction": (forward / moves).mean().item()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--agents", type=int, default=400, help="independent runs per condition")
+    ap.add_argument("--moves", type=int, default=400, help="moves per run (§4.3: 400)")
+    ap.add_argument("--p-forward", default="0.3333,0.9,1.0",
+                    help="comma-separated probabilities of 'forward' with no signal")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--out", default="results/ceiling", help="output folder")
+    a = ap.parse_args(argv)
+    if a.agents < 1 or a.moves < 1:
+        ap.error("--agents and --moves must be >= 1")
+    try:
+        probs = [float(x) for x in a.p_forward.split(",")]
+    except ValueError:
+        ap.error(f"--p-forward {a.p_forward!r}: expected comma-separated numbers")
+    if not all(0.0 <= p <= 1.0 for p in probs):
+        ap.error(f"--p-forward {a.p_forward!r}: each must be in [0, 1]")
+    torch.set_num_threads(1)
+    arenas = {"raycast paper": RaycastArena(), "raycast open": RaycastArena(layout="open"),
+              "grid paper": GridArena()}
+    rows = []
+    print(f"{'arena':15s} {'p_forward':>9s} {'survived':>9s} {'fwd frac':>9s}")
+    for name, arena in arenas.items():
+        for p in probs:
+            r = follower(arena, p, a.agents, a.moves, a.seed)
+            rows.append({"arena": name, "p_forward": p, **r})
+            print(f"{name:15s} {p:9.3f} {r['survived']:9.3f} {r['forward_fraction']:9.3f}")
+    out = Path(a.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "ceiling.json").write_text(json.dumps({"args": vars(a), "rows": rows}, indent=1))
+    except OSError as e:
+        print(f"error: cannot write to --out {out}: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {out / 'ceiling.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
