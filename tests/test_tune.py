@@ -485,3 +485,32 @@ def test_shipped_reference_is_labelled_simulated_and_regenerates(tmp_path, capsy
     assert strip((tmp_path / "again.csv").read_text()) == strip(text), (
         f"the engine no longer reproduces {REFERENCE.name}; if the change is intended, regenerate "
         f"it: {cmd[len('# command: '):]}")
+
+
+def test_concurrent_creation_of_a_fresh_storage_is_retried(tmp_path, monkeypatch):
+    """Two workers opening the same new database at once: the loser's schema creation fails
+    (seen with SQLite: "UNIQUE constraint failed: alembic_version.version_num"); it must retry and
+    open the schema the winner made, while any other error is reported at once."""
+    real = os_mod._rdb_storage
+    calls = []
+
+    def racing(url, engine_kwargs, hb):
+        calls.append(url)
+        if len(calls) == 1:
+            raise RuntimeError("(sqlite3.IntegrityError) UNIQUE constraint failed: "
+                               "alembic_version.version_num")
+        return real(url, engine_kwargs, hb)
+
+    monkeypatch.setattr(os_mod, "_rdb_storage", racing)
+    storage = os_mod.open_storage(f"sqlite:///{tmp_path / 'fresh.db'}", heartbeat=None)
+    assert storage is not None and len(calls) == 2
+
+    def broken(url, engine_kwargs, hb):
+        calls.append(url)
+        raise RuntimeError("disk I/O error")
+
+    monkeypatch.setattr(os_mod, "_rdb_storage", broken)
+    calls.clear()
+    with pytest.raises(os_mod.StorageError, match="disk I/O error"):
+        os_mod.open_storage(f"sqlite:///{tmp_path / 'other.db'}", heartbeat=None)
+    assert len(calls) == 1

@@ -237,6 +237,26 @@ def _redact(url: str) -> str:
         return url
 
 
+def _creation_race(exc: BaseException) -> bool:
+    """Two workers creating the same fresh database at once: the loser's CREATE / version INSERT
+    fails (SQLite: UNIQUE constraint on alembic_version, or "table ... already exists")."""
+    text = f"{exc} {getattr(exc, 'orig', '')}".lower()
+    return "already exists" in text or ("unique" in text and "alembic_version" in text)
+
+
+def _rdb_storage_retrying(url: str, engine_kwargs: dict, hb: dict, attempts: int = 5):
+    """``_rdb_storage``, retried where another worker is creating the same schema right now: the
+    next attempt finds the schema made and simply opens it."""
+    import time as _time
+    for attempt in range(attempts):
+        try:
+            return _rdb_storage(url, engine_kwargs, hb)
+        except Exception as e:   # noqa: BLE001 - re-raised unless it is the creation race
+            if attempt == attempts - 1 or not _creation_race(e):
+                raise
+            _time.sleep(0.2 * (attempt + 1))
+
+
 def open_storage(url: str, heartbeat: int | None = 20, grace: int | None = None,
                  max_retry: int = 1):
     """An Optuna storage for ``url``: ``journal:PATH`` -> JournalStorage(JournalFileBackend(PATH)),
@@ -282,7 +302,7 @@ def open_storage(url: str, heartbeat: int | None = 20, grace: int | None = None,
         hb = dict(heartbeat_interval=int(heartbeat), grace_period=int(grace or 4 * heartbeat),
                   heartbeat_stale_trial_callback=_requeue_callback(max_retry))
     try:
-        return _rdb_storage(url, engine_kwargs, hb)
+        return _rdb_storage_retrying(url, engine_kwargs, hb)
     except ModuleNotFoundError as e:
         raise StorageError(f"cannot open storage {shown}: missing module {e.name!r}"
                            f"{_driver_hint(url)}") from None
