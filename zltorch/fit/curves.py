@@ -5,7 +5,7 @@ subjects) succeeded, e.g. the proportion of the 50 repetitions whose trial t end
 collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; reading notes, row 23). The format is described
 in docs/fitting_data.md:
 
-    # source: Gutnisky & Zanutto (2004), Fig. 9, digitised   <- '#' lines: provenance, ignored
+    # source: experiments/avoid.py --seed 0 (say how it was made)  <- '#' lines: provenance
     agent,trial,successes,n
     zl,0,12,50
     zl,1,15,50
