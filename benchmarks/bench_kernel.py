@@ -358,9 +358,11 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
     import pstats
     arena = RaycastArena()
     run_agents(kind, arena, B, 2, 5, seed=0)                       # warm up
-    t0 = time.perf_counter()
-    run_agents(kind, arena, B, trials, moves, seed=0)
-    wall = time.perf_counter() - t0
+    wall = float("inf")
+    for _ in range(5):                   # best of 5: one run is ~0.15 s, easily disturbed
+        t0 = time.perf_counter()
+        run_agents(kind, arena, B, trials, moves, seed=0)
+        wall = min(wall, time.perf_counter() - t0)
     pr = cProfile.Profile()
     pr.enable()
     run_agents(kind, arena, B, trials, moves, seed=0)
@@ -368,10 +370,10 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
     st = pstats.Stats(pr)
     groups = {  # (file suffix, function): label; cumulative times
         ("experiment.py", "simulate"): "whole loop (simulate)",
-        ("move.py", "run_move"): "ZL move (run_move: random draws + kernel)",
-        ("move.py", "draw_move_random"): "  of which: draw_move_random",
-        ("kernels/__init__.py", "run_move_fused"): "  of which: run_move_fused (C call + glue)",
         ("controllers.py", "act"): "controller.act (CS coding, us_if, move)",
+        ("move.py", "draw_move_random"): "  of which: draw_move_random",
+        ("move.py", "run_move_prepared"): "  of which: ZL move (run_move_prepared)",
+        ("kernels/__init__.py", "run_move_fused_unchecked"): "    of which: C call + glue",
         ("controllers.py", "learn"): "controller.learn",
         ("controllers.py", "new_trial"): "controller.new_trial",
         ("raycast.py", "outcomes"): "arena.outcomes (raycast of the 3 actions)",
@@ -386,12 +388,12 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
             if fname.endswith(suffix) and func == f:
                 c, t = found.get(label, (0, 0.0))
                 found[label] = (c + nc, t + ct)
-                if (suffix, f) == ("kernels/__init__.py", "run_move_fused"):
+                if (suffix, f) == ("raycast.py", "step"):   # one arena step per batched move
                     n_loop += nc
     total = found.get("whole loop (simulate)", (1, wall))[1]
     n_loop = max(n_loop, 1)
     print(f"{n_loop} batched moves (B <= {B}; finished agents are dropped) in {wall:.2f} s "
-          f"without the profiler: {wall / n_loop * 1e3:.2f} ms per batched move")
+          f"without the profiler (best of 5): {wall / n_loop * 1e3:.2f} ms per batched move")
     print(f"{'part (profiled, cumulative)':<46} {'calls':>6} {'s':>7} {'ms/move':>8} {'share':>6}")
     for label in groups.values():
         if label in found:

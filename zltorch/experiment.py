@@ -153,10 +153,13 @@ def _slice_state(state, sl: slice):
     return type(state)(**{f.name: getattr(state, f.name)[sl] for f in dataclasses.fields(state)})
 
 
+_COVER_STRIDE = torch.tensor([[COVER_SIDE], [1]])    # (cx, cy) -> cx * COVER_SIDE + cy
+
+
 def _cover_index(state, cell: float) -> torch.Tensor:
-    cx = torch.div(state.x.double(), cell, rounding_mode="floor").long().clamp(0, COVER_SIDE - 1)
-    cy = torch.div(state.y.double(), cell, rounding_mode="floor").long().clamp(0, COVER_SIDE - 1)
-    return cx * COVER_SIDE + cy
+    # x and y in one (2, B) tensor: half the small ops of doing them one at a time (hot loop)
+    c = torch.div(torch.stack([state.x, state.y]).double(), cell, rounding_mode="floor")
+    return (c.long().clamp_(0, COVER_SIDE - 1) * _COVER_STRIDE).sum(0)
 
 
 def _cover_cell(arena, state) -> float:
@@ -174,7 +177,14 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
     groups: (controller, number of agents) pairs; the batch is their agents in order. Agents that
     have done all their trials are dropped from the batch (every tensor indexed down) once the
     active ones are at most ``compact`` of it, so the long tail of the run costs only what the
-    agents still running need. Returns (Records of the whole batch, route buffers, loop moves)."""
+    agents still running need. Returns (Records of the whole batch, route buffers, loop moves).
+
+    A batched move costs about a millisecond at B = 200, much of it per-op overhead of small
+    tensors (docs/performance.md, "The rest of the move loop"), so the loop avoids work that does
+    not change the result: what depends only on the batch's composition (row slices, the route
+    rows) is recomputed only when the batch is compacted, what depends on the trial counters only
+    when a trial ends, and a single group is never sliced.
+    """
     B = sum(n for _, n in groups)
     T, M = trials, moves
     astate = arena.reset(B, generator=generator)
@@ -191,10 +201,16 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
                   forward=torch.zeros(B, T, dtype=torch.long),
                   distance=torch.zeros(B, T, dtype=torch.float64),
                   cells=torch.zeros(B, T, dtype=torch.long))
+    # Ended trials, written into `rec` once after the loop (each (agent, trial) ends once):
+    # per move with ends, one (6, n) float64 stack (exact for these counts and the float32
+    # distances) and the cells, instead of a dozen small ops.
+    ended: list[torch.Tensor] = []
+    ended_cells: list[torch.Tensor] = []
     cell = _cover_cell(arena, astate)
     start_cell = _cover_index(astate, cell)                                 # (B,)
     visited = torch.zeros(B, COVER_SIDE * COVER_SIDE, dtype=torch.bool)
     visited[torch.arange(B), start_cell] = True
+    start_visited = visited.clone()              # each row's visited cells at a trial start
     sel = torch.as_tensor(list(route_agents), dtype=torch.long)            # global ids
     route_buf: list[tuple[torch.Tensor, torch.Tensor]] = []
     bar = None
@@ -203,13 +219,15 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
         bar = tqdm(total=B * T, desc=desc, unit="trial", smoothing=0.05)
     n_loop = 0
     active = torch.ones(B, dtype=torch.bool)
+    n_active = B
     share_outcomes = ("outcomes" in inspect.signature(arena.step).parameters
                       and any(getattr(c, "needs_outcomes", False) for c in ctrls))
+    # Controllers that cannot answer "no move" (response -1) skip the wasted-move handling.
+    may_waste = any(getattr(c, "wastes_moves", True) for c in ctrls)
+    Bc = -1                                      # forces the per-batch setup below
     while True:
-        n_active = int(active.sum())
         if n_active == 0:
             break
-        Bc = gid.shape[0]
         if n_active <= compact * Bc:
             # Drop the finished agents from every per-agent tensor (order kept).
             keep = active.nonzero().squeeze(1)
@@ -225,75 +243,118 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
             astate = _slice_state(astate, keep)
             sensors, start_sensors = sensors[keep], start_sensors[keep]
             gid, trial, k, start_cell = gid[keep], trial[keep], k[keep], start_cell[keep]
-            visited = visited[keep]
+            visited, start_visited = visited[keep], start_visited[keep]
             active = active[keep]
-        Bc = gid.shape[0]
-        rows = torch.arange(Bc)
-        slices, lo = [], 0
-        for n in sizes:
-            slices.append(slice(lo, lo + n))
-            lo += n
+            Bc = -1
+        if Bc != gid.shape[0]:
+            # Per-batch setup: the rows of each group (None: the single group is the whole
+            # batch) and the route agents' rows.
+            Bc = gid.shape[0]
+            slices, lo = [], 0
+            for n in sizes:
+                slices.append(slice(lo, lo + n) if len(sizes) > 1 else None)
+                lo += n
+            groups_now = list(zip(range(len(ctrls)), ctrls, slices))
+            # Controllers that read the arena state only to compute outcomes do not need it
+            # when the outcomes are passed.
+            wants_state = [getattr(c, "reads_arena_state", True)
+                           and not (share_outcomes and getattr(c, "needs_outcomes", False))
+                           for c in ctrls]
+            is_route = torch.isin(gid, sel) if sel.numel() else None
+            here = None
+        if is_route is not None and here is None:
+            # Route rows: active route agents in their last `route_last` trials (changes only
+            # when a trial ends).
+            here = is_route & active & (trial >= T - route_last)
+            any_here = bool(here.any())
         n_loop += 1
         # Each controller chooses its agents' responses (ZL learns inside its 60-step move).
-        actions = torch.empty(Bc, dtype=torch.long)
         pendings = []
+        acts = []
         # An arena whose step() accepts precomputed outcomes gets them once for the whole batch.
         out_all = arena.outcomes(astate) if share_outcomes else None           # (Bc, 3)
-        for c, cs, sl in zip(ctrls, cstates, slices):
-            kw = {"outcomes": out_all[sl]} if out_all is not None else {}
-            a, pend = c.act(cs, sensors[sl], arena, _slice_state(astate, sl), trial[sl], generator,
-                            **kw)
-            actions[sl] = a
+        for i, c, sl in groups_now:
+            if sl is None:
+                kw = {"outcomes": out_all} if out_all is not None else {}
+                a, pend = c.act(cstates[i], sensors, arena, astate if wants_state[i] else None,
+                                trial, generator, **kw)
+            else:
+                kw = {"outcomes": out_all[sl]} if out_all is not None else {}
+                a, pend = c.act(cstates[i], sensors[sl], arena,
+                                _slice_state(astate, sl) if wants_state[i] else None, trial[sl],
+                                generator, **kw)
+            acts.append(a)
             pendings.append(pend)
-        wasted = actions < 0                                 # ZL no_response="wasted": no move
-        if out_all is not None:
-            sensors2, collided, new_state = arena.step(astate, actions.clamp(min=0),
-                                                       outcomes=out_all)
+        actions = acts[0] if len(acts) == 1 else torch.cat(acts)
+        if actions.dtype != torch.long:
+            actions = actions.long()
+        wasted = actions < 0 if may_waste else None          # ZL no_response="wasted": no move
+        if wasted is not None and bool(wasted.any()):
+            step_actions = actions.clamp(min=0)
         else:
-            sensors2, collided, new_state = arena.step(astate, actions.clamp(min=0))
-        if bool(wasted.any()):
+            wasted, step_actions = None, actions
+        if out_all is not None:
+            sensors2, collided, new_state = arena.step(astate, step_actions, outcomes=out_all)
+        else:
+            sensors2, collided, new_state = arena.step(astate, step_actions)
+        if wasted is not None:
             new_state = new_state.where(wasted, astate)
             collided = collided & ~wasted
             sensors2 = torch.where(wasted[:, None], sensors, sensors2)
-        for i, (c, sl) in enumerate(zip(ctrls, slices)):
-            cstates[i] = c.learn(cstates[i], pendings[i], sensors2[sl], collided[sl], active[sl])
-        k = k + active.long()
-        visited[rows, _cover_index(new_state, cell)] = True
-        end = active & (collided | (k >= M))                                # (Bc,) trial over
+        for i, c, sl in groups_now:
+            if sl is None:
+                cstates[i] = c.learn(cstates[i], pendings[i], sensors2, collided, active)
+            else:
+                cstates[i] = c.learn(cstates[i], pendings[i], sensors2[sl], collided[sl],
+                                     active[sl])
+        if n_active == Bc:
+            k += 1
+        else:
+            k += active
+        visited.scatter_(1, _cover_index(new_state, cell)[:, None], True)
+        end = collided | (k >= M)                                           # (Bc,) trial over
+        if n_active != Bc:
+            end &= active
         ends = end.nonzero().squeeze(1)
-        if ends.numel():
-            g, tr = gid[ends], trial[ends]
-            rec.success[g, tr] = ~collided[ends]
-            rec.moves[g, tr] = k[ends]
-            rec.forward[g, tr] = new_state.n_forward[ends].long()
-            rec.distance[g, tr] = new_state.distance[ends].double()
-            rec.cells[g, tr] = visited[ends].sum(dim=1)
-        if sel.numel():
+        n_ends = ends.numel()
+        if n_ends:
+            ended.append(torch.stack([new_state.distance.double(), gid, trial, collided, k,
+                                      new_state.n_forward])[:, ends])
+            # bytes summed in int32: the same counts, ~2x faster than a bool sum here
+            ended_cells.append(visited[ends].view(torch.uint8).sum(dim=1, dtype=torch.int32))
+        if is_route is not None and any_here:
             # Poses of the route agents during their last `route_last` trials (every move of them).
-            here = torch.isin(gid, sel) & active & (trial >= T - route_last)
-            if bool(here.any()):
-                pose = torch.stack([new_state.x[here].double(), new_state.y[here].double(),
-                                    new_state.heading[here].double()], dim=1)       # (n, 3)
-                route_buf.append((gid[here], pose, trial[here]))
-        if ends.numel():
+            pose = torch.stack([new_state.x[here].double(), new_state.y[here].double(),
+                                new_state.heading[here].double()], dim=1)       # (n, 3)
+            route_buf.append((gid[here], pose, trial[here]))
+        if n_ends:
             # Per-agent restart: the ended agents go back to the start pose, learning kept.
-            trial = trial + end.long()
-            k = torch.where(end, torch.zeros_like(k), k)
+            trial += end
+            k.masked_fill_(end, 0)
             astate = arena.reset(Bc, state=new_state, where=end)
             sensors = torch.where(end[:, None], start_sensors, sensors2)
-            for i, (c, sl) in enumerate(zip(ctrls, slices)):
-                cstates[i] = c.new_trial(cstates[i], end[sl])
-            visited[ends] = False
-            visited[ends, start_cell[ends]] = True
+            for i, c, sl in groups_now:
+                cstates[i] = c.new_trial(cstates[i], end if sl is None else end[sl])
+            visited[ends] = start_visited[ends]
             active = trial < T
+            n_active = int(active.sum())
+            here = None
             if bar is not None:
-                bar.update(int(ends.numel()))
+                bar.update(n_ends)
                 if n_loop % 500 == 0:
                     bar.set_postfix(moves=n_loop, agents=n_active, refresh=False)
         else:
             astate, sensors = new_state, sensors2
     if bar is not None:
         bar.close()
+    if ended:
+        dist, g, tr, col, n_moves, n_fwd = torch.cat(ended, dim=1)
+        at = g.long() * T + tr.long()                                       # flat (agent, trial)
+        rec.success.view(-1)[at] = col == 0
+        rec.moves.view(-1)[at] = n_moves.long()
+        rec.forward.view(-1)[at] = n_fwd.long()
+        rec.distance.view(-1)[at] = dist
+        rec.cells.view(-1)[at] = torch.cat(ended_cells).long()
     return rec, (route_buf, arena.reset(1)), n_loop
 
 

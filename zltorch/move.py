@@ -172,14 +172,43 @@ def run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Te
     if rand is None:
         rand = draw_move_random(params, B, n_r, random_prob, generator, state.t_us.dtype)
     _check_inputs(params, state, cs, us_if, rand)
-    if backend != "torch":
-        from .kernels import fused_available, run_move_fused
-        needs_grad = torch.is_grad_enabled() and (
-            state.w.requires_grad or state.vx.requires_grad
-            or any(isinstance(v, torch.Tensor) and v.requires_grad
-                   for v in params.numeric().values()))
-        if backend == "fused" or (fused_available() and not needs_grad and not record
-                                  and relax is None):
-            return run_move_fused(params, state, cs, us_if, rand, aversive=aversive)
+    if _use_fused(backend, state, params, record, relax):
+        from .kernels import run_move_fused
+        return run_move_fused(params, state, cs, us_if, rand, aversive=aversive)
     return run_move_torch(params, state, cs, us_if, rand, aversive=aversive, record=record,
                           relax=relax)
+
+
+def params_need_grad(params: ZLParams) -> bool:
+    """Whether any per-agent parameter tensor of ``params`` requires grad."""
+    return any(isinstance(v, torch.Tensor) and v.requires_grad for v in params.numeric().values())
+
+
+def _use_fused(backend: str, state: ZLState, params: ZLParams, record: bool = False,
+               relax: Optional[Relaxation] = None, params_grad: Optional[bool] = None) -> bool:
+    """run_move's choice of path: "fused" always, "torch" never, "auto" unless gradients,
+    recordings or a Relaxation need the torch loop.  ``params_grad`` may pass
+    ``params_need_grad(params)`` computed once (the experiment's controllers do: the parameters
+    do not change during a run, and the check is a loop over every field)."""
+    if backend == "torch":
+        return False
+    if backend == "fused":
+        return True
+    from .kernels import fused_available
+    needs_grad = torch.is_grad_enabled() and (
+        state.w.requires_grad or state.vx.requires_grad
+        or (params_need_grad(params) if params_grad is None else params_grad))
+    return fused_available() and not needs_grad and not record and relax is None
+
+
+def run_move_prepared(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
+                      rand: MoveRandom, aversive: bool, backend: str,
+                      params_grad: bool) -> MoveResult:
+    """:func:`run_move` for a caller that built ``cs``, ``us_if`` and ``rand`` itself with the
+    right shapes (the experiment's ZL controller, once per move): no input checks, the same
+    choice of path (with ``params_grad = params_need_grad(params)`` computed once), no
+    recording.  Same results as ``run_move(..., rand=rand, backend=backend)``."""
+    if _use_fused(backend, state, params, params_grad=params_grad):
+        from .kernels import run_move_fused_unchecked
+        return run_move_fused_unchecked(params, state, cs, us_if, rand, aversive)
+    return run_move_torch(params, state, cs, us_if, rand, aversive=aversive)

@@ -33,7 +33,7 @@ from typing import Any, Optional
 import torch
 
 from ..arena.freepath import FREE_PATH_TABLE
-from ..move import run_move
+from ..move import BACKENDS, draw_move_random, params_need_grad, run_move_prepared
 from ..network import ZLState, initial_state as zl_initial_state
 from ..params import ZLParams
 from . import qlearning as ql
@@ -49,8 +49,14 @@ _BITS = torch.tensor([1, 2, 4, 8, 16], dtype=torch.long)
 
 def sensor_codes(sensors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, 5) bool sensors -> (raw code (B,) in 0..31, free-path code (B,) in 0..3)."""
-    raw = (sensors.long() * _BITS).sum(dim=1)
+    raw = _raw_code(sensors)
     return raw, _FP[raw]
+
+
+def _raw_code(sensors: torch.Tensor) -> torch.Tensor:
+    # an integer matrix-vector product: the same sum of bits as (sensors.long() * _BITS).sum(1),
+    # in two ops instead of three
+    return sensors.long() @ _BITS
 
 
 def _cs_tables(n_cs: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -99,6 +105,8 @@ class ZLController:
     n_cs: Optional[int] = None               # None: 6 if any agent is raw, else 4
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:   # run_move's check, made once here (act skips it)
+            raise ValueError(f"backend: {self.backend!r}; expected one of {BACKENDS}")
         B = self.is_raw.shape[0]
         self.n_agents = B
         if self.n_cs is None:
@@ -111,6 +119,14 @@ class ZLController:
         self._scale = torch.where(cx, tp.cx_intensity[:, None], tp.cs_intensity[:, None])
         self._us = tp.us_intensity                   # (B,)
         self._rrp = tp.random_response_prob.double()  # (B,)
+        # Precomputed once for act(), which runs every move: one CS-pattern table for both
+        # codings (free-path rows 0-31, raw rows 32-63) and each agent's row offset in it, so
+        # a pattern is one lookup; the US column; the no-exploration probabilities.
+        self._table = torch.cat([self._fp, self._raw])                    # (64, n_cs)
+        self._row_off = (self.is_raw.long() * 32) if bool(self.is_raw.any()) else None
+        self._us_col = self._us[:, None]                                  # (B, 1)
+        self._no_rrp = torch.zeros_like(self._rrp)
+        self._params_grad = params_need_grad(self.params)
 
     def init(self, generator: Optional[torch.Generator] = None) -> ZLState:
         """Naive agents (traces 0, VX 0, W = w_init)."""
@@ -118,33 +134,49 @@ class ZLController:
 
     def select(self, index: torch.Tensor, cstate: ZLState) -> tuple["ZLController", ZLState]:
         """The controller and state of a subset of its agents (index (b,) long)."""
-        return (ZLController(self.params.select(index), self.is_raw[index], self.backend,
-                             self.dtype, self.n_cs), cstate.select(index))
+        # Scalar parameters are every agent's: the same object is kept (ZLParams.select would
+        # validate an equal copy, and the kernel's packed parameters are cached per object).
+        params = self.params if self.params.batch_size() is None else self.params.select(index)
+        return (ZLController(params, self.is_raw[index], self.backend, self.dtype, self.n_cs),
+                cstate.select(index))
 
     def cs(self, sensors: torch.Tensor) -> torch.Tensor:
         """(B, 5) sensors -> (B, n_cs) CS intensities."""
-        raw, _ = sensor_codes(sensors)
-        pattern = torch.where(self.is_raw[:, None], self._raw[raw], self._fp[raw])
-        return pattern * self._scale
+        raw = _raw_code(sensors)
+        if self._row_off is not None:
+            raw = raw + self._row_off
+        return self._table[raw] * self._scale
 
-    needs_outcomes = True   # act() uses arena.outcomes (the engine may pass them precomputed)
+    needs_outcomes = True   # act() uses arena.outcomes (the engine may pass them precomputed,
+                            # and then arena_state, which is read only for them, as None)
+
+    @property
+    def wastes_moves(self) -> bool:
+        """Whether act() can answer -1 (no move): only with no_response="wasted"."""
+        return self.params.no_response == "wasted"
 
     def act(self, cstate: ZLState, sensors: torch.Tensor, arena: Any, arena_state: Any,
             trial: torch.Tensor, generator: Optional[torch.Generator] = None,
             outcomes: Optional[torch.Tensor] = None):
         # §4.3 rule 2: random responses with probability 0.4 per move in trials 0..29, then none.
-        p = torch.where(trial < self.params.random_response_trials, self._rrp,
-                        torch.zeros_like(self._rrp))
+        p = torch.where(trial < self.params.random_response_trials, self._rrp, self._no_rrp)
         # The US a response would bring: us_intensity where it would collide (§4.2).
         if outcomes is None:
             outcomes = arena.outcomes(arena_state)                                  # (B, 3) bool
-        us_if = self._us[:, None] * outcomes.to(self.dtype)                         # (B, 3)
-        res = run_move(self.params, cstate, self.cs(sensors), us_if, aversive=True,
-                       random_prob=p, generator=generator, backend=self.backend)
+        us_if = self._us_col * outcomes.to(self.dtype)                              # (B, 3)
+        # run_move(..., random_prob=p, generator=generator) without its per-move input checks:
+        # cs, us_if and the draws are made here with the right shapes.
+        rand = draw_move_random(self.params, cstate.batch_size, cstate.n_responses, p, generator,
+                                cstate.t_us.dtype)
+        res = run_move_prepared(self.params, cstate, self.cs(sensors), us_if, rand, True,
+                                self.backend, self._params_grad)
         return res.response, res.state
 
     def learn(self, cstate: ZLState, pending: ZLState, sensors2, collided, active) -> ZLState:
-        # ZL learned inside the move; finished agents keep their state unchanged.
+        # ZL learned inside the move; finished agents keep their state unchanged (the move's
+        # new state is fresh, so while every agent is active it is kept as it is).
+        if bool(active.all()):
+            return pending
         return cstate.merge(pending, active)
 
     def new_trial(self, cstate: ZLState, where: torch.Tensor) -> ZLState:
@@ -166,6 +198,13 @@ class QController:
         self.n_agents = self.is_raw.shape[0]
         if self.n_states is None:
             self.n_states = 32 if bool(self.is_raw.any()) else 4
+        # Precomputed once for obs(), act() and learn(), which run every move: one table maps
+        # (raw code + 32 for raw agents) to the observed state; the agents' row indices. The
+        # observations made here are in range by construction, so the hot path uses Q-learning
+        # without its input checks (qlearning's public act / update keep them).
+        self._obs_table = torch.cat([_FP, torch.arange(32)])               # (64,)
+        self._row_off = (self.is_raw.long() * 32) if bool(self.is_raw.any()) else None
+        self._rows = torch.arange(self.n_agents)
 
     def init(self, generator: Optional[torch.Generator] = None) -> ql.QState:
         return ql.initial_state(self.n_agents, self.n_states, 3, self.dtype)
@@ -175,23 +214,28 @@ class QController:
                 ql.QState(q=cstate.q[index], n=cstate.n[index]))
 
     def obs(self, sensors: torch.Tensor) -> torch.Tensor:
-        raw, fp = sensor_codes(sensors)
-        return torch.where(self.is_raw, raw, fp)
+        """(B, 5) sensors -> (B,) observed state: the raw code (q32) or the free-path code (q4)."""
+        raw = _raw_code(sensors)
+        if self._row_off is None:
+            return _FP[raw]
+        return self._obs_table[raw + self._row_off]
 
     needs_outcomes = False
+    reads_arena_state = False   # act() ignores arena_state (the engine may pass None)
+    wastes_moves = False        # act() always answers an action
 
     def act(self, cstate: ql.QState, sensors: torch.Tensor, arena: Any, arena_state: Any,
             trial: torch.Tensor, generator: Optional[torch.Generator] = None,
             outcomes: Optional[torch.Tensor] = None):
         obs = self.obs(sensors)
-        actions = ql.act(self.params, cstate, obs, generator)
+        actions = ql.act_unchecked(self.params, cstate, obs, generator, self._rows)
         return actions, (obs, actions)
 
     def learn(self, cstate: ql.QState, pending, sensors2, collided, active) -> ql.QState:
         obs, actions = pending
         # a collision ends the trial (terminal); a trial cut at M moves bootstraps as usual.
-        return ql.update(self.params, cstate, obs, actions, ql.collision_reward(
-            self.params, collided, self.dtype), self.obs(sensors2), collided, mask=active)
+        return ql.update_unchecked(self.params, cstate, obs, actions, ql.collision_reward(
+            self.params, collided, self.dtype), self.obs(sensors2), collided, active, self._rows)
 
     def new_trial(self, cstate, where):
         return cstate

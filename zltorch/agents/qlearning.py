@@ -35,8 +35,10 @@ __all__ = [
     "QState",
     "initial_state",
     "act",
+    "act_unchecked",
     "collision_reward",
     "update",
+    "update_unchecked",
     "reset",
 ]
 
@@ -157,11 +159,19 @@ def act(
     """
     obs = obs.long()
     _check_obs(obs, qstate, "obs")
-    b = torch.arange(qstate.n_agents, device=obs.device)
+    return act_unchecked(params, qstate, obs, generator)
+
+
+def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
+                  generator: torch.Generator | None = None,
+                  rows: torch.Tensor | None = None) -> torch.Tensor:
+    """:func:`act` without the checks of ``obs`` (long, (B,), states in range), for a caller that
+    made it so (the experiment's controller, every move); ``rows`` may pass ``arange(B)``."""
+    b = torch.arange(qstate.n_agents, device=obs.device) if rows is None else rows
     q_s = qstate.q[b, obs]  # (B, A)
     is_max = q_s == q_s.max(dim=-1, keepdim=True).values  # (B, A)
     keys = torch.rand(q_s.shape, generator=generator, device=q_s.device)  # (B, A)
-    greedy = torch.where(is_max, keys, torch.full_like(keys, -1.0)).argmax(dim=-1)  # (B,)
+    greedy = torch.where(is_max, keys, -1.0).argmax(dim=-1)  # (B,)
     if params.epsilon <= 0.0:
         return greedy
     # epsilon-greedy: draw both numbers for every agent so the stream does not depend on the outcome
@@ -204,11 +214,21 @@ def update(
             f"actions must have shape {tuple(obs.shape)} and values in [0, {qstate.n_actions - 1}]; "
             f"got shape {tuple(actions.shape)}"
         )
+    return update_unchecked(params, qstate, obs, actions, reward, next_obs, terminal, mask)
+
+
+def update_unchecked(params: QParams, qstate: QState, obs: torch.Tensor, actions: torch.Tensor,
+                     reward: torch.Tensor, next_obs: torch.Tensor, terminal: torch.Tensor,
+                     mask: torch.Tensor | None = None,
+                     rows: torch.Tensor | None = None) -> QState:
+    """:func:`update` without the checks of ``obs``, ``actions`` and ``next_obs`` (long, (B,),
+    in range), for a caller that made them so (the experiment's controller, every move);
+    ``rows`` may pass ``arange(B)``."""
     B = qstate.n_agents
     dev = qstate.q.device
     if mask is None:
         mask = torch.ones(B, dtype=torch.bool, device=dev)
-    b = torch.arange(B, device=dev)
+    b = torch.arange(B, device=dev) if rows is None else rows
 
     # Eq. Q1: count the visit first, so the first update of a pair uses eta = c / 1.
     n_old = qstate.n[b, obs, actions]  # (B,)

@@ -42,8 +42,8 @@ from ..network import ZLState
 from ..params import ZLParams
 from ._build import build_and_load
 
-__all__ = ["fused_available", "run_move_fused", "kernel_info", "set_kernel_options",
-           "PARAM_ORDER"]
+__all__ = ["fused_available", "run_move_fused", "run_move_fused_unchecked", "kernel_info",
+           "set_kernel_options", "PARAM_ORDER"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("zl_move.c", "zl_move_body.h")
@@ -193,8 +193,14 @@ def _packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor
         ref, tvers, table = hit
         if ref() is params and all(t._version == v for t, v in tvers):
             return table
-    tp = params.as_tensors(B, dtype)
-    table = torch.stack([getattr(tp, name).detach().to(dtype) for name in PARAM_ORDER]).contiguous()
+    if B != 1 and params.batch_size() is None:
+        # Scalar parameters: every column is the same, so a new batch size (the experiment
+        # drops finished agents every few hundred moves) only widens the one-agent table.
+        table = _packed_params(params, 1, dtype).expand(-1, B).contiguous()
+    else:
+        tp = params.as_tensors(B, dtype)
+        table = torch.stack([getattr(tp, name).detach().to(dtype)
+                             for name in PARAM_ORDER]).contiguous()
     if len(_param_cache) >= _PARAM_CACHE_MAX:
         dead = [k for k, (r, _, _) in _param_cache.items() if r() is None]
         for k in dead or list(_param_cache)[:1]:
@@ -225,22 +231,41 @@ def run_move_fused(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: to
     flow.  ``MoveResult.p`` and ``.y`` are None.  Falls back to the pure-torch path where the
     kernel is unavailable, for other dtypes or devices, or beyond 16 CSs / 8 responses.
     """
-    lib = _load()
-    dt = state.t_us.dtype
     B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
     S = params.move_steps
-    if (lib is None or dt not in (torch.float32, torch.float64) or n_cs > MAX_CS
-            or n_r > MAX_R or state.t_us.device.type != "cpu"):
+    if _fused_ok(state):
+        if cs.shape != (B, n_cs):
+            raise ValueError(f"cs has shape {tuple(cs.shape)}; expected ({B}, {n_cs})")
+        if us_if.shape != (B, n_r):
+            raise ValueError(f"us_if has shape {tuple(us_if.shape)}; expected ({B}, {n_r})")
+        if rand.noise.shape != (S, B, n_r) or rand.pick.shape != (S, B):
+            raise ValueError(f"rand.noise / rand.pick have shapes {tuple(rand.noise.shape)} / "
+                             f"{tuple(rand.pick.shape)}; expected ({S}, {B}, {n_r}) / ({S}, {B})")
+        if rand.random_move.shape != (B,) or rand.random_response.shape != (B,):
+            raise ValueError(f"rand.random_move / rand.random_response must have shape ({B},)")
+    return run_move_fused_unchecked(params, state, cs, us_if, rand, aversive)
+
+
+def _fused_ok(state: ZLState) -> bool:
+    """Whether the kernel can run this state (else the pure-torch fallback)."""
+    t = state.t_us
+    return (_load() is not None and t.dtype in (torch.float32, torch.float64)
+            and state.t_cs.shape[1] <= MAX_CS and state.t_r.shape[1] <= MAX_R
+            and t.device.type == "cpu")
+
+
+def run_move_fused_unchecked(params: ZLParams, state: ZLState, cs: torch.Tensor,
+                             us_if: torch.Tensor, rand: MoveRandom,
+                             aversive: bool = True) -> MoveResult:
+    """:func:`run_move_fused` without the shape checks of its inputs, for a caller that made
+    them itself with the right shapes (``zltorch.move.run_move_prepared``, once per move of the
+    experiment).  dtypes and layouts are still converted where they differ, and the fallback
+    to the pure-torch path is the same."""
+    if not _fused_ok(state):
         return run_move_torch(params, state, cs, us_if, rand, aversive=aversive)
-    if cs.shape != (B, n_cs):
-        raise ValueError(f"cs has shape {tuple(cs.shape)}; expected ({B}, {n_cs})")
-    if us_if.shape != (B, n_r):
-        raise ValueError(f"us_if has shape {tuple(us_if.shape)}; expected ({B}, {n_r})")
-    if rand.noise.shape != (S, B, n_r) or rand.pick.shape != (S, B):
-        raise ValueError(f"rand.noise / rand.pick have shapes {tuple(rand.noise.shape)} / "
-                         f"{tuple(rand.pick.shape)}; expected ({S}, {B}, {n_r}) / ({S}, {B})")
-    if rand.random_move.shape != (B,) or rand.random_response.shape != (B,):
-        raise ValueError(f"rand.random_move / rand.random_response must have shape ({B},)")
+    lib = _state["lib"]
+    dt = state.t_us.dtype
+    B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
     long, f = torch.long, dt
     empty = torch.empty
     t_cs, t_us, t_r = empty((B, n_cs), dtype=f), empty(B, dtype=f), empty((B, n_r), dtype=f)
@@ -255,14 +280,19 @@ def run_move_fused(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: to
            _c(rand.pick, long), _c(rand.random_move, torch.bool),
            _c(rand.random_response, long))
     outs = (t_cs, t_us, t_r, vx, w, r_active, r_left, response, response_step, us)
-    ptrs = [t.data_ptr() for t in ins] + [t.data_ptr() for t in outs]
-    args = _ArgArray(B, n_cs, n_r, S, params.cs_steps, params.response_steps, params.us_steps,
-                     params.explore_noise_step, params.trace_reset == "move",
-                     params.no_response == "random", params.w_bound == "clip", bool(aversive),
-                     _options["flush_denormals"], _threads_for(B), *ptrs)
+    args = _ArgArray(*_header(params, B, n_cs, n_r, aversive),
+                     *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs])
     fn = lib.zl_move_f64 if dt == torch.float64 else lib.zl_move_f32
     if B > 0 and fn(args) != 0:
         raise RuntimeError("zl_move kernel rejected its arguments")
     new = ZLState(t_cs=t_cs, t_us=t_us, t_r=t_r, vx=vx, w=w, r_active=r_active, r_left=r_left)
     return MoveResult(response=response, response_step=response_step, us=us, state=new,
                       p=None, y=None)
+
+
+def _header(params: ZLParams, B: int, n_cs: int, n_r: int, aversive: bool) -> tuple:
+    """The integer fields of the kernel's arguments (_INT_FIELDS), in order."""
+    return (B, n_cs, n_r, params.move_steps, params.cs_steps, params.response_steps,
+            params.us_steps, params.explore_noise_step, params.trace_reset == "move",
+            params.no_response == "random", params.w_bound == "clip", bool(aversive),
+            _options["flush_denormals"], _threads_for(B))
