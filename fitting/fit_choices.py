@@ -103,7 +103,10 @@ def main(argv=None) -> int:
         _fail(f"{args.data}: every subject needs at least 2 trials to hold some out "
               f"(subject {data.subjects[int(data.n_trials.argmin())]!r} has {int(data.n_trials.min())})")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _fail(f"cannot create --out {out}: {e.strerror or e}")
     S = data.n_subjects
     print(f"{args.data}: {S} subjects, {int(data.n_trials.sum())} trials, {data.n_responses} responses, "
           f"{data.n_cues} cue(s)")

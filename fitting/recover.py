@@ -82,7 +82,10 @@ def main(argv=None) -> int:
     except ValueError as e:
         _fail(f"--params: {e}")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _fail(f"cannot create --out {out}: {e.strerror or e}")
 
     res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=probs,
                        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,

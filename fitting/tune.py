@@ -138,7 +138,10 @@ def main(argv=None) -> int:
             study_name=args.study_name, out=Path(out), heartbeat=args.heartbeat, grace=args.grace,
             progress=not args.no_progress, enqueue_base=args.enqueue_table3)
         cfg.validate()
-        Path(out).mkdir(parents=True, exist_ok=True)
+        try:
+            Path(out).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"cannot create --out {out}: {e.strerror or e}") from None
         study, cfg, ref = run_study(cfg, log=lambda m: print(m, flush=True))
         summary = write_outputs(study, cfg, ref, Path(out))
     except (StorageError, CurveFormatError, ValueError) as e:

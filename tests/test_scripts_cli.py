@@ -1,0 +1,38 @@
+"""Every command-line script: --help works, and an --out that cannot be created is a one-line
+error with exit status 2, not a traceback."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = ["experiments/avoid.py", "experiments/conditioning.py", "experiments/ceiling.py",
+           "fitting/tune.py", "fitting/fit_choices.py", "fitting/recover.py",
+           "fitting/make_reference.py", "benchmarks/bench_kernel.py", "benchmarks/bench_arena.py"]
+UNWRITABLE = "/proc/zltorch-cannot-create-this"
+
+
+def run(*args):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_help(script):
+    out = run(script, "--help")
+    assert out.returncode == 0, out.stderr
+    assert "usage" in out.stdout.lower()
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to make an uncreatable path")
+@pytest.mark.parametrize("script,extra", [
+    ("experiments/avoid.py", ["--quick"]), ("experiments/conditioning.py", []),
+    ("experiments/ceiling.py", ["--agents", "2", "--moves", "2"]), ("fitting/tune.py", ["--quick"]),
+    ("fitting/recover.py", ["--quick"]), ("fitting/fit_choices.py", ["--quick"])])
+def test_unwritable_out_exits_2_with_a_message(script, extra):
+    out = run(script, *extra, "--out", UNWRITABLE)
+    assert out.returncode == 2, (out.stdout[-500:], out.stderr[-1500:])
+    assert "Traceback" not in out.stderr
+    assert "zltorch-cannot-create-this" in out.stderr or "no DATA given" in out.stderr
