@@ -40,7 +40,7 @@ import torch
 from ..move import MoveRandom, MoveResult, run_move_torch
 from ..network import ZLState
 from ..params import ZLParams
-from ._build import build_and_load
+from ._build import build_and_load, load_once
 
 __all__ = ["fused_available", "run_move_fused", "run_move_fused_unchecked", "kernel_info",
            "set_kernel_options", "PARAM_ORDER"]
@@ -87,7 +87,7 @@ _ArgArray = ctypes.c_int64 * (len(_INT_FIELDS) + len(_PTR_FIELDS))
 # ------------------------------------------------------------------------------------------------
 _lock = threading.Lock()
 _state: dict = {"tried": False, "lib": None, "reason": None, "path": None, "flags": None,
-                "cc": None, "warned": False}
+                "cc": None}
 _options = {"flush_denormals": True, "threads": None}
 try:
     _ENV_THREADS = max(1, int(os.environ["ZLTORCH_THREADS"]))
@@ -113,22 +113,15 @@ def _build_and_load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
     return lib, reason
 
 
+def _warn_unavailable(reason: str) -> None:
+    if os.environ.get("ZLTORCH_NO_FUSED", "") in ("", "0"):   # switched off on purpose: quiet
+        warnings.warn(f"zltorch: the fused move kernel is not available ({reason}); "
+                      f"the pure-torch path is used instead (same results, about "
+                      f"10-100x slower).", RuntimeWarning, stacklevel=5)
+
+
 def _load() -> Optional[ctypes.CDLL]:
-    if not _state["tried"]:
-        with _lock:
-            if not _state["tried"]:
-                try:
-                    lib, reason = _build_and_load()
-                except Exception as exc:  # any surprise while building: fall back, say why
-                    lib, reason = None, f"{type(exc).__name__}: {exc}"
-                _state.update(lib=lib, reason=reason, tried=True)
-                if lib is None and not _state["warned"] and not (
-                        os.environ.get("ZLTORCH_NO_FUSED", "") not in ("", "0")):
-                    _state["warned"] = True
-                    warnings.warn(f"zltorch: the fused move kernel is not available ({reason}); "
-                                  f"the pure-torch path is used instead (same results, about "
-                                  f"10-100x slower).", RuntimeWarning, stacklevel=3)
-    return _state["lib"]
+    return load_once(_state, _lock, _build_and_load, _warn_unavailable)
 
 
 def fused_available() -> bool:

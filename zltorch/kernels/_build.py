@@ -114,3 +114,20 @@ def build_and_load(prefix: str, sources: Sequence[str], flag_sets: Sequence[Sequ
         return lib, None, {"path": str(path), "flags": list(flags),
                            "cc": f"{cc} ({version.splitlines()[0]})"}
     return None, f"{sources[0]} could not be built: " + " | ".join(errors), {}
+
+
+def load_once(state: dict, lock, build: Callable[[], tuple[Optional[ctypes.CDLL], Optional[str]]],
+              on_failure: Optional[Callable[[str], None]] = None) -> Optional[ctypes.CDLL]:
+    """``build()`` at most once per process (thread-safe), its library or None kept in
+    ``state`` (keys lib, reason, tried); ``on_failure(reason)`` is called once where it fails."""
+    if not state["tried"]:
+        with lock:
+            if not state["tried"]:
+                try:
+                    lib, reason = build()
+                except Exception as exc:  # any surprise while building: fall back, say why
+                    lib, reason = None, f"{type(exc).__name__}: {exc}"
+                state.update(lib=lib, reason=reason, tried=True)
+                if lib is None and on_failure is not None:
+                    on_failure(reason)
+    return state["lib"]

@@ -24,7 +24,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ._build import build_and_load
+from ._build import build_and_load, load_once
 
 __all__ = ["arena_kernel_available", "arena_kernel_info", "ArenaKernel"]
 
@@ -86,15 +86,7 @@ def _build_and_load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
 
 
 def _load() -> Optional[ctypes.CDLL]:
-    if not _state["tried"]:
-        with _lock:
-            if not _state["tried"]:
-                try:
-                    lib, reason = _build_and_load()
-                except Exception as exc:  # any surprise while building: fall back, say why
-                    lib, reason = None, f"{type(exc).__name__}: {exc}"
-                _state.update(lib=lib, reason=reason, tried=True)
-    return _state["lib"]
+    return load_once(_state, _lock, _build_and_load)
 
 
 def arena_kernel_available() -> bool:
