@@ -58,6 +58,8 @@ def classical_suite(params: ZLParams, args: Args, g: torch.Generator) -> dict:
     control, _ = classical_trials(n2, T, ClassicalSchedule(cs_columns=()), batch=B, generator=g)
     control_carried, _ = classical_trials(n2, T, ClassicalSchedule(cs_columns=()), batch=B,
                                           reset_traces=False, generator=g)
+    paired_carried, _ = classical_trials(n2, T, ClassicalSchedule(cs_columns=(0,)), batch=B,
+                                         reset_traces=False, generator=g)
     extinct, _ = classical_trials(n2, T, ClassicalSchedule(cs_columns=(0,), us=False),
                                   state=state, generator=g)
     n3 = ZLNetwork(3, 3, params)
@@ -74,6 +76,7 @@ def classical_suite(params: ZLParams, args: Args, g: torch.Generator) -> dict:
         "acquisition_p_before_us": mean(paired),
         "us_only_control_reset": mean(control),
         "us_only_control_carried": mean(control_carried),
+        "acquisition_carried": mean(paired_carried),
         "extinction_p_before_us": mean(extinct),
         "blocking": {"B_after_A_pretraining": blocked.mean().item(),
                      "B_in_compound_only": compound.mean().item(),
@@ -167,8 +170,8 @@ def summary(res: dict) -> None:
     print("paradigm                         Table3/move   Table3/never  CLASSICAL_PARAMS")
     am, an = res["avoidance_table3_reset_move"], res["avoidance_table3_reset_never"]
     print(f"avoidance toy (first, last 100)  {f(am[0])},{f(am[-1])}  {f(an[0])},{f(an[-1])}   -")
-    for key in ("acquisition_p_before_us", "us_only_control_reset", "us_only_control_carried",
-                "extinction_p_before_us"):
+    for key in ("acquisition_p_before_us", "us_only_control_reset", "acquisition_carried",
+                "us_only_control_carried", "extinction_p_before_us"):
         a, c = res["classical_table3"][key], res["classical_classical_params"][key]
         print(f"{key:32s} {f(a[0])}->{f(a[-1])}               -     {f(c[0])}->{f(c[-1])}")
     for k in ("B_after_A_pretraining", "B_in_compound_only", "B_alone"):
