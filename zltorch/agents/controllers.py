@@ -205,12 +205,25 @@ class QController:
         self._obs_table = torch.cat([_FP, torch.arange(32)])               # (64,)
         self._row_off = (self.is_raw.long() * 32) if bool(self.is_raw.any()) else None
         self._rows = torch.arange(self.n_agents)
+        own = self.params.batch_size()
+        if own is not None and own != self.n_agents:
+            raise ValueError(f"QController: QParams holds per-agent tensors of length {own}, but "
+                             f"the controller has {self.n_agents} agents")
+        # Exploration limited to the first trials: only where a schedule is set (the paper's
+        # agent is greedy in every trial, and its random stream must stay as it is).
+        p = self.params
+        self._eps_schedule = (isinstance(p.epsilon_trials, torch.Tensor)
+                              or p.epsilon_trials != float("inf"))
+        self._eps = p.per_agent("epsilon", self.n_agents, torch.float64)
+        self._eps_trials = p.per_agent("epsilon_trials", self.n_agents, torch.float64)
 
     def init(self, generator: Optional[torch.Generator] = None) -> ql.QState:
-        return ql.initial_state(self.n_agents, self.n_states, 3, self.dtype)
+        return ql.initial_state(self.n_agents, self.n_states, 3, self.dtype,
+                                q_init=self.params.per_agent("q_init", self.n_agents, self.dtype))
 
     def select(self, index: torch.Tensor, cstate: ql.QState) -> tuple["QController", ql.QState]:
-        return (QController(self.params, self.is_raw[index], self.dtype, self.n_states),
+        return (QController(self.params.select(index), self.is_raw[index], self.dtype,
+                            self.n_states),
                 ql.QState(q=cstate.q[index], n=cstate.n[index]))
 
     def obs(self, sensors: torch.Tensor) -> torch.Tensor:
@@ -228,7 +241,10 @@ class QController:
             trial: torch.Tensor, generator: Optional[torch.Generator] = None,
             outcomes: Optional[torch.Tensor] = None):
         obs = self.obs(sensors)
-        actions = ql.act_unchecked(self.params, cstate, obs, generator, self._rows)
+        eps = None
+        if self._eps_schedule:
+            eps = torch.where(trial.double() < self._eps_trials, self._eps, 0.0)
+        actions = ql.act_unchecked(self.params, cstate, obs, generator, self._rows, eps)
         return actions, (obs, actions)
 
     def learn(self, cstate: ql.QState, pending, sensors2, collided, active) -> ql.QState:

@@ -25,12 +25,15 @@ inactive agents are masks, never Python branches over agents.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
+from typing import Union
 
 import torch
 
 __all__ = [
     "LR_READINGS",
+    "Q_RANGES",
     "QParams",
     "QState",
     "initial_state",
@@ -46,27 +49,68 @@ __all__ = [
 LR_READINGS: dict[str, float] = {"1.6": 1.6, "1/6": 1.0 / 6.0}
 
 
+Number = Union[float, int, torch.Tensor]
+
+# Valid ranges: (low, high, low_open).  One table for the checks and for the search space
+# (zltorch.search), so that a searched value is always a legal one.
+Q_RANGES: dict[str, tuple[float, float, bool]] = {
+    "lr_numerator": (0.0, math.inf, True),
+    "lr_power": (0.0, 1.0, False),
+    "gamma": (0.0, 1.0, False),
+    "punishment": (0.0, math.inf, False),
+    "epsilon": (0.0, 1.0, False),
+    "epsilon_trials": (0.0, math.inf, False),
+    "q_init": (-math.inf, math.inf, False),
+}
+
+
 @dataclass(frozen=True)
 class QParams:
-    """Constants of the Q-learning agent (Table 4). Scalars; validated on construction.
+    """Constants of the Q-learning agent (Table 4), validated on construction.
+
+    Each field is a number or a (B,) tensor holding one value per agent, so that one batch runs
+    many parameter sets (as ``ZLParams`` does); the defaults are Table 4 and the readings below.
 
     gamma = 0.9 (not in the paper): the only reinforcement is the punishment at a collision, and the
     episode ends there. With gamma = 0 only the state-action pair immediately before a collision
     would ever become negative; a discount < 1 lets the punishment propagate back so that states
     that lead to a collision a few moves later also look bad (0.9**k after k moves), while keeping
     the values bounded in the non-terminating 400-step trials.
+
+    ``lr_power``, ``epsilon_trials`` and ``q_init`` are not in the paper; their defaults are the
+    paper's agent (eta = c / n, greedy, a naive table of zeros). They are here so that a search can
+    give Q-learning the same chance as the operant model: a learning-rate schedule
+    eta = c / n(i, a)**p (p = 0: a constant rate), exploration limited to the first trials (as
+    §4.3 limits the operant model's random responses), optimistic or pessimistic initial values.
     """
 
-    lr_numerator: float = 1.6  # c in eta = c / n(i, a), Table 4 "1,6" read as a decimal comma
-    gamma: float = 0.9  # discount factor, not in the paper (see class docstring)
-    punishment: float = 1.0  # magnitude of the reinforcement on collision, Table 4; r = -punishment
-    epsilon: float = 0.0  # probability of a uniformly random action, §4.3: greedy was best
+    lr_numerator: Number = 1.6  # c in eta = c / n(i, a)**p, Table 4 "1,6" read as a decimal comma
+    lr_power: Number = 1.0      # p in eta = c / n(i, a)**p: 1 is Table 4's schedule, 0 a constant rate
+    gamma: Number = 0.9         # discount factor, not in the paper (see class docstring)
+    punishment: Number = 1.0    # magnitude of the reinforcement on collision, Table 4; r = -punishment
+    epsilon: Number = 0.0       # probability of a uniformly random action, §4.3: greedy was best
+    epsilon_trials: Number = math.inf  # epsilon applies in trials < this (inf: every trial)
+    q_init: Number = 0.0        # initial value of every Q(i, a) (0: the paper's naive agent)
 
     def __post_init__(self) -> None:
-        _check("lr_numerator", self.lr_numerator, 0.0, float("inf"), "(0, inf)", open_low=True)
-        _check("gamma", self.gamma, 0.0, 1.0, "[0, 1]")
-        _check("punishment", self.punishment, 0.0, float("inf"), "[0, inf)")
-        _check("epsilon", self.epsilon, 0.0, 1.0, "[0, 1]")
+        sizes = set()
+        for name, (low, high, open_low) in Q_RANGES.items():
+            value = getattr(self, name)
+            text = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if high == math.inf else ']'}"
+            if isinstance(value, torch.Tensor):
+                if value.dim() > 1 or not torch.is_floating_point(value):
+                    raise ValueError(f"QParams.{name}: a {value.dtype} tensor of shape "
+                                     f"{tuple(value.shape)}; expected a number or a floating-point "
+                                     f"tensor of shape (B,)")
+                if value.dim() == 1:
+                    sizes.add(value.shape[0])
+                for i, v in enumerate(value.detach().reshape(-1).tolist()):
+                    _check(name, v, low, high, text, open_low, where=f" (agent {i})")
+            else:
+                _check(name, value, low, high, text, open_low)
+        if len(sizes) > 1:
+            raise ValueError(f"QParams: per-agent tensors have different lengths {sorted(sizes)}; "
+                             f"all (B,) tensors must share one B")
 
     @classmethod
     def from_reading(cls, lr_reading: str = "1.6", **kwargs) -> "QParams":
@@ -81,15 +125,60 @@ class QParams:
     def replace(self, **changes) -> "QParams":
         return replace(self, **changes)
 
+    def batch_size(self) -> int | None:
+        """The B of the per-agent tensors, or None where every field is a number."""
+        for name in Q_RANGES:
+            v = getattr(self, name)
+            if isinstance(v, torch.Tensor) and v.dim() == 1:
+                return v.shape[0]
+        return None
 
-def _check(name: str, value, low: float, high: float, text: str, open_low: bool = False) -> None:
+    def select(self, index) -> "QParams":
+        """The parameters of a subset of agents (per-agent tensors indexed, numbers kept)."""
+        if self.batch_size() is None:
+            return self
+        return self.replace(**{n: getattr(self, n)[index] for n in Q_RANGES
+                               if isinstance(getattr(self, n), torch.Tensor)
+                               and getattr(self, n).dim() == 1})
+
+    def per_agent(self, name: str, batch: int, dtype: torch.dtype) -> torch.Tensor | float:
+        """Field ``name`` as a (batch,) tensor of ``dtype`` if it is per-agent, else the number."""
+        v = getattr(self, name)
+        if isinstance(v, torch.Tensor):
+            return v.to(dtype).expand(batch) if v.dim() == 0 else v.to(dtype)
+        return float(v)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly dict (per-agent tensors become lists, inf stays a float)."""
+        return {n: (getattr(self, n).detach().tolist() if isinstance(getattr(self, n), torch.Tensor)
+                    else getattr(self, n)) for n in Q_RANGES}
+
+    @classmethod
+    def stack(cls, sets: list["QParams"]) -> "QParams":
+        """One QParams whose per-agent tensors hold each of ``sets`` (numbers only) in turn."""
+        if not sets:
+            raise ValueError("QParams.stack: expected at least one parameter set")
+        changes = {}
+        for name in Q_RANGES:
+            vals = [float(getattr(s, name)) for s in sets]
+            if len(set(vals)) > 1:
+                changes[name] = torch.tensor(vals, dtype=torch.float64)
+        return sets[0].replace(**changes)
+
+
+def _check(name: str, value, low: float, high: float, text: str, open_low: bool = False,
+           where: str = "") -> None:
     try:
+        if isinstance(value, (bool, str)):
+            raise TypeError
         v = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"QParams.{name}={value!r} is not a number; expected a float in {text}") from None
-    bad = v != v or v < low or v > high or (open_low and v == low)
+    infinite_ok = name == "epsilon_trials" and v == math.inf      # inf: epsilon in every trial
+    bad = (v != v or v < low or v > high or (open_low and v == low)
+           or (not math.isfinite(v) and not infinite_ok))
     if bad:
-        raise ValueError(f"QParams.{name}={value!r} is out of range; expected a value in {text}")
+        raise ValueError(f"QParams.{name}={value!r}{where} is out of range; expected a value in {text}")
 
 
 @dataclass
@@ -113,9 +202,10 @@ class QState:
 
 
 def initial_state(
-    n_agents: int, n_states: int, n_actions: int = 3, dtype: torch.dtype = torch.float32, device=None
+    n_agents: int, n_states: int, n_actions: int = 3, dtype: torch.dtype = torch.float32, device=None,
+    q_init: float | torch.Tensor = 0.0,
 ) -> QState:
-    """A naive agent per row: Q = 0, n = 0.
+    """A naive agent per row: Q = q_init (0: the paper's agent; a number or (B,) per agent), n = 0.
 
     >>> s = initial_state(50, 4)        # 50 repetitions of the 4-state agent
     >>> s.q.shape, s.n.shape
@@ -125,10 +215,10 @@ def initial_state(
         if int(v) != v or v < 1:
             raise ValueError(f"{name}={v!r} must be a positive integer")
     shape = (int(n_agents), int(n_states), int(n_actions))
-    return QState(
-        q=torch.zeros(shape, dtype=dtype, device=device),
-        n=torch.zeros(shape, dtype=torch.long, device=device),
-    )
+    q = torch.zeros(shape, dtype=dtype, device=device)
+    if isinstance(q_init, torch.Tensor) or q_init != 0.0:
+        q += torch.as_tensor(q_init, dtype=dtype, device=device).reshape(-1, 1, 1)
+    return QState(q=q, n=torch.zeros(shape, dtype=torch.long, device=device))
 
 
 def _check_obs(obs: torch.Tensor, qstate: QState, name: str) -> None:
@@ -164,18 +254,21 @@ def act(
 
 def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
                   generator: torch.Generator | None = None,
-                  rows: torch.Tensor | None = None) -> torch.Tensor:
+                  rows: torch.Tensor | None = None,
+                  epsilon: float | torch.Tensor | None = None) -> torch.Tensor:
     """:func:`act` without the checks of ``obs`` (long, (B,), states in range), for a caller that
-    made it so (the experiment's controller, every move); ``rows`` may pass ``arange(B)``."""
+    made it so (the experiment's controller, every move); ``rows`` may pass ``arange(B)``;
+    ``epsilon`` (a number or (B,)) replaces ``params.epsilon`` (the controller's schedule)."""
     b = torch.arange(qstate.n_agents, device=obs.device) if rows is None else rows
     q_s = qstate.q[b, obs]  # (B, A)
     is_max = q_s == q_s.max(dim=-1, keepdim=True).values  # (B, A)
     keys = torch.rand(q_s.shape, generator=generator, device=q_s.device)  # (B, A)
     greedy = torch.where(is_max, keys, -1.0).argmax(dim=-1)  # (B,)
-    if params.epsilon <= 0.0:
+    eps = params.epsilon if epsilon is None else epsilon
+    if not isinstance(eps, torch.Tensor) and eps <= 0.0:
         return greedy
     # epsilon-greedy: draw both numbers for every agent so the stream does not depend on the outcome
-    explore = torch.rand(qstate.n_agents, generator=generator, device=q_s.device) < params.epsilon
+    explore = torch.rand(qstate.n_agents, generator=generator, device=q_s.device) < eps
     random_a = torch.randint(
         qstate.n_actions, (qstate.n_agents,), generator=generator, device=q_s.device
     )
@@ -184,7 +277,7 @@ def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
 
 def collision_reward(params: QParams, collided: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Table 4: r = -punishment after a collision, 0 otherwise. collided (B,) bool -> (B,) float."""
-    return -params.punishment * collided.to(dtype)
+    return -params.per_agent("punishment", collided.shape[0], dtype) * collided.to(dtype)
 
 
 def update(
@@ -233,13 +326,19 @@ def update_unchecked(params: QParams, qstate: QState, obs: torch.Tensor, actions
     # Eq. Q1: count the visit first, so the first update of a pair uses eta = c / 1.
     n_old = qstate.n[b, obs, actions]  # (B,)
     n_new_sa = n_old + mask.long()  # (B,)
-    # Eq. Q2: eta = c / n; inactive agents get eta = 0 (n may still be 0 for them).
-    eta = torch.where(mask, params.lr_numerator / n_new_sa.clamp(min=1).to(qstate.q.dtype), 0.0)
+    # Eq. Q2: eta = c / n (c / n**p with a searched power); inactive agents get eta = 0 (n may
+    # still be 0 for them). Per-agent parameters are (B,) tensors, numbers stay numbers.
+    dt = qstate.q.dtype
+    n_f = n_new_sa.clamp(min=1).to(dt)
+    power = params.per_agent("lr_power", B, dt)
+    if isinstance(power, torch.Tensor) or power != 1.0:
+        n_f = n_f.pow(power)
+    eta = torch.where(mask, params.per_agent("lr_numerator", B, dt) / n_f, 0.0)
     # Eq. Q3: bootstrap from the old table, no bootstrap after a terminal transition.
     q_sa = qstate.q[b, obs, actions]  # (B,)
     q_next = qstate.q[b, next_obs].max(dim=-1).values  # (B,)
     not_term = (~terminal.bool()).to(qstate.q.dtype)
-    target = reward.to(qstate.q.dtype) + params.gamma * not_term * q_next
+    target = reward.to(qstate.q.dtype) + params.per_agent("gamma", B, dt) * not_term * q_next
     q_new_sa = q_sa + eta * (target - q_sa)
 
     q = qstate.q.clone()
@@ -249,10 +348,12 @@ def update_unchecked(params: QParams, qstate: QState, obs: torch.Tensor, actions
     return QState(q=q, n=n)
 
 
-def reset(qstate: QState, where: torch.Tensor) -> QState:
-    """Make the agents where ``where`` (B,) bool naive again (Q = 0, n = 0): a new repetition (§4.3)."""
+def reset(qstate: QState, where: torch.Tensor, q_init: float | torch.Tensor = 0.0) -> QState:
+    """Make the agents where ``where`` (B,) bool naive again (Q = q_init, n = 0): a new
+    repetition (§4.3)."""
     w = where.bool().view(-1, 1, 1)  # (B, 1, 1)
+    naive = torch.zeros_like(qstate.q) + torch.as_tensor(q_init, dtype=qstate.q.dtype).reshape(-1, 1, 1)
     return QState(
-        q=torch.where(w, torch.zeros_like(qstate.q), qstate.q),
+        q=torch.where(w, naive, qstate.q),
         n=torch.where(w, torch.zeros_like(qstate.n), qstate.n),
     )

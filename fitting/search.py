@@ -1,0 +1,146 @@
+#!/usr/bin/env python
+"""Search controller parameters at paper scale: ZL (Table 3 numbers and the readings) or Q-learning
+(its own parameters), scored on trials that end with no collision AND travel.
+
+    python fitting/search.py --kind zl --storage sqlite:///results/search.db --rounds 16
+    python fitting/search.py --kind q4 --storage postgresql://tuner@127.0.0.1:5432/zl --rounds 16
+    python fitting/search.py --kind zl --storage ... --rounds 0 --export-top 5 --out experiments/params
+
+Each round asks Optuna for --batch sets, runs them with --reps repetitions each (in --seed-blocks
+blocks, pruning the sets below the median after each block but the last) in one batched
+simulation, and stores the scores. Several workers may run the same command on one storage (give
+each its own --seed). --export-top N writes the top N sets as parameter files
+(``zltorch.paramfile``: label, arena, every value, the study's size and the command), which
+``experiments/avoid.py --zl-params FILE`` and ``experiments/validate.py`` take.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+
+@dataclass
+class Args:
+    kind: str = "zl"            # agent searched: zl, zl_raw, q4 or q32
+    arena: str = "paper"        # raycast layout name or JSON path, or grid
+    storage: str = ""           # Optuna storage URL (sqlite:///F.db, postgresql://..., journal:PATH)
+    study_name: str = ""        # study name ("" = search-<kind>-<arena>)
+    rounds: int = 1             # rounds run by this invocation (0: only export)
+    batch: int = 64             # parameter sets per round, simulated in one batch
+    reps: int = 8               # repetitions per set
+    seed_blocks: int = 2        # blocks of repetitions; the median pruner acts after each but the last
+    trials: int = 150           # trials per repetition (§4.3: 150)
+    moves: int = 400            # moves per trial (§4.3: 400)
+    last: int = 30              # the score counts the last LAST trials (Fig. 10: 30)
+    travel_cells: int = 10      # a collision-free trial travels when it visits >= this many 10 cm cells
+    seed: int = 0               # seed of the sampler and the simulations (one per worker)
+    export_top: int = 0         # write the top N sets as parameter files into --out
+    out: str = ""               # folder for --export-top ("" = results/search-<kind>)
+    threads: int = 1            # torch CPU threads
+    progress: bool = True       # progress bar over rounds
+
+
+HELP = {  # one line per field, shown by --help
+    "kind": "agent searched: zl, zl_raw, q4 or q32",
+    "arena": "raycast layout name or JSON path, or grid",
+    "storage": "Optuna storage URL (sqlite:///F.db, postgresql://user@host/db, journal:PATH)",
+    "study_name": "study name (default: search-<kind>-<arena>)",
+    "rounds": "rounds run by this invocation (0: only export)",
+    "batch": "parameter sets per round, simulated in one batch",
+    "reps": "repetitions per set",
+    "seed_blocks": "blocks of repetitions; the median pruner acts after each but the last",
+    "trials": "trials per repetition (§4.3: 150)",
+    "moves": "moves per trial (§4.3: 400)",
+    "last": "the score counts the last LAST trials (Fig. 10: 30)",
+    "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
+    "seed": "seed of the sampler and the simulations (give each worker its own)",
+    "export_top": "write the top N sets as parameter files into --out",
+    "out": "folder for --export-top (default: results/search-<kind>)",
+    "threads": "torch CPU threads",
+    "progress": "progress bar over rounds (--no-progress: none)",
+}
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(prog="fitting/search.py", description=__doc__.split("\n\n")[0],
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
+                           help=HELP[f.name])
+        else:
+            typ = {"int": int, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            kw = {"choices": ("zl", "zl_raw", "q4", "q32")} if f.name == "kind" else {}
+            p.add_argument(flag, type=typ, default=f.default, help=f"{HELP[f.name]} "
+                           f"(default: {f.default!r})", **kw)
+    args = Args(**vars(p.parse_args(argv)))
+    if not args.storage:
+        p.error("--storage is required (e.g. sqlite:///results/search.db)")
+    if args.export_top < 0 or args.threads < 1:
+        p.error("--export-top must be >= 0 and --threads >= 1")
+    return args
+
+
+def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
+    """The top ``n`` completed sets as labelled parameter files; returns their paths."""
+    from optuna.trial import TrialState
+    from zltorch import paramfile
+    from zltorch.fit.search_study import best_params
+    n_complete = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+    arena = "grid:paper" if cfg.arena == "grid" else f"raycast:{Path(cfg.arena).stem}"
+    paths = []
+    for rank, (trial, params) in enumerate(best_params(study, cfg.family, n), start=1):
+        label = f"{cfg.kind}_tuned_{Path(cfg.arena).stem}_{rank}"
+        prov = {"command": command, "study": cfg.name, "trial": trial.number,
+                "tuning_score_travel": trial.value, "tuning_reps": trial.user_attrs.get("reps"),
+                "tuning_travel_per_rep": trial.user_attrs.get("travel_per_rep"),
+                "tuning_p_no_collision": trial.user_attrs.get("p_no_collision"),
+                "study_trials": len(study.trials), "study_complete": n_complete,
+                "search": cfg.summary(), "note": "tuned set: not the paper's values"}
+        paths.append(paramfile.save(out / f"{label}.json", cfg.family, params, label, arena, prov))
+    return paths
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import optuna
+    import torch
+    from zltorch.fit.search_study import SearchConfig, StorageError, run_search, top_trials
+    torch.set_num_threads(args.threads)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    cfg = SearchConfig(**{f.name: getattr(args, f.name) for f in fields(SearchConfig)
+                          if hasattr(args, f.name)})
+    command = "python fitting/search.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    try:
+        study, rounds = run_search(cfg, log=lambda m: print(m, flush=True))
+        out = Path(args.out or f"results/search-{args.kind}")
+        written = export_top(study, cfg, args.export_top, out, command) if args.export_top else []
+    except (StorageError, ValueError) as e:
+        print(f"search.py: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("search.py: interrupted; completed sets are kept in the storage, rerun the same "
+              "command to resume", file=sys.stderr)
+        return 130
+    done = sum(r.completed for r in rounds)
+    pruned = sum(r.pruned for r in rounds)
+    secs = sum(r.seconds for r in rounds)
+    print(f"this run: {done} completed, {pruned} pruned in {secs:.0f} s; study: "
+          f"{len(study.trials)} trials")
+    for t in top_trials(study, 5):
+        print(f"  trial {t.number:5d}: travel {t.value:.3f} over {t.user_attrs.get('reps')} reps, "
+              f"no collision {t.user_attrs.get('p_no_collision')}, forward "
+              f"{t.user_attrs.get('forward_fraction')}")
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
