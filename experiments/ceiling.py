@@ -61,7 +61,7 @@ def main(argv=None) -> int:
         ap.error(f"--p-forward {a.p_forward!r}: each must be in [0, 1]")
     torch.set_num_threads(1)
     arenas = {"raycast paper": RaycastArena(), "raycast open": RaycastArena(layout="open"),
-              "grid paper": GridArena()}
+              "raycast field": RaycastArena(layout="field"), "grid paper": GridArena()}
     rows = []
     print(f"{'arena':15s} {'p_forward':>9s} {'survived':>9s} {'fwd frac':>9s}")
     for name, arena in arenas.items():

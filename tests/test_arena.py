@@ -285,6 +285,64 @@ def test_spinning_in_place_collides_from_paper_start_not_from_open_start():
         assert (not alive.item()) == expect
 
 
+# ----------------------------------------------------------------------------- the validation layout
+def test_field_layout_loads_by_name_and_its_start_is_free():
+    """``field`` (docs/arena.md): a layout made for validation on a layout no search has seen."""
+    arena = RaycastArena("field")
+    assert arena.name == "field" and "issue 9" in arena.layout.description
+    x, y, th = arena.start_pose
+    assert (x, y) == (150.0, 86.0) and math.isclose(th, 3 * math.pi / 4)  # heading north-west
+    for other in ("paper", "open"):  # a different obstacle field and a different start
+        o = RaycastArena(other)
+        assert o.layout.obstacles != arena.layout.obstacles and o.layout.labyrinth != arena.layout.labyrinth
+        assert o.start_pose != arena.start_pose
+    # Free and not touching: the square grown by 1 cm on every side is still wholly clear.
+    assert wholly_clear(arena, x, y, th)
+    grown = _square(x, y, th, arena.robot_size / 2 + 1.0)
+    for ax, ay, bx, by in arena.segments.tolist():
+        assert not any(_seg_cross((ax, ay), (bx, by), grown[i], grown[(i + 1) % 4]) for i in range(4))
+        assert not _inside(grown, (ax, ay)) and not _inside(grown, (bx, by))
+    s = arena.reset(1)
+    assert not arena.outcomes(s).any()  # all three moves possible from the start
+    # Only the right-facing sensor sees the diagonal wall beside the start: free path ahead.
+    assert arena.sense(s)[0].tolist() == [False, False, False, False, True]
+    assert free_path(arena.sense(s)).item() == 0
+
+
+def test_field_going_forward_forever_collides():
+    arena = RaycastArena("field")
+    s = arena.reset(1)
+    for t in range(1, 61):
+        _, col, s = arena.step(s, torch.zeros(1, dtype=torch.long))
+        if col.item():
+            break
+    assert col.item() and t == 40  # the pillar at (44-60, 150-176) cm, in the arena's geometry exactly
+    assert s.n_forward.item() == 39
+
+
+def test_field_spinning_right_collides_at_the_start_spinning_left_does_not():
+    arena = RaycastArena("field")
+    for action, collides in ((2, True), (1, False)):
+        alive, _, _ = run_policy(arena, lambda x, g, a=action: torch.full((x.shape[0],), a, dtype=torch.long),
+                                 n_agents=1, n_moves=16)
+        assert (not alive.item()) == collides
+
+
+def test_field_has_a_collision_free_policy():
+    arena = RaycastArena("field")
+    # free-path follower, random 45° turn with p = 0.02 when nothing is seen: measured 0.58-0.80
+    # survived 400 moves over seeds 0-9 (B = 50; 0.68 with seed 0), forward fraction 0.94
+    alive, _, s = run_policy(arena, freepath_policy, n_agents=50, n_moves=400, seed=0)
+    assert alive.float().mean() >= 0.4
+    assert (s.n_forward[alive].float() / s.n_moves[alive]).mean() > 0.8
+    # the deterministic follower (forward whenever nothing is seen) survives 400 moves (ceiling.py: 1.00)
+    alive_d, _, s_d = run_policy(arena, lambda x, g: freepath_policy(x, g, 0.0), n_agents=1)
+    assert alive_d.all() and s_d.distance.item() > 1000
+    # uniform random actions collide early (measured median first collision: move 11)
+    alive_r, first_r, _ = run_policy(arena, lambda x, g: torch.randint(0, 3, (x.shape[0],), generator=g))
+    assert not alive_r.any() and first_r.float().median() <= 30
+
+
 # ----------------------------------------------------------------------------- interface
 def test_reset_where_restarts_only_masked_agents():
     arena = RaycastArena()

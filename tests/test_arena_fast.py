@@ -171,7 +171,7 @@ def paper64():
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("layout", ["paper", "open"])
+@pytest.mark.parametrize("layout", ["paper", "open", "field"])
 def test_energies_bits_and_flags_equal_torch_on_random_poses(dtype, layout, paper64):
     at = RaycastArena(layout, dtype=dtype, backend="torch")
     ac = RaycastArena(layout, dtype=dtype, backend="c")
@@ -217,7 +217,7 @@ def test_energies_bits_and_flags_equal_torch_on_random_poses(dtype, layout, pape
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("layout", ["paper", "open"])
+@pytest.mark.parametrize("layout", ["paper", "open", "field"])
 def test_random_action_sequences_give_identical_trajectories(dtype, layout):
     """300 agents (200 random clear starts, 100 at the layout start) x 120 random moves, a
     colliding agent restarting at its own start; both paths decide from their own outcomes."""

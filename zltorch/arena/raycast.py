@@ -80,8 +80,9 @@ class RaycastArena:
     """Batched continuous arena with raycast IR sensors (§4.2).
 
     Args:
-        layout: packaged layout name (``"paper"``, the default, or ``"open"``) or a path to a JSON
-            layout file (:mod:`zltorch.arena.layout`).
+        layout: packaged layout name (``"paper"``, the default, ``"open"``, or ``"field"``, the
+            validation layout of docs/arena.md) or a path to a JSON layout file
+            (:mod:`zltorch.arena.layout`).
         step_length: forward move in cm (not in the paper; 3 cm is the largest step that always
             leaves room for a 90° turn after a wall is first seen head-on, docs/arena.md).
         robot_size: side of the square robot, cm (Table 1: 10 x 10).
