@@ -104,7 +104,29 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
                 "study_trials": len(study.trials), "study_complete": n_complete,
                 "search": cfg.summary(), "note": "tuned set: not the paper's values"}
         paths.append(paramfile.save(out / f"{label}.json", cfg.family, params, label, arena, prov))
+    paths.append(write_importance(study, out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json"))
     return paths
+
+
+def write_importance(study, path: Path) -> Path:
+    """Optuna's PED-ANOVA importances of the searched dimensions (how much each dimension's
+    distribution among the top trials differs from all trials; deterministic, no extra package),
+    with the study's size; a study too small for them says why."""
+    import json
+
+    import optuna
+    from optuna.trial import TrialState
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    doc = {"study": study.study_name, "complete": len(done),
+           "evaluator": "optuna.importance.PedAnovaImportanceEvaluator (defaults)"}
+    try:
+        imp = optuna.importance.get_param_importances(
+            study, evaluator=optuna.importance.PedAnovaImportanceEvaluator())
+        doc["importance"] = {k: round(float(v), 4) for k, v in imp.items()}
+    except (ValueError, RuntimeError) as e:     # too few trials, or a constant objective
+        doc["importance"], doc["note"] = None, f"importances unavailable: {e}"
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,221 @@
+#!/usr/bin/env python
+"""Which change from Table 3 makes the tuned ZL set learn? An ablation, and the smallest change set.
+
+    python experiments/ablate.py --zl-params experiments/params/zl_tuned_paper_1.json \\
+        --q-params experiments/params/q4_tuned_paper_1.json --out docs/results/ablation
+
+Every field where the tuned set differs from the paper's (Table 3 and the default readings) is a
+*change*. Run 1 (one batch): the tuned set, Table 3, each "tuned minus one change" (that field set
+back to the paper's) and each "Table 3 plus one change", beside the paper's Q-4 and the tuned Q-4.
+The changes are ranked by how much the tuned set loses without each. Run 2 (one batch): Table 3 plus
+the top 1, 2, ... k changes of that ranking. The smallest change set is the first prefix whose
+travelling score beats the tuned Q-4's with a per-repetition Mann-Whitney p < --alpha; it is
+written as a parameter file (``zl_minimal_<layout>.json``) for experiments/validate.py to confirm on
+seeds and layouts neither run used. Runs 1 and 2 use seeds --seed and --seed + 1.
+
+Writes into --out: ablation.json, ablation.csv, ablation.png and the minimal set's parameter file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+
+@dataclass
+class Args:
+    zl_params: str = ""         # the tuned ZL parameter file (fitting/search.py --export-top)
+    q_params: str = ""          # the tuned Q-4 parameter file to beat ("" = the paper's Q-4)
+    layout: str = "paper"       # raycast layout, or grid
+    reps: int = 30              # repetitions per variant
+    trials: int = 150           # trials per repetition
+    moves: int = 400            # moves per trial
+    last: int = 30              # trials at the end that are scored
+    travel_cells: int = 10      # a collision-free trial travels when it visits >= this many cells
+    alpha: float = 0.05         # per-repetition Mann-Whitney level for "beats tuned Q-4"
+    seed: int = 30011           # seed of run 1 (run 2: seed + 1); not a search or validation seed
+    out: str = "results/ablation"   # output folder
+    threads: int = 1            # torch CPU threads
+
+
+HELP = {
+    "zl_params": "the tuned ZL parameter file (fitting/search.py --export-top); required",
+    "q_params": "the tuned Q-4 parameter file to beat ('' = the paper's Q-4)",
+    "layout": "raycast layout name or JSON path, or grid",
+    "reps": "repetitions per variant",
+    "trials": "trials per repetition (§4.3: 150)",
+    "moves": "moves per trial (§4.3: 400)",
+    "last": "trials at the end that are scored (Fig. 10: 30)",
+    "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
+    "alpha": "per-repetition Mann-Whitney level for 'beats the tuned Q-4'",
+    "seed": "seed of run 1 (run 2 uses seed + 1); choose one no search or validation used",
+    "out": "output folder (written whole at the end)",
+    "threads": "torch CPU threads",
+}
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(prog="experiments/ablate.py", description=__doc__.split("\n\n")[0],
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in fields(Args):
+        typ = {"int": int, "str": str, "float": float}[f.type]
+        p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default,
+                       help=f"{HELP[f.name]} (default: {f.default!r})")
+    args = Args(**vars(p.parse_args(argv)))
+    if not args.zl_params:
+        p.error("--zl-params FILE is required")
+    for name in ("reps", "trials", "moves", "last", "threads"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be a positive integer")
+    if not 0 < args.alpha < 1:
+        p.error(f"--alpha must lie in (0, 1), got {args.alpha}")
+    return args
+
+
+def changes_from_paper(tuned) -> list[str]:
+    """The fields where a scalar ZLParams differs from the paper's ZLParams()."""
+    from zltorch.params import ZLParams
+    paper = ZLParams()
+    out = []
+    for f in fields(paper):
+        a, b = getattr(tuned, f.name), getattr(paper, f.name)
+        same = (abs(float(a) - float(b)) <= 1e-12 * max(1.0, abs(float(b)))
+                if isinstance(a, (int, float)) and not isinstance(a, bool) else a == b)
+        if not same:
+            out.append(f.name)
+    return out
+
+
+def _score(recs, args: Args) -> dict:
+    from zltorch.fit.controller_search import travel_per_rep
+    return {n: travel_per_rep(r, args.last, args.travel_cells).numpy() for n, r in recs.items()}
+
+
+def _mw_p(a, b) -> float:
+    from zltorch.stats import per_repetition_test
+    return per_repetition_test(a * 1000, b * 1000, 1000, n_perm=1000, n_boot=200)["mannwhitney_p"]
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import numpy as np
+    import torch
+    from zltorch import paramfile
+    from zltorch.agents.qlearning import QParams
+    from zltorch.fit.controller_search import Candidate, evaluate
+    from zltorch.fit.optuna_study import make_arena
+    from zltorch.params import ZLParams
+    torch.set_num_threads(args.threads)
+    out, tmp = Path(args.out), Path(args.out + ".partial")
+    try:
+        tuned_pf = paramfile.load(args.zl_params, "zl")
+        q_pf = paramfile.load(args.q_params, "q") if args.q_params else None
+        arena = make_arena(args.layout)
+    except (paramfile.ParamFileError, ValueError) as e:
+        print(f"ablate.py: error: {e}", file=sys.stderr)
+        return 2
+    tuned, paper = tuned_pf.params, ZLParams()
+    changes = changes_from_paper(tuned)
+    q_tuned = q_pf.params if q_pf else QParams()
+    try:
+        # run 1: one change at a time, both directions
+        cands = [Candidate("tuned", "zl", tuned), Candidate("table3", "zl", paper),
+                 Candidate("q4", "q4", QParams()), Candidate("q4_tuned", "q4", q_tuned)]
+        for f in changes:
+            cands.append(Candidate(f"tuned-{f}", "zl", tuned.replace(**{f: getattr(paper, f)})))
+            cands.append(Candidate(f"table3+{f}", "zl", paper.replace(**{f: getattr(tuned, f)})))
+        print(f"run 1: {len(cands)} agents x {args.reps} reps ({len(changes)} changes)", flush=True)
+        recs, *_ = evaluate(cands, args.reps, args.trials, args.moves, arena, args.seed, progress=True)
+        s1 = _score(recs, args)
+        loss = {f: float(s1["tuned"].mean() - s1[f"tuned-{f}"].mean()) for f in changes}
+        ranked = sorted(changes, key=lambda f: -loss[f])
+        # run 2: Table 3 plus the top-k changes
+        prefix = [Candidate(f"top{k}", "zl", paper.replace(**{f: getattr(tuned, f) for f in ranked[:k]}))
+                  for k in range(1, len(ranked) + 1)]
+        cands2 = prefix + [Candidate("q4_tuned", "q4", q_tuned)]
+        print(f"run 2: {len(cands2)} agents x {args.reps} reps", flush=True)
+        recs2, *_ = evaluate(cands2, args.reps, args.trials, args.moves, arena, args.seed + 1,
+                             progress=True)
+    except KeyboardInterrupt:
+        print("ablate.py: interrupted; nothing written", file=sys.stderr)
+        return 130
+    s2 = _score(recs2, args)
+    q_best = s2["q4_tuned"]
+    steps, minimal = [], None
+    for k, c in enumerate(prefix, start=1):
+        p = _mw_p(s2[c.name], q_best)
+        ahead = bool(s2[c.name].mean() > q_best.mean() and p < args.alpha)
+        steps.append({"k": k, "added": ranked[k - 1], "travel": float(s2[c.name].mean()),
+                      "q4_tuned": float(q_best.mean()), "mannwhitney_p": p, "beats_q4_tuned": ahead})
+        if ahead and minimal is None:
+            minimal = (k, c.params)
+    result = {"config": {f.name: getattr(args, f.name) for f in fields(Args)},
+              "tuned_file": tuned_pf.describe(), "q_file": q_pf.describe() if q_pf else None,
+              "changes": changes,
+              "run1": {n: {"travel": float(v.mean()), "sd": float(v.std())} for n, v in s1.items()},
+              "loss_without": loss, "ranking": ranked, "run2": steps,
+              "minimal": None if minimal is None else {
+                  "k": minimal[0], "changes": {f: getattr(tuned, f) for f in ranked[:minimal[0]]}}}
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    (tmp / "ablation.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
+    with open(tmp / "ablation.csv", "w") as fh:
+        fh.write("change,loss_without,travel_tuned_minus,travel_table3_plus\n")
+        for f in ranked:
+            fh.write(f"{f},{loss[f]:.4f},{s1[f'tuned-{f}'].mean():.4f},{s1[f'table3+{f}'].mean():.4f}\n")
+    if minimal is not None:
+        layout = Path(args.layout).stem
+        paramfile.save(tmp / f"zl_minimal_{layout}.json", "zl", minimal[1], f"zl_minimal_{layout}",
+                       tuned_pf.arena, {"command": "python experiments/ablate.py " + " ".join(sys.argv[1:]),
+                                        "from": str(args.zl_params), "changes": ranked[:minimal[0]],
+                                        "tuning_score_travel": steps[minimal[0] - 1]["travel"],
+                                        "search": {"kind": "zl"},
+                                        "note": "Table 3 plus the smallest change set (ablate.py "
+                                                "run 2); not the paper's values"})
+    _plot(tmp / "ablation.png", ranked, loss, s1, steps, np)
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.replace(out)
+    print(f"tuned {s1['tuned'].mean():.3f}, Table 3 {s1['table3'].mean():.3f}, "
+          f"Q-4 {s1['q4'].mean():.3f}, tuned Q-4 {s1['q4_tuned'].mean():.3f} (run 1)")
+    for f in ranked:
+        print(f"  without {f:<22} loses {loss[f]:+.3f}   Table 3 + it: {s1[f'table3+{f}'].mean():.3f}")
+    for st in steps:
+        print(f"  Table 3 + top {st['k']:2d} (+{st['added']}): {st['travel']:.3f} vs tuned Q-4 "
+              f"{st['q4_tuned']:.3f}, p = {st['mannwhitney_p']:.2g}{'  <- ahead' if st['beats_q4_tuned'] else ''}")
+    print("smallest change set: " + (", ".join(ranked[:minimal[0]]) if minimal else
+                                     "none of the prefixes beats the tuned Q-4"))
+    print(f"wrote {out}")
+    return 0
+
+
+def _plot(path, ranked, loss, s1, steps, np) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
+    y = np.arange(len(ranked))
+    a.barh(y, [loss[f] for f in ranked], color="C0", label="tuned minus the change: loss")
+    a.barh(y, [s1[f"table3+{f}"].mean() for f in ranked], color="C2", alpha=0.5,
+           label="Table 3 plus the change: score")
+    a.set_yticks(y, ranked, fontsize=7)
+    a.invert_yaxis()
+    a.set_xlabel("travelling score (last trials)")
+    a.legend(fontsize=7)
+    b.plot([s["k"] for s in steps], [s["travel"] for s in steps], "-o", label="Table 3 + top k")
+    if steps:
+        b.axhline(steps[0]["q4_tuned"], color="C1", ls="--", label="tuned Q-4")
+    b.set_xlabel("k (changes added, in ranking order)")
+    b.set_ylabel("travelling score")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

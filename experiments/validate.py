@@ -1,0 +1,256 @@
+#!/usr/bin/env python
+"""Validate tuned controllers where their search never looked: fresh seeds and unseen layouts.
+
+    python experiments/validate.py --params experiments/params/*.json --out docs/results/validation
+    python experiments/validate.py --params a.json b.json --layouts paper,field --reps 20
+
+Every parameter file (``fitting/search.py --export-top``) becomes an agent under its label, beside
+the paper's agents (ZL on Table 3, Q-4 and Q-32 on Table 4). All of them run, per layout, in one
+batch of --reps naive repetitions x 150 trials x 400 moves, from a seed that no search used
+(--seed; the searches draw theirs from their own study seed and trial numbers). Per layout and
+agent: the travelling score (collision-free trials that visit >= --travel-cells cells, last 30
+trials), the paper's metric, forward fraction, cells, and the tuning score from the file beside
+them, so the selection bias shows; and for every pair of agents the pooled chi-square (the paper's
+test) and the per-repetition tests, on both metrics.
+
+Writes into --out: validation.json (everything), validation.csv (one row per layout and agent),
+validation.png (tuning vs validation score per layout), and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+LAYOUTS = ("paper", "open", "field", "grid")
+
+
+@dataclass
+class Args:
+    params: tuple = ()          # parameter files of tuned agents (fitting/search.py --export-top)
+    layouts: str = ",".join(LAYOUTS)   # comma-separated raycast layouts, or grid
+    baselines: str = "zl,q4,q32"  # the paper's agents run beside the tuned ones
+    reps: int = 50              # repetitions per agent (§4.3: 50)
+    trials: int = 150           # trials per repetition
+    moves: int = 400            # moves per trial
+    last: int = 30              # trials at the end that are scored
+    travel_cells: int = 10      # a collision-free trial travels when it visits >= this many cells
+    seed: int = 20041         # base seed of the validation runs (layout i uses seed + i)
+    n_perm: int = 10000         # permutations of the per-repetition test
+    out: str = "results/validation"  # output folder
+    threads: int = 1            # torch CPU threads
+    progress: bool = True       # progress bar over layouts
+
+
+HELP = {
+    "params": "parameter files of tuned agents (fitting/search.py --export-top)",
+    "layouts": "comma-separated raycast layouts (paper, open, field, or a JSON path) and/or grid",
+    "baselines": "the paper's agents run beside the tuned ones (zl, zl_raw, q4, q32; '' for none)",
+    "reps": "repetitions per agent (§4.3: 50)",
+    "trials": "trials per repetition (§4.3: 150)",
+    "moves": "moves per trial (§4.3: 400)",
+    "last": "trials at the end that are scored (Fig. 10: 30)",
+    "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
+    "seed": "base seed of the validation runs (layout i uses seed + i)",
+    "n_perm": "permutations of the per-repetition test",
+    "out": "output folder (written whole at the end: an interrupted run leaves none)",
+    "threads": "torch CPU threads",
+    "progress": "progress bar (--no-progress: none)",
+}
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(prog="experiments/validate.py", description=__doc__.split("\n\n")[0],
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.name == "params":
+            p.add_argument(flag, nargs="*", default=[], help=HELP[f.name])
+        elif f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
+                           help=HELP[f.name])
+        else:
+            typ = {"int": int, "str": str}[f.type]
+            p.add_argument(flag, type=typ, default=f.default,
+                           help=f"{HELP[f.name]} (default: {f.default!r})")
+    ns = p.parse_args(argv)
+    args = Args(**{**vars(ns), "params": tuple(ns.params)})
+    for name in ("reps", "trials", "moves", "last", "n_perm", "threads"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
+    if args.last > args.trials:
+        p.error(f"--last {args.last} exceeds --trials {args.trials}")
+    if not args.params and not args.baselines.strip():
+        p.error("nothing to validate: give --params FILE ... and/or --baselines")
+    return args
+
+
+def load_candidates(args: Args):
+    """The agents: the paper's baselines, then one per parameter file (kind from its search)."""
+    from zltorch import paramfile
+    from zltorch.agents.qlearning import QParams
+    from zltorch.fit.controller_search import Candidate
+    from zltorch.params import ZLParams
+    cands, files = [], {}
+    for name in [b.strip() for b in args.baselines.split(",") if b.strip()]:
+        if name not in ("zl", "zl_raw", "q4", "q32"):
+            raise paramfile.ParamFileError(f"--baselines: unknown agent {name!r}; expected zl, "
+                                           f"zl_raw, q4 or q32")
+        cands.append(Candidate(name, name, ZLParams() if name.startswith("zl") else QParams()))
+    for path in args.params:
+        family = json.loads(Path(path).read_text()).get("family") if Path(path).is_file() else "zl"
+        pf = paramfile.load(path, family if family in ("zl", "q") else "zl")
+        kind = (pf.provenance.get("search") or {}).get("kind") or ("zl" if pf.family == "zl" else "q4")
+        if pf.label in files or pf.label in {c.name for c in cands}:
+            raise paramfile.ParamFileError(f"{path}: label {pf.label!r} is used twice")
+        cands.append(Candidate(pf.label, kind, pf.params))
+        files[pf.label] = pf
+    return cands, files
+
+
+def make_arena(layout: str):
+    from zltorch.fit.optuna_study import make_arena as build
+    return build(layout)
+
+
+def validate_layout(cands, args: Args, layout: str, seed: int) -> dict:
+    """One layout: every candidate x reps in one batch; summaries and pairwise tests."""
+    from zltorch.experiment import travelled
+    from zltorch.fit.controller_search import evaluate, forward_fraction_last
+    from zltorch.stats import pairwise_tests
+    t0 = time.perf_counter()
+    recs, _, n_loop, *_ = evaluate(cands, args.reps, args.trials, args.moves, make_arena(layout),
+                                   seed)
+    L = args.last
+    agents = {}
+    for c in cands:
+        r = recs[c.name]
+        trav = travelled(r, args.travel_cells)[:, -L:].double().mean(1)
+        safe = r.success[:, -L:].double().mean(1)
+        agents[c.name] = {
+            "kind": c.kind,
+            "travel": float(trav.mean()), "travel_sd": float(trav.std()),
+            "travel_per_rep": [round(float(x), 4) for x in trav],
+            "no_collision": float(safe.mean()),
+            "forward_fraction": forward_fraction_last(r, L),
+            "cells": float(r.cells[:, -L:].double().mean()),
+            "travel_first30": float(travelled(r, args.travel_cells)[:, :30].double().mean()),
+        }
+    tests = {
+        "travel": pairwise_tests({n: travelled(recs[n], args.travel_cells).numpy() for n in recs},
+                                 last=L, n_perm=args.n_perm),
+        "no_collision": pairwise_tests({n: recs[n].success.numpy() for n in recs}, last=L,
+                                       n_perm=args.n_perm),
+    }
+    return {"layout": layout, "seed": seed, "loop_moves": n_loop,
+            "seconds": round(time.perf_counter() - t0, 1), "agents": agents, "tests": tests}
+
+
+def tuning_score(pf) -> float | None:
+    v = pf.provenance.get("tuning_score_travel")
+    return None if v is None else float(v)
+
+
+def write_outputs(result: dict, files: dict, out: Path) -> None:
+    import csv
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "validation.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
+    rows = []
+    for lay in result["layouts"]:
+        for name, a in lay["agents"].items():
+            pf = files.get(name)
+            rows.append({"layout": lay["layout"], "agent": name, "kind": a["kind"],
+                         "tuned_in": pf.arena if pf else "", "tuning_score": tuning_score(pf) if pf else "",
+                         "travel": round(a["travel"], 4), "travel_sd": round(a["travel_sd"], 4),
+                         "no_collision": round(a["no_collision"], 4),
+                         "forward_fraction": round(a["forward_fraction"], 4),
+                         "cells": round(a["cells"], 2), "reps": result["config"]["reps"]})
+    with open(out / "validation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    lays = result["layouts"]
+    fig, axes = plt.subplots(1, len(lays), figsize=(4.2 * len(lays), 4.2), sharey=True, squeeze=False)
+    for ax, lay in zip(axes[0], lays):
+        names = list(lay["agents"])
+        y = [lay["agents"][n]["travel"] for n in names]
+        ax.bar(range(len(names)), y, color=["C0" if lay["agents"][n]["kind"].startswith("zl")
+                                            else "C1" for n in names])
+        tun = [tuning_score(files[n]) if n in files else None for n in names]
+        xs = [i for i, t in enumerate(tun) if t is not None]
+        ax.plot(xs, [tun[i] for i in xs], "k_", ms=14, mew=2, label="tuning score (search)")
+        ax.set_xticks(range(len(names)), names, rotation=70, fontsize=7)
+        ax.set_title(f"{lay['layout']} (fresh seed {lay['seed']})", fontsize=9)
+        ax.set_ylim(0, 1.05)
+    axes[0][0].set_ylabel(f"travelling, last {result['config']['last']} trials")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "validation.png", dpi=110)
+    plt.close(fig)
+
+
+def print_table(result: dict, files: dict) -> None:
+    for lay in result["layouts"]:
+        print(f"\n{lay['layout']} (seed {lay['seed']}, {result['config']['reps']} reps, "
+              f"{lay['seconds']:.0f} s)")
+        print(f"  {'agent':<22} {'tuning':>7} {'travel':>7} {'sd':>6} {'no coll':>8} {'fwd':>5} {'cells':>6}")
+        for name, a in lay["agents"].items():
+            t = tuning_score(files[name]) if name in files else None
+            print(f"  {name:<22} {('%.3f' % t) if t is not None else '-':>7} {a['travel']:7.3f} "
+                  f"{a['travel_sd']:6.3f} {a['no_collision']:8.3f} {a['forward_fraction']:5.2f} "
+                  f"{a['cells']:6.1f}")
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+    from zltorch.paramfile import ParamFileError
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    tmp = out.with_name(out.name + ".partial")
+    try:
+        cands, files = load_candidates(args)
+        layouts = [s.strip() for s in args.layouts.split(",") if s.strip()]
+        for lay in layouts:
+            make_arena(lay)                       # a bad layout fails before any simulation
+        result = {"config": {**{f.name: getattr(args, f.name) for f in fields(Args)},
+                             "params": list(args.params)},
+                  "files": {k: pf.describe() for k, pf in files.items()}, "layouts": []}
+        bar = None
+        if args.progress:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=len(layouts), desc="layouts", unit="layout", file=sys.stderr)
+        for i, lay in enumerate(layouts):
+            result["layouts"].append(validate_layout(cands, args, lay, args.seed + i))
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+        write_outputs(result, files, tmp)
+        shutil.rmtree(out, ignore_errors=True)
+        tmp.replace(out)
+    except (ParamFileError, ValueError, OSError) as e:
+        print(f"validate.py: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        shutil.rmtree(tmp, ignore_errors=True)
+        print("validate.py: interrupted; nothing written", file=sys.stderr)
+        return 130
+    print_table(result, files)
+    print(f"\nwrote {out}/validation.json, validation.csv, validation.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+#!/usr/bin/env python
+"""Why a ZL parameter set learns obstacle avoidance, or why it does not: behaviour by free-path state.
+
+    python experiments/why.py --zl-params experiments/params/zl_tuned_paper_1.json --out docs/results/why
+
+For Table 3 and each parameter file: responses by free-path state (ahead, left, right, no signal)
+in a late window of trials, the share of each response that collided, where the punishment landed,
+and each response's drive from the context CX alone (W[CX] x CX intensity) against the threshold μ,
+which decides what the agent does when nothing is detected (zltorch.diagnostics). Writes
+why.json and why.png into --out and prints the comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+
+@dataclass
+class Args:
+    zl_params: tuple = ()      # ZL parameter files to explain beside Table 3
+    layout: str = "paper"      # raycast layout name or JSON path
+    agents: int = 20           # naive agents per parameter set
+    trials: int = 150          # trials per agent
+    moves: int = 400           # moves per trial
+    window: str = "120:150"    # trials FIRST:LAST whose moves are counted
+    seed: int = 40009          # seed (not a search or validation seed)
+    out: str = "results/why"   # output folder
+    threads: int = 1           # torch CPU threads
+
+
+HELP = {"zl_params": "ZL parameter files to explain beside Table 3",
+        "layout": "raycast layout name or JSON path", "agents": "naive agents per parameter set",
+        "trials": "trials per agent", "moves": "moves per trial",
+        "window": "trials FIRST:LAST whose moves are counted",
+        "seed": "seed (choose one no search or validation used)",
+        "out": "output folder (written whole at the end)", "threads": "torch CPU threads"}
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(prog="experiments/why.py", description=__doc__.split("\n\n")[0],
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.name == "zl_params":
+            p.add_argument(flag, nargs="*", default=[], help=HELP[f.name])
+        else:
+            p.add_argument(flag, type={"int": int, "str": str}[f.type], default=f.default,
+                           help=f"{HELP[f.name]} (default: {f.default!r})")
+    ns = p.parse_args(argv)
+    args = Args(**{**vars(ns), "zl_params": tuple(ns.zl_params)})
+    try:
+        first, last = (int(x) for x in args.window.split(":"))
+    except ValueError:
+        p.error(f"--window {args.window!r}: expected FIRST:LAST, e.g. 120:150")
+    if not 0 <= first < last <= args.trials:
+        p.error(f"--window {args.window}: expected 0 <= FIRST < LAST <= --trials {args.trials}")
+    if args.agents < 1 or args.moves < 1:
+        p.error("--agents and --moves must be positive")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+    from zltorch import paramfile
+    from zltorch.diagnostics import RESPONSES, STATES, diagnose_zl
+    from zltorch.fit.optuna_study import make_arena
+    from zltorch.params import ZLParams
+    torch.set_num_threads(args.threads)
+    window = tuple(int(x) for x in args.window.split(":"))
+    try:
+        sets = [("table3", ZLParams())]
+        sets += [(pf.label, pf.params) for pf in (paramfile.load(f, "zl") for f in args.zl_params)]
+        arena = make_arena(args.layout)
+    except (paramfile.ParamFileError, ValueError) as e:
+        print(f"why.py: error: {e}", file=sys.stderr)
+        return 2
+    report = {}
+    try:
+        for name, params in sets:
+            report[name] = diagnose_zl(params, arena, args.agents, args.trials, args.moves, window,
+                                       args.seed)
+            report[name]["params"] = paramfile.params_dict(params)
+    except KeyboardInterrupt:
+        print("why.py: interrupted; nothing written", file=sys.stderr)
+        return 130
+    out, tmp = Path(args.out), Path(args.out + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    (tmp / "why.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    _plot(tmp / "why.png", report, STATES, RESPONSES)
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.replace(out)
+    for name, d in report.items():
+        print(f"\n{name}: no collision in trials {window[0]}-{window[1] - 1}: "
+              f"{d['no_collision_in_window']:.3f}")
+        for s in STATES:
+            b = d["by_state"][s]
+            share = ", ".join(f"{r} {v:.2f}" for r, v in b["response_share"].items() if v)
+            print(f"  {s:<10} {b['moves']:6d} moves: {share}")
+        drive = ", ".join(f"{r} {v['mean_drive']:+.2f} ({v['share_crossing_mu']:.0%} > mu "
+                          f"{v['mu']:.2f})" for r, v in d["cx_drive"].items())
+        print(f"  CX drive: {drive}")
+        top = sorted(d["punished"].items(), key=lambda kv: -kv[1])[:4]
+        print("  punished: " + (", ".join(f"{k} {v}" for k, v in top) or "nothing"))
+    print(f"\nwrote {out}/why.json, why.png")
+    return 0
+
+
+def _plot(path, report, states, responses) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(report), figsize=(4.5 * len(report), 4), squeeze=False,
+                             sharey=True)
+    for ax, (name, d) in zip(axes[0], report.items()):
+        bottom = [0.0] * len(states)
+        for r in responses:
+            h = [d["by_state"][s]["response_share"][r] or 0.0 for s in states]
+            ax.bar(states, h, bottom=bottom, label=r)
+            bottom = [b + x for b, x in zip(bottom, h)]
+        ax.set_title(f"{name}\n(no collision {d['no_collision_in_window']:.2f})", fontsize=9)
+        ax.tick_params(axis="x", labelsize=8)
+    axes[0][0].set_ylabel("share of moves by response")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
