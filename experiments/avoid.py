@@ -16,6 +16,13 @@ repetition from a naive agent, all in one batch. Writes into ``--out``:
     python experiments/avoid.py                       # the paper's experiment
     python experiments/avoid.py --quick --out /tmp/q  # a small run that writes every file
     python experiments/avoid.py --arena grid --agents zl,q4 --reps 20
+    python experiments/avoid.py --agents zl,zl_tuned,q4,q32 --zl-params experiments/params/zl_tuned_paper_1.json
+
+A tuned parameter set (a file of ``zltorch.paramfile``, e.g. written by ``fitting/search.py
+--export-top``) runs under its own agent names beside the paper's agents: --zl-params FILE gives
+``zl_tuned`` and ``zl_raw_tuned``, --q-params FILE gives ``q4_tuned`` and ``q32_tuned``. They are
+labelled with the file's label, and summary.json records the file, its values and its provenance.
+A file tuned in another arena is refused unless --allow-other-arena (a deliberate transfer test).
 """
 
 from __future__ import annotations
@@ -32,9 +39,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zltorch import stats
-from zltorch.experiment import (PAPER_AGENTS, PRESETS, ExperimentConfig, per_trial_rows,
-                                run_experiment, spin_check, travelled)
+from zltorch import paramfile, stats
+from zltorch.experiment import (PAPER_AGENTS, PRESETS, AgentSpec, ExperimentConfig,
+                                per_trial_rows, run_experiment, spin_check, travelled)
 from zltorch.params import ZLParams
 
 ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}
@@ -43,13 +50,21 @@ LABELS = {"zl": "ZL (free-path CSs)", "zl_raw": "ZL (raw sensors)", "q4": "Q-lea
           "zl_trial": "ZL, traces reset per trial", "zl_raw_never": "ZL raw, traces never reset",
           "zl_wmax3": "ZL, |W| <= 3 (reading R11 variant)",
           "zl_wfree": "ZL, W unbounded (reading R11 variant)"}
+#: Agents that run a parameter file: name -> (kind, family, the Args field naming the file, label).
+TUNED = {"zl_tuned": ("zl", "zl", "zl_params", "ZL tuned"),
+         "zl_raw_tuned": ("zl_raw", "zl", "zl_params", "ZL raw tuned"),
+         "q4_tuned": ("q4", "q", "q_params", "Q-learning, 4 states, tuned"),
+         "q32_tuned": ("q32", "q", "q_params", "Q-learning, 32 states, tuned")}
 
 
 @dataclass
 class Args:
     arena: str = "raycast"          # arena: raycast (continuous, §4.2) or grid
     layout: str = ""                # layout name or file ("" = the arena's default)
-    agents: str = ",".join(PAPER_AGENTS)  # comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, zl_raw_never, zl_wmax3, zl_wfree)
+    agents: str = ",".join(PAPER_AGENTS)  # comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, zl_raw_never, zl_wmax3, zl_wfree; zl_tuned, zl_raw_tuned with --zl-params; q4_tuned, q32_tuned with --q-params)
+    zl_params: str = ""             # ZL parameter file (JSON/TOML, zltorch.paramfile) run as zl_tuned / zl_raw_tuned
+    q_params: str = ""              # Q-learning parameter file (JSON/TOML) run as q4_tuned / q32_tuned
+    allow_other_arena: bool = False # accept a parameter file tuned in another arena (a transfer test)
     reps: int = 50                  # repetitions, each from a naive agent (§4.3: 50)
     trials: int = 150               # trials per repetition (§4.3: 150)
     moves: int = 400                # moves per trial, unless a collision ends it first (§4.3: 400)
@@ -99,11 +114,20 @@ def parse_args(argv=None) -> Args:
     if args.arena == "grid" and args.step_length > 0:
         p.error("--step-length applies to the raycast arena only (a grid move is one cell)")
     names = [a.strip() for a in args.agents.split(",") if a.strip()]
-    bad = [a for a in names if a not in PRESETS]
+    bad = [a for a in names if a not in PRESETS and a not in TUNED]
     if not names or bad:
-        p.error(f"unknown agent(s) {bad or [args.agents]}; choose from {', '.join(sorted(PRESETS))}")
+        p.error(f"unknown agent(s) {bad or [args.agents]}; choose from "
+                f"{', '.join(sorted(PRESETS))}, {', '.join(TUNED)}")
     if len(set(names)) != len(names):
         p.error(f"--agents lists an agent twice: {args.agents}")
+    for n in names:
+        if n in TUNED and not getattr(args, TUNED[n][2]):
+            p.error(f"agent {n!r} runs a tuned parameter set: give its file with "
+                    f"--{TUNED[n][2].replace('_', '-')} FILE")
+    for opt, agents in (("zl_params", "zl_tuned, zl_raw_tuned"), ("q_params", "q4_tuned, q32_tuned")):
+        if getattr(args, opt) and not any(TUNED[n][2] == opt for n in names if n in TUNED):
+            p.error(f"--{opt.replace('_', '-')} {getattr(args, opt)} is given but --agents names "
+                    f"none of its agents ({agents})")
     if args.quick:
         args.reps, args.trials, args.moves = 3, 12, 40
     args.agents = ",".join(names)
@@ -122,7 +146,58 @@ def parse_args(argv=None) -> Args:
         args._arena = make_arena(args)
     except (ValueError, ImportError) as err:
         p.error(f"cannot build the {args.arena} arena: {err}")
+    try:
+        args._paramfiles = load_paramfiles(args, names)
+    except paramfile.ParamFileError as err:
+        p.error(str(err))
     return args
+
+
+def arena_id(args: Args) -> str:
+    """The run's arena as parameter files name it: "raycast:<layout>" or "grid:<layout>" (the
+    layout's file stem; "paper" by default), as ``fitting/search.py`` writes it."""
+    return f"{args.arena}:{Path(args.layout).stem if args.layout else 'paper'}"
+
+
+def load_paramfiles(args: Args, names: list[str]) -> dict:
+    """The parameter files of the tuned agents named in ``names``: {"zl_params": ParamFile, ...};
+    raises ParamFileError (naming the file and the field) for a file that cannot be used here."""
+    out = {}
+    for opt, family in (("zl_params", "zl"), ("q_params", "q")):
+        path = getattr(args, opt)
+        if path and any(n in TUNED and TUNED[n][2] == opt for n in names):
+            pf = paramfile.load(path, family)
+            paramfile.check_arena(pf, arena_id(args), args.allow_other_arena)
+            out[opt] = pf
+    return out
+
+
+def agent_specs(args: Args) -> tuple:
+    """--agents as run_experiment takes them: preset names, and AgentSpecs for the tuned agents
+    (every field of the file's set, so that --trace-reset does not change a tuned set)."""
+    specs = []
+    for n in args.agents.split(","):
+        if n not in TUNED:
+            specs.append(n)
+            continue
+        kind, family, opt, _ = TUNED[n]
+        values = paramfile.params_dict(args._paramfiles[opt].params)
+        specs.append(AgentSpec(n, kind, **{f"{family}_changes": values}))
+    return tuple(specs)
+
+
+def agent_labels(args: Args) -> dict:
+    """LABELS, with each tuned agent labelled by its file's label, e.g. "ZL tuned (zl_tuned_paper_1)"."""
+    labels = dict(LABELS)
+    pfs = getattr(args, "_paramfiles", {})
+    for n, (_, _, opt, text) in TUNED.items():
+        if opt in pfs:
+            labels[n] = f"{text} ({pfs[opt].label})"
+    return labels
+
+
+def _label(args: Args, name: str) -> str:
+    return agent_labels(args).get(name, name)
 
 
 def _field_help() -> dict:
@@ -162,7 +237,7 @@ def summarise(result, args: Args) -> dict:
         r = result.records[n]
         w = slice(args.trials - last, args.trials)
         agents[n] = {
-            "label": LABELS.get(n, n),
+            "label": _label(args, n),
             "last_p_no_collision": float(r.success[:, w].double().mean()),
             "last_p_travel_no_collision": float(trav[n][:, w].mean()),
             "last_mean_moves": float(r.moves[:, w].double().mean()),
@@ -175,9 +250,15 @@ def summarise(result, args: Args) -> dict:
                 "repetition": result.routes[n].repetition, "trial": result.routes[n].trial,
                 "collided": result.routes[n].collided, "moves": result.routes[n].moves},
         }
+        if n in TUNED:
+            pf = args._paramfiles[TUNED[n][2]]
+            agents[n]["paramfile"] = pf.describe()
+            agents[n]["tuned_in"] = pf.arena
+            agents[n]["run_arena"] = arena_id(args)
     return {
         "config": {k: getattr(args, k) for k in (f.name for f in fields(Args))},
         "arena": repr(result.config.arena),
+        "arena_id": arena_id(args),
         "zl_params": result.config.zl_params.to_dict(),
         "q_params": {f.name: getattr(result.config.q_params, f.name)
                      for f in fields(result.config.q_params)},
@@ -203,7 +284,7 @@ def plot_fig9(result, args: Args, path: Path) -> None:
         _, pt = stats.bin_curve(travelled(r, args.travel_cells).double().mean(0).numpy(), args.bin)
         _, ff = stats.bin_curve(r.forward_fraction.mean(0).numpy(), args.bin)
         _, cells = stats.bin_curve(r.cells.double().mean(0).numpy(), args.bin)
-        line, = axes[0].plot(x, p, "o-", ms=3, label=LABELS.get(n, n))
+        line, = axes[0].plot(x, p, "o-", ms=3, label=_label(args, n))
         axes[0].plot(x, pt, "--", color=line.get_color(), lw=1)
         axes[1].plot(x, ff, "o-", ms=3, color=line.get_color())
         axes[2].plot(x, cells, "o-", ms=3, color=line.get_color())
@@ -255,7 +336,7 @@ def plot_fig10(result, summary: dict, args: Args, path: Path) -> None:
         for i, n in enumerate(names):
             ff = summary["agents"][n]["last_forward_fraction"]
             axes[j].text(xs[i], min(hi[i] + 0.03, 0.97), f"fwd {ff:.2f}", ha="center", fontsize=7)
-        axes[j].set_xticks(xs, [LABELS.get(n, n) for n in names], rotation=15, fontsize=8)
+        axes[j].set_xticks(xs, [_label(args, n) for n in names], rotation=15, fontsize=8)
         axes[j].set_ylim(0, 1.05)
         axes[j].set_ylabel(f"proportion, last {last} trials")
         axes[j].set_title(f"Fig. 10: {title}", fontsize=9)
@@ -272,12 +353,12 @@ def plot_routes(result, args: Args, out: Path) -> list[str]:
         route = result.routes.get(n)
         fname = ROUTE_FIGS.get(n, f"route_{n}.png")
         if route is None:
-            draw_arena(result.config.arena, [], out / fname, title=f"{LABELS.get(n, n)}: no route recorded")
+            draw_arena(result.config.arena, [], out / fname, title=f"{_label(args, n)}: no route recorded")
         else:
             tag = ("NO collision-free trial recorded: the longest one, which collided"
                    if route.collided else "a collision-free route")
             d = float(result.records[n].distance[route.repetition, route.trial])
-            title = (f"{LABELS.get(n, n)}: {tag}\nrepetition {route.repetition}, trial {route.trial}, "
+            title = (f"{_label(args, n)}: {tag}\nrepetition {route.repetition}, trial {route.trial}, "
                      f"{route.moves} moves, {int(result.records[n].forward[route.repetition, route.trial])} "
                      f"forward, {int(result.records[n].cells[route.repetition, route.trial])} cells, "
                      f"distance {d:.0f}")
@@ -299,11 +380,19 @@ def print_table(summary: dict, names: list[str]) -> None:
         print(f"{n:<14}{a['last_p_no_collision']:>12.3f}{'[%.3f, %.3f]' % tuple(t['wilson_ci']):>16}"
               f"{t['per_rep_sd']:>11.3f}{a['last_p_travel_no_collision']:>10.3f}"
               f"{a['last_forward_fraction']:>9.2f}{a['last_mean_cells']:>7.1f}{a['last_mean_moves']:>7.1f}")
+    tuned = [n for n in names if "paramfile" in summary["agents"][n]]
+    for n in tuned:
+        a = summary["agents"][n]
+        where = a["tuned_in"] or "no stated arena"
+        if a["tuned_in"] not in (None, a["run_arena"]):
+            where += f", run here in {a['run_arena']} (--allow-other-arena)"
+        print(f"  {n}: {a['label']}, from {a['paramfile']['file']}, tuned in {where}")
+    w = max([18] + [len(pr["a"] + pr["b"]) + 6 for pr in summary["tests"]["pairs"]])
     print(f"\nPairwise tests on the last {last} trials (no collision | travelling)")
-    print(f"{'pair':<18}{'chi2 p (pooled)':>16}{'MW p (per rep)':>16}{'perm p':>9}   "
+    print(f"{'pair':<{w}}{'chi2 p (pooled)':>16}{'MW p (per rep)':>16}{'perm p':>9}   "
           f"{'chi2 p':>9}{'MW p':>9}")
     for pr, pt in zip(summary["tests"]["pairs"], summary["tests_travel"]["pairs"]):
-        print(f"{pr['a'] + ' vs ' + pr['b']:<18}{pr['pooled_chi2']['yates']['p']:>16.3g}"
+        print(f"{pr['a'] + ' vs ' + pr['b']:<{w}}{pr['pooled_chi2']['yates']['p']:>16.3g}"
               f"{pr['per_repetition']['mannwhitney_p']:>16.3g}{pr['per_repetition']['permutation_p']:>9.3g}   "
               f"{pt['pooled_chi2']['yates']['p']:>9.3g}{pt['per_repetition']['mannwhitney_p']:>9.3g}")
     sp = summary["spin"]
@@ -318,12 +407,15 @@ def main(argv=None) -> int:
     out = Path(args.out)
     arena = args._arena
     zl = ZLParams(trace_reset=args.trace_reset)
-    config = ExperimentConfig(agents=tuple(args.agents.split(",")), reps=args.reps,
+    config = ExperimentConfig(agents=agent_specs(args), reps=args.reps,
                               trials=args.trials, moves=args.moves, seed=args.seed, arena=arena,
                               zl_params=zl, backend=args.backend, route_reps=args.route_reps,
                               route_last=min(args.last, args.trials))
     print(f"{arena!r}\n{args.reps} reps x {args.trials} trials x {args.moves} moves of "
           f"{args.agents}; ZL trace reset {args.trace_reset!r}; out {out}")
+    for opt, pf in args._paramfiles.items():
+        print(f"--{opt.replace('_', '-')} {pf.path}: {pf.label}, tuned in "
+              f"{pf.arena or 'no stated arena'}")
     result = run_experiment(config, progress=args.progress)
     rows = per_trial_rows(result, args.travel_cells)
     write_csv(out / "per_trial.csv", rows)

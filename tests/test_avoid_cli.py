@@ -4,6 +4,7 @@ promised keys, the same seed gives the same CSV, and bad input exits with status
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -83,3 +84,129 @@ def test_unwritable_out_is_a_message_not_a_traceback(tmp_path):
     r = run("--quick", "--out", str(blocker / "sub"), timeout=60)
     assert r.returncode == 2
     assert "cannot write to --out" in r.stderr and "Traceback" not in r.stderr
+
+
+# --- tuned parameter files: --zl-params / --q-params --------------------------------------------
+
+def _paramfile(tmp_path, name, family="zl", arena="raycast:paper", label=None, **values):
+    from zltorch import paramfile
+    from zltorch.agents.qlearning import QParams
+    from zltorch.params import ZLParams
+    params = (ZLParams if family == "zl" else QParams)(**values)
+    return paramfile.save(tmp_path / name, family, params, label or name.split(".")[0], arena,
+                          {"command": "test", "note": "tuned set: not the paper's values"})
+
+
+def test_tuned_agents_are_labelled_and_recorded(tmp_path):
+    zf = _paramfile(tmp_path, "zl_tuned_paper_1.json", mu=0.3, w_max=3.0)
+    qf = _paramfile(tmp_path, "q4_tuned_paper_1.json", "q", epsilon=0.1, epsilon_trials=math.inf)
+    out = tmp_path / "t"
+    r = run("--quick", "--agents", "zl,zl_tuned,q4,q4_tuned", "--zl-params", str(zf),
+            "--q-params", str(qf), "--out", str(out), "--no-progress", "--n-perm", "200")
+    assert r.returncode == 0, r.stderr
+    assert "ZL tuned (zl_tuned_paper_1)" in r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert list(s["agents"]) == ["zl", "zl_tuned", "q4", "q4_tuned"]
+    zt, qt = s["agents"]["zl_tuned"], s["agents"]["q4_tuned"]
+    assert zt["label"] == "ZL tuned (zl_tuned_paper_1)"
+    assert zt["paramfile"]["file"] == str(zf) and zt["paramfile"]["label"] == "zl_tuned_paper_1"
+    assert zt["paramfile"]["params"]["mu"] == 0.3 and zt["paramfile"]["params"]["w_max"] == 3.0
+    assert zt["paramfile"]["provenance"]["command"] == "test"
+    assert zt["tuned_in"] == zt["run_arena"] == "raycast:paper"
+    assert qt["paramfile"]["params"]["epsilon"] == 0.1
+    assert qt["paramfile"]["params"]["epsilon_trials"] == math.inf
+    assert "paramfile" not in s["agents"]["zl"] and "paramfile" not in s["agents"]["q4"]
+    agents = {line.split(",")[0] for line in (out / "per_trial.csv").read_text().splitlines()[1:]}
+    assert agents == {"zl", "zl_tuned", "q4", "q4_tuned"}
+    assert (out / "route_zl_tuned.png").is_file()
+
+
+def test_defaults_file_reproduces_the_untuned_agent(tmp_path):
+    """A file holding exactly Table 3, run as the only ZL agent, gives zl's per-trial numbers (the
+    same batch, the same random draws; beside other ZL agents the batch, and the draws, differ)."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import avoid
+    f = _paramfile(tmp_path, "zl_defaults.json")
+    common = ["--quick", "--no-progress", "--n-perm", "200", "--seed", "5"]
+    assert avoid.main(common + ["--agents", "zl_tuned", "--zl-params", str(f),
+                                "--out", str(tmp_path / "t")]) == 0
+    assert avoid.main(common + ["--agents", "zl", "--out", str(tmp_path / "u")]) == 0
+    tuned = (tmp_path / "t" / "per_trial.csv").read_text().splitlines()
+    plain = (tmp_path / "u" / "per_trial.csv").read_text().splitlines()
+    assert all(line.startswith("zl_tuned,") for line in tuned[1:])
+    assert [line.replace("zl_tuned,", "zl,", 1) for line in tuned] == plain
+
+
+def test_toml_file_of_two_fields(tmp_path):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import avoid
+    f = tmp_path / "mine.toml"
+    f.write_text("mu = 0.3\nw_max = 3.0\n")
+    out = tmp_path / "t"
+    assert avoid.main(["--quick", "--no-progress", "--n-perm", "200", "--agents", "zl,zl_tuned",
+                       "--zl-params", str(f), "--out", str(out)]) == 0
+    p = json.loads((out / "summary.json").read_text())["agents"]["zl_tuned"]["paramfile"]["params"]
+    assert p["mu"] == 0.3 and p["w_max"] == 3.0 and p["beta"] == 0.005
+
+
+def test_other_arena_with_allow(tmp_path):
+    f = _paramfile(tmp_path, "zl_tuned_field_1.json", arena="raycast:field", mu=0.3)
+    out = tmp_path / "t"
+    r = run("--quick", "--agents", "zl_tuned", "--zl-params", str(f), "--allow-other-arena",
+            "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    a = json.loads((out / "summary.json").read_text())["agents"]["zl_tuned"]
+    assert a["tuned_in"] == "raycast:field" and a["run_arena"] == "raycast:paper"
+
+
+def _bad_file(tmp_path, case):
+    """(file, --agents, option) of one bad input; the file is named after the case."""
+    if case == "other_arena":
+        return _paramfile(tmp_path, "zl_tuned_field_1.json", arena="raycast:field"), "zl_tuned", "--zl-params"
+    if case == "wrong_family":
+        return _paramfile(tmp_path, "q_set.json", "q"), "zl_tuned", "--zl-params"
+    if case == "other_fields":
+        f = _paramfile(tmp_path, "old_q.json", "q")
+        doc = json.loads(f.read_text())
+        doc["fields"].remove("q_init")
+        del doc["params"]["q_init"]
+        f.write_text(json.dumps(doc))
+        return f, "q4_tuned", "--q-params"
+    text = {"unknown_field": '{"mu": 0.3, "bogus": 1}', "out_of_range": '{"epsilon": 1.5}',
+            "bad_json": '{"mu": 0.3,', "bad_toml": "mu = = 0.3\n"}[case]
+    f = tmp_path / f"{case}.{'toml' if case == 'bad_toml' else 'json'}"
+    f.write_text(text)
+    return f, ("q32_tuned" if case == "out_of_range" else "zl_tuned"), \
+        ("--q-params" if case == "out_of_range" else "--zl-params")
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("unknown_field", "bogus"),
+    ("out_of_range", "epsilon"),
+    ("wrong_family", "family"),
+    ("other_fields", "q_init"),
+    ("bad_json", "not valid JSON"),
+    ("bad_toml", "not valid TOML"),
+    ("other_arena", "raycast:field"),
+])
+def test_bad_paramfile_exits_2_naming_file_and_field(tmp_path, case, needle):
+    f, agent, opt = _bad_file(tmp_path, case)
+    r = run("--quick", "--agents", f"zl,{agent}", opt, str(f), "--out", str(tmp_path / "x"),
+            "--no-progress", timeout=60)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert str(f) in r.stderr and needle in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--agents", "zl,zl_tuned"], "give its file with --zl-params"),
+    (["--agents", "q4,q32_tuned"], "give its file with --q-params"),
+    (["--agents", "zl", "--zl-params", "x.json"], "names none of its agents"),
+])
+def test_tuned_agent_without_its_file_exits_2(argv, needle, tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import avoid
+    with pytest.raises(SystemExit) as err:
+        avoid.main(argv + ["--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    assert needle in capsys.readouterr().err

@@ -60,11 +60,13 @@ COVER_SIDE = 64   # coverage cells per side (enough for 640 cm at 10 cm, or 64 g
 @dataclass(frozen=True)
 class AgentSpec:
     """One agent of an experiment: a display ``name``, its ``kind`` (one of KINDS), and changes to
-    the experiment's ZLParams (ZL kinds only)."""
+    the experiment's ZLParams (``zl_changes``, ZL kinds only) or QParams (``q_changes``, Q kinds
+    only), e.g. a tuned set (``experiments/avoid.py --zl-params FILE``)."""
 
     name: str
     kind: str
     zl_changes: dict = field(default_factory=dict)
+    q_changes: dict = field(default_factory=dict)
 
     @staticmethod
     def from_name(name: str) -> "AgentSpec":
@@ -417,7 +419,8 @@ def run_agents(kind: str, arena, n_agents: int, trials: int, moves: int, *,
 def run_experiment(config: ExperimentConfig, progress: bool = True) -> ExperimentResult:
     """Every agent of ``config`` x ``config.reps`` repetitions in one batch (see the module doc).
 
-    Agents of one family (ZL: zl, zl_raw; Q: q4, q32) with the same options share one controller.
+    Agents of one family (ZL: zl, zl_raw; Q: q4, q32) with the same options and parameter changes
+    (``AgentSpec.zl_changes`` / ``q_changes``) share one controller.
     """
     reps = _check_positive("reps", config.reps)
     trials = _check_positive("trials", config.trials)
@@ -433,16 +436,19 @@ def run_experiment(config: ExperimentConfig, progress: bool = True) -> Experimen
             raise ValueError(f"agent {s.name!r}: unknown kind {s.kind!r}; expected one of {KINDS}")
         if s.zl_changes and FAMILY[s.kind] != "zl":
             raise ValueError(f"agent {s.name!r}: zl_changes given for a Q-learning agent")
+        if s.q_changes and FAMILY[s.kind] != "q":
+            raise ValueError(f"agent {s.name!r}: q_changes given for a ZL agent")
     if config.zl_params.batch_size() is not None:
         raise ValueError("run_experiment takes scalar ZLParams; use run_agents for per-agent ones")
     arena = config.arena
     if arena is None:
         from .arena.raycast import RaycastArena
         arena = RaycastArena()
-    # Group the agents: one controller per family and option set, each a contiguous slice.
+    # Group the agents: one controller per family and option/parameter set, each a contiguous slice.
     keyed: dict[tuple, list[AgentSpec]] = {}
     for s in specs:
-        key = (FAMILY[s.kind], tuple(sorted((k, repr(v)) for k, v in s.zl_changes.items())))
+        key = (FAMILY[s.kind], tuple(sorted((k, repr(v)) for k, v in s.zl_changes.items())),
+               tuple(sorted((k, repr(v)) for k, v in s.q_changes.items())))
         keyed.setdefault(key, []).append(s)
     groups, names_of, rep_of, slices = [], [], [], {}
     start = 0
@@ -454,7 +460,8 @@ def run_experiment(config: ExperimentConfig, progress: bool = True) -> Experimen
             names_of += [s.name] * reps
             rep_of += list(range(reps))
         zp = config.zl_params.replace(**members[0].zl_changes)
-        ctrl = make_controller(kinds, zp, config.q_params, config.backend)
+        qp = config.q_params.replace(**members[0].q_changes)
+        ctrl = make_controller(kinds, zp, qp, config.backend)
         groups.append((ctrl, len(kinds)))
         start += len(kinds)
     route_agents = [slices[n].start + r for n in names for r in range(min(config.route_reps, reps))]

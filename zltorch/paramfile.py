@@ -102,10 +102,14 @@ def load(path, family: str) -> ParamFile:
     data = _read(path)
     known = [f.name for f in dataclasses.fields(cls)]
     label, arena, provenance = f"{family}_file", None, {}
+    if "format" in data and data["format"] != FORMAT:
+        raise ParamFileError(f"{path}: field 'format' is {data['format']!r}; this zltorch reads "
+                             f"{FORMAT!r} files")
     if data.get("format") == FORMAT:
         if data.get("family") != family:
-            raise ParamFileError(f"{path}: a {data.get('family')!r} parameter file, where a "
-                                 f"{family!r} one is expected")
+            raise ParamFileError(f"{path}: field 'family' is {data.get('family')!r}: a "
+                                 f"{data.get('family')!r} parameter file, where a {family!r} one "
+                                 f"is expected")
         written = list(data.get("fields") or [])
         if written != known:
             missing = sorted(set(known) - set(written))
@@ -120,8 +124,8 @@ def load(path, family: str) -> ParamFile:
         values = data["params"]
         if values is None:
             raise ParamFileError(f"{path}: the study had no completed trial: no parameters to use")
-        arena = f"raycast:{data['arena']}" if data.get("arena") not in (None, "grid") else \
-            data.get("arena")
+        a = data.get("arena")      # tune.py: a raycast layout name or JSON path, or "grid"
+        arena = None if a is None else "grid:paper" if a == "grid" else f"raycast:{Path(a).stem}"
         label = f"{family}_tuned"
         provenance = {k: data.get(k) for k in ("study_name", "objective", "best_value",
                                                "n_complete") if k in data}
