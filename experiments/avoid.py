@@ -156,7 +156,7 @@ def parse_args(argv=None) -> Args:
 def arena_id(args: Args) -> str:
     """The run's arena as parameter files name it: "raycast:<layout>" or "grid:<layout>" (the
     layout's file stem; "paper" by default), as ``fitting/search.py`` writes it."""
-    return f"{args.arena}:{Path(args.layout).stem if args.layout else 'paper'}"
+    return paramfile.arena_id(args.arena, args.layout)
 
 
 def load_paramfiles(args: Args, names: list[str]) -> dict:

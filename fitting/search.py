@@ -93,7 +93,7 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
     from zltorch import paramfile
     from zltorch.fit.search_study import best_params
     n_complete = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-    arena = "grid:paper" if cfg.arena == "grid" else f"raycast:{Path(cfg.arena).stem}"
+    arena = paramfile.arena_id(cfg.arena)
     paths = []
     for rank, (trial, params) in enumerate(best_params(study, cfg.family, n), start=1):
         label = f"{cfg.kind}_tuned_{Path(cfg.arena).stem}_{rank}"

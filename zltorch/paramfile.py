@@ -125,7 +125,7 @@ def load(path, family: str) -> ParamFile:
         if values is None:
             raise ParamFileError(f"{path}: the study had no completed trial: no parameters to use")
         a = data.get("arena")      # tune.py: a raycast layout name or JSON path, or "grid"
-        arena = None if a is None else "grid:paper" if a == "grid" else f"raycast:{Path(a).stem}"
+        arena = None if a is None else arena_id(a)
         label = f"{family}_tuned"
         provenance = {k: data.get(k) for k in ("study_name", "objective", "best_value",
                                                "n_complete") if k in data}
@@ -146,6 +146,16 @@ def load(path, family: str) -> ParamFile:
         raise ParamFileError(f"{path}: per-agent lists are not a parameter set; give one number "
                              f"per field")
     return ParamFile(path, family, label, arena, params, provenance)
+
+
+def arena_id(arena: str, layout: str = "") -> str:
+    """How parameter files name an arena: "raycast:<layout stem>" or "grid:<layout stem>".
+
+    ``arena`` is "raycast", "grid", or (as the search scripts take it) a raycast layout name or
+    path; the layout defaults to "paper"."""
+    if arena not in ("raycast", "grid"):
+        arena, layout = "raycast", arena
+    return f"{arena}:{Path(layout).stem if layout else 'paper'}"
 
 
 def check_arena(pf: ParamFile, arena: str, allow_other: bool = False) -> None:
