@@ -171,7 +171,8 @@ def _cover_cell(arena, state) -> float:
 
 def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
              generator: torch.Generator, route_agents: Sequence[int] = (), route_last: int = 30,
-             progress: bool = False, desc: str = "trials", compact: float = 0.75):
+             progress: bool = False, desc: str = "trials", compact: float = 0.75,
+             compiled: Optional[bool] = None):
     """The batched move loop shared by :func:`run_agents` and :func:`run_experiment`.
 
     groups: (controller, number of agents) pairs; the batch is their agents in order. Agents that
@@ -184,6 +185,13 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
     not change the result: what depends only on the batch's composition (row slices, the route
     rows) is recomputed only when the batch is compacted, what depends on the trial counters only
     when a trial ends, and a single group is never sliced.
+
+    ``compiled`` (None: where available) runs the ZL controllers' moves in the compiled loop
+    (:mod:`zltorch.kernels.loop`): every ZL group's draws, CS coding, us_if and fused move in
+    one C call per move, the states updated in place, and every draw of the loop (the Q
+    controllers' too) from the generator's MT19937 stream reproduced in C. Same numbers as
+    ``compiled=False`` (the torch draws and the controllers' act / learn), which stays the
+    reference; the generator ends in the same state.
     """
     B = sum(n for _, n in groups)
     T, M = trials, moves
@@ -225,6 +233,53 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
     # Controllers that cannot answer "no move" (response -1) skip the wasted-move handling.
     may_waste = any(getattr(c, "wastes_moves", True) for c in ctrls)
     Bc = -1                                      # forces the per-batch setup below
+    stream = _compiled_stream(arena, ctrls, cstates, start_sensors, generator, compiled)
+    try:
+        n_loop = _loop_moves(**locals())
+    finally:
+        if stream is not None:
+            stream.sync()
+    if bar is not None:
+        bar.close()
+    if ended:
+        dist, g, tr, col, n_moves, n_fwd = torch.cat(ended, dim=1)
+        at = g.long() * T + tr.long()                                       # flat (agent, trial)
+        rec.success.view(-1)[at] = col == 0
+        rec.moves.view(-1)[at] = n_moves.long()
+        rec.forward.view(-1)[at] = n_fwd.long()
+        rec.distance.view(-1)[at] = dist
+        rec.cells.view(-1)[at] = torch.cat(ended_cells).long()
+    return rec, (route_buf, arena.reset(1)), n_loop
+
+
+def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
+    """The C copy of ``generator``'s stream if the loop runs compiled (see :func:`simulate`)."""
+    if compiled is False:
+        return None
+    from .agents.controllers import QController, ZLController
+    from .kernels import loop
+    ok = (sensors.dtype == torch.bool and generator is not None
+          and generator.device.type == "cpu" and loop.loop_available()
+          and all((isinstance(c, ZLController) and loop.ZLLoopGroup.supports(c, cs))
+                  or type(c) is QController for c, cs in zip(ctrls, cstates))
+          and any(isinstance(c, ZLController) for c in ctrls))
+    if not ok:
+        if compiled:
+            raise RuntimeError("simulate(compiled=True): the compiled loop cannot run these "
+                               "controllers here")
+        return None
+    return loop.Stream(generator)
+
+
+def _loop_moves(*, arena, T, M, generator, route_last, compact, ctrls, sizes, cstates, gid,
+                trial, k, rec, ended, ended_cells, cell, start_cell, visited, start_visited, sel,
+                route_buf, bar, n_loop, active, n_active, share_outcomes, may_waste, Bc, astate,
+                start_sensors, sensors, stream, **_):
+    """The move loop of :func:`simulate` (its locals in, the loop count out; ``rec``, ``ended``,
+    ``ended_cells`` and ``route_buf`` are filled in place)."""
+    if stream is not None:
+        from .agents.controllers import ZLController
+        from .kernels import loop
     while True:
         if n_active == 0:
             break
@@ -262,6 +317,25 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
                            for c in ctrls]
             is_route = torch.isin(gid, sel) if sel.numel() else None
             here = None
+            if stream is not None:
+                # Compiled loop: runs of consecutive ZL groups, each one C call per move, and
+                # the other (Q) controllers in between, in the batch's order (the draws' order).
+                plan, run, fast, lo = [], [], [], 0
+                for (i, c, sl), n in zip(groups_now, sizes):
+                    if isinstance(c, ZLController):
+                        lg = loop.ZLLoopGroup(c, cstates[i], lo)
+                        cstates[i] = lg.state
+                        run.append(lg)
+                        fast.append(True)
+                    else:
+                        if run:
+                            plan.append(loop.GroupRun(run))
+                            run = []
+                        plan.append(i)
+                        fast.append(False)
+                    lo += n
+                if run:
+                    plan.append(loop.GroupRun(run))
         if is_route is not None and here is None:
             # Route rows: active route agents in their last `route_last` trials (changes only
             # when a trial ends).
@@ -273,7 +347,30 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
         acts = []
         # An arena whose step() accepts precomputed outcomes gets them once for the whole batch.
         out_all = arena.outcomes(astate) if share_outcomes else None           # (Bc, 3)
-        for i, c, sl in groups_now:
+        if stream is not None:
+            if out_all is None:
+                out_all = arena.outcomes(astate)
+            pendings = [None] * len(ctrls)
+            actions = torch.empty(Bc, dtype=torch.long)
+            for x in plan:
+                if isinstance(x, int):
+                    c, sl = ctrls[x], slices[x]
+                    a, pendings[x] = c.act(cstates[x], sensors if sl is None else sensors[sl],
+                                           arena, None, trial if sl is None else trial[sl],
+                                           generator, stream=stream)
+                    if sl is None:
+                        actions = a
+                    else:
+                        actions[sl] = a
+                else:
+                    loop.act_groups(x, stream, sensors, out_all, trial,
+                                    None if n_active == Bc else active, actions)
+            groups_act = ()
+            if not share_outcomes:
+                out_all = None
+        else:
+            groups_act = groups_now
+        for i, c, sl in groups_act:
             if sl is None:
                 kw = {"outcomes": out_all} if out_all is not None else {}
                 a, pend = c.act(cstates[i], sensors, arena, astate if wants_state[i] else None,
@@ -285,7 +382,8 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
                                 generator, **kw)
             acts.append(a)
             pendings.append(pend)
-        actions = acts[0] if len(acts) == 1 else torch.cat(acts)
+        if stream is None:
+            actions = acts[0] if len(acts) == 1 else torch.cat(acts)
         if actions.dtype != torch.long:
             actions = actions.long()
         wasted = actions < 0 if may_waste else None          # ZL no_response="wasted": no move
@@ -302,6 +400,8 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
             collided = collided & ~wasted
             sensors2 = torch.where(wasted[:, None], sensors, sensors2)
         for i, c, sl in groups_now:
+            if stream is not None and fast[i]:
+                continue                  # learned in place inside the compiled move
             if sl is None:
                 cstates[i] = c.learn(cstates[i], pendings[i], sensors2, collided, active)
             else:
@@ -334,6 +434,10 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
             astate = arena.reset(Bc, state=new_state, where=end)
             sensors = torch.where(end[:, None], start_sensors, sensors2)
             for i, c, sl in groups_now:
+                if stream is not None and fast[i]:
+                    if c.params.trace_reset == "trial":
+                        _reset_traces_(cstates[i], end if sl is None else end[sl])
+                    continue
                 cstates[i] = c.new_trial(cstates[i], end if sl is None else end[sl])
             visited[ends] = start_visited[ends]
             active = trial < T
@@ -345,17 +449,18 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
                     bar.set_postfix(moves=n_loop, agents=n_active, refresh=False)
         else:
             astate, sensors = new_state, sensors2
-    if bar is not None:
-        bar.close()
-    if ended:
-        dist, g, tr, col, n_moves, n_fwd = torch.cat(ended, dim=1)
-        at = g.long() * T + tr.long()                                       # flat (agent, trial)
-        rec.success.view(-1)[at] = col == 0
-        rec.moves.view(-1)[at] = n_moves.long()
-        rec.forward.view(-1)[at] = n_fwd.long()
-        rec.distance.view(-1)[at] = dist
-        rec.cells.view(-1)[at] = torch.cat(ended_cells).long()
-    return rec, (route_buf, arena.reset(1)), n_loop
+    return n_loop
+
+
+def _reset_traces_(state, where: torch.Tensor) -> None:
+    """``ZLState.reset_traces(where)`` in place (the compiled loop's states): the same products
+    with keep = ~where and the same fills."""
+    keep = (~where).to(state.t_us.dtype)
+    state.t_cs.mul_(keep[:, None])
+    state.t_us.mul_(keep)
+    state.t_r.mul_(keep[:, None])
+    state.r_active.masked_fill_(where, -1)
+    state.r_left.masked_fill_(where, 0)
 
 
 def _pick_routes(names_of: list[str], rep_of: list[int], rec: Records, route) -> dict:

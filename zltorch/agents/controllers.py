@@ -239,12 +239,12 @@ class QController:
 
     def act(self, cstate: ql.QState, sensors: torch.Tensor, arena: Any, arena_state: Any,
             trial: torch.Tensor, generator: Optional[torch.Generator] = None,
-            outcomes: Optional[torch.Tensor] = None):
+            outcomes: Optional[torch.Tensor] = None, stream=None):
         obs = self.obs(sensors)
         eps = None
         if self._eps_schedule:
             eps = torch.where(trial.double() < self._eps_trials, self._eps, 0.0)
-        actions = ql.act_unchecked(self.params, cstate, obs, generator, self._rows, eps)
+        actions = ql.act_unchecked(self.params, cstate, obs, generator, self._rows, eps, stream)
         return actions, (obs, actions)
 
     def learn(self, cstate: ql.QState, pending, sensors2, collided, active) -> ql.QState:

@@ -255,23 +255,32 @@ def act(
 def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
                   generator: torch.Generator | None = None,
                   rows: torch.Tensor | None = None,
-                  epsilon: float | torch.Tensor | None = None) -> torch.Tensor:
+                  epsilon: float | torch.Tensor | None = None,
+                  stream=None) -> torch.Tensor:
     """:func:`act` without the checks of ``obs`` (long, (B,), states in range), for a caller that
     made it so (the experiment's controller, every move); ``rows`` may pass ``arange(B)``;
-    ``epsilon`` (a number or (B,)) replaces ``params.epsilon`` (the controller's schedule)."""
+    ``epsilon`` (a number or (B,)) replaces ``params.epsilon`` (the controller's schedule);
+    ``stream`` (a :class:`zltorch.kernels.loop.Stream` of ``generator``) makes the same draws in C."""
     b = torch.arange(qstate.n_agents, device=obs.device) if rows is None else rows
     q_s = qstate.q[b, obs]  # (B, A)
     is_max = q_s == q_s.max(dim=-1, keepdim=True).values  # (B, A)
-    keys = torch.rand(q_s.shape, generator=generator, device=q_s.device)  # (B, A)
+    if stream is not None:
+        keys = stream.rand(*q_s.shape)
+    else:
+        keys = torch.rand(q_s.shape, generator=generator, device=q_s.device)  # (B, A)
     greedy = torch.where(is_max, keys, -1.0).argmax(dim=-1)  # (B,)
     eps = params.epsilon if epsilon is None else epsilon
     if not isinstance(eps, torch.Tensor) and eps <= 0.0:
         return greedy
     # epsilon-greedy: draw both numbers for every agent so the stream does not depend on the outcome
-    explore = torch.rand(qstate.n_agents, generator=generator, device=q_s.device) < eps
-    random_a = torch.randint(
-        qstate.n_actions, (qstate.n_agents,), generator=generator, device=q_s.device
-    )
+    if stream is not None:
+        explore = stream.rand(qstate.n_agents) < eps
+        random_a = stream.randint(qstate.n_actions, qstate.n_agents)
+    else:
+        explore = torch.rand(qstate.n_agents, generator=generator, device=q_s.device) < eps
+        random_a = torch.randint(
+            qstate.n_actions, (qstate.n_agents,), generator=generator, device=q_s.device
+        )
     return torch.where(explore, random_a, greedy)
 
 

@@ -46,8 +46,8 @@ __all__ = ["fused_available", "run_move_fused", "run_move_fused_unchecked", "ker
            "set_kernel_options", "PARAM_ORDER"]
 
 _HERE = Path(__file__).resolve().parent
-_SOURCES = ("zl_move.c", "zl_move_body.h")
-_ABI_VERSION = 1
+_SOURCES = ("zl_move.c", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h")
+_ABI_VERSION = 2
 
 #: Rows of the packed (len(PARAM_ORDER), B) parameter table; the enum ZP_* in zl_move.c.
 PARAM_ORDER = ("beta", "epsilon", "xi", "nu", "sigma", "mu", "kappa", "eta_i", "eta_d", "psi",
@@ -69,7 +69,7 @@ _INT_FIELDS = ("B", "n_cs", "n_r", "S", "cs_steps", "resp_steps", "us_steps", "e
 _PTR_FIELDS = ("params", "in_t_cs", "in_t_us", "in_t_r", "in_vx", "in_w", "in_r_active",
                "in_r_left", "cs", "us_if", "noise", "pick", "random_move", "random_response",
                "out_t_cs", "out_t_us", "out_t_r", "out_vx", "out_w", "out_r_active",
-               "out_r_left", "out_response", "out_response_step", "out_us")
+               "out_r_left", "out_response", "out_response_step", "out_us", "active")
 
 
 class _Args(ctypes.Structure):
@@ -274,7 +274,7 @@ def run_move_fused_unchecked(params: ZLParams, state: ZLState, cs: torch.Tensor,
            _c(rand.random_response, long))
     outs = (t_cs, t_us, t_r, vx, w, r_active, r_left, response, response_step, us)
     args = _ArgArray(*_header(params, B, n_cs, n_r, aversive),
-                     *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs])
+                     *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs], 0)
     fn = lib.zl_move_f64 if dt == torch.float64 else lib.zl_move_f32
     if B > 0 and fn(args) != 0:
         raise RuntimeError("zl_move kernel rejected its arguments")

@@ -22,7 +22,7 @@
 #include <xmmintrin.h>
 #endif
 
-#define ZL_ABI_VERSION 1
+#define ZL_ABI_VERSION 2
 /* bytes per vector: one group of agents = 16 floats / 8 doubles with AVX-512, else 8 / 4
  * (GCC vector extensions lower wider vectors to what the target has) */
 #if defined(__AVX512F__)
@@ -62,6 +62,9 @@ typedef struct {
     void *out_t_cs, *out_t_us, *out_t_r, *out_vx, *out_w;
     int64_t *out_r_active, *out_r_left, *out_response, *out_response_step;
     uint8_t *out_us;
+    const uint8_t *active;  /* (B,) bool or NULL: store the new state only where set (the
+                             * outputs may then be the inputs: the experiment loop's in-place
+                             * state); response, response_step and us are stored for all */
 } zl_args;
 
 #define ZT float
@@ -83,6 +86,8 @@ typedef struct {
 #undef ZI
 #undef ZSUF
 #undef ZL_IS_DOUBLE
+
+#include "zl_rng.h"
 
 typedef void (*zl_range_fn)(const zl_args *, int64_t, int64_t);
 
@@ -150,3 +155,67 @@ int zl_group_width(int is_double) { return (int)(is_double ? zl_group_width_f64(
 int zl_abi_version(void) { return ZL_ABI_VERSION; }
 int zl_param_count(void) { return ZP_COUNT; }
 int zl_args_size(void) { return (int)sizeof(zl_args); }
+
+/* ------------------------------------------------------------------------------------------
+ * The experiment loop's ZL move (zltorch/kernels/loop.py, used by zltorch.experiment.simulate):
+ * for each ZL group in turn, exactly what ZLController.act does with torch ops, in one call:
+ * the move's random numbers (draw_move_random's draws, in its order, from the MT19937 stream),
+ * the CS intensities from the sensor codes, us_if from the outcomes, the random-response
+ * probability of the trial, the fused move (float32) with the state updated in place where the
+ * agent is active, and the responses written into the batch's actions.
+ * ------------------------------------------------------------------------------------------ */
+typedef struct {
+    zl_args A;                 /* in == out state pointers; cs, us_if, noise, pick, random_move,
+                                * random_response: this group's scratch, written here */
+    int64_t row0, gaussian, rr_trials;
+    const float *table;        /* (64, n_cs) CS patterns: free-path rows 0-31, raw rows 32-63 */
+    const int64_t *row_off;    /* (B,) 0 / 32, or NULL (all 0) */
+    const float *scale;        /* (B, n_cs) */
+    const float *us;           /* (B,) us_intensity */
+    const double *rrp;         /* (B,) random_response_prob */
+} zl_loop_group;
+
+int zl_loop_group_size(void) { return (int)sizeof(zl_loop_group); }
+
+int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *sensors,
+                const uint8_t *outcomes, const int64_t *trial, const uint8_t *active,
+                int64_t *actions)
+{
+    for (int64_t g = 0; g < n_groups; g++) {
+        zl_loop_group *lg = &G[g];
+        zl_args *A = &lg->A;
+        const int64_t B = A->B, n_r = A->n_r, n_cs = A->n_cs, S = A->S, r0 = lg->row0;
+        if (n_r != 3 || B < 1 || S * B * n_r < 16) return 1;
+        /* draw_move_random: noise, pick, u (float64) < p, random_response */
+        float *noise = (float *)A->noise;
+        if (lg->gaussian)
+            zl_mt_randn_f32(rng, noise, S * B * n_r);
+        else
+            zl_mt_uniform_pm1_f32(rng, noise, S * B * n_r);
+        zl_mt_randint(rng, (int64_t *)A->pick, S * B, (uint32_t)n_r);
+        uint8_t *rm = (uint8_t *)A->random_move;
+        for (int64_t b = 0; b < B; b++) {
+            const double u = zl_mt_f64(rng);
+            const double p = trial[r0 + b] < lg->rr_trials ? lg->rrp[b] : 0.0;
+            rm[b] = u < p;
+        }
+        zl_mt_randint(rng, (int64_t *)A->random_response, B, (uint32_t)n_r);
+        /* CS intensities and the US each response would bring */
+        float *cs = (float *)A->cs, *usif = (float *)A->us_if;
+        for (int64_t b = 0; b < B; b++) {
+            const uint8_t *sb = sensors + (r0 + b) * 5;
+            int64_t code = (int64_t)(sb[0] != 0) + 2 * (int64_t)(sb[1] != 0)
+                           + 4 * (int64_t)(sb[2] != 0) + 8 * (int64_t)(sb[3] != 0)
+                           + 16 * (int64_t)(sb[4] != 0);
+            if (lg->row_off) code += lg->row_off[b];
+            const float *row = lg->table + code * n_cs;
+            for (int64_t k = 0; k < n_cs; k++) cs[b * n_cs + k] = row[k] * lg->scale[b * n_cs + k];
+            const uint8_t *ob = outcomes + (r0 + b) * 3;
+            for (int64_t j = 0; j < 3; j++) usif[b * 3 + j] = lg->us[b] * (float)(ob[j] != 0);
+        }
+        A->active = active ? active + r0 : NULL;
+        if (zl_dispatch(A, zl_range_f32, zl_group_width_f32()) != 0) return 1;
+        for (int64_t b = 0; b < B; b++) actions[r0 + b] = A->out_response[b];
+    }
+    return 0;
+}

@@ -126,17 +126,28 @@ static inline __attribute__((always_inline)) ZM ZLF(zldb)(const uint8_t *base, i
     return v;
 }
 static inline __attribute__((always_inline)) void ZLF(zst)(ZT *base, int64_t stride, int nb,
-                                                           ZV v)
+                                                           ZV v, const uint8_t *act)
 {
     ZT tmp[ZW];
     memcpy(tmp, &v, sizeof v);
-    for (int l = 0; l < nb; l++) base[l * stride] = tmp[l];
+    if (act) {
+        for (int l = 0; l < nb; l++)
+            if (act[l]) base[l * stride] = tmp[l];
+    } else {
+        for (int l = 0; l < nb; l++) base[l * stride] = tmp[l];
+    }
 }
-static inline __attribute__((always_inline)) void ZLF(zsti)(int64_t *base, int nb, ZM v)
+static inline __attribute__((always_inline)) void ZLF(zsti)(int64_t *base, int nb, ZM v,
+                                                            const uint8_t *act)
 {
     ZI tmp[ZW];
     memcpy(tmp, &v, sizeof v);
-    for (int l = 0; l < nb; l++) base[l] = (int64_t)tmp[l];
+    if (act) {
+        for (int l = 0; l < nb; l++)
+            if (act[l]) base[l] = (int64_t)tmp[l];
+    } else {
+        for (int l = 0; l < nb; l++) base[l] = (int64_t)tmp[l];
+    }
 }
 #define LD ZLF(zld)
 #define LDI ZLF(zldi)
@@ -370,26 +381,27 @@ static inline __attribute__((always_inline)) void ZLF(zl_group)(const zl_args *A
         responded = responded | isnew;
     }
 
-    /* ---- store (lanes -> agent-major outputs) ---- */
+    /* ---- store (lanes -> agent-major outputs); the state only where A->active (if set) ---- */
     {
         ZT *o_tcs = (ZT *)A->out_t_cs, *o_tr = (ZT *)A->out_t_r, *o_vx = (ZT *)A->out_vx;
         ZT *o_w = (ZT *)A->out_w;
+        const uint8_t *act = A->active ? A->active + g0 : NULL;
         ZL_UNROLL
-        for (int k = 0; k < NCS; k++) ST(o_tcs + g0 * NCS + k, NCS, nb, tcs[k]);
-        ST((ZT *)A->out_t_us + g0, 1, nb, tus);
+        for (int k = 0; k < NCS; k++) ST(o_tcs + g0 * NCS + k, NCS, nb, tcs[k], act);
+        ST((ZT *)A->out_t_us + g0, 1, nb, tus, act);
         ZL_UNROLL
-        for (int j = 0; j < NR; j++) ST(o_tr + g0 * NR + j, NR, nb, tr[j]);
+        for (int j = 0; j < NR; j++) ST(o_tr + g0 * NR + j, NR, nb, tr[j], act);
         ZL_UNROLL
-        for (int s = 0; s < NV; s++) ST(o_vx + g0 * NV + s, NV, nb, vx[s]);
+        for (int s = 0; s < NV; s++) ST(o_vx + g0 * NV + s, NV, nb, vx[s], act);
         ZL_UNROLL
         for (int j = 0; j < NR; j++) {
             ZL_UNROLL
-            for (int q = 0; q < NQ; q++) ST(o_w + (g0 * NR + j) * NQ + q, NR * NQ, nb, w[j][q]);
+            for (int q = 0; q < NQ; q++) ST(o_w + (g0 * NR + j) * NQ + q, NR * NQ, nb, w[j][q], act);
         }
-        ZLF(zsti)(A->out_r_active + g0, nb, ra);
-        ZLF(zsti)(A->out_r_left + g0, nb, rl);
-        ZLF(zsti)(A->out_response + g0, nb, response);
-        ZLF(zsti)(A->out_response_step + g0, nb, response_step);
+        ZLF(zsti)(A->out_r_active + g0, nb, ra, act);
+        ZLF(zsti)(A->out_r_left + g0, nb, rl, act);
+        ZLF(zsti)(A->out_response + g0, nb, response, NULL);
+        ZLF(zsti)(A->out_response_step + g0, nb, response_step, NULL);
         const ZM usd = (usv > zero) & responded;
         ZI tmp[ZW];
         memcpy(tmp, &usd, sizeof usd);

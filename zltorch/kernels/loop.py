@@ -1,0 +1,227 @@
+"""The experiment loop's compiled parts: torch's random stream in C, and the ZL groups' move.
+
+:class:`Stream` takes over a ``torch.Generator`` (CPU, MT19937) for the duration of a run: its
+state is copied into C, the draws that the loop would make with torch (``draw_move_random``, the
+Q controller's tie-break keys) are made there, draw for draw the same numbers in the same order
+(zl_rng.h lists the transformations), and :meth:`Stream.sync` writes the state back, so that the
+generator ends where the torch calls would have left it.  :func:`rng_exact` checks once per
+process that the C draws equal torch's on this machine; where they do not (another torch, another
+build of its kernels) the loop keeps drawing with torch.
+
+:class:`ZLLoopGroup` is one ZL controller's agents in the loop: the state lives in tensors that the
+kernel updates in place (only where the agent is active, as ``ZLController.learn`` keeps it), and
+``act_groups`` runs consecutive groups in one call (draws, CS coding, us_if, move, responses).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "act_groups"]
+
+_N = 624
+_STATE_BYTES = _N * 4 + 16     # zl_mt: uint32 state[624], int64 left, next
+_CHECK: dict = {}
+
+
+def _lib():
+    from . import _load
+    lib = _load()
+    if lib is None:
+        return None
+    if not getattr(lib, "_zl_loop_typed", False):
+        vp, i64 = ctypes.c_void_p, ctypes.c_int64
+        for name in ("zl_rng_rand_f32", "zl_rng_rand_f64", "zl_rng_randn_f32"):
+            getattr(lib, name).argtypes = [vp, vp, i64]
+            getattr(lib, name).restype = None
+        lib.zl_rng_randint.argtypes = [vp, vp, i64, i64]
+        lib.zl_rng_randint.restype = None
+        lib.zl_loop_act.argtypes = [vp, i64, vp, vp, vp, vp, vp, vp]
+        lib.zl_loop_act.restype = ctypes.c_int
+        if lib.zl_rng_state_size() != _STATE_BYTES:
+            raise OSError("zl_mt layout mismatch")
+        if lib.zl_loop_group_size() != 8 * _GROUP_LEN:
+            raise OSError("zl_loop_group layout mismatch")
+        lib._zl_loop_typed = True
+    return lib
+
+
+class Stream:
+    """A CPU ``torch.Generator``'s MT19937 stream, drawn in C (see the module docstring).
+
+    While a Stream is in use, nothing else may draw from its generator; :meth:`sync` (also at
+    ``with`` exit) writes the state back."""
+
+    def __init__(self, generator: torch.Generator):
+        self.generator = generator
+        self._template = generator.get_state().clone()
+        raw = self._template.numpy()
+        left = int(raw[8:12].view(np.int32)[0])
+        nxt = int(raw[16:24].view(np.uint64)[0])
+        state = raw[24:24 + 8 * _N].view(np.uint64)
+        self.mem = np.zeros(_STATE_BYTES, dtype=np.uint8)
+        self.mem[:4 * _N].view(np.uint32)[:] = state.astype(np.uint32)
+        self.mem[4 * _N:].view(np.int64)[:] = (left, nxt)
+        self.ptr = self.mem.ctypes.data
+        self.lib = _lib()
+
+    def sync(self) -> None:
+        """Write the stream's state back into the generator."""
+        st = self._template.clone()
+        raw = st.numpy()
+        left, nxt = self.mem[4 * _N:].view(np.int64)
+        raw[8:12].view(np.int32)[0] = left
+        raw[16:24].view(np.uint64)[0] = nxt
+        raw[24:24 + 8 * _N].view(np.uint64)[:] = self.mem[:4 * _N].view(np.uint32)
+        self.generator.set_state(st)
+
+    def __enter__(self) -> "Stream":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.sync()
+
+    # the torch calls reproduced (float32 unless said)
+    def rand(self, *shape, dtype=torch.float32) -> torch.Tensor:
+        out = torch.empty(shape, dtype=dtype)
+        fn = self.lib.zl_rng_rand_f64 if dtype == torch.float64 else self.lib.zl_rng_rand_f32
+        fn(self.ptr, out.data_ptr(), out.numel())
+        return out
+
+    def randn(self, *shape) -> torch.Tensor:
+        out = torch.empty(shape, dtype=torch.float32)
+        if out.numel() < 16:
+            raise ValueError("Stream.randn: fewer than 16 values (torch draws those differently)")
+        self.lib.zl_rng_randn_f32(self.ptr, out.data_ptr(), out.numel())
+        return out
+
+    def randint(self, high: int, *shape) -> torch.Tensor:
+        out = torch.empty(shape, dtype=torch.long)
+        self.lib.zl_rng_randint(self.ptr, out.data_ptr(), out.numel(), int(high))
+        return out
+
+
+def rng_exact() -> bool:
+    """Whether the C stream gives torch's numbers here (checked once per process on a mix of the
+    loop's draws, including randn sizes that are and are not multiples of 16)."""
+    if "ok" in _CHECK:
+        return _CHECK["ok"]
+    ok = False
+    try:
+        if _lib() is not None and torch.get_default_dtype() == torch.float32:
+            g1, g2 = torch.Generator().manual_seed(20240), torch.Generator().manual_seed(20240)
+            s = Stream(g2)
+            ok = True
+            for n in (16, 180, 183, 3 * 60 * 37, 100003):
+                ok &= torch.equal(torch.randn(n, generator=g1), s.randn(n))
+                ok &= torch.equal(torch.randint(0, 3, (n // 3,), generator=g1), s.randint(3, n // 3))
+                ok &= torch.equal(torch.rand(n // 7, generator=g1, dtype=torch.float64),
+                                  s.rand(n // 7, dtype=torch.float64))
+                ok &= torch.equal(torch.rand(n // 5, 3, generator=g1), s.rand(n // 5, 3))
+                ok &= torch.equal(torch.rand(n, generator=g1) * 2 - 1, s.rand(n) * 2 - 1)
+            s.sync()
+            ok &= torch.equal(g1.get_state(), g2.get_state())
+            ok &= torch.equal(torch.rand(5, generator=g1), torch.rand(5, generator=g2))
+    except (OSError, AttributeError, RuntimeError, ValueError):
+        ok = False
+    _CHECK["ok"] = bool(ok)
+    return _CHECK["ok"]
+
+
+def loop_available() -> bool:
+    """The compiled loop can run: the kernel is built and the C stream is exact."""
+    from . import fused_available
+    return fused_available() and rng_exact()
+
+
+# ------------------------------------------------------------------------------------------------
+_GROUP_LEN = 39 + 8   # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 5 pointers
+_GroupArray = ctypes.c_int64 * _GROUP_LEN
+
+
+class ZLLoopGroup:
+    """One ZL controller's agents in the loop (rows row0 .. row0+B-1 of the batch).
+
+    ``state`` is the controller's ZLState; its tensors are made contiguous and then updated in
+    place by every :func:`act_groups` call (keep using ``self.state``)."""
+
+    def __init__(self, ctrl, state, row0: int):
+        from . import _header, _packed_params
+        p = ctrl.params
+        B = ctrl.n_agents
+        f32 = torch.float32
+        self.ctrl, self.row0, self.B = ctrl, int(row0), B
+        self.state = state = type(state)(**{k: v.contiguous() for k, v in vars(state).items()})
+        n_cs, n_r = state.n_cs, state.n_responses
+        S = p.move_steps
+        e = torch.empty
+        self.scratch = (e((B, n_cs), dtype=f32), e((B, n_r), dtype=f32), e((S, B, n_r), dtype=f32),
+                        e((S, B), dtype=torch.long), e(B, dtype=torch.bool),
+                        e(B, dtype=torch.long))
+        self.response = e(B, dtype=torch.long)
+        self.outs = (e(B, dtype=torch.long), e(B, dtype=torch.bool))    # response_step, us
+        self.params_table = _packed_params(p, B, f32)
+        self.table = ctrl._table.to(f32).contiguous()
+        self.row_off = None if ctrl._row_off is None else ctrl._row_off.contiguous()
+        self.scale = ctrl._scale.to(f32).contiguous()
+        self.us = ctrl._us.to(f32).contiguous()
+        self.rrp = ctrl._rrp.contiguous()
+        st = state
+        cs, usif, noise, pick, rm, rr = self.scratch
+        ins = (self.params_table, st.t_cs, st.t_us, st.t_r, st.vx, st.w, st.r_active, st.r_left,
+               cs, usif, noise, pick, rm, rr)
+        outs = (st.t_cs, st.t_us, st.t_r, st.vx, st.w, st.r_active, st.r_left, self.response,
+                self.outs[0], self.outs[1])
+        self.args = _GroupArray(*_header(p, B, n_cs, n_r, True),
+                                *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs], 0,
+                                self.row0, int(p.noise_dist == "gaussian"),
+                                int(p.random_response_trials), self.table.data_ptr(),
+                                0 if self.row_off is None else self.row_off.data_ptr(),
+                                self.scale.data_ptr(), self.us.data_ptr(), self.rrp.data_ptr())
+
+    @staticmethod
+    def supports(ctrl, state) -> bool:
+        """Whether this controller runs in the compiled loop (else: its torch path)."""
+        from ..agents.controllers import ZLController
+        return type(ctrl) is ZLController and _no_grad_ok(ctrl, state)
+
+
+def _no_grad_ok(ctrl, state) -> bool:
+    from . import MAX_CS
+    from ..move import _use_fused
+    return (ctrl.dtype == torch.float32 and state.t_us.dtype == torch.float32
+            and state.n_responses == 3 and state.n_cs <= MAX_CS and ctrl.backend != "torch"
+            and not state.w.requires_grad and not state.vx.requires_grad
+            and _use_fused(ctrl.backend, state, ctrl.params, params_grad=ctrl._params_grad))
+
+
+class GroupRun:
+    """Consecutive ZL groups run by one C call (their argument blocks side by side)."""
+
+    def __init__(self, groups: Sequence[ZLLoopGroup]):
+        self.groups = list(groups)
+        n = len(self.groups)
+        self.block = (ctypes.c_int64 * (_GROUP_LEN * n))()
+        for i, g in enumerate(self.groups):
+            ctypes.memmove(ctypes.addressof(self.block) + 8 * _GROUP_LEN * i, g.args,
+                           8 * _GROUP_LEN)
+        self.ptr = ctypes.addressof(self.block)
+        self.n = n
+
+
+def act_groups(run: GroupRun, stream: Stream, sensors: torch.Tensor, outcomes: torch.Tensor,
+               trial: torch.Tensor, active: Optional[torch.Tensor], actions: torch.Tensor) -> None:
+    """One move of every group of ``run``: responses into ``actions`` (their rows), states in
+    place.  sensors (Bc, 5) bool, outcomes (Bc, 3) bool, trial (Bc,) long, active (Bc,) bool or
+    None (every agent active), actions (Bc,) long; all contiguous."""
+    if sensors.dtype != torch.bool or outcomes.dtype != torch.bool:
+        raise TypeError("act_groups: sensors and outcomes must be bool tensors")
+    sensors, outcomes = sensors.contiguous(), outcomes.contiguous()
+    if stream.lib.zl_loop_act(stream.ptr, run.n, run.ptr, sensors.data_ptr(), outcomes.data_ptr(),
+                              trial.data_ptr(), None if active is None else active.data_ptr(),
+                              actions.data_ptr()) != 0:
+        raise RuntimeError("zl_loop_act rejected its arguments")
