@@ -44,6 +44,8 @@ def _lib():
         lib.zl_loop_act.restype = ctypes.c_int
         if lib.zl_rng_state_size() != _STATE_BYTES:
             raise OSError("zl_mt layout mismatch")
+        lib.zl_loop_words_export.argtypes = [i64, i64, i64, i64]
+        lib.zl_loop_words_export.restype = i64
         if lib.zl_loop_group_size() != 8 * _GROUP_LEN:
             raise OSError("zl_loop_group layout mismatch")
         lib._zl_loop_typed = True
@@ -139,7 +141,7 @@ def loop_available() -> bool:
 
 
 # ------------------------------------------------------------------------------------------------
-_GROUP_LEN = 39 + 8   # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 5 pointers
+_GROUP_LEN = 39 + 9   # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 6 pointers
 _GroupArray = ctypes.c_int64 * _GROUP_LEN
 
 
@@ -162,6 +164,11 @@ class ZLLoopGroup:
         self.scratch = (e((B, n_cs), dtype=f32), e((B, n_r), dtype=f32), e((S, B, n_r), dtype=f32),
                         e((S, B), dtype=torch.long), e(B, dtype=torch.bool),
                         e(B, dtype=torch.long))
+        gaussian = p.noise_dist == "gaussian"
+        N = S * B * n_r
+        self.words = e(N + (16 if gaussian and N % 16 else 0) + S * B + 3 * B, dtype=torch.int32)
+        if _lib().zl_loop_words_export(S, B, n_r, int(gaussian)) != self.words.numel():
+            raise RuntimeError("ZLLoopGroup: word count mismatch with the kernel")
         self.response = e(B, dtype=torch.long)
         self.outs = (e(B, dtype=torch.long), e(B, dtype=torch.bool))    # response_step, us
         self.params_table = _packed_params(p, B, f32)
@@ -181,7 +188,8 @@ class ZLLoopGroup:
                                 self.row0, int(p.noise_dist == "gaussian"),
                                 int(p.random_response_trials), self.table.data_ptr(),
                                 0 if self.row_off is None else self.row_off.data_ptr(),
-                                self.scale.data_ptr(), self.us.data_ptr(), self.rrp.data_ptr())
+                                self.scale.data_ptr(), self.us.data_ptr(), self.rrp.data_ptr(),
+                                self.words.data_ptr())
 
     @staticmethod
     def supports(ctrl, state) -> bool:

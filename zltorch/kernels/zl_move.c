@@ -173,7 +173,20 @@ typedef struct {
     const float *scale;        /* (B, n_cs) */
     const float *us;           /* (B,) us_intensity */
     const double *rrp;         /* (B,) random_response_prob */
+    uint32_t *words;           /* scratch: the move's raw MT19937 words (zl_loop_words) */
 } zl_loop_group;
+
+/* raw words one group's move draws: noise (+16 if the randn size is not a multiple of 16, or
+ * the uniform noise), pick, u (2 each), random_response */
+static int64_t zl_loop_words(int64_t S, int64_t B, int64_t n_r, int gaussian)
+{
+    const int64_t N = S * B * n_r;
+    return N + (gaussian && N % 16 ? 16 : 0) + S * B + 2 * B + B;
+}
+int64_t zl_loop_words_export(int64_t S, int64_t B, int64_t n_r, int64_t gaussian)
+{
+    return zl_loop_words(S, B, n_r, (int)gaussian);
+}
 
 int zl_loop_group_size(void) { return (int)sizeof(zl_loop_group); }
 
@@ -186,20 +199,31 @@ int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *s
         zl_args *A = &lg->A;
         const int64_t B = A->B, n_r = A->n_r, n_cs = A->n_cs, S = A->S, r0 = lg->row0;
         if (n_r != 3 || B < 1 || S * B * n_r < 16) return 1;
-        /* draw_move_random: noise, pick, u (float64) < p, random_response */
+        /* draw_move_random: noise, pick, u (float64) < p, random_response; the move's words
+         * in bulk, then transformed as torch transforms them */
+        const int64_t N = S * B * n_r;
+        uint32_t *w = lg->words;
+        zl_mt_fill_u32(rng, w, zl_loop_words(S, B, n_r, (int)lg->gaussian));
         float *noise = (float *)A->noise;
-        if (lg->gaussian)
-            zl_mt_randn_f32(rng, noise, S * B * n_r);
-        else
-            zl_mt_uniform_pm1_f32(rng, noise, S * B * n_r);
-        zl_mt_randint(rng, (int64_t *)A->pick, S * B, (uint32_t)n_r);
+        if (lg->gaussian) {
+            w += zl_words_randn_f32(w, noise, N);
+        } else {
+            for (int64_t i = 0; i < N; i++) noise[i] = zl_u32_f32(w[i]) * 2.0f - 1.0f;
+            w += N;
+        }
+        int64_t *pick = (int64_t *)A->pick;
+        const uint32_t nr = (uint32_t)n_r;
+        for (int64_t i = 0; i < S * B; i++) pick[i] = (int64_t)(w[i] % nr);
+        w += S * B;
         uint8_t *rm = (uint8_t *)A->random_move;
         for (int64_t b = 0; b < B; b++) {
-            const double u = zl_mt_f64(rng);
+            const double u = zl_u32_f64(w[2 * b], w[2 * b + 1]);
             const double p = trial[r0 + b] < lg->rr_trials ? lg->rrp[b] : 0.0;
             rm[b] = u < p;
         }
-        zl_mt_randint(rng, (int64_t *)A->random_response, B, (uint32_t)n_r);
+        w += 2 * B;
+        int64_t *rr = (int64_t *)A->random_response;
+        for (int64_t b = 0; b < B; b++) rr[b] = (int64_t)(w[b] % nr);
         /* CS intensities and the US each response would bring */
         float *cs = (float *)A->cs, *usif = (float *)A->us_if;
         for (int64_t b = 0; b < B; b++) {

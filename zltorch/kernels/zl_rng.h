@@ -53,6 +53,46 @@ static inline uint32_t zl_mt_u32(zl_mt *m)
     return y;
 }
 
+static inline uint32_t zl_mt_temper(uint32_t y)
+{
+    y ^= (y >> 11);
+    y ^= (y << 7) & 0x9d2c5680u;
+    y ^= (y << 15) & 0xefc60000u;
+    y ^= (y >> 18);
+    return y;
+}
+
+/* n consecutive zl_mt_u32() values, in bulk (the tempering loop vectorises) */
+static void zl_mt_fill_u32(zl_mt *m, uint32_t *out, int64_t n)
+{
+    while (n > 0) {
+        int64_t avail = m->left - 1;       /* words before the next regeneration */
+        if (avail <= 0) {
+            *out++ = zl_mt_u32(m);         /* regenerates: left = 624, next = 1 */
+            n--;
+            continue;
+        }
+        const int64_t k = avail < n ? avail : n;
+        const uint32_t *st = m->state + m->next;
+        for (int64_t i = 0; i < k; i++) out[i] = zl_mt_temper(st[i]);
+        m->next += k;
+        m->left -= k;
+        out += k;
+        n -= k;
+    }
+}
+
+static inline float zl_u32_f32(uint32_t x)
+{
+    return (float)(x & ((1u << 24) - 1)) * (1.0f / 16777216.0f);
+}
+
+static inline double zl_u32_f64(uint32_t hi, uint32_t lo)
+{
+    const uint64_t v = ((uint64_t)hi << 32) | (uint64_t)lo;
+    return (double)(v & ((1ull << 53) - 1)) * (1.0 / 9007199254740992.0);
+}
+
 static inline float zl_mt_f32(zl_mt *m)
 {
     return (float)(zl_mt_u32(m) & ((1u << 24) - 1)) * (1.0f / 16777216.0f);
@@ -121,6 +161,20 @@ static void zl_mt_randn_f32(zl_mt *m, float *d, int64_t n)
         for (int i = 0; i < 16; i++) e[i] = zl_mt_f32(m);
         zl_normal_fill_16(e);
     }
+}
+
+/* torch.randn(n >= 16) from its words w: n + (n % 16 ? 16 : 0) of them; returns the count used */
+static int64_t zl_words_randn_f32(const uint32_t *w, float *d, int64_t n)
+{
+    for (int64_t i = 0; i < n; i++) d[i] = zl_u32_f32(w[i]);
+    for (int64_t i = 0; i < n - 15; i += 16) zl_normal_fill_16(d + i);
+    if (n % 16 != 0) {
+        float *e = d + n - 16;
+        for (int i = 0; i < 16; i++) e[i] = zl_u32_f32(w[n + i]);
+        zl_normal_fill_16(e);
+        return n + 16;
+    }
+    return n;
 }
 
 /* torch.rand(n) * 2 - 1 (float32) */
