@@ -24,6 +24,7 @@ the raycast arena, grid cells in the grid arena) visited, because a robot spinni
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import inspect
 import math
@@ -235,7 +236,10 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
     Bc = -1                                      # forces the per-batch setup below
     stream = _compiled_stream(arena, ctrls, cstates, start_sensors, generator, compiled)
     try:
-        n_loop = _loop_moves(**locals())
+        if stream is not None and _loop_compiled_arena(arena, astate):
+            n_loop = _loop_moves_compiled(**locals())
+        else:
+            n_loop = _loop_moves(**locals())
     finally:
         if stream is not None:
             stream.sync()
@@ -450,6 +454,144 @@ def _loop_moves(*, arena, T, M, generator, route_last, compact, ctrls, sizes, cs
         else:
             astate, sensors = new_state, sensors2
     return n_loop
+
+
+def _loop_compiled_arena(arena, astate) -> bool:
+    from .kernels import loop
+    return loop.arena_supported(arena, astate)
+
+
+def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, cstates, gid, trial,
+                         k, rec, cell, visited, start_visited, sel, route_buf, bar, n_loop,
+                         active, n_active, astate, start_sensors, sensors, stream, generator, **_):
+    """:func:`_loop_moves` with the whole move in C (``zl_loop_post`` in zl_move.c) for the
+    raycast arena's C kernel: per move one C call when every group is a ZL group, else the
+    outcomes, the ZL runs, the Q controllers (torch) and the rest. The per-agent tensors are
+    owned here and updated in place by C; the records are written into ``rec`` directly."""
+    from .agents.controllers import ZLController
+    from .kernels import loop
+    lib = loop._typed_post(stream.lib)
+    fast = arena._fast
+    s0 = arena.reset(1)
+    start = (float(s0.x[0]), float(s0.y[0]), float(s0.heading[0]))
+    own = lambda t: t.contiguous().clone()                                  # noqa: E731
+    x, y, th, dist = (own(t) for t in (astate.x, astate.y, astate.heading, astate.distance))
+    nfwd, nmov = own(astate.n_forward), own(astate.n_moves)
+    sensors, start_sensors = own(sensors), own(start_sensors)
+    gid, trial, k, active = own(gid), own(trial), own(k), own(active)
+    visited, start_visited = own(visited), own(start_visited)
+    recs = [rec.success, rec.moves, rec.forward, rec.cells, rec.distance]
+    assert all(t.is_contiguous() for t in recs)
+    Bc = -1
+    while n_active:
+        if n_active <= compact * Bc:
+            keep = active.nonzero().squeeze(1)
+            lo = 0
+            new_ctrls, new_states, new_sizes = [], [], []
+            for c, cs, n in zip(ctrls, cstates, sizes):
+                local = keep[(keep >= lo) & (keep < lo + n)] - lo
+                lo += n
+                if local.numel():
+                    c2, cs2 = c.select(local, cs)
+                    new_ctrls.append(c2), new_states.append(cs2), new_sizes.append(local.numel())
+            ctrls, cstates, sizes = new_ctrls, new_states, new_sizes
+            x, y, th, dist, nfwd, nmov = (t[keep] for t in (x, y, th, dist, nfwd, nmov))
+            sensors, start_sensors = sensors[keep], start_sensors[keep]
+            gid, trial, k, active = gid[keep], trial[keep], k[keep], active[keep]
+            visited, start_visited = visited[keep], start_visited[keep]
+            Bc = -1
+        if Bc != gid.shape[0]:
+            Bc = gid.shape[0]
+            slices, plan, run, fast_ctrl, lo = [], [], [], [], 0
+            for i, (c, n) in enumerate(zip(ctrls, sizes)):
+                sl = slice(lo, lo + n) if len(sizes) > 1 else None
+                slices.append(sl)
+                if isinstance(c, ZLController):
+                    lg = loop.ZLLoopGroup(c, cstates[i], lo)
+                    cstates[i] = lg.state
+                    run.append(lg)
+                    fast_ctrl.append(True)
+                else:
+                    if run:
+                        plan.append(loop.GroupRun(run))
+                        run = []
+                    plan.append(i)
+                    fast_ctrl.append(False)
+                lo += n
+            if run:
+                plan.append(loop.GroupRun(run))
+            trial_reset = [i for i, c in enumerate(ctrls)
+                           if fast_ctrl[i] and c.params.trace_reset == "trial"]
+            only_zl = len(plan) == 1 and not isinstance(plan[0], int)
+            e = torch.empty
+            nx, ny, nth, ndist = (e(Bc, dtype=torch.float32) for _ in range(4))
+            nnfwd, nnmov, step_actions, actions = (e(Bc, dtype=torch.long) for _ in range(4))
+            wasted, collided, active_prev, end = (e(Bc, dtype=torch.bool) for _ in range(4))
+            sensors2, outcomes = e((Bc, 5), dtype=torch.bool), e((Bc, 3), dtype=torch.bool)
+            is_route = torch.isin(gid, sel).contiguous() if sel.numel() else None
+            route_gid, route_trial = e(Bc, dtype=torch.long), e(Bc, dtype=torch.long)
+            route_pose = e((Bc, 3), dtype=torch.float64)
+            ptr = lambda t: None if t is None else t.data_ptr()                # noqa: E731
+            ctx = loop.LoopCtx(Bc, T, M, route_last, COVER_SIDE, 1, cell, *start,
+                               fast._gp, loop.fn_address(fast._outcomes),
+                               loop.fn_address(fast._step),
+                               *[ptr(t) for t in (
+                                   x, y, th, dist, nfwd, nmov, nx, ny, nth, ndist, nnfwd, nnmov,
+                                   step_actions, wasted, sensors, sensors2, start_sensors,
+                                   outcomes, collided, actions, trial, k, gid, active,
+                                   active_prev, end, visited, start_visited, *recs, is_route,
+                                   route_gid, route_trial, route_pose)],
+                               n_active, 0, 0, -1)
+            cptr = ctypes.addressof(ctx)
+        n_loop += 1
+        if only_zl:
+            if lib.zl_loop_full(stream.ptr, plan[0].n, plan[0].ptr, cptr) != 0:
+                _loop_failed(ctx)
+        else:
+            if lib.zl_loop_outcomes(cptr) != 0:
+                _loop_failed(ctx)
+            pendings = {}
+            all_active = n_active == Bc
+            for item in plan:
+                if isinstance(item, int):
+                    c, sl = ctrls[item], slices[item]
+                    a, pendings[item] = c.act(cstates[item], sensors if sl is None else sensors[sl],
+                                              arena, None, trial if sl is None else trial[sl],
+                                              generator, stream=stream)
+                    actions[sl if sl is not None else slice(None)] = a
+                else:
+                    loop.act_groups(item, stream, sensors, outcomes, trial,
+                                    None if all_active else active, actions)
+            if lib.zl_loop_post(cptr) != 0:
+                _loop_failed(ctx)
+            for i, pend in pendings.items():
+                sl = slices[i]
+                if sl is None:
+                    cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2, collided, active_prev)
+                else:
+                    cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2[sl], collided[sl],
+                                                active_prev[sl])
+        n_active = ctx.n_active
+        if ctx.n_route:
+            n = ctx.n_route
+            route_buf.append((route_gid[:n].clone(), route_pose[:n].clone(),
+                              route_trial[:n].clone()))
+        if ctx.n_ends:
+            for i in trial_reset:
+                sl = slices[i]
+                _reset_traces_(cstates[i], end if sl is None else end[sl])
+            if bar is not None:
+                bar.update(ctx.n_ends)
+                if n_loop % 500 == 0:
+                    bar.set_postfix(moves=n_loop, agents=n_active, refresh=False)
+    return n_loop
+
+
+def _loop_failed(ctx) -> None:
+    if ctx.bad >= 0:
+        raise ValueError(f"unknown action at row {ctx.bad}: expected 0 (forward), 1 (turn left "
+                         f"45°) or 2 (turn right 45°)")
+    raise RuntimeError("the compiled experiment loop rejected its arguments")
 
 
 def _reset_traces_(state, where: torch.Tensor) -> None:

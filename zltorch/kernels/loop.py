@@ -21,7 +21,8 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
-__all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "act_groups"]
+__all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "GroupRun", "act_groups",
+           "LoopCtx", "arena_supported"]
 
 _N = 624
 _STATE_BYTES = _N * 4 + 16     # zl_mt: uint32 state[624], int64 left, next
@@ -233,3 +234,53 @@ def act_groups(run: GroupRun, stream: Stream, sensors: torch.Tensor, outcomes: t
                               trial.data_ptr(), None if active is None else active.data_ptr(),
                               actions.data_ptr()) != 0:
         raise RuntimeError("zl_loop_act rejected its arguments")
+
+
+# ------------------------------------------------------------------------------------------------
+# The rest of the move (zl_loop_post in zl_move.c)
+_P = ctypes.c_void_p
+_CTX_FIELDS = ([(n, ctypes.c_int64) for n in ("Bc", "T", "M", "route_last", "cover_side",
+                                             "pass_outcomes")]
+               + [(n, ctypes.c_double) for n in ("cell", "start_x", "start_y", "start_th")]
+               + [(n, _P) for n in (
+                   "geom", "arena_outcomes", "arena_step", "x", "y", "th", "dist", "nfwd",
+                   "nmov", "nx", "ny", "nth", "ndist", "nnfwd", "nnmov", "step_actions",
+                   "wasted", "sensors", "sensors2", "start_sensors", "outcomes", "collided",
+                   "actions", "trial", "k", "gid", "active", "active_prev", "end", "visited",
+                   "start_visited", "rec_success", "rec_moves", "rec_forward", "rec_cells",
+                   "rec_distance", "is_route", "route_gid", "route_trial", "route_pose")]
+               + [(n, ctypes.c_int64) for n in ("n_active", "n_ends", "n_route", "bad")])
+
+
+class LoopCtx(ctypes.Structure):
+    """Mirror of ``zl_loop_ctx`` in zl_move.c."""
+    _fields_ = _CTX_FIELDS
+
+
+def arena_supported(arena, state) -> bool:
+    """Whether the whole move can run in C with this arena: the raycast arena's C kernel in
+    float32 (its step takes the outcomes)."""
+    from ..arena.raycast import RaycastArena
+    fast = getattr(arena, "_fast", None)
+    return (type(arena) is RaycastArena and fast is not None and arena.dtype == torch.float32
+            and all(t.dtype == torch.float32 for t in (state.x, state.y, state.heading,
+                                                      state.distance))
+            and state.n_forward.dtype == torch.long and state.n_moves.dtype == torch.long)
+
+
+def _typed_post(lib):
+    if not getattr(lib, "_zl_post_typed", False):
+        if lib.zl_loop_ctx_size() != ctypes.sizeof(LoopCtx):
+            raise OSError("zl_loop_ctx layout mismatch")
+        lib.zl_loop_outcomes.argtypes = [_P]
+        lib.zl_loop_post.argtypes = [_P]
+        lib.zl_loop_full.argtypes = [_P, ctypes.c_int64, _P, _P]
+        for fn in (lib.zl_loop_outcomes, lib.zl_loop_post, lib.zl_loop_full):
+            fn.restype = ctypes.c_int
+        lib._zl_post_typed = True
+    return lib
+
+
+def fn_address(fn) -> int:
+    """The address of a ctypes function (to be called from C)."""
+    return ctypes.cast(fn, ctypes.c_void_p).value

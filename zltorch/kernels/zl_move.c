@@ -243,3 +243,157 @@ int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *s
     }
     return 0;
 }
+
+/* ------------------------------------------------------------------------------------------
+ * The rest of the experiment's move (zltorch.experiment._loop_moves_compiled), for the raycast
+ * arena's C kernel (float32): outcomes before the move; after the responses, the arena step
+ * (wasted moves undone), the move counters, the coverage cells, the trial ends (their records
+ * written into the Records tensors at (agent, trial)), the route poses, and the restarts of the
+ * ended agents.  Row for row what simulate's torch ops do.
+ * ------------------------------------------------------------------------------------------ */
+typedef int64_t (*zl_arena_outcomes_fn)(const void *, int64_t, const float *, const float *,
+                                        const float *, uint8_t *);
+typedef int64_t (*zl_arena_step_fn)(const void *, int64_t, const float *, const float *,
+                                    const float *, const float *, const int64_t *,
+                                    const int64_t *, const int64_t *, const uint8_t *, float *,
+                                    float *, float *, float *, int64_t *, int64_t *, uint8_t *,
+                                    uint8_t *);
+
+/* Must match _CTX_FIELDS in zltorch/kernels/loop.py (8-byte fields). */
+typedef struct {
+    int64_t Bc, T, M, route_last, cover_side, pass_outcomes;
+    double cell, start_x, start_y, start_th;   /* the start pose (float32 values) */
+    const void *geom;
+    zl_arena_outcomes_fn arena_outcomes;
+    zl_arena_step_fn arena_step;
+    float *x, *y, *th, *dist;                  /* the arena state (B,), updated in place */
+    int64_t *nfwd, *nmov;
+    float *nx, *ny, *nth, *ndist;              /* scratch: the step's new state */
+    int64_t *nnfwd, *nnmov, *step_actions;
+    uint8_t *wasted;
+    uint8_t *sensors, *sensors2, *start_sensors, *outcomes, *collided;   /* (B,5) (B,5) (B,5) (B,3) (B,) */
+    int64_t *actions, *trial, *k, *gid;
+    uint8_t *active, *active_prev, *end;
+    uint8_t *visited, *start_visited;          /* (B, cover_side^2) */
+    uint8_t *rec_success;                      /* (n_all, T) records */
+    int64_t *rec_moves, *rec_forward, *rec_cells;
+    double *rec_distance;
+    const uint8_t *is_route;                   /* (B,) or NULL */
+    int64_t *route_gid, *route_trial;          /* (B,) */
+    double *route_pose;                        /* (B, 3) */
+    int64_t n_active, n_ends, n_route, bad;    /* outputs */
+} zl_loop_ctx;
+
+int zl_loop_ctx_size(void) { return (int)sizeof(zl_loop_ctx); }
+
+static inline double zl_div_floor(double a, double b) /* c10::div_floor_floating */
+{
+    if (b == 0) return a / b;
+    const double mod = fmod(a, b);
+    double div = (a - mod) / b;
+    if ((mod != 0) && (b < 0) != (mod < 0)) div -= 1.0;
+    double fl;
+    if (div != 0) {
+        fl = floor(div);
+        if (div - fl > 0.5) fl += 1.0;
+    } else {
+        fl = copysign(0.0, a / b);
+    }
+    return fl;
+}
+
+static inline int64_t zl_cover_coord(float v, double cell, int64_t side)
+{
+    int64_t c = (int64_t)zl_div_floor((double)v, cell);
+    return c < 0 ? 0 : (c > side - 1 ? side - 1 : c);
+}
+
+int zl_loop_outcomes(zl_loop_ctx *C)
+{
+    return (int)C->arena_outcomes(C->geom, C->Bc, C->x, C->y, C->th, C->outcomes);
+}
+
+int zl_loop_post(zl_loop_ctx *C)
+{
+    const int64_t B = C->Bc, T = C->T, M = C->M, side = C->cover_side, C2 = side * side;
+    int any_wasted = 0;
+    for (int64_t b = 0; b < B; b++) {
+        const int w = C->actions[b] < 0;
+        C->wasted[b] = (uint8_t)w;
+        any_wasted |= w;
+        C->step_actions[b] = w ? 0 : C->actions[b];
+    }
+    C->bad = C->arena_step(C->geom, B, C->x, C->y, C->th, C->dist, C->nfwd, C->nmov,
+                           C->step_actions, C->pass_outcomes ? C->outcomes : NULL, C->nx, C->ny,
+                           C->nth, C->ndist, C->nnfwd, C->nnmov, C->collided, C->sensors2);
+    if (C->bad >= 0) return 1;
+    if (any_wasted) {
+        for (int64_t b = 0; b < B; b++) {
+            if (!C->wasted[b]) continue;
+            C->nx[b] = C->x[b], C->ny[b] = C->y[b], C->nth[b] = C->th[b];
+            C->ndist[b] = C->dist[b], C->nnfwd[b] = C->nfwd[b], C->nnmov[b] = C->nmov[b];
+            C->collided[b] = 0;
+            memcpy(C->sensors2 + 5 * b, C->sensors + 5 * b, 5);
+        }
+    }
+    int64_t n_ends = 0, n_route = 0, n_active = 0;
+    for (int64_t b = 0; b < B; b++) {
+        const int act = C->active[b] != 0;
+        C->active_prev[b] = (uint8_t)act;
+        C->k[b] += act;
+        uint8_t *vis = C->visited + b * C2;
+        vis[zl_cover_coord(C->nx[b], C->cell, side) * side
+            + zl_cover_coord(C->ny[b], C->cell, side)] = 1;
+        const int col = C->collided[b] != 0;
+        const int end = (col || C->k[b] >= M) && act;
+        C->end[b] = (uint8_t)end;
+        if (end) {
+            const int64_t at = C->gid[b] * T + C->trial[b];
+            int64_t cells = 0;
+            for (int64_t q = 0; q < C2; q++) cells += vis[q] != 0;
+            C->rec_success[at] = !col;
+            C->rec_moves[at] = C->k[b];
+            C->rec_forward[at] = C->nnfwd[b];
+            C->rec_distance[at] = (double)C->ndist[b];
+            C->rec_cells[at] = cells;
+            n_ends++;
+        }
+        if (C->is_route && C->is_route[b] && act && C->trial[b] >= T - C->route_last) {
+            C->route_gid[n_route] = C->gid[b];
+            C->route_trial[n_route] = C->trial[b];
+            C->route_pose[3 * n_route] = (double)C->nx[b];
+            C->route_pose[3 * n_route + 1] = (double)C->ny[b];
+            C->route_pose[3 * n_route + 2] = (double)C->nth[b];
+            n_route++;
+        }
+        if (end) {
+            C->trial[b] += 1;
+            C->k[b] = 0;
+            C->x[b] = (float)C->start_x, C->y[b] = (float)C->start_y, C->th[b] = (float)C->start_th;
+            C->dist[b] = 0.0f, C->nfwd[b] = 0, C->nmov[b] = 0;
+            memcpy(C->sensors + 5 * b, C->start_sensors + 5 * b, 5);
+            memcpy(vis, C->start_visited + b * C2, (size_t)C2);
+        } else {
+            C->x[b] = C->nx[b], C->y[b] = C->ny[b], C->th[b] = C->nth[b];
+            C->dist[b] = C->ndist[b], C->nfwd[b] = C->nnfwd[b], C->nmov[b] = C->nnmov[b];
+            memcpy(C->sensors + 5 * b, C->sensors2 + 5 * b, 5);
+        }
+        C->active[b] = C->trial[b] < T;
+        n_active += C->active[b];
+    }
+    C->n_ends = n_ends;
+    C->n_route = n_route;
+    C->n_active = n_active;
+    return 0;
+}
+
+/* A whole move when every group is a ZL group: outcomes, the groups' moves, the rest. */
+int zl_loop_full(zl_mt *rng, int64_t n_groups, zl_loop_group *G, zl_loop_ctx *C)
+{
+    if (zl_loop_outcomes(C) != 0) return 1;
+    const int all = C->n_active == C->Bc;
+    if (zl_loop_act(rng, n_groups, G, C->sensors, C->outcomes, C->trial, all ? NULL : C->active,
+                    C->actions) != 0)
+        return 1;
+    return zl_loop_post(C);
+}
