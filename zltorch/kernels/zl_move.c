@@ -22,7 +22,7 @@
 #include <xmmintrin.h>
 #endif
 
-#define ZL_ABI_VERSION 1
+#define ZL_ABI_VERSION 2
 /* bytes per vector: one group of agents = 16 floats / 8 doubles with AVX-512, else 8 / 4
  * (GCC vector extensions lower wider vectors to what the target has) */
 #if defined(__AVX512F__)
@@ -62,6 +62,9 @@ typedef struct {
     void *out_t_cs, *out_t_us, *out_t_r, *out_vx, *out_w;
     int64_t *out_r_active, *out_r_left, *out_response, *out_response_step;
     uint8_t *out_us;
+    const uint8_t *active;  /* (B,) bool or NULL: store the new state only where set (the
+                             * outputs may then be the inputs: the experiment loop's in-place
+                             * state); response, response_step and us are stored for all */
 } zl_args;
 
 #define ZT float
@@ -83,6 +86,8 @@ typedef struct {
 #undef ZI
 #undef ZSUF
 #undef ZL_IS_DOUBLE
+
+#include "zl_rng.h"
 
 typedef void (*zl_range_fn)(const zl_args *, int64_t, int64_t);
 
@@ -150,3 +155,245 @@ int zl_group_width(int is_double) { return (int)(is_double ? zl_group_width_f64(
 int zl_abi_version(void) { return ZL_ABI_VERSION; }
 int zl_param_count(void) { return ZP_COUNT; }
 int zl_args_size(void) { return (int)sizeof(zl_args); }
+
+/* ------------------------------------------------------------------------------------------
+ * The experiment loop's ZL move (zltorch/kernels/loop.py, used by zltorch.experiment.simulate):
+ * for each ZL group in turn, exactly what ZLController.act does with torch ops, in one call:
+ * the move's random numbers (draw_move_random's draws, in its order, from the MT19937 stream),
+ * the CS intensities from the sensor codes, us_if from the outcomes, the random-response
+ * probability of the trial, the fused move (float32) with the state updated in place where the
+ * agent is active, and the responses written into the batch's actions.
+ * ------------------------------------------------------------------------------------------ */
+typedef struct {
+    zl_args A;                 /* in == out state pointers; cs, us_if, noise, pick, random_move,
+                                * random_response: this group's scratch, written here */
+    int64_t row0, gaussian, rr_trials;
+    const float *table;        /* (64, n_cs) CS patterns: free-path rows 0-31, raw rows 32-63 */
+    const int64_t *row_off;    /* (B,) 0 / 32, or NULL (all 0) */
+    const float *scale;        /* (B, n_cs) */
+    const float *us;           /* (B,) us_intensity */
+    const double *rrp;         /* (B,) random_response_prob */
+    uint32_t *words;           /* scratch: the move's raw MT19937 words (zl_loop_words) */
+} zl_loop_group;
+
+/* raw words one group's move draws: noise (+16 if the randn size is not a multiple of 16, or
+ * the uniform noise), pick, u (2 each), random_response */
+static int64_t zl_loop_words(int64_t S, int64_t B, int64_t n_r, int gaussian)
+{
+    const int64_t N = S * B * n_r;
+    return N + (gaussian && N % 16 ? 16 : 0) + S * B + 2 * B + B;
+}
+int64_t zl_loop_words_export(int64_t S, int64_t B, int64_t n_r, int64_t gaussian)
+{
+    return zl_loop_words(S, B, n_r, (int)gaussian);
+}
+
+int zl_loop_group_size(void) { return (int)sizeof(zl_loop_group); }
+
+int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *sensors,
+                const uint8_t *outcomes, const int64_t *trial, const uint8_t *active,
+                int64_t *actions)
+{
+    for (int64_t g = 0; g < n_groups; g++) {
+        zl_loop_group *lg = &G[g];
+        zl_args *A = &lg->A;
+        const int64_t B = A->B, n_r = A->n_r, n_cs = A->n_cs, S = A->S, r0 = lg->row0;
+        if (n_r != 3 || B < 1 || S * B * n_r < 16) return 1;
+        /* draw_move_random: noise, pick, u (float64) < p, random_response; the move's words
+         * in bulk, then transformed as torch transforms them */
+        const int64_t N = S * B * n_r;
+        uint32_t *w = lg->words;
+        zl_mt_fill_u32(rng, w, zl_loop_words(S, B, n_r, (int)lg->gaussian));
+        float *noise = (float *)A->noise;
+        if (lg->gaussian) {
+            w += zl_words_randn_f32(w, noise, N);
+        } else {
+            for (int64_t i = 0; i < N; i++) noise[i] = zl_u32_f32(w[i]) * 2.0f - 1.0f;
+            w += N;
+        }
+        int64_t *pick = (int64_t *)A->pick;
+        const uint32_t nr = (uint32_t)n_r;
+        for (int64_t i = 0; i < S * B; i++) pick[i] = (int64_t)(w[i] % nr);
+        w += S * B;
+        uint8_t *rm = (uint8_t *)A->random_move;
+        for (int64_t b = 0; b < B; b++) {
+            const double u = zl_u32_f64(w[2 * b], w[2 * b + 1]);
+            const double p = trial[r0 + b] < lg->rr_trials ? lg->rrp[b] : 0.0;
+            rm[b] = u < p;
+        }
+        w += 2 * B;
+        int64_t *rr = (int64_t *)A->random_response;
+        for (int64_t b = 0; b < B; b++) rr[b] = (int64_t)(w[b] % nr);
+        /* CS intensities and the US each response would bring */
+        float *cs = (float *)A->cs, *usif = (float *)A->us_if;
+        for (int64_t b = 0; b < B; b++) {
+            const uint8_t *sb = sensors + (r0 + b) * 5;
+            int64_t code = (int64_t)(sb[0] != 0) + 2 * (int64_t)(sb[1] != 0)
+                           + 4 * (int64_t)(sb[2] != 0) + 8 * (int64_t)(sb[3] != 0)
+                           + 16 * (int64_t)(sb[4] != 0);
+            if (lg->row_off) code += lg->row_off[b];
+            const float *row = lg->table + code * n_cs;
+            for (int64_t k = 0; k < n_cs; k++) cs[b * n_cs + k] = row[k] * lg->scale[b * n_cs + k];
+            const uint8_t *ob = outcomes + (r0 + b) * 3;
+            for (int64_t j = 0; j < 3; j++) usif[b * 3 + j] = lg->us[b] * (float)(ob[j] != 0);
+        }
+        A->active = active ? active + r0 : NULL;
+        if (zl_dispatch(A, zl_range_f32, zl_group_width_f32()) != 0) return 1;
+        for (int64_t b = 0; b < B; b++) actions[r0 + b] = A->out_response[b];
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------------------------------
+ * The rest of the experiment's move (zltorch.experiment._loop_moves_compiled), for the raycast
+ * arena's C kernel (float32): outcomes before the move; after the responses, the arena step
+ * (wasted moves undone), the move counters, the coverage cells, the trial ends (their records
+ * written into the Records tensors at (agent, trial)), the route poses, and the restarts of the
+ * ended agents.  Row for row what simulate's torch ops do.
+ * ------------------------------------------------------------------------------------------ */
+typedef int64_t (*zl_arena_outcomes_fn)(const void *, int64_t, const float *, const float *,
+                                        const float *, uint8_t *);
+typedef int64_t (*zl_arena_step_fn)(const void *, int64_t, const float *, const float *,
+                                    const float *, const float *, const int64_t *,
+                                    const int64_t *, const int64_t *, const uint8_t *, float *,
+                                    float *, float *, float *, int64_t *, int64_t *, uint8_t *,
+                                    uint8_t *);
+
+/* Must match _CTX_FIELDS in zltorch/kernels/loop.py (8-byte fields). */
+typedef struct {
+    int64_t Bc, T, M, route_last, cover_side, pass_outcomes;
+    double cell, start_x, start_y, start_th;   /* the start pose (float32 values) */
+    const void *geom;
+    zl_arena_outcomes_fn arena_outcomes;
+    zl_arena_step_fn arena_step;
+    float *x, *y, *th, *dist;                  /* the arena state (B,), updated in place */
+    int64_t *nfwd, *nmov;
+    float *nx, *ny, *nth, *ndist;              /* scratch: the step's new state */
+    int64_t *nnfwd, *nnmov, *step_actions;
+    uint8_t *wasted;
+    uint8_t *sensors, *sensors2, *start_sensors, *outcomes, *collided;   /* (B,5) (B,5) (B,5) (B,3) (B,) */
+    int64_t *actions, *trial, *k, *gid;
+    uint8_t *active, *active_prev, *end;
+    uint8_t *visited, *start_visited;          /* (B, cover_side^2) */
+    uint8_t *rec_success;                      /* (n_all, T) records */
+    int64_t *rec_moves, *rec_forward, *rec_cells;
+    double *rec_distance;
+    const uint8_t *is_route;                   /* (B,) or NULL */
+    int64_t *route_gid, *route_trial;          /* (B,) */
+    double *route_pose;                        /* (B, 3) */
+    int64_t n_active, n_ends, n_route, bad;    /* outputs */
+} zl_loop_ctx;
+
+int zl_loop_ctx_size(void) { return (int)sizeof(zl_loop_ctx); }
+
+static inline double zl_div_floor(double a, double b) /* c10::div_floor_floating */
+{
+    if (b == 0) return a / b;
+    const double mod = fmod(a, b);
+    double div = (a - mod) / b;
+    if ((mod != 0) && (b < 0) != (mod < 0)) div -= 1.0;
+    double fl;
+    if (div != 0) {
+        fl = floor(div);
+        if (div - fl > 0.5) fl += 1.0;
+    } else {
+        fl = copysign(0.0, a / b);
+    }
+    return fl;
+}
+
+static inline int64_t zl_cover_coord(float v, double cell, int64_t side)
+{
+    int64_t c = (int64_t)zl_div_floor((double)v, cell);
+    return c < 0 ? 0 : (c > side - 1 ? side - 1 : c);
+}
+
+int zl_loop_outcomes(zl_loop_ctx *C)
+{
+    return (int)C->arena_outcomes(C->geom, C->Bc, C->x, C->y, C->th, C->outcomes);
+}
+
+int zl_loop_post(zl_loop_ctx *C)
+{
+    const int64_t B = C->Bc, T = C->T, M = C->M, side = C->cover_side, C2 = side * side;
+    int any_wasted = 0;
+    for (int64_t b = 0; b < B; b++) {
+        const int w = C->actions[b] < 0;
+        C->wasted[b] = (uint8_t)w;
+        any_wasted |= w;
+        C->step_actions[b] = w ? 0 : C->actions[b];
+    }
+    C->bad = C->arena_step(C->geom, B, C->x, C->y, C->th, C->dist, C->nfwd, C->nmov,
+                           C->step_actions, C->pass_outcomes ? C->outcomes : NULL, C->nx, C->ny,
+                           C->nth, C->ndist, C->nnfwd, C->nnmov, C->collided, C->sensors2);
+    if (C->bad >= 0) return 1;
+    if (any_wasted) {
+        for (int64_t b = 0; b < B; b++) {
+            if (!C->wasted[b]) continue;
+            C->nx[b] = C->x[b], C->ny[b] = C->y[b], C->nth[b] = C->th[b];
+            C->ndist[b] = C->dist[b], C->nnfwd[b] = C->nfwd[b], C->nnmov[b] = C->nmov[b];
+            C->collided[b] = 0;
+            memcpy(C->sensors2 + 5 * b, C->sensors + 5 * b, 5);
+        }
+    }
+    int64_t n_ends = 0, n_route = 0, n_active = 0;
+    for (int64_t b = 0; b < B; b++) {
+        const int act = C->active[b] != 0;
+        C->active_prev[b] = (uint8_t)act;
+        C->k[b] += act;
+        uint8_t *vis = C->visited + b * C2;
+        vis[zl_cover_coord(C->nx[b], C->cell, side) * side
+            + zl_cover_coord(C->ny[b], C->cell, side)] = 1;
+        const int col = C->collided[b] != 0;
+        const int end = (col || C->k[b] >= M) && act;
+        C->end[b] = (uint8_t)end;
+        if (end) {
+            const int64_t at = C->gid[b] * T + C->trial[b];
+            int64_t cells = 0;
+            for (int64_t q = 0; q < C2; q++) cells += vis[q] != 0;
+            C->rec_success[at] = !col;
+            C->rec_moves[at] = C->k[b];
+            C->rec_forward[at] = C->nnfwd[b];
+            C->rec_distance[at] = (double)C->ndist[b];
+            C->rec_cells[at] = cells;
+            n_ends++;
+        }
+        if (C->is_route && C->is_route[b] && act && C->trial[b] >= T - C->route_last) {
+            C->route_gid[n_route] = C->gid[b];
+            C->route_trial[n_route] = C->trial[b];
+            C->route_pose[3 * n_route] = (double)C->nx[b];
+            C->route_pose[3 * n_route + 1] = (double)C->ny[b];
+            C->route_pose[3 * n_route + 2] = (double)C->nth[b];
+            n_route++;
+        }
+        if (end) {
+            C->trial[b] += 1;
+            C->k[b] = 0;
+            C->x[b] = (float)C->start_x, C->y[b] = (float)C->start_y, C->th[b] = (float)C->start_th;
+            C->dist[b] = 0.0f, C->nfwd[b] = 0, C->nmov[b] = 0;
+            memcpy(C->sensors + 5 * b, C->start_sensors + 5 * b, 5);
+            memcpy(vis, C->start_visited + b * C2, (size_t)C2);
+        } else {
+            C->x[b] = C->nx[b], C->y[b] = C->ny[b], C->th[b] = C->nth[b];
+            C->dist[b] = C->ndist[b], C->nfwd[b] = C->nnfwd[b], C->nmov[b] = C->nnmov[b];
+            memcpy(C->sensors + 5 * b, C->sensors2 + 5 * b, 5);
+        }
+        C->active[b] = C->trial[b] < T;
+        n_active += C->active[b];
+    }
+    C->n_ends = n_ends;
+    C->n_route = n_route;
+    C->n_active = n_active;
+    return 0;
+}
+
+/* A whole move when every group is a ZL group: outcomes, the groups' moves, the rest. */
+int zl_loop_full(zl_mt *rng, int64_t n_groups, zl_loop_group *G, zl_loop_ctx *C)
+{
+    if (zl_loop_outcomes(C) != 0) return 1;
+    const int all = C->n_active == C->Bc;
+    if (zl_loop_act(rng, n_groups, G, C->sensors, C->outcomes, C->trial, all ? NULL : C->active,
+                    C->actions) != 0)
+        return 1;
+    return zl_loop_post(C);
+}
