@@ -14,7 +14,8 @@ them, so the selection bias shows; and for every pair of agents the pooled chi-s
 test) and the per-repetition tests, on both metrics.
 
 Writes into --out: validation.json (everything), validation.csv (one row per layout and agent),
-validation.png (tuning vs validation score per layout), and prints the table.
+validation.png (tuning vs validation score per layout), validation.md (the tables of
+docs/results.md), and prints the table.
 """
 
 from __future__ import annotations
@@ -197,6 +198,39 @@ def write_outputs(result: dict, files: dict, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "validation.png", dpi=110)
     plt.close(fig)
+    write_markdown(result, files, out / "validation.md")
+
+
+def headline(name: str, files: dict) -> bool:
+    """The agents of the Markdown pair table: the paper's, each search's best, the minimal set."""
+    return name not in files or name.endswith("_1") or "minimal" in name
+
+
+def write_markdown(result: dict, files: dict, path: Path) -> None:
+    """validation.md: per layout, every agent (tuning score beside validation) and the tests
+    between the headline agents on the travelling metric (pooled chi-square and per repetition)."""
+    reps, last = result["config"]["reps"], result["config"]["last"]
+    lines = [f"Validation: {reps} fresh repetitions per agent, last {last} trials "
+             f"(`experiments/validate.py`).", ""]
+    for lay in result["layouts"]:
+        lines += [f"### `{lay['layout']}` (seed {lay['seed']})", "",
+                  "| agent | tuning score | travelling [sd over reps] | no collision | forward "
+                  "| cells |", "|---|---|---|---|---|---|"]
+        for name, a in lay["agents"].items():
+            t = tuning_score(files[name]) if name in files else None
+            lines.append(f"| {name} | {'%.3f' % t if t is not None else '-'} | {a['travel']:.3f} "
+                         f"[{a['travel_sd']:.3f}] | {a['no_collision']:.3f} | "
+                         f"{a['forward_fraction']:.2f} | {a['cells']:.1f} |")
+        lines += ["", "| pair (travelling) | mean a | mean b | pooled χ² p | Mann-Whitney p "
+                  "(per rep) | permutation p |", "|---|---|---|---|---|---|"]
+        for pr in lay["tests"]["travel"]["pairs"]:
+            if headline(pr["a"], files) and headline(pr["b"], files):
+                r = pr["per_repetition"]
+                lines.append(f"| {pr['a']} vs {pr['b']} | {r['mean_a']:.3f} | {r['mean_b']:.3f} | "
+                             f"{pr['pooled_chi2']['yates']['p']:.2g} | {r['mannwhitney_p']:.2g} | "
+                             f"{r['permutation_p']:.2g} |")
+        lines.append("")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def print_table(result: dict, files: dict) -> None:
@@ -248,7 +282,7 @@ def main(argv=None) -> int:
         print("validate.py: interrupted; nothing written", file=sys.stderr)
         return 130
     print_table(result, files)
-    print(f"\nwrote {out}/validation.json, validation.csv, validation.png")
+    print(f"\nwrote {out}/validation.json, validation.csv, validation.png, validation.md")
     return 0
 
 

@@ -183,9 +183,9 @@ def _run(script, *args):
 @pytest.fixture(scope="module")
 def tuned_files(tmp_path_factory):
     d = tmp_path_factory.mktemp("params")
-    zl = paramfile.save(d / "zl.json", "zl", ZLParams(w_max=3.0), "zl_tuned_t", "raycast:paper",
+    zl = paramfile.save(d / "zl.json", "zl", ZLParams(w_max=3.0), "zl_tuned_t_1", "raycast:paper",
                         {"tuning_score_travel": 0.5, "search": {"kind": "zl"}})
-    q = paramfile.save(d / "q.json", "q", ql.QParams(gamma=0.99), "q4_tuned_t", "raycast:paper",
+    q = paramfile.save(d / "q.json", "q", ql.QParams(gamma=0.99), "q4_tuned_t_1", "raycast:paper",
                        {"tuning_score_travel": 0.7, "search": {"kind": "q4"}})
     return zl, q
 
@@ -200,10 +200,12 @@ def test_validate_script(tuned_files, tmp_path):
     doc = json.loads((out / "validation.json").read_text())
     assert [lay["layout"] for lay in doc["layouts"]] == ["paper", "grid"]
     agents = doc["layouts"][0]["agents"]
-    assert set(agents) == {"zl", "q4", "q32", "zl_tuned_t", "q4_tuned_t"}
-    assert agents["q4_tuned_t"]["kind"] == "q4" and len(agents["zl"]["travel_per_rep"]) == 2
+    assert set(agents) == {"zl", "q4", "q32", "zl_tuned_t_1", "q4_tuned_t_1"}
+    assert agents["q4_tuned_t_1"]["kind"] == "q4" and len(agents["zl"]["travel_per_rep"]) == 2
     assert "tuning_score" in (out / "validation.csv").read_text().splitlines()[0]
     assert (out / "validation.png").stat().st_size > 0
+    md = (out / "validation.md").read_text()
+    assert "### `grid`" in md and "| zl_tuned_t_1 vs q4_tuned_t_1 |" in md
     assert not (tmp_path / "v.partial").exists()
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"mu": 0.3, "muu": 1.0}))
@@ -224,7 +226,7 @@ def test_ablate_and_why_scripts(tuned_files, tmp_path):
              "--window", "2:4", "--out", str(tmp_path / "w"))
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "w" / "why.json").read_text())
-    assert set(doc) == {"table3", "zl_tuned_t"}
+    assert set(doc) == {"table3", "zl_tuned_t_1"}
     assert set(doc["table3"]["by_state"]) == {"ahead", "left", "right", "no signal"}
     moves = sum(s["moves"] for s in doc["table3"]["by_state"].values())
     assert moves > 0 and "cx_drive" in doc["table3"]
