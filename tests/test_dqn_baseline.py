@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -81,3 +83,21 @@ def test_tiny_run_writes_every_file_and_repeats(tmp_path):
     # an existing non-empty --out is refused without --overwrite
     r = run(*TINY, "--out", str(a))
     assert r.returncode == 2 and "--overwrite" in r.stderr
+
+
+def test_ctrl_c_exits_130_and_leaves_no_output(tmp_path):
+    pytest.importorskip("stable_baselines3", reason="stable-baselines3 not installed: pip install -e '.[rl]'")
+    out = tmp_path / "run"
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+    p = subprocess.Popen([sys.executable, str(SCRIPT), "--reps", "50", "--no-progress", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+    try:
+        assert p.stdout.readline().startswith("SB3 DQN")  # printed just before training starts
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == f"interrupted: nothing written to {out}"
+    assert not out.exists() and list(tmp_path.iterdir()) == []  # no --out, no partial folder
