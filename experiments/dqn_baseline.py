@@ -84,7 +84,7 @@ def _field_help() -> dict:
 def parse_args(argv=None) -> Args:
     """Parse and check the command line (bad input: a message and exit 2). Creates nothing."""
     doc = __doc__.split("\n\n")
-    p = argparse.ArgumentParser(description="\n\n".join(doc[:2]), epilog=doc[2],
+    p = argparse.ArgumentParser(description="\n\n".join(doc[:2]), epilog="\n\n".join(doc[2:]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     helps = _field_help()
     choices = {"arena": ("raycast", "grid"), "observation": ("freepath", "raw", "sensors")}
