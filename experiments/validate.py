@@ -41,7 +41,8 @@ class Args:
     moves: int = 400            # moves per trial
     last: int = 30              # trials at the end that are scored
     travel_cells: int = 10      # a collision-free trial travels when it visits >= this many cells
-    seed: int = 20041         # base seed of the validation runs (layout i uses seed + i)
+    seed: int = 20041           # base seed of the validation runs (layout i uses seed + i)
+    external: tuple = ()        # result folders of other agents (experiments/dqn_baseline.py --out)
     n_perm: int = 10000         # permutations of the per-repetition test
     out: str = "results/validation"  # output folder
     threads: int = 1            # torch CPU threads
@@ -58,6 +59,8 @@ HELP = {
     "last": "trials at the end that are scored (Fig. 10: 30)",
     "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
     "seed": "base seed of the validation runs (layout i uses seed + i)",
+    "external": "result folders of agents trained elsewhere (experiments/dqn_baseline.py --out): "
+                "their per_episode.csv joins the table and the tests of their layout",
     "n_perm": "permutations of the per-repetition test",
     "out": "output folder (written whole at the end: an interrupted run leaves none)",
     "threads": "torch CPU threads",
@@ -71,7 +74,7 @@ def parse_args(argv=None) -> Args:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in fields(Args):
         flag = "--" + f.name.replace("_", "-")
-        if f.name == "params":
+        if f.name in ("params", "external"):
             p.add_argument(flag, nargs="*", default=[], help=HELP[f.name])
         elif f.type in ("bool", bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
@@ -81,7 +84,7 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, type=typ, default=f.default,
                            help=f"{HELP[f.name]} (default: {f.default!r})")
     ns = p.parse_args(argv)
-    args = Args(**{**vars(ns), "params": tuple(ns.params)})
+    args = Args(**{**vars(ns), "params": tuple(ns.params), "external": tuple(ns.external)})
     for name in ("reps", "trials", "moves", "last", "n_perm", "threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
@@ -115,13 +118,41 @@ def load_candidates(args: Args):
     return cands, files
 
 
+def load_external(folder: str) -> tuple[str, str, dict]:
+    """``(layout, agent name, {"success", "travel": (R, T) bool, "forward", "moves", "cells": (R, T)})``
+    from a dqn_baseline.py result folder (summary.json and per_episode.csv)."""
+    import csv
+
+    import numpy as np
+    d = Path(folder)
+    try:
+        summary = json.loads((d / "summary.json").read_text())
+        cfg = summary["config"]
+        layout = "grid" if cfg.get("arena") == "grid" else (cfg.get("layout") or "paper")
+        with open(d / "per_episode.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, KeyError, ValueError) as e:
+        raise ValueError(f"--external {folder}: not a dqn_baseline.py result folder ({e})") from None
+    R = 1 + max(int(r["repetition"]) for r in rows)
+    T = 1 + max(int(r["trial"]) for r in rows)
+    arr = {k: np.zeros((R, T), dtype=float) for k in ("success", "travel", "forward", "moves", "cells")}
+    for r in rows:
+        i, t = int(r["repetition"]), int(r["trial"])
+        for k, col in (("success", "success"), ("travel", "travelling"), ("forward", "forward"),
+                       ("moves", "moves"), ("cells", "cells")):
+            arr[k][i, t] = float(r[col])
+    arr["success"], arr["travel"] = arr["success"] > 0, arr["travel"] > 0
+    return Path(layout).stem, str(summary.get("agent", d.name)), arr
+
+
 def make_arena(layout: str):
     from zltorch.fit.optuna_study import make_arena as build
     return build(layout)
 
 
-def validate_layout(cands, args: Args, layout: str, seed: int) -> dict:
-    """One layout: every candidate x reps in one batch; summaries and pairwise tests."""
+def validate_layout(cands, args: Args, layout: str, seed: int, external: dict) -> dict:
+    """One layout: every candidate x reps in one batch, plus the ``external`` agents' recorded
+    runs ({name: arrays of load_external}); summaries and pairwise tests."""
     from zltorch.experiment import travelled
     from zltorch.fit.controller_search import evaluate, forward_fraction_last
     from zltorch.stats import pairwise_tests
@@ -143,12 +174,20 @@ def validate_layout(cands, args: Args, layout: str, seed: int) -> dict:
             "cells": float(r.cells[:, -L:].double().mean()),
             "travel_first30": float(travelled(r, args.travel_cells)[:, :30].double().mean()),
         }
-    tests = {
-        "travel": pairwise_tests({n: travelled(recs[n], args.travel_cells).numpy() for n in recs},
-                                 last=L, n_perm=args.n_perm),
-        "no_collision": pairwise_tests({n: recs[n].success.numpy() for n in recs}, last=L,
-                                       n_perm=args.n_perm),
-    }
+    travel = {n: travelled(recs[n], args.travel_cells).numpy() for n in recs}
+    safe = {n: recs[n].success.numpy() for n in recs}
+    for name, arr in external.items():
+        trav, ok = arr["travel"][:, -L:].mean(1), arr["success"][:, -L:].mean(1)
+        agents[name] = {
+            "kind": "external", "travel": float(trav.mean()), "travel_sd": float(trav.std(ddof=1)),
+            "travel_per_rep": [round(float(x), 4) for x in trav], "no_collision": float(ok.mean()),
+            "forward_fraction": float(arr["forward"][:, -L:].sum() / max(1.0, arr["moves"][:, -L:].sum())),
+            "cells": float(arr["cells"][:, -L:].mean()),
+            "travel_first30": float(arr["travel"][:, :30].mean()),
+            "note": "trained and recorded elsewhere (its own seeds and repetition count)"}
+        travel[name], safe[name] = arr["travel"], arr["success"]
+    tests = {"travel": pairwise_tests(travel, last=L, n_perm=args.n_perm),
+             "no_collision": pairwise_tests(safe, last=L, n_perm=args.n_perm)}
     return {"layout": layout, "seed": seed, "loop_moves": n_loop,
             "seconds": round(time.perf_counter() - t0, 1), "agents": agents, "tests": tests}
 
@@ -202,7 +241,8 @@ def write_outputs(result: dict, files: dict, out: Path) -> None:
 
 
 def headline(name: str, files: dict) -> bool:
-    """The agents of the Markdown pair table: the paper's, each search's best, the minimal set."""
+    """The agents of the Markdown pair table: the paper's, the external ones, each search's best,
+    the minimal set."""
     return name not in files or name.endswith("_1") or "minimal" in name
 
 
@@ -239,7 +279,7 @@ def print_table(result: dict, files: dict) -> None:
               f"{lay['seconds']:.0f} s)")
         print(f"  {'agent':<22} {'tuning':>7} {'travel':>7} {'sd':>6} {'no coll':>8} {'fwd':>5} {'cells':>6}")
         for name, a in lay["agents"].items():
-            t = tuning_score(files[name]) if name in files else None
+            t = tuning_score(files.get(name)) if name in files else None
             print(f"  {name:<22} {('%.3f' % t) if t is not None else '-':>7} {a['travel']:7.3f} "
                   f"{a['travel_sd']:6.3f} {a['no_collision']:8.3f} {a['forward_fraction']:5.2f} "
                   f"{a['cells']:6.1f}")
@@ -255,6 +295,10 @@ def main(argv=None) -> int:
     try:
         cands, files = load_candidates(args)
         layouts = [s.strip() for s in args.layouts.split(",") if s.strip()]
+        external: dict = {}
+        for folder in args.external:
+            lay, name, arr = load_external(folder)
+            external.setdefault(lay, {})[name] = arr
         for lay in layouts:
             make_arena(lay)                       # a bad layout fails before any simulation
         result = {"config": {**{f.name: getattr(args, f.name) for f in fields(Args)},
@@ -265,7 +309,8 @@ def main(argv=None) -> int:
             from tqdm.auto import tqdm
             bar = tqdm(total=len(layouts), desc="layouts", unit="layout", file=sys.stderr)
         for i, lay in enumerate(layouts):
-            result["layouts"].append(validate_layout(cands, args, lay, args.seed + i))
+            result["layouts"].append(validate_layout(cands, args, lay, args.seed + i,
+                                                     external.get(Path(lay).stem, {})))
             if bar is not None:
                 bar.update(1)
         if bar is not None:

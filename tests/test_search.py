@@ -207,6 +207,22 @@ def test_validate_script(tuned_files, tmp_path):
     md = (out / "validation.md").read_text()
     assert "### `grid`" in md and "| zl_tuned_t_1 vs q4_tuned_t_1 |" in md
     assert not (tmp_path / "v.partial").exists()
+    # an agent trained elsewhere (dqn_baseline.py's files) joins its layout's table and tests
+    ext = tmp_path / "dqn"
+    ext.mkdir()
+    (ext / "summary.json").write_text(json.dumps({"agent": "dqn", "config": {"arena": "raycast",
+                                                                          "layout": "paper"}}))
+    rows = ["agent,repetition,trial,success,travelling,moves,forward,forward_fraction,cells,distance"]
+    rows += [f"dqn,{r},{t},1,{int(r == 0)},15,10,0.6,12,40.0" for r in range(3) for t in range(4)]
+    (ext / "per_episode.csv").write_text("\n".join(rows) + "\n")
+    r = _run("validate.py", "--params", str(zl), "--external", str(ext), "--layouts", "paper",
+             "--reps", "2", "--trials", "4", "--moves", "15", "--last", "2", "--n-perm", "50",
+             "--out", str(tmp_path / "v2"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    lay = json.loads((tmp_path / "v2" / "validation.json").read_text())["layouts"][0]
+    assert lay["agents"]["dqn"]["travel"] == pytest.approx(1 / 3)
+    assert lay["agents"]["dqn"]["no_collision"] == 1.0
+    assert any(p["b"] == "dqn" for p in lay["tests"]["travel"]["pairs"])
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"mu": 0.3, "muu": 1.0}))
     r = _run("validate.py", "--params", str(bad), "--out", str(tmp_path / "x"))
