@@ -8,10 +8,13 @@ Every field where the tuned set differs from the paper's (Table 3 and the defaul
 *change*. Run 1 (one batch): the tuned set, Table 3, each "tuned minus one change" (that field set
 back to the paper's) and each "Table 3 plus one change", beside the paper's Q-4 and the tuned Q-4.
 The changes are ranked by how much the tuned set loses without each. Run 2 (one batch): Table 3 plus
-the top 1, 2, ... k changes of that ranking. The smallest change set is the first prefix whose
-travelling score beats the tuned Q-4's with a per-repetition Mann-Whitney p < --alpha; it is
-written as a parameter file (``zl_minimal_<layout>.json``) for experiments/validate.py to confirm on
-seeds and layouts neither run used. Runs 1 and 2 use seeds --seed and --seed + 1.
+the top 1, 2, ... k changes of that ranking. Two smallest change sets are reported: the first
+prefix *ahead* of the tuned Q-4 (higher travelling score, per-repetition Mann-Whitney p < --alpha)
+and the first that *keeps up* with it (not significantly behind: higher score, or p >= --alpha).
+Where the tuned Q-4 is at the ceiling (1.0) no set can be ahead in that layout; then the one that
+keeps up is written as a parameter file (``zl_minimal_<layout>.json``; else the one ahead) for
+experiments/validate.py to confirm on seeds and layouts neither run used. Runs 1 and 2 use seeds
+--seed and --seed + 1.
 
 Writes into --out: ablation.json, ablation.csv, ablation.png and the minimal set's parameter file.
 """
@@ -146,21 +149,26 @@ def main(argv=None) -> int:
         return 130
     s2 = _score(recs2, args)
     q_best = s2["q4_tuned"]
-    steps, minimal = [], None
+    steps, first = [], {"ahead": None, "keeps_up": None}
     for k, c in enumerate(prefix, start=1):
         p = _mw_p(s2[c.name], q_best)
-        ahead = bool(s2[c.name].mean() > q_best.mean() and p < args.alpha)
+        higher = bool(s2[c.name].mean() > q_best.mean())
+        verdict = {"ahead": higher and p < args.alpha, "keeps_up": higher or p >= args.alpha}
         steps.append({"k": k, "added": ranked[k - 1], "travel": float(s2[c.name].mean()),
-                      "q4_tuned": float(q_best.mean()), "mannwhitney_p": p, "beats_q4_tuned": ahead})
-        if ahead and minimal is None:
-            minimal = (k, c.params)
+                      "q4_tuned": float(q_best.mean()), "mannwhitney_p": p, **verdict})
+        for key, ok in verdict.items():
+            if ok and first[key] is None:
+                first[key] = (k, c.params)
+    minimal = first["keeps_up"] or first["ahead"]
     result = {"config": {f.name: getattr(args, f.name) for f in fields(Args)},
               "tuned_file": tuned_pf.describe(), "q_file": q_pf.describe() if q_pf else None,
               "changes": changes,
               "run1": {n: {"travel": float(v.mean()), "sd": float(v.std())} for n, v in s1.items()},
               "loss_without": loss, "ranking": ranked, "run2": steps,
-              "minimal": None if minimal is None else {
-                  "k": minimal[0], "changes": {f: getattr(tuned, f) for f in ranked[:minimal[0]]}}}
+              "smallest": {key: None if v is None else {
+                  "k": v[0], "changes": {f: getattr(tuned, f) for f in ranked[:v[0]]}}
+                  for key, v in first.items()},
+              "minimal_written": None if minimal is None else minimal[0]}
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     (tmp / "ablation.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
@@ -175,6 +183,8 @@ def main(argv=None) -> int:
                                         "from": str(args.zl_params), "changes": ranked[:minimal[0]],
                                         "tuning_score_travel": steps[minimal[0] - 1]["travel"],
                                         "search": {"kind": "zl"},
+                                        "criterion": "keeps up with" if minimal is first["keeps_up"]
+                                        else "ahead of", "q_file": args.q_params or "Q-4 (Table 4)",
                                         "note": "Table 3 plus the smallest change set (ablate.py "
                                                 "run 2); not the paper's values"})
     _plot(tmp / "ablation.png", ranked, loss, s1, steps, np)
@@ -185,10 +195,12 @@ def main(argv=None) -> int:
     for f in ranked:
         print(f"  without {f:<22} loses {loss[f]:+.3f}   Table 3 + it: {s1[f'table3+{f}'].mean():.3f}")
     for st in steps:
+        mark = "  ahead" if st["ahead"] else "  keeps up" if st["keeps_up"] else ""
         print(f"  Table 3 + top {st['k']:2d} (+{st['added']}): {st['travel']:.3f} vs tuned Q-4 "
-              f"{st['q4_tuned']:.3f}, p = {st['mannwhitney_p']:.2g}{'  <- ahead' if st['beats_q4_tuned'] else ''}")
-    print("smallest change set: " + (", ".join(ranked[:minimal[0]]) if minimal else
-                                     "none of the prefixes beats the tuned Q-4"))
+              f"{st['q4_tuned']:.3f}, p = {st['mannwhitney_p']:.2g}{mark}")
+    for key, v in first.items():
+        print(f"smallest change set {key.replace('_', ' ')} with the tuned Q-4: "
+              + (", ".join(ranked[:v[0]]) if v else "none"))
     print(f"wrote {out}")
     return 0
 

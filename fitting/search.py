@@ -98,6 +98,8 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
     for rank, (trial, params) in enumerate(best_params(study, cfg.family, n), start=1):
         label = f"{cfg.kind}_tuned_{Path(cfg.arena).stem}_{rank}"
         prov = {"command": command, "study": cfg.name, "trial": trial.number,
+                "search_commands": sorted(v for k, v in study.user_attrs.items()
+                                          if k.startswith("command:")),
                 "tuning_score_travel": trial.value, "tuning_reps": trial.user_attrs.get("reps"),
                 "tuning_travel_per_rep": trial.user_attrs.get("travel_per_rep"),
                 "tuning_p_no_collision": trial.user_attrs.get("p_no_collision"),
@@ -141,6 +143,10 @@ def main(argv=None) -> int:
     command = "python fitting/search.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
         study, rounds = run_search(cfg, log=lambda m: print(m, flush=True))
+        if args.rounds:      # the shipped parameter files name every command that searched
+            import os
+            import socket
+            study.set_user_attr(f"command:{socket.gethostname()}:{os.getpid()}", command)
         out = Path(args.out or f"results/search-{args.kind}")
         written = export_top(study, cfg, args.export_top, out, command) if args.export_top else []
     except (StorageError, ValueError) as e:

@@ -164,7 +164,7 @@ def _option_key(p: ZLParams) -> tuple:
                  if f.name not in RANGES)
 
 
-def _stack_repeated(sets: list, reps: int, cls, numeric: Sequence[str]):
+def _stack_repeated(sets: list, reps: int, numeric: Sequence[str]):
     """One parameter object: ``sets`` stacked, each repeated ``reps`` times (agents in order)."""
     base = sets[0]
     changes = {}
@@ -195,13 +195,12 @@ def evaluate(candidates: Sequence[Candidate], reps: int, trials: int, moves: int
             q_members.append(c)
     groups, order = [], []
     for members in zl_groups.values():
-        params = _stack_repeated([_run_options(c.params) for c in members], reps, ZLParams,
-                                 NUMERIC_FIELDS)
+        params = _stack_repeated([_run_options(c.params) for c in members], reps, NUMERIC_FIELDS)
         is_raw = torch.tensor([c.kind == "zl_raw" for c in members for _ in range(reps)])
         groups.append((ZLController(params, is_raw, backend=backend), len(members) * reps))
         order += members
     if q_members:
-        params = _stack_repeated([c.params for c in q_members], reps, QParams, tuple(Q_RANGES))
+        params = _stack_repeated([c.params for c in q_members], reps, tuple(Q_RANGES))
         is_raw = torch.tensor([c.kind == "q32" for c in q_members for _ in range(reps)])
         groups.append((QController(params, is_raw), len(q_members) * reps))
         order += q_members
