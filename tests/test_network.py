@@ -137,6 +137,20 @@ def test_shapes_and_outputs():
     assert torch.allclose(out.p, torch.full((8,), 1.2 / (1 + math.exp(4.0))))
 
 
+def test_state_of_another_batch_size_is_named():
+    """Issue 10: a state of 5 agents stepped with a cs of 3 blames the state, not cs."""
+    net = ZLNetwork(4, 3)
+    with pytest.raises(ValueError, match=r"state\.t_cs holds 5 agents .*expected 3"):
+        net.step(torch.zeros(3, 4), torch.zeros(3), net.initial_state(5))
+    state = net.initial_state(3)
+    state.w = state.w[:2]                    # one field of the wrong size is named
+    with pytest.raises(ValueError, match=r"state\.w holds 2 agents .*expected 3"):
+        net.step(torch.zeros(3, 4), torch.zeros(3), state)
+    state = ZLNetwork(4, 2).initial_state(3)  # right batch, wrong number of responses
+    with pytest.raises(ValueError, match=r"state\.t_r has shape \(3, 2\); expected \(3, 3\)"):
+        net.step(torch.zeros(3, 4), torch.zeros(3), state)
+
+
 def test_float32_and_float64_agree():
     params = ZLParams()
     cs = torch.zeros(16, 4)

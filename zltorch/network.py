@@ -86,6 +86,24 @@ class ZLState:
     def n_responses(self) -> int:
         return self.t_r.shape[1]
 
+    def check(self, batch: int, n_cs: int, n_r: int) -> None:
+        """Raise ValueError naming the first field whose shape is not that of ``batch`` agents
+        with ``n_cs`` CSs and ``n_r`` responses."""
+        expected = {"t_cs": (batch, n_cs), "t_us": (batch,), "t_r": (batch, n_r),
+                    "vx": (batch, n_cs + n_r), "w": (batch, n_r, 2 + n_cs),
+                    "r_active": (batch,), "r_left": (batch,)}
+        for name, shape in expected.items():
+            got = getattr(self, name)
+            if not isinstance(got, torch.Tensor):
+                raise ValueError(f"state.{name} is a {type(got).__name__}; expected a tensor of "
+                                 f"shape {shape}")
+            if got.dim() >= 1 and got.shape[0] != batch:
+                raise ValueError(f"state.{name} holds {got.shape[0]} agents (shape "
+                                 f"{tuple(got.shape)}); expected {batch}, the batch size of cs")
+            if tuple(got.shape) != shape:
+                raise ValueError(f"state.{name} has shape {tuple(got.shape)}; expected {shape} "
+                                 f"({batch} agents, n_cs={n_cs}, n_responses={n_r})")
+
     def clone(self) -> "ZLState":
         return ZLState(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
 
@@ -228,6 +246,9 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
     """
     dt = state.t_us.dtype
     B, n_r = state.t_r.shape
+    if cs.dim() == 2 and cs.shape[0] != state.t_cs.shape[0]:
+        raise ValueError(f"the state holds {state.t_cs.shape[0]} agents (state.t_cs has shape "
+                         f"{tuple(state.t_cs.shape)}); cs holds {cs.shape[0]}")
     if cs.shape != state.t_cs.shape:
         raise ValueError(f"cs has shape {tuple(cs.shape)}; expected {tuple(state.t_cs.shape)} "
                          f"(B agents x n_cs stimuli)")
@@ -378,6 +399,8 @@ class ZLNetwork(nn.Module):
         B = cs.shape[0]
         if state is None:
             state = self.initial_state(B)
+        else:
+            state.check(B, self.n_cs, self.n_responses)
         if rand is None:
             rand = draw_step_random(B, self.n_responses, self.params.noise_dist, generator,
                                     self.dtype)
