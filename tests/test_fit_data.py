@@ -162,6 +162,38 @@ def test_choice_n_responses_enforced(tmp_path):
     assert load_choices(p).n_responses == 3
 
 
+def test_byte_order_mark_is_accepted(tmp_path):
+    """Issue 10: a CSV saved with a UTF-8 byte-order mark (Excel's "CSV UTF-8") loads."""
+    bom = "\ufeff"
+    p = tmp_path / "choices.csv"
+    p.write_text(bom + "subject,trial,response,outcome\na,1,0,1\na,2,1,-1\n", encoding="utf-8")
+    d = load_choices(p)
+    assert d.subjects == ["a"] and d.responses.tolist() == [[0, 1]]
+    p = tmp_path / "hbayesdm.txt"
+    p.write_text(bom + "subjID\ttrial\tchoice\toutcome\n1\t1\t2\t1\n", encoding="utf-8")
+    assert load_choices(p).responses.tolist() == [[1]]
+    p = tmp_path / "curve.csv"
+    p.write_text(bom + "trial,successes,n\n0,1,2\n1,2,2\n", encoding="utf-8")
+    np.testing.assert_allclose(load_curve(p).proportion, [0.5, 1.0])
+    p = tmp_path / "curve_comment.csv"                # a '#' provenance line first
+    p.write_text(bom + "# source: test\ntrial,proportion\n0,0.5\n", encoding="utf-8")
+    np.testing.assert_allclose(load_curve(p).proportion, [0.5])
+    from zltorch.fit.search_space import load_space_file
+    p = tmp_path / "space.json"
+    p.write_text(bom + '{"params": {"mu": [0.2, 0.6]}}', encoding="utf-8")
+    assert "mu" in load_space_file(p)[0]
+
+
+def test_choice_outside_n_responses_names_file_and_line(tmp_path):
+    """Issue 10: a 2-armed file with one choice = 3 is an error at that line with n_responses=2."""
+    p = write(tmp_path, "subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n1\t3\t3\t1\n",
+              name="two_armed.txt")
+    with pytest.raises(ChoiceFormatError) as err:
+        load_choices(p, n_responses=2)
+    assert err.value.line == 4 and str(p) in str(err.value) and "choice=3" in str(err.value)
+    assert "1..2" in str(err.value)
+
+
 @pytest.mark.skipif(not BANDIT.exists(), reason=f"hBayesDM example data not found at {BANDIT} (expects ../shared beside the repo)")
 def test_real_bandit_file():
     d = load_choices(BANDIT)

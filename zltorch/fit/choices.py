@@ -123,7 +123,7 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
     """
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark is dropped
     except OSError as e:
         raise ChoiceFormatError(path, None, f"cannot read file ({e.strerror})") from None
     numbered = [(i, ln) for i, ln in enumerate(lines, start=1) if ln.strip() and not ln.lstrip().startswith("#")]

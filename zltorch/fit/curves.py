@@ -115,7 +115,7 @@ def load_curve(path) -> LearningCurve:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is dropped
     except OSError as e:
         raise CurveFormatError(path, None, f"cannot read file ({e.strerror})") from None
     # Keep the physical line numbers: blank and '#' lines are skipped but still counted.

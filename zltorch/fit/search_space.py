@@ -276,7 +276,7 @@ def load_space_file(path) -> tuple[dict[str, Dimension | None], bool]:
     """Read a JSON (``.json``) or TOML (``.toml``) space file; return ``(overrides, replace)``."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is dropped
     except OSError as e:
         raise ValueError(f"{path}: cannot read search-space file ({e.strerror})") from None
     try:
