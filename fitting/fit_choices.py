@@ -11,10 +11,14 @@ held-out trials.
 Outputs in --out: fit_choices.csv (one row per subject), fit_choices.json (totals, settings,
 timing), fit_choices.png (per-subject BIC difference and held-out log-likelihood).
 
+DATA is required: a choice-data file (docs/fitting_data.md). hBayesDM's example files (e.g.
+bandit2arm_exampleData.txt, in hBayesDM's inst/extdata, GPL-3) are not shipped; see the README.
+
 Examples:
-    python fitting/fit_choices.py                              # hBayesDM bandit2arm example data
+    python fitting/fit_choices.py bandit2arm_exampleData.txt   # hBayesDM's 2-armed bandit data
     python fitting/fit_choices.py data.txt --starts 5 --iters 40 --out results/fit
-    python fitting/fit_choices.py --quick                      # 3 subjects, a few iterations
+    python fitting/fit_choices.py data.txt --n-responses 2     # a code outside 1..2 is an error
+    python fitting/fit_choices.py data.txt --quick             # 3 subjects, a few iterations
 
 Exit status 2 with a one-line message on bad input (missing or malformed file, bad option).
 """
@@ -30,7 +34,6 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DATA = REPO.parent / "shared" / "data" / "hbayesdm" / "bandit2arm_exampleData.txt"
 
 
 def _fail(msg: str) -> None:
@@ -43,7 +46,11 @@ def parse_args(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="\n\n".join(__doc__.split("\n\n")[1:]))
     ap.add_argument("data", nargs="?", default=None,
-                    help=f"choice-data file (docs/fitting_data.md); default {DEFAULT_DATA} if present")
+                    help="choice-data file (docs/fitting_data.md); required")
+    ap.add_argument("--n-responses", type=int, default=None,
+                    help="number of response codes (arms); a code outside 1..N ('choice') or "
+                         "0..N-1 ('response') is an error naming file and line (default: the "
+                         "number seen in the data, stated in the printed header)")
     ap.add_argument("--out", default=str(REPO / "results" / "fit_choices"), help="output directory")
     ap.add_argument("--starts", type=int, default=5, help="random starts per subject (ZL; RW uses 2x)")
     ap.add_argument("--iters", type=int, default=40, help="Adam iterations for ZL")
@@ -70,9 +77,13 @@ def main(argv=None) -> int:
         args.subjects = args.subjects or 3
         args.starts, args.iters = 2, 3
     if args.data is None:
-        if not DEFAULT_DATA.exists():
-            _fail(f"no DATA given and the default {DEFAULT_DATA} does not exist")
-        args.data = str(DEFAULT_DATA)
+        _fail("no DATA given: name a choice-data file (docs/fitting_data.md), e.g. hBayesDM's "
+              "bandit2arm_exampleData.txt (where to get it: README, 'Fitting choice data')")
+    if not Path(args.data).is_file():
+        _fail(f"{args.data}: cannot read file (no such file; DATA is a choice-data file, "
+              f"docs/fitting_data.md)")
+    if args.n_responses is not None and args.n_responses < 2:
+        _fail(f"--n-responses {args.n_responses!r}: expected >= 2")
     if not 0.0 < args.holdout < 1.0:
         _fail(f"--holdout {args.holdout!r}: expected a fraction in (0, 1)")
     if args.starts < 1:
@@ -94,7 +105,7 @@ def main(argv=None) -> int:
     except ValueError as e:
         _fail(f"--params: {e}")
     try:
-        data = load_choices(args.data)
+        data = load_choices(args.data, n_responses=args.n_responses)
     except ChoiceFormatError as e:
         _fail(str(e))
     if args.subjects is not None:
@@ -108,8 +119,10 @@ def main(argv=None) -> int:
     except OSError as e:
         _fail(f"cannot create --out {out}: {e.strerror or e}")
     S = data.n_subjects
-    print(f"{args.data}: {S} subjects, {int(data.n_trials.sum())} trials, {data.n_responses} responses, "
-          f"{data.n_cues} cue(s)")
+    given = ("--n-responses" if args.n_responses is not None
+             else "seen in the data; --n-responses N makes a code outside 1..N an error")
+    print(f"{args.data}: {S} subjects, {int(data.n_trials.sum())} trials, {data.n_responses} responses "
+          f"({given}), {data.n_cues} cue(s)")
     train, test = split_trials(data, "last", args.holdout)
 
     t0 = time.time()
@@ -150,7 +163,7 @@ def main(argv=None) -> int:
     n_total = int(data.n_trials.sum())
     chance = n_total * math.log(1.0 / data.n_responses)
     summary = {
-        "data": str(args.data), "subjects": S, "trials": n_total, "heldout_trials": int(test.sum()),
+        "data": str(args.data), "responses": data.n_responses, "subjects": S, "trials": n_total, "heldout_trials": int(test.sum()),
         "settings": {"zl_params": list(names), "starts": args.starts, "iters": args.iters, "lr": args.lr,
                      "seed": args.seed, "holdout_last_fraction": args.holdout, "outcome_us": args.outcome_us,
                      "relaxation": "softmax(Y(t*)/temperature); Relaxation(omega_temperature=0.05, mean_field_pick=True)"},

@@ -1,7 +1,6 @@
 """Fitting data layer: reference-curve CSV, choice-data files, binomial likelihood."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,7 @@ from scipy import stats
 from zltorch.fit.choices import ChoiceFormatError, load_choices
 from zltorch.fit.curves import CurveFormatError, LearningCurve, binomial_loglik, load_curve, save_curve
 
-BANDIT = Path(__file__).resolve().parents[2] / "shared" / "data" / "hbayesdm" / "bandit2arm_exampleData.txt"
+from example_data import BANDIT, needs_bandit
 
 
 def write(tmp_path, text, name="f.csv"):
@@ -194,7 +193,7 @@ def test_choice_outside_n_responses_names_file_and_line(tmp_path):
     assert "1..2" in str(err.value)
 
 
-@pytest.mark.skipif(not BANDIT.exists(), reason=f"hBayesDM example data not found at {BANDIT} (expects ../shared beside the repo)")
+@needs_bandit
 def test_real_bandit_file():
     d = load_choices(BANDIT)
     assert d.responses.shape == (20, 100) and d.mask.all() and d.n_responses == 2

@@ -234,6 +234,37 @@ def test_cli_malformed_file(tmp_path, capsys, text, needle):
     assert code == 2 and needle in err and "Traceback" not in err, err
 
 
+def test_cli_data_is_required(tmp_path, capsys):
+    """Issue 10 item 7: no default data file beside the checkout; DATA missing is exit 2."""
+    code, err = _run_cli(["--quick", "--out", str(tmp_path)], capsys)
+    assert code == 2 and "no DATA given" in err and "Traceback" not in err, err
+    assert "shared" not in err
+
+
+def test_cli_n_responses(tmp_path, capsys):
+    """Issue 10 item 8: a choice outside 1..--n-responses is an error naming file and line; the
+    default (the number seen) is stated in the printed header."""
+    f = tmp_path / "two_armed.txt"
+    f.write_text("subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n1\t3\t3\t1\n")
+    code, err = _run_cli([str(f), "--n-responses", "2", "--out", str(tmp_path)], capsys)
+    assert code == 2 and "Traceback" not in err, err
+    assert f"{f}, line 4" in err and "choice=3" in err and "1..2" in err, err
+    code, err = _run_cli([str(f), "--n-responses", "1", "--out", str(tmp_path)], capsys)
+    assert code == 2 and "--n-responses" in err
+    code = _run_main([str(f), "--quick", "--no-progress", "--out", str(tmp_path / "o")])
+    out = capsys.readouterr().out
+    assert code == 0 and "3 responses (seen in the data; --n-responses" in out, out
+
+
+def _run_main(argv):
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location("fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main(argv)
+
+
 def test_cli_bad_options(tmp_path, capsys):
     f = tmp_path / "ok.txt"
     f.write_text("subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n")

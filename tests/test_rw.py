@@ -1,7 +1,6 @@
 """Rescorla-Wagner softmax baseline: golden value, gradients, parameter recovery, real bandit data."""
 
 import math
-from pathlib import Path
 
 import pytest
 import torch
@@ -9,10 +8,7 @@ import torch
 from zltorch.fit.choices import choice_data_from_tensors, load_choices
 from zltorch.fit.rw import fit_rw, heldout_loglik, rw_loglik, simulate_rw, split_trials
 
-BANDIT = Path(__file__).resolve().parents[2] / "shared" / "data" / "hbayesdm" / "bandit2arm_exampleData.txt"
-needs_bandit = pytest.mark.skipif(
-    not BANDIT.exists(), reason=f"hBayesDM example data not found at {BANDIT} (expects ../shared beside the repo)"
-)
+from example_data import BANDIT, needs_bandit
 
 
 def test_loglik_two_trials_by_hand():

@@ -31,8 +31,12 @@ def test_help(script):
     ("experiments/avoid.py", ["--quick"]), ("experiments/conditioning.py", []),
     ("experiments/ceiling.py", ["--agents", "2", "--moves", "2"]), ("fitting/tune.py", ["--quick"]),
     ("fitting/recover.py", ["--quick"]), ("fitting/fit_choices.py", ["--quick"])])
-def test_unwritable_out_exits_2_with_a_message(script, extra):
+def test_unwritable_out_exits_2_with_a_message(script, extra, tmp_path):
+    if script == "fitting/fit_choices.py":       # DATA is required: a small valid file
+        data = tmp_path / "choices.txt"
+        data.write_text("subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n")
+        extra = [str(data), *extra]
     out = run(script, *extra, "--out", UNWRITABLE)
     assert out.returncode == 2, (out.stdout[-500:], out.stderr[-1500:])
     assert "Traceback" not in out.stderr
-    assert "zltorch-cannot-create-this" in out.stderr or "no DATA given" in out.stderr
+    assert "zltorch-cannot-create-this" in out.stderr

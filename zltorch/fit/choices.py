@@ -15,8 +15,9 @@ The format (docs/fitting_data.md) is a delimited text file with a header, one ro
 Tab- or comma-separated, detected from the header line ('#' lines before or between rows are
 comments). Errors raise ``ChoiceFormatError`` naming file, line and problem.
 
-Test data: hBayesDM's ``bandit2arm_exampleData.txt`` (Ahn, Haines & Zhang 2017; 20 subjects x 100
-trials), kept outside the repository in ``../shared/data/hbayesdm``.
+Example data: hBayesDM's ``bandit2arm_exampleData.txt`` (Ahn, Haines & Zhang 2017; 20 subjects x
+100 trials), from the ``extdata`` folder of the hBayesDM package (GPL-3, not shipped; README).
+A UTF-8 byte-order mark at the start of the file is accepted.
 """
 
 from __future__ import annotations
@@ -114,10 +115,11 @@ def _int_field(text: str, path, line: int, column: str) -> int:
 def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torch.float32) -> ChoiceData:
     """Read a choice-data file into padded tensors (format in the module docstring).
 
-    n_responses: number of response codes; a code outside 0..n_responses-1 is an error. ``None``
-    infers it as max code + 1 (at least 2).
+    n_responses: number of response codes; a code outside 0..n_responses-1 ('response') or
+    1..n_responses ('choice') is an error naming file and line. ``None`` infers it as the number
+    seen, max code + 1 (at least 2).
 
-    >>> d = load_choices("../shared/data/hbayesdm/bandit2arm_exampleData.txt")   # doctest: +SKIP
+    >>> d = load_choices("bandit2arm_exampleData.txt")                           # doctest: +SKIP
     >>> d.responses.shape, d.n_responses                                           # doctest: +SKIP
     (torch.Size([20, 100]), 2)
     """

@@ -1,0 +1,20 @@
+"""Where the tests look for hBayesDM's example choice data (GPL-3, not shipped with zltorch).
+
+``bandit2arm_exampleData.txt`` comes with the hBayesDM package (its ``extdata`` folder; README,
+"Fitting choice data"). The tests read it from the folder named by the environment variable
+``ZLTORCH_HBAYESDM_DIR``, else from ``../shared/data/hbayesdm`` beside the checkout; a test that
+needs it skips, saying where it looked, when the file is absent.
+"""
+
+import os
+from pathlib import Path
+
+import pytest
+
+HBAYESDM_DIR = Path(os.environ.get("ZLTORCH_HBAYESDM_DIR")
+                    or Path(__file__).resolve().parents[2] / "shared" / "data" / "hbayesdm")
+BANDIT = HBAYESDM_DIR / "bandit2arm_exampleData.txt"
+needs_bandit = pytest.mark.skipif(
+    not BANDIT.exists(),
+    reason=f"hBayesDM example data not found at {BANDIT} (set ZLTORCH_HBAYESDM_DIR to the folder "
+           f"holding bandit2arm_exampleData.txt)")
