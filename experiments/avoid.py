@@ -23,6 +23,10 @@ A tuned parameter set (a file of ``zltorch.paramfile``, e.g. written by ``fittin
 ``zl_tuned`` and ``zl_raw_tuned``, --q-params FILE gives ``q4_tuned`` and ``q32_tuned``. They are
 labelled with the file's label, and summary.json records the file, its values and its provenance.
 A file tuned in another arena is refused unless --allow-other-arena (a deliberate transfer test).
+
+The files are written into a temporary folder beside ``--out`` (inside it, if it exists already)
+and moved into ``--out`` only when the run has finished: a run that was interrupted (Ctrl-C: exit
+status 130) or failed leaves no file behind that could be taken for a finished run's.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ import argparse
 import csv
 import json
 import math
+import os
+import shutil
 import sys
 from dataclasses import dataclass, fields
 from datetime import datetime
@@ -78,14 +84,15 @@ class Args:
     travel_cells: int = 10          # a collision-free trial "travels" when it visits >= this many coverage cells
     route_reps: int = 10            # repetitions per agent whose routes are recorded for Figs. 6-8
     backend: str = "auto"           # ZL move backend: auto, torch or fused
-    threads: int = 1                # torch CPU threads (the machine is shared)
+    threads: int = 1                # torch CPU threads
     n_perm: int = 10000             # permutations of the per-repetition test
     progress: bool = True           # show a progress bar (--no-progress to hide it)
 
 
-def parse_args(argv=None) -> Args:
+def _parser() -> argparse.ArgumentParser:
     doc = __doc__.split("\n\n")[0]
-    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(prog="avoid.py", description=doc,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     helps = _field_help()
     for f in fields(Args):
         flag = "--" + f.name.replace("_", "-")
@@ -101,6 +108,13 @@ def parse_args(argv=None) -> Args:
             if f.name == "backend":
                 kw["choices"] = ("auto", "torch", "fused")
             p.add_argument(flag, type=typ, default=f.default, help=helps[f.name], **kw)
+    return p
+
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments; creates nothing (no folder, no arena: :func:`main` does that).
+    Bad input: a message and exit status 2 (argparse's convention)."""
+    p = _parser()
     ns = p.parse_args(argv)
     args = Args(**vars(ns))
     # --- bad input: a clear message and exit status 2 (argparse's own convention) ---------------
@@ -134,23 +148,48 @@ def parse_args(argv=None) -> Args:
     if not args.out:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         args.out = str(Path("results") / f"avoid-{args.arena}-{stamp}")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as err:
-        p.error(f"cannot write to --out {args.out!r}: {err.strerror or err}")
-    try:
-        args._arena = make_arena(args)
-    except (ValueError, ImportError) as err:
-        p.error(f"cannot build the {args.arena} arena: {err}")
-    try:
-        args._paramfiles = load_paramfiles(args, names)
-    except paramfile.ParamFileError as err:
-        p.error(str(err))
     return args
+
+
+def prepare(args: Args) -> tuple:
+    """What the run needs besides its arguments: (arena, parameter files, staging folder).
+    Raises ValueError with the one-line message of a bad input."""
+    try:
+        arena = make_arena(args)
+    except (ValueError, ImportError) as err:
+        raise ValueError(f"cannot build the {args.arena} arena: {err}") from None
+    try:
+        args._paramfiles = load_paramfiles(args, args.agents.split(","))
+    except paramfile.ParamFileError as err:
+        raise ValueError(str(err)) from None
+    try:
+        staging = make_staging(Path(args.out))
+    except OSError as err:
+        raise ValueError(f"cannot write to --out {args.out!r}: {err.strerror or err}") from None
+    return arena, args._paramfiles, staging
+
+
+def make_staging(out: Path) -> Path:
+    """A new empty folder where the run writes its files until it has finished: beside ``out``
+    (renamed to ``out`` at the end) or, if ``out`` exists already, inside it (its files moved up
+    at the end). Its name says that it holds an unfinished run."""
+    if out.is_dir():
+        staging = out / f".unfinished-avoid-{os.getpid()}"
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staging = out.parent / f".{out.name}.unfinished-{os.getpid()}"
+    staging.mkdir()
+    return staging
+
+
+def publish(staging: Path, out: Path) -> None:
+    """Move the finished run's files from ``staging`` to ``out`` (see :func:`make_staging`)."""
+    if staging.parent == out:
+        for f in sorted(staging.iterdir(), key=lambda f: f.name == "summary.json"):  # it last
+            os.replace(f, out / f.name)
+        staging.rmdir()
+    else:
+        os.rename(staging, out)
 
 
 def arena_id(args: Args) -> str:
@@ -403,9 +442,31 @@ def print_table(summary: dict, names: list[str]) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    torch.set_num_threads(args.threads)
+    try:
+        arena, _, staging = prepare(args)
+    except ValueError as err:
+        _parser().error(str(err))
     out = Path(args.out)
-    arena = args._arena
+    finished = False
+    try:
+        files = run(args, arena, staging, out)
+        publish(staging, out)
+        finished = True
+    except KeyboardInterrupt:
+        end_bar = "\n" if args.progress else ""  # end the progress bar's line first
+        print(f"{end_bar}avoid.py: interrupted; nothing written to {out}", file=sys.stderr)
+        return 130
+    finally:
+        if not finished:
+            shutil.rmtree(staging, ignore_errors=True)
+    print(f"\nwrote {', '.join(files)} to {out}")
+    return 0
+
+
+def run(args: Args, arena, staging: Path, out: Path) -> list[str]:
+    """Run the experiment, write every file into ``staging``, print the table; return the names
+    of the files written."""
+    torch.set_num_threads(args.threads)
     zl = ZLParams(trace_reset=args.trace_reset)
     config = ExperimentConfig(agents=agent_specs(args), reps=args.reps,
                               trials=args.trials, moves=args.moves, seed=args.seed, arena=arena,
@@ -418,18 +479,21 @@ def main(argv=None) -> int:
               f"{pf.arena or 'no stated arena'}")
     result = run_experiment(config, progress=args.progress)
     rows = per_trial_rows(result, args.travel_cells)
-    write_csv(out / "per_trial.csv", rows)
+    write_csv(staging / "per_trial.csv", rows)
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
-                        *plot_routes(result, args, out), "summary.json"]
-    plot_fig9(result, args, out / "fig9_proportion.png")
-    plot_fig10(result, summary, args, out / "fig10_last30.png")
-    with open(out / "summary.json", "w") as fh:
+                        *plot_routes(result, args, staging), "summary.json"]
+    plot_fig9(result, args, staging / "fig9_proportion.png")
+    plot_fig10(result, summary, args, staging / "fig10_last30.png")
+    with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     print_table(summary, result.names)
-    print(f"\nwrote {', '.join(summary['files'])} to {out}")
-    return 0
+    return summary["files"]
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:                 # before main's own handler (e.g. while importing)
+        print("avoid.py: interrupted", file=sys.stderr)
+        sys.exit(130)

@@ -210,3 +210,84 @@ def test_tuned_agent_without_its_file_exits_2(argv, needle, tmp_path, capsys):
         avoid.main(argv + ["--out", str(tmp_path / "x")])
     assert err.value.code == 2
     assert needle in capsys.readouterr().err
+
+
+# --- an interrupted run leaves nothing that looks finished -----------------------------------------
+
+LONG = ["--agents", "zl", "--reps", "2", "--trials", "2000", "--moves", "400", "--no-progress",
+        "--backend", "torch", "--n-perm", "200"]
+
+
+def _interrupt(out: Path):
+    """Start a long run, wait until it is running (its first lines printed), send SIGINT."""
+    import signal
+    import time
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), *LONG, "--out", str(out)], cwd=ROOT,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stdout:               # the second line, printed just before the run
+            if "reps x" in line:
+                break
+        time.sleep(1.0)
+        assert proc.poll() is None, "the run finished before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, stderr
+
+
+@pytest.mark.parametrize("existed", [False, True])
+def test_ctrl_c_exits_130_with_one_line_and_no_finished_looking_folder(tmp_path, existed):
+    """Issue 10: Ctrl-C is exit status 130 and a one-line message, no traceback; the output folder
+    does not hold a per_trial.csv (nor anything else) that could be taken for a finished run."""
+    out = tmp_path / "run"
+    if existed:
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+    code, stderr = _interrupt(out)
+    assert code == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert lines == [f"avoid.py: interrupted; nothing written to {out}"], stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if existed else [])
+    if existed:
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+@pytest.mark.parametrize("existed", [False, True])
+def test_interrupt_while_writing_leaves_no_per_trial_csv(tmp_path, monkeypatch, capsys, existed):
+    """Interrupted after per_trial.csv is written but before the figures and summary.json: the
+    CSV is not left in --out on its own."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import avoid
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(avoid, "plot_fig9", interrupted)
+    out = tmp_path / "run"
+    if existed:
+        out.mkdir()
+    try:
+        code = avoid.main(["--reps", "1", "--trials", "2", "--moves", "5", "--agents", "zl",
+                           "--no-progress", "--n-perm", "50", "--out", str(out)])
+    except KeyboardInterrupt:
+        pytest.fail("KeyboardInterrupt escaped avoid.main")
+    assert code == 130
+    assert "avoid.py: interrupted" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if existed else [])
+    assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_parse_args_creates_nothing(tmp_path, monkeypatch):
+    """Issue 10 item 5 (for avoid.py): parse_args checks, main creates the folder and the arena."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import avoid
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(avoid, "make_arena", lambda args: pytest.fail("parse_args built the arena"))
+    args = avoid.parse_args(["--quick", "--out", str(tmp_path / "a" / "b")])
+    assert args.reps == 3 and not (tmp_path / "a").exists()
+    args = avoid.parse_args(["--quick"])       # the default folder under results/ is only named
+    assert args.out.startswith("results") and list(tmp_path.iterdir()) == []
