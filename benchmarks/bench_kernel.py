@@ -20,8 +20,8 @@ Sections:
    batched Optuna round of 64 parameter sets (``fitting/tune.py --rounds 1 --batch 64``).
 4. (--profile) where the time of one move of the experiment loop goes at B = 200.
 
-Timings are wall-clock, the best of --repeat runs (the machine is shared: the best run is the
-least disturbed one), with torch and the kernel on --threads threads (default 1).
+Timings are wall-clock, the best of --repeat runs (the best run is the one least disturbed by
+other load), with torch and the kernel on --threads threads (default 1).
 """
 
 from __future__ import annotations

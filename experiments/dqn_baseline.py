@@ -55,7 +55,7 @@ class Args:
     last: int = 30                    # trials at the end summarised (§4.4: 30)
     travel_cells: int = 10            # a collision-free trial travels when it visits >= this many 10 cm cells
     bin: int = 5                      # trials per point of the learning curve (Fig. 9: 5)
-    threads: int = 1                  # torch CPU threads (the machine is shared)
+    threads: int = 1                  # torch CPU threads
     progress: bool = True             # progress bar over repetitions (--no-progress to hide it)
     # --- DQN (SB3) hyperparameters, chosen for a 4-state, 3-action problem -----------------------
     net_arch: str = "32,32"           # hidden layers of the Q MLP (one-hot Discrete input)

@@ -1,6 +1,7 @@
 """Every command-line script: --help works, and an --out that cannot be created is a one-line
 error with exit status 2, not a traceback."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -8,10 +9,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPTS = ["experiments/avoid.py", "experiments/conditioning.py", "experiments/ceiling.py",
-           "fitting/tune.py", "fitting/fit_choices.py", "fitting/recover.py",
-           "fitting/make_reference.py", "benchmarks/bench_kernel.py", "benchmarks/bench_arena.py"]
+ALL_SCRIPTS = sorted(str(p.relative_to(ROOT)) for d in ("experiments", "fitting", "benchmarks")
+                     for p in (ROOT / d).glob("*.py"))
 UNWRITABLE = "/proc/zltorch-cannot-create-this"
+#: Words about the machine the project was developed on (issue 10 item 7).
+MACHINE = re.compile(r"this (2-core|two-core)|(this|the|an|on the) (shared |idle |busy )?machine"
+                     r"|machine is shared|\b\d+-core\b|load average", re.IGNORECASE)
 
 
 def run(*args):
@@ -19,11 +22,14 @@ def run(*args):
                           timeout=300)
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("script", ALL_SCRIPTS)
 def test_help(script):
+    """--help works and speaks of no particular machine."""
     out = run(script, "--help")
     assert out.returncode == 0, out.stderr
     assert "usage" in out.stdout.lower()
+    hits = [line for line in out.stdout.splitlines() if MACHINE.search(line)]
+    assert not hits, hits
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to make an uncreatable path")

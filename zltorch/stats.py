@@ -2,7 +2,7 @@
 
 Gutnisky & Zanutto (2004), §4.4 and Figures 9-10: the metric is, per trial, whether the trial ends
 without a collision; Figure 9 averages bins of 5 consecutive trials, Figure 10 the last 30 trials, and
-the comparison is a "chi-square test, P < 0.001" (reading notes, row 23).
+the comparison is a "chi-square test, P < 0.001" (docs/model.md, reading R23).
 
 The paper's test pools the last 30 trials of all 50 repetitions into one 2x2 table, treating 1500
 trials per agent as independent Bernoulli draws. Trials within a repetition are not independent (the

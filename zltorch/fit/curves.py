@@ -2,7 +2,7 @@
 
 A reference curve is what a simulation is fitted to: per trial, how many of n repetitions (or
 subjects) succeeded, e.g. the proportion of the 50 repetitions whose trial t ends without a
-collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; reading notes, row 23). The format is described
+collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; docs/model.md, reading R23). The format is described
 in docs/fitting_data.md:
 
     # source: experiments/avoid.py --seed 0 (say how it was made)  <- '#' lines: provenance
