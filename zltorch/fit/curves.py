@@ -2,7 +2,7 @@
 
 A reference curve is what a simulation is fitted to: per trial, how many of n repetitions (or
 subjects) succeeded, e.g. the proportion of the 50 repetitions whose trial t ends without a
-collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; reading notes, row 23). The format is described
+collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; docs/model.md, reading R23). The format is described
 in docs/fitting_data.md:
 
     # source: experiments/avoid.py --seed 0 (say how it was made)  <- '#' lines: provenance
@@ -115,7 +115,7 @@ def load_curve(path) -> LearningCurve:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is dropped
     except OSError as e:
         raise CurveFormatError(path, None, f"cannot read file ({e.strerror})") from None
     # Keep the physical line numbers: blank and '#' lines are skipped but still counted.
