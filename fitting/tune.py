@@ -142,7 +142,7 @@ def main(argv=None) -> int:
             Path(out).mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise ValueError(f"cannot create --out {out}: {e.strerror or e}") from None
-        study, cfg, ref = run_study(cfg, log=lambda m: print(m, flush=True))
+        study, cfg, ref, st = run_study(cfg, log=lambda m: print(m, flush=True))
         summary = write_outputs(study, cfg, ref, Path(out))
     except (StorageError, CurveFormatError, ValueError) as e:
         print(f"tune.py: error: {e}", file=sys.stderr)
@@ -152,7 +152,6 @@ def main(argv=None) -> int:
               "command to resume", file=sys.stderr)
         return 130
     wall = time.perf_counter() - t0
-    st = study._last_round_stats
     print(f"this run: {st.completed} completed, {st.pruned} pruned, {st.failed} failed in "
           f"{st.wall:.1f} s; study: {summary['n_complete']} complete of {summary['n_trials']}")
     if summary.get("best_value") is not None:

@@ -30,6 +30,7 @@ optuna = pytest.importorskip("optuna")
 from optuna.trial import TrialState  # noqa: E402
 
 from zltorch.fit import optuna_study as os_mod  # noqa: E402
+from zltorch.fit import storage as storage_mod  # noqa: E402
 from zltorch.fit.optuna_study import (Reference, StorageError, TuneConfig, fit_nll,  # noqa: E402
                                       open_storage, performance_value, run_study, write_outputs)
 from zltorch.fit.search_space import (DEFAULT_SPACE, Dimension, SearchSpace, build_space,  # noqa: E402
@@ -159,7 +160,7 @@ def _cfg(tmp_path, **kw):
 
 def test_one_round_is_one_batched_simulation(tmp_path):
     calls = []
-    study, cfg, _ = run_study(_cfg(tmp_path), engine=fake_engine(calls), arena=object(),
+    study, cfg, _, _ = run_study(_cfg(tmp_path), engine=fake_engine(calls), arena=object(),
                               log=lambda m: None)
     assert len(calls) == 1 and calls[0].n == 3 * 2
     trials = sorted(study.trials, key=lambda t: t.number)
@@ -175,7 +176,8 @@ def test_one_round_is_one_batched_simulation(tmp_path):
 def test_pruning_across_seed_blocks_runs_only_survivors(tmp_path):
     calls = []
     cfg = _cfg(tmp_path, batch=8, reps=4, seed_blocks=2, rounds=3, trials=10)
-    study, _, _ = run_study(cfg, engine=fake_engine(calls), arena=object(), log=lambda m: None)
+    study, _, _, _ = run_study(cfg, engine=fake_engine(calls), arena=object(),
+                               log=lambda m: None)
     assert [c.n for c in calls[:2]] == [8 * 2, 8 * 2]      # round 1: no pruning before 5 complete
     pruned = [t for t in study.trials if t.state == TrialState.PRUNED]
     assert pruned, "the MedianPruner pruned nothing in rounds 2-3"
@@ -191,7 +193,8 @@ def test_fit_objective_and_outputs(tmp_path):
     calls = []
     cfg = _cfg(tmp_path, objective="fit", reference=REFERENCE, trials=8, moves=None, rounds=2,
                batch=4)
-    study, cfg, ref = run_study(cfg, engine=fake_engine(calls), arena=object(), log=lambda m: None)
+    study, cfg, ref, _ = run_study(cfg, engine=fake_engine(calls), arena=object(),
+                                   log=lambda m: None)
     assert cfg.moves == 12 and cfg.trials == 8 and len(ref.trials) == 8   # from '# moves: 12'
     assert study.direction.name == "MINIMIZE"
     write_outputs(study, cfg, ref, tmp_path / "out")
@@ -204,7 +207,8 @@ def test_fit_objective_and_outputs(tmp_path):
 
 def test_outputs_with_too_few_trials_for_importance(tmp_path):
     cfg = _cfg(tmp_path, batch=1, reps=1)
-    study, cfg, ref = run_study(cfg, engine=fake_engine([]), arena=object(), log=lambda m: None)
+    study, cfg, ref, _ = run_study(cfg, engine=fake_engine([]), arena=object(),
+                                   log=lambda m: None)
     summary = write_outputs(study, cfg, ref, tmp_path / "out")
     assert "needs >= 2 completed trials" in summary["importance_note"]
     assert (tmp_path / "out" / "optuna_importance.png").stat().st_size > 0
@@ -221,7 +225,8 @@ def test_dead_local_worker_trials_are_failed_and_requeued(tmp_path):
     dead.wait()
     t.set_user_attr("worker", f"{os_mod.HOST}:{dead.pid}")
     lost = t.number
-    study2, _, _ = run_study(cfg, engine=fake_engine([]), arena=object(), log=lambda m: None)
+    study2, _, _, _ = run_study(cfg, engine=fake_engine([]), arena=object(),
+                                log=lambda m: None)
     by_num = {x.number: x for x in study2.trials}
     assert by_num[lost].state == TrialState.FAIL
     retry = [x for x in study2.trials if x.user_attrs.get("retry_of") == lost]
@@ -239,10 +244,74 @@ def test_stale_heartbeat_of_another_host_is_failed_and_requeued(tmp_path):
     t.set_user_attr("worker", "some-other-machine:1")
     storage.record_heartbeat(t._trial_id)
     time.sleep(2.2)
-    study2, _, _ = run_study(cfg, engine=fake_engine([]), arena=object(), log=lambda m: None)
+    study2, _, _, _ = run_study(cfg, engine=fake_engine([]), arena=object(),
+                                log=lambda m: None)
     assert study2.trials[t.number].state == TrialState.FAIL
     assert any(x.user_attrs.get("retry_of") == t.number and x.state == TrialState.COMPLETE
                for x in study2.trials)
+
+
+def test_silent_worker_of_another_host_is_failed_and_requeued(tmp_path):
+    """A worker on another host is dead when its liveness record (the study user attribute
+    alive:host:pid that WorkerBeat rewrites) is older than grace; a fresh record keeps it."""
+    storage = open_storage(f"sqlite:///{tmp_path / 'l.db'}", heartbeat=None)
+    study = optuna.create_study(study_name="l", storage=storage, direction="maximize")
+    asked = []
+    for w in ("far-host:11", "far-host:12", "far-host:13"):
+        t = study.ask()
+        t.suggest_float("mu", 0.1, 1.0)
+        t.set_user_attr("worker", w)
+        asked.append(t.number)
+    study.set_user_attr("alive:far-host:11", time.time() - 100)    # silent for 100 s
+    study.set_user_attr("alive:far-host:12", time.time())          # alive
+    # far-host:13 has no record (an older worker): left to Optuna's own heartbeat
+    assert storage_mod.recover_dead_trials(study, max_retry=1, grace=30) == [asked[0]]
+    by_num = {t.number: t for t in study.trials}
+    assert by_num[asked[0]].state == TrialState.FAIL
+    assert by_num[asked[1]].state == by_num[asked[2]].state == TrialState.RUNNING
+    retry = [t for t in study.trials if t.user_attrs.get("retry_of") == asked[0]]
+    assert len(retry) == 1 and retry[0].state == TrialState.WAITING
+    assert "silent" in retry[0].user_attrs["retry_reason"]
+    # the retry of a retry is not enqueued again (max_retry=1)
+    study.set_user_attr("alive:far-host:11", time.time() - 100)
+    t = study.ask()
+    assert t.number == retry[0].number and t.params == by_num[asked[0]].params
+    t.set_user_attr("worker", "far-host:11")
+    assert storage_mod.recover_dead_trials(study, max_retry=1, grace=30) == [t.number]
+    assert not [x for x in study.trials if x.user_attrs.get("retry_of") == t.number]
+
+
+def test_worker_beat_writes_a_liveness_record(tmp_path):
+    study = optuna.create_study(direction="maximize")
+    with storage_mod.WorkerBeat(study, 1) as beat:
+        first = study.user_attrs[beat.key]
+        time.sleep(1.3)
+    assert beat.key == f"alive:{storage_mod.HOST}:{os.getpid()}"
+    assert study.user_attrs[beat.key] > first
+
+
+def test_ask_score_tell_tells_every_trial_even_on_ctrl_c():
+    from zltorch.fit.ask_tell import ask_score_tell
+    studies = [optuna.create_study(), optuna.create_study()]
+    seen = []
+
+    def score(block, alive, trials, sets):
+        seen.append(list(alive))
+        return [s if s < 2 else float("nan") for s in sets]
+
+    counter = iter(range(100))
+    st = ask_score_tell(studies, 2, lambda t: (t.suggest_float("x", 0, 1), next(counter))[1],
+                        score)
+    assert seen == [[0, 1, 2, 3]] and (st.completed, st.failed, st.pruned) == (2, 2, 0)
+    assert [t.state for t in studies[0].trials] == [TrialState.COMPLETE] * 2
+    assert [t.state for t in studies[1].trials] == [TrialState.FAIL] * 2
+
+    def interrupted(block, alive, trials, sets):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ask_score_tell(studies[0], 3, lambda t: t.suggest_float("x", 0, 1), interrupted)
+    assert [t.state for t in studies[0].trials[2:]] == [TrialState.FAIL] * 3
 
 
 def test_bad_storage_urls_raise_storage_error(tmp_path):
@@ -491,7 +560,7 @@ def test_concurrent_creation_of_a_fresh_storage_is_retried(tmp_path, monkeypatch
     """Two workers opening the same new database at once: the loser's schema creation fails
     (seen with SQLite: "UNIQUE constraint failed: alembic_version.version_num"); it must retry and
     open the schema the winner made, while any other error is reported at once."""
-    real = os_mod._rdb_storage
+    real = storage_mod._rdb_storage
     calls = []
 
     def racing(url, engine_kwargs, hb):
@@ -501,7 +570,7 @@ def test_concurrent_creation_of_a_fresh_storage_is_retried(tmp_path, monkeypatch
                                "alembic_version.version_num")
         return real(url, engine_kwargs, hb)
 
-    monkeypatch.setattr(os_mod, "_rdb_storage", racing)
+    monkeypatch.setattr(storage_mod, "_rdb_storage", racing)
     storage = os_mod.open_storage(f"sqlite:///{tmp_path / 'fresh.db'}", heartbeat=None)
     assert storage is not None and len(calls) == 2
 
@@ -509,7 +578,7 @@ def test_concurrent_creation_of_a_fresh_storage_is_retried(tmp_path, monkeypatch
         calls.append(url)
         raise RuntimeError("disk I/O error")
 
-    monkeypatch.setattr(os_mod, "_rdb_storage", broken)
+    monkeypatch.setattr(storage_mod, "_rdb_storage", broken)
     calls.clear()
     with pytest.raises(os_mod.StorageError, match="disk I/O error"):
         os_mod.open_storage(f"sqlite:///{tmp_path / 'other.db'}", heartbeat=None)

@@ -21,6 +21,7 @@ from typing import Optional, Sequence
 
 import torch
 
+from .ask_tell import ask_score_tell
 from .choices import ChoiceData
 from .likelihood import (DEFAULT_FIT, FIT_SPACE, FITTING_BASE, fit_zl, simulate_zl_bandit,
                          zl_params_from_values, zl_trial_logprobs)
@@ -77,20 +78,17 @@ def fit_optuna(data: ChoiceData, names: Sequence[str] = DEFAULT_FIT, n_rounds: i
         from tqdm import tqdm
         rounds = tqdm(rounds, desc=f"Optuna TPE ({S} studies x {per_round})", unit="round")
     agent_subject = torch.arange(S).repeat_interleave(per_round)
-    for _ in rounds:
-        trials, vals = [], {n: [] for n in names}
-        for s in range(S):
-            for _ in range(per_round):
-                tr = studies[s].ask()
-                trials.append(tr)
-                for p in specs:
-                    vals[p.name].append(_suggest(tr, p))
-        v = {n: torch.tensor(x, dtype=dtype) for n, x in vals.items()}
+
+    def score(block, alive, trials, sets):
+        # alive: all S x per_round trials, study by study (ask_score_tell's order)
+        v = {p.name: torch.tensor([sets[i][k] for i in alive], dtype=dtype)
+             for k, p in enumerate(specs)}
         params, temp, lapse = zl_params_from_values(v, FITTING_BASE)
         lp = zl_trial_logprobs(params, temp, data, agent_subject, lapse=lapse, dtype=dtype)
-        ll = (lp * data.mask[agent_subject].to(dtype)).sum(dim=1)
-        for i, tr in enumerate(trials):
-            studies[agent_subject[i]].tell(tr, float(ll[i]))
+        return (lp * data.mask[agent_subject].to(dtype)).sum(dim=1).tolist()
+
+    for _ in rounds:
+        ask_score_tell(studies, per_round, lambda tr: [_suggest(tr, p) for p in specs], score)
     best_vals = {n: [] for n in names}
     best_ll = []
     for st in studies:

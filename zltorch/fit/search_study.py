@@ -11,25 +11,25 @@ collision *and* visit at least ``travel_cells`` coverage cells (a robot that spi
 0). Each trial also keeps, as user attributes, the per-repetition scores, the paper's metric and
 the forward fraction, so that the selection bias (tuning score vs validation) can be shown later.
 
-Storage, resume and workers are those of ``fitting/tune.py`` (:mod:`zltorch.fit.optuna_study`):
-any Optuna URL, a study resumes by name, several workers share one study, a killed worker's trials
-are failed and re-enqueued.
+The round is :func:`zltorch.fit.ask_tell.ask_score_tell`, the loop ``fitting/tune.py`` uses too.
+Storage, resume and workers are those of :mod:`zltorch.fit.storage`: any Optuna URL, a study
+resumes by name, several workers share one study, a killed worker's trials are failed and
+re-enqueued.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import sys
-import time
 import warnings
 from dataclasses import dataclass
 from typing import Optional
 
+from .ask_tell import RoundStats, ask_score_tell, block_seed, block_sizes
 from .controller_search import (SPACES, Candidate, evaluate, forward_fraction_last,
                                 no_collision_per_rep, params_from_values, travel_per_rep)
-from .optuna_study import (HOST, StorageError, _block_seed, _Heartbeat, _redact, make_arena,
-                           open_storage, recover_dead_trials)
+from .objectives import make_arena
+from .storage import StorageError, WorkerBeat, open_storage, recover_dead_trials, redact, worker_id
 
 KIND_FAMILY = {"zl": "zl", "zl_raw": "zl", "q4": "q", "q32": "q"}
 
@@ -111,92 +111,55 @@ def open_search_study(cfg: SearchConfig):
         study.set_user_attr("search_config", cfg.summary())
     elif stored != cfg.summary():
         diff = {k: (stored.get(k), v) for k, v in cfg.summary().items() if stored.get(k) != v}
-        raise ValueError(f"study {cfg.name!r} in {_redact(cfg.storage)} was made with other "
+        raise ValueError(f"study {cfg.name!r} in {redact(cfg.storage)} was made with other "
                          f"settings (stored vs asked: {diff}); use another --study-name")
     return study
 
 
-def _block_sizes(reps: int, blocks: int) -> list[int]:
-    return [reps // blocks + (1 if b < reps % blocks else 0) for b in range(blocks)]
+RoundResult = RoundStats      # the name search.py's callers have used
 
 
-@dataclass
-class RoundResult:
-    completed: int = 0
-    pruned: int = 0
-    failed: int = 0
-    seconds: float = 0.0
+class _SearchScorer:
+    """``score`` / ``record`` of one search round: one :func:`evaluate` batch per seed block; a
+    set's score is the mean over all its repetitions so far (``travel_per_rep``)."""
 
+    def __init__(self, cfg: SearchConfig, arena, K: int):
+        self.cfg, self.arena = cfg, arena
+        self.sizes = block_sizes(cfg.reps, cfg.seed_blocks)
+        self.scores: list[list[float]] = [[] for _ in range(K)]   # per-repetition scores
+        self.paper: list[list[float]] = [[] for _ in range(K)]    # per-repetition paper's metric
+        self.fwd: list[list[float]] = [[] for _ in range(K)]
 
-def _one_round(study, cfg: SearchConfig, arena) -> RoundResult:
-    from optuna.trial import TrialState
-    space = SPACES[cfg.family]
-    K, T, M = cfg.batch, cfg.trials, cfg.moves
-    res = RoundResult()
-    t0 = time.perf_counter()
-    trials, sets = [], []
-    scores: list[list[float]] = [[] for _ in range(K)]     # per-repetition scores of each set
-    paper: list[list[float]] = [[] for _ in range(K)]      # per-repetition paper's metric
-    fwd: list[list[float]] = [[] for _ in range(K)]
-    with _Heartbeat(study._storage, []) as heart:
-        alive: list[int] = []
-        try:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
-                for _ in range(K):
-                    t = study.ask()
-                    t.set_user_attr("worker", f"{HOST}:{os.getpid()}")
-                    heart.ids.append(t._trial_id)
-                    trials.append(t)
-                    sets.append({d.field: d.suggest(t) for d in space})
-            alive = list(range(K))
-            for b, rb in enumerate(_block_sizes(cfg.reps, cfg.seed_blocks)):
-                cands = [Candidate(f"set{i}", cfg.kind, params_from_values(cfg.family, sets[i]))
-                         for i in alive]
-                recs, *_ = evaluate(cands, rb, T, M, arena, _block_seed(cfg.seed, trials[0].number, b))
-                survivors = []
-                for i in alive:
-                    r = recs[f"set{i}"]
-                    scores[i] += travel_per_rep(r, cfg.last, cfg.travel_cells).tolist()
-                    paper[i] += no_collision_per_rep(r, cfg.last).tolist()
-                    fwd[i].append(forward_fraction_last(r, cfg.last))
-                    value = sum(scores[i]) / len(scores[i])
-                    trials[i].report(value, step=b)
-                    if b < cfg.seed_blocks - 1 and trials[i].should_prune():
-                        _record(trials[i], scores[i], paper[i], fwd[i])
-                        study.tell(trials[i], state=TrialState.PRUNED)
-                        res.pruned += 1
-                    else:
-                        survivors.append(i)
-                alive = survivors
-        except BaseException:
-            # leave no trial RUNNING when this worker stops on an error or Ctrl-C (a SIGKILL is
-            # recovered by recover_dead_trials / the heartbeat)
-            for t in trials:
-                try:
-                    study.tell(t, state=TrialState.FAIL)
-                except Exception:     # noqa: BLE001 - already finished (told or pruned)
-                    pass
-            raise
+    def suggest(self, trial) -> dict:
+        return {d.field: d.suggest(trial) for d in SPACES[self.cfg.family]}
+
+    def score(self, b: int, alive: list[int], trials, sets) -> list[float]:
+        cfg = self.cfg
+        cands = [Candidate(f"set{i}", cfg.kind, params_from_values(cfg.family, sets[i]))
+                 for i in alive]
+        recs, *_ = evaluate(cands, self.sizes[b], cfg.trials, cfg.moves, self.arena,
+                            block_seed(cfg.seed, trials[0].number, b))
+        values = []
         for i in alive:
-            _record(trials[i], scores[i], paper[i], fwd[i])
-            value = sum(scores[i]) / len(scores[i])
-            if math.isfinite(value):
-                study.tell(trials[i], value)
-                res.completed += 1
-            else:
-                study.tell(trials[i], state=TrialState.FAIL)
-                res.failed += 1
-    res.seconds = time.perf_counter() - t0
-    return res
+            r = recs[f"set{i}"]
+            self.scores[i] += travel_per_rep(r, cfg.last, cfg.travel_cells).tolist()
+            self.paper[i] += no_collision_per_rep(r, cfg.last).tolist()
+            self.fwd[i].append(forward_fraction_last(r, cfg.last))
+            values.append(sum(self.scores[i]) / len(self.scores[i]))
+        return values
+
+    def record(self, i: int, pruned: bool) -> dict:
+        scores, paper, fwd = self.scores[i], self.paper[i], self.fwd[i]
+        return {"reps": len(scores), "travel_per_rep": [round(x, 6) for x in scores],
+                "p_no_collision": round(sum(paper) / len(paper), 6),
+                "forward_fraction": round(sum(f for f in fwd if f == f)
+                                          / max(1, sum(f == f for f in fwd)), 6)}
 
 
-def _record(trial, scores, paper, fwd) -> None:
-    trial.set_user_attr("reps", len(scores))
-    trial.set_user_attr("travel_per_rep", [round(x, 6) for x in scores])
-    trial.set_user_attr("p_no_collision", round(sum(paper) / len(paper), 6))
-    trial.set_user_attr("forward_fraction",
-                        round(sum(f for f in fwd if f == f) / max(1, sum(f == f for f in fwd)), 6))
+def _one_round(study, cfg: SearchConfig, arena) -> RoundStats:
+    sc = _SearchScorer(cfg, arena, cfg.batch)
+    return ask_score_tell(study, cfg.batch, sc.suggest, sc.score, blocks=len(sc.sizes),
+                          record=sc.record, worker=worker_id())
 
 
 def run_search(cfg: SearchConfig, log=print):
@@ -205,7 +168,8 @@ def run_search(cfg: SearchConfig, log=print):
     cfg.validate()
     arena = make_arena(cfg.arena)
     study = open_search_study(cfg)
-    failed = recover_dead_trials(study, 1, 4 * cfg.heartbeat if cfg.heartbeat else 3600)
+    grace = 4 * cfg.heartbeat if cfg.heartbeat else 3600
+    failed = recover_dead_trials(study, 1, grace)
     if failed:
         log(f"resume: trials {failed} were left RUNNING by a dead worker: failed and re-enqueued")
     if cfg.enqueue_paper and not study.trials:
@@ -213,7 +177,7 @@ def run_search(cfg: SearchConfig, log=print):
         study.enqueue_trial({d.name: d.searched(getattr(base, d.field)) for d in SPACES[cfg.family]},
                             user_attrs={"enqueued": "the paper's parameter set"})
     n_done = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-    log(f"study {cfg.name!r} in {_redact(cfg.storage)}: {len(study.trials)} trials "
+    log(f"study {cfg.name!r} in {redact(cfg.storage)}: {len(study.trials)} trials "
         f"({n_done} complete); this run: {cfg.rounds} rounds x {cfg.batch} sets x {cfg.reps} reps, "
         f"{cfg.trials} trials x {cfg.moves} moves, arena {cfg.arena}")
     bar = None
@@ -222,17 +186,18 @@ def run_search(cfg: SearchConfig, log=print):
         bar = tqdm(total=cfg.rounds, desc=f"search {cfg.kind}", unit="round", file=sys.stderr)
     results = []
     try:
-        for r in range(cfg.rounds):
-            if r:
-                recover_dead_trials(study, 1, 4 * cfg.heartbeat if cfg.heartbeat else 3600)
-            results.append(_one_round(study, cfg, arena))
-            if bar is not None:
-                try:
-                    best = f"{study.best_value:.3f}"
-                except ValueError:
-                    best = "-"
-                bar.set_postfix(best=best, last_round=f"{results[-1].seconds:.0f}s")
-                bar.update(1)
+        with WorkerBeat(study, cfg.heartbeat):
+            for r in range(cfg.rounds):
+                if r:
+                    recover_dead_trials(study, 1, grace)
+                results.append(_one_round(study, cfg, arena))
+                if bar is not None:
+                    try:
+                        best = f"{study.best_value:.3f}"
+                    except ValueError:
+                        best = "-"
+                    bar.set_postfix(best=best, last_round=f"{results[-1].seconds:.0f}s")
+                    bar.update(1)
     finally:
         if bar is not None:
             bar.close()
