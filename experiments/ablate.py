@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     from zltorch import paramfile
     from zltorch.agents.qlearning import QParams
     from zltorch.fit.controller_search import Candidate, evaluate
-    from zltorch.fit.objectives import make_arena
+    from zltorch.arena import make_arena
     from zltorch.params import ZLParams
     torch.set_num_threads(args.threads)
     out, tmp = Path(args.out), Path(args.out + ".partial")

@@ -251,12 +251,9 @@ def _field_help() -> dict:
 
 
 def make_arena(args: Args):
-    if args.arena == "raycast":
-        from zltorch.arena.raycast import RaycastArena
-        kw = {"step_length": args.step_length} if args.step_length > 0 else {}
-        return RaycastArena(args.layout or "paper", **kw)
-    from zltorch.arena.grid import GridArena
-    return GridArena(args.layout) if args.layout else GridArena()
+    from zltorch.arena import make_arena as build
+    kw = {"step_length": args.step_length} if args.step_length > 0 else {}
+    return build(args.arena, args.layout, **kw)
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

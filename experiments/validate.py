@@ -146,7 +146,7 @@ def load_external(folder: str) -> tuple[str, str, dict]:
 
 
 def make_arena(layout: str):
-    from zltorch.fit.objectives import make_arena as build
+    from zltorch.arena import make_arena as build
     return build(layout)
 
 

@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     import torch
     from zltorch import paramfile
     from zltorch.diagnostics import RESPONSES, STATES, diagnose_zl
-    from zltorch.fit.objectives import make_arena
+    from zltorch.arena import make_arena
     from zltorch.params import ZLParams
     torch.set_num_threads(args.threads)
     window = tuple(int(x) for x in args.window.split(":"))

@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     import zltorch
     from zltorch.experiment import run_agents
     from zltorch.fit.curves import LearningCurve, save_curve
-    from zltorch.fit.objectives import make_arena
+    from zltorch.arena import make_arena
     from zltorch.params import ZLParams
 
     try:

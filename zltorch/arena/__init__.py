@@ -9,6 +9,26 @@ from .raycast import SENSOR_NAMES, RaycastArena
 from .state import ArenaState
 
 __all__ = [
-    "ArenaState", "FREE_PATH_TABLE", "GridArena", "Layout", "RaycastArena", "SENSOR_NAMES",
-    "draw_arena", "free_path", "free_path_cs", "load_layout", "raw_code",
+    "ARENAS", "ArenaState", "FREE_PATH_TABLE", "GridArena", "Layout", "RaycastArena",
+    "SENSOR_NAMES", "draw_arena", "free_path", "free_path_cs", "load_layout", "make_arena",
+    "raw_code",
 ]
+
+ARENAS = ("raycast", "grid")
+
+
+def make_arena(arena: str = "raycast", layout: str = "", **options):
+    """The arena for a command line: ``make_arena("raycast", "open")``, ``make_arena("grid")``, or
+    one name as the search scripts take it (``"grid"``, or a raycast layout name or JSON path:
+    ``make_arena("field")``). ``options`` go to the arena (e.g. ``step_length``). A bad name is a
+    ValueError naming it."""
+    if not isinstance(arena, str):
+        raise ValueError(f"arena {arena!r}: expected one of {ARENAS} or a raycast layout name")
+    if arena not in ARENAS:
+        arena, layout = "raycast", arena
+    try:
+        if arena == "raycast":
+            return RaycastArena(layout or "paper", **options)
+        return GridArena(layout, **options) if layout else GridArena(**options)
+    except (OSError, KeyError) as e:
+        raise ValueError(f"{arena} arena, layout {layout!r}: {e}") from None

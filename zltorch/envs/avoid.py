@@ -20,7 +20,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import ArenaEpisodes, check_max_moves, check_observation, encode, make_arena
+from .core import (ArenaEpisodes, check_arena, check_max_moves, check_observation, encode,
+                   make_arena)
 
 INFO_KEYS = ("collided", "forward", "cells", "moves", "distance")
 
@@ -74,7 +75,7 @@ class AvoidEnv(gym.Env):
             raise ValueError(f"render_mode {render_mode!r}: AvoidEnv does not render (draw routes with zltorch.arena.draw_arena)")
         self.observation = check_observation(observation)
         self.max_moves = check_max_moves(max_moves)
-        self.arena = make_arena(arena, layout)
+        self.arena = make_arena(check_arena(arena), layout)
         self.arena_kind, self.layout = arena, layout
         self.observation_space = observation_space(observation)
         self.action_space = spaces.Discrete(3)
@@ -140,7 +141,7 @@ class AvoidVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.observation = check_observation(observation)
         self.max_moves = check_max_moves(max_moves)
-        self.arena = make_arena(arena, layout)
+        self.arena = make_arena(check_arena(arena), layout)
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.single_observation_space = observation_space(observation)

@@ -17,23 +17,17 @@ import numpy as np
 import torch
 
 from ..agents.controllers import sensor_codes
+from ..arena import ARENAS, make_arena
 from ..experiment import COVER_SIDE, _cover_cell, _cover_index
 
-ARENAS = ("raycast", "grid")
 OBSERVATIONS = ("freepath", "raw", "sensors")
 
 
-def make_arena(arena: str = "raycast", layout: str = "paper"):
-    """The arena object for ``arena`` in {"raycast", "grid"} and a layout it accepts.
-
-    Errors are ValueError naming the bad value (an unknown layout: the arena's own message)."""
+def check_arena(arena: str) -> str:
+    """The env takes an arena kind ("raycast" or "grid") and a layout, never a bare layout name."""
     if not isinstance(arena, str) or arena not in ARENAS:
         raise ValueError(f"arena {arena!r}: expected one of {ARENAS}")
-    if arena == "raycast":
-        from ..arena.raycast import RaycastArena
-        return RaycastArena(layout)
-    from ..arena.grid import GridArena
-    return GridArena(layout)
+    return arena
 
 
 def check_observation(observation: str) -> str:

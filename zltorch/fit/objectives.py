@@ -28,7 +28,7 @@ from .ask_tell import block_seed
 from .curves import LearningCurve, binomial_loglik, load_curve
 
 __all__ = ["Reference", "load_reference", "simulated_proportion", "fit_nll", "performance_value",
-           "CurveScorer", "make_arena", "default_engine"]
+           "CurveScorer", "default_engine"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -173,26 +173,6 @@ class CurveScorer:
 
 # ----------------------------------------------------------------------------------------------
 # arena and engine
-def make_arena(name: str):
-    """``grid`` -> GridArena(); a packaged layout name (``paper``, ...) or a layout JSON path ->
-    RaycastArena(layout)."""
-    if name == "grid":
-        try:
-            from ..arena import GridArena
-        except ImportError:
-            try:
-                from ..arena.grid import GridArena
-            except ImportError:
-                raise ValueError("arena 'grid': GridArena is not available in this version of "
-                                 "zltorch.arena; use a raycast layout (e.g. --arena paper)") from None
-        return GridArena()
-    from ..arena.raycast import RaycastArena
-    try:
-        return RaycastArena(name)
-    except (OSError, FileNotFoundError, KeyError) as e:
-        raise ValueError(f"arena {name!r}: {e}") from None
-
-
 def default_engine():
     """:func:`zltorch.experiment.run_agents`, imported when first needed."""
     from ..experiment import run_agents

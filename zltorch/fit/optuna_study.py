@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
+from ..arena import make_arena
 from ..params import ZLParams
 from .ask_tell import RoundStats, ask_score_tell, block_sizes
 from .objectives import (CurveScorer, Reference, default_engine, fit_nll, load_reference,
-                         make_arena, performance_value)
+                         performance_value)
 from .search_space import DEFAULT_SPACE, SearchSpace
 from .storage import (HOST, StorageError, WorkerBeat, open_storage, recover_dead_trials, redact,
                       worker_id)
