@@ -55,3 +55,36 @@ def test_compiled_loop_equals_torch_loop(seed):
         assert torch.equal(getattr(r0, f), getattr(r1, f)), f
     assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
     assert torch.equal(s0, s1) and torch.equal(x0, x1)
+
+
+def _groups_q_in_c():
+    B = 6
+    raw = torch.tensor([False, True] * (B // 2))
+    f64 = lambda *v: torch.tensor(v * (B // len(v)), dtype=torch.float64)  # noqa: E731
+    qs = [QParams(), QParams(epsilon=0.1), QParams(epsilon=0.2, epsilon_trials=3.0),
+          QParams(lr_numerator=f64(0.5, 1.6, 3.0), gamma=f64(0.0, 0.9, 0.99),
+                  punishment=f64(1.0, 2.0), epsilon=f64(0.0, 0.3), epsilon_trials=f64(2.0, math.inf)),
+          QParams(epsilon=f64(0.05, 0.2))]
+    out = [(ZLController(ZLParams(), raw), B)]
+    for p in qs:
+        c = QController(p, raw)
+        assert loop.QLoopGroup.supports(c, c.init())
+        out.append((c, B))
+    out.append((ZLController(ZLParams(trace_reset="trial"), raw), B))
+    return out
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_compiled_loop_with_q_in_c_equals_torch_loop(seed):
+    out = []
+    for compiled in (False, True):
+        g = torch.Generator().manual_seed(seed)
+        rec, (buf, _), n = simulate(RaycastArena(), _groups_q_in_c(), 8, 60, g,
+                                    route_agents=(0, 9, 20), route_last=4, compiled=compiled)
+        out.append((rec, buf, n, g.get_state()))
+    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
+    assert n0 == n1
+    for f in ("success", "moves", "forward", "distance", "cells"):
+        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
+    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+    assert torch.equal(s0, s1)

@@ -523,6 +523,25 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
             trial_reset = [i for i, c in enumerate(ctrls)
                            if fast_ctrl[i] and c.params.trace_reset == "trial"]
             only_zl = len(plan) == 1 and not isinstance(plan[0], int)
+            # Every group in C (ZL groups and Q groups whose arithmetic C reproduces): one
+            # zl_loop_move call per move.
+            items = None
+            if not only_zl and all(not isinstance(it, int)
+                                   or loop.QLoopGroup.supports(ctrls[it], cstates[it])
+                                   for it in plan):
+                pairs, qgroups = [], []
+                for item in plan:
+                    if isinstance(item, int):
+                        qsl = slices[item]
+                        qg = loop.QLoopGroup(ctrls[item], cstates[item],
+                                             qsl.start if qsl is not None else 0)
+                        cstates[item] = qg.state
+                        qgroups.append(qg)
+                        pairs.append((1, qg.ptr))
+                    else:
+                        pairs += [(0, ctypes.addressof(g.args)) for g in item.groups]
+                items = (ctypes.c_int64 * (2 * len(pairs)))(*[v for pr in pairs for v in pr])
+                items_ptr, n_items = ctypes.addressof(items), len(pairs)
             e = torch.empty
             nx, ny, nth, ndist = (e(Bc, dtype=torch.float32) for _ in range(4))
             nnfwd, nnmov, step_actions, actions = (e(Bc, dtype=torch.long) for _ in range(4))
@@ -546,6 +565,9 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
         n_loop += 1
         if only_zl:
             if lib.zl_loop_full(stream.ptr, plan[0].n, plan[0].ptr, cptr) != 0:
+                _loop_failed(ctx)
+        elif items is not None:
+            if lib.zl_loop_move(stream.ptr, n_items, items_ptr, cptr) != 0:
                 _loop_failed(ctx)
         else:
             if lib.zl_loop_outcomes(cptr) != 0:

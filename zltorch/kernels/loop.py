@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 __all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "GroupRun", "act_groups",
-           "LoopCtx", "arena_supported"]
+           "LoopCtx", "arena_supported", "QLoopGroup"]
 
 _N = 624
 _STATE_BYTES = _N * 4 + 16     # zl_mt: uint32 state[624], int64 left, next
@@ -275,7 +275,10 @@ def _typed_post(lib):
         lib.zl_loop_outcomes.argtypes = [_P]
         lib.zl_loop_post.argtypes = [_P]
         lib.zl_loop_full.argtypes = [_P, ctypes.c_int64, _P, _P]
-        for fn in (lib.zl_loop_outcomes, lib.zl_loop_post, lib.zl_loop_full):
+        lib.zl_loop_move.argtypes = [_P, ctypes.c_int64, _P, _P]
+        if lib.zl_q_group_size() != 8 * _Q_LEN:
+            raise OSError("zl_q_group layout mismatch")
+        for fn in (lib.zl_loop_outcomes, lib.zl_loop_post, lib.zl_loop_full, lib.zl_loop_move):
             fn.restype = ctypes.c_int
         lib._zl_post_typed = True
     return lib
@@ -284,3 +287,68 @@ def _typed_post(lib):
 def fn_address(fn) -> int:
     """The address of a ctypes function (to be called from C)."""
     return ctypes.cast(fn, ctypes.c_void_p).value
+
+
+# ------------------------------------------------------------------------------------------------
+# Q-learning groups (zl_q_group in zl_move.c)
+_Q_LEN = 17
+
+
+def _q_number_ok(v, B: int) -> bool:
+    if isinstance(v, torch.Tensor):
+        return (v.dim() == 1 and v.shape[0] == B and v.dtype == torch.float64
+                and not v.requires_grad and v.device.type == "cpu")
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class QLoopGroup:
+    """One Q controller's agents in the compiled loop (rows row0 .. row0+B-1), its table updated
+    in place (keep using ``self.state``)."""
+
+    def __init__(self, ctrl, state, row0: int):
+        p, B = ctrl.params, ctrl.n_agents
+        self.ctrl, self.row0, self.B = ctrl, int(row0), B
+        self.state = state = type(state)(q=state.q.contiguous(), n=state.n.contiguous())
+        f32, f64 = torch.float32, torch.float64
+        full = lambda v, dt: (v.to(dt).contiguous() if isinstance(v, torch.Tensor)    # noqa: E731
+                              else torch.full((B,), float(v), dtype=dt))
+        if ctrl._eps_schedule:
+            eps_mode = 2 if isinstance(ctrl._eps, torch.Tensor) else 1
+            self.eps_trials = full(ctrl._eps_trials, f64)
+        else:
+            e = p.epsilon
+            eps_mode = 2 if isinstance(e, torch.Tensor) else (1 if e > 0.0 else 0)
+            self.eps_trials = None
+        self.eps = full(ctrl._eps if ctrl._eps_schedule else p.epsilon, f64)
+        self.lr = full(p.lr_numerator, f32)
+        self.gamma = full(p.gamma, f32)
+        pun = p.punishment
+        self.neg_pun = (-(pun.to(f32))).contiguous() if isinstance(pun, torch.Tensor) else \
+            torch.full((B,), float(-pun), dtype=f32)
+        self.obs_table = ctrl._obs_table.contiguous()
+        self.row_off = None if ctrl._row_off is None else ctrl._row_off.contiguous()
+        self.obs, self.act = torch.empty(B, dtype=torch.long), torch.empty(B, dtype=torch.long)
+        self.words = torch.empty(5 * B, dtype=torch.int32)
+        ptr = lambda t: 0 if t is None else t.data_ptr()                         # noqa: E731
+        self.args = (ctypes.c_int64 * _Q_LEN)(
+            self.row0, B, state.n_states, eps_mode, int(isinstance(p.lr_numerator, torch.Tensor)),
+            *[ptr(t) for t in (state.q, state.n, self.obs_table, self.row_off, self.eps,
+                               self.eps_trials, self.lr, self.gamma, self.neg_pun, self.obs,
+                               self.act, self.words)])
+        self.ptr = ctypes.addressof(self.args)
+
+    @staticmethod
+    def supports(ctrl, state) -> bool:
+        """Whether the C update reproduces this controller's torch arithmetic: lr_power 1 (the
+        power is torch's vectorised pow), numbers as Python floats or float64 (B,) tensors."""
+        from ..agents.controllers import QController
+        if type(ctrl) is not QController or ctrl.dtype != torch.float32:
+            return False
+        p, B = ctrl.params, ctrl.n_agents
+        if isinstance(p.lr_power, torch.Tensor) or p.lr_power != 1.0:
+            return False
+        if not all(_q_number_ok(getattr(p, n), B) for n in
+                   ("lr_numerator", "gamma", "punishment", "epsilon", "epsilon_trials")):
+            return False
+        return (state.q.dtype == torch.float32 and state.n.dtype == torch.long
+                and state.q.dim() == 3 and state.q.shape[2] == 3 and state.q.shape[0] == B)

@@ -397,3 +397,131 @@ int zl_loop_full(zl_mt *rng, int64_t n_groups, zl_loop_group *G, zl_loop_ctx *C)
         return 1;
     return zl_loop_post(C);
 }
+
+/* ------------------------------------------------------------------------------------------
+ * A Q-learning group in the loop (QController.act / learn and qlearning.act_unchecked /
+ * update_unchecked, float32 table), for the parameter forms whose torch arithmetic is
+ * reproduced here (loop.py, QLoopGroup.supports): lr_power 1, per-agent numbers as float64
+ * tensors or Python floats.
+ * ------------------------------------------------------------------------------------------ */
+typedef struct {
+    int64_t row0, B, n_states;
+    int64_t eps_mode;            /* 0: greedy, no draws; 1: u < (float)eps; 2: (double)u < eps */
+    int64_t lr_tensor;           /* 1: lr / n (per-agent tensor), 0: (1 / n) * lr (a number) */
+    float *q;                    /* (B, n_states, 3), in place */
+    int64_t *n;                  /* (B, n_states, 3), in place */
+    const int64_t *obs_table;    /* (64,) (raw code + row_off) -> state */
+    const int64_t *row_off;      /* (B,) or NULL */
+    const double *eps;           /* (B,) epsilon */
+    const double *eps_trials;    /* (B,) or NULL (no schedule) */
+    const float *lr, *gamma, *neg_punishment;   /* (B,) float32 */
+    int64_t *obs, *act;          /* (B,) scratch: this move's observation and action */
+    uint32_t *words;             /* (4 B,) scratch */
+} zl_q_group;
+
+int zl_q_group_size(void) { return (int)sizeof(zl_q_group); }
+
+static inline int64_t zl_q_obs(const zl_q_group *Q, const uint8_t *sb, int64_t b)
+{
+    int64_t code = (int64_t)(sb[0] != 0) + 2 * (int64_t)(sb[1] != 0) + 4 * (int64_t)(sb[2] != 0)
+                   + 8 * (int64_t)(sb[3] != 0) + 16 * (int64_t)(sb[4] != 0);
+    if (Q->row_off) code += Q->row_off[b];
+    return Q->obs_table[code];
+}
+
+static void zl_q_act(zl_mt *rng, zl_q_group *Q, const uint8_t *sensors, const int64_t *trial,
+                     int64_t *actions)
+{
+    const int64_t B = Q->B, r0 = Q->row0, S = Q->n_states;
+    uint32_t *w = Q->words;
+    zl_mt_fill_u32(rng, w, 3 * B + (Q->eps_mode ? 2 * B : 0));
+    for (int64_t b = 0; b < B; b++) {
+        const int64_t o = zl_q_obs(Q, sensors + (r0 + b) * 5, b);
+        Q->obs[b] = o;
+        const float *qs = Q->q + (b * S + o) * 3;
+        /* q_s == q_s.max(): NaN anywhere makes the max NaN and every comparison false */
+        float mx = qs[0];
+        int nan = qs[0] != qs[0];
+        for (int j = 1; j < 3; j++) {
+            nan |= qs[j] != qs[j];
+            if (qs[j] > mx) mx = qs[j];
+        }
+        /* argmax (first maximum) of where(is_max, keys, -1) */
+        int best = 0;
+        float bv = 0.0f;
+        for (int j = 0; j < 3; j++) {
+            const float v = (!nan && qs[j] == mx) ? zl_u32_f32(w[3 * b + j]) : -1.0f;
+            if (j == 0 || v > bv) {
+                bv = v;
+                best = j;
+            }
+        }
+        Q->act[b] = best;
+    }
+    if (Q->eps_mode) {
+        const uint32_t *wu = w + 3 * B, *wr = w + 4 * B;
+        for (int64_t b = 0; b < B; b++) {
+            double e = Q->eps[b];
+            if (Q->eps_trials) e = (double)trial[r0 + b] < Q->eps_trials[b] ? e : 0.0;
+            const float u = zl_u32_f32(wu[b]);
+            const int explore = Q->eps_mode == 1 ? u < (float)e : (double)u < e;
+            if (explore) Q->act[b] = (int64_t)(wr[b] % 3u);
+        }
+    }
+    for (int64_t b = 0; b < B; b++) actions[r0 + b] = Q->act[b];
+}
+
+static void zl_q_learn(zl_q_group *Q, const uint8_t *sensors2, const uint8_t *collided,
+                       const uint8_t *active)
+{
+    const int64_t B = Q->B, r0 = Q->row0, S = Q->n_states;
+    for (int64_t b = 0; b < B; b++) {
+        const int64_t o = Q->obs[b], a = Q->act[b];
+        const int m = active[r0 + b] != 0, term = collided[r0 + b] != 0;
+        const int64_t o2 = zl_q_obs(Q, sensors2 + (r0 + b) * 5, b);
+        int64_t *np = Q->n + (b * S + o) * 3 + a;
+        const int64_t n_new = *np + m;
+        const float n_f = (float)(n_new < 1 ? 1 : n_new);
+        const float eta_raw = Q->lr_tensor ? Q->lr[b] / n_f : (1.0f / n_f) * Q->lr[b];
+        const float eta = m ? eta_raw : 0.0f;
+        float *qp = Q->q + (b * S + o) * 3 + a;
+        const float q_sa = *qp;
+        const float *qn = Q->q + (b * S + o2) * 3;
+        float q_next = qn[0];
+        int nan = qn[0] != qn[0];
+        for (int j = 1; j < 3; j++) {
+            nan |= qn[j] != qn[j];
+            if (qn[j] > q_next) q_next = qn[j];
+        }
+        if (nan) q_next = NAN;
+        const float not_term = term ? 0.0f : 1.0f;
+        const float reward = Q->neg_punishment[b] * (term ? 1.0f : 0.0f);
+        const float target = reward + Q->gamma[b] * not_term * q_next;
+        *qp = q_sa + eta * (target - q_sa);
+        *np = n_new;
+    }
+}
+
+/* A whole move: the items in the batch's order (kind 0: a ZL group, 1: a Q group), the rest of
+ * the move, then the Q groups' updates. items: n_items (kind, pointer) pairs. */
+int zl_loop_move(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_ctx *C)
+{
+    if (zl_loop_outcomes(C) != 0) return 1;
+    const int all = C->n_active == C->Bc;
+    for (int64_t i = 0; i < n_items; i++) {
+        void *p = (void *)(intptr_t)items[2 * i + 1];
+        if (items[2 * i] == 0) {
+            if (zl_loop_act(rng, 1, (zl_loop_group *)p, C->sensors, C->outcomes, C->trial,
+                            all ? NULL : C->active, C->actions) != 0)
+                return 1;
+        } else {
+            zl_q_act(rng, (zl_q_group *)p, C->sensors, C->trial, C->actions);
+        }
+    }
+    if (zl_loop_post(C) != 0) return 1;
+    for (int64_t i = 0; i < n_items; i++)
+        if (items[2 * i] == 1)
+            zl_q_learn((zl_q_group *)(intptr_t)items[2 * i + 1], C->sensors2, C->collided,
+                       C->active_prev);
+    return 0;
+}
