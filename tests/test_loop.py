@@ -88,3 +88,18 @@ def test_compiled_loop_with_q_in_c_equals_torch_loop(seed):
         assert torch.equal(getattr(r0, f), getattr(r1, f)), f
     assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
     assert torch.equal(s0, s1)
+
+
+def test_compiled_loop_on_the_grid_arena_equals_torch_loop():
+    from zltorch.arena.grid import GridArena
+    out = []
+    for compiled in (False, True):
+        g = torch.Generator().manual_seed(4)
+        rec, (buf, _), n = simulate(GridArena(), _groups(), 5, 40, g, route_agents=(1, 8),
+                                    route_last=2, compiled=compiled)
+        out.append((rec, buf, n, g.get_state()))
+    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
+    assert n0 == n1 and torch.equal(s0, s1)
+    for f in ("success", "moves", "forward", "distance", "cells"):
+        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
+    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
