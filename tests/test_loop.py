@@ -103,3 +103,24 @@ def test_compiled_loop_on_the_grid_arena_equals_torch_loop():
     for f in ("success", "moves", "forward", "distance", "cells"):
         assert torch.equal(getattr(r0, f), getattr(r1, f)), f
     assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+
+
+@pytest.mark.parametrize("lr_power", [1.0, "per-agent"])
+def test_compiled_loop_with_q_only_equals_torch_loop(lr_power):
+    B = 8
+    raw = torch.tensor([False, True] * (B // 2))
+    power = (torch.linspace(0.0, 1.0, B, dtype=torch.float64) if lr_power == "per-agent"
+             else lr_power)
+    out = []
+    for compiled in (False, True):
+        groups = [(QController(QParams(lr_power=power, epsilon=0.05), raw), B),
+                  (QController(QParams(), raw), B)]
+        g = torch.Generator().manual_seed(11)
+        rec, (buf, _), n = simulate(RaycastArena(), groups, 6, 80, g, route_agents=(2, 12),
+                                    route_last=2, compiled=compiled)
+        out.append((rec, buf, n, g.get_state()))
+    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
+    assert n0 == n1 and torch.equal(s0, s1)
+    for f in ("success", "moves", "forward", "distance", "cells"):
+        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
+    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))

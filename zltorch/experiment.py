@@ -265,8 +265,7 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     ok = (sensors.dtype == torch.bool and generator is not None
           and generator.device.type == "cpu" and loop.loop_available()
           and all((isinstance(c, ZLController) and loop.ZLLoopGroup.supports(c, cs))
-                  or type(c) is QController for c, cs in zip(ctrls, cstates))
-          and any(isinstance(c, ZLController) for c in ctrls))
+                  or type(c) is QController for c, cs in zip(ctrls, cstates)))
     if not ok:
         if compiled:
             raise RuntimeError("simulate(compiled=True): the compiled loop cannot run these "
