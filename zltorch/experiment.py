@@ -463,10 +463,12 @@ def _loop_compiled_arena(arena, astate) -> bool:
 def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, cstates, gid, trial,
                          k, rec, cell, visited, start_visited, sel, route_buf, bar, n_loop,
                          active, n_active, astate, start_sensors, sensors, stream, generator, **_):
-    """:func:`_loop_moves` with the whole move in C (``zl_loop_post`` in zl_move.c) for the
-    raycast arena's C kernel: per move one C call when every group is a ZL group, else the
-    outcomes, the ZL runs, the Q controllers (torch) and the rest. The per-agent tensors are
-    owned here and updated in place by C; the records are written into ``rec`` directly."""
+    """:func:`_loop_moves` with the whole move in C (``zl_loop_run`` / ``zl_loop_post`` in
+    zl_move.c) for the raycast arena's C kernel. When every group runs in C (ZL groups, and Q
+    groups whose arithmetic C reproduces), one C call makes the moves up to the next compaction
+    (or route record); else each move is the outcomes, the groups in order (ZL in C, Q in
+    torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
+    and updated in place by C; the records are written into ``rec`` directly."""
     from .agents.controllers import ZLController
     from .kernels import loop
     lib = loop._typed_post(stream.lib)
@@ -521,11 +523,9 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
                 plan.append(loop.GroupRun(run))
             trial_reset = [i for i, c in enumerate(ctrls)
                            if fast_ctrl[i] and c.params.trace_reset == "trial"]
-            only_zl = len(plan) == 1 and not isinstance(plan[0], int)
-            # Every group in C (ZL groups and Q groups whose arithmetic C reproduces): one
-            # zl_loop_move call per move.
+            # Every group in C (ZL groups and Q groups whose arithmetic C reproduces)?
             items = None
-            if not only_zl and all(not isinstance(it, int)
+            if all(not isinstance(it, int)
                                    or loop.QLoopGroup.supports(ctrls[it], cstates[it])
                                    for it in plan):
                 pairs, qgroups = [], []
@@ -559,39 +559,51 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
                                    outcomes, collided, actions, trial, k, gid, active,
                                    active_prev, end, visited, start_visited, *recs, is_route,
                                    route_gid, route_trial, route_pose)],
-                               n_active, 0, 0, -1)
+                               n_active, 0, 0, -1, 0)
             cptr = ctypes.addressof(ctx)
+            compact_at = math.floor(compact * Bc)
+        if items is not None:
+            # Every group in C: moves in one call until the batch is to be compacted, a move
+            # recorded route poses, or every agent is done (the trial-start trace resets too).
+            done = lib.zl_loop_run(stream.ptr, n_items, items_ptr, cptr, compact_at,
+                                   50 if bar is not None else 1 << 40)
+            if done < 0:
+                _loop_failed(ctx)
+            n_loop += done
+            n_active = ctx.n_active
+            if ctx.n_route:
+                n = ctx.n_route
+                route_buf.append((route_gid[:n].clone(), route_pose[:n].clone(),
+                                  route_trial[:n].clone()))
+            if bar is not None and ctx.ends_total:
+                bar.update(ctx.ends_total)
+                bar.set_postfix(moves=n_loop, agents=n_active, refresh=False)
+            continue
         n_loop += 1
-        if only_zl:
-            if lib.zl_loop_full(stream.ptr, plan[0].n, plan[0].ptr, cptr) != 0:
-                _loop_failed(ctx)
-        elif items is not None:
-            if lib.zl_loop_move(stream.ptr, n_items, items_ptr, cptr) != 0:
-                _loop_failed(ctx)
-        else:
-            if lib.zl_loop_outcomes(cptr) != 0:
-                _loop_failed(ctx)
-            pendings = {}
-            all_active = n_active == Bc
-            for item in plan:
-                if isinstance(item, int):
-                    c, sl = ctrls[item], slices[item]
-                    a, pendings[item] = c.act(cstates[item], sensors if sl is None else sensors[sl],
-                                              arena, None, trial if sl is None else trial[sl],
-                                              generator, stream=stream)
-                    actions[sl if sl is not None else slice(None)] = a
-                else:
-                    loop.act_groups(item, stream, sensors, outcomes, trial,
-                                    None if all_active else active, actions)
-            if lib.zl_loop_post(cptr) != 0:
-                _loop_failed(ctx)
-            for i, pend in pendings.items():
-                sl = slices[i]
-                if sl is None:
-                    cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2, collided, active_prev)
-                else:
-                    cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2[sl], collided[sl],
-                                                active_prev[sl])
+        # Q controllers in torch between the C parts of the move.
+        if lib.zl_loop_outcomes(cptr) != 0:
+            _loop_failed(ctx)
+        pendings = {}
+        all_active = n_active == Bc
+        for item in plan:
+            if isinstance(item, int):
+                c, sl = ctrls[item], slices[item]
+                a, pendings[item] = c.act(cstates[item], sensors if sl is None else sensors[sl],
+                                          arena, None, trial if sl is None else trial[sl],
+                                          generator, stream=stream)
+                actions[sl if sl is not None else slice(None)] = a
+            else:
+                loop.act_groups(item, stream, sensors, outcomes, trial,
+                                None if all_active else active, actions)
+        if lib.zl_loop_post(cptr) != 0:
+            _loop_failed(ctx)
+        for i, pend in pendings.items():
+            sl = slices[i]
+            if sl is None:
+                cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2, collided, active_prev)
+            else:
+                cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2[sl], collided[sl],
+                                            active_prev[sl])
         n_active = ctx.n_active
         if ctx.n_route:
             n = ctx.n_route

@@ -142,7 +142,7 @@ def loop_available() -> bool:
 
 
 # ------------------------------------------------------------------------------------------------
-_GROUP_LEN = 39 + 9   # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 6 pointers
+_GROUP_LEN = 39 + 10  # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 6 pointers, trial_reset
 _GroupArray = ctypes.c_int64 * _GROUP_LEN
 
 
@@ -190,7 +190,7 @@ class ZLLoopGroup:
                                 int(p.random_response_trials), self.table.data_ptr(),
                                 0 if self.row_off is None else self.row_off.data_ptr(),
                                 self.scale.data_ptr(), self.us.data_ptr(), self.rrp.data_ptr(),
-                                self.words.data_ptr())
+                                self.words.data_ptr(), int(p.trace_reset == "trial"))
 
     @staticmethod
     def supports(ctrl, state) -> bool:
@@ -249,7 +249,8 @@ _CTX_FIELDS = ([(n, ctypes.c_int64) for n in ("Bc", "T", "M", "route_last", "cov
                    "actions", "trial", "k", "gid", "active", "active_prev", "end", "visited",
                    "start_visited", "rec_success", "rec_moves", "rec_forward", "rec_cells",
                    "rec_distance", "is_route", "route_gid", "route_trial", "route_pose")]
-               + [(n, ctypes.c_int64) for n in ("n_active", "n_ends", "n_route", "bad")])
+               + [(n, ctypes.c_int64) for n in ("n_active", "n_ends", "n_route", "bad",
+                                                 "ends_total")])
 
 
 class LoopCtx(ctypes.Structure):
@@ -276,6 +277,8 @@ def _typed_post(lib):
         lib.zl_loop_post.argtypes = [_P]
         lib.zl_loop_full.argtypes = [_P, ctypes.c_int64, _P, _P]
         lib.zl_loop_move.argtypes = [_P, ctypes.c_int64, _P, _P]
+        lib.zl_loop_run.argtypes = [_P, ctypes.c_int64, _P, _P, ctypes.c_int64, ctypes.c_int64]
+        lib.zl_loop_run.restype = ctypes.c_int64
         if lib.zl_q_group_size() != 8 * _Q_LEN:
             raise OSError("zl_q_group layout mismatch")
         for fn in (lib.zl_loop_outcomes, lib.zl_loop_post, lib.zl_loop_full, lib.zl_loop_move):

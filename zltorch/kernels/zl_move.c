@@ -174,6 +174,8 @@ typedef struct {
     const float *us;           /* (B,) us_intensity */
     const double *rrp;         /* (B,) random_response_prob */
     uint32_t *words;           /* scratch: the move's raw MT19937 words (zl_loop_words) */
+    int64_t trial_reset;       /* trace_reset == "trial": zl_loop_run clears the traces of the
+                                * agents whose trial ended (ZLState.reset_traces(where)) */
 } zl_loop_group;
 
 /* raw words one group's move draws: noise (+16 if the randn size is not a multiple of 16, or
@@ -281,7 +283,8 @@ typedef struct {
     const uint8_t *is_route;                   /* (B,) or NULL */
     int64_t *route_gid, *route_trial;          /* (B,) */
     double *route_pose;                        /* (B, 3) */
-    int64_t n_active, n_ends, n_route, bad;    /* outputs */
+    int64_t n_active, n_ends, n_route, bad;    /* outputs of the last move */
+    int64_t ends_total;                        /* output of zl_loop_run: ends over its moves */
 } zl_loop_ctx;
 
 int zl_loop_ctx_size(void) { return (int)sizeof(zl_loop_ctx); }
@@ -524,4 +527,44 @@ int zl_loop_move(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_ctx 
             zl_q_learn((zl_q_group *)(intptr_t)items[2 * i + 1], C->sensors2, C->collided,
                        C->active_prev);
     return 0;
+}
+
+/* ZLState.reset_traces(where = end) in place for one group (float32): traces times keep = 0
+ * where the trial ended (times 1, i.e. unchanged, elsewhere), no response executing. */
+static void zl_loop_trial_reset(zl_loop_group *lg, const uint8_t *end)
+{
+    zl_args *A = &lg->A;
+    const int64_t B = A->B, n_cs = A->n_cs, n_r = A->n_r, r0 = lg->row0;
+    float *tcs = (float *)A->out_t_cs, *tus = (float *)A->out_t_us, *tr = (float *)A->out_t_r;
+    for (int64_t b = 0; b < B; b++) {
+        if (!end[r0 + b]) continue;
+        for (int64_t q = 0; q < n_cs; q++) tcs[b * n_cs + q] *= 0.0f;
+        tus[b] *= 0.0f;
+        for (int64_t q = 0; q < n_r; q++) tr[b * n_r + q] *= 0.0f;
+        A->out_r_active[b] = -1;
+        A->out_r_left[b] = 0;
+    }
+}
+
+/* Moves until: no agent is active, at most compact_at are (the caller compacts), a move wrote
+ * route poses (the caller copies them), or max_moves moves.  Returns the moves made (-1: an
+ * error, see C->bad). items as in zl_loop_move. */
+int64_t zl_loop_run(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_ctx *C,
+                    int64_t compact_at, int64_t max_moves)
+{
+    int64_t done = 0;
+    C->ends_total = 0;
+    while (done < max_moves && C->n_active > 0) {
+        if (zl_loop_move(rng, n_items, items, C) != 0) return -1;
+        done++;
+        C->ends_total += C->n_ends;
+        if (C->n_ends)
+            for (int64_t i = 0; i < n_items; i++)
+                if (items[2 * i] == 0) {
+                    zl_loop_group *lg = (zl_loop_group *)(intptr_t)items[2 * i + 1];
+                    if (lg->trial_reset) zl_loop_trial_reset(lg, C->end);
+                }
+        if (C->n_route > 0 || C->n_active <= compact_at) break;
+    }
+    return done;
 }

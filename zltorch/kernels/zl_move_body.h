@@ -414,6 +414,11 @@ static void ZLF(zl_group_4_3)(const zl_args *A, int64_t b0, int nb)
     ZLF(zl_group)(A, b0, nb, 4, 3);
 }
 
+static void ZLF(zl_group_6_3)(const zl_args *A, int64_t b0, int nb)
+{
+    ZLF(zl_group)(A, b0, nb, 6, 3);   /* zl and zl_raw agents in one batch (n_cs = 6) */
+}
+
 static void ZLF(zl_group_gen)(const zl_args *A, int64_t b0, int nb)
 {
     ZLF(zl_group)(A, b0, nb, (int)A->n_cs, (int)A->n_r);
@@ -422,13 +427,15 @@ static void ZLF(zl_group_gen)(const zl_args *A, int64_t b0, int nb)
 /* groups c0 .. c1-1 */
 static void ZLF(zl_range)(const zl_args *A, int64_t c0, int64_t c1)
 {
-    const int spec = A->n_cs == 4 && A->n_r == 3;
+    const int spec = A->n_r != 3 ? 0 : A->n_cs == 4 ? 4 : A->n_cs == 6 ? 6 : 0;
     for (int64_t c = c0; c < c1; c++) {
         const int64_t b0 = c * ZW;
         const int64_t left = A->B - b0;
         const int nb = left < ZW ? (int)left : ZW;
-        if (spec)
+        if (spec == 4)
             ZLF(zl_group_4_3)(A, b0, nb);
+        else if (spec == 6)
+            ZLF(zl_group_6_3)(A, b0, nb);
         else
             ZLF(zl_group_gen)(A, b0, nb);
     }
