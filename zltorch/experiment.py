@@ -181,18 +181,21 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
     active ones are at most ``compact`` of it, so the long tail of the run costs only what the
     agents still running need. Returns (Records of the whole batch, route buffers, loop moves).
 
-    A batched move costs about a millisecond at B = 200, much of it per-op overhead of small
-    tensors (docs/performance.md, "The rest of the move loop"), so the loop avoids work that does
-    not change the result: what depends only on the batch's composition (row slices, the route
-    rows) is recomputed only when the batch is compacted, what depends on the trial counters only
-    when a trial ends, and a single group is never sliced.
+    ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.kernels.loop`,
+    docs/performance.md, "The compiled experiment loop"): every draw of the loop from the
+    generator's MT19937 stream reproduced in C (the generator ends in the same state), each ZL
+    group's draws, CS coding, us_if and fused move, with the state updated in place; with the
+    raycast arena's C kernel also the arena, the counters, the coverage cells, the trial ends and
+    the restarts, and Q groups whose arithmetic C reproduces (lr_power 1), so that one C call
+    makes all the moves up to the next compaction. Same numbers as ``compiled=False``, the torch
+    loop (draws with torch, the controllers' act / learn), which stays the reference and the
+    path for other controllers and where the compiled parts are not available.
 
-    ``compiled`` (None: where available) runs the ZL controllers' moves in the compiled loop
-    (:mod:`zltorch.kernels.loop`): every ZL group's draws, CS coding, us_if and fused move in
-    one C call per move, the states updated in place, and every draw of the loop (the Q
-    controllers' too) from the generator's MT19937 stream reproduced in C. Same numbers as
-    ``compiled=False`` (the torch draws and the controllers' act / learn), which stays the
-    reference; the generator ends in the same state.
+    In the torch loop a batched move costs about a millisecond at B = 200, much of it per-op
+    overhead of small tensors (docs/performance.md, "The rest of the move loop"), so it avoids
+    work that does not change the result: what depends only on the batch's composition (row
+    slices, the route rows) is recomputed only when the batch is compacted, what depends on the
+    trial counters only when a trial ends, and a single group is never sliced.
     """
     B = sum(n for _, n in groups)
     T, M = trials, moves

@@ -11,6 +11,12 @@ build of its kernels) the loop keeps drawing with torch.
 :class:`ZLLoopGroup` is one ZL controller's agents in the loop: the state lives in tensors that the
 kernel updates in place (only where the agent is active, as ``ZLController.learn`` keeps it), and
 ``act_groups`` runs consecutive groups in one call (draws, CS coding, us_if, move, responses).
+:class:`QLoopGroup` is a Q controller's agents, for the parameter forms whose torch arithmetic the
+C update reproduces (``QLoopGroup.supports``).  :class:`LoopCtx` holds the rest of the move for the
+raycast arena's C kernel (``zl_loop_post``: step, wasted moves, counters, coverage cells, trial
+ends written into the Records, route poses, restarts); ``zl_loop_run`` makes the moves up to the
+next compaction in one call.  zltorch.experiment.simulate drives them (``compiled=None``) and keeps
+the torch loop as the reference (``compiled=False``); tests/test_loop.py compares the two.
 """
 
 from __future__ import annotations
@@ -275,13 +281,12 @@ def _typed_post(lib):
             raise OSError("zl_loop_ctx layout mismatch")
         lib.zl_loop_outcomes.argtypes = [_P]
         lib.zl_loop_post.argtypes = [_P]
-        lib.zl_loop_full.argtypes = [_P, ctypes.c_int64, _P, _P]
         lib.zl_loop_move.argtypes = [_P, ctypes.c_int64, _P, _P]
         lib.zl_loop_run.argtypes = [_P, ctypes.c_int64, _P, _P, ctypes.c_int64, ctypes.c_int64]
         lib.zl_loop_run.restype = ctypes.c_int64
         if lib.zl_q_group_size() != 8 * _Q_LEN:
             raise OSError("zl_q_group layout mismatch")
-        for fn in (lib.zl_loop_outcomes, lib.zl_loop_post, lib.zl_loop_full, lib.zl_loop_move):
+        for fn in (lib.zl_loop_outcomes, lib.zl_loop_post, lib.zl_loop_move):
             fn.restype = ctypes.c_int
         lib._zl_post_typed = True
     return lib

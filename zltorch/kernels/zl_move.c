@@ -390,17 +390,6 @@ int zl_loop_post(zl_loop_ctx *C)
     return 0;
 }
 
-/* A whole move when every group is a ZL group: outcomes, the groups' moves, the rest. */
-int zl_loop_full(zl_mt *rng, int64_t n_groups, zl_loop_group *G, zl_loop_ctx *C)
-{
-    if (zl_loop_outcomes(C) != 0) return 1;
-    const int all = C->n_active == C->Bc;
-    if (zl_loop_act(rng, n_groups, G, C->sensors, C->outcomes, C->trial, all ? NULL : C->active,
-                    C->actions) != 0)
-        return 1;
-    return zl_loop_post(C);
-}
-
 /* ------------------------------------------------------------------------------------------
  * A Q-learning group in the loop (QController.act / learn and qlearning.act_unchecked /
  * update_unchecked, float32 table), for the parameter forms whose torch arithmetic is
