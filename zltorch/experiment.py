@@ -266,6 +266,7 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     from .agents.controllers import QController, ZLController
     from .kernels import loop
     ok = (sensors.dtype == torch.bool and generator is not None
+          and torch.get_default_dtype() == torch.float32           # the Q keys' torch.rand
           and generator.device.type == "cpu" and loop.loop_available()
           and all((isinstance(c, ZLController) and loop.ZLLoopGroup.supports(c, cs))
                   or type(c) is QController for c, cs in zip(ctrls, cstates)))
@@ -569,7 +570,7 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
             # Every group in C: moves in one call until the batch is to be compacted, a move
             # recorded route poses, or every agent is done (the trial-start trace resets too).
             done = lib.zl_loop_run(stream.ptr, n_items, items_ptr, cptr, compact_at,
-                                   50 if bar is not None else 1 << 40)
+                                   50 if bar is not None else 2000)   # Ctrl-C stays prompt
             if done < 0:
                 _loop_failed(ctx)
             n_loop += done
