@@ -18,7 +18,8 @@ Sections:
    torch.set_flush_denormal(True).
 3. the wall time of the default ``python experiments/avoid.py`` (goal: < 60 s) and of one
    batched Optuna round of 64 parameter sets (``fitting/tune.py --rounds 1 --batch 64``).
-4. (--profile) where the time of one move of the experiment loop goes at B = 200.
+4. (--profile) where the time of one move of the torch experiment loop (``compiled=False``)
+   goes at B = 200, beside the compiled loop's time (benchmarks/bench_loop.py has the rest).
 
 Timings are wall-clock, the best of --repeat runs (the machine is shared: the best run is the
 least disturbed one), with torch and the kernel on --threads threads (default 1).
@@ -356,16 +357,31 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
         return
     import cProfile
     import pstats
+
+    from zltorch.agents.controllers import make_controller
+    from zltorch.experiment import simulate
+
+    def run(compiled):
+        # run_agents(kind, arena, B, trials, moves, seed=0) with the loop's path chosen: this
+        # profile is of the torch loop (compiled=False); the compiled loop (the default) has
+        # no Python parts to profile, its time is printed beside (benchmarks/bench_loop.py).
+        ctrl = make_controller([kind] * B)
+        g = torch.Generator().manual_seed(0)
+        return simulate(arena, [(ctrl, B)], trials, moves, g, compiled=compiled)[2]
+
     arena = RaycastArena()
     run_agents(kind, arena, B, 2, 5, seed=0)                       # warm up
-    wall = float("inf")
+    wall = wall_c = float("inf")
     for _ in range(5):                   # best of 5: one run is ~0.15 s, easily disturbed
         t0 = time.perf_counter()
-        run_agents(kind, arena, B, trials, moves, seed=0)
+        run(False)
         wall = min(wall, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        n_c = run(None)
+        wall_c = min(wall_c, time.perf_counter() - t0)
     pr = cProfile.Profile()
     pr.enable()
-    run_agents(kind, arena, B, trials, moves, seed=0)
+    run(False)
     pr.disable()
     st = pstats.Stats(pr)
     groups = {  # (file suffix, function): label; cumulative times
@@ -392,8 +408,11 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
                     n_loop += nc
     total = found.get("whole loop (simulate)", (1, wall))[1]
     n_loop = max(n_loop, 1)
-    print(f"{n_loop} batched moves (B <= {B}; finished agents are dropped) in {wall:.2f} s "
-          f"without the profiler (best of 5): {wall / n_loop * 1e3:.2f} ms per batched move")
+    print(f"torch loop (compiled=False): {n_loop} batched moves (B <= {B}; finished agents are "
+          f"dropped) in {wall:.2f} s without the profiler (best of 5): "
+          f"{wall / n_loop * 1e3:.2f} ms per batched move")
+    print(f"compiled loop (the default): {n_c} batched moves in {wall_c:.3f} s (best of 5): "
+          f"{wall_c / max(n_c, 1) * 1e3:.3f} ms per batched move")
     print(f"{'part (profiled, cumulative)':<46} {'calls':>6} {'s':>7} {'ms/move':>8} {'share':>6}")
     for label in groups.values():
         if label in found:
