@@ -55,3 +55,72 @@ def test_compiled_loop_equals_torch_loop(seed):
         assert torch.equal(getattr(r0, f), getattr(r1, f)), f
     assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
     assert torch.equal(s0, s1) and torch.equal(x0, x1)
+
+
+def _groups_q_in_c():
+    B = 6
+    raw = torch.tensor([False, True] * (B // 2))
+    f64 = lambda *v: torch.tensor(v * (B // len(v)), dtype=torch.float64)  # noqa: E731
+    qs = [QParams(), QParams(epsilon=0.1), QParams(epsilon=0.2, epsilon_trials=3.0),
+          QParams(lr_numerator=f64(0.5, 1.6, 3.0), gamma=f64(0.0, 0.9, 0.99),
+                  punishment=f64(1.0, 2.0), epsilon=f64(0.0, 0.3), epsilon_trials=f64(2.0, math.inf)),
+          QParams(epsilon=f64(0.05, 0.2))]
+    out = [(ZLController(ZLParams(), raw), B)]
+    for p in qs:
+        c = QController(p, raw)
+        assert loop.QLoopGroup.supports(c, c.init())
+        out.append((c, B))
+    out.append((ZLController(ZLParams(trace_reset="trial"), raw), B))
+    return out
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_compiled_loop_with_q_in_c_equals_torch_loop(seed):
+    out = []
+    for compiled in (False, True):
+        g = torch.Generator().manual_seed(seed)
+        rec, (buf, _), n = simulate(RaycastArena(), _groups_q_in_c(), 8, 60, g,
+                                    route_agents=(0, 9, 20), route_last=4, compiled=compiled)
+        out.append((rec, buf, n, g.get_state()))
+    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
+    assert n0 == n1
+    for f in ("success", "moves", "forward", "distance", "cells"):
+        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
+    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+    assert torch.equal(s0, s1)
+
+
+def test_compiled_loop_on_the_grid_arena_equals_torch_loop():
+    from zltorch.arena.grid import GridArena
+    out = []
+    for compiled in (False, True):
+        g = torch.Generator().manual_seed(4)
+        rec, (buf, _), n = simulate(GridArena(), _groups(), 5, 40, g, route_agents=(1, 8),
+                                    route_last=2, compiled=compiled)
+        out.append((rec, buf, n, g.get_state()))
+    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
+    assert n0 == n1 and torch.equal(s0, s1)
+    for f in ("success", "moves", "forward", "distance", "cells"):
+        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
+    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+
+
+@pytest.mark.parametrize("lr_power", [1.0, "per-agent"])
+def test_compiled_loop_with_q_only_equals_torch_loop(lr_power):
+    B = 8
+    raw = torch.tensor([False, True] * (B // 2))
+    power = (torch.linspace(0.0, 1.0, B, dtype=torch.float64) if lr_power == "per-agent"
+             else lr_power)
+    out = []
+    for compiled in (False, True):
+        groups = [(QController(QParams(lr_power=power, epsilon=0.05), raw), B),
+                  (QController(QParams(), raw), B)]
+        g = torch.Generator().manual_seed(11)
+        rec, (buf, _), n = simulate(RaycastArena(), groups, 6, 80, g, route_agents=(2, 12),
+                                    route_last=2, compiled=compiled)
+        out.append((rec, buf, n, g.get_state()))
+    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
+    assert n0 == n1 and torch.equal(s0, s1)
+    for f in ("success", "moves", "forward", "distance", "cells"):
+        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
+    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))

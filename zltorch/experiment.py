@@ -183,18 +183,21 @@ def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
     active ones are at most ``compact`` of it, so the long tail of the run costs only what the
     agents still running need. Returns (Records of the whole batch, route buffers, loop moves).
 
-    A batched move costs about a millisecond at B = 200, much of it per-op overhead of small
-    tensors (docs/performance.md, "The rest of the move loop"), so the loop avoids work that does
-    not change the result: what depends only on the batch's composition (row slices, the route
-    rows) is recomputed only when the batch is compacted, what depends on the trial counters only
-    when a trial ends, and a single group is never sliced.
+    ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.kernels.loop`,
+    docs/performance.md, "The compiled experiment loop"): every draw of the loop from the
+    generator's MT19937 stream reproduced in C (the generator ends in the same state), each ZL
+    group's draws, CS coding, us_if and fused move, with the state updated in place; with the
+    raycast arena's C kernel also the arena, the counters, the coverage cells, the trial ends and
+    the restarts, and Q groups whose arithmetic C reproduces (lr_power 1), so that one C call
+    makes all the moves up to the next compaction. Same numbers as ``compiled=False``, the torch
+    loop (draws with torch, the controllers' act / learn), which stays the reference and the
+    path for other controllers and where the compiled parts are not available.
 
-    ``compiled`` (None: where available) runs the ZL controllers' moves in the compiled loop
-    (:mod:`zltorch.kernels.loop`): every ZL group's draws, CS coding, us_if and fused move in
-    one C call per move, the states updated in place, and every draw of the loop (the Q
-    controllers' too) from the generator's MT19937 stream reproduced in C. Same numbers as
-    ``compiled=False`` (the torch draws and the controllers' act / learn), which stays the
-    reference; the generator ends in the same state.
+    In the torch loop a batched move costs about a millisecond at B = 200, much of it per-op
+    overhead of small tensors (docs/performance.md, "The rest of the move loop"), so it avoids
+    work that does not change the result: what depends only on the batch's composition (row
+    slices, the route rows) is recomputed only when the batch is compacted, what depends on the
+    trial counters only when a trial ends, and a single group is never sliced.
     """
     B = sum(n for _, n in groups)
     T, M = trials, moves
@@ -265,10 +268,10 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     from .agents.controllers import QController, ZLController
     from .kernels import loop
     ok = (sensors.dtype == torch.bool and generator is not None
+          and torch.get_default_dtype() == torch.float32           # the Q keys' torch.rand
           and generator.device.type == "cpu" and loop.loop_available()
           and all((isinstance(c, ZLController) and loop.ZLLoopGroup.supports(c, cs))
-                  or type(c) is QController for c, cs in zip(ctrls, cstates))
-          and any(isinstance(c, ZLController) for c in ctrls))
+                  or type(c) is QController for c, cs in zip(ctrls, cstates)))
     if not ok:
         if compiled:
             raise RuntimeError("simulate(compiled=True): the compiled loop cannot run these "
@@ -466,10 +469,12 @@ def _loop_compiled_arena(arena, astate) -> bool:
 def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, cstates, gid, trial,
                          k, rec, cell, visited, start_visited, sel, route_buf, bar, n_loop,
                          active, n_active, astate, start_sensors, sensors, stream, generator, **_):
-    """:func:`_loop_moves` with the whole move in C (``zl_loop_post`` in zl_move.c) for the
-    raycast arena's C kernel: per move one C call when every group is a ZL group, else the
-    outcomes, the ZL runs, the Q controllers (torch) and the rest. The per-agent tensors are
-    owned here and updated in place by C; the records are written into ``rec`` directly."""
+    """:func:`_loop_moves` with the whole move in C (``zl_loop_run`` / ``zl_loop_post`` in
+    zl_move.c) for the raycast arena's C kernel. When every group runs in C (ZL groups, and Q
+    groups whose arithmetic C reproduces), one C call makes the moves up to the next compaction
+    (or route record); else each move is the outcomes, the groups in order (ZL in C, Q in
+    torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
+    and updated in place by C; the records are written into ``rec`` directly."""
     from .agents.controllers import ZLController
     from .kernels import loop
     lib = loop._typed_post(stream.lib)
@@ -524,7 +529,24 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
                 plan.append(loop.GroupRun(run))
             trial_reset = [i for i, c in enumerate(ctrls)
                            if fast_ctrl[i] and c.params.trace_reset == "trial"]
-            only_zl = len(plan) == 1 and not isinstance(plan[0], int)
+            # Every group in C (ZL groups and Q groups whose arithmetic C reproduces)?
+            items = None
+            if all(not isinstance(it, int)
+                                   or loop.QLoopGroup.supports(ctrls[it], cstates[it])
+                                   for it in plan):
+                pairs, qgroups = [], []
+                for item in plan:
+                    if isinstance(item, int):
+                        qsl = slices[item]
+                        qg = loop.QLoopGroup(ctrls[item], cstates[item],
+                                             qsl.start if qsl is not None else 0)
+                        cstates[item] = qg.state
+                        qgroups.append(qg)
+                        pairs.append((1, qg.ptr))
+                    else:
+                        pairs += [(0, ctypes.addressof(g.args)) for g in item.groups]
+                items = (ctypes.c_int64 * (2 * len(pairs)))(*[v for pr in pairs for v in pr])
+                items_ptr, n_items = ctypes.addressof(items), len(pairs)
             e = torch.empty
             nx, ny, nth, ndist = (e(Bc, dtype=torch.float32) for _ in range(4))
             nnfwd, nnmov, step_actions, actions = (e(Bc, dtype=torch.long) for _ in range(4))
@@ -543,36 +565,51 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
                                    outcomes, collided, actions, trial, k, gid, active,
                                    active_prev, end, visited, start_visited, *recs, is_route,
                                    route_gid, route_trial, route_pose)],
-                               n_active, 0, 0, -1)
+                               n_active, 0, 0, -1, 0)
             cptr = ctypes.addressof(ctx)
+            compact_at = math.floor(compact * Bc)
+        if items is not None:
+            # Every group in C: moves in one call until the batch is to be compacted, a move
+            # recorded route poses, or every agent is done (the trial-start trace resets too).
+            done = lib.zl_loop_run(stream.ptr, n_items, items_ptr, cptr, compact_at,
+                                   50 if bar is not None else 2000)   # Ctrl-C stays prompt
+            if done < 0:
+                _loop_failed(ctx)
+            n_loop += done
+            n_active = ctx.n_active
+            if ctx.n_route:
+                n = ctx.n_route
+                route_buf.append((route_gid[:n].clone(), route_pose[:n].clone(),
+                                  route_trial[:n].clone()))
+            if bar is not None and ctx.ends_total:
+                bar.update(ctx.ends_total)
+                bar.set_postfix(moves=n_loop, agents=n_active, refresh=False)
+            continue
         n_loop += 1
-        if only_zl:
-            if lib.zl_loop_full(stream.ptr, plan[0].n, plan[0].ptr, cptr) != 0:
-                _loop_failed(ctx)
-        else:
-            if lib.zl_loop_outcomes(cptr) != 0:
-                _loop_failed(ctx)
-            pendings = {}
-            all_active = n_active == Bc
-            for item in plan:
-                if isinstance(item, int):
-                    c, sl = ctrls[item], slices[item]
-                    a, pendings[item] = c.act(cstates[item], sensors if sl is None else sensors[sl],
-                                              arena, None, trial if sl is None else trial[sl],
-                                              generator, stream=stream)
-                    actions[sl if sl is not None else slice(None)] = a
-                else:
-                    loop.act_groups(item, stream, sensors, outcomes, trial,
-                                    None if all_active else active, actions)
-            if lib.zl_loop_post(cptr) != 0:
-                _loop_failed(ctx)
-            for i, pend in pendings.items():
-                sl = slices[i]
-                if sl is None:
-                    cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2, collided, active_prev)
-                else:
-                    cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2[sl], collided[sl],
-                                                active_prev[sl])
+        # Q controllers in torch between the C parts of the move.
+        if lib.zl_loop_outcomes(cptr) != 0:
+            _loop_failed(ctx)
+        pendings = {}
+        all_active = n_active == Bc
+        for item in plan:
+            if isinstance(item, int):
+                c, sl = ctrls[item], slices[item]
+                a, pendings[item] = c.act(cstates[item], sensors if sl is None else sensors[sl],
+                                          arena, None, trial if sl is None else trial[sl],
+                                          generator, stream=stream)
+                actions[sl if sl is not None else slice(None)] = a
+            else:
+                loop.act_groups(item, stream, sensors, outcomes, trial,
+                                None if all_active else active, actions)
+        if lib.zl_loop_post(cptr) != 0:
+            _loop_failed(ctx)
+        for i, pend in pendings.items():
+            sl = slices[i]
+            if sl is None:
+                cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2, collided, active_prev)
+            else:
+                cstates[i] = ctrls[i].learn(cstates[i], pend, sensors2[sl], collided[sl],
+                                            active_prev[sl])
         n_active = ctx.n_active
         if ctx.n_route:
             n = ctx.n_route
