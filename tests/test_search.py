@@ -248,3 +248,38 @@ def test_ablate_and_why_scripts(tuned_files, tmp_path):
     assert moves > 0 and "cx_drive" in doc["table3"]
     r = _run("why.py", "--window", "9:3")
     assert r.returncode == 2 and "--window" in r.stderr
+
+
+SHIPPED = ROOT / "experiments" / "params"
+
+
+def test_shipped_parameter_files_load_and_are_labelled():
+    """Every shipped tuned set loads with this code, says it is tuned, and names its search."""
+    files = sorted(SHIPPED.glob("*_paper*.json"))
+    files = [f for f in files if not f.name.startswith("importance")]
+    assert len(files) >= 16
+    for f in files:
+        family = json.loads(f.read_text())["family"]
+        pf = paramfile.load(f, family)
+        assert "tuned" in pf.label or "minimal" in pf.label
+        assert pf.arena == "raycast:paper"
+        assert "not the paper's values" in pf.provenance["note"]
+        if "tuned" in pf.label:
+            assert pf.provenance["study_complete"] >= 900 and pf.provenance["search_commands"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layout", ["paper", "field"])
+def test_avoid_reproduces_the_shipped_validation(layout, tmp_path):
+    """`avoid.py --zl-params` reproduces the shipped validation run byte for byte (docs/results.md,
+    "Validation on fresh seeds and unseen layouts"; about a minute each)."""
+    out = tmp_path / layout
+    r = subprocess.run([sys.executable, str(ROOT / "experiments" / "avoid.py"), "--layout", layout,
+                        "--agents", "zl,zl_tuned,q4,q4_tuned,q32",
+                        "--zl-params", str(SHIPPED / "zl_tuned_paper_1.json"),
+                        "--q-params", str(SHIPPED / "q4_tuned_paper_1.json"),
+                        "--allow-other-arena", "--seed", "50021", "--out", str(out),
+                        "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=1200)
+    assert r.returncode == 0, r.stderr
+    shipped = ROOT / "docs" / "results" / f"tuned_{layout}" / "per_trial.csv"
+    assert (out / "per_trial.csv").read_bytes() == shipped.read_bytes()
