@@ -108,8 +108,7 @@ def load_candidates(args: Args):
                                            f"zl_raw, q4 or q32")
         cands.append(Candidate(name, name, ZLParams() if name.startswith("zl") else QParams()))
     for path in args.params:
-        family = json.loads(Path(path).read_text()).get("family") if Path(path).is_file() else "zl"
-        pf = paramfile.load(path, family if family in ("zl", "q") else "zl")
+        pf = paramfile.load(path, paramfile.family_of(path))
         kind = (pf.provenance.get("search") or {}).get("kind") or ("zl" if pf.family == "zl" else "q4")
         if pf.label in files or pf.label in {c.name for c in cands}:
             raise paramfile.ParamFileError(f"{path}: label {pf.label!r} is used twice")

@@ -223,6 +223,9 @@ def test_validate_script(tuned_files, tmp_path):
     assert lay["agents"]["dqn"]["travel"] == pytest.approx(1 / 3)
     assert lay["agents"]["dqn"]["no_collision"] == 1.0
     assert any(p["b"] == "dqn" for p in lay["tests"]["travel"]["pairs"])
+    toml = tmp_path / "two.toml"                      # a plain TOML table of fields: a ZL set
+    toml.write_text("mu = 0.3\nw_max = 3.0\n")
+    assert paramfile.family_of(toml) == "zl" and paramfile.family_of(q) == "q"
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"mu": 0.3, "muu": 1.0}))
     r = _run("validate.py", "--params", str(bad), "--out", str(tmp_path / "x"))
@@ -259,8 +262,7 @@ def test_shipped_parameter_files_load_and_are_labelled():
     files = [f for f in files if not f.name.startswith("importance")]
     assert len(files) >= 16
     for f in files:
-        family = json.loads(f.read_text())["family"]
-        pf = paramfile.load(f, family)
+        pf = paramfile.load(f, paramfile.family_of(f))
         assert "tuned" in pf.label or "minimal" in pf.label
         assert pf.arena == "raycast:paper"
         assert "not the paper's values" in pf.provenance["note"]

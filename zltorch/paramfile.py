@@ -95,6 +95,16 @@ def _read(path: Path) -> dict:
     return data
 
 
+def family_of(path) -> str:
+    """The family a parameter file declares ("zl" or "q"); a plain table of fields is "zl"."""
+    path = Path(path)
+    data = _read(path)
+    family = data.get("family", "zl") if data.get("format") == FORMAT else "zl"
+    if family not in FAMILIES:
+        raise ParamFileError(f"{path}: family {family!r}; expected one of {sorted(FAMILIES)}")
+    return family
+
+
 def load(path, family: str) -> ParamFile:
     """Read a parameter file of ``family`` ("zl" or "q"); see the module docstring for formats."""
     path = Path(path)
