@@ -31,13 +31,18 @@ class Scripted:
         self.n_agents = len(actions)
         self.log = []
 
+    # Capabilities (zltorch.experiment.protocols.Controller): reads the pose, may not move.
+    needs_outcomes = False
+    reads_arena_state = True
+    wastes_moves = True
+
     def init(self, generator=None):
         return None
 
     def select(self, index, cstate):
         raise AssertionError("the test runs with compaction off")
 
-    def act(self, cstate, sensors, arena, astate, trial, generator=None):
+    def act(self, cstate, sensors, arena, astate, trial, generator=None, outcomes=None):
         self.log.append((astate.x.clone(), astate.y.clone(), astate.heading.clone(), trial.clone()))
         return self.actions.clone(), None
 

@@ -11,7 +11,8 @@ raw agents ``[bit0..bit4, CX]``; a CS that is always 0 has trace 0, so its VX ne
 W column never reaches Y — the padding changes nothing); ``q4`` and ``q32`` agents share one Q table
 of 32 states (a ``q4`` agent only ever visits rows 0-3).
 
-One move of the engine, for a group of B agents::
+One move of the engine, for a group of B agents (the interface is declared in
+:mod:`zltorch.experiment.protocols`, with the capabilities each controller declares)::
 
     actions, pending = ctrl.act(cstate, sensors, arena, arena_state, trial, generator)
     sensors2, collided, arena_state = arena.step(arena_state, actions)
@@ -147,8 +148,9 @@ class ZLController:
             raw = raw + self._row_off
         return self._table[raw] * self._scale
 
-    needs_outcomes = True   # act() uses arena.outcomes (the engine may pass them precomputed,
-                            # and then arena_state, which is read only for them, as None)
+    # Capabilities (zltorch.experiment.protocols.Controller):
+    needs_outcomes = True      # act() uses arena.outcomes (the engine may pass them precomputed,
+    reads_arena_state = True   # and then arena_state, which is read only for them, as None)
 
     @property
     def wastes_moves(self) -> bool:
@@ -233,6 +235,7 @@ class QController:
             return _FP[raw]
         return self._obs_table[raw + self._row_off]
 
+    # Capabilities (zltorch.experiment.protocols.Controller):
     needs_outcomes = False
     reads_arena_state = False   # act() ignores arena_state (the engine may pass None)
     wastes_moves = False        # act() always answers an action

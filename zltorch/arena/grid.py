@@ -75,6 +75,9 @@ class GridArena:
         >>> sensors, collided, s = arena.step(s, torch.tensor([0, 1]))
     """
 
+    #: side of one coverage cell of the experiment's records (cells; zltorch.experiment.records)
+    cover_cell = 1.0
+
     def __init__(self, layout: str | Path = "paper", *, reach: int = 1) -> None:
         if not (isinstance(reach, int) and reach >= 1):
             raise ValueError(f"reach must be a positive int (cells), got {reach!r}")

@@ -112,6 +112,9 @@ class RaycastArena:
         (torch.Size([4, 5]), torch.Size([4]))
     """
 
+    #: side of one coverage cell of the experiment's records (cm; zltorch.experiment.records)
+    cover_cell = 10.0
+
     def __init__(
         self,
         layout: str | Path | Layout = "paper",
