@@ -1,4 +1,4 @@
-"""The experiment engine (zltorch/experiment.py): Q agents against a scalar tabular replay, per-agent
+"""The experiment engine (zltorch/experiment/): the declared interfaces, Q agents against a scalar tabular replay, per-agent
 resets, frozen finished agents, determinism."""
 
 from __future__ import annotations
@@ -12,8 +12,10 @@ from zltorch.agents import qlearning as ql
 from zltorch.agents.controllers import QController, ZLController, sensor_codes
 from zltorch.arena.freepath import free_path, raw_code
 from zltorch.arena.raycast import RaycastArena
-from zltorch.experiment import (ExperimentConfig, per_trial_rows, run_agents, run_experiment,
-                                simulate)
+from zltorch.arena.grid import GridArena
+from zltorch.experiment import (Arena, Controller, ExperimentConfig, per_trial_rows, run_agents,
+                                run_experiment, simulate)
+from zltorch.experiment.protocols import ARENA_MEMBERS, CONTROLLER_MEMBERS
 from zltorch.params import ZLParams
 
 
@@ -66,6 +68,35 @@ class LoggingQ(QController):
                          active.clone(), cstate.q.clone()))
         self.last = super().learn(cstate, pending, sensors2, collided, active)
         return self.last
+
+
+def test_every_collaborator_declares_its_interface(arena):
+    ctrls = [ZLController(ZLParams(), torch.zeros(2, dtype=torch.bool)),
+             ZLController(ZLParams(no_response="wasted"), torch.zeros(2, dtype=torch.bool)),
+             QController(ql.QParams(), torch.zeros(2, dtype=torch.bool)), Scripted([0, 1])]
+    for c in ctrls:
+        assert isinstance(c, Controller), type(c)
+        assert all(isinstance(getattr(c, f), bool)
+                   for f in ("needs_outcomes", "reads_arena_state", "wastes_moves"))
+    assert [c.wastes_moves for c in ctrls] == [False, True, False, True]
+    for a in (arena, GridArena()):
+        assert isinstance(a, Arena), type(a)
+        assert all(hasattr(a, m) for m in ARENA_MEMBERS)
+
+
+def test_an_undeclared_collaborator_is_named(arena):
+    class Bare:                                       # a controller with no capability flags
+        n_agents = 2
+
+        def init(self, generator=None):
+            return None
+
+    g = torch.Generator().manual_seed(0)
+    missing = [m for m in CONTROLLER_MEMBERS if not hasattr(Bare(), m)]
+    with pytest.raises(TypeError, match="controller Bare does not declare " + ", ".join(missing)):
+        simulate(arena, [(Bare(), 2)], 1, 5, g)
+    with pytest.raises(TypeError, match="arena object does not declare cover_cell"):
+        simulate(object(), [(Scripted([0, 0]), 2)], 1, 5, g)
 
 
 def test_sensor_codes_match_the_arena_helpers():
