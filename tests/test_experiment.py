@@ -1,5 +1,5 @@
-"""The experiment engine (zltorch/experiment/): the declared interfaces, Q agents against a scalar tabular replay, per-agent
-resets, frozen finished agents, determinism."""
+"""The experiment engine (zltorch/experiment/): the declared interfaces, Q agents against a scalar
+tabular replay, per-agent resets, frozen finished agents, determinism."""
 
 from __future__ import annotations
 

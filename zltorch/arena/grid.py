@@ -113,6 +113,15 @@ class GridArena:
         zeros = torch.zeros(x.shape[0], dtype=torch.long)
         return ArenaState(x, y, torch.remainder(heading, 8), torch.zeros(x.shape[0]), zeros, zeros.clone())
 
+    def free_poses(self, spacing: float | None = None) -> ArenaState:
+        """Every free cell x the eight headings (a diagnostic: ``spin_check`` in
+        :mod:`zltorch.experiment.report`; ``spacing`` is for the common interface, unused)."""
+        X, Y, H = torch.meshgrid(torch.arange(self.cols), torch.arange(self.rows), torch.arange(8),
+                                 indexing="ij")
+        X, Y, H = X.reshape(-1), Y.reshape(-1), H.reshape(-1)
+        ok = ~torch.as_tensor(np.asarray(self.blocked))[Y, X]
+        return self.make_state(X, Y, H).select(ok.nonzero().squeeze(1))
+
     def reset(self, n_agents: int, generator: torch.Generator | None = None, *, state: ArenaState | None = None, where: torch.Tensor | None = None) -> ArenaState:
         """All agents at the start cell, or only those where ``where`` (B,) is true (§4.3)."""
         if not isinstance(n_agents, int) or n_agents < 1:

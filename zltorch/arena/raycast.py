@@ -7,21 +7,10 @@ IR sensors (Fig. 2): three on the front edge facing forward, one on each side fa
 ``step_length``, or a 45° turn about a pivot ``turning_radius`` = 5 cm to the turning side, which
 moves the centre of mass by ``2 r sin(22.5°)`` = 3.83 cm.
 
-Sensor energy (§4.2: "each segment is integrated with respect to the inverse square of the
-distance"): ``E = scale * ∫ ds / d²`` over the obstacle boundary visible inside the cone and within
-the reach. It is computed with a fan of ``n_rays`` rays per cone (midpoint rule in the ray angle
-θ); a ray stops at its nearest hit (occlusion), and since ``ds = d dθ / cos(incidence)`` the
-contribution of a ray is ``dθ / (d cos(incidence)) = dθ / h`` with ``h`` the perpendicular distance
-from the sensor to the line of the segment hit. With ``scale = 1`` and lengths in cm, E is in cm⁻¹
-and ``scale = 1.5`` (the default) the 0.1 threshold of Table 1 means a flat wall facing a sensor
-head-on is detected from :attr:`RaycastArena.detection_distance` = 9.54 cm (docs/arena.md).
-
-Collisions are exact: a move collides when the robot's square touches a wall segment at any
-moment of the move. Forward: the swept 10 x (10 + step) rectangle against each segment
-(separating axes). Turn: the square at the start, the arcs traced by its four corners against the
-segments, and the arcs traced (in the robot's frame) by the segment end points against the square's
-edges; first contact between two convex shapes is always a vertex of one touching the other, so
-this misses nothing.
+Sensor energy (§4.2, ``E = scale * ∫ ds / d²`` over the visible boundary, by a fan of rays) and
+the exact collision tests (a move collides when the square touches a wall at any moment of it) are
+pure functions in :mod:`zltorch.arena.geometry`; this class holds the layout, the parameters and the
+per-cell segment table, and picks the backend.
 
 Everything is batched: one tensor computation over agents × cones × rays × segments. Each agent
 only looks at the segments listed for its 10 cm cell (every segment that can matter from anywhere in
@@ -43,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import geometry as geo
 from .layout import Layout, load_layout
 from .state import ArenaState, check_actions, check_batch, check_state
 
@@ -197,45 +187,15 @@ class RaycastArena:
         turn_far = self.turning_radius + math.hypot(self.turning_radius + h, h)
         forward_far = math.hypot(h + self.step_length, h)
         margin = max(sensor_far, turn_far, forward_far) + 1.0 + cell_size / math.sqrt(2)
-        n = max(1, math.ceil(self.size / cell_size))
-        self._cell_size, self._n_cells = float(cell_size), n
-        seg = self.segments.numpy()
-        a, d = seg[:, :2], seg[:, 2:] - seg[:, :2]
-        centres = (np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="xy"), -1).reshape(-1, 2) + 0.5) * cell_size
-        # distance from each cell centre to each segment, (n*n, S)
-        w = centres[:, None, :] - a[None]
-        t = np.clip((w * d[None]).sum(-1) / (d * d).sum(-1)[None], 0.0, 1.0)
-        dist = np.linalg.norm(w - t[..., None] * d[None], axis=-1)
-        near = dist <= margin
-        k = max(1, int(near.sum(1).max()))
-        # A padding segment far outside the arena: no ray reaches it, no robot touches it.
-        far = 1e4 + self.size
-        pad = np.array([far, far, far + 1.0, far])
-        table = np.tile(pad, (n * n, k, 1))
-        for c in range(n * n):
-            idx = np.nonzero(near[c])[0]
-            table[c, : len(idx)] = seg[idx]
-        table = torch.tensor(table, dtype=self.dtype)
-        dxy = table[..., 2:] - table[..., :2]
-        self._cells = torch.cat([table[..., :2], dxy, 1.0 / dxy.norm(dim=-1, keepdim=True)], dim=-1)  # (C, K, 5)
-        self.segments_per_cell = k
+        self._cell_size = float(cell_size)
+        self._cells, self._n_cells, self.segments_per_cell = geo.cell_table(
+            self.segments.numpy(), self.size, cell_size, margin, self.dtype)  # (C, K, 5)
 
     @property
     def detection_distance(self) -> float:
         """Distance (cm) at which a flat wall facing a sensor head-on reaches the threshold."""
-        offs = self.ray_offsets.numpy()
-
-        def energy(dist: float) -> float:
-            hit = dist / np.cos(offs) <= self.reach
-            return self.energy_scale * float(hit.sum()) * self.ray_width / dist
-
-        lo, hi = 1e-3, self.reach
-        if energy(hi) >= self.threshold:
-            return hi
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if energy(mid) >= self.threshold else (lo, mid)
-        return lo
+        return geo.detection_distance(self.ray_offsets.numpy(), self.reach, self.ray_width,
+                                      self.energy_scale, self.threshold)
 
     # ------------------------------------------------------------------ state
     def make_state(self, x, y, heading) -> ArenaState:
@@ -245,6 +205,14 @@ class RaycastArena:
             raise ValueError(f"x, y, heading must have the same shape, got {tuple(x.shape)}, {tuple(y.shape)}, {tuple(heading.shape)}")
         zeros = torch.zeros(x.shape[0], dtype=torch.long)
         return ArenaState(x, y, heading, torch.zeros_like(x), zeros, zeros.clone())
+
+    def free_poses(self, spacing: float | None = None) -> ArenaState:
+        """Robot centres on a ``spacing`` cm grid (default 10) outside every obstacle x the eight
+        headings reachable from the start heading (a diagnostic: ``spin_check`` in
+        :mod:`zltorch.experiment.report`; a pose may still touch a wall)."""
+        X, Y, H, ok = geo.pose_grid(float(self.size), spacing or 10.0,
+                                    float(self.reset(1).heading[0]), self.layout.obstacles)
+        return self.make_state(X, Y, H).select(ok.nonzero().squeeze(1))
 
     def reset(self, n_agents: int, generator: torch.Generator | None = None, *, state: ArenaState | None = None, where: torch.Tensor | None = None) -> ArenaState:
         """All agents at the start pose (§4.3: every trial starts from the same position), or,
@@ -284,24 +252,15 @@ class RaycastArena:
 
     # ------------------------------------------------------------------ geometry
     def _frame(self, state: ArenaState):
-        x, y, th = (t.to(self.dtype) for t in (state.x, state.y, state.heading))
-        return x, y, torch.cos(th), torch.sin(th)
+        return geo.frame(state.x, state.y, state.heading, self.dtype)
 
     def _local_segments(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        n = self._n_cells
-        ix = torch.clamp((x / self._cell_size).long(), 0, n - 1)
-        iy = torch.clamp((y / self._cell_size).long(), 0, n - 1)
-        return self._cells[iy * n + ix]  # (B, K, 5): ax, ay, dx, dy, 1/len
+        return geo.local_segments(self._cells, self._n_cells, self._cell_size, x, y)
 
     def robot_corners(self, state: ArenaState) -> torch.Tensor:
         """(B, 4, 2) corners of each robot's square: front-left, front-right, rear-right, rear-left."""
         x, y, c, s = self._frame(state)
-        h = self.robot_size / 2
-        f = torch.tensor([1.0, 1.0, -1.0, -1.0], dtype=self.dtype) * h
-        l = torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=self.dtype) * h
-        cx = x[:, None] + f * c[:, None] - l * s[:, None]
-        cy = y[:, None] + f * s[:, None] + l * c[:, None]
-        return torch.stack([cx, cy], dim=-1)
+        return geo.robot_corners(x, y, c, s, self.robot_size / 2, self.dtype)
 
     def robot_polygon(self, x: float, y: float, heading: float) -> np.ndarray:
         """(4, 2) numpy corners of one robot at a pose, for drawing."""
@@ -391,129 +350,28 @@ class RaycastArena:
     def _energy_torch(self, state: ArenaState) -> torch.Tensor:
         """Batched tensor version of :meth:`energy`."""
         x, y, c, s = self._frame(state)
-        sp = self._sp
-        ox = x[:, None] + sp[:, 0] * c[:, None] - sp[:, 1] * s[:, None]  # (B, 5)
-        oy = y[:, None] + sp[:, 0] * s[:, None] + sp[:, 1] * c[:, None]
-        ang = state.heading.to(self.dtype)[:, None, None] + self._angles  # (B, 5, R)
-        ux, uy = torch.cos(ang)[..., None], torch.sin(ang)[..., None]  # (B, 5, R, 1)
-        seg = self._local_segments(x, y)
-        ax, ay, dx, dy, inv = (seg[:, None, :, i] for i in range(5))  # (B, 1, K)
-        wx, wy = ax - ox[..., None], ay - oy[..., None]  # (B, 5, K): segment start from sensor
-        num_t = (wx * dy - wy * dx)[:, :, None, :]  # (B, 5, 1, K)
-        dx, dy = dx[:, :, None, :], dy[:, :, None, :]
-        denom = ux * dy - uy * dx  # (B, 5, R, K)
-        num_s = wx[:, :, None, :] * uy - wy[:, :, None, :] * ux
-        # t: distance along the ray, s: position on the segment (O + t u = A + s D). A ray
-        # parallel to a segment gives inf or nan here, and every comparison below is then false.
-        t = num_t / denom
-        s = num_s / denom
-        hit = (t > 0) & (t <= self.reach) & (s >= 0) & (s <= 1)
-        t = t.masked_fill(~hit, math.inf)
-        tmin, idx = t.min(dim=-1)  # (B, 5, R): nearest hit per ray (occlusion)
-        h_line = (num_t.abs() * inv[:, :, None, :]).expand_as(t)  # perpendicular distance to each line
-        h_sel = torch.gather(h_line, -1, idx[..., None])[..., 0]
-        contrib = torch.where(torch.isfinite(tmin), self.ray_width / h_sel, torch.zeros_like(tmin))
-        return self.energy_scale * contrib.sum(dim=-1)
-
-    @staticmethod
-    def _rect_hits(cx, cy, c, s, hf, hl, seg) -> torch.Tensor:
-        """Whether the rectangle (centre cx, cy; axes (c, s) and (-s, c); half sides hf, hl),
-        shapes (B,), touches any of the segments ``seg`` (B, K, 5). Separating axes; (B,) bool."""
-        ax, ay, dx, dy, inv = seg.unbind(-1)
-        rx, ry = ax - cx[:, None], ay - cy[:, None]
-        c, s = c[:, None], s[:, None]
-        f1, l1 = rx * c + ry * s, -rx * s + ry * c
-        f2, l2 = f1 + dx * c + dy * s, l1 - dx * s + dy * c
-        ov_f = (torch.maximum(f1, f2) >= -hf) & (torch.minimum(f1, f2) <= hf)
-        ov_l = (torch.maximum(l1, l2) >= -hl) & (torch.minimum(l1, l2) <= hl)
-        nx, ny = -dy * inv, dx * inv
-        ov_n = (rx * nx + ry * ny).abs() <= hf * (nx * c + ny * s).abs() + hl * (-nx * s + ny * c).abs()
-        return (ov_f & ov_l & ov_n).any(dim=-1)
-
-    @staticmethod
-    def _arc_hits(px, py, vx, vy, ex, ey, sign, ax, ay, dx, dy) -> torch.Tensor:
-        """Whether the arc about (px, py) from vector v to vector e (turning with ``sign``, less
-        than 180°) meets the segment a + u d, u in [0, 1]. All arguments broadcast; bool."""
-        wx, wy = ax - px, ay - py
-        a = dx * dx + dy * dy
-        b = dx * wx + dy * wy
-        cq = wx * wx + wy * wy - (vx * vx + vy * vy)
-        disc = b * b - a * cq
-        sq = torch.sqrt(torch.clamp(disc, min=0.0))
-        out = torch.zeros_like(disc, dtype=torch.bool)
-        for root in ((-b - sq) / a, (-b + sq) / a):
-            qx, qy = wx + root * dx, wy + root * dy
-            inside = (sign * (vx * qy - vy * qx) >= 0) & (sign * (qx * ey - qy * ex) >= 0)
-            out = out | ((disc >= 0) & (root >= 0) & (root <= 1) & inside)
-        return out
+        return geo.sensor_energy(x, y, c, s, state.heading.to(self.dtype),
+                                 self._local_segments(x, y), self._sp, self._angles, self.reach,
+                                 self.ray_width, self.energy_scale)
 
     def _outcomes_torch(self, state: ArenaState) -> torch.Tensor:
         """Batched tensor version of :meth:`outcomes`."""
         x, y, c, s = self._frame(state)
-        seg = self._local_segments(x, y)  # (B, K, 5)
-        h, st = self.robot_size / 2, self.step_length
-        # Forward: the swept 10 x (10 + step) rectangle.
-        fwd = self._rect_hits(x + 0.5 * st * c, y + 0.5 * st * s, c, s, h + 0.5 * st, h, seg)
-        start = self._rect_hits(x, y, c, s, h, h, seg)
-        # Turns, left (sign +1) and right (sign -1) stacked on dim 1.
-        sign = torch.tensor([1.0, -1.0], dtype=self.dtype)[None, :]  # (1, 2)
-        r = self.turning_radius
-        px = x[:, None] - sign * r * s[:, None]  # pivot = centre + sign * r * left, (B, 2)
-        py = y[:, None] + sign * r * c[:, None]
-        cosd, sind = math.cos(self.turn_angle), math.sin(self.turn_angle)
-        corners = self.robot_corners(state)  # (B, 4, 2)
-        # Corner arcs against the wall segments: (B, 2, 4, K).
-        vx = corners[:, None, :, 0] - px[:, :, None]
-        vy = corners[:, None, :, 1] - py[:, :, None]
-        ex, ey = vx * cosd - sign[..., None] * vy * sind, sign[..., None] * vx * sind + vy * cosd
-        P = lambda t: t[:, :, None, None]  # noqa: E731  (B, 2) -> (B, 2, 1, 1)
-        S = lambda t: t[:, None, None, :]  # noqa: E731  (B, K) -> (B, 1, 1, K)
-        V = lambda t: t[..., None]  # noqa: E731  (B, 2, 4) -> (B, 2, 4, 1)
-        ax, ay, dx, dy = seg[..., 0], seg[..., 1], seg[..., 2], seg[..., 3]
-        sg = sign[:, :, None, None]
-        corner_hit = self._arc_hits(P(px), P(py), V(vx), V(vy), V(ex), V(ey), sg, S(ax), S(ay), S(dx), S(dy))
-        # Segment end points, rotating the other way in the robot's frame, against the square's
-        # edges: (B, 2, 2K, 4).
-        qx = torch.cat([ax, ax + dx], dim=1)  # (B, 2K)
-        qy = torch.cat([ay, ay + dy], dim=1)
-        wx, wy = qx[:, None, :] - px[:, :, None], qy[:, None, :] - py[:, :, None]  # (B, 2, 2K)
-        fx, fy = wx * cosd + sign[..., None] * wy * sind, -sign[..., None] * wx * sind + wy * cosd
-        e0 = corners  # edges corner i -> corner i+1
-        e1 = torch.roll(corners, -1, dims=1)
-        E = lambda t: t[:, None, None, :]  # noqa: E731  (B, 4) -> (B, 1, 1, 4)
-        end_hit = self._arc_hits(
-            P(px), P(py), wx[..., None], wy[..., None], fx[..., None], fy[..., None], -sg,
-            E(e0[..., 0]), E(e0[..., 1]), E(e1[..., 0] - e0[..., 0]), E(e1[..., 1] - e0[..., 1]),
-        )
-        turn = corner_hit.flatten(2).any(-1) | end_hit.flatten(2).any(-1) | start[:, None]  # (B, 2)
-        return torch.cat([(fwd | start)[:, None], turn], dim=1)
+        return geo.move_outcomes(x, y, c, s, self._local_segments(x, y), self.robot_size / 2,
+                                 self.step_length, self.turning_radius, self.turn_angle,
+                                 self.dtype)
 
     def _touching(self, state: ArenaState) -> bool:
         x, y, c, s = self._frame(state)
         h = self.robot_size / 2
-        return bool(self._rect_hits(x, y, c, s, h, h, self._local_segments(x, y)).any())
+        return bool(geo.rect_hits(x, y, c, s, h, h, self._local_segments(x, y)).any())
 
     def next_poses(self, state: ArenaState) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Poses after each action if nothing were in the way: x, y, heading, each (B, 3).
-
-        Fig. 3: forward moves the centre by ``step_length`` along the heading; a turn rotates the
-        robot by 45° about the pivot ``turning_radius`` to the turning side, so the centre moves
-        ``r (l - l')`` (left unit vector before and after), 2 r sin(22.5°) = 3.83 cm.
-        """
+        """Poses after each action if nothing were in the way: x, y, heading, each (B, 3)
+        (Fig. 3; :func:`zltorch.arena.geometry.next_poses`)."""
         x, y, c, s = self._frame(state)
-        th = state.heading.to(self.dtype)
-        r, st, d = self.turning_radius, self.step_length, self.turn_angle
-        thl, thr = th + d, th - d
-        lx, ly = -s, c
-        xl = x + r * (lx + torch.sin(thl))
-        yl = y + r * (ly - torch.cos(thl))
-        xr = x - r * (lx + torch.sin(thr))
-        yr = y - r * (ly - torch.cos(thr))
-        two_pi = 2 * math.pi
-        nx = torch.stack([x + st * c, xl, xr], dim=1)
-        ny = torch.stack([y + st * s, yl, yr], dim=1)
-        nh = torch.stack([th, torch.remainder(thl, two_pi), torch.remainder(thr, two_pi)], dim=1)
-        return nx, ny, nh
+        return geo.next_poses(x, y, c, s, state.heading.to(self.dtype), self.turning_radius,
+                              self.step_length, self.turn_angle)
 
     def _step_torch(self, state: ArenaState, actions: torch.Tensor, outcomes: torch.Tensor | None = None):
         """Batched tensor version of :meth:`step`."""
@@ -521,20 +379,12 @@ class RaycastArena:
         a = check_actions(actions, b)
         out = self._outcomes_torch(state) if outcomes is None else self._check_outcomes(outcomes, b)
         collided = out.gather(1, a[:, None])[:, 0]
-        nx, ny, nh = self.next_poses(state)
-        pick = a[:, None]
-        x = torch.where(collided, state.x.to(self.dtype), nx.gather(1, pick)[:, 0])
-        y = torch.where(collided, state.y.to(self.dtype), ny.gather(1, pick)[:, 0])
-        th = torch.where(collided, state.heading.to(self.dtype), nh.gather(1, pick)[:, 0])
-        moved = ~collided
-        fwd = moved & (a == 0)
-        travelled = torch.where(a == 0, self.step_length, self.turning_radius * self.turn_angle)
-        new = ArenaState(
-            x=x, y=y, heading=th,
-            distance=state.distance + torch.where(moved, travelled, 0.0).to(state.distance.dtype),
-            n_forward=state.n_forward + fwd.long(),
-            n_moves=state.n_moves + 1,
-        )
+        x, y, th, dist, nfwd = geo.apply_moves(
+            state.x.to(self.dtype), state.y.to(self.dtype), state.heading.to(self.dtype),
+            state.distance, state.n_forward, a, collided, *self.next_poses(state),
+            self.step_length, self.turning_radius * self.turn_angle)
+        new = ArenaState(x=x, y=y, heading=th, distance=dist, n_forward=nfwd,
+                         n_moves=state.n_moves + 1)
         return self._energy_torch(new) > self.threshold, collided, new
 
     def __getstate__(self) -> dict:

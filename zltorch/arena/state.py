@@ -51,6 +51,10 @@ class ArenaState:
         values.update(changes)
         return ArenaState(**values)
 
+    def select(self, index: torch.Tensor) -> "ArenaState":
+        """The rows ``index`` ((b,) long, or (B,) bool) of every field."""
+        return ArenaState(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
     def where(self, mask: torch.Tensor, other: "ArenaState") -> "ArenaState":
         """Rows of ``other`` where ``mask`` (B,) is true, rows of ``self`` elsewhere."""
         return ArenaState(

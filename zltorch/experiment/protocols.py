@@ -2,8 +2,8 @@
 
 The engine calls nothing else and reads only the capabilities declared here; every controller
 (:class:`~zltorch.agents.controllers.ZLController`,
-:class:`~zltorch.agents.controllers.QController`, the test doubles) and every arena (:class:`~zltorch.arena.RaycastArena`,
-:class:`~zltorch.arena.GridArena`) declares each of them. One move of a group of B agents::
+:class:`~zltorch.agents.controllers.QController`, the test doubles) and every arena
+(:class:`~zltorch.arena.RaycastArena`, :class:`~zltorch.arena.GridArena`) declares each of them. One move of a group of B agents::
 
     actions, pending = ctrl.act(cstate, sensors, arena, arena_state, trial, generator)
     sensors2, collided, arena_state = arena.step(arena_state, actions)
@@ -88,10 +88,15 @@ class Arena(Protocol):
         """(B, 5) sensors, (B,) collided and the new state after ``actions``; ``outcomes``, when
         given, are ``self.outcomes(state)`` computed already (the arena may use them)."""
 
+    # Diagnostics (zltorch.experiment.report.spin_check), not used by the move loop:
+    def free_poses(self, spacing: Optional[float] = None) -> Any:
+        """Poses on a grid (``spacing`` apart; an arena may ignore it) x the eight headings
+        reachable from the start heading, outside every obstacle."""
+
 
 CONTROLLER_MEMBERS = ("n_agents", "needs_outcomes", "reads_arena_state", "wastes_moves", "init",
                       "select", "act", "learn", "new_trial")
-# What the move loop uses of an arena (spin_check also uses size and make_state).
+# What the move loop uses of an arena (spin_check also uses free_poses; draw_arena size).
 ARENA_MEMBERS = ("cover_cell", "reset", "sense", "outcomes", "step")
 
 

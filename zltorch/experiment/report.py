@@ -9,7 +9,6 @@ robot spinning in place can end 400 moves without a collision and travel nowhere
 
 from __future__ import annotations
 
-import math
 from typing import Optional
 
 import numpy as np
@@ -54,34 +53,14 @@ def spin_check(arena, spacing: Optional[float] = None, n_turns: int = 8) -> dict
     """Is "turn in place for the whole trial" collision-free, at the start and anywhere?
 
     Eight 45° turns the same way bring the robot back to its pose, so spinning from a pose is
-    collision-free for ever iff those eight turns are. Poses: a grid of centres (``spacing`` cm, or
-    every cell of a grid arena) x the eight headings reachable from the start heading; a pose counts
-    when the robot is not inside an obstacle and not all three moves collide there (e.g. touching).
+    collision-free for ever iff those eight turns are. Poses: the arena's diagnostic
+    ``free_poses(spacing)`` (a grid of centres, ``spacing`` cm, or every cell of a grid arena, x
+    the eight headings reachable from the start heading, not inside an obstacle); a pose counts
+    when not all three moves collide there (e.g. touching).
     Returns the fraction of those poses where spinning left / right is collision-free, and the
     verdict at the start pose."""
     s0 = arena.reset(1)
-    grid = not torch.is_floating_point(s0.x)
-    size = float(arena.size)
-    if grid:
-        rows, cols = np.asarray(arena.blocked).shape
-        X, Y, H = torch.meshgrid(torch.arange(cols), torch.arange(rows), torch.arange(8), indexing="ij")
-        X, Y, H = X.reshape(-1), Y.reshape(-1), H.reshape(-1)
-        ok = ~torch.as_tensor(np.asarray(arena.blocked))[Y, X]
-        state = arena.make_state(X, Y, H)
-    else:
-        from matplotlib.path import Path as MplPath
-        sp = spacing or 10.0
-        xs = torch.arange(sp, size - sp / 2, sp, dtype=torch.float64)
-        headings = torch.remainder(float(s0.heading[0]) + torch.arange(8, dtype=torch.float64) * math.pi / 4, 2 * math.pi)
-        X, Y, H = torch.meshgrid(xs, xs, headings, indexing="ij")
-        X, Y, H = X.reshape(-1), Y.reshape(-1), H.reshape(-1)
-        pts = np.stack([X.numpy(), Y.numpy()], 1)
-        ok = np.ones(pts.shape[0], bool)
-        for poly in arena.layout.obstacles:
-            ok &= ~MplPath(np.asarray(poly)).contains_points(pts)
-        ok = torch.as_tensor(ok)
-        state = arena.make_state(X, Y, H)
-    state = _slice_state(state, ok.nonzero().squeeze(1))
+    state = arena.free_poses(spacing)
     legal = ~arena.outcomes(state).all(dim=1)
     state = _slice_state(state, legal.nonzero().squeeze(1))
     out = {"poses": int(legal.sum())}
@@ -97,6 +76,7 @@ def spin_check(arena, spacing: Optional[float] = None, n_turns: int = 8) -> dict
         for _ in range(n_turns):
             _, col, st0 = arena.step(st0, torch.tensor([a]))
             safe0 &= not bool(col[0])
-        out[f"spin_{name}_safe_fraction"] = float(safe.double().mean()) if safe.numel() else float("nan")
+        out[f"spin_{name}_safe_fraction"] = (float(safe.double().mean()) if safe.numel()
+                                             else float("nan"))
         out[f"spin_{name}_safe_at_start"] = bool(safe0)
     return out
