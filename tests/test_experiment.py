@@ -14,7 +14,7 @@ from zltorch.arena.freepath import free_path, raw_code
 from zltorch.arena.raycast import RaycastArena
 from zltorch.arena.grid import GridArena
 from zltorch.experiment import (Arena, Controller, ExperimentConfig, per_trial_rows, run_agents,
-                                run_experiment, simulate)
+                                run_experiment, simulate, spin_check)
 from zltorch.experiment.protocols import ARENA_MEMBERS, CONTROLLER_MEMBERS
 from zltorch.params import ZLParams
 
@@ -246,3 +246,19 @@ def test_routes_are_whole_trials_of_the_last_trials(arena):
         assert route.moves == int(res.records[name].moves[route.repetition, route.trial])
         assert route.collided == (not bool(res.records[name].success[route.repetition, route.trial]))
         assert math.isclose(route.poses[0, 0], x0) and math.isclose(route.poses[0, 1], y0)
+
+
+def test_spin_check_on_the_arenas_free_poses():
+    """docs/arena.md, "field": 2,102 free poses, spinning safe from 58.8 %, left safe at the start;
+    the grid arena: every free cell x 8 headings, and turning in place never collides there."""
+    field = RaycastArena("field")
+    poses = field.free_poses()
+    assert poses.x.shape[0] >= 2102            # outside the obstacles; some of them touch a wall
+    out = spin_check(field)
+    assert out["poses"] == 2102 and round(out["spin_left_safe_fraction"], 3) == 0.588
+    assert out["spin_left_safe_at_start"] and not out["spin_right_safe_at_start"]
+    grid = GridArena()
+    free = int((~torch.as_tensor(grid.blocked)).sum())
+    assert grid.free_poses().x.shape[0] == 8 * free
+    g = spin_check(grid)
+    assert g["spin_left_safe_fraction"] == g["spin_right_safe_fraction"] == 1.0
