@@ -12,7 +12,7 @@ import math
 
 import torch
 
-from .compaction import compact_groups
+from .compaction import compact_groups, group_slices
 from .records import COVER_SIDE
 
 
@@ -35,6 +35,32 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     return loop.Stream(generator)
 
 
+def zl_plan(ctrls, cstates, sizes) -> tuple[list, list[bool]]:
+    """The groups of a batch in its order (the draws' order): runs of consecutive ZL groups, each
+    run a ``loop.GroupRun`` (one C call per move), and the other groups by index; and per group
+    whether it runs in C. The ZL groups' states in ``cstates`` are replaced (in place) by the
+    loop groups' states, which C updates in place."""
+    from ..agents.controllers import ZLController
+    from ..kernels import loop
+    plan, run, fast, lo = [], [], [], 0
+    for i, (c, n) in enumerate(zip(ctrls, sizes)):
+        if isinstance(c, ZLController):
+            lg = loop.ZLLoopGroup(c, cstates[i], lo)
+            cstates[i] = lg.state
+            run.append(lg)
+            fast.append(True)
+        else:
+            if run:
+                plan.append(loop.GroupRun(run))
+                run = []
+            plan.append(i)
+            fast.append(False)
+        lo += n
+    if run:
+        plan.append(loop.GroupRun(run))
+    return plan, fast
+
+
 def _loop_compiled_arena(arena, astate) -> bool:
     from ..kernels import loop
     return loop.arena_supported(arena, astate)
@@ -50,7 +76,6 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
     torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
     and updated in place by C; the records are written into ``rec`` directly. Returns the loop
     count."""
-    from ..agents.controllers import ZLController
     from ..kernels import loop
     lib = loop._typed_post(stream.lib)
     fast = arena._fast
@@ -79,24 +104,8 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
             Bc = -1
         if Bc != gid.shape[0]:
             Bc = gid.shape[0]
-            slices, plan, run, fast_ctrl, lo = [], [], [], [], 0
-            for i, (c, n) in enumerate(zip(ctrls, sizes)):
-                sl = slice(lo, lo + n) if len(sizes) > 1 else None
-                slices.append(sl)
-                if isinstance(c, ZLController):
-                    lg = loop.ZLLoopGroup(c, cstates[i], lo)
-                    cstates[i] = lg.state
-                    run.append(lg)
-                    fast_ctrl.append(True)
-                else:
-                    if run:
-                        plan.append(loop.GroupRun(run))
-                        run = []
-                    plan.append(i)
-                    fast_ctrl.append(False)
-                lo += n
-            if run:
-                plan.append(loop.GroupRun(run))
+            slices = group_slices(sizes)
+            plan, fast_ctrl = zl_plan(ctrls, cstates, sizes)
             trial_reset = [i for i, c in enumerate(ctrls)
                            if fast_ctrl[i] and c.params.trace_reset == "trial"]
             # Every group in C (ZL groups and Q groups whose arithmetic C reproduces)?

@@ -21,7 +21,8 @@ from typing import Any, Optional, Sequence
 import torch
 
 from .compaction import _slice_state, compact_groups, group_slices
-from .compiled import _compiled_stream, _loop_compiled_arena, _loop_moves_compiled, _reset_traces_
+from .compiled import (_compiled_stream, _loop_compiled_arena, _loop_moves_compiled,
+                       _reset_traces_, zl_plan)
 from .protocols import check_collaborators
 from .records import COVER_SIDE, Records, _cover_cell, _cover_index
 from .routes import RouteRecorder
@@ -108,7 +109,6 @@ def _loop_moves(*, arena, T, M, generator, compact, ctrls, sizes, cstates, gid, 
     or None). Returns the loop count; ``ended``, ``ended_cells`` and ``routes`` are filled in
     place."""
     if stream is not None:
-        from ..agents.controllers import ZLController
         from ..kernels import loop
     n_loop = 0
     n_active = active.shape[0]
@@ -144,24 +144,9 @@ def _loop_moves(*, arena, T, M, generator, compact, ctrls, sizes, cstates, gid, 
             is_route = routes.rows(gid)
             here = None
             if stream is not None:
-                # Compiled loop: runs of consecutive ZL groups, each one C call per move, and
-                # the other (Q) controllers in between, in the batch's order (the draws' order).
-                plan, run, fast, lo = [], [], [], 0
-                for (i, c, sl), n in zip(groups_now, sizes):
-                    if isinstance(c, ZLController):
-                        lg = loop.ZLLoopGroup(c, cstates[i], lo)
-                        cstates[i] = lg.state
-                        run.append(lg)
-                        fast.append(True)
-                    else:
-                        if run:
-                            plan.append(loop.GroupRun(run))
-                            run = []
-                        plan.append(i)
-                        fast.append(False)
-                    lo += n
-                if run:
-                    plan.append(loop.GroupRun(run))
+                # Compiled ZL groups: runs of them, each one C call per move, and the other (Q)
+                # controllers in between, in the batch's order (the draws' order).
+                plan, fast = zl_plan(ctrls, cstates, sizes)
         if is_route is not None and here is None:
             # Route rows: active route agents in their last `route_last` trials (changes only
             # when a trial ends).

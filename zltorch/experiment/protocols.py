@@ -3,7 +3,8 @@
 The engine calls nothing else and reads only the capabilities declared here; every controller
 (:class:`~zltorch.agents.controllers.ZLController`,
 :class:`~zltorch.agents.controllers.QController`, the test doubles) and every arena
-(:class:`~zltorch.arena.RaycastArena`, :class:`~zltorch.arena.GridArena`) declares each of them. One move of a group of B agents::
+(:class:`~zltorch.arena.RaycastArena`, :class:`~zltorch.arena.GridArena`) declares each of them.
+One move of a group of B agents::
 
     actions, pending = ctrl.act(cstate, sensors, arena, arena_state, trial, generator)
     sensors2, collided, arena_state = arena.step(arena_state, actions)
