@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Optional, Sequence, Union
+from typing import Optional, Sequence, Union
 
 import numpy as np
 
 from ..agents.qlearning import QParams
 from ..params import ZLParams
+from .protocols import Arena
 from .records import Records
 from .routes import Route
 
@@ -61,7 +62,7 @@ class ExperimentConfig:
     trials: int = 150               # §4.3: 150 trials
     moves: int = 400                # §4.3: 400 moves per trial, or until a collision
     seed: int = 0                   # one seed fixes everything
-    arena: Any = None               # RaycastArena / GridArena instance (None: RaycastArena())
+    arena: Optional[Arena] = None   # RaycastArena / GridArena instance (None: RaycastArena())
     zl_params: ZLParams = field(default_factory=ZLParams)   # Table 3 (scalars)
     q_params: QParams = field(default_factory=QParams)      # Table 4
     backend: str = "auto"           # run_move backend

@@ -16,28 +16,30 @@ The controllers and the arena are called only through :mod:`.protocols`. The com
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+from typing import Optional, Sequence
 
 import torch
 
 from .compaction import _slice_state, compact_groups, group_slices
 from .compiled import (_compiled_stream, _loop_compiled_arena, _loop_moves_compiled,
                        _reset_traces_, zl_plan)
-from .protocols import check_collaborators
+from .protocols import Arena, Controller, check_collaborators
 from .records import COVER_SIDE, Records, _cover_cell, _cover_index
 from .routes import RouteRecorder
 
 
-def simulate(arena, groups: list[tuple[Any, int]], trials: int, moves: int,
+def simulate(arena: Arena, groups: list[tuple[Controller, int]], trials: int, moves: int,
              generator: torch.Generator, route_agents: Sequence[int] = (), route_last: int = 30,
              progress: bool = False, desc: str = "trials", compact: float = 0.75,
              compiled: Optional[bool] = None):
     """The batched move loop shared by :func:`run_agents` and :func:`run_experiment`.
 
-    groups: (controller, number of agents) pairs; the batch is their agents in order. Agents that
-    have done all their trials are dropped from the batch (every tensor indexed down) once the
-    active ones are at most ``compact`` of it, so the long tail of the run costs only what the
-    agents still running need. Returns (Records of the whole batch, route buffers, loop moves).
+    groups: (controller, number of agents) pairs; the batch is their agents in order; the arena
+    and the controllers are used only through :mod:`.protocols` (an undeclared member is a
+    TypeError naming it). Agents that have done all their trials are dropped from the batch
+    (every tensor indexed down) once the active ones are at most ``compact`` of it, so the long
+    tail of the run costs only what the agents still running need. Returns (Records of the whole
+    batch, (route buffers, the start state), loop moves).
 
     ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.kernels.loop`,
     docs/performance.md, "The compiled experiment loop"): every draw of the loop from the
