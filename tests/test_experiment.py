@@ -1,5 +1,5 @@
-"""The experiment engine (zltorch/experiment.py): Q agents against a scalar tabular replay, per-agent
-resets, frozen finished agents, determinism."""
+"""The experiment engine (zltorch/experiment/): the declared interfaces, Q agents against a scalar
+tabular replay, per-agent resets, frozen finished agents, determinism."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from zltorch.agents import qlearning as ql
 from zltorch.agents.controllers import QController, ZLController, sensor_codes
 from zltorch.arena.freepath import free_path, raw_code
 from zltorch.arena.raycast import RaycastArena
-from zltorch.experiment import (ExperimentConfig, per_trial_rows, run_agents, run_experiment,
-                                simulate)
+from zltorch.arena.grid import GridArena
+from zltorch.experiment import (Arena, Controller, ExperimentConfig, per_trial_rows, run_agents,
+                                run_experiment, simulate, spin_check)
+from zltorch.experiment.protocols import ARENA_MEMBERS, CONTROLLER_MEMBERS
 from zltorch.params import ZLParams
 
 
@@ -31,13 +33,18 @@ class Scripted:
         self.n_agents = len(actions)
         self.log = []
 
+    # Capabilities (zltorch.experiment.protocols.Controller): reads the pose, may not move.
+    needs_outcomes = False
+    reads_arena_state = True
+    wastes_moves = True
+
     def init(self, generator=None):
         return None
 
     def select(self, index, cstate):
         raise AssertionError("the test runs with compaction off")
 
-    def act(self, cstate, sensors, arena, astate, trial, generator=None):
+    def act(self, cstate, sensors, arena, astate, trial, generator=None, outcomes=None):
         self.log.append((astate.x.clone(), astate.y.clone(), astate.heading.clone(), trial.clone()))
         return self.actions.clone(), None
 
@@ -61,6 +68,35 @@ class LoggingQ(QController):
                          active.clone(), cstate.q.clone()))
         self.last = super().learn(cstate, pending, sensors2, collided, active)
         return self.last
+
+
+def test_every_collaborator_declares_its_interface(arena):
+    ctrls = [ZLController(ZLParams(), torch.zeros(2, dtype=torch.bool)),
+             ZLController(ZLParams(no_response="wasted"), torch.zeros(2, dtype=torch.bool)),
+             QController(ql.QParams(), torch.zeros(2, dtype=torch.bool)), Scripted([0, 1])]
+    for c in ctrls:
+        assert isinstance(c, Controller), type(c)
+        assert all(isinstance(getattr(c, f), bool)
+                   for f in ("needs_outcomes", "reads_arena_state", "wastes_moves"))
+    assert [c.wastes_moves for c in ctrls] == [False, True, False, True]
+    for a in (arena, GridArena()):
+        assert isinstance(a, Arena), type(a)
+        assert all(hasattr(a, m) for m in ARENA_MEMBERS)
+
+
+def test_an_undeclared_collaborator_is_named(arena):
+    class Bare:                                       # a controller with no capability flags
+        n_agents = 2
+
+        def init(self, generator=None):
+            return None
+
+    g = torch.Generator().manual_seed(0)
+    missing = [m for m in CONTROLLER_MEMBERS if not hasattr(Bare(), m)]
+    with pytest.raises(TypeError, match="controller Bare does not declare " + ", ".join(missing)):
+        simulate(arena, [(Bare(), 2)], 1, 5, g)
+    with pytest.raises(TypeError, match="arena object does not declare cover_cell"):
+        simulate(object(), [(Scripted([0, 0]), 2)], 1, 5, g)
 
 
 def test_sensor_codes_match_the_arena_helpers():
@@ -210,3 +246,19 @@ def test_routes_are_whole_trials_of_the_last_trials(arena):
         assert route.moves == int(res.records[name].moves[route.repetition, route.trial])
         assert route.collided == (not bool(res.records[name].success[route.repetition, route.trial]))
         assert math.isclose(route.poses[0, 0], x0) and math.isclose(route.poses[0, 1], y0)
+
+
+def test_spin_check_on_the_arenas_free_poses():
+    """docs/arena.md, "field": 2,102 free poses, spinning safe from 58.8 %, left safe at the start;
+    the grid arena: every free cell x 8 headings, and turning in place never collides there."""
+    field = RaycastArena("field")
+    poses = field.free_poses()
+    assert poses.x.shape[0] >= 2102            # outside the obstacles; some of them touch a wall
+    out = spin_check(field)
+    assert out["poses"] == 2102 and round(out["spin_left_safe_fraction"], 3) == 0.588
+    assert out["spin_left_safe_at_start"] and not out["spin_right_safe_at_start"]
+    grid = GridArena()
+    free = int((~torch.as_tensor(grid.blocked)).sum())
+    assert grid.free_poses().x.shape[0] == 8 * free
+    g = spin_check(grid)
+    assert g["spin_left_safe_fraction"] == g["spin_right_safe_fraction"] == 1.0
