@@ -1,33 +1,26 @@
 """Arena speed (Gutnisky & Zanutto 2004, §4.2 arena): moves per second of both RaycastArena backends
 (the C fast path, zltorch/kernels/arena.c, and the torch reference path) and of GridArena, the
 ratio C / torch, and the ratio of each raycast (sense) to the plain-loop reference raycast of
-tests/test_arena.py in the same run.
+zltorch/reference.py in the same run.
 
 A "move" is what the experiment does per agent and move: ``outcomes`` (the US before the move),
 then ``step`` (which senses at the new pose); "agent-moves/s" also includes drawing the actions and
 the per-agent reset, "arena only" is ``outcomes`` + ``step(outcomes=...)`` per batched move.
-Run: ``python benchmarks/bench_arena.py [--threads 1] [--seconds 1]``.
+Prints a table; writes no file. Run: ``python benchmarks/bench_arena.py [--threads 1]
+[--seconds 1]``.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib.util
 import math
 import time
-from pathlib import Path
+from dataclasses import dataclass
 
 import torch
 
+from zltorch import cli, reference
 from zltorch.arena import GridArena, RaycastArena
-
-
-def load_reference():
-    path = Path(__file__).resolve().parents[1] / "tests" / "test_arena.py"
-    spec = importlib.util.spec_from_file_location("test_arena_reference", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from zltorch.cli import arg
 
 
 def moves_per_second(arena, n_agents: int, seconds: float = 1.0) -> float:
@@ -77,13 +70,21 @@ def sense_seconds_per_pose(arena, poses, b: int, seconds: float) -> float:
     return (time.perf_counter() - t0) / (n * b)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    ap.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
-    args = ap.parse_args()
+@dataclass
+class Args:
+    threads: int = arg(1, "torch intra-op threads")
+    seconds: float = arg(1.0, "time per measurement")
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments; creates nothing."""
+    return cli.parse(Args, argv, __doc__, prog="benchmarks/bench_arena.py")
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
     torch.set_num_threads(args.threads)
-    ref = load_reference()
+    ref = reference
     sizes = (1, 50, 200, 1024)
     fast, slow, grid = RaycastArena(backend="auto"), RaycastArena(backend="torch"), GridArena()
     print(f"RaycastArena('paper') backend={fast.backend!r} (auto), torch threads={args.threads}")

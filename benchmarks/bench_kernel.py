@@ -9,8 +9,9 @@ loop and a plain-Python per-agent loop, in the same run, as agent-steps per seco
 Sections:
 
 1. agent-steps/s at B = 1, 50, 1024, 16384 for the fused kernel, the pure-torch path
-   (run_move_torch) and a plain-Python loop over agents (written below from the equations; its
-   rate does not depend on B, so it is measured on min(B, --python-agents) agents); with the
+   (run_move_torch) and a plain-Python loop over agents (zltorch/reference.py, the scalar
+   transcription of the equations that the tests check the batched paths against; its rate does
+   not depend on B, so it is measured on min(B, --python-agents) agents); with the
    ratios fused/torch and fused/python.  Targets: fused >= 8x torch at B=1024, >= 50x at B=50.
 2. subnormals: throughput at the start of a long run and once the traces have decayed into
    subnormal floats (trace_reset="never", stimuli withdrawn), for the fused kernel with and
@@ -22,12 +23,12 @@ Sections:
    goes at B = 200, beside the compiled loop's time (benchmarks/bench_loop.py has the rest).
 
 Timings are wall-clock, the best of --repeat runs (the best run is the one least disturbed by
-other load), with torch and the kernel on --threads threads (default 1).
+other load), with torch and the kernel on --threads threads (default 1). Prints its report;
+writes no file (section 3 runs the scripts into a temporary folder, removed at the end).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import platform
@@ -35,6 +36,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -42,7 +44,8 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from zltorch import ZLParams, draw_move_random, initial_state  # noqa: E402
+from zltorch import ZLParams, cli, draw_move_random, initial_state, reference  # noqa: E402
+from zltorch.cli import arg  # noqa: E402
 from zltorch.kernels import (fused_available, kernel_info, run_move_fused,  # noqa: E402
                              set_kernel_options)
 from zltorch.move import MoveRandom, run_move_torch  # noqa: E402
@@ -50,107 +53,10 @@ from zltorch.move import MoveRandom, run_move_torch  # noqa: E402
 N_CS, N_R = 4, 3
 
 
-# ------------------------------------------------------------------------------------------------
-# plain-Python per-agent reference (Eqs. 1-9 and the move timeline of zltorch/move.py)
-# ------------------------------------------------------------------------------------------------
-def python_move(p: dict, opt: dict, st: dict, cs: list, us_if: list, noise, pick,
-                random_move: bool, random_response: int, aversive: bool = True):
-    """One move of ONE agent; ``st`` (t_cs, t_us, t_r, vx, w, ra, rl) is updated in place.
-    Returns (response, response_step, us)."""
-    n_cs, n_r = len(cs), len(us_if)
-    exp = math.exp
-    beta, eps = p["beta"], p["epsilon"]
-    if opt["trace_reset"] == "move":
-        st["t_cs"] = [0.0] * n_cs
-        st["t_us"] = 0.0
-        st["t_r"] = [0.0] * n_r
-        st["ra"], st["rl"] = -1, 0
-    t_cs, t_r, vx, w = st["t_cs"], st["t_r"], st["vx"], st["w"]
-    responded, response, response_step, us_value = False, -1, -1, 0.0
-    us_start = opt["move_steps"]
-    override = random_response if random_move else -1
-    for t in range(opt["move_steps"]):
-        in_cs = t < opt["cs_steps"]
-        us = us_value if us_start <= t < us_start + opt["us_steps"] else 0.0
-        level = (0.0 if responded else p["explore_noise"]) if t >= opt["explore_step"] else 0.0
-        can = in_cs and not responded
-        force = (t == opt["cs_steps"] - 1 and opt["no_response"] == "random" and not responded)
-        ovr = random_response if force else override
-        executing = st["rl"] > 0
-        active = max(st["ra"], 0)
-        for k in range(n_cs):                                   # Eqs. 1-2
-            s = cs[k] if in_cs else 0.0
-            t_cs[k] = t_cs[k] * (1 - eps) + eps * s if s > 0 else t_cs[k] * (1 - beta)
-        t_us = st["t_us"]
-        t_us = t_us * (1 - eps) + eps * us if us > 0 else t_us * (1 - beta)
-        st["t_us"] = t_us
-        for j in range(n_r):                                    # Eq. 3
-            r = 1.0 if (executing and j == active) else 0.0
-            t_r[j] = t_r[j] * (1 - beta) + eps * (1 - t_r[j]) * r
-        ts = t_cs + t_r
-        acc = 0.0                                               # Eqs. 7, 4, 5
-        for i in range(n_cs + n_r):
-            acc += (2.0 / (1.0 + exp(-p["kappa"] * vx[i])) - 1.0) * ts[i]
-        x = p["v_us"] * t_us + acc
-        P = p["xi"] / (1.0 + exp(-p["nu"] * (x - p["sigma"])))
-        eta = p["eta_i"] if us > 0 else p["eta_d"]              # Eq. 6
-        for i in range(n_cs + n_r):
-            vx[i] = min(max(vx[i] + eta * ts[i] * (us - x), -p["vx_max"]), p["vx_max"])
-        q = [P, t_us] + t_cs                                    # Eq. 8
-        y = [sum(w[j][k] * q[k] for k in range(len(q))) + level * noise[t][j] for j in range(n_r)]
-        crossed = any(v > p["mu"] for v in y)
-        trig = (crossed or force) and not executing and can
-        choice = max(range(n_r), key=lambda j: (y[j], -j))
-        if ovr >= 0:
-            choice = ovr
-        rl = st["rl"] - 1 if executing else st["rl"]
-        if trig:
-            rl = opt["response_steps"]
-            st["ra"] = choice
-        elif rl <= 0:
-            st["ra"] = -1
-        st["rl"] = rl
-        below = P < p["omega"]                                  # Eq. 9
-        if aversive:
-            coef = p["lambda_pos"] if below else -p["lambda_neg"]
-        else:
-            coef = -p["lambda_pos"] if below else p["lambda_neg"]
-        j = pick[t]
-        c = p["phi"] * coef * t_r[j]
-        row = [p["psi"] * w[j][k] + c * q[k] for k in range(len(q))]
-        if opt["w_bound"] == "clip":
-            row = [min(max(v, -p["w_max"]), p["w_max"]) for v in row]
-        w[j] = row
-        if trig:
-            response, response_step, responded = choice, t, True
-            us_value = us_if[choice]
-            us_start = t + 1 + opt["response_steps"]
-    return response, response_step, responded and us_value > 0
-
-
 def python_batch(params: ZLParams, state, cs, us_if, rand: MoveRandom, n: int):
-    """The plain-Python loop over the first n agents (lists of floats, as a naive port would)."""
-    tp = params.as_tensors(state.batch_size, torch.float64)
-    opt = dict(trace_reset=params.trace_reset, move_steps=params.move_steps,
-               cs_steps=params.cs_steps, us_steps=params.us_steps,
-               explore_step=params.explore_noise_step, no_response=params.no_response,
-               response_steps=params.response_steps, w_bound=params.w_bound)
-    names = ["beta", "epsilon", "xi", "nu", "sigma", "mu", "kappa", "eta_i", "eta_d", "psi",
-             "omega", "lambda_pos", "lambda_neg", "v_us", "vx_max", "w_max", "phi",
-             "explore_noise"]
-    cols = {k: getattr(tp, k)[:n].tolist() for k in names}
-    noise = rand.noise[:, :n].double().permute(1, 0, 2).tolist()     # (n, S, n_r)
-    pick = rand.pick[:, :n].t().tolist()
-    rm, rr = rand.random_move[:n].tolist(), rand.random_response[:n].tolist()
-    csl, usl = cs[:n].double().tolist(), us_if[:n].double().tolist()
-    out = []
-    for b in range(n):
-        p = {k: cols[k][b] for k in names}
-        st = dict(t_cs=state.t_cs[b].tolist(), t_us=float(state.t_us[b]), t_r=state.t_r[b].tolist(),
-                  vx=state.vx[b].tolist(), w=state.w[b].tolist(), ra=int(state.r_active[b]),
-                  rl=int(state.r_left[b]))
-        out.append(python_move(p, opt, st, csl[b], usl[b], noise[b], pick[b], rm[b], rr[b]))
-    return out
+    """The plain-Python loop over the first n agents: zltorch.reference's scalar transcription of
+    Eqs. 1-9 and the move timeline, one agent at a time (lists of floats, as a naive port)."""
+    return reference.scalar_move_batch(params, state, cs, us_if, rand, n)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -423,18 +329,26 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
 
 
 # ------------------------------------------------------------------------------------------------
+@dataclass
+class Args:
+    sizes: str = arg("1,50,1024,16384", "comma-separated batch sizes B of section 1")
+    repeat: int = arg(5, "best of REPEAT timings")
+    threads: int = arg(1, "torch and kernel threads")
+    python_agents: int = arg(50, "agents of the plain-Python loop (its rate does not depend on B)")
+    dtype: str = arg("float32", "dtype of section 1", choices=("float32", "float64"))
+    denormal_agents: int = arg(1024, "agents of section 2 (subnormal floats)")
+    skip_denormal: bool = arg(False, "skip section 2")
+    skip_scripts: bool = arg(False, "skip section 3 (the avoid.py / tune.py timings)")
+    profile: bool = arg(False, "profile the experiment loop (B=200): section 4")
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments; creates nothing."""
+    return cli.parse(Args, argv, __doc__, prog="benchmarks/bench_kernel.py")
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", default="1,50,1024,16384")
-    ap.add_argument("--repeat", type=int, default=5, help="best of REPEAT timings (default 5)")
-    ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
-    ap.add_argument("--python-agents", type=int, default=50)
-    ap.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    ap.add_argument("--denormal-agents", type=int, default=1024)
-    ap.add_argument("--skip-denormal", action="store_true")
-    ap.add_argument("--skip-scripts", action="store_true")
-    ap.add_argument("--profile", action="store_true", help="profile the experiment loop (B=200)")
-    args = ap.parse_args(argv)
+    args = parse_args(argv)
     torch.set_num_threads(args.threads)
     set_kernel_options(threads=args.threads)
     if not fused_available():

@@ -24,13 +24,13 @@ Sections:
    with the loop's own wall time from its summary.json.
 
 Timings are wall-clock with torch and the kernel on --threads threads (default 1); the kernel
-rate is the best of --repeat runs.  The machine may be shared: compare ratios measured in the
-same run rather than absolute times.
+rate is the best of --repeat runs.  Other load changes absolute times: compare the ratios
+measured in the same run.  Prints its report; writes no file (section 3's avoid.py run writes
+into a temporary folder, removed at the end).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -39,6 +39,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -46,9 +47,10 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from zltorch import ZLParams, draw_move_random, initial_state  # noqa: E402
+from zltorch import ZLParams, cli, draw_move_random, initial_state  # noqa: E402
 from zltorch.agents.controllers import make_controller  # noqa: E402
 from zltorch.arena.raycast import RaycastArena  # noqa: E402
+from zltorch.cli import arg  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
 from zltorch.fit.controller_search import (ZL_SPACE, Candidate, evaluate,  # noqa: E402
                                            params_from_values)
@@ -134,20 +136,26 @@ def avoid_wall() -> tuple[float, float]:
     return wall, loop_wall
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--agents", type=int, default=200, help="B of section 1")
-    ap.add_argument("--trials", type=int, default=150, help="trials of the section-1 loop")
-    ap.add_argument("--moves", type=int, default=400)
-    ap.add_argument("--round-trials", type=int, default=150, help="trials of the search round")
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--torch-loop", action="store_true",
-                    help="also time the torch loop (compiled=False) in sections 1 and 2")
-    ap.add_argument("--skip-round", action="store_true")
-    ap.add_argument("--skip-avoid", action="store_true")
-    args = ap.parse_args()
+@dataclass
+class Args:
+    agents: int = arg(200, "B of section 1")
+    trials: int = arg(150, "trials of the section-1 loop")
+    moves: int = arg(400, "moves per trial")
+    round_trials: int = arg(150, "trials of the search round")
+    repeat: int = arg(5, "best of REPEAT kernel timings")
+    threads: int = arg(1, "torch and kernel threads")
+    torch_loop: bool = arg(False, "also time the torch loop (compiled=False) in sections 1 and 2")
+    skip_round: bool = arg(False, "skip section 2 (the search round)")
+    skip_avoid: bool = arg(False, "skip section 3 (the avoid.py run)")
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments; creates nothing."""
+    return cli.parse(Args, argv, __doc__, prog="benchmarks/bench_loop.py")
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
     torch.set_num_threads(args.threads)
     set_kernel_options(threads=args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); compiled loop "

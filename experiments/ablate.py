@@ -21,63 +21,48 @@ Writes into --out: ablation.json, ablation.csv, ablation.png and the minimal set
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
+from zltorch import cli
+from zltorch.cli import arg
 
 
 @dataclass
 class Args:
-    zl_params: str = ""         # the tuned ZL parameter file (fitting/search.py --export-top)
-    q_params: str = ""          # the tuned Q-4 parameter file to beat ("" = the paper's Q-4)
-    layout: str = "paper"       # raycast layout, or grid
-    reps: int = 30              # repetitions per variant
-    trials: int = 150           # trials per repetition
-    moves: int = 400            # moves per trial
-    last: int = 30              # trials at the end that are scored
-    travel_cells: int = 10      # a collision-free trial travels when it visits >= this many cells
-    alpha: float = 0.05         # per-repetition Mann-Whitney level for "beats tuned Q-4"
-    seed: int = 30011           # seed of run 1 (run 2: seed + 1); not a search or validation seed
-    out: str = "results/ablation"   # output folder
-    threads: int = 1            # torch CPU threads
+    zl_params: str = arg("",
+                         "the tuned ZL parameter file (fitting/search.py --export-top); required")
+    q_params: str = arg("", "the tuned Q-4 parameter file to beat ('' = the paper's Q-4)")
+    layout: str = arg("paper", "raycast layout name or JSON path, or grid")
+    reps: int = arg(30, "repetitions per variant")
+    trials: int = arg(150, "trials per repetition (§4.3: 150)")
+    moves: int = arg(400, "moves per trial (§4.3: 400)")
+    last: int = arg(30, "trials at the end that are scored (Fig. 10: 30)")
+    travel_cells: int = arg(10,
+                            "a collision-free trial travels when it visits >= this many coverage "
+                            "cells")
+    alpha: float = arg(0.05, "per-repetition Mann-Whitney level for 'beats the tuned Q-4'")
+    seed: int = arg(30011,
+                    "seed of run 1 (run 2 uses seed + 1); choose one no search or validation used")
+    out: str = arg("results/ablation", "output folder (written whole at the end)")
+    threads: int = arg(1, "torch CPU threads")
 
 
-HELP = {
-    "zl_params": "the tuned ZL parameter file (fitting/search.py --export-top); required",
-    "q_params": "the tuned Q-4 parameter file to beat ('' = the paper's Q-4)",
-    "layout": "raycast layout name or JSON path, or grid",
-    "reps": "repetitions per variant",
-    "trials": "trials per repetition (§4.3: 150)",
-    "moves": "moves per trial (§4.3: 400)",
-    "last": "trials at the end that are scored (Fig. 10: 30)",
-    "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
-    "alpha": "per-repetition Mann-Whitney level for 'beats the tuned Q-4'",
-    "seed": "seed of run 1 (run 2 uses seed + 1); choose one no search or validation used",
-    "out": "output folder (written whole at the end)",
-    "threads": "torch CPU threads",
-}
+def _check(args: Args) -> None:
+    if not args.zl_params:
+        raise ValueError("--zl-params FILE is required")
+    for name in ("reps", "trials", "moves", "last", "threads"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer")
+    if not 0 < args.alpha < 1:
+        raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
 
 
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(prog="experiments/ablate.py", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(Args):
-        typ = {"int": int, "str": str, "float": float}[f.type]
-        p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default,
-                       help=f"{HELP[f.name]} (default: {f.default!r})")
-    args = Args(**vars(p.parse_args(argv)))
-    if not args.zl_params:
-        p.error("--zl-params FILE is required")
-    for name in ("reps", "trials", "moves", "last", "threads"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be a positive integer")
-    if not 0 < args.alpha < 1:
-        p.error(f"--alpha must lie in (0, 1), got {args.alpha}")
-    return args
+    """The checked arguments; creates nothing. Bad input: a message and exit status 2."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/ablate.py", check=_check)
 
 
 def changes_from_paper(tuned) -> list[str]:

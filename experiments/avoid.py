@@ -31,7 +31,6 @@ status 130) or failed leaves no file behind that could be taken for a finished r
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -45,7 +44,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zltorch import paramfile, stats
+from zltorch import cli, paramfile, stats
+from zltorch.cli import arg
 from zltorch.experiment import (PAPER_AGENTS, PRESETS, AgentSpec, ExperimentConfig,
                                 per_trial_rows, run_experiment, spin_check, travelled)
 from zltorch.params import ZLParams
@@ -65,90 +65,91 @@ TUNED = {"zl_tuned": ("zl", "zl", "zl_params", "ZL tuned"),
 
 @dataclass
 class Args:
-    arena: str = "raycast"          # arena: raycast (continuous, §4.2) or grid
-    layout: str = ""                # layout name or file ("" = the arena's default)
-    agents: str = ",".join(PAPER_AGENTS)  # comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, zl_raw_never, zl_wmax3, zl_wfree; zl_tuned, zl_raw_tuned with --zl-params; q4_tuned, q32_tuned with --q-params)
-    zl_params: str = ""             # ZL parameter file (JSON/TOML, zltorch.paramfile) run as zl_tuned / zl_raw_tuned
-    q_params: str = ""              # Q-learning parameter file (JSON/TOML) run as q4_tuned / q32_tuned
-    allow_other_arena: bool = False # accept a parameter file tuned in another arena (a transfer test)
-    reps: int = 50                  # repetitions, each from a naive agent (§4.3: 50)
-    trials: int = 150               # trials per repetition (§4.3: 150)
-    moves: int = 400                # moves per trial, unless a collision ends it first (§4.3: 400)
-    seed: int = 0                   # one seed fixes every random number of the run
-    out: str = ""                   # output folder ("" = a new folder under results/)
-    quick: bool = False             # a small run (3 reps x 12 trials x 40 moves) that writes every file
-    trace_reset: str = "move"       # ZL reading of the trace reset for zl/zl_raw: move, trial or never
-    step_length: float = 0.0        # raycast arena: forward step in cm (not in the paper; 0 = the arena's default)
-    last: int = 30                  # trials at the end compared in Fig. 10 and the tests (§4.4: 30)
-    bin: int = 5                    # trials per mark in Fig. 9 (§4.4: 5)
-    travel_cells: int = 10          # a collision-free trial "travels" when it visits >= this many coverage cells
-    route_reps: int = 10            # repetitions per agent whose routes are recorded for Figs. 6-8
-    backend: str = "auto"           # ZL move backend: auto, torch or fused
-    threads: int = 1                # torch CPU threads
-    n_perm: int = 10000             # permutations of the per-repetition test
-    progress: bool = True           # show a progress bar (--no-progress to hide it)
+    arena: str = arg("raycast",
+                     "arena: raycast (continuous, §4.2) or grid", choices=("raycast", "grid"))
+    layout: str = arg("", "layout name or file (\"\" = the arena's default)")
+    agents: str = arg(",".join(PAPER_AGENTS),
+                      "comma-separated agents (zl, zl_raw, q4, q32, zl_never, zl_trial, "
+                      "zl_raw_never, zl_wmax3, zl_wfree; zl_tuned, zl_raw_tuned with --zl-params;"
+                      " q4_tuned, q32_tuned with --q-params)")
+    zl_params: str = arg("",
+                         "ZL parameter file (JSON/TOML, zltorch.paramfile) run as zl_tuned / "
+                         "zl_raw_tuned")
+    q_params: str = arg("", "Q-learning parameter file (JSON/TOML) run as q4_tuned / q32_tuned")
+    allow_other_arena: bool = arg(False,
+                                  "accept a parameter file tuned in another arena (a transfer "
+                                  "test)")
+    reps: int = arg(50, "repetitions, each from a naive agent (§4.3: 50)")
+    trials: int = arg(150, "trials per repetition (§4.3: 150)")
+    moves: int = arg(400, "moves per trial, unless a collision ends it first (§4.3: 400)")
+    seed: int = arg(0, "one seed fixes every random number of the run")
+    out: str = arg("", "output folder (\"\" = a new folder under results/)")
+    quick: bool = arg(False, "a small run (3 reps x 12 trials x 40 moves) that writes every file")
+    trace_reset: str = arg("move",
+                           "ZL reading of the trace reset for"
+                           " zl/zl_raw: move, trial or never", choices=("move", "trial", "never"))
+    step_length: float = arg(0.0,
+                             "raycast arena: forward step in cm (not in the paper; 0 = the "
+                             "arena's default)")
+    last: int = arg(30, "trials at the end compared in Fig. 10 and the tests (§4.4: 30)")
+    bin: int = arg(5, "trials per mark in Fig. 9 (§4.4: 5)")
+    travel_cells: int = arg(10,
+                            "a collision-free trial \"travels\" when it visits >= this many "
+                            "coverage cells")
+    route_reps: int = arg(10, "repetitions per agent whose routes are recorded for Figs. 6-8")
+    backend: str = arg("auto",
+                       "ZL move backend: auto, torch or fused", choices=("auto", "torch", "fused"))
+    threads: int = arg(1, "torch CPU threads")
+    n_perm: int = arg(10000, "permutations of the per-repetition test")
+    progress: bool = arg(True, "show a progress bar (--no-progress to hide it)")
 
 
-def _parser() -> argparse.ArgumentParser:
-    doc = __doc__.split("\n\n")[0]
-    p = argparse.ArgumentParser(prog="avoid.py", description=doc,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    helps = _field_help()
-    for f in fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=helps[f.name])
-        else:
-            typ = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
-            kw = {}
-            if f.name == "arena":
-                kw["choices"] = ("raycast", "grid")
-            if f.name == "trace_reset":
-                kw["choices"] = ("move", "trial", "never")
-            if f.name == "backend":
-                kw["choices"] = ("auto", "torch", "fused")
-            p.add_argument(flag, type=typ, default=f.default, help=helps[f.name], **kw)
-    return p
-
-
-def parse_args(argv=None) -> Args:
-    """The checked arguments; creates nothing (no folder, no arena: :func:`main` does that).
-    Bad input: a message and exit status 2 (argparse's convention)."""
-    p = _parser()
-    ns = p.parse_args(argv)
-    args = Args(**vars(ns))
-    # --- bad input: a clear message and exit status 2 (argparse's own convention) ---------------
+def _check(args: Args) -> None:
+    """Bad input: ValueError with a one-line message (exit status 2, argparse's convention).
+    Then --quick's sizes, the agents' list without blanks and the default --out folder's name."""
     for name in ("reps", "trials", "moves", "last", "bin", "route_reps", "threads", "n_perm"):
         if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
+                             f"got {getattr(args, name)}")
     if args.travel_cells < 0:
-        p.error(f"--travel-cells must be >= 0, got {args.travel_cells}")
+        raise ValueError(f"--travel-cells must be >= 0, got {args.travel_cells}")
     if not (math.isfinite(args.step_length) and args.step_length >= 0):
-        p.error(f"--step-length must be a positive number (or 0 for the arena's default), got {args.step_length}")
+        raise ValueError(f"--step-length must be a positive number (or 0 for the arena's "
+                         f"default), got {args.step_length}")
     if args.arena == "grid" and args.step_length > 0:
-        p.error("--step-length applies to the raycast arena only (a grid move is one cell)")
+        raise ValueError("--step-length applies to the raycast arena only (a grid move is one cell)")
     names = [a.strip() for a in args.agents.split(",") if a.strip()]
     bad = [a for a in names if a not in PRESETS and a not in TUNED]
     if not names or bad:
-        p.error(f"unknown agent(s) {bad or [args.agents]}; choose from "
-                f"{', '.join(sorted(PRESETS))}, {', '.join(TUNED)}")
+        raise ValueError(f"unknown agent(s) {bad or [args.agents]}; choose from "
+                         f"{', '.join(sorted(PRESETS))}, {', '.join(TUNED)}")
     if len(set(names)) != len(names):
-        p.error(f"--agents lists an agent twice: {args.agents}")
+        raise ValueError(f"--agents lists an agent twice: {args.agents}")
     for n in names:
         if n in TUNED and not getattr(args, TUNED[n][2]):
-            p.error(f"agent {n!r} runs a tuned parameter set: give its file with "
-                    f"--{TUNED[n][2].replace('_', '-')} FILE")
-    for opt, agents in (("zl_params", "zl_tuned, zl_raw_tuned"), ("q_params", "q4_tuned, q32_tuned")):
+            raise ValueError(f"agent {n!r} runs a tuned parameter set: give its file with "
+                             f"--{TUNED[n][2].replace('_', '-')} FILE")
+    for opt, agents in (("zl_params", "zl_tuned, zl_raw_tuned"),
+                        ("q_params", "q4_tuned, q32_tuned")):
         if getattr(args, opt) and not any(TUNED[n][2] == opt for n in names if n in TUNED):
-            p.error(f"--{opt.replace('_', '-')} {getattr(args, opt)} is given but --agents names "
-                    f"none of its agents ({agents})")
+            raise ValueError(f"--{opt.replace('_', '-')} {getattr(args, opt)} is given but "
+                             f"--agents names none of its agents ({agents})")
     if args.quick:
         args.reps, args.trials, args.moves = 3, 12, 40
     args.agents = ",".join(names)
     if not args.out:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         args.out = str(Path("results") / f"avoid-{args.arena}-{stamp}")
-    return args
+
+
+def _parser():
+    return cli.parser(Args, __doc__, prog="avoid.py")
+
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments; creates nothing (no folder, no arena: :func:`main` does that).
+    Bad input: a message and exit status 2 (argparse's convention)."""
+    return cli.parse(Args, argv, __doc__, prog="avoid.py", check=_check)
 
 
 def prepare(args: Args) -> tuple:
@@ -237,17 +238,6 @@ def agent_labels(args: Args) -> dict:
 
 def _label(args: Args, name: str) -> str:
     return agent_labels(args).get(name, name)
-
-
-def _field_help() -> dict:
-    """The one-line comment after each Args field is its --help text."""
-    import inspect
-    helps = {}
-    for line in inspect.getsource(Args).splitlines():
-        if ":" in line and "#" in line and "=" in line:
-            name = line.split(":")[0].strip()
-            helps[name] = line.split("#", 1)[1].strip()
-    return helps
 
 
 def make_arena(args: Args):

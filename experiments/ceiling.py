@@ -12,16 +12,49 @@ start pose and their forward fraction (docs/results.md, "Reading R11"); writes c
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 
+from zltorch import cli
 from zltorch.arena import GridArena, RaycastArena, free_path
+from zltorch.cli import arg
 
 NONE = 3   # free-path code "no signal"
+
+
+@dataclass
+class Args:
+    agents: int = arg(400, "independent runs per condition")
+    moves: int = arg(400, "moves per run (§4.3: 400)")
+    p_forward: str = arg("0.3333,0.9,1.0",
+                         "comma-separated probabilities of 'forward' with no signal")
+    seed: int = arg(0, "random seed")
+    out: str = arg("results/ceiling", "output folder")
+
+
+def _probs(args: Args) -> list[float]:
+    return [float(x) for x in args.p_forward.split(",")]
+
+
+def _check(args: Args) -> None:
+    if args.agents < 1 or args.moves < 1:
+        raise ValueError("--agents and --moves must be >= 1")
+    try:
+        probs = _probs(args)
+    except ValueError:
+        raise ValueError(f"--p-forward {args.p_forward!r}: expected comma-separated "
+                         f"numbers") from None
+    if not all(0.0 <= p <= 1.0 for p in probs):
+        raise ValueError(f"--p-forward {args.p_forward!r}: each must be in [0, 1]")
+
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments; creates nothing. Bad input: a message and exit status 2."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/ceiling.py", check=_check)
 
 
 def follower(arena, p_forward: float, agents: int, moves: int, seed: int) -> dict:
@@ -42,23 +75,8 @@ def follower(arena, p_forward: float, agents: int, moves: int, seed: int) -> dic
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--agents", type=int, default=400, help="independent runs per condition")
-    ap.add_argument("--moves", type=int, default=400, help="moves per run (§4.3: 400)")
-    ap.add_argument("--p-forward", default="0.3333,0.9,1.0",
-                    help="comma-separated probabilities of 'forward' with no signal")
-    ap.add_argument("--seed", type=int, default=0, help="random seed")
-    ap.add_argument("--out", default="results/ceiling", help="output folder")
-    a = ap.parse_args(argv)
-    if a.agents < 1 or a.moves < 1:
-        ap.error("--agents and --moves must be >= 1")
-    try:
-        probs = [float(x) for x in a.p_forward.split(",")]
-    except ValueError:
-        ap.error(f"--p-forward {a.p_forward!r}: expected comma-separated numbers")
-    if not all(0.0 <= p <= 1.0 for p in probs):
-        ap.error(f"--p-forward {a.p_forward!r}: each must be in [0, 1]")
+    a = parse_args(argv)
+    probs = _probs(a)
     torch.set_num_threads(1)
     arenas = {"raycast paper": RaycastArena(), "raycast open": RaycastArena(layout="open"),
               "raycast field": RaycastArena(layout="field"), "grid paper": GridArena()}
@@ -72,7 +90,7 @@ def main(argv=None) -> int:
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "ceiling.json").write_text(json.dumps({"args": vars(a), "rows": rows}, indent=1))
+        (out / "ceiling.json").write_text(json.dumps({"args": asdict(a), "rows": rows}, indent=1))
     except OSError as e:
         print(f"error: cannot write to --out {out}: {e}", file=sys.stderr)
         return 2

@@ -11,7 +11,6 @@ conditioning.json into --out.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -20,34 +19,30 @@ from pathlib import Path
 
 import torch
 
-from zltorch import ZLNetwork, ZLParams
+from zltorch import ZLNetwork, ZLParams, cli
+from zltorch.cli import arg
 from zltorch.paradigms import (CLASSICAL_PARAMS, TABLE3, ClassicalSchedule, classical_trials,
                                free_path_task, reward_task)
 
 
 @dataclass
 class Args:
-    out: str = "results/conditioning"   # output folder
-    agents: int = 50                    # agents per condition
-    moves: int = 1500                   # moves of the free-path toy task
-    trials: int = 30                    # classical trials per phase
-    seed: int = 0                       # one seed fixes every number
+    out: str = arg("results/conditioning", "output folder (created)")
+    agents: int = arg(50, "agents per condition")
+    moves: int = arg(1500, "moves of the avoidance toy task")
+    trials: int = arg(30, "classical trials per phase")
+    seed: int = arg(0, "one seed fixes every random number of the run")
+
+
+def _check(args: Args) -> None:
+    for name in ("agents", "moves", "trials"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
 
 
 def parse_args(argv=None) -> Args:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    d = Args()
-    ap.add_argument("--out", default=d.out, help="output folder (created)")
-    ap.add_argument("--agents", type=int, default=d.agents, help="agents per condition")
-    ap.add_argument("--moves", type=int, default=d.moves, help="moves of the avoidance toy task")
-    ap.add_argument("--trials", type=int, default=d.trials, help="classical trials per phase")
-    ap.add_argument("--seed", type=int, default=d.seed, help="random seed")
-    a = ap.parse_args(argv)
-    for name in ("agents", "moves", "trials"):
-        if getattr(a, name) < 1:
-            ap.error(f"--{name} must be >= 1, got {getattr(a, name)}")
-    return Args(**vars(a))
+    """The checked arguments; creates nothing. Bad input: a message and exit status 2."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/conditioning.py", check=_check)
 
 
 def classical_suite(params: ZLParams, args: Args, g: torch.Generator) -> dict:

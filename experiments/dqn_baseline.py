@@ -20,22 +20,21 @@ interrupted run leaves no --out):
 
 from __future__ import annotations
 
-import argparse
 import csv
-import inspect
 import json
 import math
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from zltorch import stats
+from zltorch import cli, stats
+from zltorch.cli import arg
 from zltorch.experiment import ExperimentResult, Records, per_trial_rows, travelled
 
 SB3_MISSING = 'experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium: pip install -e ".[rl]"'
@@ -43,91 +42,93 @@ SB3_MISSING = 'experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium
 
 @dataclass
 class Args:
-    arena: str = "raycast"            # arena: raycast (continuous, §4.2) or grid
-    layout: str = "paper"             # layout name or file the arena accepts (paper, open, ...)
-    observation: str = "freepath"     # DQN input: freepath (Q-4 state), raw (Q-32 state) or sensors (5 bits)
-    reps: int = 10                    # repetitions, each a fresh agent
-    episodes: int = 150               # training trials per repetition (§4.3: 150)
-    moves: int = 400                  # moves per trial unless a collision ends it first (§4.3: 400)
-    seed: int = 0                     # repetition r uses seed + r (SB3 seed=, env, torch, numpy)
-    out: str = ""                     # output folder ("" = a new folder under results/)
-    overwrite: bool = False           # replace an existing non-empty --out
-    last: int = 30                    # trials at the end summarised (§4.4: 30)
-    travel_cells: int = 10            # a collision-free trial travels when it visits >= this many 10 cm cells
-    bin: int = 5                      # trials per point of the learning curve (Fig. 9: 5)
-    threads: int = 1                  # torch CPU threads
-    progress: bool = True             # progress bar over repetitions (--no-progress to hide it)
+    arena: str = arg("raycast",
+                     "arena: raycast (continuous, §4.2) or grid", choices=("raycast", "grid"))
+    layout: str = arg("paper", "layout name or file the arena accepts (paper, open, ...)")
+    observation: str = arg("freepath",
+                           "DQN input: freepath (Q-4 "
+                           "state), raw (Q-32 state) or "
+                           "sensors (5 bits)", choices=("freepath", "raw", "sensors"))
+    reps: int = arg(10, "repetitions, each a fresh agent")
+    episodes: int = arg(150, "training trials per repetition (§4.3: 150)")
+    moves: int = arg(400, "moves per trial unless a collision ends it first (§4.3: 400)")
+    seed: int = arg(0, "repetition r uses seed + r (SB3 seed=, env, torch, numpy)")
+    out: str = arg("", "output folder (\"\" = a new folder under results/)")
+    overwrite: bool = arg(False, "replace an existing non-empty --out")
+    last: int = arg(30, "trials at the end summarised (§4.4: 30)")
+    travel_cells: int = arg(10,
+                            "a collision-free trial travels when it visits >= this many 10 cm "
+                            "cells")
+    bin: int = arg(5, "trials per point of the learning curve (Fig. 9: 5)")
+    threads: int = arg(1, "torch CPU threads")
+    progress: bool = arg(True, "progress bar over repetitions (--no-progress to hide it)")
     # --- DQN (SB3) hyperparameters, chosen for a 4-state, 3-action problem -----------------------
-    net_arch: str = "32,32"           # hidden layers of the Q MLP (one-hot Discrete input)
-    learning_rate: float = 1e-3       # Adam step size
-    buffer_size: int = 60000          # replay buffer: holds every move of a 150 x 400 run
-    learning_starts: int = 100        # random moves collected before the first gradient step
-    batch_size: int = 32              # transitions per gradient step
-    gamma: float = 0.9                # discount (as zltorch's Q-4/Q-32 QParams: 0.9)
-    train_freq: int = 1               # moves between gradient steps
-    gradient_steps: int = 1           # gradient steps each time
-    target_update_interval: int = 250  # moves between target-network copies
-    eps_start: float = 1.0            # epsilon-greedy: exploration rate in trial 0 ...
-    eps_final: float = 0.01           # ... decaying linearly to this ...
-    eps_trials: int = 30              # ... by this trial, then constant (cf. §4.3: ZL explores in trials 0-29)
+    net_arch: str = arg("32,32", "hidden layers of the Q MLP (one-hot Discrete input)")
+    learning_rate: float = arg(1e-3, "Adam step size")
+    buffer_size: int = arg(60000, "replay buffer: holds every move of a 150 x 400 run")
+    learning_starts: int = arg(100, "random moves collected before the first gradient step")
+    batch_size: int = arg(32, "transitions per gradient step")
+    gamma: float = arg(0.9, "discount (as zltorch's Q-4/Q-32 QParams: 0.9)")
+    train_freq: int = arg(1, "moves between gradient steps")
+    gradient_steps: int = arg(1, "gradient steps each time")
+    target_update_interval: int = arg(250, "moves between target-network copies")
+    eps_start: float = arg(1.0, "epsilon-greedy: exploration rate in trial 0 ...")
+    eps_final: float = arg(0.01, "... decaying linearly to this ...")
+    eps_trials: int = arg(30,
+                          "... by this trial, then constant (cf. §4.3: ZL explores in trials "
+                          "0-29)")
 
 
-def _field_help() -> dict:
-    """The one-line comment after each Args field is its --help text."""
-    helps = {}
-    for line in inspect.getsource(Args).splitlines():
-        if ":" in line and "#" in line and "=" in line and not line.strip().startswith("#"):
-            helps[line.split(":")[0].strip()] = line.split("#", 1)[1].strip()
-    return helps
-
-
-def parse_args(argv=None) -> Args:
-    """Parse and check the command line (bad input: a message and exit 2). Creates nothing."""
-    doc = __doc__.split("\n\n")
-    p = argparse.ArgumentParser(description="\n\n".join(doc[:2]), epilog="\n\n".join(doc[2:]),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    helps = _field_help()
-    choices = {"arena": ("raycast", "grid"), "observation": ("freepath", "raw", "sensors")}
-    for f in fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                           help=f"{helps[f.name]} (default {f.default})")
-        else:
-            typ = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
-            p.add_argument(flag, type=typ, default=f.default, choices=choices.get(f.name),
-                           help=f"{helps[f.name]} (default {f.default!r})")
-    args = Args(**vars(p.parse_args(argv)))
+def _check(args: Args) -> None:
+    """Bad input: ValueError with a one-line message (exit status 2)."""
     for name in ("reps", "episodes", "moves", "last", "bin", "threads", "buffer_size", "batch_size",
                  "train_freq", "gradient_steps", "target_update_interval", "eps_trials"):
         if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
+                             f"got {getattr(args, name)}")
     for name in ("learning_starts", "travel_cells"):
         if getattr(args, name) < 0:
-            p.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     for name in ("eps_start", "eps_final", "gamma"):
         v = getattr(args, name)
         if not (math.isfinite(v) and 0.0 <= v <= 1.0):
-            p.error(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
+            raise ValueError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
     if not (math.isfinite(args.learning_rate) and args.learning_rate > 0):
-        p.error(f"--learning-rate must be a positive number, got {args.learning_rate}")
+        raise ValueError(f"--learning-rate must be a positive number, got {args.learning_rate}")
     try:
         if not all(int(h) > 0 for h in args.net_arch.split(",")):
             raise ValueError
     except ValueError:
-        p.error(f"--net-arch must be comma-separated positive layer sizes like 32,32, got {args.net_arch!r}")
+        raise ValueError(f"--net-arch must be comma-separated positive layer sizes like 32,32, "
+                         f"got {args.net_arch!r}") from None
     if args.out:
         out = Path(args.out)
         if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not args.overwrite)):
-            p.error(f"--out {args.out!r} exists and is not an empty folder; remove it, choose another or pass --overwrite")
-    try:  # the arena and layout are checked by the env itself (ValueError naming the value)
+            raise ValueError(f"--out {args.out!r} exists and is not an empty folder; remove it, "
+                             f"choose another or pass --overwrite")
+
+
+def _help_text() -> tuple[str, str]:
+    doc = __doc__.split("\n\n")
+    return "\n\n".join(doc[:2]), "\n\n".join(doc[2:])
+
+
+def parse_args(argv=None) -> Args:
+    """Parse and check the command line (bad input: a message and exit 2). Creates nothing."""
+    return cli.parse(Args, argv, *_help_text(), check=_check)
+
+
+def check_arena(args: Args) -> None:
+    """The arena and layout, checked by the env itself (a ValueError naming the value): bad
+    input exits 2 with its message, a missing Stable-Baselines3 / gymnasium exits 2 saying so."""
+    p = cli.parser(Args, *_help_text())
+    try:
         from zltorch.envs.core import make_arena
         make_arena(args.arena, args.layout)
     except ImportError:
         p.exit(2, SB3_MISSING + "\n")
     except ValueError as err:
         p.error(str(err))
-    return args
 
 
 def dqn_kwargs(args: Args) -> dict:
@@ -273,6 +274,7 @@ def plot_curve(rec: Records, args: Args, path: Path) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    check_arena(args)
     try:
         import stable_baselines3  # noqa: F401
     except ImportError:

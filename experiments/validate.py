@@ -20,79 +20,60 @@ docs/results.md), and prints the table.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
+from zltorch import cli
+from zltorch.cli import arg
 
 LAYOUTS = ("paper", "open", "field", "grid")
 
 
 @dataclass
 class Args:
-    params: tuple = ()          # parameter files of tuned agents (fitting/search.py --export-top)
-    layouts: str = ",".join(LAYOUTS)   # comma-separated raycast layouts, or grid
-    baselines: str = "zl,q4,q32"  # the paper's agents run beside the tuned ones
-    reps: int = 50              # repetitions per agent (§4.3: 50)
-    trials: int = 150           # trials per repetition
-    moves: int = 400            # moves per trial
-    last: int = 30              # trials at the end that are scored
-    travel_cells: int = 10      # a collision-free trial travels when it visits >= this many cells
-    seed: int = 20041           # base seed of the validation runs (layout i uses seed + i)
-    external: tuple = ()        # result folders of other agents (experiments/dqn_baseline.py --out)
-    n_perm: int = 10000         # permutations of the per-repetition test
-    out: str = "results/validation"  # output folder
-    threads: int = 1            # torch CPU threads
-    progress: bool = True       # progress bar over layouts
+    params: tuple = arg((), "parameter files of tuned agents (fitting/search.py --export-top)")
+    layouts: str = arg(",".join(LAYOUTS),
+                       "comma-separated raycast layouts (paper, open, field, or a JSON path) "
+                       "and/or grid")
+    baselines: str = arg("zl,q4,q32",
+                         "the paper's agents run beside the tuned ones (zl, zl_raw, q4, q32; '' "
+                         "for none)")
+    reps: int = arg(50, "repetitions per agent (§4.3: 50)")
+    trials: int = arg(150, "trials per repetition (§4.3: 150)")
+    moves: int = arg(400, "moves per trial (§4.3: 400)")
+    last: int = arg(30, "trials at the end that are scored (Fig. 10: 30)")
+    travel_cells: int = arg(10,
+                            "a collision-free trial travels when it visits >= this many coverage "
+                            "cells")
+    seed: int = arg(20041, "base seed of the validation runs (layout i uses seed + i)")
+    external: tuple = arg((),
+                          "result folders of agents trained elsewhere "
+                          "(experiments/dqn_baseline.py --out): their per_episode.csv joins the "
+                          "table and the tests of their layout")
+    n_perm: int = arg(10000, "permutations of the per-repetition test")
+    out: str = arg("results/validation",
+                   "output folder (written whole at the end: an interrupted run leaves none)")
+    threads: int = arg(1, "torch CPU threads")
+    progress: bool = arg(True, "progress bar (--no-progress: none)")
 
 
-HELP = {
-    "params": "parameter files of tuned agents (fitting/search.py --export-top)",
-    "layouts": "comma-separated raycast layouts (paper, open, field, or a JSON path) and/or grid",
-    "baselines": "the paper's agents run beside the tuned ones (zl, zl_raw, q4, q32; '' for none)",
-    "reps": "repetitions per agent (§4.3: 50)",
-    "trials": "trials per repetition (§4.3: 150)",
-    "moves": "moves per trial (§4.3: 400)",
-    "last": "trials at the end that are scored (Fig. 10: 30)",
-    "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
-    "seed": "base seed of the validation runs (layout i uses seed + i)",
-    "external": "result folders of agents trained elsewhere (experiments/dqn_baseline.py --out): "
-                "their per_episode.csv joins the table and the tests of their layout",
-    "n_perm": "permutations of the per-repetition test",
-    "out": "output folder (written whole at the end: an interrupted run leaves none)",
-    "threads": "torch CPU threads",
-    "progress": "progress bar (--no-progress: none)",
-}
+def _check(args: Args) -> None:
+    for name in ("reps", "trials", "moves", "last", "n_perm", "threads"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
+                             f"got {getattr(args, name)}")
+    if args.last > args.trials:
+        raise ValueError(f"--last {args.last} exceeds --trials {args.trials}")
+    if not args.params and not args.baselines.strip():
+        raise ValueError("nothing to validate: give --params FILE ... and/or --baselines")
 
 
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(prog="experiments/validate.py", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.name in ("params", "external"):
-            p.add_argument(flag, nargs="*", default=[], help=HELP[f.name])
-        elif f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                           help=HELP[f.name])
-        else:
-            typ = {"int": int, "str": str}[f.type]
-            p.add_argument(flag, type=typ, default=f.default,
-                           help=f"{HELP[f.name]} (default: {f.default!r})")
-    ns = p.parse_args(argv)
-    args = Args(**{**vars(ns), "params": tuple(ns.params), "external": tuple(ns.external)})
-    for name in ("reps", "trials", "moves", "last", "n_perm", "threads"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
-    if args.last > args.trials:
-        p.error(f"--last {args.last} exceeds --trials {args.trials}")
-    if not args.params and not args.baselines.strip():
-        p.error("nothing to validate: give --params FILE ... and/or --baselines")
-    return args
+    """The checked arguments; creates nothing. Bad input: a message and exit status 2."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/validate.py", check=_check)
 
 
 def load_candidates(args: Args):

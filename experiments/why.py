@@ -12,57 +12,43 @@ why.json and why.png into --out and prints the comparison.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
+from zltorch import cli
+from zltorch.cli import arg
 
 
 @dataclass
 class Args:
-    zl_params: tuple = ()      # ZL parameter files to explain beside Table 3
-    layout: str = "paper"      # raycast layout name or JSON path
-    agents: int = 20           # naive agents per parameter set
-    trials: int = 150          # trials per agent
-    moves: int = 400           # moves per trial
-    window: str = "120:150"    # trials FIRST:LAST whose moves are counted
-    seed: int = 40009          # seed (not a search or validation seed)
-    out: str = "results/why"   # output folder
-    threads: int = 1           # torch CPU threads
+    zl_params: tuple = arg((), "ZL parameter files to explain beside Table 3")
+    layout: str = arg("paper", "raycast layout name or JSON path")
+    agents: int = arg(20, "naive agents per parameter set")
+    trials: int = arg(150, "trials per agent")
+    moves: int = arg(400, "moves per trial")
+    window: str = arg("120:150", "trials FIRST:LAST whose moves are counted")
+    seed: int = arg(40009, "seed (choose one no search or validation used)")
+    out: str = arg("results/why", "output folder (written whole at the end)")
+    threads: int = arg(1, "torch CPU threads")
 
 
-HELP = {"zl_params": "ZL parameter files to explain beside Table 3",
-        "layout": "raycast layout name or JSON path", "agents": "naive agents per parameter set",
-        "trials": "trials per agent", "moves": "moves per trial",
-        "window": "trials FIRST:LAST whose moves are counted",
-        "seed": "seed (choose one no search or validation used)",
-        "out": "output folder (written whole at the end)", "threads": "torch CPU threads"}
-
-
-def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(prog="experiments/why.py", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.name == "zl_params":
-            p.add_argument(flag, nargs="*", default=[], help=HELP[f.name])
-        else:
-            p.add_argument(flag, type={"int": int, "str": str}[f.type], default=f.default,
-                           help=f"{HELP[f.name]} (default: {f.default!r})")
-    ns = p.parse_args(argv)
-    args = Args(**{**vars(ns), "zl_params": tuple(ns.zl_params)})
+def _check(args: Args) -> None:
     try:
         first, last = (int(x) for x in args.window.split(":"))
     except ValueError:
-        p.error(f"--window {args.window!r}: expected FIRST:LAST, e.g. 120:150")
+        raise ValueError(f"--window {args.window!r}: expected FIRST:LAST, e.g. 120:150") from None
     if not 0 <= first < last <= args.trials:
-        p.error(f"--window {args.window}: expected 0 <= FIRST < LAST <= --trials {args.trials}")
+        raise ValueError(f"--window {args.window}: expected 0 <= FIRST < LAST <= --trials "
+                         f"{args.trials}")
     if args.agents < 1 or args.moves < 1:
-        p.error("--agents and --moves must be positive")
-    return args
+        raise ValueError("--agents and --moves must be positive")
+
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments; creates nothing. Bad input: a message and exit status 2."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/why.py", check=_check)
 
 
 def main(argv=None) -> int:

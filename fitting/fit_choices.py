@@ -25,13 +25,16 @@ Exit status 2 with a one-line message on bad input (missing or malformed file, b
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+from zltorch import cli
+from zltorch.cli import arg
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -41,34 +44,36 @@ def _fail(msg: str) -> None:
     sys.exit(2)
 
 
-def parse_args(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]))
-    ap.add_argument("data", nargs="?", default=None,
-                    help="choice-data file (docs/fitting_data.md); required")
-    ap.add_argument("--n-responses", type=int, default=None,
-                    help="number of response codes (arms); a code outside 1..N ('choice') or "
-                         "0..N-1 ('response') is an error naming file and line (default: the "
-                         "number seen in the data, stated in the printed header)")
-    ap.add_argument("--out", default=str(REPO / "results" / "fit_choices"), help="output directory")
-    ap.add_argument("--starts", type=int, default=5, help="random starts per subject (ZL; RW uses 2x)")
-    ap.add_argument("--iters", type=int, default=40, help="Adam iterations for ZL")
-    ap.add_argument("--lr", type=float, default=0.1, help="Adam learning rate (on the unconstrained scale)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the random starts")
-    ap.add_argument("--holdout", type=float, default=0.2,
-                    help="fraction of each subject's last trials held out (0 < f < 1)")
-    ap.add_argument("--params", default=None,
-                    help="comma-separated fitted ZL parameters (default: "
-                         "lambda_pos,lambda_neg,psi,temperature); see FIT_SPACE")
-    ap.add_argument("--outcome-us", default="win_appetitive", choices=["win_appetitive", "loss_aversive"],
-                    help="outcome -> US mapping (docs/fitting.md)")
-    ap.add_argument("--subjects", type=int, default=None, help="fit only the first N subjects")
-    ap.add_argument("--quick", action="store_true",
-                    help="smoke run: 3 subjects, 2 starts, 3 iterations")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
-    return ap.parse_args(argv)
+@dataclass
+class Args:
+    data: str | None = arg(None, "choice-data file (docs/fitting_data.md); required",
+                           positional=True)
+    n_responses: int | None = arg(None, "number of response codes (arms); a code outside 1..N "
+                                  "('choice') or 0..N-1 ('response') is an error naming file and "
+                                  "line (default: the number seen in the data, stated in the "
+                                  "printed header)", show_default=False)
+    out: str = arg(str(REPO / "results" / "fit_choices"),
+                   "output directory (default: results/fit_choices in the repository)",
+                   show_default=False)
+    starts: int = arg(5, "random starts per subject (ZL; RW uses 2x)")
+    iters: int = arg(40, "Adam iterations for ZL")
+    lr: float = arg(0.1, "Adam learning rate (on the unconstrained scale)")
+    seed: int = arg(0, "seed of the random starts")
+    holdout: float = arg(0.2, "fraction of each subject's last trials held out (0 < f < 1)")
+    params: str | None = arg(None, "comma-separated fitted ZL parameters (default: "
+                             "lambda_pos,lambda_neg,psi,temperature); see FIT_SPACE",
+                             show_default=False)
+    outcome_us: str = arg("win_appetitive", "outcome -> US mapping (docs/fitting.md)",
+                          choices=("win_appetitive", "loss_aversive"))
+    subjects: int | None = arg(None, "fit only the first N subjects", show_default=False)
+    quick: bool = arg(False, "smoke run: 3 subjects, 2 starts, 3 iterations")
+    threads: int = arg(1, "torch threads")
+    progress: bool = arg(True, "progress bars")
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments; creates nothing (:func:`main` checks them against the data)."""
+    return cli.parse(Args, argv, __doc__, prog="fit_choices.py")
 
 
 def main(argv=None) -> int:
@@ -134,7 +139,7 @@ def main(argv=None) -> int:
     mapping = TaskMapping(outcome_us=args.outcome_us)
     zl_full, zl_train = fit_zl(data, [data.mask, train], names=names, n_starts=args.starts,
                                iters=args.iters, lr=args.lr, seed=args.seed, mapping=mapping,
-                               progress=not args.no_progress)
+                               progress=args.progress)
     zl_held = zl_train.heldout_loglik(test)
     t_zl = zl_full.seconds
 

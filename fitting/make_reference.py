@@ -17,14 +17,17 @@ The file (format: docs/fitting_data.md) starts with '#' provenance lines; tune.p
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from zltorch import cli
+from zltorch.cli import arg
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -51,20 +54,26 @@ def default_name(arena: str, reps: int, trials: int, moves: int, seed: int, chan
     return f"zl_{tag}_{Path(arena).stem}_r{reps}_t{trials}_m{moves}_seed{seed}.csv"
 
 
+@dataclass
+class Args:
+    reps: int = arg(20, "repetitions = n of the curve")
+    trials: int = arg(40, "trials")
+    moves: int = arg(12, "moves per trial (the paper's 400 is far too slow to fit here)")
+    arena: str = arg("paper", "raycast layout name/path or 'grid'")
+    seed: int = arg(0, "simulation seed")
+    set: tuple = arg((), "change a ZLParams field from its Table 3 / default value (repeatable)",
+                     action="append", metavar="NAME=VALUE")
+    out: str | None = arg(None, "output CSV (default: fitting/references/<name from the "
+                          "settings>.csv)", show_default=False)
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments; creates nothing (:func:`main` checks the --set values)."""
+    return cli.parse(Args, argv, __doc__)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--reps", type=int, default=20, help="repetitions = n of the curve (default: 20)")
-    p.add_argument("--trials", type=int, default=40, help="trials (default: 40)")
-    p.add_argument("--moves", type=int, default=12,
-                   help="moves per trial (default: 12; the paper's 400 is far too slow to fit here)")
-    p.add_argument("--arena", default="paper", help="raycast layout name/path or 'grid' (default: paper)")
-    p.add_argument("--seed", type=int, default=0, help="simulation seed (default: 0)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="change a ZLParams field from its Table 3 / default value")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output CSV (default: fitting/references/<name from the settings>.csv)")
-    args = p.parse_args(argv)
+    args = parse_args(argv)
 
     import torch
     import zltorch
@@ -80,7 +89,7 @@ def main(argv=None) -> int:
     except (ValueError, TypeError) as e:
         print(f"make_reference.py: error: {e}", file=sys.stderr)
         return 2
-    out = args.out or ROOT / "fitting" / "references" / default_name(
+    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / default_name(
         args.arena, args.reps, args.trials, args.moves, args.seed, changes)
     t0 = time.perf_counter()
     rec = run_agents("zl", arena, args.reps, args.trials, args.moves, zl_params=params,

@@ -18,11 +18,14 @@ Examples:
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import sys
+from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from zltorch import cli
+from zltorch.cli import arg
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -32,26 +35,44 @@ def _fail(msg: str) -> None:
     sys.exit(2)
 
 
-def parse_args(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]))
-    ap.add_argument("--out", default=str(REPO / "results" / "recovery"), help="output directory")
-    ap.add_argument("--sets", type=int, default=50, help="number of simulated parameter sets")
-    ap.add_argument("--trials", type=int, default=100, help="bandit trials per set")
-    ap.add_argument("--probs", default="0.7,0.3", help="reward probability of each arm")
-    ap.add_argument("--params", default=None, help="comma-separated fitted parameters (default DEFAULT_FIT)")
-    ap.add_argument("--starts", type=int, default=3, help="gradient random starts per set")
-    ap.add_argument("--iters", type=int, default=40, help="Adam iterations")
-    ap.add_argument("--lr", type=float, default=0.1, help="Adam learning rate")
-    ap.add_argument("--optuna-rounds", type=int, default=15, help="lockstep rounds of the TPE studies")
-    ap.add_argument("--optuna-per-round", type=int, default=4, help="trials asked per study per round")
-    ap.add_argument("--no-optuna", action="store_true", help="gradient fits only")
-    ap.add_argument("--seed", type=int, default=0, help="seed (true values, simulation, starts, TPE)")
-    ap.add_argument("--quick", action="store_true", help="smoke run: 30 trials, 2 starts, 3 iterations, 2x2 TPE")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
-    return ap.parse_args(argv)
+@dataclass
+class Args:
+    out: str = arg(str(REPO / "results" / "recovery"),
+                   "output directory (default: results/recovery in the repository)",
+                   show_default=False)
+    sets: int = arg(50, "number of simulated parameter sets")
+    trials: int = arg(100, "bandit trials per set")
+    probs: str = arg("0.7,0.3", "reward probability of each arm")
+    params: str | None = arg(None, "comma-separated fitted parameters (default DEFAULT_FIT)",
+                             show_default=False)
+    starts: int = arg(3, "gradient random starts per set")
+    iters: int = arg(40, "Adam iterations")
+    lr: float = arg(0.1, "Adam learning rate")
+    optuna_rounds: int = arg(15, "lockstep rounds of the TPE studies")
+    optuna_per_round: int = arg(4, "trials asked per study per round")
+    optuna: bool = arg(True, "the Optuna fits beside the gradient fits (--no-optuna: gradient "
+                       "fits only)")
+    seed: int = arg(0, "seed (true values, simulation, starts, TPE)")
+    quick: bool = arg(False, "smoke run: 30 trials, 2 starts, 3 iterations, 2x2 TPE")
+    threads: int = arg(1, "torch threads")
+    progress: bool = arg(True, "progress bars")
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments; creates nothing (:func:`main` checks them)."""
+    return cli.parse(Args, argv, __doc__, prog="recover.py")
+
+
+def settings(args: Args) -> dict:
+    """The arguments as recovery.json records them (the option names of the command line:
+    ``no_optuna`` and ``no_progress``), without ``out``."""
+    d = {}
+    for k, v in asdict(args).items():
+        if k in ("optuna", "progress"):
+            d[f"no_{k}"] = not v
+        elif k != "out":
+            d[k] = v
+    return d
 
 
 def main(argv=None) -> int:
@@ -90,7 +111,7 @@ def main(argv=None) -> int:
     res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=probs,
                        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
                        optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
-                       progress=not args.no_progress, skip_optuna=args.no_optuna)
+                       progress=args.progress, skip_optuna=not args.optuna)
 
     rows = []
     for i in range(args.sets):
@@ -107,7 +128,7 @@ def main(argv=None) -> int:
         w.writeheader()
         w.writerows(rows)
     summary = {
-        "settings": {k: v for k, v in vars(args).items() if k not in ("out",)} | {"params": list(names)},
+        "settings": settings(args) | {"params": list(names)},
         "r_gradient": res.r_gradient, "r_optuna": res.r_optuna,
         "identified_gradient": {n: identification(res.r_gradient[n]) for n in names},
         "identified_optuna": {n: identification(res.r_optuna[n]) for n in names},
@@ -121,7 +142,7 @@ def main(argv=None) -> int:
     }
     with open(out / "recovery.json", "w") as f:
         json.dump(summary, f, indent=2, default=str)
-    _plot(res, names, out / "recovery.png", skip_optuna=args.no_optuna)
+    _plot(res, names, out / "recovery.png", skip_optuna=not args.optuna)
 
     print(f"\n{'parameter':>12} {'scale':>6} {'r gradient':>11} {'r optuna':>9}  verdict (gradient)")
     for n in names:

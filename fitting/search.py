@@ -16,75 +16,51 @@ each its own --seed). --export-top N writes the top N sets as parameter files
 
 from __future__ import annotations
 
-import argparse
 import shlex
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
+from zltorch import cli
+from zltorch.cli import arg
 
 
 @dataclass
 class Args:
-    kind: str = "zl"            # agent searched: zl, zl_raw, q4 or q32
-    arena: str = "paper"        # raycast layout name or JSON path, or grid
-    storage: str = ""           # Optuna storage URL (sqlite:///F.db, postgresql://..., journal:PATH)
-    study_name: str = ""        # study name ("" = search-<kind>-<arena>)
-    rounds: int = 1             # rounds run by this invocation (0: only export)
-    batch: int = 64             # parameter sets per round, simulated in one batch
-    reps: int = 8               # repetitions per set
-    seed_blocks: int = 2        # blocks of repetitions; the median pruner acts after each but the last
-    trials: int = 150           # trials per repetition (§4.3: 150)
-    moves: int = 400            # moves per trial (§4.3: 400)
-    last: int = 30              # the score counts the last LAST trials (Fig. 10: 30)
-    travel_cells: int = 10      # a collision-free trial travels when it visits >= this many 10 cm cells
-    seed: int = 0               # seed of the sampler and the simulations (one per worker)
-    export_top: int = 0         # write the top N sets as parameter files into --out
-    out: str = ""               # folder for --export-top ("" = results/search-<kind>)
-    threads: int = 1            # torch CPU threads
-    progress: bool = True       # progress bar over rounds
+    kind: str = arg("zl",
+                    "agent searched: zl, zl_raw, q4 or q32", choices=("zl", "zl_raw", "q4", "q32"))
+    arena: str = arg("paper", "raycast layout name or JSON path, or grid")
+    storage: str = arg("",
+                       "Optuna storage URL (sqlite:///F.db, postgresql://user@host/db, "
+                       "journal:PATH)")
+    study_name: str = arg("", "study name (default: search-<kind>-<arena>)")
+    rounds: int = arg(1, "rounds run by this invocation (0: only export)")
+    batch: int = arg(64, "parameter sets per round, simulated in one batch")
+    reps: int = arg(8, "repetitions per set")
+    seed_blocks: int = arg(2,
+                           "blocks of repetitions; the median pruner acts after each but the last")
+    trials: int = arg(150, "trials per repetition (§4.3: 150)")
+    moves: int = arg(400, "moves per trial (§4.3: 400)")
+    last: int = arg(30, "the score counts the last LAST trials (Fig. 10: 30)")
+    travel_cells: int = arg(10,
+                            "a collision-free trial travels when it visits >= this many coverage "
+                            "cells")
+    seed: int = arg(0, "seed of the sampler and the simulations (give each worker its own)")
+    export_top: int = arg(0, "write the top N sets as parameter files into --out")
+    out: str = arg("", "folder for --export-top (default: results/search-<kind>)")
+    threads: int = arg(1, "torch CPU threads")
+    progress: bool = arg(True, "progress bar over rounds (--no-progress: none)")
 
 
-HELP = {  # one line per field, shown by --help
-    "kind": "agent searched: zl, zl_raw, q4 or q32",
-    "arena": "raycast layout name or JSON path, or grid",
-    "storage": "Optuna storage URL (sqlite:///F.db, postgresql://user@host/db, journal:PATH)",
-    "study_name": "study name (default: search-<kind>-<arena>)",
-    "rounds": "rounds run by this invocation (0: only export)",
-    "batch": "parameter sets per round, simulated in one batch",
-    "reps": "repetitions per set",
-    "seed_blocks": "blocks of repetitions; the median pruner acts after each but the last",
-    "trials": "trials per repetition (§4.3: 150)",
-    "moves": "moves per trial (§4.3: 400)",
-    "last": "the score counts the last LAST trials (Fig. 10: 30)",
-    "travel_cells": "a collision-free trial travels when it visits >= this many coverage cells",
-    "seed": "seed of the sampler and the simulations (give each worker its own)",
-    "export_top": "write the top N sets as parameter files into --out",
-    "out": "folder for --export-top (default: results/search-<kind>)",
-    "threads": "torch CPU threads",
-    "progress": "progress bar over rounds (--no-progress: none)",
-}
+def _check(args: Args) -> None:
+    if not args.storage:
+        raise ValueError("--storage is required (e.g. sqlite:///results/search.db)")
+    if args.export_top < 0 or args.threads < 1:
+        raise ValueError("--export-top must be >= 0 and --threads >= 1")
 
 
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(prog="fitting/search.py", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                           help=HELP[f.name])
-        else:
-            typ = {"int": int, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
-            kw = {"choices": ("zl", "zl_raw", "q4", "q32")} if f.name == "kind" else {}
-            p.add_argument(flag, type=typ, default=f.default, help=f"{HELP[f.name]} "
-                           f"(default: {f.default!r})", **kw)
-    args = Args(**vars(p.parse_args(argv)))
-    if not args.storage:
-        p.error("--storage is required (e.g. sqlite:///results/search.db)")
-    if args.export_top < 0 or args.threads < 1:
-        p.error("--export-top must be >= 0 and --threads >= 1")
-    return args
+    """The checked arguments; creates nothing. Bad input: a message and exit status 2."""
+    return cli.parse(Args, argv, __doc__, prog="fitting/search.py", check=_check)
 
 
 def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:

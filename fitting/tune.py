@@ -14,10 +14,13 @@ optuna_importance.png, trials.csv (and study.db, the default storage).  docs/fit
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+from zltorch import cli
+from zltorch.cli import arg
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0.csv"
@@ -54,77 +57,92 @@ def _space_table() -> str:
     return "\n".join(rows)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="fitting/tune.py", description=__doc__.split("\n\n")[0],
-        epilog=EPILOG.format(space=_space_table()),
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    a = p.add_argument
-    a("--objective", choices=("fit", "performance"), default="fit",
-      help="fit a reference curve, or maximise task performance (default: fit)")
-    a("--reference", type=Path, default=None,
-      help=f"reference curve CSV for --objective fit (default: "
-           f"{DEFAULT_REFERENCE.relative_to(ROOT)})")
-    a("--reference-agent", default=None, help="curve (agent column) to fit (default: zl, or the only one)")
-    a("--rounds", type=int, default=None, help="rounds run by this invocation (default: 4; --quick: 2)")
-    a("--batch", "-K", type=int, default=None, help="K parameter sets per round (default: 8)")
-    a("--reps", "-R", type=int, default=None, help="R repetitions per set (default: 4; --quick: 2)")
-    a("--trials", type=int, default=None,
-      help="trials per repetition (default: fit: the reference's; performance: 60); with fit, "
-           "fewer trials fit the first TRIALS trials of the reference")
-    a("--moves", type=int, default=None,
-      help="moves per trial (default: fit: the reference's '# moves:' line; performance: 20)")
-    a("--arena", default=None,
-      help="raycast layout name or JSON path, or 'grid' (default: the reference's '# arena:', or paper)")
-    a("--seed", type=int, default=0, help="seed of the sampler and the simulations (default: 0)")
-    a("--seed-blocks", type=int, default=2,
-      help="split the R repetitions into this many seed blocks, pruning after each (default: 2)")
-    a("--pruner", choices=("median", "none"), default="median", help="(default: median)")
-    a("--last", type=int, default=30, help="performance: score the last LAST trials (default: 30)")
-    a("--min-forward", type=float, default=0.3,
-      help="performance: forward-move fraction below which the score is scaled down (default: 0.3; 0: off)")
-    a("--storage", default=None, help="Optuna storage URL (default: sqlite:///OUT/study.db)")
-    a("--study-name", default=None,
-      help="study name (default: zl-fit-<reference stem> or zl-performance-<arena>)")
-    a("--space", type=Path, default=None, help="search-space JSON/TOML file (see zltorch/fit/search_space.py)")
-    a("--params", nargs="+", default=[], metavar="NAME=LOW:HIGH[:log]",
-      help="override/add dimensions (NAME=drop removes one)")
-    a("--only", action="store_true", help="the --params alone make the search space")
-    a("--heartbeat", type=int, default=20,
-      help="seconds between heartbeats of running trials (RDB storages; 0: off; default: 20)")
-    a("--grace", type=int, default=None,
-      help="a running trial with no heartbeat for GRACE s is failed and re-enqueued (default: 4 x heartbeat)")
-    a("--enqueue-table3", action="store_true",
-      help="a new study's first trial is Table 3 itself (how well do the paper's values score?)")
-    a("--out", type=Path, default=None, help="output folder (default: results/tune-<timestamp>)")
-    a("--quick", action="store_true",
-      help="tiny run (first 6 trials, K=8, R=2, 2 rounds): under a minute, every file written")
-    a("--no-progress", action="store_true", help="no progress bar")
-    return p
+@dataclass
+class Args:
+    objective: str = arg("fit", "fit a reference curve, or maximise task performance",
+                         choices=("fit", "performance"))
+    reference: str | None = arg(None, "reference curve CSV for --objective fit (default: "
+                                f"{DEFAULT_REFERENCE.relative_to(ROOT)})", show_default=False)
+    reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
+                                      "only one)", show_default=False)
+    rounds: int | None = arg(None, "rounds run by this invocation (default: 4; --quick: 2)",
+                             show_default=False)
+    batch: int | None = arg(None, "K parameter sets per round (default: 8)", aliases=("-K",),
+                            show_default=False)
+    reps: int | None = arg(None, "R repetitions per set (default: 4; --quick: 2)",
+                           aliases=("-R",), show_default=False)
+    trials: int | None = arg(None, "trials per repetition (default: fit: the reference's; "
+                             "performance: 60); with fit, fewer trials fit the first TRIALS "
+                             "trials of the reference", show_default=False)
+    moves: int | None = arg(None, "moves per trial (default: fit: the reference's '# moves:' "
+                            "line; performance: 20)", show_default=False)
+    arena: str | None = arg(None, "raycast layout name or JSON path, or 'grid' (default: the "
+                            "reference's '# arena:', or paper)", show_default=False)
+    seed: int = arg(0, "seed of the sampler and the simulations")
+    seed_blocks: int = arg(2, "split the R repetitions into this many seed blocks, pruning "
+                           "after each")
+    pruner: str = arg("median", "MedianPruner after each seed block, or none",
+                      choices=("median", "none"))
+    last: int = arg(30, "performance: score the last LAST trials")
+    min_forward: float = arg(0.3, "performance: forward-move fraction below which the score is "
+                             "scaled down (0: off)")
+    storage: str | None = arg(None, "Optuna storage URL (default: sqlite:///OUT/study.db)",
+                              show_default=False)
+    study_name: str | None = arg(None, "study name (default: zl-fit-<reference stem> or "
+                                 "zl-performance-<arena>)", show_default=False)
+    space: str | None = arg(None, "search-space JSON/TOML file (see "
+                            "zltorch/fit/search_space.py)", show_default=False)
+    params: tuple = arg((), "override/add dimensions (NAME=drop removes one)", nargs="+",
+                        metavar="NAME=LOW:HIGH[:log]")
+    only: bool = arg(False, "the --params alone make the search space")
+    heartbeat: int = arg(20, "seconds between heartbeats of running trials (RDB storages; "
+                         "0: off)")
+    grace: int | None = arg(None, "a running trial with no heartbeat for GRACE s is failed and "
+                            "re-enqueued (default: 4 x heartbeat)", show_default=False)
+    enqueue_table3: bool = arg(False, "a new study's first trial is Table 3 itself (how well do "
+                               "the paper's values score?)")
+    out: str | None = arg(None, "output folder (default: results/tune-<timestamp>)",
+                          show_default=False)
+    quick: bool = arg(False, "tiny run (first 6 trials, K=8, R=2, 2 rounds): under a minute, "
+                      "every file written")
+    progress: bool = arg(True, "progress bar")
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    # imports after parsing, so that --help is fast
-    from zltorch.fit.curves import CurveFormatError
-    from zltorch.fit.optuna_study import StorageError, TuneConfig, run_study, write_outputs
-    from zltorch.fit.search_space import build_space
-
+def _defaults(args: Args) -> None:
+    """The defaults that depend on --quick: --rounds, --batch, --reps (and --trials)."""
     defaults = {"rounds": 4, "batch": 8, "reps": 4}
     if args.quick:
         defaults = {"rounds": 2, "batch": 8, "reps": 2, "trials": 6}
     for name, value in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
-    out = args.out or ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}"
-    reference = args.reference
+
+
+def parse_args(argv=None) -> Args:
+    """The arguments, with --quick's defaults; creates nothing. The search-space table of the
+    epilog is read from zltorch.fit.search_space."""
+    description, rest = cli.describe(__doc__)
+    return cli.parse(Args, argv, description, f"{rest}\n\n{EPILOG.format(space=_space_table())}",
+                     prog="fitting/tune.py", check=_defaults)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    # imports after parsing, so that --help is fast
+    from zltorch.fit.curves import CurveFormatError
+    from zltorch.fit.optuna_study import StorageError, TuneConfig, run_study, write_outputs
+    from zltorch.fit.search_space import build_space
+
+    out = Path(args.out) if args.out else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}"
+    reference = Path(args.reference) if args.reference else None
     if args.objective == "fit" and reference is None:
         reference = DEFAULT_REFERENCE
     import optuna
     optuna.logging.set_verbosity(optuna.logging.WARNING)   # tune.py prints its own summary
     t0 = time.perf_counter()
     try:
-        space = build_space(args.space, args.params, args.only)
+        space = build_space(Path(args.space) if args.space else None, list(args.params),
+                            args.only)
         from zltorch.fit.optuna_study import load_reference
         arena = args.arena
         if arena is None:
@@ -136,7 +154,7 @@ def main(argv=None) -> int:
             batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
             pruner=args.pruner, last=args.last, min_forward=args.min_forward, storage=args.storage,
             study_name=args.study_name, out=Path(out), heartbeat=args.heartbeat, grace=args.grace,
-            progress=not args.no_progress, enqueue_base=args.enqueue_table3)
+            progress=args.progress, enqueue_base=args.enqueue_table3)
         cfg.validate()
         try:
             Path(out).mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,9 @@
 """Tests of the arenas (Gutnisky & Zanutto 2004, §4.1-4.2, Table 1, Figs 2-5).
 
-The batched raycast is checked against ``reference_energy``, a plain-loop transcription of the
-same ray-fan integral written here independently of zltorch (agents, cones, rays and segments each
-a Python loop); collisions against an independent end-pose overlap check.
+The batched raycast is checked against ``reference_energy`` (zltorch/reference.py), a plain-loop
+transcription of the same ray-fan integral written independently of the batched code (agents,
+cones, rays and segments each a Python loop); collisions against an independent end-pose overlap
+check (``wholly_clear``).
 """
 
 from __future__ import annotations
@@ -17,109 +18,10 @@ from hypothesis import strategies as st
 
 from zltorch.arena import GridArena, RaycastArena, draw_arena, free_path, raw_code
 from zltorch.arena.layout import parse_layout
+from zltorch.reference import (point_in_polygon, random_clear_poses, reference_energy,
+                               robot_square, segments_cross, wholly_clear)
 
 torch.set_num_threads(1)
-
-
-# ----------------------------------------------------------------------------- references
-def reference_energy(arena: RaycastArena, poses) -> np.ndarray:
-    """Plain loops: for each pose, sensor and ray, the nearest hit over all segments; the ray adds
-    ``dθ / h`` (h: perpendicular distance from the sensor to the hit segment's line)."""
-    segs = arena.segments.tolist()
-    sensors = arena.sensor_positions.tolist()
-    faces = arena.sensor_angles.tolist()
-    offs = arena.ray_offsets.tolist()
-    out = np.zeros((len(poses), 5))
-    for b, (x, y, th) in enumerate(poses):
-        c, s = math.cos(th), math.sin(th)
-        for k, ((pf, pl), face) in enumerate(zip(sensors, faces)):
-            ox, oy = x + pf * c - pl * s, y + pf * s + pl * c
-            # Skip segments that are certainly out of reach (cheap and does not change the result).
-            near = []
-            for ax, ay, bx, by in segs:
-                if min(ax, bx) - arena.reach <= ox <= max(ax, bx) + arena.reach and min(ay, by) - arena.reach <= oy <= max(ay, by) + arena.reach:
-                    near.append((ax, ay, bx, by))
-            total = 0.0
-            for off in offs:
-                ux, uy = math.cos(th + face + off), math.sin(th + face + off)
-                best_t, best_h = math.inf, None
-                for ax, ay, bx, by in near:
-                    dx, dy = bx - ax, by - ay
-                    den = ux * dy - uy * dx
-                    if den == 0.0:
-                        continue
-                    wx, wy = ax - ox, ay - oy
-                    t = (wx * dy - wy * dx) / den
-                    u = (wx * uy - wy * ux) / den
-                    if 0.0 < t <= arena.reach and 0.0 <= u <= 1.0 and t < best_t:
-                        best_t = t
-                        best_h = abs(wx * dy - wy * dx) / math.hypot(dx, dy)
-                if best_h is not None:
-                    total += arena.ray_width / best_h
-            out[b, k] = arena.energy_scale * total
-    return out
-
-
-def _square(x, y, th, half=5.0):
-    c, s = math.cos(th), math.sin(th)
-    return [(x + f * c - l * s, y + f * s + l * c) for f, l in ((half, half), (half, -half), (-half, -half), (-half, half))]
-
-
-def _orient(a, b, c):
-    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-
-
-def _seg_cross(p1, p2, q1, q2) -> bool:
-    d1, d2 = _orient(q1, q2, p1), _orient(q1, q2, p2)
-    d3, d4 = _orient(p1, p2, q1), _orient(p1, p2, q2)
-    if ((d1 > 0 > d2) or (d1 < 0 < d2)) and ((d3 > 0 > d4) or (d3 < 0 < d4)):
-        return True
-
-    def on(a, b, p):
-        return abs(_orient(a, b, p)) < 1e-9 and min(a[0], b[0]) - 1e-9 <= p[0] <= max(a[0], b[0]) + 1e-9 and min(a[1], b[1]) - 1e-9 <= p[1] <= max(a[1], b[1]) + 1e-9
-
-    return on(q1, q2, p1) or on(q1, q2, p2) or on(p1, p2, q1) or on(p1, p2, q2)
-
-
-def _inside(poly, p) -> bool:
-    x, y, inside = p[0], p[1], False
-    for i in range(len(poly)):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % len(poly)]
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside
-
-
-def wholly_clear(arena: RaycastArena, x, y, th) -> bool:
-    """Independent check: the robot's square touches no segment and lies in no obstacle."""
-    sq = _square(x, y, th, arena.robot_size / 2)
-    edges = [(sq[i], sq[(i + 1) % 4]) for i in range(4)]
-    for ax, ay, bx, by in arena.segments.tolist():
-        a, b = (ax, ay), (bx, by)
-        if _inside(sq, a) or _inside(sq, b) or any(_seg_cross(a, b, p, q) for p, q in edges):
-            return False
-    if not (0 < x < arena.size and 0 < y < arena.size):
-        return False
-    return not any(_inside(poly, (x, y)) for poly in arena.layout.obstacles)
-
-
-def random_clear_poses(arena: RaycastArena, n: int, seed: int) -> list[tuple[float, float, float]]:
-    """Poses near walls (within 12 cm of a random segment point) and anywhere, all wholly clear."""
-    rng = np.random.default_rng(seed)
-    segs = arena.segments.numpy()
-    out = []
-    while len(out) < n:
-        if rng.random() < 0.8:
-            ax, ay, bx, by = segs[rng.integers(len(segs))]
-            u = rng.random()
-            x = ax + u * (bx - ax) + rng.uniform(-12, 12)
-            y = ay + u * (by - ay) + rng.uniform(-12, 12)
-        else:
-            x, y = rng.uniform(0, arena.size, 2)
-        th = rng.uniform(-math.pi, math.pi)
-        if wholly_clear(arena, x, y, th):
-            out.append((x, y, th))
-    return out
 
 
 def single_wall_arena(wall, size=100.0, start=(50.0, 50.0, 90.0), **kw) -> RaycastArena:
@@ -298,10 +200,10 @@ def test_field_layout_loads_by_name_and_its_start_is_free():
         assert o.start_pose != arena.start_pose
     # Free and not touching: the square grown by 1 cm on every side is still wholly clear.
     assert wholly_clear(arena, x, y, th)
-    grown = _square(x, y, th, arena.robot_size / 2 + 1.0)
+    grown = robot_square(x, y, th, arena.robot_size / 2 + 1.0)
     for ax, ay, bx, by in arena.segments.tolist():
-        assert not any(_seg_cross((ax, ay), (bx, by), grown[i], grown[(i + 1) % 4]) for i in range(4))
-        assert not _inside(grown, (ax, ay)) and not _inside(grown, (bx, by))
+        assert not any(segments_cross((ax, ay), (bx, by), grown[i], grown[(i + 1) % 4]) for i in range(4))
+        assert not point_in_polygon(grown, (ax, ay)) and not point_in_polygon(grown, (bx, by))
     s = arena.reset(1)
     assert not arena.outcomes(s).any()  # all three moves possible from the start
     # Only the right-facing sensor sees the diagonal wall beside the start: free path ahead.

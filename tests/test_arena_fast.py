@@ -19,10 +19,8 @@ warning (so it shows in pytest's summary); anything else fails.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,16 +28,13 @@ import torch
 
 from zltorch.arena import RaycastArena
 from zltorch.kernels.arena_kernel import arena_kernel_available, arena_kernel_info
+from zltorch.reference import random_clear_poses, wholly_clear
 
 torch.set_num_threads(1)
 
 pytestmark = pytest.mark.skipif(not arena_kernel_available(),
                                 reason=f"C arena kernel unavailable: {arena_kernel_info()['reason']}")
 
-_spec = importlib.util.spec_from_file_location("test_arena_ref", Path(__file__).with_name("test_arena.py"))
-_ref = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_ref)
-random_clear_poses = _ref.random_clear_poses
 
 REL = 1e-6  # "within 1e-6 of the threshold"
 
@@ -178,7 +173,7 @@ def test_energies_bits_and_flags_equal_torch_on_random_poses(dtype, layout, pape
     a64 = paper64 if layout == "paper" else RaycastArena(layout, dtype=torch.float64, backend="torch")
     assert ac.backend == "c" and at.backend == "torch"
     poses = random_clear_poses(a64, 1000, seed=11) + near_wall_poses(a64, 500, seed=12)
-    clear = torch.tensor([_ref.wholly_clear(a64, *p) for p in poses])
+    clear = torch.tensor([wholly_clear(a64, *p) for p in poses])
     assert clear[:1000].all() and not clear.all()
     st = at.make_state(*zip(*poses))
     e_t, e_c = at.energy(st), ac.energy(st)

@@ -8,9 +8,7 @@ import torch
 from zltorch import ZLNetwork, ZLParams
 from zltorch.move import MoveRandom, draw_move_random, run_move
 from zltorch.network import StepRandom, Relaxation
-from zltorch.params import NUMERIC_FIELDS
-
-from scalar_reference import ScalarZL
+from zltorch.reference import ScalarZL, agent_dict, options
 
 B = 10
 
@@ -34,17 +32,6 @@ def varied_params(batch=B, **options):
         kappa=spread("kappa"), nu=spread("nu"), sigma=spread("sigma"),
         w_init=torch.linspace(-0.2, 0.3, batch, dtype=torch.float64),
         random_response_prob=torch.linspace(0.0, 0.6, batch, dtype=torch.float64), **options)
-
-
-def agent_dict(params, b):
-    return {name: float(getattr(params, name)[b]) if isinstance(getattr(params, name), torch.Tensor)
-            else float(getattr(params, name)) for name in NUMERIC_FIELDS}
-
-
-def options(params):
-    return {k: getattr(params, k) for k in ("w_bound", "trace_reset", "no_response", "move_steps",
-                                             "cs_steps", "response_steps", "us_steps",
-                                             "explore_noise_step")}
 
 
 def assert_state_matches(state, refs, rel=1e-9, abs_=1e-12):

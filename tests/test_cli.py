@@ -1,0 +1,95 @@
+"""zltorch.cli: the scripts' one argument convention (issue 10 item 5)."""
+
+from __future__ import annotations
+
+import ast
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from zltorch import cli
+from zltorch.cli import arg
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted(p for d in ("experiments", "fitting", "benchmarks") for p in (ROOT / d).glob("*.py"))
+
+
+@dataclass
+class Args:
+    reps: int = arg(50, "repetitions")
+    rate: float = arg(0.5, "a rate")
+    arena: str = arg("raycast", "arena", choices=("raycast", "grid"))
+    progress: bool = arg(True, "progress bar")
+    quick: bool = arg(False, "a small run")
+    files: tuple = arg((), "files")
+    name: str | None = arg(None, "a name", show_default=False)
+    batch: int = arg(8, "sets per round", aliases=("-K",))
+    set: tuple = arg((), "NAME=VALUE, repeatable", action="append")
+
+
+def _check(args: Args) -> None:
+    if args.reps < 1:
+        raise ValueError(f"--reps must be a positive integer, got {args.reps}")
+
+
+def test_defaults_types_and_flags():
+    a = cli.parse(Args, [], "Title.\n\nWrites nothing.")
+    assert a == Args() and a.files == () and a.name is None
+    a = cli.parse(Args, ["--reps", "3", "--rate", "0.25", "--arena", "grid", "--no-progress",
+                         "--quick", "--files", "a", "b", "--name", "x", "-K", "4",
+                         "--set", "mu=1", "--set", "nu=2"])
+    assert (a.reps, a.rate, a.arena, a.progress, a.quick) == (3, 0.25, "grid", False, True)
+    assert a.files == ("a", "b") and a.name == "x" and a.batch == 4
+    assert a.set == ("mu=1", "nu=2")
+
+
+def test_bad_input_is_exit_2_with_the_message(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.parse(Args, ["--reps", "0"], "Title.", prog="t.py", check=_check)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "usage: t.py" in err and "t.py: error: --reps must be a positive integer, got 0" in err
+    with pytest.raises(SystemExit) as e:
+        cli.parse(Args, ["--arena", "maze"], "Title.")
+    assert e.value.code == 2 and "invalid choice: 'maze'" in capsys.readouterr().err
+
+
+def test_help_is_the_field_metadata_and_the_docstring(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.parse(Args, ["--help"], "Title line.\n\nWrites out.csv into --out.", prog="t.py")
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "Title line." in text and "Writes out.csv into --out." in text
+    assert "repetitions (default: 50)" in text and "--no-progress" in text
+    assert "a name" in text and "(default: None)" not in text
+
+
+def test_a_field_without_help_is_refused():
+    @dataclass
+    class Bad:
+        reps: int = 3
+
+    with pytest.raises(ValueError, match="no help"):
+        cli.parser(Bad, "Title.")
+    with pytest.raises(ValueError, match="help"):
+        arg(3)
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_script_uses_the_convention(script):
+    """An Args dataclass whose fields all come from cli.arg; no argparse, no help read from the
+    source, no HELP table beside the dataclass."""
+    tree = ast.parse(script.read_text())
+    imports = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imports |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert "argparse" not in imports and "inspect" not in imports
+    names = {t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets
+             if isinstance(t, ast.Name)}
+    assert "HELP" not in names
+    cls = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
+    assert cls, "no Args dataclass"
+    fields = [s for s in cls[0].body if isinstance(s, ast.AnnAssign)]
+    assert fields and all(isinstance(f.value, ast.Call) and getattr(f.value.func, "id", "") == "arg"
+                          for f in fields)
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "parse_args" for n in tree.body)
