@@ -46,8 +46,7 @@ sys.path.insert(0, str(ROOT))
 
 from zltorch import ZLParams, cli, draw_move_random, initial_state, reference  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
-from zltorch.kernels import (fused_available, kernel_info, run_move_fused,  # noqa: E402
-                             set_kernel_options)
+from zltorch.kernels import fused_available, kernel_info, run_move_fused, set_kernel_options  # noqa: E402
 from zltorch.move import MoveRandom, run_move_torch  # noqa: E402
 
 N_CS, N_R = 4, 3
@@ -358,7 +357,7 @@ def main(argv=None) -> int:
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
-            cpu = next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
+            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
     except (OSError, StopIteration):
         pass
     print(f"machine: {cpu}, {os.cpu_count()} CPUs, load average "

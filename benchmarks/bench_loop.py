@@ -52,8 +52,7 @@ from zltorch.agents.controllers import make_controller  # noqa: E402
 from zltorch.arena.raycast import RaycastArena  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
-from zltorch.fit.controller_search import (ZL_SPACE, Candidate, evaluate,  # noqa: E402
-                                           params_from_values)
+from zltorch.fit.controller_search import ZL_SPACE, Candidate, evaluate, params_from_values  # noqa: E402
 from zltorch.kernels import loop, run_move_fused, set_kernel_options  # noqa: E402
 
 

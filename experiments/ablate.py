@@ -26,6 +26,7 @@ import shutil
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
+
 from zltorch import cli
 from zltorch.cli import arg
 
@@ -93,10 +94,11 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import numpy as np
     import torch
+
     from zltorch import paramfile
     from zltorch.agents.qlearning import QParams
-    from zltorch.fit.controller_search import Candidate, evaluate
     from zltorch.arena import make_arena
+    from zltorch.fit.controller_search import Candidate, evaluate
     from zltorch.params import ZLParams
     torch.set_num_threads(args.threads)
     out, tmp = Path(args.out), Path(args.out + ".partial")

@@ -46,8 +46,16 @@ import torch
 
 from zltorch import cli, paramfile, stats
 from zltorch.cli import arg
-from zltorch.experiment import (PAPER_AGENTS, PRESETS, AgentSpec, ExperimentConfig,
-                                per_trial_rows, run_experiment, spin_check, travelled)
+from zltorch.experiment import (
+    PAPER_AGENTS,
+    PRESETS,
+    AgentSpec,
+    ExperimentConfig,
+    per_trial_rows,
+    run_experiment,
+    spin_check,
+    travelled,
+)
 from zltorch.params import ZLParams
 
 ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}

@@ -21,8 +21,14 @@ import torch
 
 from zltorch import ZLNetwork, ZLParams, cli
 from zltorch.cli import arg
-from zltorch.paradigms import (CLASSICAL_PARAMS, TABLE3, ClassicalSchedule, classical_trials,
-                               free_path_task, reward_task)
+from zltorch.paradigms import (
+    CLASSICAL_PARAMS,
+    TABLE3,
+    ClassicalSchedule,
+    classical_trials,
+    free_path_task,
+    reward_task,
+)
 
 
 @dataclass

@@ -30,7 +30,6 @@ from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from zltorch import cli, stats
@@ -123,7 +122,7 @@ def check_arena(args: Args) -> None:
     input exits 2 with its message, a missing Stable-Baselines3 / gymnasium exits 2 saying so."""
     p = cli.parser(Args, *_help_text())
     try:
-        from zltorch.envs.core import make_arena
+        from zltorch.arena import make_arena
         make_arena(args.arena, args.layout)
     except ImportError:
         p.exit(2, SB3_MISSING + "\n")
@@ -178,6 +177,7 @@ def run_repetition(args: Args, seed: int) -> list[dict]:
     """One fresh DQN agent trained for exactly ``args.episodes`` trials; their records."""
     import gymnasium
     from stable_baselines3 import DQN
+
     import zltorch.envs  # noqa: F401  (registers zltorch/Avoid-v0)
 
     env = gymnasium.make("zltorch/Avoid-v0", arena=args.arena, layout=args.layout,
@@ -281,7 +281,8 @@ def main(argv=None) -> int:
         print(SB3_MISSING, file=sys.stderr)
         return 2
     torch.set_num_threads(args.threads)
-    out = Path(args.out or Path("results") / f"dqn-{args.arena}-{Path(args.layout).stem}-{datetime.now():%Y%m%d-%H%M%S}")
+    out = Path(args.out or Path("results") / f"dqn-{args.arena}-{Path(args.layout).stem}-"
+                                              f"{datetime.now():%Y%m%d-%H%M%S}")
     tmp = out.parent / f".{out.name}.partial"
     try:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -26,6 +26,7 @@ import sys
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
+
 from zltorch import cli
 from zltorch.cli import arg
 
@@ -269,6 +270,7 @@ def print_table(result: dict, files: dict) -> None:
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
+
     from zltorch.paramfile import ParamFileError
     torch.set_num_threads(args.threads)
     out = Path(args.out)

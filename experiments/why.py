@@ -17,6 +17,7 @@ import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+
 from zltorch import cli
 from zltorch.cli import arg
 
@@ -54,9 +55,10 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
+
     from zltorch import paramfile
-    from zltorch.diagnostics import RESPONSES, STATES, diagnose_zl
     from zltorch.arena import make_arena
+    from zltorch.diagnostics import RESPONSES, STATES, diagnose_zl
     from zltorch.params import ZLParams
     torch.set_num_threads(args.threads)
     window = tuple(int(x) for x in args.window.split(":"))

@@ -23,8 +23,6 @@ Examples:
 Exit status 2 with a one-line message on bad input (missing or malformed file, bad option).
 """
 
-from __future__ import annotations
-
 import csv
 import json
 import math
@@ -168,10 +166,12 @@ def main(argv=None) -> int:
     n_total = int(data.n_trials.sum())
     chance = n_total * math.log(1.0 / data.n_responses)
     summary = {
-        "data": str(args.data), "responses": data.n_responses, "subjects": S, "trials": n_total, "heldout_trials": int(test.sum()),
+        "data": str(args.data), "responses": data.n_responses, "subjects": S, "trials": n_total,
+        "heldout_trials": int(test.sum()),
         "settings": {"zl_params": list(names), "starts": args.starts, "iters": args.iters, "lr": args.lr,
                      "seed": args.seed, "holdout_last_fraction": args.holdout, "outcome_us": args.outcome_us,
-                     "relaxation": "softmax(Y(t*)/temperature); Relaxation(omega_temperature=0.05, mean_field_pick=True)"},
+                     "relaxation": "softmax(Y(t*)/temperature); "
+                                   "Relaxation(omega_temperature=0.05, mean_field_pick=True)"},
         "zl": {"k": zl_full.k, "loglik": tot("zl_loglik"), "aic": tot("zl_aic"), "bic": tot("zl_bic"),
                "heldout_loglik": tot("zl_heldout_loglik"), "seconds": t_zl,
                "subjects_at_bound": int(zl_full.at_bound.sum())},

@@ -15,8 +15,6 @@ The file (format: docs/fitting_data.md) starts with '#' provenance lines; tune.p
 '# moves:' and '# arena:' lines to simulate at the reference's own conditions.
 """
 
-from __future__ import annotations
-
 import json
 import platform
 import sys
@@ -76,10 +74,11 @@ def main(argv=None) -> int:
     args = parse_args(argv)
 
     import torch
+
     import zltorch
+    from zltorch.arena import make_arena
     from zltorch.experiment import run_agents
     from zltorch.fit.curves import LearningCurve, save_curve
-    from zltorch.arena import make_arena
     from zltorch.params import ZLParams
 
     try:

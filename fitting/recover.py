@@ -16,8 +16,6 @@ Examples:
     python fitting/recover.py --sets 8 --quick     # smoke run
 """
 
-from __future__ import annotations
-
 import csv
 import json
 import sys

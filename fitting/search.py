@@ -20,6 +20,7 @@ import shlex
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
+
 from zltorch import cli
 from zltorch.cli import arg
 
@@ -66,6 +67,7 @@ def parse_args(argv=None) -> Args:
 def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
     """The top ``n`` completed sets as labelled parameter files; returns their paths."""
     from optuna.trial import TrialState
+
     from zltorch import paramfile
     from zltorch.fit.search_study import best_params
     n_complete = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
@@ -111,6 +113,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import optuna
     import torch
+
     from zltorch.fit.search_study import SearchConfig, StorageError, run_search, top_trials
     torch.set_num_threads(args.threads)
     optuna.logging.set_verbosity(optuna.logging.WARNING)

@@ -12,8 +12,6 @@ optuna_importance.png, trials.csv (and study.db, the default storage).  docs/fit
 "Tuning with Optuna", explains the objectives, the search space, storage, resume and pruning.
 """
 
-from __future__ import annotations
-
 import sys
 import time
 from dataclasses import dataclass

@@ -13,19 +13,26 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from zltorch.arena import GridArena, RaycastArena, draw_arena, free_path, raw_code
 from zltorch.arena.layout import parse_layout
-from zltorch.reference import (point_in_polygon, random_clear_poses, reference_energy,
-                               robot_square, segments_cross, wholly_clear)
+from zltorch.reference import (
+    point_in_polygon,
+    random_clear_poses,
+    reference_energy,
+    robot_square,
+    segments_cross,
+    wholly_clear,
+)
 
 torch.set_num_threads(1)
 
 
 def single_wall_arena(wall, size=100.0, start=(50.0, 50.0, 90.0), **kw) -> RaycastArena:
-    lay = parse_layout({"name": "test", "size": size, "start": {"x": start[0], "y": start[1], "heading_deg": start[2]}, "obstacles": [], "labyrinth": [wall] if wall else []})
+    lay = parse_layout({"name": "test", "size": size,
+                        "start": {"x": start[0], "y": start[1], "heading_deg": start[2]},
+                        "obstacles": [], "labyrinth": [wall] if wall else []})
     return RaycastArena(lay, **kw)
 
 
@@ -307,7 +314,8 @@ def test_bad_input_is_a_value_error(tmp_path):
     with pytest.raises(ValueError, match="unknown action"):
         GridArena().step(GridArena().reset(1), torch.tensor([-1]))
     bad = tmp_path / "bad.json"
-    bad.write_text('{"size": 200, "start": {"x": 100, "y": 100, "heading_deg": 90}, "obstacles": [], "labyrinth": [[0, 0, 50]]}')
+    bad.write_text('{"size": 200, "start": {"x": 100, "y": 100, "heading_deg": 90}, '
+                   '"obstacles": [], "labyrinth": [[0, 0, 50]]}')
     with pytest.raises(ValueError, match=r"labyrinth segment 0: expected \[x1, y1, x2, y2\]"):
         RaycastArena(bad)
     with pytest.raises(ValueError, match="unknown layout 'nope'"):

@@ -9,8 +9,13 @@ blocking, appetitive reward learning.
 import torch
 
 from zltorch import ZLNetwork, ZLParams
-from zltorch.paradigms import (CLASSICAL_PARAMS, ClassicalSchedule, classical_trials,
-                               free_path_task, reward_task)
+from zltorch.paradigms import (
+    CLASSICAL_PARAMS,
+    ClassicalSchedule,
+    classical_trials,
+    free_path_task,
+    reward_task,
+)
 
 B = 50
 PAIRING = ClassicalSchedule(cs_columns=(0,), us=True)

@@ -14,9 +14,10 @@ import torch
 
 gym = pytest.importorskip("gymnasium", reason="zltorch.envs needs gymnasium: pip install -e '.[gym]'")
 
-import zltorch.envs  # noqa: E402  (registers zltorch/Avoid-v0)
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
+
+import zltorch.envs  # noqa: E402, F401  (registers zltorch/Avoid-v0)
 from zltorch.arena import FREE_PATH_TABLE, GridArena, RaycastArena, free_path, raw_code  # noqa: E402
 from zltorch.envs import AvoidEnv, AvoidVectorEnv  # noqa: E402
 

@@ -12,8 +12,13 @@ from zltorch.agents import qlearning as ql
 from zltorch.agents.controllers import QController, ZLController, sensor_codes
 from zltorch.arena.freepath import free_path, raw_code
 from zltorch.arena.raycast import RaycastArena
-from zltorch.experiment import (ExperimentConfig, per_trial_rows, run_agents, run_experiment,
-                                simulate)
+from zltorch.experiment import (
+    ExperimentConfig,
+    per_trial_rows,
+    run_agents,
+    run_experiment,
+    simulate,
+)
 from zltorch.params import ZLParams
 
 
@@ -140,8 +145,9 @@ def test_per_agent_resets(arena):
     assert not rec.success[1].any() and (rec.moves[1] == c).all() and (rec.forward[1] == 0).all()
     assert n_loop == T * M                                             # the slowest agent's moves
     x0, y0, h0 = arena.start_pose
-    xs = torch.stack([l[0] for l in ctrl.log]); ys = torch.stack([l[1] for l in ctrl.log])
-    trials = torch.stack([l[3] for l in ctrl.log])
+    xs = torch.stack([e[0] for e in ctrl.log])
+    ys = torch.stack([e[1] for e in ctrl.log])
+    trials = torch.stack([e[3] for e in ctrl.log])
     # agent 1 acts from the start pose at moves 0, c, 2c, ... and never in between
     for t in range(T * c):
         at_start = math.isclose(float(xs[t, 1]), x0, abs_tol=1e-4) and math.isclose(float(ys[t, 1]), y0, abs_tol=1e-4)

@@ -7,10 +7,15 @@ import pytest
 import torch
 from scipy import stats
 
-from zltorch.fit.choices import ChoiceFormatError, load_choices
-from zltorch.fit.curves import CurveFormatError, LearningCurve, binomial_loglik, load_curve, save_curve
-
 from example_data import BANDIT, needs_bandit
+from zltorch.fit.choices import ChoiceFormatError, load_choices
+from zltorch.fit.curves import (
+    CurveFormatError,
+    LearningCurve,
+    binomial_loglik,
+    load_curve,
+    save_curve,
+)
 
 
 def write(tmp_path, text, name="f.csv"):

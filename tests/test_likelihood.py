@@ -7,9 +7,19 @@ import pytest
 import torch
 
 from zltorch.fit.choices import choice_data_from_tensors
-from zltorch.fit.likelihood import (DEFAULT_FIT, FIT_SPACE, FITTING_BASE, TaskMapping, fit_zl,
-                                    simulate_zl_bandit, theta_to_values, values_to_theta,
-                                    zl_loglik, zl_params_from_values, zl_trial_logprobs)
+from zltorch.fit.likelihood import (
+    DEFAULT_FIT,
+    FIT_SPACE,
+    FITTING_BASE,
+    TaskMapping,
+    fit_zl,
+    simulate_zl_bandit,
+    theta_to_values,
+    values_to_theta,
+    zl_loglik,
+    zl_params_from_values,
+    zl_trial_logprobs,
+)
 from zltorch.params import RANGES, _in_range
 
 # A short move (same structure as Table 2, fewer steps) keeps the finite-difference tests fast.
@@ -207,7 +217,8 @@ def test_loss_aversive_mapping_runs():
 def _run_cli(argv, capsys):
     import importlib.util
     from pathlib import Path
-    spec = importlib.util.spec_from_file_location("fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
+    spec = importlib.util.spec_from_file_location(
+        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     with pytest.raises(SystemExit) as e:
@@ -259,7 +270,8 @@ def test_cli_n_responses(tmp_path, capsys):
 def _run_main(argv):
     import importlib.util
     from pathlib import Path
-    spec = importlib.util.spec_from_file_location("fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
+    spec = importlib.util.spec_from_file_location(
+        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.main(argv)

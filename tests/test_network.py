@@ -7,7 +7,7 @@ import torch
 
 from zltorch import ZLNetwork, ZLParams
 from zltorch.move import MoveRandom, draw_move_random, run_move
-from zltorch.network import StepRandom, Relaxation
+from zltorch.network import Relaxation, StepRandom
 from zltorch.reference import ScalarZL, agent_dict, options
 
 B = 10

@@ -17,8 +17,16 @@ from zltorch.agents import qlearning as ql
 from zltorch.agents.controllers import ZLController
 from zltorch.arena.raycast import RaycastArena
 from zltorch.experiment import run_agents, simulate
-from zltorch.fit.controller_search import (Q_SPACE, SPACES, ZL_SPACE, Candidate, evaluate,
-                                           params_from_values, trial_values, travel_per_rep)
+from zltorch.fit.controller_search import (
+    Q_SPACE,
+    SPACES,
+    ZL_SPACE,
+    Candidate,
+    evaluate,
+    params_from_values,
+    travel_per_rep,
+    trial_values,
+)
 from zltorch.fit.search_study import SearchConfig, run_search, top_trials
 from zltorch.params import ZLParams
 

@@ -58,7 +58,8 @@ def test_permutation_identical_and_different():
     assert out["effect_ci"][0] < out["effect"] < out["effect_ci"][1]
     assert 0.3 < out["effect_ci"][0]
     # Seeded: the same call twice gives the same numbers.
-    assert per_repetition_test(hi, lo, 30, n_perm=500, n_boot=500) == per_repetition_test(hi, lo, 30, n_perm=500, n_boot=500)
+    assert (per_repetition_test(hi, lo, 30, n_perm=500, n_boot=500)
+            == per_repetition_test(hi, lo, 30, n_perm=500, n_boot=500))
 
 
 def test_pooled_p_much_smaller_than_per_repetition_when_heterogeneous():

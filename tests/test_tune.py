@@ -29,12 +29,25 @@ import torch
 optuna = pytest.importorskip("optuna")
 from optuna.trial import TrialState  # noqa: E402
 
-from zltorch.fit import optuna_study as os_mod  # noqa: E402
-from zltorch.fit import storage as storage_mod  # noqa: E402
-from zltorch.fit.optuna_study import (Reference, StorageError, TuneConfig, fit_nll,  # noqa: E402
-                                      open_storage, performance_value, run_study, write_outputs)
-from zltorch.fit.search_space import (DEFAULT_SPACE, Dimension, SearchSpace, build_space,  # noqa: E402
-                                      load_space_file, parse_param_override)
+from zltorch.fit import optuna_study as os_mod, storage as storage_mod  # noqa: E402
+from zltorch.fit.optuna_study import (  # noqa: E402
+    Reference,
+    StorageError,
+    TuneConfig,
+    fit_nll,
+    open_storage,
+    performance_value,
+    run_study,
+    write_outputs,
+)
+from zltorch.fit.search_space import (  # noqa: E402
+    DEFAULT_SPACE,
+    Dimension,
+    SearchSpace,
+    build_space,
+    load_space_file,
+    parse_param_override,
+)
 from zltorch.params import ZLParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -87,7 +100,8 @@ def test_overrides_merge_replace_and_drop(tmp_path):
     assert s["mu"] == Dimension("mu", 0.2, 0.5, False)
     assert "1-psi" not in s.names and "psi" in s.names and "beta" not in s.names
     f = tmp_path / "space.json"
-    f.write_text(json.dumps({"replace": True, "params": {"mu": [0.2, 0.6], "eta_i": {"low": 0.1, "high": 1, "log": True}}}))
+    f.write_text(json.dumps({"replace": True, "params": {
+        "mu": [0.2, 0.6], "eta_i": {"low": 0.1, "high": 1, "log": True}}}))
     assert build_space(f).names == ["mu", "eta_i"]
     t = tmp_path / "space.toml"
     t.write_text("[params.omega]\nlow = 0.3\nhigh = 0.9\n")
@@ -514,7 +528,9 @@ def postgres_url():
     if os.geteuid() == 0:
         shutil.chown(d, "postgres")
     port = _free_port()
-    run = lambda *a: subprocess.run(pre + list(a), capture_output=True, text=True, timeout=120)
+    def run(*a):
+        return subprocess.run(pre + list(a), capture_output=True, text=True, timeout=120)
+
     r = run(f"{bindir}/initdb", "-D", f"{d}/data", "-A", "trust", "-U", "tuner")
     if r.returncode:
         shutil.rmtree(d, ignore_errors=True)
@@ -544,13 +560,15 @@ def test_shipped_reference_is_labelled_simulated_and_regenerates(tmp_path, capsy
     import importlib.util
     text = REFERENCE.read_text()
     assert "NOT data from Gutnisky & Zanutto" in text and "# seed: 0" in text
-    cmd = next(l for l in text.splitlines() if l.startswith("# command:"))
+    cmd = next(ln for ln in text.splitlines() if ln.startswith("# command:"))
     argv = cmd.split("make_reference.py", 1)[1].split()
     spec = importlib.util.spec_from_file_location("make_reference", ROOT / "fitting" / "make_reference.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.main(argv + ["--out", str(tmp_path / "again.csv")]) == 0
-    strip = lambda t: [l for l in t.splitlines() if not l.startswith("#")]
+    def strip(t):
+        return [ln for ln in t.splitlines() if not ln.startswith("#")]
+
     assert strip((tmp_path / "again.csv").read_text()) == strip(text), (
         f"the engine no longer reproduces {REFERENCE.name}; if the change is intended, regenerate "
         f"it: {cmd[len('# command: '):]}")

@@ -36,7 +36,8 @@ __all__ = ["arg", "parser", "parse", "describe"]
 
 def arg(default: Any = dataclasses.MISSING, help: str = "", **meta) -> Any:
     """A dataclass field with its --help line (and optional ``choices``, ``metavar``, ``nargs``,
-    ``type``, ``action="append"`` for a tuple, ``aliases`` such as ``("-K",)``, ``show_default``; ``positional=True`` for an argument without ``--``, optional
+    ``type``, ``action="append"`` for a tuple, ``aliases`` such as ``("-K",)``,
+    ``show_default``; ``positional=True`` for an argument without ``--``, optional
     unless ``nargs`` says otherwise) in its metadata. A tuple or list default is copied per instance."""
     if not help:
         raise ValueError("every option needs its one-line help")

@@ -189,7 +189,9 @@ def reference_energy(arena: RaycastArena, poses) -> np.ndarray:
             # Skip segments that are certainly out of reach (cheap and does not change the result).
             near = []
             for ax, ay, bx, by in segs:
-                if min(ax, bx) - arena.reach <= ox <= max(ax, bx) + arena.reach and min(ay, by) - arena.reach <= oy <= max(ay, by) + arena.reach:
+                r = arena.reach
+                if (min(ax, bx) - r <= ox <= max(ax, bx) + r
+                        and min(ay, by) - r <= oy <= max(ay, by) + r):
                     near.append((ax, ay, bx, by))
             total = 0.0
             for off in offs:
@@ -215,7 +217,8 @@ def reference_energy(arena: RaycastArena, poses) -> np.ndarray:
 def robot_square(x, y, th, half=5.0):
     """The corners of the robot's square (half side ``half``) at pose (x, y, th)."""
     c, s = math.cos(th), math.sin(th)
-    return [(x + f * c - l * s, y + f * s + l * c) for f, l in ((half, half), (half, -half), (-half, -half), (-half, half))]
+    corners = ((half, half), (half, -half), (-half, -half), (-half, half))   # (forward, left)
+    return [(x + f * c - lt * s, y + f * s + lt * c) for f, lt in corners]
 
 
 def _orient(a, b, c):
@@ -230,7 +233,9 @@ def segments_cross(p1, p2, q1, q2) -> bool:
         return True
 
     def on(a, b, p):
-        return abs(_orient(a, b, p)) < 1e-9 and min(a[0], b[0]) - 1e-9 <= p[0] <= max(a[0], b[0]) + 1e-9 and min(a[1], b[1]) - 1e-9 <= p[1] <= max(a[1], b[1]) + 1e-9
+        return (abs(_orient(a, b, p)) < 1e-9
+                and min(a[0], b[0]) - 1e-9 <= p[0] <= max(a[0], b[0]) + 1e-9
+                and min(a[1], b[1]) - 1e-9 <= p[1] <= max(a[1], b[1]) + 1e-9)
 
     return on(q1, q2, p1) or on(q1, q2, p2) or on(p1, p2, q1) or on(p1, p2, q2)
 

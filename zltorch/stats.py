@@ -214,7 +214,8 @@ def pairwise_tests(per_rep_success: dict, last: int = 30, level: float = 0.95, s
             {
                 "a": a,
                 "b": b,
-                "pooled_chi2": pooled_chi2(agents[a]["successes"], agents[a]["n"], agents[b]["successes"], agents[b]["n"]),
+                "pooled_chi2": pooled_chi2(agents[a]["successes"], agents[a]["n"],
+                                           agents[b]["successes"], agents[b]["n"]),
                 "per_repetition": per_repetition_test(counts[a], counts[b], last, level=level, seed=seed, **kwargs),
             }
         )

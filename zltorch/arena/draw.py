@@ -72,21 +72,24 @@ def draw_arena(
 
     # The robot at its start pose, with the five sensor cones (Fig. 2) on the continuous arena.
     sx, sy, sh = arena.start_pose
-    ax.add_patch(Polygon(arena.robot_polygon(sx, sy, sh) + offset, closed=True, facecolor="tab:orange", edgecolor="k", lw=0.8, zorder=5))
+    ax.add_patch(Polygon(arena.robot_polygon(sx, sy, sh) + offset, closed=True,
+                         facecolor="tab:orange", edgecolor="k", lw=0.8, zorder=5))
     if show_sensors and not grid:
         c, s = np.cos(sh), np.sin(sh)
         for (pf, pl), face in zip(arena.sensor_positions.numpy(), arena.sensor_angles.numpy()):
             ox, oy = sx + pf * c - pl * s, sy + pf * s + pl * c
             mid = np.degrees(sh + face)
             half = np.degrees(arena.cone_angle) / 2
-            ax.add_patch(Wedge((ox, oy), arena.reach, mid - half, mid + half, facecolor="tab:red", alpha=0.18, edgecolor="tab:red", lw=0.4, zorder=4))
+            ax.add_patch(Wedge((ox, oy), arena.reach, mid - half, mid + half, facecolor="tab:red",
+                               alpha=0.18, edgecolor="tab:red", lw=0.4, zorder=4))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, arr in enumerate(arrays):
         col = colours[i % len(colours)]
         lab = labels[i] if labels is not None and i < len(labels) else None
         ax.plot(arr[:, 0] + offset, arr[:, 1] + offset, "-", color=col, lw=1.0, label=lab, zorder=6)
         if arr.shape[1] == 3:
-            ax.add_patch(Polygon(arena.robot_polygon(*arr[-1]) + offset, closed=True, fill=False, edgecolor=col, lw=1.0, zorder=7))
+            ax.add_patch(Polygon(arena.robot_polygon(*arr[-1]) + offset, closed=True, fill=False,
+                                 edgecolor=col, lw=1.0, zorder=7))
     if labels:
         ax.legend(loc="upper left", fontsize=8)
     ax.set_aspect("equal")

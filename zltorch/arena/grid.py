@@ -50,7 +50,8 @@ def parse_grid(text: str, source: str = "map") -> tuple[np.ndarray, tuple[int, i
             raise ValueError(f"{source}: row {i} has {len(ln)} cells, expected {width} like row 0")
         bad = set(ln) - set("#.") - set(_START)
         if bad:
-            raise ValueError(f"{source}: row {i} has unknown cell characters {sorted(bad)}; expected '#', '.', or a start marker ^ S > v <")
+            raise ValueError(f"{source}: row {i} has unknown cell characters {sorted(bad)}; "
+                             f"expected '#', '.', or a start marker ^ S > v <")
     starts = [(r, c) for r, ln in enumerate(lines) for c, ch in enumerate(ln) if ch in _START]
     if not starts:
         raise ValueError(f"{source}: the map has no free start cell (mark one with ^, S, >, v or <)")
@@ -110,7 +111,8 @@ class GridArena:
         zeros = torch.zeros(x.shape[0], dtype=torch.long)
         return ArenaState(x, y, torch.remainder(heading, 8), torch.zeros(x.shape[0]), zeros, zeros.clone())
 
-    def reset(self, n_agents: int, generator: torch.Generator | None = None, *, state: ArenaState | None = None, where: torch.Tensor | None = None) -> ArenaState:
+    def reset(self, n_agents: int, generator: torch.Generator | None = None, *,
+              state: ArenaState | None = None, where: torch.Tensor | None = None) -> ArenaState:
         """All agents at the start cell, or only those where ``where`` (B,) is true (§4.3)."""
         if not isinstance(n_agents, int) or n_agents < 1:
             raise ValueError(f"n_agents must be a positive int, got {n_agents!r}")
@@ -145,7 +147,8 @@ class GridArena:
         h = state.heading
         dx, dy = self._dx[h], self._dy[h]
         target = self._is_blocked(state.x + dx, state.y + dy)
-        squeeze = (dx != 0) & (dy != 0) & self._is_blocked(state.x + dx, state.y) & self._is_blocked(state.x, state.y + dy)
+        squeeze = ((dx != 0) & (dy != 0) & self._is_blocked(state.x + dx, state.y)
+                   & self._is_blocked(state.x, state.y + dy))
         fwd = target | squeeze
         no = torch.zeros_like(fwd)
         return torch.stack([fwd, no, no], dim=1)
@@ -164,14 +167,17 @@ class GridArena:
         heading = torch.remainder(h + torch.where(collided, 0, turn), 8)
         diag = (self._dx[h] != 0) & (self._dy[h] != 0)
         travelled = torch.where(go, torch.where(diag, math.sqrt(2.0), 1.0), 0.0)
-        new = ArenaState(x, y, heading, state.distance + travelled.to(state.distance.dtype), state.n_forward + go.long(), state.n_moves + 1)
+        new = ArenaState(x, y, heading, state.distance + travelled.to(state.distance.dtype),
+                         state.n_forward + go.long(), state.n_moves + 1)
         return self.sense(new), collided, new
 
     def robot_polygon(self, x: float, y: float, heading: float) -> np.ndarray:
         """(4, 2) corners of the robot drawn in its cell, rotated to its heading (eighths)."""
         th = float(heading) * math.pi / 4
         c, s, h = math.cos(th), math.sin(th), self.robot_size / 2
-        return np.array([[x + f * c - l * s, y + f * s + l * c] for f, l in ((h, h), (h, -h), (-h, -h), (-h, h))])
+        corners = ((h, h), (h, -h), (-h, -h), (-h, h))                  # (forward, left)
+        return np.array([[x + f * c - lt * s, y + f * s + lt * c] for f, lt in corners])
 
     def __repr__(self) -> str:
-        return f"GridArena(layout={self.name!r}, {self.cols}x{self.rows} cells, start={self.start_pose}, reach={self.reach})"
+        return (f"GridArena(layout={self.name!r}, {self.cols}x{self.rows} cells, "
+                f"start={self.start_pose}, reach={self.reach})")

@@ -20,8 +20,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import (ArenaEpisodes, check_arena, check_max_moves, check_observation, encode,
-                   make_arena)
+from ..arena import make_arena
+from .core import ArenaEpisodes, check_arena, check_max_moves, check_observation, encode
 
 INFO_KEYS = ("collided", "forward", "cells", "moves", "distance")
 
@@ -72,7 +72,8 @@ class AvoidEnv(gym.Env):
     def __init__(self, arena: str = "raycast", layout: str = "paper", observation: str = "freepath",
                  max_moves: int = 400, render_mode: str | None = None):
         if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r}: AvoidEnv does not render (draw routes with zltorch.arena.draw_arena)")
+            raise ValueError(f"render_mode {render_mode!r}: AvoidEnv does not render (draw routes "
+                             f"with zltorch.arena.draw_arena)")
         self.observation = check_observation(observation)
         self.max_moves = check_max_moves(max_moves)
         self.arena = make_arena(check_arena(arena), layout)

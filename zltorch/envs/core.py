@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..agents.controllers import sensor_codes
-from ..arena import ARENAS, make_arena
+from ..arena import ARENAS
 from ..experiment import COVER_SIDE, _cover_cell, _cover_index
 
 OBSERVATIONS = ("freepath", "raw", "sensors")

@@ -164,7 +164,8 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
                 )
             code -= 1
         elif code < 0:
-            raise ChoiceFormatError(path, lineno, f"unknown response code response={code}: expected a 0-based code >= 0")
+            raise ChoiceFormatError(path, lineno, f"unknown response code response={code}: "
+                                                  f"expected a 0-based code >= 0")
         if n_responses is not None and code >= n_responses:
             shown = code + 1 if one_based else code
             valid = f"1..{n_responses}" if one_based else f"0..{n_responses - 1}"

@@ -126,7 +126,9 @@ class CurveScorer:
         self.cfg, self.ref, self.engine, self.arena, self.sizes = cfg, ref, engine, arena, sizes
         T = cfg.trials
         self.L = min(cfg.last, T)
-        z = lambda *shape: torch.zeros(*shape, dtype=torch.float64)
+        def z(*shape):
+            return torch.zeros(*shape, dtype=torch.float64)
+
         self.succ = z(K, T)                # successes summed over repetitions so far
         self.last_succ, self.fwd, self.mov, self.reps = z(K), z(K), z(K), z(K)
         self.p_last, self.fwd_frac = z(K), torch.ones(K, dtype=torch.float64)

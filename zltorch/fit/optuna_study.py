@@ -31,11 +31,24 @@ from typing import Callable, NamedTuple, Optional
 from ..arena import make_arena
 from ..params import ZLParams
 from .ask_tell import RoundStats, ask_score_tell, block_sizes
-from .objectives import (CurveScorer, Reference, default_engine, fit_nll, load_reference,
-                         performance_value)
+from .objectives import (
+    CurveScorer,
+    Reference,
+    default_engine,
+    fit_nll,
+    load_reference,
+    performance_value,
+)
 from .search_space import DEFAULT_SPACE, SearchSpace
-from .storage import (HOST, StorageError, WorkerBeat, open_storage, recover_dead_trials, redact,
-                      worker_id)
+from .storage import (
+    HOST,
+    StorageError,
+    WorkerBeat,
+    open_storage,
+    recover_dead_trials,
+    redact,
+    worker_id,
+)
 from .tune_report import write_outputs, write_trials_csv
 
 __all__ = ["TuneConfig", "TuneResult", "StorageError", "open_storage", "open_study", "run_study",

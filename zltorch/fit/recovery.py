@@ -23,8 +23,15 @@ import torch
 
 from .ask_tell import ask_score_tell
 from .choices import ChoiceData
-from .likelihood import (DEFAULT_FIT, FIT_SPACE, FITTING_BASE, fit_zl, simulate_zl_bandit,
-                         zl_params_from_values, zl_trial_logprobs)
+from .likelihood import (
+    DEFAULT_FIT,
+    FIT_SPACE,
+    FITTING_BASE,
+    fit_zl,
+    simulate_zl_bandit,
+    zl_params_from_values,
+    zl_trial_logprobs,
+)
 
 __all__ = ["sample_true_values", "fit_optuna", "pearson_r", "RecoveryResult", "run_recovery",
            "identification"]

@@ -27,8 +27,15 @@ from typing import Optional
 
 from ..arena import make_arena
 from .ask_tell import RoundStats, ask_score_tell, block_seed, block_sizes
-from .controller_search import (SPACES, Candidate, evaluate, forward_fraction_last,
-                                no_collision_per_rep, params_from_values, travel_per_rep)
+from .controller_search import (
+    SPACES,
+    Candidate,
+    evaluate,
+    forward_fraction_last,
+    no_collision_per_rep,
+    params_from_values,
+    travel_per_rep,
+)
 from .storage import StorageError, WorkerBeat, open_storage, recover_dead_trials, redact, worker_id
 
 KIND_FAMILY = {"zl": "zl", "zl_raw": "zl", "q4": "q", "q32": "q"}

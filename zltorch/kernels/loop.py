@@ -206,8 +206,8 @@ class ZLLoopGroup:
 
 
 def _no_grad_ok(ctrl, state) -> bool:
-    from . import MAX_CS
     from ..move import _use_fused
+    from . import MAX_CS
     return (ctrl.dtype == torch.float32 and state.t_us.dtype == torch.float32
             and state.n_responses == 3 and state.n_cs <= MAX_CS and ctrl.backend != "torch"
             and not state.w.requires_grad and not state.vx.requires_grad
