@@ -12,7 +12,8 @@ from zltorch import cli
 from zltorch.cli import arg
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPTS = sorted(p for d in ("experiments", "fitting", "benchmarks") for p in (ROOT / d).glob("*.py"))
+SCRIPTS = sorted(p for d in ("experiments", "fitting", "benchmarks")
+                 for p in (ROOT / d).glob("*.py"))
 
 
 @dataclass

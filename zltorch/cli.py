@@ -38,7 +38,8 @@ def arg(default: Any = dataclasses.MISSING, help: str = "", **meta) -> Any:
     """A dataclass field with its --help line (and optional ``choices``, ``metavar``, ``nargs``,
     ``type``, ``action="append"`` for a tuple, ``aliases`` such as ``("-K",)``,
     ``show_default``; ``positional=True`` for an argument without ``--``, optional
-    unless ``nargs`` says otherwise) in its metadata. A tuple or list default is copied per instance."""
+    unless ``nargs`` says otherwise) in its metadata. A list, dict or set default is copied per
+    instance (a tuple, immutable, is shared)."""
     if not help:
         raise ValueError("every option needs its one-line help")
     meta = {"help": help, **meta}

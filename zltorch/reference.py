@@ -256,7 +256,8 @@ def wholly_clear(arena: RaycastArena, x, y, th) -> bool:
     edges = [(sq[i], sq[(i + 1) % 4]) for i in range(4)]
     for ax, ay, bx, by in arena.segments.tolist():
         a, b = (ax, ay), (bx, by)
-        if point_in_polygon(sq, a) or point_in_polygon(sq, b) or any(segments_cross(a, b, p, q) for p, q in edges):
+        if (point_in_polygon(sq, a) or point_in_polygon(sq, b)
+                or any(segments_cross(a, b, p, q) for p, q in edges)):
             return False
     if not (0 < x < arena.size and 0 < y < arena.size):
         return False
