@@ -36,14 +36,19 @@ import torch
 from ..agents.controllers import FAMILY, KINDS, make_controller
 from ..agents.qlearning import QParams
 from ..params import ZLParams
-from .config import (PAPER_AGENTS, PRESETS, AgentSpec, ExperimentConfig, ExperimentResult,
-                     _check_positive)
+from .config import (
+    PAPER_AGENTS,
+    PRESETS,
+    AgentSpec,
+    ExperimentConfig,
+    ExperimentResult,
+    _check_positive,
+)
 from .moves import simulate
 from .protocols import Arena, Controller
-from .records import COVER_SIDE, Records
+
 # used by zltorch.envs.core (the gymnasium env counts coverage cells as the experiment does)
-from .records import _cover_cell as _cover_cell
-from .records import _cover_index as _cover_index
+from .records import COVER_SIDE, Records, _cover_cell as _cover_cell, _cover_index as _cover_index
 from .report import per_trial_rows, spin_check, travelled
 from .routes import Route, _pick_routes
 

@@ -21,8 +21,13 @@ from typing import Optional, Sequence
 import torch
 
 from .compaction import _slice_state, compact_groups, group_slices
-from .compiled import (_compiled_stream, _loop_compiled_arena, _loop_moves_compiled,
-                       _reset_traces_, zl_plan)
+from .compiled import (
+    _compiled_stream,
+    _loop_compiled_arena,
+    _loop_moves_compiled,
+    _reset_traces_,
+    zl_plan,
+)
 from .protocols import Arena, Controller, check_collaborators
 from .records import COVER_SIDE, Records, _cover_cell, _cover_index
 from .routes import RouteRecorder
