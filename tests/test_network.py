@@ -235,12 +235,12 @@ def test_relaxation_is_exact_in_its_limits_and_smooth():
     tp = params.as_tensors(6, torch.float64)
     zero = torch.zeros(6, 3, dtype=torch.float64)
     # expectation over the pick = mean of the three exact picks
-    exact = [zl_step(tp, params, True, cs, us, st, StepRandom(zero, torch.full((6,), j)))[1].w
+    exact = [zl_step(tp, True, cs, us, st, StepRandom(zero, torch.full((6,), j)))[1].w
              for j in range(3)]
-    mf = zl_step(tp, params, True, cs, us, st, StepRandom(zero, None),
+    mf = zl_step(tp, True, cs, us, st, StepRandom(zero, None),
                  relax=Relaxation(mean_field_pick=True))[1].w
     assert torch.allclose(mf, sum(exact) / 3, atol=1e-12)
-    sharp = zl_step(tp, params, True, cs, us, st, StepRandom(zero, torch.zeros(6, dtype=torch.long)),
+    sharp = zl_step(tp, True, cs, us, st, StepRandom(zero, torch.zeros(6, dtype=torch.long)),
                     relax=Relaxation(omega_temperature=1e-9))[1].w
     assert torch.allclose(sharp, exact[0], atol=1e-12)
 

@@ -126,7 +126,7 @@ def run_move_torch(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: to
         if t == params.cs_steps - 1 and params.no_response == "random":
             force = ~responded
             ovr = torch.where(force, forced_override, override)
-        out, state = zl_step(tp, params, aversive, cs_t, us_t, state,
+        out, state = zl_step(tp, aversive, cs_t, us_t, state,
                              StepRandom(noise=rand.noise[t], pick=rand.pick[t]),
                              noise_level, can, ovr, force, relax)
         new = out.response >= 0

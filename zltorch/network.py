@@ -218,7 +218,7 @@ def _stimulus_trace(trace: torch.Tensor, s: torch.Tensor, eps: torch.Tensor,
     return torch.where(s > 0, trace * (1 - eps) + eps * s, trace * (1 - beta))
 
 
-def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor, us: torch.Tensor,
+def zl_step(tp: TensorParams, aversive: bool, cs: torch.Tensor, us: torch.Tensor,
             state: ZLState, rand: StepRandom, noise_level: torch.Tensor | float = 0.0,
             can_respond: Optional[torch.Tensor] = None, override: Optional[torch.Tensor] = None,
             force: Optional[torch.Tensor] = None,
@@ -226,8 +226,8 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
     """One time step of Eqs. 1-9 for B agents (see the module docstring for the equations).
 
     Args:
-        tp: the numeric parameters as (B,) tensors (``ZLParams.as_tensors``).
-        params: the ZLParams they came from (for the options: w_bound, response_steps).
+        tp: the parameters: the per-agent numbers as (B,) tensors and the fixed options
+            (``ZLParams.as_tensors``; ``tp.options.w_bound``, ``tp.options.response_steps``).
         aversive: the US mode (sign of Eq. 9's coefficient).
         cs: (B, n_cs) CS intensities S(n).  us: (B,) US intensity US(n).
         state: the state after step n-1.
@@ -299,7 +299,7 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
         choice = torch.where(override >= 0, override, choice)
     response = torch.where(trigger, choice, torch.full_like(choice, -1))
     r_left = torch.where(executing, state.r_left - 1, state.r_left)
-    r_left = torch.where(trigger, torch.full_like(r_left, params.response_steps), r_left)
+    r_left = torch.where(trigger, torch.full_like(r_left, tp.options.response_steps), r_left)
     r_active = torch.where(trigger, choice, torch.where(r_left > 0, state.r_active,
                                                         torch.full_like(choice, -1)))
 
@@ -316,7 +316,7 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
         # Expectation over the pick: each neuron is the updated one with probability 1/n_r.
         w_upd = (tp.psi[:, None, None] * state.w
                  + (gain[:, None] * t_r)[:, :, None] * q_in[:, None, :])     # (B, n_r, 2 + n_cs)
-        if params.w_bound == "clip":
+        if tp.options.w_bound == "clip":
             w_upd = torch.maximum(torch.minimum(w_upd, tp.w_max[:, None, None]),
                                   -tp.w_max[:, None, None])
         w = state.w + (w_upd - state.w) / n_r
@@ -325,7 +325,7 @@ def zl_step(tp: TensorParams, params: ZLParams, aversive: bool, cs: torch.Tensor
         t_r_pick = t_r.gather(1, pick[:, None]).squeeze(1)                    # (B,)
         w_pick = state.w.gather(1, pick[:, None, None].expand(B, 1, state.w.shape[2])).squeeze(1)
         w_new_row = tp.psi[:, None] * w_pick + (gain * t_r_pick)[:, None] * q_in
-        if params.w_bound == "clip":
+        if tp.options.w_bound == "clip":
             w_new_row = torch.maximum(torch.minimum(w_new_row, tp.w_max[:, None]),
                                       -tp.w_max[:, None])
         onehot = torch.nn.functional.one_hot(pick, n_r).to(dt)[:, :, None]    # (B, n_r, 1)
@@ -405,7 +405,7 @@ class ZLNetwork(nn.Module):
             rand = draw_step_random(B, self.n_responses, self.params.noise_dist, generator,
                                     self.dtype)
         tp = self.tensor_params(B)
-        return zl_step(tp, self.params, self.aversive, cs, us, state, rand, noise_level,
+        return zl_step(tp, self.aversive, cs, us, state, rand, noise_level,
                        can_respond, override, force)
 
     forward = step

@@ -11,9 +11,16 @@ agent, so that one batched simulation runs many parameter sets side by side::
     >>> p.batch_size()
     3
 
-The fields after ``cx_intensity`` are *readings*: where the paper is silent or contradicts itself,
-a named option with the reading chosen as its default (docs/model.md gives the paper's words beside
-each).
+Every parameter is declared ONCE, in the table :data:`PARAMS` (name, Table 2/3 default, unit,
+source, meaning, valid range, per-agent number or fixed option, row of the compiled kernel, fitting
+scale and bounds, controller-search dimension); ZLParams, its checks, :data:`RANGES`,
+:class:`TensorParams`, :class:`ZLOptions`, the kernel's row order :data:`KERNEL_PARAMS` (and the
+generated ``kernels/zl_params.h``) and the search spaces of ``zltorch.fit`` are derived from it.
+
+The per-agent numbers may be tensors; the *options* (the timing of Table 2, the integers of the
+§4.3 schedule, and the *readings*: where the paper is silent or contradicts itself, a named option
+with the reading chosen as its default, docs/model.md gives the paper's words beside each) hold one
+value for the whole batch.
 """
 
 from __future__ import annotations
@@ -21,53 +28,232 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Mapping, Union
+from typing import Any, Mapping, Optional, Union
 
 import torch
 
 Number = Union[float, int, torch.Tensor]
 
-# Valid ranges: (low, high, low_inclusive, high_inclusive).  Used by validation and by the search
-# space of the fitting code, so that both agree on what a legal value is.
+# ------------------------------------------------------------------------------------------------
+# The table: every parameter of the ZL network declared once
+# ------------------------------------------------------------------------------------------------
 _OPEN, _CLOSED = False, True
+_INF = math.inf
+
+
+@dataclass(frozen=True)
+class Fit:
+    """How a parameter is fitted (gradient fit, Optuna tuning and parameter recovery alike).
+
+    scale: "linear", "log" (the log of the value), or "log1m" (the log of 1 - value, for a rate
+    within a hair of 1 such as Ψ; Optuna searches it as ``1-<name>`` on a log scale).
+    low, high: the bounds of the natural value. sample_low, sample_high: the narrower box that
+    parameter recovery draws true values from.  tune: whether Optuna's default space holds it."""
+
+    scale: str
+    low: float
+    high: float
+    sample_low: float
+    sample_high: float
+    tune: bool = False
+
+
+@dataclass(frozen=True)
+class Search:
+    """The parameter's dimension in the controller search (zltorch.fit.controller_search).
+    Numbers: ``low .. high`` of the searched quantity (``1 - value`` where ``complement``),
+    log-uniform with ``log``; reading options: ``choices``.  ``rank`` orders the dimensions
+    (the order in which stored studies asked for them)."""
+
+    rank: int
+    low: float = 0.0
+    high: float = 1.0
+    log: bool = False
+    complement: bool = False
+    choices: tuple = ()
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter of the ZL network.
+
+    kind: "number" (a per-agent number: a Python number or a (B,) tensor, one value per agent),
+    "int" (a fixed integer of the move's timing or the §4.3 schedule), or "choice" (a fixed
+    reading option).  Numbers have a valid ``range`` (low, high, low_inclusive, high_inclusive);
+    ints a minimum ``int_min``; choices their ``choices`` (the first is not necessarily the
+    default).  ``kernel``: a row of the packed parameter table of the compiled move kernel."""
+
+    name: str
+    default: Any
+    unit: str
+    source: str
+    doc: str
+    kind: str = "number"
+    range: tuple = (0.0, _INF, _OPEN, _OPEN)
+    int_min: int = 0
+    choices: tuple = ()
+    kernel: bool = False
+    fit: Optional[Fit] = None
+    search: Optional[Search] = None
+
+
+_P = Param
+#: THE parameter table (name, default, unit, source, meaning, kind, valid range, kernel row,
+#: fitting scale and bounds, controller-search dimension).  Everything else is derived from it:
+#: the ZLParams fields and checks, RANGES, TensorParams, the kernel's row order (KERNEL_PARAMS and
+#: the generated zl_params.h), the fitting space (zltorch.fit.search_space.FIT_SPACE and
+#: DEFAULT_SPACE) and the controller search's ZL_SPACE.
+PARAMS: tuple[Param, ...] = (
+    # --- Table 3 -----------------------------------------------------------------------------
+    _P("beta", 0.005, "1/step", "Table 3, β", "short-term memory decay rate (Eqs. 2-3)",
+       range=(0.0, 1.0, _OPEN, _OPEN), kernel=True,
+       fit=Fit("log", 1e-4, 0.1, 1e-3, 0.02, tune=True), search=Search(0, 1e-4, 0.1, log=True)),
+    _P("epsilon", 0.25, "1/step", "Table 3, ε", "short-term memory rise rate (Eqs. 1, 3)",
+       range=(0.0, 1.0, _OPEN, _CLOSED), kernel=True,
+       fit=Fit("linear", 0.05, 1.0, 0.1, 0.5, tune=True), search=Search(1, 0.05, 1.0)),
+    _P("xi", 1.2, "", "Table 3, ξ", "prediction neuron maximum value (Eq. 5)", kernel=True,
+       search=Search(2, 0.5, 3.0)),
+    _P("nu", 10.0, "", "Table 3, ν", "prediction neuron nonlinear output parameter (Eq. 5 slope)",
+       kernel=True, search=Search(3, 2.0, 30.0, log=True)),
+    _P("sigma", 0.4, "", "Table 3, σ",
+       "prediction neuron nonlinear output parameter (Eq. 5 midpoint)",
+       range=(-_INF, _INF, _OPEN, _OPEN), kernel=True, search=Search(4, 0.1, 0.9)),
+    _P("mu", 0.35, "", "Table 3, μ", "response neuron threshold (Eq. 8 clamp)", kernel=True,
+       fit=Fit("linear", 0.1, 1.0, 0.2, 0.6, tune=True), search=Search(5, 0.05, 1.0)),
+    _P("kappa", 0.2, "", "Table 3, κ", "slope parameter of the clamping equation (Eq. 7)",
+       kernel=True, search=Search(6, 0.05, 1.0, log=True)),
+    _P("eta_i", 0.4, "", "Table 3, η_i", "rise rate of P neuron synaptic weights (Eq. 6, US > 0)",
+       range=(0.0, _INF, _CLOSED, _OPEN), kernel=True,
+       fit=Fit("log", 0.01, 5.0, 0.05, 2.0, tune=True), search=Search(7, 0.02, 2.0, log=True)),
+    _P("eta_d", 1.5, "", "Table 3, η_d", "decay rate of P neuron synaptic weights (Eq. 6, US = 0)",
+       range=(0.0, _INF, _CLOSED, _OPEN), kernel=True,
+       fit=Fit("log", 0.01, 5.0, 0.1, 3.0, tune=True), search=Search(8, 0.01, 5.0, log=True)),
+    _P("psi", 0.99977, "1/step", "Table 3, Ψ",
+       "decay rate of response neuron synaptic weights (Eq. 9)",
+       range=(0.0, 1.0, _OPEN, _CLOSED), kernel=True,
+       fit=Fit("log1m", 0.9, 1 - 1e-6, 0.99, 0.9999, tune=True),
+       search=Search(9, 1e-5, 1e-2, log=True, complement=True)),
+    _P("omega", 0.6, "", "Table 3, Ω", "Hebbian learning threshold on P (Eq. 9)", kernel=True,
+       fit=Fit("linear", 0.05, 1.15, 0.2, 1.0, tune=True), search=Search(10, 0.2, 1.1)),
+    _P("lambda_pos", 0.16, "", "Table 3, λ_pos",
+       "Hebbian constant when P is below the threshold (Eq. 9)",
+       range=(0.0, _INF, _CLOSED, _OPEN), kernel=True,
+       fit=Fit("log", 1e-3, 10.0, 0.01, 1.0, tune=True), search=Search(11, 0.01, 2.0, log=True)),
+    _P("lambda_neg", 2.0, "", "Table 3, λ_neg",
+       "Hebbian constant when P is above the threshold (Eq. 9)",
+       range=(0.0, _INF, _CLOSED, _OPEN), kernel=True,
+       fit=Fit("log", 1e-3, 10.0, 0.01, 1.0, tune=True), search=Search(12, 0.1, 10.0, log=True)),
+    _P("v_us", 0.2, "", "Table 3, V[US]", "fixed weight of the US input of P (Eq. 4)",
+       range=(-1.0, 1.0, _CLOSED, _CLOSED), kernel=True, search=Search(13, 0.05, 1.0)),
+    _P("us_intensity", 6.0, "", "Table 3, US intensity", "intensity of the US",
+       search=Search(14, 1.0, 10.0)),
+    _P("cs_intensity", 1.0, "", "Table 3, CS intensity", "intensity of a sensor CS",
+       search=Search(15, 0.25, 2.0)),
+    _P("cx_intensity", 0.15, "", "Table 3, CX intensity", "intensity of the context CS (always on)",
+       range=(0.0, _INF, _CLOSED, _OPEN), search=Search(16, 0.05, 1.0)),
+    # --- Table 2: one move, in time steps ------------------------------------------------------
+    _P("move_steps", 60, "steps", "Table 2, Move", "time steps of one move", kind="int",
+       int_min=1),
+    _P("cs_steps", 25, "steps", "Table 2, CS", "sensor CSs shown in steps 0 .. cs_steps-1",
+       kind="int", int_min=1),
+    _P("response_steps", 5, "steps", "Table 2, Response", "an executed response lasts this long",
+       kind="int", int_min=1),
+    _P("us_steps", 10, "steps", "Table 2, US", "the US lasts this long", kind="int"),
+    # --- §4.3 exploration ----------------------------------------------------------------------
+    _P("explore_noise", 5.0, "", "§4.3", "the noise level is raised from 0 to this (Eq. 8)",
+       range=(0.0, _INF, _CLOSED, _OPEN), kernel=True, search=Search(18, 0.0, 10.0)),
+    _P("explore_noise_step", 15, "steps", "§4.3",
+       "if in the first this-many time steps no action is executed, the noise is raised",
+       kind="int"),
+    _P("random_response_prob", 0.4, "", "§4.3",
+       "probability of a random response in the first trials",
+       range=(0.0, 1.0, _CLOSED, _CLOSED), search=Search(19, 0.0, 0.6)),
+    _P("random_response_trials", 30, "trials", "§4.3",
+       "random responses in trials 0 .. this-1, then probability 0", kind="int"),
+    # --- readings of the paper's silences (docs/model.md, "Readings") --------------------------
+    _P("trace_reset", "move", "", "reading R20",
+       "traces reset at each \"move\" (default), each \"trial\", or \"never\"", kind="choice",
+       choices=("move", "trial", "never"),
+       search=Search(20, choices=("move", "trial", "never"))),
+    _P("vx_max", 10.0, "", "§3.2", "VX values are bounded between vx_max and -vx_max",
+       kernel=True),
+    _P("w_bound", "clip", "", "reading R11",
+       "response weights W \"clip\"ped to ±w_max, or \"none\"", kind="choice",
+       choices=("clip", "none"), search=Search(21, choices=("clip", "none"))),
+    _P("w_max", 1.0, "", "reading R11", "bound of |W| (same range as V, Eq. 7)", kernel=True,
+       search=Search(17, 0.5, 10.0, log=True)),
+    _P("w_init", 0.0, "", "reading R12", "initial response weights (VX starts at 0)",
+       range=(-_INF, _INF, _OPEN, _OPEN)),
+    _P("w_init_sd", 0.0, "", "reading R12",
+       "sd of Gaussian jitter on the initial W (0: every agent alike)",
+       range=(0.0, _INF, _CLOSED, _OPEN)),
+    _P("phi", 1.0, "", "reading R10", "φ of Eq. 9, which the paper never gives a value",
+       kernel=True),
+    _P("noise_dist", "gaussian", "", "reading R7",
+       "noise(n) of Eq. 8: \"gaussian\" (sd = level) or \"uniform\" (±level)", kind="choice",
+       choices=("gaussian", "uniform"), search=Search(23, choices=("gaussian", "uniform"))),
+    _P("no_response", "random", "", "reading R18",
+       "no response by the end of the CS window: \"random\" or \"wasted\"", kind="choice",
+       choices=("random", "wasted"), search=Search(22, choices=("random", "wasted"))),
+)
+del _P
+
+PARAM_BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
+
+#: Valid ranges of the per-agent numbers: (low, high, low_inclusive, high_inclusive).
 RANGES: dict[str, tuple[float, float, bool, bool]] = {
-    "beta": (0.0, 1.0, _OPEN, _OPEN),
-    "epsilon": (0.0, 1.0, _OPEN, _CLOSED),
-    "xi": (0.0, math.inf, _OPEN, _OPEN),
-    "nu": (0.0, math.inf, _OPEN, _OPEN),
-    "sigma": (-math.inf, math.inf, _OPEN, _OPEN),
-    "mu": (0.0, math.inf, _OPEN, _OPEN),
-    "kappa": (0.0, math.inf, _OPEN, _OPEN),
-    "eta_i": (0.0, math.inf, _CLOSED, _OPEN),
-    "eta_d": (0.0, math.inf, _CLOSED, _OPEN),
-    "psi": (0.0, 1.0, _OPEN, _CLOSED),
-    "omega": (0.0, math.inf, _OPEN, _OPEN),
-    "lambda_pos": (0.0, math.inf, _CLOSED, _OPEN),
-    "lambda_neg": (0.0, math.inf, _CLOSED, _OPEN),
-    "v_us": (-1.0, 1.0, _CLOSED, _CLOSED),
-    "us_intensity": (0.0, math.inf, _OPEN, _OPEN),
-    "cs_intensity": (0.0, math.inf, _OPEN, _OPEN),
-    "cx_intensity": (0.0, math.inf, _CLOSED, _OPEN),
-    "vx_max": (0.0, math.inf, _OPEN, _OPEN),
-    "w_max": (0.0, math.inf, _OPEN, _OPEN),
-    "w_init": (-math.inf, math.inf, _OPEN, _OPEN),
-    "w_init_sd": (0.0, math.inf, _CLOSED, _OPEN),
-    "phi": (0.0, math.inf, _OPEN, _OPEN),
-    "explore_noise": (0.0, math.inf, _CLOSED, _OPEN),
-    "random_response_prob": (0.0, 1.0, _CLOSED, _CLOSED),
-}
-
+    p.name: p.range for p in PARAMS if p.kind == "number"}
+#: The per-agent numbers, in table order (also the fields of TensorParams).
 NUMERIC_FIELDS: tuple[str, ...] = tuple(RANGES)
+#: The fixed options (timing, schedule, readings): one value for a whole batch.
+OPTION_FIELDS: tuple[str, ...] = tuple(p.name for p in PARAMS if p.kind != "number")
+#: Rows of the compiled kernel's packed (len(KERNEL_PARAMS), B) table, in this order
+#: (zltorch/kernels/zl_params.h is generated from it, see :func:`kernel_header`).
+KERNEL_PARAMS: tuple[str, ...] = tuple(p.name for p in PARAMS if p.kernel)
 
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "trace_reset": ("move", "trial", "never"),
-    "w_bound": ("clip", "none"),
-    "noise_dist": ("gaussian", "uniform"),
-    "no_response": ("random", "wasted"),
-}
+_CHOICES = {p.name: p.choices for p in PARAMS if p.kind == "choice"}
+_INT_MIN = {p.name: p.int_min for p in PARAMS if p.kind == "int"}
 
-_INT_FIELDS = ("move_steps", "cs_steps", "response_steps", "us_steps", "explore_noise_step",
-               "random_response_trials")
+
+def kernel_header() -> str:
+    """The text of zltorch/kernels/zl_params.h: the enum ZP_* of the packed table's rows."""
+    rows = ",\n".join(f"    ZP_{n.upper()}" for n in KERNEL_PARAMS)
+    names = " ".join(KERNEL_PARAMS)
+    return ("/* Generated from zltorch.params.PARAMS by zltorch.params.kernel_header(); do not "
+            "edit.\n   Rows of the packed (ZP_COUNT, B) parameter table. */\n"
+            "#ifndef ZL_PARAMS_H\n#define ZL_PARAMS_H\n"
+            f"enum {{\n{rows},\n    ZP_COUNT\n}};\n"
+            f"#define ZL_PARAM_NAMES \"{names}\"\n"
+            "#endif\n")
+
+
+# ------------------------------------------------------------------------------------------------
+# Scales of fitting (the "1 - ψ on a log scale" trick, once)
+# ------------------------------------------------------------------------------------------------
+def to_scale(scale: str, value):
+    """A natural value on a fitting scale: log(v), log(1 - v) ("log1m") or v.  Floats or tensors."""
+    if scale == "log":
+        return torch.log(value) if isinstance(value, torch.Tensor) else math.log(value)
+    if scale == "log1m":
+        return torch.log(1 - value) if isinstance(value, torch.Tensor) else math.log(1 - value)
+    if scale == "linear":
+        return value
+    raise ValueError(f"fitting scale {scale!r}; expected 'linear', 'log' or 'log1m'")
+
+
+def from_scale(scale: str, z):
+    """Inverse of :func:`to_scale`."""
+    if scale == "log":
+        return torch.exp(z) if isinstance(z, torch.Tensor) else math.exp(z)
+    if scale == "log1m":
+        return 1 - (torch.exp(z) if isinstance(z, torch.Tensor) else math.exp(z))
+    if scale == "linear":
+        return z
+    raise ValueError(f"fitting scale {scale!r}; expected 'linear', 'log' or 'log1m'")
+
+
+#: The complement prefix: a search dimension ``1-psi`` searches 1 - ψ (the "log1m" scale).
+COMPLEMENT = "1-"
 
 
 def _describe_range(name: str) -> str:
@@ -83,105 +269,73 @@ def _in_range(value: torch.Tensor | float, name: str) -> Any:
     return ok_lo & ok_hi
 
 
-@dataclass(frozen=True)
-class ZLParams:
-    """Constants of the ZL network (Table 3), of one move (Table 2), of exploration (§4.3), and the
-    options that the paper's silences need.  See the module docstring for per-agent tensors."""
+# ------------------------------------------------------------------------------------------------
+# ZLParams, ZLOptions and TensorParams, built from the table
+# ------------------------------------------------------------------------------------------------
+def _check_number(name: str, value: Any, sizes: set[int]) -> None:
+    if isinstance(value, torch.Tensor):
+        if value.dim() == 1:
+            sizes.add(value.shape[0])
+        elif value.dim() != 0:
+            raise ValueError(
+                f"ZLParams.{name}: a tensor of shape {tuple(value.shape)}; expected a number "
+                f"or a tensor of shape (B,), one value per agent")
+        if not torch.is_floating_point(value):
+            raise ValueError(f"ZLParams.{name}: tensor of dtype {value.dtype}; expected a "
+                             f"floating-point tensor")
+        bad = ~torch.isfinite(value.detach()) | ~_in_range(value.detach(), name)
+        if bad.any():
+            idx = int(torch.nonzero(bad.reshape(-1))[0])
+            raise ValueError(
+                f"ZLParams.{name}: value {value.detach().reshape(-1)[idx].item()!r} (agent "
+                f"{idx}) is outside the valid range {_describe_range(name)}")
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(value) or not bool(_in_range(value, name)):
+            raise ValueError(f"ZLParams.{name}: value {value!r} is outside the valid range "
+                             f"{_describe_range(name)}")
+    else:
+        raise ValueError(f"ZLParams.{name}: {value!r} of type {type(value).__name__}; "
+                         f"expected a number or a tensor of shape (B,)")
 
-    # --- Table 3 -----------------------------------------------------------------------------
-    beta: Number = 0.005          #: Table 3 "β 0.005 short-term memory decay rate" (Eqs. 2-3)
-    epsilon: Number = 0.25        #: Table 3 "ε 0.25 short-term memory rise rate" (Eqs. 1, 3)
-    xi: Number = 1.2              #: Table 3 "ξ 1.2 prediction neuron maximum value" (Eq. 5)
-    nu: Number = 10.0             #: Table 3 "ν 10 prediction neuron nonlinear output parameter" (Eq. 5 slope)
-    sigma: Number = 0.4           #: Table 3 "σ 0.4 prediction neuron nonlinear output parameter" (Eq. 5 midpoint)
-    mu: Number = 0.35             #: Table 3 "μ 0.35 response neuron threshold" (Eq. 8 clamp)
-    kappa: Number = 0.2           #: Table 3 "κ 0.2 slope parameter of the clamping equation" (Eq. 7)
-    eta_i: Number = 0.4           #: Table 3 "η_i 0.4 rise rate of P neuron synaptic weights" (Eq. 6, US > 0)
-    eta_d: Number = 1.5           #: Table 3 "η_d 1.5 decay rate of P neuron synaptic weights" (Eq. 6, US = 0)
-    psi: Number = 0.99977         #: Table 3 "Ψ 0.99977 decay rate of response neuron synaptic weights" (Eq. 9)
-    omega: Number = 0.6           #: Table 3 "Ω 0.6 Hebbian learning threshold" on P (Eq. 9)
-    lambda_pos: Number = 0.16     #: Table 3 "λ_pos 0.16 Hebbian constant when P is below the threshold" (Eq. 9)
-    lambda_neg: Number = 2.0      #: Table 3 "λ_neg 2 Hebbian constant when P is above the threshold" (Eq. 9)
-    v_us: Number = 0.2            #: Table 3 "V[US] 0.2 fixed weight of the US input of P" (Eq. 4)
-    us_intensity: Number = 6.0    #: Table 3 "US intensity 6"
-    cs_intensity: Number = 1.0    #: Table 3 "CS intensity 1"
-    cx_intensity: Number = 0.15   #: Table 3 "CX intensity 0.15" (the context CS, always on)
 
-    # --- Table 2: one move, in time steps ------------------------------------------------------
-    move_steps: int = 60          #: Table 2 "Move 60"
-    cs_steps: int = 25            #: Table 2 "CS 25": sensor CSs shown in steps 0..24
-    response_steps: int = 5       #: Table 2 "Response 5": an executed response lasts 5 steps
-    us_steps: int = 10            #: Table 2 "US 10": the US lasts 10 steps
+def _check_options(owner: str, o: Any) -> None:
+    """The checks of the fixed options (choices, integers, the timing of one move)."""
+    for name, choices in _CHOICES.items():
+        if getattr(o, name) not in choices:
+            raise ValueError(f"{owner}.{name}: {getattr(o, name)!r}; expected one of {choices}")
+    for name, low in _INT_MIN.items():
+        v = getattr(o, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"{owner}.{name}: {v!r}; expected a non-negative int")
+        if v < low:
+            raise ValueError(f"{owner}.{name}: {v!r}; expected an int >= {low}")
+    # The latest response starts at the last CS step and the US must fit inside the move.
+    if o.cs_steps + o.response_steps + o.us_steps > o.move_steps:
+        raise ValueError(
+            f"{owner}: cs_steps + response_steps + us_steps = "
+            f"{o.cs_steps + o.response_steps + o.us_steps} exceeds move_steps = "
+            f"{o.move_steps}; a response at the end of the CS window must be followed by its "
+            f"US inside the move")
+    if o.explore_noise_step > o.cs_steps:
+        raise ValueError(f"{owner}.explore_noise_step: {o.explore_noise_step}; expected "
+                         f"<= cs_steps = {o.cs_steps}")
 
-    # --- §4.3 exploration ----------------------------------------------------------------------
-    explore_noise: Number = 5.0        #: §4.3 "the noise level is raised from 0 to 5"
-    explore_noise_step: int = 15       #: §4.3 "if in the first 15 time steps no action is executed"
-    random_response_prob: Number = 0.4 #: §4.3 "between trials 0 and 30 ... probability 0.4"
-    random_response_trials: int = 30   #: §4.3 random responses in trials 0..29, then probability 0
 
-    # --- readings of the paper's silences (docs/model.md, "Readings") --------------------------
-    trace_reset: str = "move"     #: reading R20: traces reset at each "move" (default), each "trial", or "never"
-    vx_max: Number = 10.0         #: §3.2 "VX values are bounded between 10 and -10"
-    w_bound: str = "clip"         #: reading R11: response weights W "clip"ped to ±w_max, or "none"
-    w_max: Number = 1.0           #: reading R11: bound of |W| (same range as V, Eq. 7)
-    w_init: Number = 0.0          #: reading R12: initial response weights (VX starts at 0)
-    w_init_sd: Number = 0.0       #: reading R12: sd of Gaussian jitter on the initial W (0: every agent alike)
-    phi: Number = 1.0             #: reading R10: φ of Eq. 9, which the paper never gives a value
-    noise_dist: str = "gaussian"  #: reading R7: noise(n) of Eq. 8, "gaussian" (sd = level) or "uniform" (±level)
-    no_response: str = "random"   #: reading R18: no response by the end of the CS window: "random" or "wasted"
+def _field_type(p: Param) -> Any:
+    return {"number": Number, "int": int, "choice": str}[p.kind]
+
+
+class _ZLParamsMethods:
+    """The methods of :class:`ZLParams` (its fields come from :data:`PARAMS`)."""
 
     def __post_init__(self) -> None:
         sizes: set[int] = set()
         for name in NUMERIC_FIELDS:
-            value = getattr(self, name)
-            if isinstance(value, torch.Tensor):
-                if value.dim() == 0:
-                    pass
-                elif value.dim() == 1:
-                    sizes.add(value.shape[0])
-                else:
-                    raise ValueError(
-                        f"ZLParams.{name}: a tensor of shape {tuple(value.shape)}; expected a number "
-                        f"or a tensor of shape (B,), one value per agent")
-                if not torch.is_floating_point(value):
-                    raise ValueError(f"ZLParams.{name}: tensor of dtype {value.dtype}; expected a "
-                                     f"floating-point tensor")
-                bad = ~torch.isfinite(value.detach()) | ~_in_range(value.detach(), name)
-                if bad.any():
-                    idx = int(torch.nonzero(bad.reshape(-1))[0])
-                    raise ValueError(
-                        f"ZLParams.{name}: value {value.detach().reshape(-1)[idx].item()!r} (agent "
-                        f"{idx}) is outside the valid range {_describe_range(name)}")
-            elif isinstance(value, (int, float)) and not isinstance(value, bool):
-                if not math.isfinite(value) or not bool(_in_range(value, name)):
-                    raise ValueError(f"ZLParams.{name}: value {value!r} is outside the valid range "
-                                     f"{_describe_range(name)}")
-            else:
-                raise ValueError(f"ZLParams.{name}: {value!r} of type {type(value).__name__}; "
-                                 f"expected a number or a tensor of shape (B,)")
+            _check_number(name, getattr(self, name), sizes)
         if len(sizes) > 1:
             raise ValueError(f"ZLParams: per-agent tensors have different lengths {sorted(sizes)}; "
                              f"all (B,) tensors must share one B")
-        for name, choices in _CHOICES.items():
-            if getattr(self, name) not in choices:
-                raise ValueError(f"ZLParams.{name}: {getattr(self, name)!r}; expected one of {choices}")
-        for name in _INT_FIELDS:
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ValueError(f"ZLParams.{name}: {v!r}; expected a non-negative int")
-        for name in ("move_steps", "cs_steps", "response_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"ZLParams.{name}: {getattr(self, name)!r}; expected an int >= 1")
-        # The latest response starts at the last CS step and the US must fit inside the move.
-        if self.cs_steps + self.response_steps + self.us_steps > self.move_steps:
-            raise ValueError(
-                f"ZLParams: cs_steps + response_steps + us_steps = "
-                f"{self.cs_steps + self.response_steps + self.us_steps} exceeds move_steps = "
-                f"{self.move_steps}; a response at the end of the CS window must be followed by its "
-                f"US inside the move")
-        if self.explore_noise_step > self.cs_steps:
-            raise ValueError(f"ZLParams.explore_noise_step: {self.explore_noise_step}; expected "
-                             f"<= cs_steps = {self.cs_steps}")
+        _check_options("ZLParams", self)
 
     # ------------------------------------------------------------------------------------------
     def batch_size(self) -> int | None:
@@ -200,6 +354,15 @@ class ZLParams:
         """The numeric fields as a dict (tensors kept as they are)."""
         return {name: getattr(self, name) for name in NUMERIC_FIELDS}
 
+    def options(self) -> "ZLOptions":
+        """The fixed options (timing, §4.3 schedule, readings), one value for the whole batch."""
+        return ZLOptions(**{name: getattr(self, name) for name in OPTION_FIELDS})
+
+    def needs_grad(self) -> bool:
+        """Whether any per-agent parameter tensor requires grad."""
+        return any(isinstance(v := getattr(self, name), torch.Tensor) and v.requires_grad
+                   for name in NUMERIC_FIELDS)
+
     def select(self, index: torch.Tensor | slice) -> "ZLParams":
         """The parameters of a subset of agents (per-agent tensors indexed, scalars kept)."""
         changes = {}
@@ -211,7 +374,8 @@ class ZLParams:
 
     def as_tensors(self, batch: int, dtype: torch.dtype = torch.float32,
                    device: torch.device | str | None = None) -> "TensorParams":
-        """Every numeric field as a tensor of shape (batch,), ready for the batched step."""
+        """Every numeric field as a tensor of shape (batch,), with the fixed options: the one
+        parameter object of the batched step (:func:`zltorch.network.zl_step`)."""
         own = self.batch_size()
         if own is not None and own != batch:
             raise ValueError(f"ZLParams holds per-agent tensors of length {own}, but the batch has "
@@ -221,7 +385,7 @@ class ZLParams:
             v = getattr(self, name)
             t = torch.as_tensor(v, dtype=dtype, device=device)
             out[name] = t.expand(batch) if t.dim() == 0 else t.to(dtype)
-        return TensorParams(**out)
+        return TensorParams(**out, options=self.options())
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (per-agent tensors become lists)."""
@@ -252,10 +416,10 @@ class ZLParams:
             raise ValueError("ZLParams.stack: expected at least one parameter set")
         base = sets[0]
         for s in sets[1:]:
-            for f in fields(cls):
-                if f.name not in RANGES and getattr(s, f.name) != getattr(base, f.name):
-                    raise ValueError(f"ZLParams.stack: option {f.name} differs between sets "
-                                     f"({getattr(base, f.name)!r} vs {getattr(s, f.name)!r})")
+            for name in OPTION_FIELDS:
+                if getattr(s, name) != getattr(base, name):
+                    raise ValueError(f"ZLParams.stack: option {name} differs between sets "
+                                     f"({getattr(base, name)!r} vs {getattr(s, name)!r})")
         changes = {}
         for name in NUMERIC_FIELDS:
             vals = [getattr(s, name) for s in sets]
@@ -266,31 +430,45 @@ class ZLParams:
         return base.replace(**changes)
 
 
-@dataclass
-class TensorParams:
-    """Every numeric field of :class:`ZLParams` as a (B,) tensor (see ``ZLParams.as_tensors``)."""
+def _doc_lines(kinds: tuple[str, ...]) -> str:
+    return "\n".join(f"    {p.name} = {p.default!r}: {p.source}, {p.doc}"
+                     + (f" [{p.unit}]" if p.unit else "") for p in PARAMS if p.kind in kinds)
 
-    beta: torch.Tensor
-    epsilon: torch.Tensor
-    xi: torch.Tensor
-    nu: torch.Tensor
-    sigma: torch.Tensor
-    mu: torch.Tensor
-    kappa: torch.Tensor
-    eta_i: torch.Tensor
-    eta_d: torch.Tensor
-    psi: torch.Tensor
-    omega: torch.Tensor
-    lambda_pos: torch.Tensor
-    lambda_neg: torch.Tensor
-    v_us: torch.Tensor
-    us_intensity: torch.Tensor
-    cs_intensity: torch.Tensor
-    cx_intensity: torch.Tensor
-    vx_max: torch.Tensor
-    w_max: torch.Tensor
-    w_init: torch.Tensor
-    w_init_sd: torch.Tensor
-    phi: torch.Tensor
-    explore_noise: torch.Tensor
-    random_response_prob: torch.Tensor
+
+ZLParams = dataclasses.make_dataclass(
+    "ZLParams", [(p.name, _field_type(p), dataclasses.field(default=p.default)) for p in PARAMS],
+    bases=(_ZLParamsMethods,), frozen=True,
+    namespace={"__module__": __name__, "__doc__": (
+        "Constants of the ZL network (Table 3), of one move (Table 2), of exploration (§4.3), and "
+        "the options that the paper's silences need; the fields are the rows of "
+        ":data:`zltorch.params.PARAMS`.  See the module docstring for per-agent tensors.\n\n"
+        "Fields::\n\n" + _doc_lines(("number", "int", "choice")) + "\n")})
+
+
+def _options_post_init(self) -> None:
+    _check_options("ZLOptions", self)
+
+
+ZLOptions = dataclasses.make_dataclass(
+    "ZLOptions", [(p.name, _field_type(p), dataclasses.field(default=p.default))
+                  for p in PARAMS if p.kind != "number"],
+    frozen=True, namespace={"__module__": __name__, "__post_init__": _options_post_init,
+                            "__doc__": (
+        "The fixed options of a batch: the timing of one move (Table 2), the integers of the "
+        "§4.3 schedule and the readings; one value for every agent (``ZLParams.options()``)."
+        "\n\nFields::\n\n" + _doc_lines(("int", "choice")) + "\n")})
+
+TensorParams = dataclasses.make_dataclass(
+    "TensorParams", [(name, torch.Tensor) for name in NUMERIC_FIELDS]
+    + [("options", ZLOptions, dataclasses.field(default_factory=ZLOptions))],
+    namespace={"__module__": __name__, "__doc__": (
+        "The one parameter object of the batched step: every per-agent number of "
+        ":class:`ZLParams` as a (B,) tensor (``ZLParams.as_tensors``), and the fixed "
+        "``options`` (:class:`ZLOptions`).")})
+
+
+if __name__ == "__main__":      # python -m zltorch.params: regenerate kernels/zl_params.h
+    from pathlib import Path
+    _out = Path(__file__).resolve().parent / "kernels" / "zl_params.h"
+    _out.write_text(kernel_header())
+    print(f"wrote {_out}")

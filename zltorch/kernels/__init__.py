@@ -39,20 +39,19 @@ import torch
 
 from ..move import MoveRandom, MoveResult, run_move_torch
 from ..network import ZLState
-from ..params import ZLParams
+from ..params import KERNEL_PARAMS, ZLParams
 from ._build import build_and_load, load_once
 
 __all__ = ["fused_available", "run_move_fused", "run_move_fused_unchecked", "kernel_info",
            "set_kernel_options", "PARAM_ORDER"]
 
 _HERE = Path(__file__).resolve().parent
-_SOURCES = ("zl_move.c", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h")
+_SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h")
 _ABI_VERSION = 2
 
-#: Rows of the packed (len(PARAM_ORDER), B) parameter table; the enum ZP_* in zl_move.c.
-PARAM_ORDER = ("beta", "epsilon", "xi", "nu", "sigma", "mu", "kappa", "eta_i", "eta_d", "psi",
-               "omega", "lambda_pos", "lambda_neg", "v_us", "vx_max", "w_max", "phi",
-               "explore_noise")
+#: Rows of the packed (len(PARAM_ORDER), B) parameter table: zltorch.params.KERNEL_PARAMS, the
+#: enum ZP_* of the generated zl_params.h (checked against the compiled library when it is loaded).
+PARAM_ORDER = KERNEL_PARAMS
 
 #: Compiler flags.  No -ffast-math (it would break the operation-for-operation equivalence with
 #: torch and NaN semantics); -ffp-contract=off: no fused multiply-add, as in torch's element-wise
@@ -98,6 +97,10 @@ except (KeyError, ValueError):
 def _check(lib: ctypes.CDLL) -> None:
     if lib.zl_abi_version() != _ABI_VERSION or lib.zl_param_count() != len(PARAM_ORDER):
         raise OSError("ABI mismatch between the compiled kernel and the loader")
+    lib.zl_param_names.restype = ctypes.c_char_p
+    if tuple(lib.zl_param_names().decode().split()) != tuple(PARAM_ORDER):
+        raise OSError("the kernel's parameter rows (zl_params.h) differ from "
+                      "zltorch.params.KERNEL_PARAMS; regenerate it: python -m zltorch.params")
     if lib.zl_args_size() != ctypes.sizeof(_Args):
         raise OSError("zl_args layout mismatch")
     for fn in (lib.zl_move_f32, lib.zl_move_f64):

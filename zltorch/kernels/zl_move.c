@@ -40,13 +40,8 @@
 #define ZL_UNROLL
 #endif
 
-/* Order of the rows of the packed (ZP_COUNT, B) parameter table (see PARAM_ORDER in
- * __init__.py, which must list the same names in the same order). */
-enum {
-    ZP_BETA, ZP_EPSILON, ZP_XI, ZP_NU, ZP_SIGMA, ZP_MU, ZP_KAPPA, ZP_ETA_I, ZP_ETA_D, ZP_PSI,
-    ZP_OMEGA, ZP_LAMBDA_POS, ZP_LAMBDA_NEG, ZP_V_US, ZP_VX_MAX, ZP_W_MAX, ZP_PHI,
-    ZP_EXPLORE_NOISE, ZP_COUNT
-};
+/* Rows of the packed (ZP_COUNT, B) parameter table: generated from zltorch.params.PARAMS. */
+#include "zl_params.h"
 
 /* Must match _Args in __init__.py field for field. */
 typedef struct {
@@ -154,6 +149,7 @@ int zl_move_f64(const zl_args *A) { return zl_dispatch(A, zl_range_f64, zl_group
 int zl_group_width(int is_double) { return (int)(is_double ? zl_group_width_f64() : zl_group_width_f32()); }
 int zl_abi_version(void) { return ZL_ABI_VERSION; }
 int zl_param_count(void) { return ZP_COUNT; }
+const char *zl_param_names(void) { return ZL_PARAM_NAMES; }
 int zl_args_size(void) { return (int)sizeof(zl_args); }
 
 /* ------------------------------------------------------------------------------------------
