@@ -46,6 +46,7 @@ from zltorch import ZLParams, draw_move_random, initial_state  # noqa: E402
 from zltorch.kernels import (fused_available, kernel_info, run_move_fused,  # noqa: E402
                              set_kernel_options)
 from zltorch.move import MoveRandom, run_move_torch  # noqa: E402
+from zltorch.params import KERNEL_PARAMS  # noqa: E402
 
 N_CS, N_R = 4, 3
 
@@ -135,9 +136,7 @@ def python_batch(params: ZLParams, state, cs, us_if, rand: MoveRandom, n: int):
                cs_steps=params.cs_steps, us_steps=params.us_steps,
                explore_step=params.explore_noise_step, no_response=params.no_response,
                response_steps=params.response_steps, w_bound=params.w_bound)
-    names = ["beta", "epsilon", "xi", "nu", "sigma", "mu", "kappa", "eta_i", "eta_d", "psi",
-             "omega", "lambda_pos", "lambda_neg", "v_us", "vx_max", "w_max", "phi",
-             "explore_noise"]
+    names = KERNEL_PARAMS    # the per-agent numbers of one move (zltorch.params.PARAMS)
     cols = {k: getattr(tp, k)[:n].tolist() for k in names}
     noise = rand.noise[:, :n].double().permute(1, 0, 2).tolist()     # (n, S, n_r)
     pick = rand.pick[:, :n].t().tolist()

@@ -113,8 +113,8 @@ def test_transforms_round_trip_and_legal():
     names = tuple(FIT_SPACE)
     vals = theta_to_values(theta, names)
     for n, v in vals.items():
-        p = FIT_SPACE[n]
-        assert bool(((v >= p.low * (1 - 1e-12)) & (v <= p.high * (1 + 1e-12))).all()), n
+        lo, hi = FIT_SPACE[n].bounds      # natural values (1-psi is searched, psi fitted)
+        assert bool(((v >= lo * (1 - 1e-12)) & (v <= hi * (1 + 1e-12))).all()), n
         if n in RANGES:
             assert bool(_in_range(v, n).all()), n
     back = values_to_theta(vals, names)

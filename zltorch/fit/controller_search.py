@@ -31,7 +31,8 @@ import torch
 from ..agents.controllers import FAMILY, QController, ZLController
 from ..agents.qlearning import Q_RANGES, QParams
 from ..experiment import Records, simulate, travelled
-from ..params import NUMERIC_FIELDS, RANGES, ZLParams
+from ..params import NUMERIC_FIELDS, OPTION_FIELDS, PARAMS, ZLParams
+from .search_space import Dimension, search_dimension
 
 ParamsType = Union[ZLParams, QParams]
 UNBOUNDED_W = 1e30      # |W| <= 1e30 clips no finite weight: "none" as a clip (module docstring)
@@ -39,33 +40,9 @@ UNBOUNDED_W = 1e30      # |W| <= 1e30 clips no finite weight: "none" as a clip (
 
 # ----------------------------------------------------------------------------------------------
 # search spaces
-@dataclass(frozen=True)
-class Dim:
-    """One searched quantity: a numeric field in ``[low, high]`` (log-uniform with ``log``), the
-    complement ``1-<field>``, or a categorical field with ``choices``."""
-
-    name: str
-    low: float = 0.0
-    high: float = 1.0
-    log: bool = False
-    choices: tuple = ()
-
-    @property
-    def field(self) -> str:
-        return self.name[2:] if self.name.startswith("1-") else self.name
-
-    def suggest(self, trial) -> Any:
-        """Ask an Optuna trial; return the parameter-field value."""
-        if self.choices:
-            return trial.suggest_categorical(self.name, list(self.choices))
-        x = trial.suggest_float(self.name, self.low, self.high, log=self.log)
-        return 1.0 - x if self.name.startswith("1-") else x
-
-    def searched(self, value: Any) -> Any:
-        """The searched (Optuna) value of a field value (inverse of :meth:`suggest`)."""
-        if self.choices:
-            return value
-        return 1.0 - float(value) if self.name.startswith("1-") else float(value)
+#: The search spaces' dimension type: the one of the fitting code (name, low, high, log, or
+#: ``choices`` for a categorical reading option; ``1-<field>`` searches the complement).
+Dim = Dimension
 
 
 def _check_space(dims: Sequence[Dim], family: str) -> tuple[Dim, ...]:
@@ -76,31 +53,19 @@ def _check_space(dims: Sequence[Dim], family: str) -> tuple[Dim, ...]:
             raise ValueError(f"search space: {d.name!r} is not a {cls.__name__} field")
         if not d.choices:
             for b in (d.low, d.high):
-                v = 1.0 - b if d.name.startswith("1-") else b
+                v = d.to_value(b)
                 # building the parameters checks the value against the one range table
                 cls(**{d.field: float(v)})
     return tuple(dims)
 
 
 #: The ZL space: Table 3's numbers, the W bound (reading R11), the §4.3 exploration levels, and
-#: the readings as categorical dimensions (docs/model.md R7, R11, R18, R20).  The two times of the
+#: the readings as categorical dimensions (docs/model.md R7, R11, R18, R20): the ``search`` column
+#: of the parameter table (zltorch.params.PARAMS), in its ``rank`` order.  The two times of the
 #: §4.3 schedule (noise raised at step 15, random responses in trials 0-29) stay the paper's: they
 #: are integers the fused kernel takes once per batch.
-ZL_SPACE = _check_space([
-    Dim("beta", 1e-4, 0.1, log=True), Dim("epsilon", 0.05, 1.0), Dim("xi", 0.5, 3.0),
-    Dim("nu", 2.0, 30.0, log=True), Dim("sigma", 0.1, 0.9), Dim("mu", 0.05, 1.0),
-    Dim("kappa", 0.05, 1.0, log=True), Dim("eta_i", 0.02, 2.0, log=True),
-    Dim("eta_d", 0.01, 5.0, log=True), Dim("1-psi", 1e-5, 1e-2, log=True),
-    Dim("omega", 0.2, 1.1), Dim("lambda_pos", 0.01, 2.0, log=True),
-    Dim("lambda_neg", 0.1, 10.0, log=True), Dim("v_us", 0.05, 1.0),
-    Dim("us_intensity", 1.0, 10.0), Dim("cs_intensity", 0.25, 2.0),
-    Dim("cx_intensity", 0.05, 1.0), Dim("w_max", 0.5, 10.0, log=True),
-    Dim("explore_noise", 0.0, 10.0), Dim("random_response_prob", 0.0, 0.6),
-    Dim("trace_reset", choices=("move", "trial", "never")),
-    Dim("w_bound", choices=("clip", "none")),
-    Dim("no_response", choices=("random", "wasted")),
-    Dim("noise_dist", choices=("gaussian", "uniform")),
-], "zl")
+ZL_SPACE = _check_space([search_dimension(p) for p in sorted(
+    (p for p in PARAMS if p.search is not None), key=lambda p: p.search.rank)], "zl")
 
 #: The Q space: the paper's agent is lr_numerator 1.6, lr_power 1, gamma 0.9 (ours), greedy, Q0 = 0.
 #: ``epsilon_trials`` is categorical: epsilon in the first 30 trials only (as §4.3 schedules the
@@ -129,7 +94,7 @@ def trial_values(family: str, trial_params: Mapping[str, Any]) -> dict[str, Any]
     for d in SPACES[family]:
         if d.name in trial_params:
             v = trial_params[d.name]
-            out[d.field] = v if d.choices else (1.0 - v if d.name.startswith("1-") else v)
+            out[d.field] = v if d.choices else d.to_value(v)
     return out
 
 
@@ -160,8 +125,7 @@ def _run_options(p: ZLParams) -> ZLParams:
 
 
 def _option_key(p: ZLParams) -> tuple:
-    return tuple((f.name, getattr(p, f.name)) for f in dataclasses.fields(p)
-                 if f.name not in RANGES)
+    return tuple((name, getattr(p, name)) for name in OPTION_FIELDS)
 
 
 def _stack_repeated(sets: list, reps: int, numeric: Sequence[str]):

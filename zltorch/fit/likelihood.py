@@ -46,6 +46,8 @@ import torch
 from ..move import MoveRandom, run_move
 from ..network import Relaxation, initial_state
 from ..params import RANGES, ZLParams
+from .search_space import FIT_DIMENSIONS
+from .search_space import Dimension as FitParam
 from .choices import ChoiceData
 
 __all__ = [
@@ -58,88 +60,22 @@ __all__ = [
 # ------------------------------------------------------------------------------------------------
 # The declared parameter space
 # ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class FitParam:
-    """One fittable parameter.
-
-    name: a ZLParams field, or "temperature" / "lapse" (choice rule).
-    low, high: bounds of the natural value. scale: "log" (log value uniform in the sigmoid),
-    "linear", or "log1m" (log of 1 - value; for ψ close to 1).
-    sample_low, sample_high: the narrower box that recovery draws true values from.
-    default: the value used when not fitted (Table 3 for network parameters).
-    """
-
-    name: str
-    low: float
-    high: float
-    scale: str
-    default: float
-    sample_low: float
-    sample_high: float
-    doc: str = ""
-
-    def _ends(self, lo: float, hi: float) -> tuple[float, float]:
-        if self.scale == "log":
-            return math.log(lo), math.log(hi)
-        if self.scale == "log1m":
-            return math.log(1 - lo), math.log(1 - hi)
-        return lo, hi
-
-    def to_natural(self, theta: torch.Tensor) -> torch.Tensor:
-        a, b = self._ends(self.low, self.high)
-        z = a + (b - a) * torch.sigmoid(theta)
-        if self.scale == "log":
-            return torch.exp(z)
-        if self.scale == "log1m":
-            return 1 - torch.exp(z)
-        return z
-
-    def to_unit(self, value) -> torch.Tensor:
-        """Position in [0, 1] between the bounds on the fitting scale (sigmoid(θ))."""
-        v = torch.as_tensor(value, dtype=torch.float64)
-        a, b = self._ends(self.low, self.high)
-        z = torch.log(v) if self.scale == "log" else (torch.log(1 - v) if self.scale == "log1m" else v)
-        return (z - a) / (b - a)
-
-    def to_theta(self, value) -> torch.Tensor:
-        u = self.to_unit(value).clamp(1e-6, 1 - 1e-6)
-        return torch.log(u) - torch.log1p(-u)
-
-    def fitting_scale(self, value) -> torch.Tensor:
-        """The value on the scale it is fitted on (log, log(1-v) or linear), for correlations."""
-        v = torch.as_tensor(value, dtype=torch.float64)
-        if self.scale == "log":
-            return torch.log(v)
-        if self.scale == "log1m":
-            return torch.log(1 - v)
-        return v
-
-
+#: The fittable parameters: every ZL parameter with a ``fit`` row in the table
+#: (zltorch.params.PARAMS, derived in zltorch.fit.search_space.FIT_DIMENSIONS, the same bounds as
+#: Optuna's default space) and the two of the choice rule.  Ψ is fitted as log(1 - ψ).
 FIT_SPACE: dict[str, FitParam] = {
-    p.name: p for p in [
-        FitParam("lambda_pos", 1e-3, 10.0, "log", 0.16, 0.01, 1.0,
-                 "Eq. 9 coefficient below Ω (appetitive: anti-Hebbian after an unpredicted loss)"),
-        FitParam("lambda_neg", 1e-3, 10.0, "log", 2.0, 0.01, 1.0,
-                 "Eq. 9 coefficient above Ω (appetitive: Hebbian after a predicted win)"),
-        FitParam("psi", 0.9, 1 - 1e-6, "log1m", 0.99977, 0.99, 0.9999,
-                 "Eq. 9 forgetting rate of W per step (fitted as log(1 - ψ))"),
-        FitParam("omega", 0.05, 1.15, "linear", 0.6, 0.2, 1.0,
-                 "Eq. 9 Hebbian threshold on P (P lies in (0, ξ = 1.2))"),
-        FitParam("eta_d", 0.01, 5.0, "log", 1.5, 0.1, 3.0,
-                 "Eq. 6 VX learning rate without US"),
-        FitParam("eta_i", 0.01, 5.0, "log", 0.4, 0.05, 2.0,
-                 "Eq. 6 VX learning rate with US"),
-        FitParam("temperature", 0.01, 10.0, "log", 0.3, 0.05, 1.0,
-                 "softmax temperature of the choice rule on Y(t*)"),
-        FitParam("lapse", 1e-4, 0.5, "log", 0.01, 0.005, 0.1,
-                 "lapse rate: probability of a uniformly random choice"),
-    ]
+    **FIT_DIMENSIONS,
+    "temperature": FitParam("temperature", 0.01, 10.0, True, default=0.3, sample_low=0.05,
+                            sample_high=1.0,
+                            doc="softmax temperature of the choice rule on Y(t*)"),
+    "lapse": FitParam("lapse", 1e-4, 0.5, True, default=0.01, sample_low=0.005, sample_high=0.1,
+                      doc="lapse rate: probability of a uniformly random choice"),
 }
 for _p in FIT_SPACE.values():  # legality against the network's declared ranges
-    if _p.name in RANGES:
-        _lo, _hi, _lo_in, _hi_in = RANGES[_p.name]
-        assert (_p.low > _lo or (_lo_in and _p.low >= _lo)) and (_p.high < _hi or (_hi_in and _p.high <= _hi)), _p
-    assert _p.low <= _p.sample_low < _p.sample_high <= _p.high, _p
+    if _p.field in RANGES:
+        _p.validate()
+    _lo, _hi = _p.bounds
+    assert _lo <= _p.sample_low < _p.sample_high <= _hi, _p
 
 #: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
 DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")

@@ -46,14 +46,6 @@ def sample_true_values(n_sets: int, names: Sequence[str] = DEFAULT_FIT,
     return out
 
 
-def _suggest(trial, p) -> float:
-    if p.scale == "log":
-        return trial.suggest_float(p.name, p.low, p.high, log=True)
-    if p.scale == "log1m":
-        return 1.0 - trial.suggest_float(f"1-{p.name}", 1 - p.high, 1 - p.low, log=True)
-    return trial.suggest_float(p.name, p.low, p.high)
-
-
 @torch.no_grad()
 def fit_optuna(data: ChoiceData, names: Sequence[str] = DEFAULT_FIT, n_rounds: int = 15,
                per_round: int = 4, seed: int = 0, progress: bool = False,
@@ -81,20 +73,20 @@ def fit_optuna(data: ChoiceData, names: Sequence[str] = DEFAULT_FIT, n_rounds: i
 
     def score(block, alive, trials, sets):
         # alive: all S x per_round trials, study by study (ask_score_tell's order)
-        v = {p.name: torch.tensor([sets[i][k] for i in alive], dtype=dtype)
+        v = {p.field: torch.tensor([sets[i][k] for i in alive], dtype=dtype)
              for k, p in enumerate(specs)}
         params, temp, lapse = zl_params_from_values(v, FITTING_BASE)
         lp = zl_trial_logprobs(params, temp, data, agent_subject, lapse=lapse, dtype=dtype)
         return (lp * data.mask[agent_subject].to(dtype)).sum(dim=1).tolist()
 
     for _ in rounds:
-        ask_score_tell(studies, per_round, lambda tr: [_suggest(tr, p) for p in specs], score)
+        ask_score_tell(studies, per_round, lambda tr: [p.suggest(tr) for p in specs], score)
     best_vals = {n: [] for n in names}
     best_ll = []
     for st in studies:
         bp = st.best_params
         for p in specs:
-            best_vals[p.name].append(1.0 - bp[f"1-{p.name}"] if p.scale == "log1m" else bp[p.name])
+            best_vals[p.field].append(p.to_value(bp[p.name]))
         best_ll.append(st.best_value)
     return {"values": {n: torch.tensor(x, dtype=torch.float64) for n, x in best_vals.items()},
             "loglik": torch.tensor(best_ll, dtype=torch.float64), "seconds": time.time() - t0,

@@ -9,18 +9,20 @@ instead of the value; the default space searches Ψ (Table 3: 0.99977, a decay r
 hair of 1) as ``1-psi`` on a log scale, where equal steps mean equal ratios of the time constant
 ``1 / (1 - Ψ)``.
 
-Default space (Table 3 values for reference; docs/fitting.md, "Tuning with Optuna")::
+The default space is the table's: the ``fit`` column of :data:`zltorch.params.PARAMS` (rows
+marked ``tune``), the same bounds as the gradient fit's ``FIT_SPACE``.  Table 3 values for
+reference (docs/fitting.md, "Tuning with Optuna")::
 
     name         low      high    scale  Table 3
-    mu           0.1      1.0     lin    0.35
-    lambda_pos   0.01     1.0     log    0.16
-    lambda_neg   0.1      10.0    log    2
-    omega        0.2      1.1     lin    0.6
-    eta_i        0.05     2.0     log    0.4
-    eta_d        0.1      5.0     log    1.5
-    1-psi        1e-5     1e-2    log    2.3e-4  (Ψ = 0.99977)
-    epsilon      0.05     1.0     lin    0.25
     beta         1e-4     0.1     log    0.005
+    epsilon      0.05     1.0     lin    0.25
+    mu           0.1      1.0     lin    0.35
+    eta_i        0.01     5.0     log    0.4
+    eta_d        0.01     5.0     log    1.5
+    1-psi        1e-6     0.1     log    2.3e-4  (Ψ = 0.99977)
+    omega        0.05     1.15    lin    0.6
+    lambda_pos   1e-3     10      log    0.16
+    lambda_neg   1e-3     10      log    2
 
 Overrides: a JSON or TOML file (``--space FILE``) and ``name=low:high[:log]`` strings
 (``--params``).  File format, JSON::
@@ -51,41 +53,98 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import torch
 
-from ..params import NUMERIC_FIELDS, RANGES, ZLParams, _describe_range
+from ..params import (COMPLEMENT, NUMERIC_FIELDS, PARAMS, RANGES, Param, ZLParams,
+                      _describe_range, from_scale, to_scale)
 
 __all__ = ["Dimension", "SearchSpace", "DEFAULT_SPACE", "parse_param_override", "load_space_file",
            "build_space"]
 
-_COMPLEMENT = "1-"
-
-
 @dataclass(frozen=True)
 class Dimension:
-    """One searched parameter: ``name`` is a ZLParams numeric field, or ``1-<field>`` to search
-    ``1 - value``; values are drawn in ``[low, high]`` (of the searched quantity), uniformly or
-    log-uniformly (``log=True``)."""
+    """One searched or fitted parameter: THE search-space type of the gradient fit
+    (``zltorch.fit.likelihood.FIT_SPACE``), Optuna tuning (:class:`SearchSpace`), parameter
+    recovery and the controller search.
+
+    ``name`` is a parameter field, or ``1-<field>`` to search ``1 - value`` (the "log1m" scale of
+    the fit: Ψ is searched as ``1-psi`` on a log scale); values are drawn in ``[low, high]`` (of
+    the searched quantity), uniformly or log-uniformly (``log=True``), or among ``choices`` (a
+    categorical reading option).  ``default``, ``sample_low`` and ``sample_high`` (natural
+    values) are the start of the gradient fit and the box that recovery draws true values from.
+    The ZL dimensions are derived from the table :data:`zltorch.params.PARAMS`
+    (:func:`fit_dimension`, :func:`search_dimension`)."""
 
     name: str
-    low: float
-    high: float
+    low: float = 0.0
+    high: float = 1.0
     log: bool = False
+    choices: tuple = ()
+    default: Any = None
+    sample_low: Any = None
+    sample_high: Any = None
+    doc: str = ""
 
     @property
     def field(self) -> str:
-        """The ZLParams field this dimension sets."""
-        return self.name[len(_COMPLEMENT):] if self.complement else self.name
+        """The parameter field this dimension sets."""
+        return self.name[len(COMPLEMENT):] if self.complement else self.name
 
     @property
     def complement(self) -> bool:
-        return self.name.startswith(_COMPLEMENT)
+        return self.name.startswith(COMPLEMENT)
+
+    @property
+    def scale(self) -> str:
+        """The fitting scale: "log", "log1m" (log of 1 - value) or "linear"."""
+        if self.log:
+            return "log1m" if self.complement else "log"
+        return "linear"
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(low, high) of the parameter's natural value (for ``1-psi``: 1 - high, 1 - low)."""
+        return (1.0 - self.high, 1.0 - self.low) if self.complement else (self.low, self.high)
 
     def to_value(self, x: float) -> float:
-        """The ZLParams value for a searched value ``x``."""
+        """The parameter value for a searched value ``x``."""
         return 1.0 - x if self.complement else x
 
     def from_value(self, v: float) -> float:
-        """The searched value for a ZLParams value ``v`` (inverse of :meth:`to_value`)."""
+        """The searched value for a parameter value ``v`` (inverse of :meth:`to_value`)."""
         return 1.0 - v if self.complement else v
+
+    searched = from_value
+
+    def suggest(self, trial) -> Any:
+        """Ask an Optuna trial; return the parameter value."""
+        if self.choices:
+            return trial.suggest_categorical(self.name, list(self.choices))
+        return self.to_value(trial.suggest_float(self.name, self.low, self.high, log=self.log))
+
+    # -- the gradient fit's unconstrained coordinate theta: value = ends[0] + (ends[1] - ends[0])
+    #    * sigmoid(theta) on the fitting scale --------------------------------------------------
+    def _ends(self) -> tuple[float, float]:
+        if self.complement:     # the natural value runs 1 - high .. 1 - low
+            if self.log:        # log(1 - natural) runs log(high) .. log(low)
+                return math.log(self.high), math.log(self.low)
+            return 1 - self.high, 1 - self.low
+        return to_scale(self.scale, self.low), to_scale(self.scale, self.high)
+
+    def to_natural(self, theta: torch.Tensor) -> torch.Tensor:
+        a, b = self._ends()
+        return from_scale(self.scale, a + (b - a) * torch.sigmoid(theta))
+
+    def to_unit(self, value) -> torch.Tensor:
+        """Position in [0, 1] between the bounds on the fitting scale (sigmoid(θ))."""
+        a, b = self._ends()
+        return (self.fitting_scale(value) - a) / (b - a)
+
+    def to_theta(self, value) -> torch.Tensor:
+        u = self.to_unit(value).clamp(1e-6, 1 - 1e-6)
+        return torch.log(u) - torch.log1p(-u)
+
+    def fitting_scale(self, value) -> torch.Tensor:
+        """The value on the scale it is fitted on (log, log(1-v) or linear), for correlations."""
+        return to_scale(self.scale, torch.as_tensor(value, dtype=torch.float64))
 
     def validate(self) -> None:
         """Raise ValueError (naming the dimension) for an unknown field or bounds outside RANGES."""
@@ -211,20 +270,34 @@ class SearchSpace:
 
 
 def _field_of(name: str) -> str:
-    return name[len(_COMPLEMENT):] if name.startswith(_COMPLEMENT) else name
+    return name[len(COMPLEMENT):] if name.startswith(COMPLEMENT) else name
 
 
-DEFAULT_SPACE = SearchSpace([
-    Dimension("mu", 0.1, 1.0),
-    Dimension("lambda_pos", 0.01, 1.0, log=True),
-    Dimension("lambda_neg", 0.1, 10.0, log=True),
-    Dimension("omega", 0.2, 1.1),
-    Dimension("eta_i", 0.05, 2.0, log=True),
-    Dimension("eta_d", 0.1, 5.0, log=True),
-    Dimension("1-psi", 1e-5, 1e-2, log=True),
-    Dimension("epsilon", 0.05, 1.0),
-    Dimension("beta", 1e-4, 0.1, log=True),
-])
+def fit_dimension(p: Param) -> Dimension:
+    """The fitting dimension of a row of the parameter table (its ``fit`` column): a "log1m"
+    parameter is searched as ``1-<name>`` on a log scale."""
+    f = p.fit
+    if f.scale == "log1m":
+        return Dimension(COMPLEMENT + p.name, 1 - f.high, 1 - f.low, True, default=p.default,
+                         sample_low=f.sample_low, sample_high=f.sample_high, doc=p.doc)
+    return Dimension(p.name, f.low, f.high, f.scale == "log", default=p.default,
+                     sample_low=f.sample_low, sample_high=f.sample_high, doc=p.doc)
+
+
+def search_dimension(p: Param) -> Dimension:
+    """The controller-search dimension of a row of the parameter table (its ``search`` column)."""
+    s = p.search
+    if s.choices:
+        return Dimension(p.name, choices=tuple(s.choices))
+    return Dimension((COMPLEMENT if s.complement else "") + p.name, s.low, s.high, s.log)
+
+
+#: Every fittable ZL parameter (the table's ``fit`` column), by field name.
+FIT_DIMENSIONS: dict[str, Dimension] = {p.name: fit_dimension(p) for p in PARAMS if p.fit}
+
+#: Optuna's default space: the fittable parameters marked ``tune`` in the table, same bounds as
+#: the gradient fit.
+DEFAULT_SPACE = SearchSpace(FIT_DIMENSIONS[p.name] for p in PARAMS if p.fit and p.fit.tune)
 
 
 def parse_param_override(text: str) -> tuple[str, Dimension | None]:
