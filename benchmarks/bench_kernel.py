@@ -43,9 +43,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from zltorch import ZLParams, draw_move_random, initial_state  # noqa: E402
-from zltorch.kernels import (fused_available, kernel_info, run_move_fused,  # noqa: E402
-                             set_kernel_options)
-from zltorch.move import MoveRandom, run_move_torch  # noqa: E402
+from zltorch.kernels import fused_available, kernel_info, set_kernel_options  # noqa: E402
+from zltorch.move import MoveRandom  # noqa: E402
+from zltorch.move import _fused_move as run_move_fused, _torch_move as run_move_torch  # noqa: E402
 from zltorch.params import KERNEL_PARAMS  # noqa: E402
 
 N_CS, N_R = 4, 3

@@ -52,7 +52,9 @@ from zltorch.arena.raycast import RaycastArena  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
 from zltorch.fit.controller_search import (ZL_SPACE, Candidate, evaluate,  # noqa: E402
                                            params_from_values)
-from zltorch.kernels import loop, run_move_fused, set_kernel_options  # noqa: E402
+from zltorch import loop  # noqa: E402
+from zltorch.kernels import set_kernel_options  # noqa: E402
+from zltorch.move import _fused_move as run_move_fused  # noqa: E402
 
 
 def kernel_rate(B: int, repeat: int) -> float:

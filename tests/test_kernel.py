@@ -1,4 +1,4 @@
-"""The fused move kernel (zltorch.kernels) against the pure-torch reference move (run_move_torch).
+"""The fused move kernel (zltorch.kernels) against the pure-torch reference move (run_move, backend="torch").
 
 Given the same pre-drawn random numbers, both paths must make the same executed responses and
 agree to 1e-5 on every state tensor, move after move, for B agents with different parameters.
@@ -22,8 +22,18 @@ import pytest
 import torch
 
 from zltorch import ZLParams, draw_move_random, initial_state, run_move
-from zltorch.kernels import fused_available, kernel_info, run_move_fused, set_kernel_options
-from zltorch.move import run_move_torch
+from zltorch.kernels import fused_available, kernel_info, set_kernel_options
+
+
+def run_move_fused(params, state, cs, us_if, rand, aversive=True):
+    """The public run_move on the compiled kernel."""
+    return run_move(params, state, cs, us_if, rand=rand, aversive=aversive, backend="fused")
+
+
+def run_move_torch(params, state, cs, us_if, rand, aversive=True, record=False):
+    """The public run_move on the pure-torch reference loop."""
+    return run_move(params, state, cs, us_if, rand=rand, aversive=aversive, backend="torch",
+                    record=record)
 from zltorch.network import ZLState
 
 TOL = 1e-5
@@ -316,15 +326,14 @@ def test_fallback_without_compiler_warns_once(tmp_path):
         warnings.simplefilter("always")
         with warnings.catch_warnings(record=True) as caught:
             from zltorch import ZLParams, initial_state, draw_move_random, run_move
-            from zltorch.kernels import fused_available, run_move_fused
-            from zltorch.move import run_move_torch
+            from zltorch.kernels import fused_available
             ok = [fused_available() for _ in range(3)]
             p = ZLParams(); s = initial_state(4, 4, 3, p)
             rand = draw_move_random(p, 4, 3, 0.4, torch.Generator().manual_seed(0))
             cs = torch.ones(4, 4); us_if = torch.zeros(4, 3)
-            a = run_move_fused(p, s, cs, us_if, rand)
+            a = run_move(p, s, cs, us_if, rand=rand, backend="fused")
             b = run_move(p, s, cs, us_if, rand=rand)
-            c = run_move_torch(p, s, cs, us_if, rand)
+            c = run_move(p, s, cs, us_if, rand=rand, backend="torch")
         mine = [w for w in caught if "fused move kernel" in str(w.message)]
         assert ok == [False] * 3, ok
         assert len(mine) == 1, [str(w.message) for w in caught]
@@ -367,3 +376,25 @@ def test_quick_experiment_learning_curves_match():
     mt, mf = rec_t.moves.double(), rec_f.moves.double()
     se_m = ((mt.var(0) + mf.var(0)) / n).sqrt().clamp(min=1.0)
     assert bool(((mt.mean(0) - mf.mean(0)).abs() <= 3 * se_m).all())
+
+
+def test_fused_backend_with_grad_raises_never_drops_the_gradient():
+    """backend="fused" with parameters (or a state) that require grad is a clear error; "auto"
+    takes the torch path and the gradient flows; under no_grad "fused" runs."""
+    psi = torch.full((4,), 0.99977, requires_grad=True)
+    params = ZLParams(psi=psi, w_init=0.3)
+    state = initial_state(4, 4, 3, params)
+    cs, us_if = torch.ones(4, 4), torch.ones(4, 3)
+    rand = draw_move_random(params, 4, 3, 0.0, torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="require grad"):
+        run_move(params, state, cs, us_if, rand=rand, backend="fused")
+    st = initial_state(4, 4, 3, ZLParams(w_init=0.3))
+    st.w.requires_grad_(True)
+    with pytest.raises(ValueError, match="require grad"):
+        run_move(ZLParams(w_init=0.3), st, cs, us_if, rand=rand, backend="fused")
+    auto = run_move(params, state, cs, us_if, rand=rand, backend="auto")
+    assert auto.state.w.requires_grad
+    auto.state.w.sum().backward()
+    assert psi.grad is not None and bool((psi.grad != 0).any())
+    with torch.no_grad():
+        run_move(params, state, cs, us_if, rand=rand, backend="fused")

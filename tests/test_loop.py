@@ -1,4 +1,4 @@
-"""The compiled experiment loop (zltorch.kernels.loop) against the torch loop: same numbers."""
+"""The compiled experiment loop (zltorch.loop) against the torch loop: same numbers."""
 
 import math
 
@@ -9,7 +9,7 @@ from zltorch.agents.controllers import QController, ZLController
 from zltorch.agents.qlearning import QParams
 from zltorch.arena.raycast import RaycastArena
 from zltorch.experiment import simulate
-from zltorch.kernels import loop
+from zltorch import loop
 from zltorch.params import ZLParams
 
 pytestmark = pytest.mark.skipif(not loop.loop_available(),

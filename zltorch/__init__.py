@@ -8,8 +8,8 @@ docs/model.md gives the equations and every reading of the paper; docs/results.m
 faithful model reproduces."""
 
 from .params import ZLParams
-from .network import (Relaxation, StepRandom, ZLNetwork, ZLOutput, ZLState, initial_state,
-                      zl_step)
+from .network import Relaxation, StepRandom, ZLOutput, ZLState, initial_state, zl_step
+from .module import ZLNetwork
 from .move import MoveRandom, MoveResult, draw_move_random, run_move
 from .arena import GridArena, RaycastArena, free_path, free_path_cs, raw_code
 from .agents.qlearning import QParams

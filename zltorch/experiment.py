@@ -266,7 +266,7 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     if compiled is False:
         return None
     from .agents.controllers import QController, ZLController
-    from .kernels import loop
+    from . import loop
     ok = (sensors.dtype == torch.bool and generator is not None
           and torch.get_default_dtype() == torch.float32           # the Q keys' torch.rand
           and generator.device.type == "cpu" and loop.loop_available()
@@ -288,7 +288,7 @@ def _loop_moves(*, arena, T, M, generator, route_last, compact, ctrls, sizes, cs
     ``ended_cells`` and ``route_buf`` are filled in place)."""
     if stream is not None:
         from .agents.controllers import ZLController
-        from .kernels import loop
+        from . import loop
     while True:
         if n_active == 0:
             break
@@ -462,7 +462,7 @@ def _loop_moves(*, arena, T, M, generator, route_last, compact, ctrls, sizes, cs
 
 
 def _loop_compiled_arena(arena, astate) -> bool:
-    from .kernels import loop
+    from . import loop
     return loop.arena_supported(arena, astate)
 
 
@@ -476,7 +476,7 @@ def _loop_moves_compiled(*, arena, T, M, route_last, compact, ctrls, sizes, csta
     torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
     and updated in place by C; the records are written into ``rec`` directly."""
     from .agents.controllers import ZLController
-    from .kernels import loop
+    from . import loop
     lib = loop._typed_post(stream.lib)
     fast = arena._fast
     s0 = arena.reset(1)

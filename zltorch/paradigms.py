@@ -1,5 +1,5 @@
 """Conditioning paradigms for B agents: classical (Pavlovian) trials, the free-path avoidance toy
-task and appetitive reward learning.  They drive :class:`~zltorch.network.ZLNetwork` with the same
+task and appetitive reward learning.  They drive :class:`~zltorch.module.ZLNetwork` with the same
 step and move as the arena experiment, and are what tests/test_conditioning.py and
 experiments/conditioning.py measure (docs/model.md, "Which paradigm works under which reading").
 
@@ -17,7 +17,8 @@ from typing import Optional, Sequence
 import torch
 
 from .move import run_move
-from .network import ZLNetwork, ZLState
+from .module import ZLNetwork
+from .network import ZLState
 from .params import ZLParams
 
 #: Table 3 as printed.

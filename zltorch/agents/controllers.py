@@ -33,7 +33,7 @@ from typing import Any, Optional
 import torch
 
 from ..arena.freepath import FREE_PATH_TABLE
-from ..move import BACKENDS, draw_move_random, params_need_grad, run_move_prepared
+from ..move import BACKENDS, _run_move, draw_move_random
 from ..network import ZLState, initial_state as zl_initial_state
 from ..params import ZLParams
 from . import qlearning as ql
@@ -126,7 +126,7 @@ class ZLController:
         self._row_off = (self.is_raw.long() * 32) if bool(self.is_raw.any()) else None
         self._us_col = self._us[:, None]                                  # (B, 1)
         self._no_rrp = torch.zeros_like(self._rrp)
-        self._params_grad = params_need_grad(self.params)
+        self._params_grad = self.params.needs_grad()
 
     def init(self, generator: Optional[torch.Generator] = None) -> ZLState:
         """Naive agents (traces 0, VX 0, W = w_init)."""
@@ -168,8 +168,8 @@ class ZLController:
         # cs, us_if and the draws are made here with the right shapes.
         rand = draw_move_random(self.params, cstate.batch_size, cstate.n_responses, p, generator,
                                 cstate.t_us.dtype)
-        res = run_move_prepared(self.params, cstate, self.cs(sensors), us_if, rand, True,
-                                self.backend, self._params_grad)
+        res = _run_move(self.params, cstate, self.cs(sensors), us_if, rand, True,
+                        self.backend, self._params_grad)
         return res.response, res.state
 
     def learn(self, cstate: ZLState, pending: ZLState, sensors2, collided, active) -> ZLState:

@@ -1,17 +1,22 @@
 """Fused move kernel: the whole move of Table 2 (60 steps of Eqs. 1-9) for B agents in one call.
 
+A leaf of the package: it takes arrays and returns arrays and imports nothing of zltorch outside
+``kernels/``.  :mod:`zltorch.move` owns the choice of backend and the fallback, packs the
+parameters (rows in the order of ``zltorch.params.KERNEL_PARAMS``, declared to this module with
+:func:`require_param_rows`) and wraps the outputs in a ZLState.
+
 The kernel is a small C library (``zl_move.c`` + ``zl_move_body.h``, explicitly vectorised over
 agents with GCC vector extensions, float32 and float64 variants) compiled on first use with the
 system C compiler and cached, loaded with :mod:`ctypes` and called on the tensors' memory.  It
-reproduces :func:`zltorch.move.run_move_torch` operation by operation; the pure-torch loop stays
-the reference and the path for autograd and recordings.
+reproduces the pure-torch move of :mod:`zltorch.move` operation by operation; the pure-torch loop
+stays the reference and the path for autograd and recordings.
 
->>> from zltorch.kernels import fused_available, run_move_fused
+>>> from zltorch.kernels import fused_available
 >>> fused_available()     # builds once per machine / compiler / source   # doctest: +SKIP
 True
 
 Where no compiler is found or the build fails, :func:`fused_available` is False, ONE warning says
-why, and :func:`run_move_fused` runs the pure-torch path (same results, slower).
+why, and ``zltorch.move.run_move`` runs the pure-torch path (same results, slower).
 
 Environment variables:
 
@@ -31,27 +36,30 @@ import ctypes
 import os
 import threading
 import warnings
-import weakref
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import torch
 
-from ..move import MoveRandom, MoveResult, run_move_torch
-from ..network import ZLState
-from ..params import KERNEL_PARAMS, ZLParams
 from ._build import build_and_load, load_once
 
-__all__ = ["fused_available", "run_move_fused", "run_move_fused_unchecked", "kernel_info",
-           "set_kernel_options", "PARAM_ORDER"]
+__all__ = ["fused_available", "kernel_info", "set_kernel_options", "require_param_rows",
+           "int_args", "move", "MAX_CS", "MAX_R"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h")
 _ABI_VERSION = 2
 
-#: Rows of the packed (len(PARAM_ORDER), B) parameter table: zltorch.params.KERNEL_PARAMS, the
-#: enum ZP_* of the generated zl_params.h (checked against the compiled library when it is loaded).
-PARAM_ORDER = KERNEL_PARAMS
+#: Rows of the packed parameter table that the caller packs (require_param_rows), checked against
+#: the enum ZP_* of the generated zl_params.h when the library is loaded.
+_param_rows: dict = {"names": None}
+
+
+def require_param_rows(names: Sequence[str]) -> None:
+    """Declare the rows of the packed parameter table that the caller will pass (in order);
+    the kernel is used only if its zl_params.h lists the same names in the same order."""
+    _param_rows["names"] = tuple(names)
+
 
 #: Compiler flags.  No -ffast-math (it would break the operation-for-operation equivalence with
 #: torch and NaN semantics); -ffp-contract=off: no fused multiply-add, as in torch's element-wise
@@ -95,12 +103,15 @@ except (KeyError, ValueError):
 
 
 def _check(lib: ctypes.CDLL) -> None:
-    if lib.zl_abi_version() != _ABI_VERSION or lib.zl_param_count() != len(PARAM_ORDER):
+    if lib.zl_abi_version() != _ABI_VERSION:
         raise OSError("ABI mismatch between the compiled kernel and the loader")
     lib.zl_param_names.restype = ctypes.c_char_p
-    if tuple(lib.zl_param_names().decode().split()) != tuple(PARAM_ORDER):
-        raise OSError("the kernel's parameter rows (zl_params.h) differ from "
-                      "zltorch.params.KERNEL_PARAMS; regenerate it: python -m zltorch.params")
+    rows = tuple(lib.zl_param_names().decode().split())
+    if _param_rows["names"] is None:
+        raise OSError("the parameter rows were not declared (kernels.require_param_rows)")
+    if rows != _param_rows["names"] or lib.zl_param_count() != len(rows):
+        raise OSError(f"the kernel's parameter rows (zl_params.h: {' '.join(rows)}) differ from "
+                      f"zltorch.params.KERNEL_PARAMS; regenerate it: python -m zltorch.params")
     if lib.zl_args_size() != ctypes.sizeof(_Args):
         raise OSError("zl_args layout mismatch")
     for fn in (lib.zl_move_f32, lib.zl_move_f64):
@@ -168,127 +179,23 @@ def _threads_for(B: int) -> int:
 
 
 # ------------------------------------------------------------------------------------------------
-# Packed per-agent parameters, cached per ZLParams object
+# The call
 # ------------------------------------------------------------------------------------------------
-_param_cache: dict = {}
-_PARAM_CACHE_MAX = 16
+def int_args(B: int, n_cs: int, n_r: int, S: int, cs_steps: int, resp_steps: int, us_steps: int,
+             explore_step: int, trace_reset_move: bool, no_resp_random: bool, clip: bool,
+             aversive: bool) -> tuple:
+    """The integer fields of the kernel's arguments (``zl_args``), the kernel options added."""
+    return (B, n_cs, n_r, S, cs_steps, resp_steps, us_steps, explore_step, trace_reset_move,
+            no_resp_random, clip, aversive, _options["flush_denormals"], _threads_for(B))
 
 
-def _tensor_versions(params: ZLParams) -> tuple:
-    return tuple((v, v._version) for name in PARAM_ORDER
-                 if isinstance(v := getattr(params, name), torch.Tensor))
-
-
-def _packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor:
-    """(len(PARAM_ORDER), B) contiguous table of the per-agent parameters, from
-    ``params.as_tensors(B, dtype)``; cached while the (frozen) ZLParams object lives and its
-    tensors are not modified in place (their version counters are checked)."""
-    key = (id(params), B, dtype)
-    hit = _param_cache.get(key)
-    if hit is not None:
-        ref, tvers, table = hit
-        if ref() is params and all(t._version == v for t, v in tvers):
-            return table
-    if B != 1 and params.batch_size() is None:
-        # Scalar parameters: every column is the same, so a new batch size (the experiment
-        # drops finished agents every few hundred moves) only widens the one-agent table.
-        table = _packed_params(params, 1, dtype).expand(-1, B).contiguous()
-    else:
-        tp = params.as_tensors(B, dtype)
-        table = torch.stack([getattr(tp, name).detach().to(dtype)
-                             for name in PARAM_ORDER]).contiguous()
-    if len(_param_cache) >= _PARAM_CACHE_MAX:
-        dead = [k for k, (r, _, _) in _param_cache.items() if r() is None]
-        for k in dead or list(_param_cache)[:1]:
-            _param_cache.pop(k, None)
-    _param_cache[key] = (weakref.ref(params), _tensor_versions(params), table)
-    return table
-
-
-# ------------------------------------------------------------------------------------------------
-# The move
-# ------------------------------------------------------------------------------------------------
-def _c(t: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    if t.dtype != dtype:
-        t = t.to(dtype)
-    if not t.is_contiguous():
-        t = t.contiguous()
-    return t
-
-
-def run_move_fused(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
-                   rand: MoveRandom, aversive: bool = True) -> MoveResult:
-    """One move for B agents in one call of the compiled kernel.
-
-    Exactly the semantics of :func:`zltorch.move.run_move_torch` (``record=False``): same trace
-    reset, exploration noise and random-response timing, override / force rules, US timing,
-    Eq. 9 update of the neuron ``rand.pick`` and W bound.  Returns a NEW :class:`ZLState` (the
-    input's tensors are not touched) in the state's dtype (float32 or float64); no gradients
-    flow.  ``MoveResult.p`` and ``.y`` are None.  Falls back to the pure-torch path where the
-    kernel is unavailable, for other dtypes or devices, or beyond 16 CSs / 8 responses.
-    """
-    B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
-    S = params.move_steps
-    if _fused_ok(state):
-        if cs.shape != (B, n_cs):
-            raise ValueError(f"cs has shape {tuple(cs.shape)}; expected ({B}, {n_cs})")
-        if us_if.shape != (B, n_r):
-            raise ValueError(f"us_if has shape {tuple(us_if.shape)}; expected ({B}, {n_r})")
-        if rand.noise.shape != (S, B, n_r) or rand.pick.shape != (S, B):
-            raise ValueError(f"rand.noise / rand.pick have shapes {tuple(rand.noise.shape)} / "
-                             f"{tuple(rand.pick.shape)}; expected ({S}, {B}, {n_r}) / ({S}, {B})")
-        if rand.random_move.shape != (B,) or rand.random_response.shape != (B,):
-            raise ValueError(f"rand.random_move / rand.random_response must have shape ({B},)")
-    return run_move_fused_unchecked(params, state, cs, us_if, rand, aversive)
-
-
-def _fused_ok(state: ZLState) -> bool:
-    """Whether the kernel can run this state (else the pure-torch fallback)."""
-    t = state.t_us
-    return (_load() is not None and t.dtype in (torch.float32, torch.float64)
-            and state.t_cs.shape[1] <= MAX_CS and state.t_r.shape[1] <= MAX_R
-            and t.device.type == "cpu")
-
-
-def run_move_fused_unchecked(params: ZLParams, state: ZLState, cs: torch.Tensor,
-                             us_if: torch.Tensor, rand: MoveRandom,
-                             aversive: bool = True) -> MoveResult:
-    """:func:`run_move_fused` without the shape checks of its inputs, for a caller that made
-    them itself with the right shapes (``zltorch.move.run_move_prepared``, once per move of the
-    experiment).  dtypes and layouts are still converted where they differ, and the fallback
-    to the pure-torch path is the same."""
-    if not _fused_ok(state):
-        return run_move_torch(params, state, cs, us_if, rand, aversive=aversive)
+def move(ints: tuple, ins: Sequence[torch.Tensor], outs: Sequence[torch.Tensor],
+         double: bool) -> None:
+    """One move of B agents: ``ints`` from :func:`int_args`; ``ins`` the packed parameter table
+    and the inputs, ``outs`` the outputs, in the order of ``zl_args`` (contiguous CPU tensors of
+    the right dtypes and shapes: the caller checks them); float64 where ``double``."""
     lib = _state["lib"]
-    dt = state.t_us.dtype
-    B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
-    long, f = torch.long, dt
-    empty = torch.empty
-    t_cs, t_us, t_r = empty((B, n_cs), dtype=f), empty(B, dtype=f), empty((B, n_r), dtype=f)
-    vx, w = empty((B, n_cs + n_r), dtype=f), empty((B, n_r, 2 + n_cs), dtype=f)
-    r_active, r_left = empty(B, dtype=long), empty(B, dtype=long)
-    response, response_step = empty(B, dtype=long), empty(B, dtype=long)
-    us = empty(B, dtype=torch.bool)
-    # converted inputs (copies only where dtype or layout differ), held until the call returns
-    ins = (_packed_params(params, B, dt), _c(state.t_cs, f), _c(state.t_us, f),
-           _c(state.t_r, f), _c(state.vx, f), _c(state.w, f), _c(state.r_active, long),
-           _c(state.r_left, long), _c(cs, f), _c(us_if, f), _c(rand.noise, f),
-           _c(rand.pick, long), _c(rand.random_move, torch.bool),
-           _c(rand.random_response, long))
-    outs = (t_cs, t_us, t_r, vx, w, r_active, r_left, response, response_step, us)
-    args = _ArgArray(*_header(params, B, n_cs, n_r, aversive),
-                     *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs], 0)
-    fn = lib.zl_move_f64 if dt == torch.float64 else lib.zl_move_f32
-    if B > 0 and fn(args) != 0:
+    args = _ArgArray(*ints, *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs], 0)
+    fn = lib.zl_move_f64 if double else lib.zl_move_f32
+    if ints[0] > 0 and fn(args) != 0:
         raise RuntimeError("zl_move kernel rejected its arguments")
-    new = ZLState(t_cs=t_cs, t_us=t_us, t_r=t_r, vx=vx, w=w, r_active=r_active, r_left=r_left)
-    return MoveResult(response=response, response_step=response_step, us=us, state=new,
-                      p=None, y=None)
-
-
-def _header(params: ZLParams, B: int, n_cs: int, n_r: int, aversive: bool) -> tuple:
-    """The integer fields of the kernel's arguments (_INT_FIELDS), in order."""
-    return (B, n_cs, n_r, params.move_steps, params.cs_steps, params.response_steps,
-            params.us_steps, params.explore_noise_step, params.trace_reset == "move",
-            params.no_response == "random", params.w_bound == "clip", bool(aversive),
-            _options["flush_denormals"], _threads_for(B))

@@ -1,4 +1,4 @@
-"""The experiment loop's compiled parts: torch's random stream in C, and the ZL groups' move.
+"""The experiment loop's compiled parts (above the kernels, below the experiment): torch's random stream in C, and the ZL groups' move.
 
 :class:`Stream` takes over a ``torch.Generator`` (CPU, MT19937) for the duration of a run: its
 state is copied into C, the draws that the loop would make with torch (``draw_move_random``, the
@@ -27,6 +27,9 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
+from . import kernels
+from .move import _header, _packed_params, _use_fused
+
 __all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "GroupRun", "act_groups",
            "LoopCtx", "arena_supported", "QLoopGroup"]
 
@@ -36,8 +39,7 @@ _CHECK: dict = {}
 
 
 def _lib():
-    from . import _load
-    lib = _load()
+    lib = kernels._load()
     if lib is None:
         return None
     if not getattr(lib, "_zl_loop_typed", False):
@@ -143,8 +145,7 @@ def rng_exact() -> bool:
 
 def loop_available() -> bool:
     """The compiled loop can run: the kernel is built and the C stream is exact."""
-    from . import fused_available
-    return fused_available() and rng_exact()
+    return kernels.fused_available() and rng_exact()
 
 
 # ------------------------------------------------------------------------------------------------
@@ -159,7 +160,6 @@ class ZLLoopGroup:
     place by every :func:`act_groups` call (keep using ``self.state``)."""
 
     def __init__(self, ctrl, state, row0: int):
-        from . import _header, _packed_params
         p = ctrl.params
         B = ctrl.n_agents
         f32 = torch.float32
@@ -201,16 +201,15 @@ class ZLLoopGroup:
     @staticmethod
     def supports(ctrl, state) -> bool:
         """Whether this controller runs in the compiled loop (else: its torch path)."""
-        from ..agents.controllers import ZLController
+        from .agents.controllers import ZLController
         return type(ctrl) is ZLController and _no_grad_ok(ctrl, state)
 
 
 def _no_grad_ok(ctrl, state) -> bool:
-    from . import MAX_CS
-    from ..move import _use_fused
     return (ctrl.dtype == torch.float32 and state.t_us.dtype == torch.float32
-            and state.n_responses == 3 and state.n_cs <= MAX_CS and ctrl.backend != "torch"
+            and state.n_responses == 3 and state.n_cs <= kernels.MAX_CS and ctrl.backend != "torch"
             and not state.w.requires_grad and not state.vx.requires_grad
+            and not (torch.is_grad_enabled() and ctrl._params_grad)   # never drop a gradient
             and _use_fused(ctrl.backend, state, ctrl.params, params_grad=ctrl._params_grad))
 
 
@@ -267,7 +266,7 @@ class LoopCtx(ctypes.Structure):
 def arena_supported(arena, state) -> bool:
     """Whether the whole move can run in C with this arena: the raycast arena's C kernel in
     float32 (its step takes the outcomes)."""
-    from ..arena.raycast import RaycastArena
+    from .arena.raycast import RaycastArena
     fast = getattr(arena, "_fast", None)
     return (type(arena) is RaycastArena and fast is not None and arena.dtype == torch.float32
             and all(t.dtype == torch.float32 for t in (state.x, state.y, state.heading,
@@ -349,7 +348,7 @@ class QLoopGroup:
     def supports(ctrl, state) -> bool:
         """Whether the C update reproduces this controller's torch arithmetic: lr_power 1 (the
         power is torch's vectorised pow), numbers as Python floats or float64 (B,) tensors."""
-        from ..agents.controllers import QController
+        from .agents.controllers import QController
         if type(ctrl) is not QController or ctrl.dtype != torch.float32:
             return False
         p, B = ctrl.params, ctrl.n_agents
