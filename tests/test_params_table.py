@@ -64,3 +64,11 @@ def test_controller_search_space_is_the_stored_one():
         ("no_response", 0.0, 1.0, False, ("random", "wasted")),
         ("noise_dist", 0.0, 1.0, False, ("gaussian", "uniform")),
     ]
+
+
+def test_a_stale_kernel_header_is_never_compiled(monkeypatch):
+    """Rows other than the header's: the kernel is not built (and not used), with the reason."""
+    from zltorch import kernels
+    monkeypatch.setitem(kernels._param_rows, "names", tuple(reversed(KERNEL_PARAMS)))
+    lib, reason = kernels._build_and_load()
+    assert lib is None and "python -m zltorch.params" in reason

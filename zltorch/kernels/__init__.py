@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import re
 import threading
 import warnings
 from pathlib import Path
@@ -119,7 +120,18 @@ def _check(lib: ctypes.CDLL) -> None:
         fn.restype = ctypes.c_int
 
 
+def _header_rows() -> tuple:
+    """The rows that zl_params.h (the header the kernel is compiled with) declares."""
+    m = re.search(r'#define ZL_PARAM_NAMES "([^"]*)"', (_HERE / "zl_params.h").read_text())
+    return tuple(m.group(1).split()) if m else ()
+
+
 def _build_and_load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
+    # Before compiling: the header must declare the rows the caller packs (a stale header is
+    # never compiled; the loaded library is checked again in _check).
+    if _param_rows["names"] is not None and _header_rows() != _param_rows["names"]:
+        return None, ("zl_params.h does not list zltorch.params.KERNEL_PARAMS; regenerate it: "
+                      "python -m zltorch.params")
     lib, reason, info = build_and_load("zl_move", _SOURCES, (_BASE_FLAGS + _NATIVE_FLAGS,
                                                               _BASE_FLAGS),
                                        _ABI_VERSION, "ZLTORCH_NO_FUSED", _check)
