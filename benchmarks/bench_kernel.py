@@ -46,8 +46,12 @@ sys.path.insert(0, str(ROOT))
 
 from zltorch import ZLParams, cli, draw_move_random, initial_state, reference  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
-from zltorch.kernels import fused_available, kernel_info, run_move_fused, set_kernel_options  # noqa: E402
-from zltorch.move import MoveRandom, run_move_torch  # noqa: E402
+from zltorch.kernels import fused_available, kernel_info, set_kernel_options  # noqa: E402
+from zltorch.move import (  # noqa: E402
+    MoveRandom,  # noqa: E402
+    _fused_move as run_move_fused,
+    _torch_move as run_move_torch,
+)
 
 N_CS, N_R = 4, 3
 
@@ -293,8 +297,8 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
         ("experiment/moves.py", "simulate"): "whole loop (simulate)",
         ("controllers.py", "act"): "controller.act (CS coding, us_if, move)",
         ("move.py", "draw_move_random"): "  of which: draw_move_random",
-        ("move.py", "run_move_prepared"): "  of which: ZL move (run_move_prepared)",
-        ("kernels/__init__.py", "run_move_fused_unchecked"): "    of which: C call + glue",
+        ("move.py", "_run_move"): "  of which: ZL move (_run_move)",
+        ("move.py", "_fused_move"): "    of which: C call + glue (_fused_move)",
         ("controllers.py", "learn"): "controller.learn",
         ("controllers.py", "new_trial"): "controller.new_trial",
         ("raycast.py", "outcomes"): "arena.outcomes (raycast of the 3 actions)",

@@ -47,13 +47,20 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from zltorch import ZLParams, cli, draw_move_random, initial_state  # noqa: E402
+from zltorch import (  # noqa: E402
+    ZLParams,
+    cli,
+    draw_move_random,
+    initial_state,
+    loop,  # noqa: E402
+)
 from zltorch.agents.controllers import make_controller  # noqa: E402
 from zltorch.arena.raycast import RaycastArena  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
 from zltorch.fit.controller_search import ZL_SPACE, Candidate, evaluate, params_from_values  # noqa: E402
-from zltorch.kernels import loop, run_move_fused, set_kernel_options  # noqa: E402
+from zltorch.kernels import set_kernel_options  # noqa: E402
+from zltorch.move import _fused_move as run_move_fused  # noqa: E402
 
 
 def kernel_rate(B: int, repeat: int) -> float:

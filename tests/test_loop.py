@@ -1,15 +1,15 @@
-"""The compiled experiment loop (zltorch.kernels.loop) against the torch loop: same numbers."""
+"""The compiled experiment loop (zltorch.loop) against the torch loop: same numbers."""
 
 import math
 
 import pytest
 import torch
 
+from zltorch import loop
 from zltorch.agents.controllers import QController, ZLController
 from zltorch.agents.qlearning import QParams
 from zltorch.arena.raycast import RaycastArena
 from zltorch.experiment import simulate
-from zltorch.kernels import loop
 from zltorch.params import ZLParams
 
 pytestmark = pytest.mark.skipif(not loop.loop_available(),

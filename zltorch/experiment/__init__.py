@@ -10,7 +10,7 @@ package, one concern a module:
 * :mod:`.protocols`   the declared interfaces: :class:`Controller`, :class:`Arena`;
 * :mod:`.config`      the named agents, :class:`AgentSpec`, :class:`ExperimentConfig`, the result;
 * :mod:`.moves`       :func:`simulate` and its torch loop;
-* :mod:`.compiled`    the compiled loop (:mod:`zltorch.kernels.loop`);
+* :mod:`.compiled`    the compiled loop (:mod:`zltorch.loop`);
 * :mod:`.compaction`  finished agents leaving the batch;
 * :mod:`.records`     :class:`Records` per agent and trial, the coverage cells;
 * :mod:`.routes`      the route poses of Figs. 6-8;

@@ -1,4 +1,4 @@
-"""The compiled move loop (:mod:`zltorch.kernels.loop`, docs/performance.md, "The compiled
+"""The compiled move loop (:mod:`zltorch.loop`, docs/performance.md, "The compiled
 experiment loop"): when it can run, and the whole move in C for the raycast arena's C kernel.
 
 Same numbers as the torch loop (:func:`.moves._loop_moves`): every draw of the loop comes from the
@@ -20,8 +20,8 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     """The C copy of ``generator``'s stream if the loop runs compiled (see :func:`.simulate`)."""
     if compiled is False:
         return None
+    from .. import loop
     from ..agents.controllers import QController, ZLController
-    from ..kernels import loop
     ok = (sensors.dtype == torch.bool and generator is not None
           and torch.get_default_dtype() == torch.float32           # the Q keys' torch.rand
           and generator.device.type == "cpu" and loop.loop_available()
@@ -40,8 +40,8 @@ def zl_plan(ctrls, cstates, sizes) -> tuple[list, list[bool]]:
     run a ``loop.GroupRun`` (one C call per move), and the other groups by index; and per group
     whether it runs in C. The ZL groups' states in ``cstates`` are replaced (in place) by the
     loop groups' states, which C updates in place."""
+    from .. import loop
     from ..agents.controllers import ZLController
-    from ..kernels import loop
     plan, run, fast, lo = [], [], [], 0
     for i, (c, n) in enumerate(zip(ctrls, sizes)):
         if isinstance(c, ZLController):
@@ -62,7 +62,7 @@ def zl_plan(ctrls, cstates, sizes) -> tuple[list, list[bool]]:
 
 
 def _loop_compiled_arena(arena, astate) -> bool:
-    from ..kernels import loop
+    from .. import loop
     return loop.arena_supported(arena, astate)
 
 
@@ -76,7 +76,7 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
     torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
     and updated in place by C; the records are written into ``rec`` directly. Returns the loop
     count."""
-    from ..kernels import loop
+    from .. import loop
     lib = loop._typed_post(stream.lib)
     fast = arena._fast
     s0 = arena.reset(1)

@@ -46,7 +46,7 @@ def simulate(arena: Arena, groups: list[tuple[Controller, int]], trials: int, mo
     tail of the run costs only what the agents still running need. Returns (Records of the whole
     batch, (route buffers, the start state), loop moves).
 
-    ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.kernels.loop`,
+    ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.loop`,
     docs/performance.md, "The compiled experiment loop"): every draw of the loop from the
     generator's MT19937 stream reproduced in C (the generator ends in the same state), each ZL
     group's draws, CS coding, us_if and fused move, with the state updated in place; with the
@@ -116,7 +116,7 @@ def _loop_moves(*, arena, T, M, generator, compact, ctrls, sizes, cstates, gid, 
     or None). Returns the loop count; ``ended``, ``ended_cells`` and ``routes`` are filled in
     place."""
     if stream is not None:
-        from ..kernels import loop
+        from .. import loop
     n_loop = 0
     n_active = active.shape[0]
     # An arena's step() takes precomputed outcomes: computed once for the whole batch when a
