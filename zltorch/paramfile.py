@@ -27,6 +27,7 @@ from typing import Any, Optional, Union
 
 from .agents.qlearning import QParams
 from .params import ZLParams
+from .tables import read_table
 
 FORMAT = "zltorch-params/1"
 FAMILIES = {"zl": ZLParams, "q": QParams}
@@ -78,18 +79,9 @@ def save(path, family: str, params: ParamsType, label: str, arena: Optional[str]
 
 def _read(path: Path) -> dict:
     try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as e:
-        raise ParamFileError(f"{path}: cannot read parameter file ({e.strerror or e})") from None
-    try:
-        if path.suffix.lower() == ".toml":
-            import tomllib
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text)
-    except ValueError as e:     # json.JSONDecodeError and tomllib.TOMLDecodeError are ValueErrors
-        kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
-        raise ParamFileError(f"{path}: not valid {kind}: {e}") from None
+        data = read_table(path, "parameter")
+    except ValueError as e:
+        raise ParamFileError(str(e)) from None
     if not isinstance(data, dict):
         raise ParamFileError(f"{path}: expected a JSON object / TOML table of parameters")
     return data

@@ -45,7 +45,6 @@ string ``"drop"`` (``--params mu=drop``) is removed.  An empty resulting space i
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,6 +63,7 @@ from ..params import (
     from_scale,
     to_scale,
 )
+from ..tables import read_table
 
 __all__ = ["Dimension", "SearchSpace", "DEFAULT_SPACE", "parse_param_override", "load_space_file",
            "build_space"]
@@ -357,18 +357,7 @@ def _dim_from_entry(name: str, entry: Any, where: str) -> Dimension | None:
 def load_space_file(path) -> tuple[dict[str, Dimension | None], bool]:
     """Read a JSON (``.json``) or TOML (``.toml``) space file; return ``(overrides, replace)``."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is dropped
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read search-space file ({e.strerror})") from None
-    try:
-        if path.suffix.lower() == ".toml":
-            import tomllib
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text)
-    except Exception as e:  # json.JSONDecodeError, tomllib.TOMLDecodeError
-        raise ValueError(f"{path}: not valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'}: {e}") from None
+    data = read_table(path, "search-space")
     if not isinstance(data, Mapping) or "params" not in data or not isinstance(data["params"], Mapping):
         raise ValueError(f"{path}: expected a table/object with a 'params' mapping "
                          f"(see zltorch/fit/search_space.py)")
