@@ -6,7 +6,8 @@
 #                                         #   export ZLTORCH_TEST_POSTGRES_URL=postgresql://...
 #   bash .ci/postgres.sh stop             # stop it and remove its folder
 #
-# `start` installs first if needed.  Only the export line goes to stdout; progress and errors go to
+# `start` installs first if needed, and WIPES $ZLTORCH_PG_DIR first (a throwaway for tests: keep no
+# study you need in it; experiments/controller_study.sh says what to use instead).  Only the export line goes to stdout; progress and errors go to
 # stderr.  On failure it exits 1 and exports nothing, and the test then tries to start its own
 # cluster, or skips with the reason.  The server runs as the 'postgres' user when run as root
 # (postgres refuses to run as root), listens on 127.0.0.1 only, with trust authentication for the

@@ -4,9 +4,13 @@
 #   bash experiments/controller_study.sh search  URL   # the searches: 2 ZL workers, Q-4, Q-32 (background)
 #   bash experiments/controller_study.sh analyse URL   # export, ablation, validation, diagnosis
 #
-# URL: an Optuna storage all workers share, e.g. the throwaway server of .ci/postgres.sh:
-#   eval "$(bash .ci/postgres.sh start)"; URL=$ZLTORCH_TEST_POSTGRES_URL
-# (sqlite:///results/search.db works too, on one machine). Each search is 16 rounds of 64 sets x 8
+# URL: an Optuna storage that all workers share and that outlives them: sqlite:///results/search.db
+# on one machine, or a PostgreSQL server of your own for several. NOT the server of .ci/postgres.sh
+# in its default folder: that is the test suite's throwaway, and every `start` wipes its folder
+# ($ZLTORCH_PG_DIR, default /tmp/zltorch-ci-pg). The study database of docs/results.md was lost
+# that way when the tests started their server again; its top sets had been exported. To use it
+# anyway, give it a folder of its own and start it once:
+#   ZLTORCH_PG_DIR=$PWD/results/pg eval "$(bash .ci/postgres.sh start)"; URL=$ZLTORCH_TEST_POSTGRES_URL Each search is 16 rounds of 64 sets x 8
 # repetitions x 150 trials x 400 moves in the paper layout (1,024 sets per agent); a search that is
 # stopped resumes where it stopped when the same command runs again.
 set -euo pipefail
