@@ -31,7 +31,6 @@ status 130) or failed leaves no file behind that could be taken for a finished r
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -55,6 +54,7 @@ from zltorch.experiment import (
     run_experiment,
     spin_check,
     travelled,
+    write_rows_csv,
 )
 from zltorch.params import ZLParams
 
@@ -252,14 +252,6 @@ def make_arena(args: Args):
     from zltorch.arena import make_arena as build
     kw = {"step_length": args.step_length} if args.step_length > 0 else {}
     return build(args.arena, args.layout, **kw)
-
-
-def write_csv(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def summarise(result, args: Args) -> dict:
@@ -474,7 +466,7 @@ def run(args: Args, arena, staging: Path, out: Path) -> list[str]:
               f"{pf.arena or 'no stated arena'}")
     result = run_experiment(config, progress=args.progress)
     rows = per_trial_rows(result, args.travel_cells)
-    write_csv(staging / "per_trial.csv", rows)
+    write_rows_csv(staging / "per_trial.csv", rows)
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
                         *plot_routes(result, args, staging), "summary.json"]

@@ -20,7 +20,6 @@ interrupted run leaves no --out):
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import shutil
@@ -34,7 +33,13 @@ import torch
 
 from zltorch import cli, stats
 from zltorch.cli import arg
-from zltorch.experiment import ExperimentResult, Records, per_trial_rows, travelled
+from zltorch.experiment import (
+    ExperimentResult,
+    Records,
+    per_trial_rows,
+    travelled,
+    write_rows_csv,
+)
 
 SB3_MISSING = 'experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium: pip install -e ".[rl]"'
 
@@ -201,14 +206,6 @@ def to_records(reps: list[list[dict]]) -> Records:
                    cells=col("cells", torch.long))
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-
-
 def episode_rows(rec: Records, args: Args) -> list[dict]:
     trav, ff = travelled(rec, args.travel_cells), rec.forward_fraction
     R, T = rec.success.shape
@@ -301,8 +298,8 @@ def main(argv=None) -> int:
         rec = to_records(reps)
         result = ExperimentResult(config=None, names=["dqn"], records={"dqn": rec}, routes={},
                                   wall_time=wall, loop_moves=int(rec.moves.sum()))
-        write_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
-        write_csv(tmp / "per_episode.csv", episode_rows(rec, args))
+        write_rows_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
+        write_rows_csv(tmp / "per_episode.csv", episode_rows(rec, args))
         summary = summarise(rec, args, wall)
         summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json", "learning_curve.png"]
         plot_curve(rec, args, tmp / "learning_curve.png")

@@ -9,6 +9,8 @@ robot spinning in place can end 400 moves without a collision and travel nowhere
 
 from __future__ import annotations
 
+import csv
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -80,3 +82,13 @@ def spin_check(arena, spacing: Optional[float] = None, n_turns: int = 8) -> dict
                                              else float("nan"))
         out[f"spin_{name}_safe_at_start"] = bool(safe0)
     return out
+
+
+def write_rows_csv(path, rows: list[dict]) -> None:
+    """Rows (e.g. :func:`per_trial_rows`) as CSV, floats to 6 significant digits: the format of
+    every per_trial.csv the scripts write."""
+    with open(Path(path), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
