@@ -41,13 +41,15 @@ def _groups():
     return [(zl[0], B), (q, B), (zl[1], B), (zl[2], B)]
 
 
-@pytest.mark.parametrize("seed", [0, 3])
-def test_compiled_loop_equals_torch_loop(seed):
+def _assert_loops_agree(make_arena, make_groups, trials, moves, seed, route_agents, route_last):
+    """The compiled loop and the torch loop (compiled=False) from the same seed: the same records,
+    routes, loop moves, final generator state and next draws."""
     out = []
     for compiled in (False, True):
         g = torch.Generator().manual_seed(seed)
-        rec, (buf, _), n = simulate(RaycastArena(), _groups(), 6, 50, g, route_agents=(0, 7, 13),
-                                    route_last=3, compiled=compiled)
+        rec, (buf, _), n = simulate(make_arena(), make_groups(), trials, moves, g,
+                                    route_agents=route_agents, route_last=route_last,
+                                    compiled=compiled)
         out.append((rec, buf, n, g.get_state(), torch.rand(4, generator=g)))
     (r0, b0, n0, s0, x0), (r1, b1, n1, s1, x1) = out
     assert n0 == n1
@@ -55,6 +57,11 @@ def test_compiled_loop_equals_torch_loop(seed):
         assert torch.equal(getattr(r0, f), getattr(r1, f)), f
     assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
     assert torch.equal(s0, s1) and torch.equal(x0, x1)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_compiled_loop_equals_torch_loop(seed):
+    _assert_loops_agree(RaycastArena, _groups, 6, 50, seed, (0, 7, 13), 3)
 
 
 def _groups_q_in_c():
@@ -76,33 +83,12 @@ def _groups_q_in_c():
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_compiled_loop_with_q_in_c_equals_torch_loop(seed):
-    out = []
-    for compiled in (False, True):
-        g = torch.Generator().manual_seed(seed)
-        rec, (buf, _), n = simulate(RaycastArena(), _groups_q_in_c(), 8, 60, g,
-                                    route_agents=(0, 9, 20), route_last=4, compiled=compiled)
-        out.append((rec, buf, n, g.get_state()))
-    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
-    assert n0 == n1
-    for f in ("success", "moves", "forward", "distance", "cells"):
-        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
-    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
-    assert torch.equal(s0, s1)
+    _assert_loops_agree(RaycastArena, _groups_q_in_c, 8, 60, seed, (0, 9, 20), 4)
 
 
 def test_compiled_loop_on_the_grid_arena_equals_torch_loop():
     from zltorch.arena.grid import GridArena
-    out = []
-    for compiled in (False, True):
-        g = torch.Generator().manual_seed(4)
-        rec, (buf, _), n = simulate(GridArena(), _groups(), 5, 40, g, route_agents=(1, 8),
-                                    route_last=2, compiled=compiled)
-        out.append((rec, buf, n, g.get_state()))
-    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
-    assert n0 == n1 and torch.equal(s0, s1)
-    for f in ("success", "moves", "forward", "distance", "cells"):
-        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
-    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+    _assert_loops_agree(GridArena, _groups, 5, 40, 4, (1, 8), 2)
 
 
 @pytest.mark.parametrize("lr_power", [1.0, "per-agent"])
@@ -111,16 +97,8 @@ def test_compiled_loop_with_q_only_equals_torch_loop(lr_power):
     raw = torch.tensor([False, True] * (B // 2))
     power = (torch.linspace(0.0, 1.0, B, dtype=torch.float64) if lr_power == "per-agent"
              else lr_power)
-    out = []
-    for compiled in (False, True):
-        groups = [(QController(QParams(lr_power=power, epsilon=0.05), raw), B),
-                  (QController(QParams(), raw), B)]
-        g = torch.Generator().manual_seed(11)
-        rec, (buf, _), n = simulate(RaycastArena(), groups, 6, 80, g, route_agents=(2, 12),
-                                    route_last=2, compiled=compiled)
-        out.append((rec, buf, n, g.get_state()))
-    (r0, b0, n0, s0), (r1, b1, n1, s1) = out
-    assert n0 == n1 and torch.equal(s0, s1)
-    for f in ("success", "moves", "forward", "distance", "cells"):
-        assert torch.equal(getattr(r0, f), getattr(r1, f)), f
-    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+
+    def groups():
+        return [(QController(QParams(lr_power=power, epsilon=0.05), raw), B),
+                (QController(QParams(), raw), B)]
+    _assert_loops_agree(RaycastArena, groups, 6, 80, 11, (2, 12), 2)
