@@ -48,8 +48,9 @@ __all__ = ["fused_available", "kernel_info", "set_kernel_options", "require_para
            "int_args", "move", "MAX_CS", "MAX_R"]
 
 _HERE = Path(__file__).resolve().parent
-_SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h")
-_ABI_VERSION = 2
+_SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h",
+            "zl_fit_body.h")
+_ABI_VERSION = 3
 
 #: Rows of the packed parameter table that the caller packs (require_param_rows), checked against
 #: the enum ZP_* of the generated zl_params.h when the library is loaded.

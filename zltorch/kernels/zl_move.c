@@ -22,7 +22,7 @@
 #include <xmmintrin.h>
 #endif
 
-#define ZL_ABI_VERSION 2
+#define ZL_ABI_VERSION 3
 /* bytes per vector: one group of agents = 16 floats / 8 doubles with AVX-512, else 8 / 4
  * (GCC vector extensions lower wider vectors to what the target has) */
 #if defined(__AVX512F__)
@@ -83,6 +83,10 @@ typedef struct {
 #undef ZL_IS_DOUBLE
 
 #include "zl_rng.h"
+
+/* The choice likelihood with forward-mode sensitivities (zltorch.kernels.fit), on the float64
+ * vector helpers above. */
+#include "zl_fit_body.h"
 
 typedef void (*zl_range_fn)(const zl_args *, int64_t, int64_t);
 

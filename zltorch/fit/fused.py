@@ -1,0 +1,240 @@
+"""The relaxed ZL choice likelihood on the compiled kernel, as an ordinary differentiable tensor.
+
+:func:`fused_trial_logprobs` computes exactly what :func:`zltorch.fit.likelihood.zl_trial_logprobs`
+computes on its torch path (the reference: teacher-forced moves of ``zl_step``, the relaxation,
+softmax(Y(t*) / temperature) with the lapse) in ONE call of ``zl_fit_f64``
+(``zltorch/kernels/zl_fit_body.h``) over every trial, with no Python per time step.  Its gradient
+comes from forward-mode sensitivities carried through the same loop: every state variable carries
+its derivative with respect to each parameter that requires grad (at most
+``kernels.fit.MAX_TANGENTS``), so memory does not grow with the number of trials.
+
+:class:`ZLChoiceLogProb` is the ``torch.autograd.Function``: its forward returns the (B, T)
+log-probabilities and keeps the per-trial scores d log p_t / d(parameter), its backward
+contracts them with the incoming gradient.  So ``zl_loglik``, ``fit_zl``, Optuna and a user's own
+torch code see an ordinary tensor, and the per-trial scores (for outer-product standard errors
+and Gauss-Newton steps) cost no extra pass: :func:`fused_scores`.
+
+What the kernel cannot do raises or falls back, never gives a wrong gradient
+(:func:`fused_unsupported` says why): float16 or non-CPU tensors, more CSs or responses than the
+kernel holds, gradients with respect to a parameter outside the kernel's table (the CS/US
+intensities), the exact pick of Eq. 9 (``mean_field_pick=False``), ``no_response="wasted"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+
+from .. import kernels
+from ..kernels import fit as fit_kernel
+from ..network import Relaxation, initial_state
+from ..params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
+from .choices import ChoiceData
+
+__all__ = ["fused_unsupported", "fused_trial_logprobs", "fused_scores", "FusedPass",
+           "ZLChoiceLogProb", "fused_simulate", "task_inputs"]
+
+_ROW = {name: i for i, name in enumerate(KERNEL_PARAMS)}
+
+
+def _grad_names(params: ZLParams) -> tuple[str, ...]:
+    """The per-agent parameters that require grad, in the order of the ZLParams fields."""
+    out = []
+    for name in NUMERIC_FIELDS:
+        v = getattr(params, name)
+        if isinstance(v, torch.Tensor) and v.requires_grad:
+            out.append(name)
+    return tuple(out)
+
+
+def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Optional[Relaxation],
+                      tensors=()) -> Optional[str]:
+    """Why the kernel cannot compute this likelihood (None: it can)."""
+    if not fit_kernel.fit_available():
+        return "the compiled kernel is not available"
+    for t in tensors:
+        if t is None:
+            continue
+        if t.device.type != "cpu":
+            return f"a {t.device.type} tensor (the kernel runs on the CPU)"
+        if t.is_floating_point() and t.dtype not in (torch.float32, torch.float64):
+            return f"dtype {t.dtype} (the kernel computes float32 and float64 inputs in float64)"
+    n_cs, n_r = mapping.n_cs(data.n_cues), data.n_responses
+    if n_cs > kernels.MAX_CS or n_r > kernels.MAX_R:
+        return (f"{n_cs} CSs and {n_r} responses (the kernel holds at most {kernels.MAX_CS} and "
+                f"{kernels.MAX_R})")
+    if relax is None or not relax.mean_field_pick:
+        return "the exact pick of Eq. 9 (the kernel computes the mean-field pick)"
+    if params.no_response != "random":
+        return "no_response='wasted' (the choice likelihood needs a response every move)"
+    grads = _grad_names(params)
+    outside = [n for n in grads if n not in _ROW]
+    if outside:
+        return f"gradients with respect to {outside} (inputs of the move, not kernel parameters)"
+    if len(grads) > fit_kernel.MAX_TANGENTS:
+        return f"{len(grads)} parameters require grad (at most {fit_kernel.MAX_TANGENTS})"
+    return None
+
+
+def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor, mapping,
+                B: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(cs (B, T, n_cs), us_if (B, T, n_r)) float64 of every trial, as the torch path builds them
+    per trial (TaskMapping.cs and .us)."""
+    tp = params.as_tensors(B, torch.float64)
+    cues = data.cues[agent_subject]
+    T = cues.shape[1]
+    cs_int = tp.cs_intensity.detach()[:, None].expand(B, T).reshape(-1)
+    cx_int = tp.cx_intensity.detach()[:, None].expand(B, T).reshape(-1)
+    cs = mapping.cs(cues.reshape(-1), data.n_cues, cs_int, cx_int).reshape(B, T, -1)
+    us = mapping.us(data.outcomes[agent_subject].to(torch.float64).reshape(-1),
+                    tp.us_intensity.detach()[:, None].expand(B, T).reshape(-1)).reshape(B, T)
+    return cs.contiguous(), us[:, :, None].expand(B, T, data.n_responses).contiguous()
+
+
+def _ints(params: ZLParams, B: int, T: int, n_cs: int, n_r: int, K: int, aversive: bool,
+          simulate: bool, has_lapse: bool) -> dict:
+    return dict(B=B, T=T, n_cs=n_cs, n_r=n_r, S=params.move_steps, cs_steps=params.cs_steps,
+                resp_steps=params.response_steps, us_steps=params.us_steps,
+                trace_reset_move=params.trace_reset == "move", clip=params.w_bound == "clip",
+                aversive=aversive, K=K, simulate=simulate, has_lapse=has_lapse)
+
+
+@dataclass
+class FusedPass:
+    """What one kernel pass returns: logp (B, T); score (B, T, K + 2) d logp / d(names...,
+    temperature, lapse) (None when not asked); response_step (B, T) the decision step t*;
+    margin (B, T) the smallest |max_j Y_j - mu| where a response could have been triggered
+    (how close t* came to another step); y_star (B, T, n_r) Y(t*); choice (B, T)."""
+
+    names: tuple
+    logp: torch.Tensor
+    score: Optional[torch.Tensor]
+    response_step: torch.Tensor
+    margin: torch.Tensor
+    y_star: torch.Tensor
+    choice: torch.Tensor
+
+
+def _run(params: ZLParams, names: tuple, temperature: torch.Tensor, lapse: Optional[torch.Tensor],
+         cs: torch.Tensor, us_if: torch.Tensor, choice: torch.Tensor, mask: torch.Tensor,
+         n_cs: int, aversive: bool, relax: Relaxation, scores: bool,
+         u: Optional[torch.Tensor] = None) -> FusedPass:
+    B, T, n_r = us_if.shape
+    f64 = torch.float64
+    tp = params.as_tensors(B, f64)
+    table = torch.stack([getattr(tp, n).detach().to(f64) for n in KERNEL_PARAMS]).contiguous()
+    state = initial_state(B, n_cs, n_r, params, dtype=f64)
+    K = len(names)
+    out = dict(logp=torch.empty(B, T, dtype=f64),
+               score=torch.empty(B, T, K + 2, dtype=f64) if scores else None,
+               response_step=torch.empty(B, T, dtype=torch.long),
+               margin=torch.empty(B, T, dtype=f64), y_star=torch.empty(B, T, n_r, dtype=f64))
+    choice = choice.to(torch.long).contiguous().clone()
+    tensors = dict(
+        tan_rows=torch.tensor([_ROW[n] for n in names] or [0], dtype=torch.long),
+        params=table, temperature=temperature.detach().to(f64).contiguous(),
+        lapse=None if lapse is None else lapse.detach().to(f64).contiguous(),
+        in_t_cs=state.t_cs, in_t_us=state.t_us, in_t_r=state.t_r, in_vx=state.vx,
+        in_w=state.w.contiguous(), in_r_active=state.r_active, in_r_left=state.r_left,
+        cs=cs.to(f64).contiguous(), us_if=us_if.to(f64).contiguous(), choice=choice,
+        mask=mask.to(torch.bool).contiguous(),
+        u=None if u is None else u.to(f64).contiguous(), **out)
+    ints = _ints(params, B, T, n_cs, n_r, K, aversive, u is not None, lapse is not None)
+    fit_kernel.fit_pass(ints, relax.omega_temperature, tensors)
+    return FusedPass(names=names, choice=choice, **out)
+
+
+class ZLChoiceLogProb(torch.autograd.Function):
+    """(B, T) log-probabilities of the observed choices; differentiable in the parameters that
+    require grad (``names``), the temperature and the lapse.  Call through
+    :func:`fused_trial_logprobs`."""
+
+    @staticmethod
+    def forward(ctx, run_kwargs, holder, temperature, lapse, *param_tensors):
+        res = _run(scores=True, temperature=temperature, lapse=lapse, **run_kwargs)
+        ctx.save_for_backward(res.score)
+        ctx.has_lapse = lapse is not None
+        holder.append(res)
+        return res.logp
+
+    @staticmethod
+    def backward(ctx, grad_logp):
+        (score,) = ctx.saved_tensors
+        g = (grad_logp[:, :, None].to(score.dtype) * score).sum(dim=1)     # (B, K + 2)
+        K = score.shape[2] - 2
+        grads_params = tuple(g[:, k] for k in range(K))
+        return (None, None, g[:, K], g[:, K + 1] if ctx.has_lapse else None) + grads_params
+
+
+def fused_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
+                         agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor],
+                         mapping, relax: Relaxation, dtype: torch.dtype,
+                         return_pass: bool = False):
+    """(B, T) log-probability of each agent's choice on each trial (0 on padding), as
+    zl_trial_logprobs computes it on the torch path; differentiable (ZLChoiceLogProb).  The
+    caller has checked :func:`fused_unsupported`.  With ``return_pass`` also the FusedPass
+    (decision steps, margins, Y(t*), scores)."""
+    B = agent_subject.shape[0]
+    f64 = torch.float64
+    tp = params.as_tensors(B, f64)
+    names = _grad_names(params)
+    cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
+    run_kwargs = dict(params=params, names=names, cs=cs, us_if=us_if,
+                      choice=data.responses[agent_subject], mask=data.mask[agent_subject],
+                      n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax)
+    temperature = torch.as_tensor(temperature).to(f64).expand(B)
+    if lapse is not None:
+        lapse = torch.as_tensor(lapse).to(f64).expand(B)
+    grad_inputs = [getattr(tp, n) for n in names]
+    needs = torch.is_grad_enabled() and (temperature.requires_grad
+                                         or (lapse is not None and lapse.requires_grad)
+                                         or bool(names))
+    if needs:
+        holder: list = []
+        logp = ZLChoiceLogProb.apply(run_kwargs, holder, temperature, lapse, *grad_inputs)
+        res = holder[0]
+    else:
+        run_kwargs["names"] = ()
+        res = _run(scores=False, temperature=temperature, lapse=lapse, **run_kwargs)
+        logp = res.logp
+    logp = logp.to(dtype)
+    if return_pass:
+        return logp, res
+    return logp
+
+
+def fused_scores(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
+                 agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor], mapping,
+                 relax: Relaxation, names: tuple) -> FusedPass:
+    """One pass that returns each trial's log-probability and its score, d log p_t /
+    d(names..., temperature, lapse) on the natural scale of each parameter (``names``: kernel
+    parameters; no autograd involved)."""
+    B = agent_subject.shape[0]
+    for n in names:
+        if n not in _ROW:
+            raise ValueError(f"scores for {n!r}: not a kernel parameter ({', '.join(_ROW)})")
+    cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
+    temperature = torch.as_tensor(temperature, dtype=torch.float64).expand(B)
+    if lapse is not None:
+        lapse = torch.as_tensor(lapse, dtype=torch.float64).expand(B)
+    return _run(params, tuple(names), temperature, lapse, cs, us_if,
+                data.responses[agent_subject], data.mask[agent_subject],
+                mapping.n_cs(data.n_cues), mapping.aversive, relax, scores=True)
+
+
+@torch.no_grad()
+def fused_simulate(params: ZLParams, temperature: torch.Tensor, lapse: Optional[torch.Tensor],
+                   cs: torch.Tensor, us_if: torch.Tensor, u: torch.Tensor, *, aversive: bool,
+                   relax: Relaxation) -> FusedPass:
+    """Simulate B agents through T trials: at each trial's decision step the choice is drawn from
+    the same rule (inverse CDF of the uniform ``u`` (B, T)); the US is us_if[b, t, choice].
+    cs (B, T, n_cs), us_if (B, T, n_r).  Returns the FusedPass (``choice`` the drawn choices)."""
+    B, T, n_r = us_if.shape
+    temperature = torch.as_tensor(temperature, dtype=torch.float64).expand(B)
+    if lapse is not None:
+        lapse = torch.as_tensor(lapse, dtype=torch.float64).expand(B)
+    return _run(params, (), temperature, lapse, cs, us_if, torch.zeros(B, T, dtype=torch.long),
+                torch.ones(B, T, dtype=torch.bool), cs.shape[2], aversive, relax, scores=False,
+                u=u)

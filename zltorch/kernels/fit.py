@@ -1,0 +1,81 @@
+"""The choice-likelihood kernel: every trial of a choice data set for B agents in one call, with
+forward-mode sensitivities (``zl_fit_body.h``, compiled into the move kernel's library).
+
+A leaf like the rest of ``kernels/``: it takes contiguous CPU tensors and fills the outputs;
+:mod:`zltorch.fit.fused` builds the inputs from a ZLParams and a ChoiceData, wraps the call in a
+``torch.autograd.Function`` and keeps the torch path (zltorch.fit.likelihood) as the reference.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Mapping, Optional
+
+import torch
+
+from . import _ENV_THREADS, _options, _state, fused_available
+
+__all__ = ["fit_available", "fit_pass", "MAX_TANGENTS"]
+
+_INT_FIELDS = ("B", "T", "n_cs", "n_r", "S", "cs_steps", "resp_steps", "us_steps",
+               "trace_reset_move", "clip", "aversive", "K", "simulate", "has_lapse", "ftz",
+               "nthreads")
+_PTR_FIELDS = ("tan_rows", "params", "temperature", "lapse", "in_t_cs", "in_t_us", "in_t_r",
+               "in_vx", "in_w", "in_r_active", "in_r_left", "cs", "us_if", "choice", "mask", "u",
+               "logp", "score", "response_step", "margin", "y_star", "out_t_cs", "out_t_us",
+               "out_t_r", "out_vx", "out_w", "out_r_active", "out_r_left")
+
+#: Tangents one call carries (ZF_MAX_K in zl_fit_body.h).
+MAX_TANGENTS = 16
+
+
+class _FitArgs(ctypes.Structure):
+    """Mirror of ``zf_args`` in zl_fit_body.h."""
+    _fields_ = ([(n, ctypes.c_int64) for n in _INT_FIELDS]
+                + [("omega_temperature", ctypes.c_double)]
+                + [(n, ctypes.c_void_p) for n in _PTR_FIELDS])
+
+
+_checked = {"ok": None}
+
+
+def _threads(B: int) -> int:
+    """Threads of one call: the kernel option or ZLTORCH_THREADS where set, else two from 16
+    agents on (a pass over a data set is ~10^4 steps per agent, so threads pay off early)."""
+    if _options["threads"] is not None:
+        return max(1, int(_options["threads"]))
+    if _ENV_THREADS is not None:
+        return _ENV_THREADS
+    return 1 if B < 16 else max(1, min(2, torch.get_num_threads()))
+
+
+def fit_available() -> bool:
+    """Whether the compiled likelihood kernel can be used (the move kernel's library, built on
+    first use; False where it is unavailable, with the move kernel's one warning)."""
+    if _checked["ok"] is None:
+        ok = fused_available()
+        if ok:
+            lib = _state["lib"]
+            ok = (lib.zl_fit_args_size() == ctypes.sizeof(_FitArgs)
+                  and lib.zl_fit_max_k() == MAX_TANGENTS)
+            lib.zl_fit_f64.argtypes = [ctypes.POINTER(_FitArgs)]
+            lib.zl_fit_f64.restype = ctypes.c_int
+        _checked["ok"] = bool(ok)
+    return _checked["ok"]
+
+
+def fit_pass(ints: Mapping[str, int], omega_temperature: float,
+             tensors: Mapping[str, Optional[torch.Tensor]]) -> None:
+    """One call of ``zl_fit_f64``.  ``ints``: the integer fields but ``ftz`` and ``nthreads``
+    (added here from the kernel options); ``tensors``: every pointer field, a contiguous CPU
+    tensor of the documented dtype and shape, or None (NULL) where the field is optional.  The
+    caller checks shapes and dtypes (zltorch.fit.fused does)."""
+    args = _FitArgs(**{n: int(ints[n]) for n in _INT_FIELDS if n not in ("ftz", "nthreads")},
+                    ftz=int(_options["flush_denormals"]), nthreads=_threads(int(ints["B"])),
+                    omega_temperature=float(omega_temperature))
+    for n in _PTR_FIELDS:
+        t = tensors.get(n)
+        setattr(args, n, None if t is None else t.data_ptr())
+    code = _state["lib"].zl_fit_f64(ctypes.byref(args))
+    if code != 0:
+        raise RuntimeError(f"zl_fit kernel rejected its arguments (code {code})")
