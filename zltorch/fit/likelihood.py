@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
@@ -47,6 +48,7 @@ from ..move import MoveRandom, run_move
 from ..network import Relaxation, initial_state
 from ..params import RANGES, ZLParams
 from .choices import ChoiceData
+from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported
 from .search_space import FIT_DIMENSIONS, Dimension as FitParam
 
 __all__ = [
@@ -208,11 +210,35 @@ def _move(params, state, cs, us_scalar, choice, mapping, relax, n_r):
     return res, y_star
 
 
+BACKENDS = ("auto", "fused", "torch")
+_warned: set = set()
+
+
+def _choose_backend(backend: str, params: ZLParams, data: ChoiceData, mapping: TaskMapping,
+                    relax: Optional[Relaxation], tensors) -> str:
+    """"fused" where the kernel can compute this likelihood, else "torch" ("auto": with one
+    warning naming the reason, unless the kernel is simply not built; "fused": a ValueError)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r}; expected one of {BACKENDS}")
+    if backend == "torch":
+        return "torch"
+    why = fused_unsupported(params, data, mapping, relax, tensors)
+    if why is None:
+        return "fused"
+    if backend == "fused":
+        raise ValueError(f"the fused likelihood cannot run: {why}; use backend='torch'")
+    if why not in _warned and "not available" not in why:
+        _warned.add(why)
+        warnings.warn(f"zltorch: the choice likelihood runs on the torch path ({why}); "
+                      f"same numbers, about 100-1000x slower", RuntimeWarning, stacklevel=3)
+    return "torch"
+
+
 def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
                       agent_subject: Optional[torch.Tensor] = None, *,
                       lapse: Optional[torch.Tensor] = None, mapping: TaskMapping = TaskMapping(),
                       relax: Optional[Relaxation] = DEFAULT_RELAX,
-                      dtype: torch.dtype = torch.float64,
+                      dtype: torch.dtype = torch.float64, backend: str = "auto",
                       callback: Optional[Callable[[int], None]] = None) -> torch.Tensor:
     """(B, T) log-probability of each subject's choice on each trial (0 on padding).
 
@@ -221,6 +247,11 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
     agent_subject (B,) long: which subject of ``data`` agent b plays (default: agent b = subject
     b), so that one batch holds every subject x start. The network state runs through every real
     trial; pick trials out of the result with a mask (held-out trials, train trials).
+
+    backend: "fused" (the compiled kernel with forward-mode gradients, zltorch.fit.fused: one
+    call for every trial), "torch" (the reference: a Python loop over the moves of zl_step,
+    differentiable by autograd), or "auto" (fused wherever it can run). Both give the same
+    numbers (tests/test_fused_likelihood.py). ``callback(t)`` after each trial: torch path only.
     """
     S, T = data.responses.shape
     if agent_subject is None:
@@ -233,6 +264,11 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
     temperature = torch.as_tensor(temperature, dtype=dtype).expand(B)
     if lapse is not None:
         lapse = torch.as_tensor(lapse, dtype=dtype).expand(B)
+    tensors = (temperature, lapse, data.outcomes,
+               *(v for v in params.numeric().values() if isinstance(v, torch.Tensor)))
+    if _choose_backend(backend, params, data, mapping, relax, tensors) == "fused":
+        return fused_trial_logprobs(params, temperature, data, agent_subject, lapse=lapse,
+                                    mapping=mapping, relax=relax, dtype=dtype)
     tp = params.as_tensors(B, dtype)
     n_cs = mapping.n_cs(data.n_cues)
     state = initial_state(B, n_cs, n_r, params, dtype=dtype)
@@ -257,7 +293,8 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
 
 def zl_loglik(values: dict, data: ChoiceData, trial_mask: Optional[torch.Tensor] = None, *,
               base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
-              relax: Optional[Relaxation] = DEFAULT_RELAX, dtype=torch.float64) -> torch.Tensor:
+              relax: Optional[Relaxation] = DEFAULT_RELAX, dtype=torch.float64,
+              backend: str = "auto") -> torch.Tensor:
     """(S,) log-likelihood of each subject under per-subject values {name: (S,) or float}.
 
     trial_mask (S, T) bool: trials whose terms are summed (default: every real trial); the state
@@ -271,7 +308,8 @@ def zl_loglik(values: dict, data: ChoiceData, trial_mask: Optional[torch.Tensor]
     S = data.n_subjects
     vals = {k: torch.as_tensor(v, dtype=dtype).expand(S) for k, v in values.items()}
     params, temp, lapse = zl_params_from_values(vals, base)
-    lp = zl_trial_logprobs(params, temp, data, lapse=lapse, mapping=mapping, relax=relax, dtype=dtype)
+    lp = zl_trial_logprobs(params, temp, data, lapse=lapse, mapping=mapping, relax=relax,
+                           dtype=dtype, backend=backend)
     m = data.mask if trial_mask is None else (data.mask & trial_mask)
     return (lp * m.to(dtype)).sum(dim=1)
 
@@ -311,7 +349,8 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
            names: Sequence[str] = DEFAULT_FIT, n_starts: int = 5, iters: int = 60, lr: float = 0.1,
            seed: int = 0, base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
            relax: Optional[Relaxation] = DEFAULT_RELAX, dtype: torch.dtype = torch.float64,
-           progress: bool = False, init_values: Optional[dict] = None) -> list[ZLFit]:
+           progress: bool = False, init_values: Optional[dict] = None,
+           backend: str = "auto") -> list[ZLFit]:
     """Fit the named parameters per subject by maximum likelihood with Adam, for each trial mask.
 
     One batched run holds every (mask, start, subject) as an agent, B = len(masks) x n_starts x S:
@@ -361,7 +400,7 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
             values = theta_to_values(theta, names)
             params, temp, lapse = zl_params_from_values(values, base)
             lp = zl_trial_logprobs(params, temp, data, agent_subject, lapse=lapse, mapping=mapping,
-                                   relax=relax, dtype=dtype)
+                                   relax=relax, dtype=dtype, backend=backend)
             ll = (lp * agent_mask).sum(dim=1)
         with torch.no_grad():
             better = ll.detach() > best_ll
@@ -407,14 +446,18 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
                        generator: Optional[torch.Generator] = None, base: ZLParams = FITTING_BASE,
                        mapping: TaskMapping = TaskMapping(), relax: Optional[Relaxation] = DEFAULT_RELAX,
                        win: float = 1.0, loss: float = -1.0, dtype=torch.float64,
-                       progress: bool = False) -> ChoiceData:
+                       progress: bool = False, backend: str = "auto") -> ChoiceData:
     """Simulate B relaxed-ZL agents on a bandit; values {name: (B,)} as :func:`fit_zl` returns.
 
-    Each trial: every arm's outcome is drawn (win with its reward probability, else loss); the
-    move is run once to find the decision step t* and Y(t*) (they do not depend on the choice:
-    before t* nothing is executing); the choice is drawn from the same relaxed rule the fit uses,
-    softmax(Y(t*) / temperature) with the lapse; the move is then run again from the same state
-    with that choice executed and its outcome's US. Returns ChoiceData (subjects "sim0"...)."""
+    reward_probs: (n_r,) for every trial, or (n_trials, B, n_r) (a reversal schedule). Each
+    trial: every arm's outcome is drawn (win with its reward probability, else loss); the move
+    runs to the decision step t* (Y(t*) does not depend on the choice: before t* nothing is
+    executing); the choice is drawn from the same relaxed rule the fit uses, softmax(Y(t*) /
+    temperature) with the lapse, by the inverse CDF of a uniform; the move goes on with that
+    choice executed and its outcome's US. The draws are made trial by trial (outcomes, then the
+    uniform) from ``generator``; the moves run in the compiled kernel (one call for every trial,
+    zltorch.fit.fused.fused_simulate) or, with backend="torch" or where it cannot run, in torch
+    (the same numbers). Returns ChoiceData (subjects "sim0"...)."""
     from .choices import choice_data_from_tensors
 
     B = next(iter(values.values())).shape[0]
@@ -426,10 +469,28 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     n_r = p.shape[-1]
     if p.dim() == 1:
         p = p.expand(n_trials, B, n_r)
+    arm_outcome = torch.empty(n_trials, B, n_r, dtype=dtype)
+    u = torch.empty(n_trials, B, dtype=torch.float64)
+    for t in range(n_trials):  # the draws only, in the order of the per-trial loop
+        wins = torch.rand(B, n_r, generator=generator, dtype=torch.float64) < p[t]
+        arm_outcome[t] = torch.where(wins, win, loss).to(dtype)
+        u[t] = torch.rand(B, 1, generator=generator, dtype=torch.float64)[:, 0]
+    shape = choice_data_from_tensors(torch.zeros(1, 1, dtype=torch.long), torch.zeros(1, 1), n_r)
     tp = params.as_tensors(B, dtype)
+    if _choose_backend(backend, params, shape, mapping, relax, (temp, lapse)) == "fused":
+        cues = torch.zeros(B * n_trials, dtype=torch.long)
+        cs_int = tp.cs_intensity[:, None].expand(B, n_trials).reshape(-1)
+        cx_int = tp.cx_intensity[:, None].expand(B, n_trials).reshape(-1)
+        cs = mapping.cs(cues, 1, cs_int, cx_int).reshape(B, n_trials, -1)
+        us_int = tp.us_intensity[:, None, None].expand(B, n_trials, n_r)
+        us_if = mapping.us(arm_outcome.permute(1, 0, 2), us_int)
+        res = fused_simulate(params, temp, lapse, cs, us_if, u.T, aversive=mapping.aversive,
+                             relax=relax)
+        resp = res.choice
+        outc = arm_outcome.permute(1, 0, 2).gather(2, resp[:, :, None])[:, :, 0]
+        return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])
     state = initial_state(B, mapping.n_cs(1), n_r, params, dtype=dtype)
-    cues = torch.zeros(B, dtype=torch.long)
-    cs = mapping.cs(cues, 1, tp.cs_intensity, tp.cx_intensity)
+    cs = mapping.cs(torch.zeros(B, dtype=torch.long), 1, tp.cs_intensity, tp.cx_intensity)
     resp = torch.zeros(B, n_trials, dtype=torch.long)
     outc = torch.zeros(B, n_trials, dtype=dtype)
     rng = range(n_trials)
@@ -438,14 +499,11 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
         rng = tqdm(rng, desc=f"simulate ZL (B={B})", unit="trial")
     ar = torch.arange(B)
     for t in rng:
-        wins = torch.rand(B, n_r, generator=generator, dtype=torch.float64) < p[t]
-        arm_outcome = torch.where(wins, win, loss).to(dtype)                  # (B, n_r)
         dummy = torch.zeros(B, dtype=torch.long)
         _, y_star = _move(params, state, cs, torch.zeros(B, dtype=dtype), dummy, mapping, relax, n_r)
         probs = _choice_logprobs(y_star, temp, lapse).exp()
-        u = torch.rand(B, 1, generator=generator, dtype=torch.float64)
-        choice = (u > probs.cumsum(dim=1)).sum(dim=1).clamp(max=n_r - 1)
-        o = arm_outcome[ar, choice]
+        choice = (u[t][:, None] > probs.cumsum(dim=1)).sum(dim=1).clamp(max=n_r - 1)
+        o = arm_outcome[t, ar, choice]
         res, _ = _move(params, state, cs, mapping.us(o, tp.us_intensity), choice, mapping, relax, n_r)
         state = res.state
         resp[:, t], outc[:, t] = choice, o
