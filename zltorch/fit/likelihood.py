@@ -253,6 +253,8 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
     differentiable by autograd), or "auto" (fused wherever it can run). Both give the same
     numbers (tests/test_fused_likelihood.py). ``callback(t)`` after each trial: torch path only.
     """
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"dtype {dtype}: the choice likelihood is computed in float32 or float64")
     S, T = data.responses.shape
     if agent_subject is None:
         agent_subject = torch.arange(S)
