@@ -64,6 +64,14 @@ typedef zm_f64 ZFM;
 #define FLD zld_f64
 
 static inline __attribute__((always_inline)) ZFV zf_abs(ZFV a) { return FSEL(a < 0, -a, a); }
+static inline __attribute__((always_inline)) int zf_all(ZFM m)
+{
+    int64_t t[ZFW];
+    memcpy(t, &m, sizeof m);
+    int64_t a = -1;
+    for (int l = 0; l < ZFW; l++) a &= t[l];
+    return a != 0;
+}
 static inline __attribute__((always_inline)) int zf_any(ZFM m)
 {
     int64_t t[ZFW];
@@ -195,21 +203,34 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
         else
             chosen = zldi_f64(A->choice + b0 * T + tt, T, nb);
 
-        /* the state before the trial, kept for the agents whose trial is padding */
+        /* the state before the trial, kept for the agents whose trial is padding (saved only
+         * where some lane of the group is padding: the usual case is a full group) */
+        const int all_valid = zf_all(m);
         ZFV s_tcs[ZL_MAX_CS], s_tr[ZL_MAX_R], s_vx[ZL_MAX_CS + ZL_MAX_R], s_w[ZL_MAX_R][ZL_MAX_CS + 2];
         ZFV s_dtcs[ZL_MAX_CS][ZF_MAX_K], s_dtr[ZL_MAX_R][ZF_MAX_K];
         ZFV s_dvx[ZL_MAX_CS + ZL_MAX_R][ZF_MAX_K], s_dw[ZL_MAX_R][ZL_MAX_CS + 2][ZF_MAX_K];
         ZFV s_tus = tus, s_dtus[ZF_MAX_K];
         const ZFM s_ra = ra, s_rl = rl;
-        memcpy(s_tcs, tcs, sizeof(ZFV) * NCS);
-        memcpy(s_tr, tr, sizeof(ZFV) * NR);
-        memcpy(s_vx, vx, sizeof(ZFV) * NV);
-        memcpy(s_w, w, sizeof w);
-        memcpy(s_dtcs, dtcs, sizeof dtcs);
-        memcpy(s_dtr, dtr, sizeof dtr);
-        memcpy(s_dvx, dvx, sizeof dvx);
-        memcpy(s_dw, dw, sizeof dw);
-        memcpy(s_dtus, dtus, sizeof dtus);
+        if (!all_valid) {
+            for (int i = 0; i < NCS; i++) {
+                s_tcs[i] = tcs[i];
+                for (int k = 0; k < K; k++) s_dtcs[i][k] = dtcs[i][k];
+            }
+            for (int k = 0; k < K; k++) s_dtus[k] = dtus[k];
+            for (int j = 0; j < NR; j++) {
+                s_tr[j] = tr[j];
+                for (int k = 0; k < K; k++) s_dtr[j][k] = dtr[j][k];
+            }
+            for (int s = 0; s < NV; s++) {
+                s_vx[s] = vx[s];
+                for (int k = 0; k < K; k++) s_dvx[s][k] = dvx[s][k];
+            }
+            for (int j = 0; j < NR; j++)
+                for (int q = 0; q < NQ; q++) {
+                    s_w[j][q] = w[j][q];
+                    for (int k = 0; k < K; k++) s_dw[j][q][k] = dw[j][q][k];
+                }
+        }
 
         if (A->trace_reset_move) { /* move.py: reset_traces() at step 0 (keep = 0) */
             for (int i = 0; i < NCS; i++) {
@@ -469,25 +490,27 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
         }
 
         /* padding trials: the state before the trial */
-        for (int i = 0; i < NCS; i++) {
-            tcs[i] = FSEL(m, tcs[i], s_tcs[i]);
-            for (int k = 0; k < K; k++) dtcs[i][k] = FSEL(m, dtcs[i][k], s_dtcs[i][k]);
-        }
-        tus = FSEL(m, tus, s_tus);
-        for (int k = 0; k < K; k++) dtus[k] = FSEL(m, dtus[k], s_dtus[k]);
-        for (int j = 0; j < NR; j++) {
-            tr[j] = FSEL(m, tr[j], s_tr[j]);
-            for (int k = 0; k < K; k++) dtr[j][k] = FSEL(m, dtr[j][k], s_dtr[j][k]);
-        }
-        for (int s = 0; s < NV; s++) {
-            vx[s] = FSEL(m, vx[s], s_vx[s]);
-            for (int k = 0; k < K; k++) dvx[s][k] = FSEL(m, dvx[s][k], s_dvx[s][k]);
-        }
-        for (int j = 0; j < NR; j++)
-            for (int q = 0; q < NQ; q++) {
-                w[j][q] = FSEL(m, w[j][q], s_w[j][q]);
-                for (int k = 0; k < K; k++) dw[j][q][k] = FSEL(m, dw[j][q][k], s_dw[j][q][k]);
+        if (!all_valid) {
+            for (int i = 0; i < NCS; i++) {
+                tcs[i] = FSEL(m, tcs[i], s_tcs[i]);
+                for (int k = 0; k < K; k++) dtcs[i][k] = FSEL(m, dtcs[i][k], s_dtcs[i][k]);
             }
+            tus = FSEL(m, tus, s_tus);
+            for (int k = 0; k < K; k++) dtus[k] = FSEL(m, dtus[k], s_dtus[k]);
+            for (int j = 0; j < NR; j++) {
+                tr[j] = FSEL(m, tr[j], s_tr[j]);
+                for (int k = 0; k < K; k++) dtr[j][k] = FSEL(m, dtr[j][k], s_dtr[j][k]);
+            }
+            for (int s = 0; s < NV; s++) {
+                vx[s] = FSEL(m, vx[s], s_vx[s]);
+                for (int k = 0; k < K; k++) dvx[s][k] = FSEL(m, dvx[s][k], s_dvx[s][k]);
+            }
+            for (int j = 0; j < NR; j++)
+                for (int q = 0; q < NQ; q++) {
+                    w[j][q] = FSEL(m, w[j][q], s_w[j][q]);
+                    for (int k = 0; k < K; k++) dw[j][q][k] = FSEL(m, dw[j][q][k], s_dw[j][q][k]);
+                }
+        }
         ra = FSELI(m, ra, s_ra);
         rl = FSELI(m, rl, s_rl);
 
