@@ -113,7 +113,7 @@ def sample(space, rng: random.Random) -> dict:
         else:
             x = (math.exp(rng.uniform(math.log(d.low), math.log(d.high))) if d.log
                  else rng.uniform(d.low, d.high))
-            v[d.field] = 1.0 - x if d.name.startswith("1-") else x
+            v[d.field] = d.to_value(x)
     return v
 
 

@@ -90,12 +90,8 @@ def params_from_values(family: str, values: Mapping[str, Any],
 
 def trial_values(family: str, trial_params: Mapping[str, Any]) -> dict[str, Any]:
     """``{field: value}`` from an Optuna trial's ``params`` (searched names, e.g. ``1-psi``)."""
-    out = {}
-    for d in SPACES[family]:
-        if d.name in trial_params:
-            v = trial_params[d.name]
-            out[d.field] = v if d.choices else d.to_value(v)
-    return out
+    return {d.field: d.from_trial(trial_params[d.name]) for d in SPACES[family]
+            if d.name in trial_params}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -123,6 +123,11 @@ class Dimension:
 
     searched = from_value
 
+    def from_trial(self, x: Any) -> Any:
+        """The parameter value for an Optuna trial's ``params[self.name]``: a categorical choice
+        as it is, a searched number through :meth:`to_value`."""
+        return x if self.choices else self.to_value(float(x))
+
     def suggest(self, trial) -> Any:
         """Ask an Optuna trial; return the parameter value."""
         if self.choices:
@@ -235,7 +240,7 @@ class SearchSpace:
 
     def values_from_trial_params(self, params: Mapping[str, float]) -> dict[str, float]:
         """``{field: value}`` from an Optuna trial's ``params`` (searched names)."""
-        return {d.field: d.to_value(float(params[d.name])) for d in self.dims if d.name in params}
+        return {d.field: d.from_trial(params[d.name]) for d in self.dims if d.name in params}
 
     def params_for(self, values: Mapping[str, float], base: ZLParams | None = None) -> ZLParams:
         """One scalar ZLParams: ``base`` with the searched fields set to ``values``."""
