@@ -296,11 +296,11 @@ def test_step_without_outcomes_and_bad_input():
 
 
 def test_auto_falls_back_to_torch_with_one_warning(monkeypatch):
-    import zltorch.arena.raycast as rc
+    import zltorch.arena.backend as backend
     import zltorch.kernels.arena_kernel as ak
 
     monkeypatch.setattr(ak, "unavailable_reason", lambda: "no compiler (test)")
-    monkeypatch.setattr(rc, "_warned_fallback", False)
+    monkeypatch.setattr(backend, "_warned_fallback", False)
     with pytest.warns(RuntimeWarning, match="no compiler"):
         a = RaycastArena()
     assert a.backend == "torch"

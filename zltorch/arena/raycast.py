@@ -16,55 +16,28 @@ Everything is batched: one tensor computation over agents × cones × rays × se
 only looks at the segments listed for its 10 cm cell (every segment that can matter from anywhere in
 that cell, precomputed), which keeps the tensors small without changing any result.
 
-Two backends compute the same thing (docs/arena.md, "Fast path"): ``"torch"``, the batched tensor
-code below and the reference, and ``"c"``, ``zltorch/kernels/arena.c``, the same arithmetic one agent
-at a time (about 25x faster at B = 200). ``backend="auto"`` (the default) uses C where it builds
-and otherwise the torch path, with one warning.
+Two backends compute the same thing (docs/arena.md, "Fast path"): ``"torch"``, the batched
+tensor code below and the reference, and ``"c"``, ``zltorch/kernels/arena.c``, the same arithmetic
+one agent at a time (about 25x faster at B = 200). ``backend="auto"`` (the default) uses C where it
+builds and otherwise the torch path, with one warning (the choice: :mod:`zltorch.arena.backend`).
 """
 
 from __future__ import annotations
 
 import math
-import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from . import geometry as geo
+from .backend import BACKENDS, c_kernel, counters_fit_c, fast_inputs
 from .layout import Layout, load_layout
 from .state import ArenaState, check_actions, check_batch, check_state
 
 # Sensor columns (docs/architecture.md): 0 left-facing, 1 front-left, 2 front-centre,
 # 3 front-right, 4 right-facing.
 SENSOR_NAMES = ("left", "front_left", "front_centre", "front_right", "right")
-
-BACKENDS = ("auto", "torch", "c")
-_warned_fallback = False
-
-
-def _c_kernel(arena: "RaycastArena", backend: str):
-    """The compiled fast path for ``arena`` (an ArenaKernel), or None for the torch path."""
-    global _warned_fallback
-    if backend == "torch":
-        return None
-    try:
-        from ..kernels.arena_kernel import ArenaKernel, unavailable_reason
-        reason = unavailable_reason()
-        if reason is None:
-            return ArenaKernel(arena)
-    except Exception as exc:  # import / build / layout surprises: fall back and say why
-        reason = f"{type(exc).__name__}: {exc}"
-    if backend == "c":
-        raise RuntimeError(f"RaycastArena(backend='c'): the C arena kernel is not available ({reason})")
-    if not _warned_fallback and os.environ.get("ZLTORCH_NO_ARENA_C", "") in ("", "0"):
-        _warned_fallback = True
-        warnings.warn(f"zltorch: the C arena kernel is not available ({reason}); RaycastArena uses "
-                      f"the pure-torch path instead (same results, about 20x slower).",
-                      RuntimeWarning, stacklevel=3)
-    return None
-
 
 class RaycastArena:
     """Batched continuous arena with raycast IR sensors (§4.2).
@@ -159,13 +132,16 @@ class RaycastArena:
         h = self.robot_size / 2
         # Sensor mounting points in the robot frame (forward, left), cm, and facing angles (rad).
         self.sensor_positions = torch.tensor(
-            [[side_offset, h], [h, front_spacing], [h, 0.0], [h, -front_spacing], [side_offset, -h]],
+            [[side_offset, h], [h, front_spacing], [h, 0.0], [h, -front_spacing],
+             [side_offset, -h]],
             dtype=torch.float64,
         )
-        self.sensor_angles = torch.tensor([math.pi / 2, 0.0, 0.0, 0.0, -math.pi / 2], dtype=torch.float64)
+        self.sensor_angles = torch.tensor([math.pi / 2, 0.0, 0.0, 0.0, -math.pi / 2],
+                                          dtype=torch.float64)
         # Midpoint rule over the cone: n_rays rays at the centres of equal angular bins.
         self.ray_width = self.cone_angle / n_rays
-        self.ray_offsets = (torch.arange(n_rays, dtype=torch.float64) + 0.5) * self.ray_width - self.cone_angle / 2
+        self.ray_offsets = ((torch.arange(n_rays, dtype=torch.float64) + 0.5) * self.ray_width
+                            - self.cone_angle / 2)
 
         self.segments = torch.tensor(self.layout.segments, dtype=torch.float64)  # (S, 4)
         self._build_cells(cell_size)
@@ -173,9 +149,10 @@ class RaycastArena:
         self._angles = (self.sensor_angles[:, None] + self.ray_offsets[None, :]).to(dtype)  # (5, R)
         start = self.make_state(*(torch.tensor([v]) for v in self.start_pose))
         if self._touching(start):
-            raise ValueError(f"layout {self.name!r}: the start pose {self.start_pose} touches a wall")
+            raise ValueError(f"layout {self.name!r}: the start pose {self.start_pose} touches a "
+                             f"wall")
         self._start_cache: dict[int, ArenaState] = {}
-        self._fast = _c_kernel(self, backend)
+        self._fast = c_kernel(self, backend)
         #: the backend in use, ``"c"`` or ``"torch"``
         self.backend = "c" if self._fast is not None else "torch"
 
@@ -202,7 +179,8 @@ class RaycastArena:
         """A state at the given poses (cm, cm, radians), counters zero; each argument (B,)."""
         x, y, heading = (torch.as_tensor(v, dtype=self.dtype).reshape(-1) for v in (x, y, heading))
         if not (x.shape == y.shape == heading.shape):
-            raise ValueError(f"x, y, heading must have the same shape, got {tuple(x.shape)}, {tuple(y.shape)}, {tuple(heading.shape)}")
+            raise ValueError(f"x, y, heading must have the same shape, got {tuple(x.shape)}, "
+                             f"{tuple(y.shape)}, {tuple(heading.shape)}")
         zeros = torch.zeros(x.shape[0], dtype=torch.long)
         return ArenaState(x, y, heading, torch.zeros_like(x), zeros, zeros.clone())
 
@@ -214,7 +192,8 @@ class RaycastArena:
                                     float(self.reset(1).heading[0]), self.layout.obstacles)
         return self.make_state(X, Y, H).select(ok.nonzero().squeeze(1))
 
-    def reset(self, n_agents: int, generator: torch.Generator | None = None, *, state: ArenaState | None = None, where: torch.Tensor | None = None) -> ArenaState:
+    def reset(self, n_agents: int, generator: torch.Generator | None = None, *,
+              state: ArenaState | None = None, where: torch.Tensor | None = None) -> ArenaState:
         """All agents at the start pose (§4.3: every trial starts from the same position), or,
         with ``state`` and ``where`` (B,) bool, only the agents where the mask is true.
 
@@ -231,7 +210,8 @@ class RaycastArena:
             raise ValueError(f"n_agents={n_agents} does not match the state's batch of {b}")
         if where is None:
             return self._start_state(n_agents)
-        if not isinstance(where, torch.Tensor) or where.dtype != torch.bool or tuple(where.shape) != (b,):
+        if (not isinstance(where, torch.Tensor) or where.dtype != torch.bool
+                or tuple(where.shape) != (b,)):
             got = tuple(where.shape) if isinstance(where, torch.Tensor) else type(where).__name__
             raise ValueError(f"where must be a bool tensor of shape ({b},), got {got}")
         # The start state of this batch size is cached for the masked reset (every move of the
@@ -248,7 +228,8 @@ class RaycastArena:
         x, y, th = self.start_pose
         full = lambda v: torch.full((n,), v, dtype=self.dtype)  # noqa: E731
         zeros = torch.zeros(n, dtype=torch.long)
-        return ArenaState(full(x), full(y), full(th), torch.zeros(n, dtype=self.dtype), zeros, zeros.clone())
+        return ArenaState(full(x), full(y), full(th), torch.zeros(n, dtype=self.dtype), zeros,
+                          zeros.clone())
 
     # ------------------------------------------------------------------ geometry
     def _frame(self, state: ArenaState):
@@ -258,7 +239,8 @@ class RaycastArena:
         return geo.local_segments(self._cells, self._n_cells, self._cell_size, x, y)
 
     def robot_corners(self, state: ArenaState) -> torch.Tensor:
-        """(B, 4, 2) corners of each robot's square: front-left, front-right, rear-right, rear-left."""
+        """(B, 4, 2) corners of each robot's square: front-left, front-right, rear-right,
+        rear-left."""
         x, y, c, s = self._frame(state)
         return geo.robot_corners(x, y, c, s, self.robot_size / 2, self.dtype)
 
@@ -269,18 +251,8 @@ class RaycastArena:
 
     # ------------------------------------------------------------------ backend dispatch
     def _fast_inputs(self, state: ArenaState):
-        """x, y, heading as contiguous CPU tensors of the arena dtype for the C path, or None
-        (torch backend, other devices, or tensors that require grad: the torch path)."""
-        if self._fast is None:
-            return None
-        out = []
-        for t in (state.x, state.y, state.heading):
-            if t.device.type != "cpu" or t.requires_grad:
-                return None
-            if t.dtype != self.dtype:
-                t = t.to(self.dtype)
-            out.append(t if t.is_contiguous() else t.contiguous())
-        return out
+        """The C path's x, y, heading for ``state``, or None for the torch path (backend.py)."""
+        return fast_inputs(self._fast, self.dtype, state)
 
     def energy(self, state: ArenaState) -> torch.Tensor:
         """(B, 5) sensor energies ``scale * Σ_rays dθ / h`` (§4.2; module docstring)."""
@@ -319,10 +291,7 @@ class RaycastArena:
         """
         b = check_state(state)
         fast = self._fast_inputs(state)
-        if fast is not None and not (
-            state.distance.dtype == self.dtype and state.n_forward.dtype == torch.long
-            and state.n_moves.dtype == torch.long and state.distance.device.type == "cpu"
-        ):
+        if fast is not None and not counters_fit_c(state, self.dtype):
             fast = None
         if fast is None:
             return self._step_torch(state, actions, outcomes)
@@ -336,14 +305,19 @@ class RaycastArena:
         bad, (x, y, th, dist), (nfwd, nmov), collided, sensors = self._fast.step(*fast, *args, out)
         if bad >= 0:
             check_actions(actions, b)  # raises: unknown action ...
-            raise AssertionError("arena.c rejected an action check_actions accepts")  # pragma: no cover
-        return sensors, collided, ArenaState(x=x, y=y, heading=th, distance=dist, n_forward=nfwd, n_moves=nmov)
+            raise AssertionError(  # pragma: no cover
+                "arena.c rejected an action check_actions accepts")
+        return sensors, collided, ArenaState(x=x, y=y, heading=th, distance=dist, n_forward=nfwd,
+                                             n_moves=nmov)
 
     @staticmethod
     def _check_outcomes(outcomes, b: int) -> torch.Tensor:
-        if not isinstance(outcomes, torch.Tensor) or outcomes.dtype != torch.bool or tuple(outcomes.shape) != (b, 3):
-            got = tuple(outcomes.shape) if isinstance(outcomes, torch.Tensor) else type(outcomes).__name__
-            raise ValueError(f"outcomes must be the (B, 3) bool tensor from arena.outcomes(state) with B={b}, got {got}")
+        if (not isinstance(outcomes, torch.Tensor) or outcomes.dtype != torch.bool
+                or tuple(outcomes.shape) != (b, 3)):
+            got = (tuple(outcomes.shape) if isinstance(outcomes, torch.Tensor)
+                   else type(outcomes).__name__)
+            raise ValueError(f"outcomes must be the (B, 3) bool tensor from arena.outcomes(state) "
+                             f"with B={b}, got {got}")
         return outcomes
 
     # ------------------------------------------------------------------ torch path (the reference)
@@ -373,7 +347,8 @@ class RaycastArena:
         return geo.next_poses(x, y, c, s, state.heading.to(self.dtype), self.turning_radius,
                               self.step_length, self.turn_angle)
 
-    def _step_torch(self, state: ArenaState, actions: torch.Tensor, outcomes: torch.Tensor | None = None):
+    def _step_torch(self, state: ArenaState, actions: torch.Tensor,
+                    outcomes: torch.Tensor | None = None):
         """Batched tensor version of :meth:`step`."""
         b = check_state(state)
         a = check_actions(actions, b)
@@ -396,12 +371,13 @@ class RaycastArena:
     def __setstate__(self, d: dict) -> None:
         self.__dict__.update(d)
         if self.backend == "c":
-            self._fast = _c_kernel(self, "auto")
+            self._fast = c_kernel(self, "auto")
             self.backend = "c" if self._fast is not None else "torch"
 
     def __repr__(self) -> str:
         return (
-            f"RaycastArena(layout={self.name!r}, size={self.size:g} cm, step_length={self.step_length:g} cm, "
-            f"segments={self.segments.shape[0]}, n_rays={self.n_rays}, detection_distance={self.detection_distance:.2f} cm, "
+            f"RaycastArena(layout={self.name!r}, size={self.size:g} cm, "
+            f"step_length={self.step_length:g} cm, segments={self.segments.shape[0]}, "
+            f"n_rays={self.n_rays}, detection_distance={self.detection_distance:.2f} cm, "
             f"backend={self.backend!r})"
         )

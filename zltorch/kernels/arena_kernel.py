@@ -198,9 +198,10 @@ class ArenaKernel:
         fl = torch.empty((4, B), dtype=self.dtype)   # x, y, heading, distance
         lg = torch.empty((2, B), dtype=torch.long)   # n_forward, n_moves
         bo = torch.empty(6 * B, dtype=torch.bool)    # collided, then the (B, 5) sensors
-        f, nf, l, nl, o = fl.data_ptr(), B * fl.element_size(), lg.data_ptr(), 8 * B, bo.data_ptr()
+        # the output blocks: base pointers, and the byte strides of their rows
+        fp, nf, lp, nl, bp = fl.data_ptr(), B * fl.element_size(), lg.data_ptr(), 8 * B, bo.data_ptr()
         bad = self._step(self._gp, B, x.data_ptr(), y.data_ptr(), th.data_ptr(), dist.data_ptr(),
                          nfwd.data_ptr(), nmov.data_ptr(), actions.data_ptr(),
                          None if outcomes is None else outcomes.data_ptr(),
-                         f, f + nf, f + 2 * nf, f + 3 * nf, l, l + nl, o, o + B)
+                         fp, fp + nf, fp + 2 * nf, fp + 3 * nf, lp, lp + nl, bp, bp + B)
         return bad, fl.unbind(0), lg.unbind(0), bo[:B], bo[B:].view(B, 5)
