@@ -38,8 +38,8 @@ def moves_per_second(arena, n_agents: int, seconds: float = 1.0) -> float:
 
 
 def arena_move_seconds(arena, n_agents: int, seconds: float = 1.0) -> float:
-    """Seconds per batched move of ``outcomes`` + ``step(outcomes=...)`` alone, from poses reached by
-    a short random walk (best of a few repeats)."""
+    """Seconds per batched move of ``outcomes`` + ``step(outcomes=...)`` alone, from poses reached
+    by a short random walk (best of a few repeats)."""
     g = torch.Generator().manual_seed(1)
     s = arena.reset(n_agents)
     for _ in range(20):
@@ -61,7 +61,8 @@ def arena_move_seconds(arena, n_agents: int, seconds: float = 1.0) -> float:
 
 
 def sense_seconds_per_pose(arena, poses, b: int, seconds: float) -> float:
-    st = arena.make_state(*(torch.tensor(v).repeat(math.ceil(b / len(poses)))[:b] for v in zip(*poses)))
+    st = arena.make_state(*(torch.tensor(v).repeat(math.ceil(b / len(poses)))[:b]
+                            for v in zip(*poses)))
     arena.sense(st)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds / 2 or n < 3:
@@ -93,7 +94,8 @@ def main(argv=None) -> None:
     for b in sizes:
         m_c, m_t = moves_per_second(fast, b, args.seconds), moves_per_second(slow, b, args.seconds)
         m_g = moves_per_second(grid, b, args.seconds)
-        a_c, a_t = arena_move_seconds(fast, b, args.seconds), arena_move_seconds(slow, b, args.seconds)
+        a_c = arena_move_seconds(fast, b, args.seconds)
+        a_t = arena_move_seconds(slow, b, args.seconds)
         print(f"B={b:<4d} {m_c:17,.0f} {m_t:10,.0f} {m_c / m_t:7.1f}x {m_g:11,.0f}"
               f" | {a_c * 1e6:23,.1f} {a_t * 1e6:9,.1f} {a_t / a_c:7.1f}x")
     poses = ref.random_clear_poses(RaycastArena(dtype=torch.float64, backend="torch"), 200, seed=0)

@@ -203,7 +203,8 @@ def main(argv=None) -> None:
                 old = search_round(64, 8, T, args.moves, seed=0)
             finally:
                 cs_mod.simulate = orig
-            print(f"torch loop: {old['wall_s']:.1f} s; compiled / torch {old['wall_s'] / res['wall_s']:.2f}x")
+            print(f"torch loop: {old['wall_s']:.1f} s; compiled / torch "
+                  f"{old['wall_s'] / res['wall_s']:.2f}x")
 
     if not args.skip_avoid:
         print("\n== 3. python experiments/avoid.py --no-progress (default run) ==")

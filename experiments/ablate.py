@@ -120,12 +120,14 @@ def main(argv=None) -> int:
             cands.append(Candidate(f"tuned-{f}", "zl", tuned.replace(**{f: getattr(paper, f)})))
             cands.append(Candidate(f"table3+{f}", "zl", paper.replace(**{f: getattr(tuned, f)})))
         print(f"run 1: {len(cands)} agents x {args.reps} reps ({len(changes)} changes)", flush=True)
-        recs, *_ = evaluate(cands, args.reps, args.trials, args.moves, arena, args.seed, progress=True)
+        recs, *_ = evaluate(cands, args.reps, args.trials, args.moves, arena, args.seed,
+                            progress=True)
         s1 = _score(recs, args)
         loss = {f: float(s1["tuned"].mean() - s1[f"tuned-{f}"].mean()) for f in changes}
         ranked = sorted(changes, key=lambda f: -loss[f])
         # run 2: Table 3 plus the top-k changes
-        prefix = [Candidate(f"top{k}", "zl", paper.replace(**{f: getattr(tuned, f) for f in ranked[:k]}))
+        prefix = [Candidate(f"top{k}", "zl",
+                            paper.replace(**{f: getattr(tuned, f) for f in ranked[:k]}))
                   for k in range(1, len(ranked) + 1)]
         cands2 = prefix + [Candidate("q4_tuned", "q4", q_tuned)]
         print(f"run 2: {len(cands2)} agents x {args.reps} reps", flush=True)
@@ -166,7 +168,8 @@ def main(argv=None) -> int:
     if minimal is not None:
         layout = Path(args.layout).stem
         paramfile.save(tmp / f"zl_minimal_{layout}.json", "zl", minimal[1], f"zl_minimal_{layout}",
-                       tuned_pf.arena, {"command": "python experiments/ablate.py " + " ".join(sys.argv[1:]),
+                       tuned_pf.arena, {"command": "python experiments/ablate.py "
+                                        + " ".join(sys.argv[1:]),
                                         "from": str(args.zl_params), "changes": ranked[:minimal[0]],
                                         "tuning_score_travel": steps[minimal[0] - 1]["travel"],
                                         "search": {"kind": "zl"},
@@ -180,7 +183,8 @@ def main(argv=None) -> int:
     print(f"tuned {s1['tuned'].mean():.3f}, Table 3 {s1['table3'].mean():.3f}, "
           f"Q-4 {s1['q4'].mean():.3f}, tuned Q-4 {s1['q4_tuned'].mean():.3f} (run 1)")
     for f in ranked:
-        print(f"  without {f:<22} loses {loss[f]:+.3f}   Table 3 + it: {s1[f'table3+{f}'].mean():.3f}")
+        print(f"  without {f:<22} loses {loss[f]:+.3f}   Table 3 + it: "
+              f"{s1[f'table3+{f}'].mean():.3f}")
     for st in steps:
         mark = "  ahead" if st["ahead"] else "  keeps up" if st["keeps_up"] else ""
         print(f"  Table 3 + top {st['k']:2d} (+{st['added']}): {st['travel']:.3f} vs tuned Q-4 "

@@ -7,16 +7,19 @@ repetition from a naive agent, all in one batch. Writes into ``--out``:
   per_trial.csv        per agent and trial: proportion of repetitions with no collision (95 % CI),
                        proportion collision-free *and travelling*, mean moves, forward-move
                        fraction, distance, coverage cells
-  fig9_proportion.png  Fig. 9: proportion vs trial (5-trial bins), with forward fraction and coverage
+  fig9_proportion.png  Fig. 9: proportion vs trial (5-trial bins), with forward fraction and
+                       coverage
   fig10_last30.png     Fig. 10: last 30 trials, 95 % intervals
-  fig6/7/8_route_*.png Figs. 6-8: one collision-free route per agent (q32, q4, zl; route_*.png others)
+  fig6/7/8_route_*.png Figs. 6-8: one collision-free route per agent (q32, q4, zl;
+                       route_*.png others)
   summary.json         config, wall time, per-agent summaries, the §4.4 chi-square between every
                        pair of agents beside a per-repetition test (Mann-Whitney, permutation)
 
     python experiments/avoid.py                       # the paper's experiment
     python experiments/avoid.py --quick --out /tmp/q  # a small run that writes every file
     python experiments/avoid.py --arena grid --agents zl,q4 --reps 20
-    python experiments/avoid.py --agents zl,zl_tuned,q4,q32 --zl-params experiments/params/zl_tuned_paper_1.json
+    python experiments/avoid.py --agents zl,zl_tuned,q4,q32 \
+        --zl-params experiments/params/zl_tuned_paper_1.json
 
 A tuned parameter set (a file of ``zltorch.paramfile``, e.g. written by ``fitting/search.py
 --export-top``) runs under its own agent names beside the paper's agents: --zl-params FILE gives
@@ -125,7 +128,8 @@ def _check(args: Args) -> None:
         raise ValueError(f"--step-length must be a positive number (or 0 for the arena's "
                          f"default), got {args.step_length}")
     if args.arena == "grid" and args.step_length > 0:
-        raise ValueError("--step-length applies to the raycast arena only (a grid move is one cell)")
+        raise ValueError("--step-length applies to the raycast arena only (a grid move is one "
+                         "cell)")
     names = [a.strip() for a in args.agents.split(",") if a.strip()]
     bad = [a for a in names if a not in PRESETS and a not in TUNED]
     if not names or bad:
@@ -235,7 +239,8 @@ def agent_specs(args: Args) -> tuple:
 
 
 def agent_labels(args: Args) -> dict:
-    """LABELS, with each tuned agent labelled by its file's label, e.g. "ZL tuned (zl_tuned_paper_1)"."""
+    """LABELS, with each tuned agent labelled by its file's label, e.g. "ZL tuned
+    (zl_tuned_paper_1)"."""
     labels = dict(LABELS)
     pfs = getattr(args, "_paramfiles", {})
     for n, (_, _, opt, text) in TUNED.items():
@@ -315,7 +320,8 @@ def plot_fig9(result, args: Args, path: Path) -> None:
         axes[1].plot(x, ff, "o-", ms=3, color=line.get_color())
         axes[2].plot(x, cells, "o-", ms=3, color=line.get_color())
     axes[0].set_ylabel("proportion of repetitions with no collision")
-    axes[0].set_title(f"Fig. 9: no collision (solid); and travelling >= {args.travel_cells} cells (dashed)",
+    axes[0].set_title(f"Fig. 9: no collision (solid); and travelling >= {args.travel_cells} cells "
+                      "(dashed)",
                       fontsize=9)
     axes[1].set_ylabel("forward-move fraction")
     axes[1].set_title("forward moves / moves", fontsize=9)
@@ -328,8 +334,9 @@ def plot_fig9(result, args: Args, path: Path) -> None:
     axes[0].set_ylim(-0.02, 1.02)
     axes[1].set_ylim(-0.02, 1.02)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{args.arena} arena, {result.config.arena.name if hasattr(result.config.arena, 'name') else ''}"
-                 f" — {args.reps} reps x {args.trials} trials x {args.moves} moves", fontsize=10)
+    fig.suptitle(f"{args.arena} arena, "
+                 f"{result.config.arena.name if hasattr(result.config.arena, 'name') else ''} — "
+                 f"{args.reps} reps x {args.trials} trials x {args.moves} moves", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -344,7 +351,8 @@ def plot_fig10(result, summary: dict, args: Args, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     xs = np.arange(len(names))
     for j, (key, title) in enumerate((("tests", "no collision"),
-                                      ("tests_travel", f"no collision and >= {args.travel_cells} cells"))):
+                                      ("tests_travel",
+                                       f"no collision and >= {args.travel_cells} cells"))):
         ag = summary[key]["agents"]
         p = np.array([ag[n]["proportion"] for n in names])
         lo = np.array([ag[n]["wilson_ci"][0] for n in names])
@@ -379,14 +387,16 @@ def plot_routes(result, args: Args, out: Path) -> list[str]:
         route = result.routes.get(n)
         fname = ROUTE_FIGS.get(n, f"route_{n}.png")
         if route is None:
-            draw_arena(result.config.arena, [], out / fname, title=f"{_label(args, n)}: no route recorded")
+            draw_arena(result.config.arena, [], out / fname,
+                       title=f"{_label(args, n)}: no route recorded")
         else:
             tag = ("NO collision-free trial recorded: the longest one, which collided"
                    if route.collided else "a collision-free route")
             d = float(result.records[n].distance[route.repetition, route.trial])
-            title = (f"{_label(args, n)}: {tag}\nrepetition {route.repetition}, trial {route.trial}, "
-                     f"{route.moves} moves, {int(result.records[n].forward[route.repetition, route.trial])} "
-                     f"forward, {int(result.records[n].cells[route.repetition, route.trial])} cells, "
+            title = (f"{_label(args, n)}: {tag}\nrepetition {route.repetition}, trial "
+                     f"{route.trial}, {route.moves} moves, "
+                     f"{int(result.records[n].forward[route.repetition, route.trial])} forward, "
+                     f"{int(result.records[n].cells[route.repetition, route.trial])} cells, "
                      f"distance {d:.0f}")
             draw_arena(result.config.arena, [route.poses], out / fname, title=title)
         written.append(fname)
@@ -403,9 +413,11 @@ def print_table(summary: dict, names: list[str]) -> None:
     print("-" * len(head))
     for n in names:
         a, t = summary["agents"][n], summary["tests"]["agents"][n]
-        print(f"{n:<14}{a['last_p_no_collision']:>12.3f}{'[%.3f, %.3f]' % tuple(t['wilson_ci']):>16}"
+        ci = "[%.3f, %.3f]" % tuple(t["wilson_ci"])
+        print(f"{n:<14}{a['last_p_no_collision']:>12.3f}{ci:>16}"
               f"{t['per_rep_sd']:>11.3f}{a['last_p_travel_no_collision']:>10.3f}"
-              f"{a['last_forward_fraction']:>9.2f}{a['last_mean_cells']:>7.1f}{a['last_mean_moves']:>7.1f}")
+              f"{a['last_forward_fraction']:>9.2f}{a['last_mean_cells']:>7.1f}"
+              f"{a['last_mean_moves']:>7.1f}")
     tuned = [n for n in names if "paramfile" in summary["agents"][n]]
     for n in tuned:
         a = summary["agents"][n]
@@ -418,13 +430,15 @@ def print_table(summary: dict, names: list[str]) -> None:
     print(f"{'pair':<{w}}{'chi2 p (pooled)':>16}{'MW p (per rep)':>16}{'perm p':>9}   "
           f"{'chi2 p':>9}{'MW p':>9}")
     for pr, pt in zip(summary["tests"]["pairs"], summary["tests_travel"]["pairs"]):
+        rep, rep_t = pr["per_repetition"], pt["per_repetition"]
         print(f"{pr['a'] + ' vs ' + pr['b']:<{w}}{pr['pooled_chi2']['yates']['p']:>16.3g}"
-              f"{pr['per_repetition']['mannwhitney_p']:>16.3g}{pr['per_repetition']['permutation_p']:>9.3g}   "
-              f"{pt['pooled_chi2']['yates']['p']:>9.3g}{pt['per_repetition']['mannwhitney_p']:>9.3g}")
+              f"{rep['mannwhitney_p']:>16.3g}{rep['permutation_p']:>9.3g}   "
+              f"{pt['pooled_chi2']['yates']['p']:>9.3g}{rep_t['mannwhitney_p']:>9.3g}")
     sp = summary["spin"]
-    print(f"\nSpinning in place: collision-free at the start pose: left {sp['spin_left_safe_at_start']}, "
-          f"right {sp['spin_right_safe_at_start']}; at {sp['spin_left_safe_fraction']:.0%} (left) / "
-          f"{sp['spin_right_safe_fraction']:.0%} (right) of {sp['poses']} free poses")
+    print("\nSpinning in place: collision-free at the start pose: left "
+          f"{sp['spin_left_safe_at_start']}, right {sp['spin_right_safe_at_start']}; at "
+          f"{sp['spin_left_safe_fraction']:.0%} (left) / {sp['spin_right_safe_fraction']:.0%} "
+          f"(right) of {sp['poses']} free poses")
 
 
 def main(argv=None) -> int:

@@ -71,7 +71,8 @@ def follower(arena, p_forward: float, agents: int, moves: int, seed: int) -> dic
         _, collided, state = arena.step(state, action)
         forward += ((action == 0) & alive).float()
         alive &= ~collided
-    return {"survived": alive.float().mean().item(), "forward_fraction": (forward / moves).mean().item()}
+    return {"survived": alive.float().mean().item(),
+            "forward_fraction": (forward / moves).mean().item()}
 
 
 def main(argv=None) -> int:

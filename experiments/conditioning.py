@@ -154,7 +154,8 @@ def plot(res: dict, path: Path) -> None:
     ax[2].set_xticks([j + 0.2 for j in range(3)], ["B after A+", "B in AB+ only", "B alone"])
     ax[2].set(title="Blocking: P to B alone", ylabel="P")
     ax[2].legend(fontsize=8)
-    for k, lab in (("reward_table3", "Table 3"), ("reward_table3_reset_never", "Table 3, never reset"),
+    for k, lab in (("reward_table3", "Table 3"),
+                   ("reward_table3_reset_never", "Table 3, never reset"),
                    ("reward_classical_params", "CLASSICAL_PARAMS")):
         ax[3].plot([50 * i + 25 for i in range(len(res[k]))], res[k], "o-", label=lab)
     ax[3].axhline(1 / 3, color="grey", ls=":")

@@ -1,4 +1,5 @@
-"""A modern baseline: Stable-Baselines3 DQN on zltorch/Avoid-v0 at the budget of Gutnisky & Zanutto (2004), §4.3.
+"""A modern baseline: Stable-Baselines3 DQN on zltorch/Avoid-v0 at the budget of Gutnisky & Zanutto
+(2004), §4.3.
 
 Each repetition is a fresh DQN agent trained for exactly --episodes trials (§4.3: 150) of up to
 --moves moves (400) from the start pose; a callback stops learning after the last trial, and the
@@ -41,7 +42,8 @@ from zltorch.experiment import (
     write_rows_csv,
 )
 
-SB3_MISSING = 'experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium: pip install -e ".[rl]"'
+SB3_MISSING = ('experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium: '
+               'pip install -e ".[rl]"')
 
 
 @dataclass
@@ -162,7 +164,8 @@ def make_recorder(n_episodes: int, schedule: TrialEpsilon):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class TrialRecorder(BaseCallback):
-        """Records each finished trial from the env's info and stops learning after ``n_episodes``."""
+        """Records each finished trial from the env's info and stops learning after
+        ``n_episodes``."""
 
         def __init__(self):
             super().__init__()
@@ -171,7 +174,8 @@ def make_recorder(n_episodes: int, schedule: TrialEpsilon):
         def _on_step(self) -> bool:
             done, info = bool(self.locals["dones"][0]), self.locals["infos"][0]
             if done:  # SB3's VecEnv keeps the info of the trial's last move, before its reset
-                self.rows.append({k: info[k] for k in ("collided", "moves", "forward", "cells", "distance")})
+                self.rows.append({k: info[k]
+                                  for k in ("collided", "moves", "forward", "cells", "distance")})
                 schedule.trial = len(self.rows)
             return len(self.rows) < n_episodes
 
@@ -195,7 +199,8 @@ def run_repetition(args: Args, seed: int) -> list[dict]:
     model.learn(total_timesteps=args.episodes * args.moves + 1, callback=recorder)
     env.close()
     if len(recorder.rows) != args.episodes:
-        raise RuntimeError(f"seed {seed}: {len(recorder.rows)} trials recorded, expected {args.episodes}")
+        raise RuntimeError(f"seed {seed}: {len(recorder.rows)} trials recorded, expected "
+                           f"{args.episodes}")
     return recorder.rows
 
 
@@ -226,8 +231,9 @@ def summarise(rec: Records, args: Args, wall: float) -> dict:
     sd = lambda v: float(v.std(ddof=1)) if len(v) > 1 else 0.0  # noqa: E731
     return {
         "agent": "dqn", "config": asdict(args), "hyperparameters": dqn_kwargs(args),
-        "exploration": f"epsilon-greedy, linear from {args.eps_start} in trial 0 to {args.eps_final} "
-                       f"at trial {args.eps_trials}, then constant; the metric includes it",
+        "exploration": f"epsilon-greedy, linear from {args.eps_start} in trial 0 to "
+                       f"{args.eps_final} at trial {args.eps_trials}, then constant; the metric "
+                       "includes it",
         "last": last,
         "per_rep_last_p_no_collision": succ.tolist(),
         "per_rep_last_p_travel_no_collision": trav.tolist(),
@@ -301,7 +307,8 @@ def main(argv=None) -> int:
         write_rows_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
         write_rows_csv(tmp / "per_episode.csv", episode_rows(rec, args))
         summary = summarise(rec, args, wall)
-        summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json", "learning_curve.png"]
+        summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json",
+                            "learning_curve.png"]
         plot_curve(rec, args, tmp / "learning_curve.png")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
     except KeyboardInterrupt:
@@ -313,9 +320,9 @@ def main(argv=None) -> int:
     tmp.rename(out)
     s = summary
     print(f"last {s['last']} trials: P(no collision) {s['last_p_no_collision']:.3f} (per-rep sd "
-          f"{s['last_p_no_collision_sd']:.3f}), P(travel) {s['last_p_travel_no_collision']:.3f} (sd "
-          f"{s['last_p_travel_no_collision_sd']:.3f}), forward fraction {s['last_forward_fraction']:.2f}, "
-          f"cells {s['last_mean_cells']:.1f}; wall {wall:.0f} s")
+          f"{s['last_p_no_collision_sd']:.3f}), P(travel) {s['last_p_travel_no_collision']:.3f} "
+          f"(sd {s['last_p_travel_no_collision_sd']:.3f}), forward fraction "
+          f"{s['last_forward_fraction']:.2f}, cells {s['last_mean_cells']:.1f}; wall {wall:.0f} s")
     print(f"wrote {', '.join(summary['files'])} to {out}")
     return 0
 

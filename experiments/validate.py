@@ -91,7 +91,8 @@ def load_candidates(args: Args):
         cands.append(Candidate(name, name, ZLParams() if name.startswith("zl") else QParams()))
     for path in args.params:
         pf = paramfile.load(path, paramfile.family_of(path))
-        kind = (pf.provenance.get("search") or {}).get("kind") or ("zl" if pf.family == "zl" else "q4")
+        kind = (pf.provenance.get("search") or {}).get("kind") or ("zl" if pf.family == "zl"
+                                                                   else "q4")
         if pf.label in files or pf.label in {c.name for c in cands}:
             raise paramfile.ParamFileError(f"{path}: label {pf.label!r} is used twice")
         cands.append(Candidate(pf.label, kind, pf.params))
@@ -100,8 +101,9 @@ def load_candidates(args: Args):
 
 
 def load_external(folder: str) -> tuple[str, str, dict]:
-    """``(layout, agent name, {"success", "travel": (R, T) bool, "forward", "moves", "cells": (R, T)})``
-    from a dqn_baseline.py result folder (summary.json and per_episode.csv)."""
+    """``(layout, agent name, arrays)`` from a dqn_baseline.py result folder (summary.json and
+    per_episode.csv); arrays: ``{"success", "travel": (R, T) bool, "forward", "moves", "cells":
+    (R, T)}``."""
     import csv
 
     import numpy as np
@@ -113,10 +115,12 @@ def load_external(folder: str) -> tuple[str, str, dict]:
         with open(d / "per_episode.csv", newline="") as f:
             rows = list(csv.DictReader(f))
     except (OSError, KeyError, ValueError) as e:
-        raise ValueError(f"--external {folder}: not a dqn_baseline.py result folder ({e})") from None
+        raise ValueError(f"--external {folder}: not a dqn_baseline.py result folder "
+                         f"({e})") from None
     R = 1 + max(int(r["repetition"]) for r in rows)
     T = 1 + max(int(r["trial"]) for r in rows)
-    arr = {k: np.zeros((R, T), dtype=float) for k in ("success", "travel", "forward", "moves", "cells")}
+    arr = {k: np.zeros((R, T), dtype=float)
+           for k in ("success", "travel", "forward", "moves", "cells")}
     for r in rows:
         i, t = int(r["repetition"]), int(r["trial"])
         for k, col in (("success", "success"), ("travel", "travelling"), ("forward", "forward"),
@@ -162,7 +166,8 @@ def validate_layout(cands, args: Args, layout: str, seed: int, external: dict) -
         agents[name] = {
             "kind": "external", "travel": float(trav.mean()), "travel_sd": float(trav.std(ddof=1)),
             "travel_per_rep": [round(float(x), 4) for x in trav], "no_collision": float(ok.mean()),
-            "forward_fraction": float(arr["forward"][:, -L:].sum() / max(1.0, arr["moves"][:, -L:].sum())),
+            "forward_fraction": float(arr["forward"][:, -L:].sum()
+                                      / max(1.0, arr["moves"][:, -L:].sum())),
             "cells": float(arr["cells"][:, -L:].mean()),
             "travel_first30": float(arr["travel"][:, :30].mean()),
             "note": "trained and recorded elsewhere (its own seeds and repetition count)"}
@@ -191,7 +196,8 @@ def write_outputs(result: dict, files: dict, out: Path) -> None:
         for name, a in lay["agents"].items():
             pf = files.get(name)
             rows.append({"layout": lay["layout"], "agent": name, "kind": a["kind"],
-                         "tuned_in": pf.arena if pf else "", "tuning_score": tuning_score(pf) if pf else "",
+                         "tuned_in": pf.arena if pf else "",
+                         "tuning_score": tuning_score(pf) if pf else "",
                          "travel": round(a["travel"], 4), "travel_sd": round(a["travel_sd"], 4),
                          "no_collision": round(a["no_collision"], 4),
                          "forward_fraction": round(a["forward_fraction"], 4),
@@ -201,7 +207,8 @@ def write_outputs(result: dict, files: dict, out: Path) -> None:
         w.writeheader()
         w.writerows(rows)
     lays = result["layouts"]
-    fig, axes = plt.subplots(1, len(lays), figsize=(4.2 * len(lays), 4.2), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(lays), figsize=(4.2 * len(lays), 4.2), sharey=True,
+                             squeeze=False)
     for ax, lay in zip(axes[0], lays):
         names = list(lay["agents"])
         y = [lay["agents"][n]["travel"] for n in names]
@@ -258,7 +265,8 @@ def print_table(result: dict, files: dict) -> None:
     for lay in result["layouts"]:
         print(f"\n{lay['layout']} (seed {lay['seed']}, {result['config']['reps']} reps, "
               f"{lay['seconds']:.0f} s)")
-        print(f"  {'agent':<22} {'tuning':>7} {'travel':>7} {'sd':>6} {'no coll':>8} {'fwd':>5} {'cells':>6}")
+        print(f"  {'agent':<22} {'tuning':>7} {'travel':>7} {'sd':>6} {'no coll':>8} {'fwd':>5} "
+              f"{'cells':>6}")
         for name, a in lay["agents"].items():
             t = tuning_score(files.get(name)) if name in files else None
             print(f"  {name:<22} {('%.3f' % t) if t is not None else '-':>7} {a['travel']:7.3f} "

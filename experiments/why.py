@@ -1,7 +1,9 @@
 #!/usr/bin/env python
-"""Why a ZL parameter set learns obstacle avoidance, or why it does not: behaviour by free-path state.
+"""Why a ZL parameter set learns obstacle avoidance, or why it does not: behaviour by free-path
+state.
 
-    python experiments/why.py --zl-params experiments/params/zl_tuned_paper_1.json --out docs/results/why
+    python experiments/why.py --zl-params experiments/params/zl_tuned_paper_1.json \
+        --out docs/results/why
 
 For Table 3 and each parameter file: responses by free-path state (ahead, left, right, no signal)
 in a late window of trials, the share of each response that collided, where the punishment landed,

@@ -4,7 +4,8 @@
 
     python fitting/search.py --kind zl --storage sqlite:///results/search.db --rounds 16
     python fitting/search.py --kind q4 --storage postgresql://tuner@127.0.0.1:5432/zl --rounds 16
-    python fitting/search.py --kind zl --storage ... --rounds 0 --export-top 5 --out experiments/params
+    python fitting/search.py --kind zl --storage ... --rounds 0 --export-top 5 \
+        --out experiments/params
 
 Each round asks Optuna for --batch sets, runs them with --reps repetitions each (in --seed-blocks
 blocks, pruning the sets below the median after each block but the last) in one batched
@@ -84,7 +85,8 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
                 "study_trials": len(study.trials), "study_complete": n_complete,
                 "search": cfg.summary(), "note": "tuned set: not the paper's values"}
         paths.append(paramfile.save(out / f"{label}.json", cfg.family, params, label, arena, prov))
-    paths.append(write_importance(study, out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json"))
+    paths.append(write_importance(study,
+                                  out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json"))
     return paths
 
 

@@ -78,8 +78,8 @@ def test_detection_distance_and_open_space():
 
 
 def test_energy_is_the_inverse_square_integral():
-    # Head-on infinite wall at D inside the full cone: ∫ds/d² = (π/3) / D exactly; midpoint rule in θ
-    # is exact here because each ray adds dθ / D.
+    # Head-on infinite wall at D inside the full cone: ∫ds/d² = (π/3) / D exactly; midpoint rule in
+    # θ is exact here because each ray adds dθ / D.
     arena = single_wall_arena([0, 50 + 5 + 7.0, 100, 50 + 5 + 7.0], n_rays=12)
     e = arena.energy(arena.reset(1))[0, 2].item()
     assert e == pytest.approx(arena.energy_scale * (math.pi / 3) / 7.0, rel=1e-5)
@@ -93,14 +93,20 @@ def test_turns_and_forward_move_the_centre_as_stated():
     assert not col.any()
     dx, dy = (s2.x - 50).tolist(), (s2.y - 50).tolist()
     r = arena.turning_radius
-    assert dx[0] == pytest.approx(0, abs=1e-5) and dy[0] == pytest.approx(arena.step_length, abs=1e-5)
+    assert dx[0] == pytest.approx(0, abs=1e-5)
+    assert dy[0] == pytest.approx(arena.step_length, abs=1e-5)
     # Left turn: rotation of 45° about the pivot 5 cm to the left: centre to (-r(1-cos45), r sin45).
-    assert (dx[1], dy[1]) == pytest.approx((-r * (1 - math.cos(math.pi / 4)), r * math.sin(math.pi / 4)), abs=1e-5)
-    assert (dx[2], dy[2]) == pytest.approx((r * (1 - math.cos(math.pi / 4)), r * math.sin(math.pi / 4)), abs=1e-5)
-    assert math.hypot(dx[1], dy[1]) == pytest.approx(2 * r * math.sin(math.pi / 8), abs=1e-5)  # 3.83 cm
-    assert s2.heading.tolist() == pytest.approx([math.pi / 2, 3 * math.pi / 4, math.pi / 4], abs=1e-6)
+    assert (dx[1], dy[1]) == pytest.approx((-r * (1 - math.cos(math.pi / 4)),
+                                            r * math.sin(math.pi / 4)), abs=1e-5)
+    assert (dx[2], dy[2]) == pytest.approx((r * (1 - math.cos(math.pi / 4)),
+                                            r * math.sin(math.pi / 4)), abs=1e-5)
+    # 3.83 cm
+    assert math.hypot(dx[1], dy[1]) == pytest.approx(2 * r * math.sin(math.pi / 8), abs=1e-5)
+    assert s2.heading.tolist() == pytest.approx([math.pi / 2, 3 * math.pi / 4, math.pi / 4],
+                                                abs=1e-6)
     assert s2.n_forward.tolist() == [1, 0, 0]
-    assert s2.distance.tolist() == pytest.approx([arena.step_length, r * math.pi / 4, r * math.pi / 4], abs=1e-5)
+    assert s2.distance.tolist() == pytest.approx([arena.step_length, r * math.pi / 4,
+                                                  r * math.pi / 4], abs=1e-5)
     # Eight left turns come back to the start (same pivot every time).
     s = arena.reset(1)
     for _ in range(8):
@@ -115,17 +121,21 @@ def test_collision_during_a_turn_is_caught_even_when_the_end_pose_is_clear():
     wall = [px + 10.9 * u[0], py + 10.9 * u[1], px + 11.1 * u[0], py + 11.1 * u[1]]
     arena = single_wall_arena(wall, dtype=torch.float64)
     s = arena.reset(1)
-    _, _, end = single_wall_arena(None, dtype=torch.float64).step(arena.reset(2), torch.tensor([1, 2]))
+    _, _, end = single_wall_arena(None, dtype=torch.float64).step(arena.reset(2),
+                                                                  torch.tensor([1, 2]))
     assert wholly_clear(arena, 50.0, 50.0, math.pi / 2)
     assert wholly_clear(arena, end.x[0].item(), end.y[0].item(), end.heading[0].item())
-    assert not wholly_clear(arena, end.x[1].item(), end.y[1].item(), end.heading[1].item())  # right turn ends on it
+    # right turn ends on it
+    assert not wholly_clear(arena, end.x[1].item(), end.y[1].item(), end.heading[1].item())
     assert arena.outcomes(s)[0].tolist() == [False, True, True]
     _, col, after = arena.step(s, torch.tensor([1]))
-    assert col.item() and (after.x.item(), after.y.item(), after.heading.item()) == (50.0, 50.0, math.pi / 2)
+    assert col.item()
+    assert (after.x.item(), after.y.item(), after.heading.item()) == (50.0, 50.0, math.pi / 2)
 
 
 def test_forward_collision_with_a_wall_touching_at_the_end():
-    arena = single_wall_arena([0, 55 + 3.0, 100, 55 + 3.0])  # exactly one step ahead of the front edge
+    # exactly one step ahead of the front edge
+    arena = single_wall_arena([0, 55 + 3.0, 100, 55 + 3.0])
     assert arena.outcomes(arena.reset(1))[0, 0].item()
     arena = single_wall_arena([0, 55 + 3.01, 100, 55 + 3.01])
     assert not arena.outcomes(arena.reset(1))[0, 0].item()
@@ -150,7 +160,8 @@ def test_robot_is_collided_or_wholly_clear_never_inside(actions, start):
 
 
 # ----------------------------------------------------------------------------- policies
-def freepath_policy(sensors: torch.Tensor, g: torch.Generator, p_turn: float = 0.02) -> torch.Tensor:
+def freepath_policy(sensors: torch.Tensor, g: torch.Generator,
+                    p_turn: float = 0.02) -> torch.Tensor:
     """Follow the free path; where nothing is detected go forward, turning at random with
     probability ``p_turn``; boxed in (code 3 with obstacles seen) turn left."""
     code, raw = free_path(sensors), raw_code(sensors)
@@ -180,7 +191,8 @@ def test_freepath_policy_survives_and_random_policy_collides_early(layout):
     alive, _, s = run_policy(arena, freepath_policy)
     assert alive.float().mean() >= 0.6  # measured 0.78 in both layouts (B=100)
     assert (s.n_forward[alive].float() / s.n_moves[alive]).mean() > 0.5  # it moves, not spins
-    alive_r, first_r, _ = run_policy(arena, lambda x, g: torch.randint(0, 3, (x.shape[0],), generator=g))
+    alive_r, first_r, _ = run_policy(
+        arena, lambda x, g: torch.randint(0, 3, (x.shape[0],), generator=g))
     assert not alive_r.any() and first_r.float().median() <= 20
     # The deterministic free-path follower is a collision-free policy from the start (Fig. 9).
     alive_d, _, _ = run_policy(arena, lambda x, g: freepath_policy(x, g, 0.0), n_agents=1)
@@ -190,11 +202,12 @@ def test_freepath_policy_survives_and_random_policy_collides_early(layout):
 def test_spinning_in_place_collides_from_paper_start_not_from_open_start():
     for layout, expect in (("paper", True), ("open", False)):
         arena = RaycastArena(layout)
-        alive, _, _ = run_policy(arena, lambda x, g: torch.ones(x.shape[0], dtype=torch.long), n_agents=1, n_moves=16)
+        alive, _, _ = run_policy(arena, lambda x, g: torch.ones(x.shape[0], dtype=torch.long),
+                                 n_agents=1, n_moves=16)
         assert (not alive.item()) == expect
 
 
-# ----------------------------------------------------------------------------- the validation layout
+# ---------------------------------------------------------------------------- the validation layout
 def test_field_layout_loads_by_name_and_its_start_is_free():
     """``field`` (docs/arena.md): a layout made for validation on a layout no search has seen."""
     arena = RaycastArena("field")
@@ -203,13 +216,15 @@ def test_field_layout_loads_by_name_and_its_start_is_free():
     assert (x, y) == (150.0, 86.0) and math.isclose(th, 3 * math.pi / 4)  # heading north-west
     for other in ("paper", "open"):  # a different obstacle field and a different start
         o = RaycastArena(other)
-        assert o.layout.obstacles != arena.layout.obstacles and o.layout.labyrinth != arena.layout.labyrinth
+        assert o.layout.obstacles != arena.layout.obstacles
+        assert o.layout.labyrinth != arena.layout.labyrinth
         assert o.start_pose != arena.start_pose
     # Free and not touching: the square grown by 1 cm on every side is still wholly clear.
     assert wholly_clear(arena, x, y, th)
     grown = robot_square(x, y, th, arena.robot_size / 2 + 1.0)
     for ax, ay, bx, by in arena.segments.tolist():
-        assert not any(segments_cross((ax, ay), (bx, by), grown[i], grown[(i + 1) % 4]) for i in range(4))
+        assert not any(segments_cross((ax, ay), (bx, by), grown[i], grown[(i + 1) % 4])
+                       for i in range(4))
         assert not point_in_polygon(grown, (ax, ay)) and not point_in_polygon(grown, (bx, by))
     s = arena.reset(1)
     assert not arena.outcomes(s).any()  # all three moves possible from the start
@@ -225,14 +240,17 @@ def test_field_going_forward_forever_collides():
         _, col, s = arena.step(s, torch.zeros(1, dtype=torch.long))
         if col.item():
             break
-    assert col.item() and t == 40  # the pillar at (44-60, 150-176) cm, in the arena's geometry exactly
+    # the pillar at (44-60, 150-176) cm, in the arena's geometry exactly
+    assert col.item() and t == 40
     assert s.n_forward.item() == 39
 
 
 def test_field_spinning_right_collides_at_the_start_spinning_left_does_not():
     arena = RaycastArena("field")
     for action, collides in ((2, True), (1, False)):
-        alive, _, _ = run_policy(arena, lambda x, g, a=action: torch.full((x.shape[0],), a, dtype=torch.long),
+        alive, _, _ = run_policy(arena,
+                                 lambda x, g, a=action: torch.full((x.shape[0],), a,
+                                                                   dtype=torch.long),
                                  n_agents=1, n_moves=16)
         assert (not alive.item()) == collides
 
@@ -244,11 +262,13 @@ def test_field_has_a_collision_free_policy():
     alive, _, s = run_policy(arena, freepath_policy, n_agents=50, n_moves=400, seed=0)
     assert alive.float().mean() >= 0.4
     assert (s.n_forward[alive].float() / s.n_moves[alive]).mean() > 0.8
-    # the deterministic follower (forward whenever nothing is seen) survives 400 moves (ceiling.py: 1.00)
+    # the deterministic follower (forward whenever nothing is seen) survives 400 moves
+    # (ceiling.py: 1.00)
     alive_d, _, s_d = run_policy(arena, lambda x, g: freepath_policy(x, g, 0.0), n_agents=1)
     assert alive_d.all() and s_d.distance.item() > 1000
     # uniform random actions collide early (measured median first collision: move 11)
-    alive_r, first_r, _ = run_policy(arena, lambda x, g: torch.randint(0, 3, (x.shape[0],), generator=g))
+    alive_r, first_r, _ = run_policy(
+        arena, lambda x, g: torch.randint(0, 3, (x.shape[0],), generator=g))
     assert not alive_r.any() and first_r.float().median() <= 30
 
 

@@ -33,7 +33,8 @@ from zltorch.reference import random_clear_poses, wholly_clear
 torch.set_num_threads(1)
 
 pytestmark = pytest.mark.skipif(not arena_kernel_available(),
-                                reason=f"C arena kernel unavailable: {arena_kernel_info()['reason']}")
+                                reason="C arena kernel unavailable: "
+                                       f"{arena_kernel_info()['reason']}")
 
 
 REL = 1e-6  # "within 1e-6 of the threshold"
@@ -57,7 +58,8 @@ def near_wall_poses(arena: RaycastArena, n: int, seed: int) -> list[tuple[float,
     for _ in range(n):
         ax, ay, bx, by = segs[rng.integers(len(segs))]
         u = rng.random()
-        out.append((ax + u * (bx - ax) + rng.uniform(-8, 8), ay + u * (by - ay) + rng.uniform(-8, 8),
+        out.append((ax + u * (bx - ax) + rng.uniform(-8, 8),
+                    ay + u * (by - ay) + rng.uniform(-8, 8),
                     rng.uniform(-2 * math.pi, 4 * math.pi)))
     return out
 
@@ -86,7 +88,8 @@ def ray_margin(arena: RaycastArena, x: float, y: float, th: float, k: int) -> fl
         conds = np.stack([t, arena.reach - t, sl, L[ok] - sl])  # each >= 0 (t > 0) for a hit
         hit = (conds >= 0).all(0)
         margin_hit = np.abs(conds).min(0)                   # a hit flips when any condition does
-        margin_miss = np.where(conds < 0, -conds, 0).max(0)  # a miss flips when all violated ones do
+        # a miss flips when all violated ones do
+        margin_miss = np.where(conds < 0, -conds, 0).max(0)
         m = np.where(hit, margin_hit, margin_miss)
         if m.size:
             best = min(best, float(m.min()))
@@ -121,8 +124,9 @@ def check_sensors(arena64, poses, e_t, e_c, bits_t, bits_c, rtol, atol, clear=No
         x, y, th = poses[b]
         if bad_e[b, k] and clear is not None and not clear[b] and torch.isclose(
                 e_c[b, k].double(), e_t[b, k].double(), rtol=10 * rtol, atol=atol):
-            report(f"overlapping pose {fmt(poses[b])} sensor {k}: energy torch {e_t[b, k].item():.9g} vs C "
-                   f"{e_c[b, k].item():.9g} (float64 {e64[b, k].item():.9g}): ill-conditioned in float32")
+            report(f"overlapping pose {fmt(poses[b])} sensor {k}: energy torch "
+                   f"{e_t[b, k].item():.9g} vs C {e_c[b, k].item():.9g} (float64 "
+                   f"{e64[b, k].item():.9g}): ill-conditioned in float32")
             bad_e[b, k] = False
             if not bad_b[b, k]:
                 flips += 1
@@ -130,16 +134,18 @@ def check_sensors(arena64, poses, e_t, e_c, bits_t, bits_c, rtol, atol, clear=No
         if bad_e[b, k]:
             m = ray_margin(arena64, x, y, th, k)
             assert m <= REL * arena64.size, (
-                f"pose {fmt(poses[b])} sensor {k}: energy torch {e_t[b, k].item():.9g} vs C {e_c[b, k].item():.9g} "
-                f"and no ray decision within {REL * arena64.size:g} cm (nearest {m:.3g} cm)")
+                f"pose {fmt(poses[b])} sensor {k}: energy torch {e_t[b, k].item():.9g} vs C "
+                f"{e_c[b, k].item():.9g} and no ray decision within {REL * arena64.size:g} cm "
+                f"(nearest {m:.3g} cm)")
             report(f"pose {fmt(poses[b])} sensor {k}: energy torch {e_t[b, k].item():.9g} vs C "
                    f"{e_c[b, k].item():.9g}, a ray decision {m:.3g} cm from flipping")
         elif bad_b[b, k]:
             gap = abs(e64[b, k].item() - arena64.threshold)
-            assert gap <= REL, (f"pose {fmt(poses[b])} sensor {k}: bit torch {bits_t[b, k].item()} vs C "
-                                f"{bits_c[b, k].item()} with float64 energy {gap:.3g} from the threshold")
-            report(f"pose {fmt(poses[b])} sensor {k}: bit flip, float64 energy {e64[b, k].item():.12g} "
-                   f"({gap:.3g} from the threshold)")
+            assert gap <= REL, (f"pose {fmt(poses[b])} sensor {k}: bit torch {bits_t[b, k].item()} "
+                                f"vs C {bits_c[b, k].item()} with float64 energy {gap:.3g} from "
+                                "the threshold")
+            report(f"pose {fmt(poses[b])} sensor {k}: bit flip, float64 energy "
+                   f"{e64[b, k].item():.12g} ({gap:.3g} from the threshold)")
         flips += 1
     return flips
 
@@ -148,10 +154,11 @@ def check_outcomes(arena64, poses, out_t, out_c) -> int:
     flips = 0
     for b, a in torch.nonzero(out_t != out_c).tolist():
         assert collision_flip_explained(arena64, *poses[b], a), (
-            f"pose {fmt(poses[b])} action {a}: collision torch {out_t[b, a].item()} vs C {out_c[b, a].item()}, "
-            f"robust in float64 within {REL * arena64.size:g} cm / {REL:g} rad")
-        report(f"pose {fmt(poses[b])} action {a}: collision flag flip, float64 decision changes within "
-               f"{REL * arena64.size:g} cm / {REL:g} rad")
+            f"pose {fmt(poses[b])} action {a}: collision torch {out_t[b, a].item()} vs C "
+            f"{out_c[b, a].item()}, robust in float64 within {REL * arena64.size:g} cm / {REL:g} "
+            "rad")
+        report(f"pose {fmt(poses[b])} action {a}: collision flag flip, float64 decision changes "
+               f"within {REL * arena64.size:g} cm / {REL:g} rad")
         flips += 1
     return flips
 
@@ -170,7 +177,8 @@ def paper64():
 def test_energies_bits_and_flags_equal_torch_on_random_poses(dtype, layout, paper64):
     at = RaycastArena(layout, dtype=dtype, backend="torch")
     ac = RaycastArena(layout, dtype=dtype, backend="c")
-    a64 = paper64 if layout == "paper" else RaycastArena(layout, dtype=torch.float64, backend="torch")
+    a64 = paper64 if layout == "paper" else RaycastArena(layout, dtype=torch.float64,
+                                                         backend="torch")
     assert ac.backend == "c" and at.backend == "torch"
     poses = random_clear_poses(a64, 1000, seed=11) + near_wall_poses(a64, 500, seed=12)
     clear = torch.tensor([wholly_clear(a64, *p) for p in poses])
@@ -188,9 +196,9 @@ def test_energies_bits_and_flags_equal_torch_on_random_poses(dtype, layout, pape
     assert 0.05 < out_t.float().mean() < 0.95  # both outcomes are common among these poses
     flips += check_outcomes(a64, poses, out_t, out_c)
     rel = (e_t - e_c).abs() / e_t.abs().clamp(min=1e-3)
-    print(f"{layout} {dtype}: {len(poses)} poses ({int(clear.sum())} clear), {flips} reported rounding flips, "
-          f"max relative energy difference {rel[clear].max().item():.3g} (clear poses), "
-          f"{rel[~clear].max().item():.3g} (overlapping), collision flags differing: "
+    print(f"{layout} {dtype}: {len(poses)} poses ({int(clear.sum())} clear), {flips} reported "
+          f"rounding flips, max relative energy difference {rel[clear].max().item():.3g} (clear "
+          f"poses), {rel[~clear].max().item():.3g} (overlapping), collision flags differing: "
           f"{int((out_t != out_c).sum())}, bits differing: {int((bits_t != bits_c).sum())}")
     # step from every pose with every action: flags, poses, counters, sensors at the new pose
     for a in range(3):
@@ -201,12 +209,15 @@ def test_energies_bits_and_flags_equal_torch_on_random_poses(dtype, layout, pape
         assert torch.equal(col_c[ok], col_t[ok]) and torch.equal(col_c, out_c[:, a])
         assert torch.equal(n_c.heading[ok], n_t.heading[ok])  # no sin / cos in the heading: exact
         xy_tol = 1e-4 if dtype == torch.float32 else 1e-9
-        assert (n_c.x - n_t.x)[ok].abs().max() <= xy_tol and (n_c.y - n_t.y)[ok].abs().max() <= xy_tol
+        assert (n_c.x - n_t.x)[ok].abs().max() <= xy_tol and (n_c.y
+                                                              - n_t.y)[ok].abs().max() <= xy_tol
         assert torch.equal(n_c.distance[ok], n_t.distance[ok]) and n_c.distance.dtype == dtype
-        assert torch.equal(n_c.n_forward[ok], n_t.n_forward[ok]) and torch.equal(n_c.n_moves, n_t.n_moves)
+        assert torch.equal(n_c.n_forward[ok], n_t.n_forward[ok]) and torch.equal(n_c.n_moves,
+                                                                                 n_t.n_moves)
         moved = [tuple(p) for p in n_c.poses()[ok].tolist()]
         # the torch sensors at the C path's new pose (the poses may differ by float32 rounding)
-        check_sensors(a64, moved, at.energy(n_c)[ok], ac.energy(n_c)[ok], at.sense(n_c)[ok], s_c[ok], rtol, atol,
+        check_sensors(a64, moved, at.energy(n_c)[ok], ac.energy(n_c)[ok], at.sense(n_c)[ok],
+                      s_c[ok], rtol, atol,
                       clear[ok])
         assert torch.equal(s_c, ac.sense(n_c))  # step's sensors are sense() at the new pose
 
@@ -233,34 +244,42 @@ def test_random_action_sequences_give_identical_trajectories(dtype, layout):
         o_t, o_c = at.outcomes(s_t), ac.outcomes(s_c)
         for b, a in torch.nonzero((o_t != o_c) & live[:, None]).tolist():
             pose = tuple(s_t.poses()[b].tolist())
-            assert collision_flip_explained(a64, *pose, a), f"move {t} agent {b} pose {fmt(pose)}: flags differ"
-            report(f"trajectory move {t} agent {b} pose {fmt(pose)} action {a}: collision flag flip")
+            assert collision_flip_explained(a64, *pose,
+                                            a), f"move {t} agent {b} pose {fmt(pose)}: flags differ"
+            report(f"trajectory move {t} agent {b} pose {fmt(pose)} action {a}: collision flag "
+                   "flip")
             live[b] = False
-        a_t = torch.where(o_t.gather(1, acts[t][:, None])[:, 0] & dodge[t], (acts[t] + 1) % 3, acts[t])
-        a_c = torch.where(o_c.gather(1, acts[t][:, None])[:, 0] & dodge[t], (acts[t] + 1) % 3, acts[t])
+        a_t = torch.where(o_t.gather(1, acts[t][:, None])[:, 0] & dodge[t], (acts[t] + 1) % 3,
+                          acts[t])
+        a_c = torch.where(o_c.gather(1, acts[t][:, None])[:, 0] & dodge[t], (acts[t] + 1) % 3,
+                          acts[t])
         sen_t, col_t, n_t = at.step(s_t, a_t, outcomes=o_t)
         sen_c, col_c, n_c = ac.step(s_c, a_c, outcomes=o_c)
         for b, k in torch.nonzero((sen_t != sen_c) & live[:, None]).tolist():
             e64 = a64._energy_torch(a64.make_state(n_t.x[b:b + 1].double(), n_t.y[b:b + 1].double(),
                                                    n_t.heading[b:b + 1].double()))[0, k].item()
-            assert abs(e64 - a64.threshold) <= REL or ray_margin(a64, *n_t.poses()[b].tolist(), k) <= REL * a64.size, (
+            assert (abs(e64 - a64.threshold) <= REL
+                    or ray_margin(a64, *n_t.poses()[b].tolist(), k) <= REL * a64.size), (
                 f"move {t} agent {b}: sensor {k} differs, float64 energy {e64}")
-            report(f"trajectory move {t} agent {b} sensor {k}: bit flip at float64 energy {e64:.12g}")
+            report(f"trajectory move {t} agent {b} sensor {k}: bit flip at float64 energy "
+                   f"{e64:.12g}")
             live[b] = False
         L = live
         assert torch.equal(a_t[L], a_c[L]) and torch.equal(col_t[L], col_c[L])
         assert torch.equal(n_t.heading[L], n_c.heading[L])
         assert (n_t.x - n_c.x)[L].abs().max() <= xy_tol and (n_t.y - n_c.y)[L].abs().max() <= xy_tol
-        assert torch.allclose(n_t.distance[L], n_c.distance[L], rtol=1e-6 if dtype == torch.float32 else 1e-12)
-        assert torch.equal(n_t.n_forward[L], n_c.n_forward[L]) and torch.equal(n_t.n_moves[L], n_c.n_moves[L])
+        assert torch.allclose(n_t.distance[L], n_c.distance[L],
+                              rtol=1e-6 if dtype == torch.float32 else 1e-12)
+        assert torch.equal(n_t.n_forward[L], n_c.n_forward[L])
+        assert torch.equal(n_t.n_moves[L], n_c.n_moves[L])
         n_col += int(col_t[L].sum())
         n_fwd += int(((a_t == 0) & ~col_t)[L].sum())
         s_t = n_t.where(col_t, start)
         s_c = n_c.where(col_c, start)
     assert n_col > 100 and n_fwd > 1000  # the sequences do move and collide
     assert int(live.sum()) >= B - 5
-    print(f"{layout} {dtype}: {B} sequences x {T} moves, {n_col} collisions, {n_fwd} forward moves, "
-          f"{B - int(live.sum())} dropped after reported flips")
+    print(f"{layout} {dtype}: {B} sequences x {T} moves, {n_col} collisions, {n_fwd} forward "
+          f"moves, {B - int(live.sum())} dropped after reported flips")
 
 
 def test_step_without_outcomes_and_bad_input():
@@ -284,7 +303,8 @@ def test_step_without_outcomes_and_bad_input():
     xs = torch.stack([st.x, st.x], 1)[:, 0]
     assert not xs.is_contiguous()
     st2 = st.replace(x=xs, heading=st.heading.double())
-    assert torch.equal(ac.outcomes(st2), ac.outcomes(st)) and torch.equal(ac.sense(st2), ac.sense(st))
+    assert torch.equal(ac.outcomes(st2), ac.outcomes(st))
+    assert torch.equal(ac.sense(st2), ac.sense(st))
     with pytest.raises(ValueError, match="backend must be one of"):
         RaycastArena(backend="cuda")
     # picklable (the kernel is rebuilt), same answers

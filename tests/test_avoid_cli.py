@@ -34,7 +34,8 @@ def test_quick_writes_every_file(tmp_path):
     for f in FILES:
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     s = json.loads((out / "summary.json").read_text())
-    for key in ("config", "wall_time_s", "agents", "tests", "tests_travel", "spin", "last", "files"):
+    for key in ("config", "wall_time_s", "agents", "tests", "tests_travel", "spin", "last",
+                "files"):
         assert key in s, key
     assert set(s["agents"]) == {"zl", "q4", "q32", "zl_raw"}
     assert len(s["tests"]["pairs"]) == 6
@@ -44,7 +45,8 @@ def test_quick_writes_every_file(tmp_path):
         assert 0.0 <= pair["per_repetition"]["mannwhitney_p"] <= 1.0
         assert 0.0 < pair["per_repetition"]["permutation_p"] <= 1.0
     for a in s["agents"].values():
-        for k in ("last_p_no_collision", "last_forward_fraction", "last_mean_distance", "last_mean_cells"):
+        for k in ("last_p_no_collision", "last_forward_fraction", "last_mean_distance",
+                  "last_mean_cells"):
             assert k in a
     header = (out / "per_trial.csv").read_text().splitlines()[0].split(",")
     assert header == CSV_COLUMNS
@@ -58,7 +60,8 @@ def test_same_seed_same_csv(tmp_path):
               "--backend", "torch", "--seed", "7", "--n-perm", "200"]
     assert avoid.main(common + ["--out", str(tmp_path / "a")]) == 0
     assert avoid.main(common + ["--out", str(tmp_path / "b")]) == 0
-    assert (tmp_path / "a" / "per_trial.csv").read_bytes() == (tmp_path / "b" / "per_trial.csv").read_bytes()
+    assert (tmp_path / "a" / "per_trial.csv").read_bytes() == (tmp_path / "b"
+                                                               / "per_trial.csv").read_bytes()
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -162,7 +165,8 @@ def test_other_arena_with_allow(tmp_path):
 def _bad_file(tmp_path, case):
     """(file, --agents, option) of one bad input; the file is named after the case."""
     if case == "other_arena":
-        return _paramfile(tmp_path, "zl_tuned_field_1.json", arena="raycast:field"), "zl_tuned", "--zl-params"
+        return _paramfile(tmp_path, "zl_tuned_field_1.json",
+                          arena="raycast:field"), "zl_tuned", "--zl-params"
     if case == "wrong_family":
         return _paramfile(tmp_path, "q_set.json", "q"), "zl_tuned", "--zl-params"
     if case == "other_fields":
@@ -212,7 +216,7 @@ def test_tuned_agent_without_its_file_exits_2(argv, needle, tmp_path, capsys):
     assert needle in capsys.readouterr().err
 
 
-# --- an interrupted run leaves nothing that looks finished -----------------------------------------
+# --- an interrupted run leaves nothing that looks finished ----------------------------------------
 
 LONG = ["--agents", "zl", "--reps", "2", "--trials", "2000", "--moves", "400", "--no-progress",
         "--backend", "torch", "--n-perm", "200"]

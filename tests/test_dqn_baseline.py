@@ -31,7 +31,8 @@ def run(*args, timeout=120, pre=""):
 
 
 def test_missing_sb3_names_the_extra(tmp_path):
-    r = run(*TINY, "--out", str(tmp_path / "x"), pre="import sys; sys.modules['stable_baselines3'] = None")
+    r = run(*TINY, "--out", str(tmp_path / "x"),
+            pre="import sys; sys.modules['stable_baselines3'] = None")
     assert r.returncode == 2, r.stderr
     assert 'pip install -e ".[rl]"' in r.stderr
     assert not (tmp_path / "x").exists()
@@ -63,7 +64,8 @@ def test_help_says_what_it_writes():
 
 
 def test_tiny_run_writes_every_file_and_repeats(tmp_path):
-    pytest.importorskip("stable_baselines3", reason="stable-baselines3 not installed: pip install -e '.[rl]'")
+    pytest.importorskip("stable_baselines3",
+                        reason="stable-baselines3 not installed: pip install -e '.[rl]'")
     a, b = tmp_path / "a", tmp_path / "b"
     for out in (a, b):
         r = run(*TINY, "--seed", "5", "--out", str(out))
@@ -75,7 +77,8 @@ def test_tiny_run_writes_every_file_and_repeats(tmp_path):
     rows = (a / "per_episode.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 3  # exactly --episodes trials per repetition
     s = json.loads((a / "summary.json").read_text())
-    assert len(s["per_rep_last_p_no_collision"]) == len(s["per_rep_last_p_travel_no_collision"]) == 2
+    assert len(s["per_rep_last_p_no_collision"]) == 2
+    assert len(s["per_rep_last_p_travel_no_collision"]) == 2
     assert s["hyperparameters"]["policy_kwargs"] == {"net_arch": [32, 32]}
     assert s["config"]["episodes"] == 3 and s["wall_time_s"] > 0
     for f in ("per_trial.csv", "per_episode.csv"):
@@ -86,11 +89,14 @@ def test_tiny_run_writes_every_file_and_repeats(tmp_path):
 
 
 def test_ctrl_c_exits_130_and_leaves_no_output(tmp_path):
-    pytest.importorskip("stable_baselines3", reason="stable-baselines3 not installed: pip install -e '.[rl]'")
+    pytest.importorskip("stable_baselines3",
+                        reason="stable-baselines3 not installed: pip install -e '.[rl]'")
     out = tmp_path / "run"
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, str(SCRIPT), "--reps", "50", "--no-progress", "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+    p = subprocess.Popen([sys.executable, str(SCRIPT), "--reps", "50", "--no-progress", "--out",
+                          str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                         env=env)
     try:
         assert p.stdout.readline().startswith("SB3 DQN")  # printed just before training starts
         time.sleep(1.0)

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-gym = pytest.importorskip("gymnasium", reason="zltorch.envs needs gymnasium: pip install -e '.[gym]'")
+gym = pytest.importorskip("gymnasium",
+                          reason="zltorch.envs needs gymnasium: pip install -e '.[gym]'")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
@@ -129,7 +130,8 @@ def test_vector_env_steps_the_arena_once_per_step(monkeypatch):
     vec.reset(seed=0)
     calls = []
     real = vec.arena.step
-    monkeypatch.setattr(vec.arena, "step", lambda s, a, *x, **k: calls.append(a.shape) or real(s, a, *x, **k))
+    monkeypatch.setattr(vec.arena, "step",
+                        lambda s, a, *x, **k: calls.append(a.shape) or real(s, a, *x, **k))
     for _ in range(30):
         vec.step(np.zeros(16, dtype=np.int64))
     assert calls == [(16,)] * 30
@@ -137,7 +139,8 @@ def test_vector_env_steps_the_arena_once_per_step(monkeypatch):
 
 def test_make_and_make_vec_from_the_registry():
     env = gym.make("zltorch/Avoid-v0", layout="paper", observation="freepath")
-    assert env.observation_space == gym.spaces.Discrete(4) and env.action_space == gym.spaces.Discrete(3)
+    assert env.observation_space == gym.spaces.Discrete(4)
+    assert env.action_space == gym.spaces.Discrete(3)
     envs = gym.make_vec("zltorch/Avoid-v0", num_envs=8, vectorization_mode="vector_entry_point")
     assert isinstance(envs.unwrapped, AvoidVectorEnv) and envs.num_envs == 8
     assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
@@ -211,7 +214,8 @@ def test_import_zltorch_without_gymnasium():
 
 def test_sb3_env_checker():
     sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker",
-                                      reason="stable-baselines3 not installed: pip install -e '.[rl]'")
+                                      reason="stable-baselines3 not installed: pip install -e "
+                                             "'.[rl]'")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sb3_checker.check_env(AvoidEnv(observation="freepath"), warn=True)

@@ -143,7 +143,8 @@ def test_engine_q_learning_equals_scalar_replay(arena, kind):
             # greedy on the table the agent held (ties broken at random)
             row = [Q.get((s, j), 0.0) for j in range(3)]
             assert math.isclose(row[a], max(row), abs_tol=1e-6)
-            assert torch.allclose(q_before[b, s], torch.tensor(row, dtype=q_before.dtype), atol=1e-6)
+            assert torch.allclose(q_before[b, s], torch.tensor(row, dtype=q_before.dtype),
+                                  atol=1e-6)
             # observation bookkeeping: after a trial end the agent is back at the start
             assert s == (int(start_obs) if prev_end else prev_next)
             # Watkins' rule with eta = c / n(s, a), written out here
@@ -189,7 +190,8 @@ def test_per_agent_resets(arena):
     trials = torch.stack([e[3] for e in ctrl.log])
     # agent 1 acts from the start pose at moves 0, c, 2c, ... and never in between
     for t in range(T * c):
-        at_start = math.isclose(float(xs[t, 1]), x0, abs_tol=1e-4) and math.isclose(float(ys[t, 1]), y0, abs_tol=1e-4)
+        at_start = (math.isclose(float(xs[t, 1]), x0, abs_tol=1e-4)
+                    and math.isclose(float(ys[t, 1]), y0, abs_tol=1e-4))
         assert at_start == (t % c == 0)
         assert int(trials[t, 1]) == t // c
     # agent 0 goes straight ahead one step per move, back to the start only every M moves
@@ -253,7 +255,8 @@ def test_routes_are_whole_trials_of_the_last_trials(arena):
         assert route is not None and route.trial >= T - 2 and route.repetition < 2
         assert route.poses.shape == (route.moves + 1, 3)
         assert route.moves == int(res.records[name].moves[route.repetition, route.trial])
-        assert route.collided == (not bool(res.records[name].success[route.repetition, route.trial]))
+        success = res.records[name].success[route.repetition, route.trial]
+        assert route.collided == (not bool(success))
         assert math.isclose(route.poses[0, 0], x0) and math.isclose(route.poses[0, 1], y0)
 
 

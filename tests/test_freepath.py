@@ -48,7 +48,8 @@ def test_free_path_and_cs_vector():
         if c < 3:
             expect[c] = 1.0
         assert cs[i, :3].tolist() == expect
-    assert free_path_cs(ALL[:2], cs_intensity=2.0, cx_intensity=0.3, dtype=torch.float64)[:, 3].tolist() == [0.3, 0.3]
+    assert free_path_cs(ALL[:2], cs_intensity=2.0, cx_intensity=0.3,
+                        dtype=torch.float64)[:, 3].tolist() == [0.3, 0.3]
 
 
 def test_docs_model_table_matches_code():

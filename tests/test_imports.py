@@ -72,7 +72,8 @@ FILES = sorted(ROOT.rglob("*.py"))
 
 def test_every_unit_has_a_layer():
     units = {_unit(_module_name(p)) for p in FILES}
-    assert units <= set(LAYERS), f"give these units a layer in LAYERS: {sorted(units - set(LAYERS))}"
+    missing = sorted(units - set(LAYERS))
+    assert not missing, f"give these units a layer in LAYERS: {missing}"
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(ROOT.parent)))

@@ -1,4 +1,5 @@
-"""The fused move kernel (zltorch.kernels) against the pure-torch reference move (run_move, backend="torch").
+"""The fused move kernel (zltorch.kernels) against the pure-torch reference move (run_move,
+backend="torch").
 
 Given the same pre-drawn random numbers, both paths must make the same executed responses and
 agree to 1e-5 on every state tensor, move after move, for B agents with different parameters.

@@ -20,9 +20,12 @@ def test_stream_reproduces_torch_draws_and_generator_state():
     g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
     with loop.Stream(g2) as s:
         for n in (16, 17, 180, 545, 36000, 36011):
-            assert torch.equal(torch.randn(60, n // 60 + 1, 3, generator=g1), s.randn(60, n // 60 + 1, 3))
-            assert torch.equal(torch.randint(0, 3, (60, n // 60 + 1), generator=g1), s.randint(3, 60, n // 60 + 1))
-            assert torch.equal(torch.rand(n, generator=g1, dtype=torch.float64), s.rand(n, dtype=torch.float64))
+            assert torch.equal(torch.randn(60, n // 60 + 1, 3, generator=g1),
+                               s.randn(60, n // 60 + 1, 3))
+            assert torch.equal(torch.randint(0, 3, (60, n // 60 + 1), generator=g1),
+                               s.randint(3, 60, n // 60 + 1))
+            assert torch.equal(torch.rand(n, generator=g1, dtype=torch.float64),
+                               s.rand(n, dtype=torch.float64))
             assert torch.equal(torch.rand(n, 3, generator=g1), s.rand(n, 3))
     assert torch.equal(g1.get_state(), g2.get_state())
     assert torch.equal(torch.randn(100, generator=g1), torch.randn(100, generator=g2))
@@ -32,11 +35,14 @@ def _groups():
     B = 6
     raw = torch.tensor([False, True] * (B // 2))
     zl = [ZLController(ZLParams(), raw),
-          ZLController(ZLParams(trace_reset="trial", no_response="wasted", noise_dist="uniform"), raw),
+          ZLController(ZLParams(trace_reset="trial", no_response="wasted", noise_dist="uniform"),
+                       raw),
           ZLController(ZLParams(trace_reset="never", w_bound="none",
-                                cs_intensity=torch.linspace(0.5, 1.5, B, dtype=torch.float64)), raw)]
+                                cs_intensity=torch.linspace(0.5, 1.5, B, dtype=torch.float64)),
+                                raw)]
     q = QController(QParams(epsilon=torch.full((B,), 0.1, dtype=torch.float64),
-                            epsilon_trials=torch.tensor([3.0, math.inf] * (B // 2), dtype=torch.float64),
+                            epsilon_trials=torch.tensor([3.0, math.inf] * (B // 2),
+                                                        dtype=torch.float64),
                             lr_power=torch.linspace(0, 1, B, dtype=torch.float64)), raw)
     return [(zl[0], B), (q, B), (zl[1], B), (zl[2], B)]
 
@@ -55,7 +61,8 @@ def _assert_loops_agree(make_arena, make_groups, trials, moves, seed, route_agen
     assert n0 == n1
     for f in ("success", "moves", "forward", "distance", "cells"):
         assert torch.equal(getattr(r0, f), getattr(r1, f)), f
-    assert len(b0) == len(b1) and all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
+    assert len(b0) == len(b1)
+    assert all(torch.equal(a, b) for u, v in zip(b0, b1) for a, b in zip(u, v))
     assert torch.equal(s0, s1) and torch.equal(x0, x1)
 
 
@@ -70,7 +77,8 @@ def _groups_q_in_c():
     f64 = lambda *v: torch.tensor(v * (B // len(v)), dtype=torch.float64)  # noqa: E731
     qs = [QParams(), QParams(epsilon=0.1), QParams(epsilon=0.2, epsilon_trials=3.0),
           QParams(lr_numerator=f64(0.5, 1.6, 3.0), gamma=f64(0.0, 0.9, 0.99),
-                  punishment=f64(1.0, 2.0), epsilon=f64(0.0, 0.3), epsilon_trials=f64(2.0, math.inf)),
+                  punishment=f64(1.0, 2.0), epsilon=f64(0.0, 0.3),
+                  epsilon_trials=f64(2.0, math.inf)),
           QParams(epsilon=f64(0.05, 0.2))]
     out = [(ZLController(ZLParams(), raw), B)]
     for p in qs:

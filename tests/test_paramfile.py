@@ -86,7 +86,8 @@ def test_other_field_list(tmp_path):
 
 
 def test_check_arena(tmp_path):
-    path = paramfile.save(tmp_path / "f.json", "zl", ZLParams(), "zl_tuned_field_1", "raycast:field")
+    path = paramfile.save(tmp_path / "f.json", "zl", ZLParams(), "zl_tuned_field_1",
+                          "raycast:field")
     pf = paramfile.load(path, "zl")
     with pytest.raises(paramfile.ParamFileError, match="raycast:field.*--allow-other-arena"):
         paramfile.check_arena(pf, "raycast:paper")

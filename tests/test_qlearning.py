@@ -43,7 +43,8 @@ def test_batched_update_matches_scalar_reference(c):
         active = [rng.random() < 0.8 for _ in range(B)]
         for i in range(B):
             if active[i]:
-                reference_update(Qs[i], Ns[i], obs[i], acts[i], -1.0 if coll[i] else 0.0, nxt[i], coll[i], c, 0.9)
+                reference_update(Qs[i], Ns[i], obs[i], acts[i], -1.0 if coll[i] else 0.0, nxt[i],
+                                 coll[i], c, 0.9)
         collided = torch.tensor(coll)
         state = update(
             params, state, torch.tensor(obs), torch.tensor(acts),
@@ -63,7 +64,8 @@ def test_update_same_state_bootstrap_uses_old_table():
     st = initial_state(1, 1, dtype=torch.float64)
     st.q[0, 0] = torch.tensor([2.0, 0.0, 0.0], dtype=torch.float64)
     z = torch.zeros(1, dtype=torch.long)
-    new = update(p, st, z, torch.tensor([1]), torch.zeros(1, dtype=torch.float64), z, torch.tensor([False]))
+    new = update(p, st, z, torch.tensor([1]), torch.zeros(1, dtype=torch.float64), z,
+                 torch.tensor([False]))
     assert new.q[0, 0, 1].item() == pytest.approx(1.0)  # 0 + 1 * (0 + 0.5 * 2 - 0)
     assert st.q[0, 0, 1].item() == 0.0  # input untouched
 
@@ -77,9 +79,11 @@ def test_lr_reading():
         p = QParams.from_reading(reading)
         st = initial_state(1, 4, dtype=torch.float64)
         z = torch.zeros(1, dtype=torch.long)
-        st = update(p, st, z, z, collision_reward(p, torch.tensor([True]), torch.float64), z, torch.tensor([True]))
+        st = update(p, st, z, z, collision_reward(p, torch.tensor([True]), torch.float64), z,
+                    torch.tensor([True]))
         assert st.q[0, 0, 0].item() == pytest.approx(first)  # eta = c / 1 on the first visit
-        st = update(p, st, z, z, collision_reward(p, torch.tensor([True]), torch.float64), z, torch.tensor([True]))
+        st = update(p, st, z, z, collision_reward(p, torch.tensor([True]), torch.float64), z,
+                    torch.tensor([True]))
         assert st.q[0, 0, 0].item() == pytest.approx(first + (p.lr_numerator / 2) * (-1 - first))
     with pytest.raises(ValueError, match="1/7"):
         QParams.from_reading("1/7")
@@ -119,7 +123,8 @@ def test_epsilon_one_is_uniform():
     B = 30000
     st = initial_state(B, 1)
     st.q[:, 0] = torch.tensor([1.0, 0.0, 0.0])
-    a = act(QParams(epsilon=1.0), st, torch.zeros(B, dtype=torch.long), torch.Generator().manual_seed(2))
+    a = act(QParams(epsilon=1.0), st, torch.zeros(B, dtype=torch.long),
+            torch.Generator().manual_seed(2))
     assert stats.chisquare(torch.bincount(a, minlength=3).numpy()).pvalue > 1e-3
 
 

@@ -220,7 +220,8 @@ def test_validate_script(tuned_files, tmp_path):
     ext.mkdir()
     (ext / "summary.json").write_text(json.dumps({"agent": "dqn", "config": {"arena": "raycast",
                                                                           "layout": "paper"}}))
-    rows = ["agent,repetition,trial,success,travelling,moves,forward,forward_fraction,cells,distance"]
+    rows = ["agent,repetition,trial,success,travelling,moves,forward,forward_fraction,cells,"
+            "distance"]
     rows += [f"dqn,{r},{t},1,{int(r == 0)},15,10,0.6,12,40.0" for r in range(3) for t in range(4)]
     (ext / "per_episode.csv").write_text("\n".join(rows) + "\n")
     r = _run("validate.py", "--params", str(zl), "--external", str(ext), "--layouts", "paper",

@@ -1,4 +1,5 @@
-"""Statistics: golden values by hand, permutation test sanity, and the pooled-vs-per-repetition point."""
+"""Statistics: golden values by hand, permutation test sanity, and the pooled-vs-per-repetition
+point."""
 
 import json
 
@@ -32,7 +33,8 @@ def test_ci_vectorised_and_edges():
 
 def test_pooled_chi2_hand_computed():
     # Table [[30, 10], [20, 20]]; expected [[25, 15], [25, 15]].
-    # X2 = 25/25 + 25/15 + 25/25 + 25/15 = 2 + 10/3; Yates: (|o-e| - 0.5)^2 = 20.25 -> 20.25 * (2/25 + 2/15).
+    # X2 = 25/25 + 25/15 + 25/25 + 25/15 = 2 + 10/3;
+    # Yates: (|o-e| - 0.5)^2 = 20.25 -> 20.25 * (2/25 + 2/15).
     out = pooled_chi2(30, 40, 20, 40)
     assert out["no_yates"]["statistic"] == pytest.approx(2 + 10 / 3)
     assert out["yates"]["statistic"] == pytest.approx(20.25 * (2 / 25 + 2 / 15))

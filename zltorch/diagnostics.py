@@ -29,7 +29,8 @@ from .params import ZLParams
 
 STATES = ("ahead", "left", "right", "no signal")    # free-path codes 0..3 (zltorch.arena.freepath)
 RESPONSES = ("forward", "left", "right", "none")    # response -1 (no move) is "none"
-CX_COLUMN = 2 + 3                                   # W columns: P, US, then CSs ahead, left, right, CX
+CX_COLUMN = 2 + 3                                   # W columns: P, US, then CSs ahead,
+                                                    # left, right, CX
 
 
 @dataclass
@@ -49,7 +50,8 @@ class _LoggingZL(ZLController):
         response, state = super().act(cstate, sensors, arena, arena_state, trial, generator,
                                       outcomes)
         _, fp = sensor_codes(sensors)
-        self._pending = (fp, response.clamp(min=-1) % 4, (trial >= self.first) & (trial < self.last))
+        self._pending = (fp, response.clamp(min=-1) % 4,
+                         (trial >= self.first) & (trial < self.last))
         return response, state
 
     def learn(self, cstate, pending, sensors2, collided, active):

@@ -130,7 +130,8 @@ def rng_exact() -> bool:
             ok = True
             for n in (16, 180, 183, 3 * 60 * 37, 100003):
                 ok &= torch.equal(torch.randn(n, generator=g1), s.randn(n))
-                ok &= torch.equal(torch.randint(0, 3, (n // 3,), generator=g1), s.randint(3, n // 3))
+                ok &= torch.equal(torch.randint(0, 3, (n // 3,), generator=g1),
+                                  s.randint(3, n // 3))
                 ok &= torch.equal(torch.rand(n // 7, generator=g1, dtype=torch.float64),
                                   s.rand(n // 7, dtype=torch.float64))
                 ok &= torch.equal(torch.rand(n // 5, 3, generator=g1), s.rand(n // 5, 3))

@@ -1,7 +1,8 @@
 """ZLNetwork: the thin ``nn.Module`` shell of the ZL network (Gutnisky & Zanutto 2004, §3, Fig. 1).
 
 It holds the parameters and the US mode and passes an explicit :class:`~zltorch.network.ZLState`
-in and out: one time step is :func:`zltorch.network.zl_step`, one move :func:`zltorch.move.run_move`.
+in and out: one time step is :func:`zltorch.network.zl_step`, one move
+:func:`zltorch.move.run_move`.
 """
 
 from __future__ import annotations

@@ -27,7 +27,8 @@ TABLE3 = ZLParams()
 #: A stated parameter set for classical conditioning (not the paper's): Table 3 with
 #: η_d = 0.05 (instead of 1.5, so that the CS-only steps before the US do not erase the CS's
 #: associative strength) and US intensity 1 (instead of 6, so that the bounded prediction
-#: X <= Σ|V|T can reach the US value and the Rescorla-Wagner error can vanish, which blocking needs).
+#: X <= Σ|V|T can reach the US value and the Rescorla-Wagner error can vanish, which
+#: blocking needs).
 CLASSICAL_PARAMS = ZLParams(eta_d=0.05, us_intensity=1.0)
 
 

@@ -1,8 +1,9 @@
-"""Statistics for the avoidance study: intervals, the paper's pooled chi-square, honest per-repetition tests.
+"""Statistics for the avoidance study: intervals, the paper's pooled chi-square, honest
+per-repetition tests.
 
 Gutnisky & Zanutto (2004), §4.4 and Figures 9-10: the metric is, per trial, whether the trial ends
-without a collision; Figure 9 averages bins of 5 consecutive trials, Figure 10 the last 30 trials, and
-the comparison is a "chi-square test, P < 0.001" (docs/model.md, reading R23).
+without a collision; Figure 9 averages bins of 5 consecutive trials, Figure 10 the last 30 trials,
+and the comparison is a "chi-square test, P < 0.001" (docs/model.md, reading R23).
 
 The paper's test pools the last 30 trials of all 50 repetitions into one 2x2 table, treating 1500
 trials per agent as independent Bernoulli draws. Trials within a repetition are not independent (the
@@ -68,7 +69,8 @@ def proportion_ci(successes, n, level: float = 0.95, method: str = "wilson"):
             low = np.where(k > 0, _st.beta.ppf(alpha / 2, k, n - k + 1), 0.0)
             high = np.where(k < n, _st.beta.ppf(1 - alpha / 2, k + 1, n - k), 1.0)
         else:
-            raise ValueError(f"method={method!r} is unknown; expected 'wilson' or 'clopper-pearson'")
+            raise ValueError(f"method={method!r} is unknown; expected 'wilson' or "
+                             "'clopper-pearson'")
     empty = n == 0
     low = np.where(empty, np.nan, np.clip(low, 0.0, 1.0))
     high = np.where(empty, np.nan, np.clip(high, 0.0, 1.0))
@@ -76,18 +78,21 @@ def proportion_ci(successes, n, level: float = 0.95, method: str = "wilson"):
 
 
 def pooled_chi2(succ_a, n_a, succ_b, n_b) -> dict:
-    """The paper's test (§4.4, Fig. 10): a 2x2 chi-square on successes pooled over trials and repetitions.
+    """The paper's test (§4.4, Fig. 10): a 2x2 chi-square on successes pooled over trials and
+    repetitions.
 
-    Table ``[[succ_a, n_a - succ_a], [succ_b, n_b - succ_b]]`` through ``scipy.stats.chi2_contingency``,
-    with and without Yates' continuity correction. A table with an empty row or column (e.g. both
-    agents always succeed) carries no evidence of a difference: statistic 0, p = 1.
+    Table ``[[succ_a, n_a - succ_a], [succ_b, n_b - succ_b]]`` through
+    ``scipy.stats.chi2_contingency``, with and without Yates' continuity correction. A table with an
+    empty row or column (e.g. both agents always succeed) carries no evidence of a difference:
+    statistic 0, p = 1.
 
     Returns ``{"table": [[..],[..]], "yates": {"statistic", "p", "dof"}, "no_yates": {...}}``.
     """
     sa, na, sb, nb = (int(v) for v in (succ_a, n_a, succ_b, n_b))
     for name, s, n in (("a", sa, na), ("b", sb, nb)):
         if not 0 <= s <= n or n == 0:
-            raise ValueError(f"group {name}: need 0 <= successes <= n and n > 0; got successes={s}, n={n}")
+            raise ValueError(f"group {name}: need 0 <= successes <= n and n > 0; got "
+                             f"successes={s}, n={n}")
     table = np.array([[sa, na - sa], [sb, nb - sb]])
     out: dict = {"table": table.tolist()}
     degenerate = (table.sum(axis=0) == 0).any()
@@ -131,7 +136,8 @@ def per_repetition_test(
         raise ValueError(f"need at least one repetition per group; got {ca.size} and {cb.size}")
     for name, c in (("counts_a", ca), ("counts_b", cb)):
         if (c < 0).any() or (c > n_trials).any():
-            raise ValueError(f"{name} must lie in [0, n_trials={n_trials}]; got range [{c.min()}, {c.max()}]")
+            raise ValueError(f"{name} must lie in [0, n_trials={n_trials}]; got range [{c.min()}, "
+                             f"{c.max()}]")
     pa, pb = ca / n_trials, cb / n_trials
     effect = float(pa.mean() - pb.mean())
     rng = np.random.default_rng(seed)
@@ -143,7 +149,8 @@ def per_repetition_test(
         mw = _st.mannwhitneyu(pa, pb, alternative="two-sided")
         mw_stat, mw_p = float(mw.statistic), float(mw.pvalue)
 
-    # Permutation test: random relabellings as argsort of uniform keys, all at once. (n_perm, R_a + R_b)
+    # Permutation test: random relabellings as argsort of uniform keys, all at once.
+    # (n_perm, R_a + R_b)
     pooled = np.concatenate([pa, pb])
     perm = np.argsort(rng.random((n_perm, pooled.size)), axis=1)
     shuffled = pooled[perm]
@@ -175,9 +182,10 @@ def per_repetition_test(
     }
 
 
-def pairwise_tests(per_rep_success: dict, last: int = 30, level: float = 0.95, seed: int = 0, **kwargs) -> dict:
-    """Every pair of agents on their last ``last`` trials (Fig. 10): the paper's pooled chi-square and
-    the per-repetition tests.
+def pairwise_tests(per_rep_success: dict, last: int = 30, level: float = 0.95, seed: int = 0,
+                   **kwargs) -> dict:
+    """Every pair of agents on their last ``last`` trials (Fig. 10): the paper's pooled chi-square
+    and the per-repetition tests.
 
     per_rep_success: ``{name: (R, T) bool array}``, True where trial t of repetition r ended without
     a collision. Extra keyword arguments go to ``per_repetition_test`` (n_perm, n_boot).
@@ -192,7 +200,8 @@ def pairwise_tests(per_rep_success: dict, last: int = 30, level: float = 0.95, s
     for name, arr in per_rep_success.items():
         a = np.asarray(arr)
         if a.ndim != 2:
-            raise ValueError(f"agent {name!r}: expected an (R, T) array of successes, got shape {a.shape}")
+            raise ValueError(f"agent {name!r}: expected an (R, T) array of successes, got shape "
+                             f"{a.shape}")
         if a.shape[1] < last:
             raise ValueError(f"agent {name!r}: has {a.shape[1]} trials, fewer than last={last}")
         c = a[:, -last:].astype(bool).sum(axis=1)  # (R,)
@@ -216,7 +225,8 @@ def pairwise_tests(per_rep_success: dict, last: int = 30, level: float = 0.95, s
                 "b": b,
                 "pooled_chi2": pooled_chi2(agents[a]["successes"], agents[a]["n"],
                                            agents[b]["successes"], agents[b]["n"]),
-                "per_repetition": per_repetition_test(counts[a], counts[b], last, level=level, seed=seed, **kwargs),
+                "per_repetition": per_repetition_test(counts[a], counts[b], last, level=level,
+                                                      seed=seed, **kwargs),
             }
         )
     return {"last": int(last), "level": level, "agents": agents, "pairs": pairs}

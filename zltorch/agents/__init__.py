@@ -1,4 +1,5 @@
-"""Controllers for the arena: tabular Q-learning (Table 4) and the ZL network behind one interface."""
+"""Controllers for the arena: tabular Q-learning (Table 4) and the ZL network behind one
+interface."""
 
 from .qlearning import QParams, QState
 

@@ -1,15 +1,17 @@
 """The four controllers of Gutnisky & Zanutto (2004), §4.2-4.4, behind one interface.
 
-* ``zl``     the ZL operant network on the free-path CSs ``[ahead, left, right, CX]`` (§4.2, Fig. 4);
+* ``zl``     the ZL operant network on the free-path CSs ``[ahead, left, right, CX]`` (§4.2,
+  Fig. 4);
 * ``zl_raw`` the ZL network on the five raw sensor bits as CSs plus CX (§5, "data not shown");
 * ``q4``     tabular Q-learning (Table 4) on the 4 free-path codes;
 * ``q32``    tabular Q-learning on the 32 raw sensor codes.
 
-Agents of one *family* that share their options run as one batch: ``zl`` and ``zl_raw`` agents share
-one ZL network call with ``n_cs = 6`` columns (free-path agents use ``[ahead, left, right, CX, 0, 0]``,
-raw agents ``[bit0..bit4, CX]``; a CS that is always 0 has trace 0, so its VX never changes and its
-W column never reaches Y — the padding changes nothing); ``q4`` and ``q32`` agents share one Q table
-of 32 states (a ``q4`` agent only ever visits rows 0-3).
+Agents of one *family* that share their options run as one batch: ``zl`` and ``zl_raw`` agents
+share one ZL network call with ``n_cs = 6`` columns (free-path agents use
+``[ahead, left, right, CX, 0, 0]``, raw agents ``[bit0..bit4, CX]``; a CS that is always 0 has
+trace 0, so its VX never changes and its W column never reaches Y — the padding changes nothing);
+``q4`` and ``q32`` agents share one Q table of 32 states (a ``q4`` agent only ever visits rows
+0-3).
 
 One move of the engine, for a group of B agents (the interface is declared in
 :mod:`zltorch.experiment.protocols`, with the capabilities each controller declares)::
@@ -189,7 +191,8 @@ class ZLController:
 
 @dataclass
 class QController:
-    """Tabular Q agents (Table 4) on 4 free-path states (``is_raw`` False) or 32 raw states (True)."""
+    """Tabular Q agents (Table 4) on 4 free-path states (``is_raw`` False) or 32 raw states
+    (True)."""
 
     params: QParams
     is_raw: torch.Tensor                     # (B,) bool
@@ -260,12 +263,13 @@ class QController:
         return cstate
 
 
-def make_controller(kinds: list[str], zl_params: ZLParams = ZLParams(), q_params: QParams = QParams(),
-                    backend: str = "auto"):
+def make_controller(kinds: list[str], zl_params: ZLParams = ZLParams(),
+                    q_params: QParams = QParams(), backend: str = "auto"):
     """One controller for a list of per-agent kinds of one family."""
     fams = {FAMILY[k] for k in kinds}
     if len(fams) != 1:
-        raise ValueError(f"make_controller: kinds {sorted(set(kinds))} belong to different families")
+        raise ValueError(f"make_controller: kinds {sorted(set(kinds))} belong to different "
+                         "families")
     is_raw = torch.tensor([k in RAW_KINDS for k in kinds], dtype=torch.bool)
     if fams == {"zl"}:
         return ZLController(zl_params, is_raw, backend=backend)

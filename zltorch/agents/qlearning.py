@@ -85,9 +85,11 @@ class QParams:
     """
 
     lr_numerator: Number = 1.6  # c in eta = c / n(i, a)**p, Table 4 "1,6" read as a decimal comma
-    lr_power: Number = 1.0      # p in eta = c / n(i, a)**p: 1 is Table 4's schedule, 0 a constant rate
+    lr_power: Number = 1.0      # p in eta = c / n(i, a)**p: 1 is Table 4's schedule, 0 a constant
+                                # rate
     gamma: Number = 0.9         # discount factor, not in the paper (see class docstring)
-    punishment: Number = 1.0    # magnitude of the reinforcement on collision, Table 4; r = -punishment
+    punishment: Number = 1.0    # magnitude of the reinforcement on collision, Table 4:
+                                # r = -punishment
     epsilon: Number = 0.0       # probability of a uniformly random action, §4.3: greedy was best
     epsilon_trials: Number = math.inf  # epsilon applies in trials < this (inf: every trial)
     q_init: Number = 0.0        # initial value of every Q(i, a) (0: the paper's naive agent)
@@ -114,7 +116,8 @@ class QParams:
 
     @classmethod
     def from_reading(cls, lr_reading: str = "1.6", **kwargs) -> "QParams":
-        """Build params from a reading of Table 4's "1,6": ``"1.6"`` (decimal comma) or ``"1/6"``."""
+        """Build params from a reading of Table 4's "1,6": ``"1.6"`` (decimal comma) or
+        ``"1/6"``."""
         if lr_reading not in LR_READINGS:
             raise ValueError(
                 f"lr_reading={lr_reading!r} is not a known reading of Table 4's '1,6'; "
@@ -173,17 +176,20 @@ def _check(name: str, value, low: float, high: float, text: str, open_low: bool 
             raise TypeError
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"QParams.{name}={value!r} is not a number; expected a float in {text}") from None
+        raise ValueError(f"QParams.{name}={value!r} is not a number; expected a float in "
+                         f"{text}") from None
     infinite_ok = name == "epsilon_trials" and v == math.inf      # inf: epsilon in every trial
     bad = (v != v or v < low or v > high or (open_low and v == low)
            or (not math.isfinite(v) and not infinite_ok))
     if bad:
-        raise ValueError(f"QParams.{name}={value!r}{where} is out of range; expected a value in {text}")
+        raise ValueError(f"QParams.{name}={value!r}{where} is out of range; expected a value in "
+                         f"{text}")
 
 
 @dataclass
 class QState:
-    """The tensors that change: ``q`` (B, S, A) action values, ``n`` (B, S, A) visit counts (long)."""
+    """The tensors that change: ``q`` (B, S, A) action values, ``n`` (B, S, A) visit counts
+    (long)."""
 
     q: torch.Tensor
     n: torch.Tensor
@@ -202,7 +208,8 @@ class QState:
 
 
 def initial_state(
-    n_agents: int, n_states: int, n_actions: int = 3, dtype: torch.dtype = torch.float32, device=None,
+    n_agents: int, n_states: int, n_actions: int = 3, dtype: torch.dtype = torch.float32,
+    device=None,
     q_init: float | torch.Tensor = 0.0,
 ) -> QState:
     """A naive agent per row: Q = q_init (0: the paper's agent; a number or (B,) per agent), n = 0.
@@ -243,7 +250,8 @@ def act(
     here: a naive agent's table is all zeros, and actions never followed by a collision stay at
     exactly 0, so without random tie-breaking every agent would always start by going forward.
 
-    >>> a = act(QParams(), initial_state(8, 4), torch.zeros(8, dtype=torch.long), torch.Generator().manual_seed(0))
+    >>> g = torch.Generator().manual_seed(0)
+    >>> a = act(QParams(), initial_state(8, 4), torch.zeros(8, dtype=torch.long), g)
     >>> a.shape
     torch.Size([8])
     """
@@ -284,7 +292,8 @@ def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
     return torch.where(explore, random_a, greedy)
 
 
-def collision_reward(params: QParams, collided: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def collision_reward(params: QParams, collided: torch.Tensor,
+                     dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Table 4: r = -punishment after a collision, 0 otherwise. collided (B,) bool -> (B,) float."""
     return -params.per_agent("punishment", collided.shape[0], dtype) * collided.to(dtype)
 
@@ -313,8 +322,8 @@ def update(
         actions.numel() and (int(actions.min()) < 0 or int(actions.max()) >= qstate.n_actions)
     ):
         raise ValueError(
-            f"actions must have shape {tuple(obs.shape)} and values in [0, {qstate.n_actions - 1}]; "
-            f"got shape {tuple(actions.shape)}"
+            f"actions must have shape {tuple(obs.shape)} and values in [0, "
+            f"{qstate.n_actions - 1}]; got shape {tuple(actions.shape)}"
         )
     return update_unchecked(params, qstate, obs, actions, reward, next_obs, terminal, mask)
 
@@ -361,7 +370,8 @@ def reset(qstate: QState, where: torch.Tensor, q_init: float | torch.Tensor = 0.
     """Make the agents where ``where`` (B,) bool naive again (Q = q_init, n = 0): a new
     repetition (§4.3)."""
     w = where.bool().view(-1, 1, 1)  # (B, 1, 1)
-    naive = torch.zeros_like(qstate.q) + torch.as_tensor(q_init, dtype=qstate.q.dtype).reshape(-1, 1, 1)
+    q0 = torch.as_tensor(q_init, dtype=qstate.q.dtype).reshape(-1, 1, 1)
+    naive = torch.zeros_like(qstate.q) + q0
     return QState(
         q=torch.where(w, naive, qstate.q),
         n=torch.where(w, torch.zeros_like(qstate.n), qstate.n),

@@ -17,7 +17,8 @@ import numpy as np
 def _as_route(route, i: int) -> np.ndarray:
     arr = np.asarray(route.detach().cpu() if hasattr(route, "detach") else route, dtype=float)
     if arr.ndim != 2 or arr.shape[1] not in (2, 3) or arr.shape[0] < 1:
-        raise ValueError(f"route {i} must be a (T, 2) or (T, 3) array of poses, got shape {arr.shape}")
+        raise ValueError(f"route {i} must be a (T, 2) or (T, 3) array of poses, got shape "
+                         f"{arr.shape}")
     return arr
 
 

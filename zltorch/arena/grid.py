@@ -1,4 +1,5 @@
-"""A cell-based arena with the same interface as :class:`RaycastArena` (Gutnisky & Zanutto 2004, §4).
+"""A cell-based arena with the same interface as :class:`RaycastArena` (Gutnisky & Zanutto 2004,
+§4).
 
 The continuous arena of §4.2 reduced to cells, for fast experiments and for checking that a result
 does not hang on the raycast details. Any controller that runs in one arena runs in the other: the
@@ -41,7 +42,8 @@ _SENSOR_OFFSETS = (2, 1, 0, -1, -2)  # eighths, per sensor column
 def parse_grid(text: str, source: str = "map") -> tuple[np.ndarray, tuple[int, int, int]]:
     """Parse an ASCII map; returns ``blocked`` (rows, cols) bool with row 0 the southern row, and
     the start ``(x, y, heading)``. Bad maps raise ``ValueError`` naming the problem."""
-    lines = [ln.rstrip("\n") for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith(";")]
+    lines = [ln.rstrip("\n") for ln in text.splitlines() if ln.strip()
+             and not ln.lstrip().startswith(";")]
     if not lines:
         raise ValueError(f"{source}: the map is empty")
     width = len(lines[0])
@@ -54,9 +56,11 @@ def parse_grid(text: str, source: str = "map") -> tuple[np.ndarray, tuple[int, i
                              f"expected '#', '.', or a start marker ^ S > v <")
     starts = [(r, c) for r, ln in enumerate(lines) for c, ch in enumerate(ln) if ch in _START]
     if not starts:
-        raise ValueError(f"{source}: the map has no free start cell (mark one with ^, S, >, v or <)")
+        raise ValueError(f"{source}: the map has no free start cell "
+                         "(mark one with ^, S, >, v or <)")
     if len(starts) > 1:
-        raise ValueError(f"{source}: the map has {len(starts)} start cells at (row, col) {starts}; expected one")
+        raise ValueError(f"{source}: the map has {len(starts)} start cells at (row, col) {starts}; "
+                         "expected one")
     rows = len(lines)
     blocked = np.array([[ch == "#" for ch in ln] for ln in reversed(lines)], dtype=bool)
     r, c = starts[0]
@@ -112,7 +116,8 @@ class GridArena:
         """A state at the given cells and headings (eighths), counters zero; each argument (B,)."""
         x, y, heading = (torch.as_tensor(v, dtype=torch.long).reshape(-1) for v in (x, y, heading))
         zeros = torch.zeros(x.shape[0], dtype=torch.long)
-        return ArenaState(x, y, torch.remainder(heading, 8), torch.zeros(x.shape[0]), zeros, zeros.clone())
+        return ArenaState(x, y, torch.remainder(heading, 8), torch.zeros(x.shape[0]), zeros,
+                          zeros.clone())
 
     def free_poses(self, spacing: float | None = None) -> ArenaState:
         """Every free cell x the eight headings (a diagnostic: ``spin_check`` in
@@ -139,7 +144,8 @@ class GridArena:
             raise ValueError(f"n_agents={n_agents} does not match the state's batch of {b}")
         if where is None:
             return fresh
-        if not isinstance(where, torch.Tensor) or where.dtype != torch.bool or tuple(where.shape) != (b,):
+        if (not isinstance(where, torch.Tensor) or where.dtype != torch.bool
+                or tuple(where.shape) != (b,)):
             got = tuple(where.shape) if isinstance(where, torch.Tensor) else type(where).__name__
             raise ValueError(f"where must be a bool tensor of shape ({b},), got {got}")
         return state.where(where, fresh)
@@ -169,7 +175,8 @@ class GridArena:
         """``sensors, collided, new_state`` for (B,) actions; a colliding agent stays put."""
         b = check_state(state)
         a = check_actions(actions, b)
-        out = self.outcomes(state) if outcomes is None else outcomes  # same contract as RaycastArena.step
+        out = self.outcomes(state) if outcomes is None else outcomes  # same contract as
+                                                                      # RaycastArena.step
         collided = out.gather(1, a[:, None])[:, 0]
         h = state.heading
         go = (a == 0) & ~collided

@@ -96,12 +96,14 @@ def parse_layout(data: dict, source: str = "layout") -> Layout:
         where = f"{source}: obstacle {i}"
         poly = ob.get("polygon") if isinstance(ob, dict) else None
         if not isinstance(poly, list) or len(poly) < 3:
-            raise ValueError(f"{where}: expected {{'polygon': [[x, y], ...]}} with >= 3 points, got {ob!r}")
+            raise ValueError(f"{where}: expected {{'polygon': [[x, y], ...]}} with >= 3 points, "
+                             f"got {ob!r}")
         pts = tuple(_point(p, f"{where} point {j}", size) for j, p in enumerate(poly))
         obstacles.append(pts)
         names.append(str(ob.get("name", f"o{i + 1}")))
     if not isinstance(data["labyrinth"], list):
-        raise ValueError(f"{source}: labyrinth must be a list of segments, got {data['labyrinth']!r}")
+        raise ValueError(f"{source}: labyrinth must be a list of segments, got "
+                         f"{data['labyrinth']!r}")
     labyrinth = []
     for i, seg in enumerate(data["labyrinth"]):
         where = f"{source}: labyrinth segment {i}"
@@ -130,7 +132,8 @@ def packaged_layouts(suffix: str) -> list[str]:
 
 
 def read_layout_text(layout: str | Path, suffix: str) -> tuple[str, str]:
-    """Text of a layout given as a packaged name (``"paper"``) or a file path; returns (text, source)."""
+    """Text of a layout given as a packaged name (``"paper"``) or a file path; returns (text,
+    source)."""
     path = Path(layout)
     if path.suffix == suffix or path.exists():
         if not path.exists():
@@ -138,7 +141,8 @@ def read_layout_text(layout: str | Path, suffix: str) -> tuple[str, str]:
         return path.read_text(), str(path)
     names = packaged_layouts(suffix)
     if str(layout) not in names:
-        raise ValueError(f"unknown layout {layout!r}: expected one of {names} or a path to a {suffix} file")
+        raise ValueError(f"unknown layout {layout!r}: expected one of {names} or a path to a "
+                         f"{suffix} file")
     root = resources.files("zltorch.arena") / "layouts"
     return (root / f"{layout}{suffix}").read_text(), f"{layout}{suffix}"
 

@@ -1,11 +1,13 @@
 """Gymnasium environments over the arena of Gutnisky & Zanutto (2004), §4.2-4.3 (docs/arena.md,
-"gymnasium"). Needs ``pip install -e ".[gym]"``; ``import zltorch`` itself does not import gymnasium.
+"gymnasium"). Needs ``pip install -e ".[gym]"``; ``import zltorch`` itself does not import
+gymnasium.
 
 Importing this module registers ``zltorch/Avoid-v0`` (both entry points)::
 
     import gymnasium, zltorch.envs
     env = gymnasium.make("zltorch/Avoid-v0", layout="paper", observation="freepath")
-    envs = gymnasium.make_vec("zltorch/Avoid-v0", num_envs=8, vectorization_mode="vector_entry_point")
+    envs = gymnasium.make_vec("zltorch/Avoid-v0", num_envs=8,
+                              vectorization_mode="vector_entry_point")
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@
   pose; the only reinforcement is the punishment at a collision.
 
 :class:`AvoidEnv` is one arena (batch 1), :class:`AvoidVectorEnv` N arenas stepped in one batched
-arena call. Both delegate every move to the arena itself (:class:`~zltorch.envs.core.ArenaEpisodes`).
+arena call. Both delegate every move to the arena itself
+(:class:`~zltorch.envs.core.ArenaEpisodes`).
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ class AvoidEnv(gym.Env):
 
     def _info(self, collided: bool) -> dict[str, Any]:
         c = self.episodes.counters()
-        return {"collided": bool(collided), "forward": int(c["forward"][0]), "cells": int(c["cells"][0]),
+        return {"collided": bool(collided), "forward": int(c["forward"][0]),
+                "cells": int(c["cells"][0]),
                 "moves": int(c["moves"][0]), "distance": float(c["distance"][0])}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -129,14 +131,16 @@ class AvoidVectorEnv(VectorEnv):
                  observation: str = "freepath", max_moves: int = 400,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        if (isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer))
+                or num_envs < 1):
             raise ValueError(f"num_envs {num_envs!r}: expected a positive integer")
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r}: AvoidVectorEnv does not render")
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
-            raise ValueError(f"autoreset_mode {autoreset_mode!r}: expected NEXT_STEP or SAME_STEP") from None
+            raise ValueError(f"autoreset_mode {autoreset_mode!r}: expected NEXT_STEP or "
+                             "SAME_STEP") from None
         if mode == AutoresetMode.DISABLED:
             raise ValueError("autoreset_mode DISABLED is not supported: use NEXT_STEP or SAME_STEP")
         self.num_envs = int(num_envs)
@@ -180,8 +184,10 @@ class AvoidVectorEnv(VectorEnv):
 
     def step(self, actions):
         actions = np.asarray(actions)
-        if actions.shape != (self.num_envs,) or not self.action_space.contains(actions.astype(np.int64)):
-            raise ValueError(f"actions {actions!r}: expected {self.num_envs} actions in {{0, 1, 2}}")
+        if (actions.shape != (self.num_envs,)
+                or not self.action_space.contains(actions.astype(np.int64))):
+            raise ValueError(f"actions {actions!r}: expected {self.num_envs} actions in "
+                             f"{{0, 1, 2}}")
         restart = self._ended.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
         # Every arena moves in one batched call; the ones restarting this step (NEXT_STEP) are put
         # back at the start right after, which discards their move exactly.
@@ -208,5 +214,6 @@ class AvoidVectorEnv(VectorEnv):
                         _final_info=ended.copy())
             # the step's own info (counters) after the reset is the reset's, as in SyncVectorEnv
             info["collided"] = np.where(ended, False, collided)
-        self._ended = ended if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros_like(ended)
+        self._ended = (ended if self.autoreset_mode == AutoresetMode.NEXT_STEP
+                       else np.zeros_like(ended))
         return self._obs(), rewards, collided.copy(), truncated.copy(), info

@@ -84,7 +84,8 @@ class ArenaEpisodes:
             mask = torch.as_tensor(np.asarray(where, dtype=bool))
             if not bool(mask.any()):
                 return
-            self.state = self.arena.reset(self.n, generator=self.generator, state=self.state, where=mask)
+            self.state = self.arena.reset(self.n, generator=self.generator, state=self.state,
+                                          where=mask)
             # the start pose's sensors are read again for the reset rows only: arena.sense is
             # the arena's answer, so a reset episode sees exactly what a fresh one sees
             self.sensors = torch.where(mask[:, None], self.arena.sense(self.state), self.sensors)

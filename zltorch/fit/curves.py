@@ -1,9 +1,10 @@
-"""Reference learning curves: a small CSV format, its reader and writer, and the binomial likelihood.
+"""Reference learning curves: a small CSV format, its reader and writer, and the binomial
+likelihood.
 
 A reference curve is what a simulation is fitted to: per trial, how many of n repetitions (or
 subjects) succeeded, e.g. the proportion of the 50 repetitions whose trial t ends without a
-collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; docs/model.md, reading R23). The format is described
-in docs/fitting_data.md:
+collision (Gutnisky & Zanutto 2004, §4.4, Fig. 9; docs/model.md, reading R23). The format is
+described in docs/fitting_data.md:
 
     # source: experiments/avoid.py --seed 0 (say how it was made)  <- '#' lines: provenance
     agent,trial,successes,n
@@ -29,7 +30,8 @@ __all__ = ["CurveFormatError", "LearningCurve", "load_curve", "save_curve", "bin
 
 
 class CurveFormatError(ValueError):
-    """A reference-curve file does not follow the format; the message names file, line and problem."""
+    """A reference-curve file does not follow the format; the message names file, line and
+    problem."""
 
     def __init__(self, path, line: int | None, problem: str):
         where = f"{path}" + (f", line {line}" if line is not None else "")
@@ -137,7 +139,8 @@ def load_curve(path) -> LearningCurve:
         raise CurveFormatError(path, header_line, "column 'successes' needs a column 'n'")
     if not has_counts and "proportion" not in cols:
         raise CurveFormatError(
-            path, header_line, f"missing columns: need 'successes' and 'n', or 'proportion' (header: {header})"
+            path, header_line,
+            f"missing columns: need 'successes' and 'n', or 'proportion' (header: {header})"
         )
     agent_cols = [a for a in _AGENT_ALIASES if a in cols]
     if len(agent_cols) > 1:
@@ -151,12 +154,15 @@ def load_curve(path) -> LearningCurve:
     seen: dict[tuple[str, int], int] = {}
     for lineno, row in rows[1:]:
         if len(row) < len(header):
-            raise CurveFormatError(path, lineno, f"{len(row)} fields, expected {len(header)} ({header})")
+            raise CurveFormatError(path, lineno,
+                                   f"{len(row)} fields, expected {len(header)} ({header})")
         trial = _parse_int(row[cols["trial"]], path, lineno, "trial")
         agent = row[cols[agent_col]] if agent_col else ""
         if (agent, trial) in seen:
             raise CurveFormatError(
-                path, lineno, f"duplicate trial {trial} for agent {agent!r} (first on line {seen[(agent, trial)]})"
+                path, lineno,
+                f"duplicate trial {trial} for agent {agent!r} (first on line "
+                f"{seen[(agent, trial)]})"
             )
         seen[(agent, trial)] = lineno
         n = _parse_int(row[cols["n"]], path, lineno, "n", minimum=1) if has_n else None
@@ -168,7 +174,9 @@ def load_curve(path) -> LearningCurve:
             if "proportion" in cols:  # both given: they must agree
                 p_file = _parse_float(row[cols["proportion"]], path, lineno, "proportion")
                 if abs(p_file - p) > 0.5 / n + 1e-9:
-                    raise CurveFormatError(path, lineno, f"proportion={p_file} disagrees with successes/n={s}/{n}")
+                    raise CurveFormatError(path, lineno,
+                                           f"proportion={p_file} disagrees with "
+                                           f"successes/n={s}/{n}")
         else:
             p = _parse_float(row[cols["proportion"]], path, lineno, "proportion")
             if not 0.0 <= p <= 1.0:
@@ -190,7 +198,8 @@ def load_curve(path) -> LearningCurve:
 
 
 def save_curve(curve: LearningCurve, path, comment: str | None = None) -> None:
-    """Write ``curve`` in the reference-curve format; ``comment`` (may span lines) becomes '#' lines.
+    """Write ``curve`` in the reference-curve format; ``comment`` (may span lines) becomes '#'
+    lines.
 
     Integer successes with n are written as ``successes,n``; otherwise ``proportion`` (and ``n`` if
     known). The ``agent`` column is written when any label is non-empty.
@@ -218,13 +227,15 @@ def save_curve(curve: LearningCurve, path, comment: str | None = None) -> None:
         if integer_counts:
             row += [int(round(curve.successes[i])), int(curve.n[i])]
         else:
-            row += [repr(float(curve.proportion[i]))] + ([int(curve.n[i])] if curve.n is not None else [])
+            row += [repr(float(curve.proportion[i]))] + ([int(curve.n[i])] if curve.n is not None
+                                                         else [])
         w.writerow(row)
     path.write_text(buf.getvalue())
 
 
 def binomial_loglik(successes, n, p_sim, eps: float = 1e-6):
-    """Elementwise log-likelihood of observed ``successes`` out of ``n`` under simulated proportions.
+    """Elementwise log-likelihood of observed ``successes`` out of ``n`` under simulated
+    proportions.
 
         log L = log C(n, k) + k log p + (n - k) log(1 - p),   p = clip(p_sim, eps, 1 - eps)
 
@@ -233,8 +244,8 @@ def binomial_loglik(successes, n, p_sim, eps: float = 1e-6):
     e.g. from digitised proportions, it is the smooth continuation). The clip keeps a simulated
     proportion of exactly 0 or 1 from giving -inf when the data disagree.
 
-    Works on numpy arrays / floats (returns numpy) or torch tensors (returns torch, differentiable in
-    ``p_sim``). Inputs broadcast; sum the result for a total.
+    Works on numpy arrays / floats (returns numpy) or torch tensors (returns torch, differentiable
+    in ``p_sim``). Inputs broadcast; sum the result for a total.
     """
     try:
         import torch

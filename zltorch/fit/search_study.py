@@ -56,7 +56,8 @@ class SearchConfig:
     batch: int = 64                   # K sets per round
     rounds: int = 1                   # rounds run by this invocation
     last: int = 30                    # score the last trials (Fig. 10: 30)
-    travel_cells: int = 10            # a collision-free trial travels when it visits >= this many cells
+    travel_cells: int = 10            # a collision-free trial travels when it visits >= this many
+                                      # cells
     seed: int = 0                     # sampler and simulation seed (give each worker its own)
     storage: str = ""                 # Optuna storage URL
     study_name: str = ""              # "" -> search-<kind>-<arena>
@@ -86,7 +87,8 @@ class SearchConfig:
 
     @property
     def name(self) -> str:
-        return self.study_name or f"search-{self.kind}-{os.path.splitext(os.path.basename(self.arena))[0]}"
+        stem = os.path.splitext(os.path.basename(self.arena))[0]
+        return self.study_name or f"search-{self.kind}-{stem}"
 
     def summary(self) -> dict:
         return {k: getattr(self, k) for k in ("kind", "arena", "trials", "moves", "reps",
@@ -181,7 +183,8 @@ def run_search(cfg: SearchConfig, log=print):
         log(f"resume: trials {failed} were left RUNNING by a dead worker: failed and re-enqueued")
     if cfg.enqueue_paper and not study.trials:
         base = params_from_values(cfg.family, {})
-        study.enqueue_trial({d.name: d.searched(getattr(base, d.field)) for d in SPACES[cfg.family]},
+        study.enqueue_trial({d.name: d.searched(getattr(base, d.field))
+                             for d in SPACES[cfg.family]},
                             user_attrs={"enqueued": "the paper's parameter set"})
     n_done = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
     log(f"study {cfg.name!r} in {redact(cfg.storage)}: {len(study.trials)} trials "

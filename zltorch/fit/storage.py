@@ -176,7 +176,8 @@ def open_storage(url: str, heartbeat: int | None = 20, grace: int | None = None,
                 con.execute("PRAGMA journal_mode=WAL")
                 con.close()
             except Exception as e:
-                raise StorageError(f"cannot open storage {shown}: {type(e).__name__}: {e}") from None
+                raise StorageError(f"cannot open storage {shown}: {type(e).__name__}: "
+                                   f"{e}") from None
         engine_kwargs = {"connect_args": {"timeout": 60}}
     elif scheme.startswith(("postgresql", "mysql")):
         engine_kwargs = {"connect_args": {"connect_timeout": 10}, "pool_pre_ping": True}

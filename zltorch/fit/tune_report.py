@@ -64,7 +64,8 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
             "params": cfg.space.params_for(values, cfg.base_params).to_dict(),
         })
         if cfg.objective == "fit":
-            table3 = cfg.space.params_for({d.field: getattr(ZLParams(), d.field) for d in cfg.space},
+            table3 = cfg.space.params_for({d.field: getattr(ZLParams(), d.field)
+                                           for d in cfg.space},
                                           cfg.base_params)
             summary["table3_values"] = {d.field: getattr(table3, d.field) for d in cfg.space}
     else:

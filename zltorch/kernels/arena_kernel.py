@@ -6,7 +6,7 @@ the cache directory and the CPU signature are the ZL move kernel's helpers of
 loaded with :mod:`ctypes` and called on the tensors' memory.
 
 >>> from zltorch.kernels.arena_kernel import arena_kernel_available
->>> arena_kernel_available()          # builds once per machine / compiler / source   # doctest: +SKIP
+>>> arena_kernel_available()      # builds once per machine / compiler / source  # doctest: +SKIP
 True
 
 Environment: ``ZLTORCH_CACHE``, ``ZLTORCH_CC`` as for the move kernel; ``ZLTORCH_NO_ARENA_C=1``
@@ -41,7 +41,8 @@ _NATIVE_FLAGS = ["-march=native"]
 CULL_MARGIN = 0.1
 
 _lock = threading.Lock()
-_state: dict = {"tried": False, "lib": None, "reason": None, "path": None, "flags": None, "cc": None}
+_state: dict = {"tried": False, "lib": None, "reason": None, "path": None, "flags": None,
+                "cc": None}
 
 
 class _Geom(ctypes.Structure):
@@ -138,7 +139,8 @@ class ArenaKernel:
         self._cell_off = torch.cat([torch.zeros(1, dtype=torch.long),
                                     counts.cumsum(0)]).contiguous()
         if arena.n_rays > lib.arena_max_rays():
-            raise RuntimeError(f"n_rays={arena.n_rays}: arena.c handles at most {lib.arena_max_rays()}")
+            raise RuntimeError(f"n_rays={arena.n_rays}: arena.c handles at most "
+                               f"{lib.arena_max_rays()}")
         self._angles = arena._angles.contiguous()                  # (5, R) arena dtype
         a64 = self._angles.double()
         self._cos_ang, self._sin_ang = torch.cos(a64).contiguous(), torch.sin(a64).contiguous()
@@ -149,7 +151,8 @@ class ArenaKernel:
         g.n_cells, g.n_rays = arena._n_cells, arena.n_rays
         g.angles, g.cell_off, g.segs = (self._angles.data_ptr(), self._cell_off.data_ptr(),
                                         self._segs.data_ptr())
-        h, st, r, d = arena.robot_size / 2, arena.step_length, arena.turning_radius, arena.turn_angle
+        h, st = arena.robot_size / 2, arena.step_length
+        r, d = arena.turning_radius, arena.turn_angle
         g.cell_size, g.reach, g.threshold = arena._cell_size, arena.reach, arena.threshold
         g.energy_scale, g.ray_width = arena.energy_scale, arena.ray_width
         g.half, g.step, g.half_step, g.radius, g.turn = h, st, 0.5 * st, r, d
@@ -199,7 +202,8 @@ class ArenaKernel:
         lg = torch.empty((2, B), dtype=torch.long)   # n_forward, n_moves
         bo = torch.empty(6 * B, dtype=torch.bool)    # collided, then the (B, 5) sensors
         # the output blocks: base pointers, and the byte strides of their rows
-        fp, nf, lp, nl, bp = fl.data_ptr(), B * fl.element_size(), lg.data_ptr(), 8 * B, bo.data_ptr()
+        fp, nf = fl.data_ptr(), B * fl.element_size()
+        lp, nl, bp = lg.data_ptr(), 8 * B, bo.data_ptr()
         bad = self._step(self._gp, B, x.data_ptr(), y.data_ptr(), th.data_ptr(), dist.data_ptr(),
                          nfwd.data_ptr(), nmov.data_ptr(), actions.data_ptr(),
                          None if outcomes is None else outcomes.data_ptr(),
