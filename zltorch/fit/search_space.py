@@ -45,146 +45,18 @@ string ``"drop"`` (``--params mu=drop``) is removed.  An empty resulting space i
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import torch
 
-from ..params import (
-    COMPLEMENT,
-    NUMERIC_FIELDS,
-    PARAMS,
-    RANGES,
-    Param,
-    ZLParams,
-    _describe_range,
-    from_scale,
-    to_scale,
-)
+from ..params import COMPLEMENT, PARAMS, ZLParams
 from ..tables import read_table
+from .dimension import Dimension, fit_dimension, search_dimension
 
-__all__ = ["Dimension", "SearchSpace", "DEFAULT_SPACE", "parse_param_override", "load_space_file",
-           "build_space"]
-
-@dataclass(frozen=True)
-class Dimension:
-    """One searched or fitted parameter: THE search-space type of the gradient fit
-    (``zltorch.fit.likelihood.FIT_SPACE``), Optuna tuning (:class:`SearchSpace`), parameter
-    recovery and the controller search.
-
-    ``name`` is a parameter field, or ``1-<field>`` to search ``1 - value`` (the "log1m" scale of
-    the fit: Ψ is searched as ``1-psi`` on a log scale); values are drawn in ``[low, high]`` (of
-    the searched quantity), uniformly or log-uniformly (``log=True``), or among ``choices`` (a
-    categorical reading option).  ``default``, ``sample_low`` and ``sample_high`` (natural
-    values) are the start of the gradient fit and the box that recovery draws true values from.
-    The ZL dimensions are derived from the table :data:`zltorch.params.PARAMS`
-    (:func:`fit_dimension`, :func:`search_dimension`)."""
-
-    name: str
-    low: float = 0.0
-    high: float = 1.0
-    log: bool = False
-    choices: tuple = ()
-    default: Any = None
-    sample_low: Any = None
-    sample_high: Any = None
-    doc: str = ""
-
-    @property
-    def field(self) -> str:
-        """The parameter field this dimension sets."""
-        return self.name[len(COMPLEMENT):] if self.complement else self.name
-
-    @property
-    def complement(self) -> bool:
-        return self.name.startswith(COMPLEMENT)
-
-    @property
-    def scale(self) -> str:
-        """The fitting scale: "log", "log1m" (log of 1 - value) or "linear"."""
-        if self.log:
-            return "log1m" if self.complement else "log"
-        return "linear"
-
-    @property
-    def bounds(self) -> tuple[float, float]:
-        """(low, high) of the parameter's natural value (for ``1-psi``: 1 - high, 1 - low)."""
-        return (1.0 - self.high, 1.0 - self.low) if self.complement else (self.low, self.high)
-
-    def to_value(self, x: float) -> float:
-        """The parameter value for a searched value ``x``."""
-        return 1.0 - x if self.complement else x
-
-    def from_value(self, v: float) -> float:
-        """The searched value for a parameter value ``v`` (inverse of :meth:`to_value`)."""
-        return 1.0 - v if self.complement else v
-
-    searched = from_value
-
-    def from_trial(self, x: Any) -> Any:
-        """The parameter value for an Optuna trial's ``params[self.name]``: a categorical choice
-        as it is, a searched number through :meth:`to_value`."""
-        return x if self.choices else self.to_value(float(x))
-
-    def suggest(self, trial) -> Any:
-        """Ask an Optuna trial; return the parameter value."""
-        if self.choices:
-            return trial.suggest_categorical(self.name, list(self.choices))
-        return self.to_value(trial.suggest_float(self.name, self.low, self.high, log=self.log))
-
-    # -- the gradient fit's unconstrained coordinate theta: value = ends[0] + (ends[1] - ends[0])
-    #    * sigmoid(theta) on the fitting scale --------------------------------------------------
-    def _ends(self) -> tuple[float, float]:
-        if self.complement:     # the natural value runs 1 - high .. 1 - low
-            if self.log:        # log(1 - natural) runs log(high) .. log(low)
-                return math.log(self.high), math.log(self.low)
-            return 1 - self.high, 1 - self.low
-        return to_scale(self.scale, self.low), to_scale(self.scale, self.high)
-
-    def to_natural(self, theta: torch.Tensor) -> torch.Tensor:
-        a, b = self._ends()
-        return from_scale(self.scale, a + (b - a) * torch.sigmoid(theta))
-
-    def to_unit(self, value) -> torch.Tensor:
-        """Position in [0, 1] between the bounds on the fitting scale (sigmoid(θ))."""
-        a, b = self._ends()
-        return (self.fitting_scale(value) - a) / (b - a)
-
-    def to_theta(self, value) -> torch.Tensor:
-        u = self.to_unit(value).clamp(1e-6, 1 - 1e-6)
-        return torch.log(u) - torch.log1p(-u)
-
-    def fitting_scale(self, value) -> torch.Tensor:
-        """The value on the scale it is fitted on (log, log(1-v) or linear), for correlations."""
-        return to_scale(self.scale, torch.as_tensor(value, dtype=torch.float64))
-
-    def validate(self) -> None:
-        """Raise ValueError (naming the dimension) for an unknown field or bounds outside RANGES."""
-        if self.field not in NUMERIC_FIELDS:
-            raise ValueError(
-                f"search space: {self.name!r} is not a numeric ZLParams field; known: "
-                f"{', '.join(NUMERIC_FIELDS)} (or '1-<field>' to search the complement)")
-        for what, b in (("low", self.low), ("high", self.high)):
-            if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b):
-                raise ValueError(f"search space: {self.name}: {what}={b!r} is not a finite number")
-        if not self.low < self.high:
-            raise ValueError(f"search space: {self.name}: low={self.low:g} must be < high={self.high:g}")
-        if self.log and self.low <= 0:
-            raise ValueError(f"search space: {self.name}: a log scale needs low > 0 (got {self.low:g})")
-        lo, hi, lo_in, hi_in = RANGES[self.field]
-        for b in (self.low, self.high):
-            v = self.to_value(float(b))
-            ok = (v >= lo if lo_in else v > lo) and (v <= hi if hi_in else v < hi)
-            if not ok:
-                shown = f"{self.name}={b:g} gives {self.field}={v:g}" if self.complement else \
-                    f"{self.name}={b:g}"
-                raise ValueError(f"search space: {shown} is outside the valid range of "
-                                 f"{self.field} {_describe_range(self.field)} (zltorch.params.RANGES)")
-
-    def describe(self) -> str:
-        return f"{self.name}={self.low:g}:{self.high:g}{':log' if self.log else ''}"
+# Dimension and its derivations live in .dimension; exported here too, beside the spaces.
+__all__ = ["Dimension", "fit_dimension", "search_dimension", "SearchSpace", "FIT_DIMENSIONS",
+           "DEFAULT_SPACE", "parse_param_override", "load_space_file", "build_space"]
 
 
 class SearchSpace:
@@ -228,7 +100,8 @@ class SearchSpace:
 
     # -- Optuna --------------------------------------------------------------------------------
     def distributions(self) -> dict[str, Any]:
-        """``{name: optuna.distributions.FloatDistribution}``, e.g. for ``study.ask(fixed_distributions)``."""
+        """``{name: optuna.distributions.FloatDistribution}``, e.g. for
+        ``study.ask(fixed_distributions)``."""
         import optuna
         return {d.name: optuna.distributions.FloatDistribution(d.low, d.high, log=d.log)
                 for d in self.dims}
@@ -264,7 +137,8 @@ class SearchSpace:
         return base.replace(**changes)
 
     # -- construction --------------------------------------------------------------------------
-    def merged(self, overrides: Mapping[str, Dimension | None], replace: bool = False) -> "SearchSpace":
+    def merged(self, overrides: Mapping[str, Dimension | None],
+               replace: bool = False) -> "SearchSpace":
         """A new space: ``overrides`` merged into this one (same name replaced, ``None`` drops),
         or, with ``replace``, only the overrides."""
         if replace:
@@ -287,25 +161,6 @@ def _field_of(name: str) -> str:
     return name[len(COMPLEMENT):] if name.startswith(COMPLEMENT) else name
 
 
-def fit_dimension(p: Param) -> Dimension:
-    """The fitting dimension of a row of the parameter table (its ``fit`` column): a "log1m"
-    parameter is searched as ``1-<name>`` on a log scale."""
-    f = p.fit
-    if f.scale == "log1m":
-        return Dimension(COMPLEMENT + p.name, 1 - f.high, 1 - f.low, True, default=p.default,
-                         sample_low=f.sample_low, sample_high=f.sample_high, doc=p.doc)
-    return Dimension(p.name, f.low, f.high, f.scale == "log", default=p.default,
-                     sample_low=f.sample_low, sample_high=f.sample_high, doc=p.doc)
-
-
-def search_dimension(p: Param) -> Dimension:
-    """The controller-search dimension of a row of the parameter table (its ``search`` column)."""
-    s = p.search
-    if s.choices:
-        return Dimension(p.name, choices=tuple(s.choices))
-    return Dimension((COMPLEMENT if s.complement else "") + p.name, s.low, s.high, s.log)
-
-
 #: Every fittable ZL parameter (the table's ``fit`` column), by field name.
 FIT_DIMENSIONS: dict[str, Dimension] = {p.name: fit_dimension(p) for p in PARAMS if p.fit}
 
@@ -315,7 +170,8 @@ DEFAULT_SPACE = SearchSpace(FIT_DIMENSIONS[p.name] for p in PARAMS if p.fit and 
 
 
 def parse_param_override(text: str) -> tuple[str, Dimension | None]:
-    """``"name=low:high[:log|lin]"`` -> ``(name, Dimension)``; ``"name=drop"`` -> ``(name, None)``."""
+    """``"name=low:high[:log|lin]"`` -> ``(name, Dimension)``; ``"name=drop"`` -> ``(name,
+    None)``."""
     if "=" not in text:
         raise ValueError(f"--params {text!r}: expected name=low:high[:log] (e.g. mu=0.1:1.0, "
                          f"1-psi=1e-5:1e-2:log) or name=drop")
@@ -323,7 +179,8 @@ def parse_param_override(text: str) -> tuple[str, Dimension | None]:
     if spec.lower() == "drop":
         return name, None
     parts = [p.strip() for p in spec.split(":")]
-    if len(parts) not in (2, 3) or (len(parts) == 3 and parts[2].lower() not in ("log", "lin", "linear")):
+    if len(parts) not in (2, 3) or (len(parts) == 3
+                                    and parts[2].lower() not in ("log", "lin", "linear")):
         raise ValueError(f"--params {text!r}: expected name=low:high[:log|lin]")
     try:
         low, high = float(parts[0]), float(parts[1])
@@ -350,8 +207,8 @@ def _dim_from_entry(name: str, entry: Any, where: str) -> Dimension | None:
         log = len(entry) == 3 and entry[2] in ("log", True)
         d = Dimension(name, entry[0], entry[1], log)
     else:
-        raise ValueError(f"{where}: params.{name}: expected {{low, high, log}}, [low, high(, \"log\")] "
-                         f"or null (got {entry!r})")
+        raise ValueError(f"{where}: params.{name}: expected {{low, high, log}}, "
+                         f"[low, high(, \"log\")] or null (got {entry!r})")
     try:
         d.validate()
     except ValueError as e:
@@ -363,16 +220,19 @@ def load_space_file(path) -> tuple[dict[str, Dimension | None], bool]:
     """Read a JSON (``.json``) or TOML (``.toml``) space file; return ``(overrides, replace)``."""
     path = Path(path)
     data = read_table(path, "search-space")
-    if not isinstance(data, Mapping) or "params" not in data or not isinstance(data["params"], Mapping):
+    if (not isinstance(data, Mapping) or "params" not in data
+            or not isinstance(data["params"], Mapping)):
         raise ValueError(f"{path}: expected a table/object with a 'params' mapping "
                          f"(see zltorch/fit/search_space.py)")
     unknown = set(data) - {"params", "replace"}
     if unknown:
-        raise ValueError(f"{path}: unknown key(s) {sorted(unknown)}; expected 'params' and optional 'replace'")
+        raise ValueError(f"{path}: unknown key(s) {sorted(unknown)}; expected 'params' and "
+                         "optional 'replace'")
     replace = data.get("replace", False)
     if not isinstance(replace, bool):
         raise ValueError(f"{path}: 'replace' must be true or false")
-    return {name: _dim_from_entry(name, e, str(path)) for name, e in data["params"].items()}, replace
+    dims = {name: _dim_from_entry(name, e, str(path)) for name, e in data["params"].items()}
+    return dims, replace
 
 
 def build_space(space_file=None, overrides: Sequence[str] = (), only: bool = False,
@@ -395,7 +255,8 @@ def build_space(space_file=None, overrides: Sequence[str] = (), only: bool = Fal
     if only:
         dims = [d for d in parsed.values() if d is not None]
         if not dims:
-            raise ValueError("search space is empty: --only needs at least one --params name=low:high")
+            raise ValueError("search space is empty: --only needs at least one --params "
+                             "name=low:high")
         return SearchSpace(dims)
     if parsed:
         space = space.merged(parsed)
