@@ -22,7 +22,6 @@ Writes into --out: ablation.json, ablation.csv, ablation.png and the minimal set
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -92,84 +91,137 @@ def _mw_p(a, b) -> float:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    import numpy as np
+    seeds = (args.seed, args.seed + 1)            # run 1, run 2: every random number of the run
     import torch
-
-    from zltorch import paramfile
-    from zltorch.agents.qlearning import QParams
-    from zltorch.arena import make_arena
-    from zltorch.fit.controller_search import Candidate, evaluate
-    from zltorch.params import ZLParams
     torch.set_num_threads(args.threads)
-    out, tmp = Path(args.out), Path(args.out + ".partial")
+    try:
+        tuned_pf, q_pf, arena = load_inputs(args)
+    except ValueError as e:
+        return cli.fail("ablate.py", e)
+    try:
+        run1 = run_single_changes(tuned_pf.params, q_pf, arena, args, seeds[0])
+        run2 = run_top_k(tuned_pf.params, run1["ranked"], q_pf, arena, args, seeds[1])
+    except KeyboardInterrupt:
+        return cli.interrupted("ablate.py")
+    steps, first = verdicts(run2, args.alpha)
+    result = make_result(args, tuned_pf, q_pf, run1, steps, first)
+    with cli.staged(args.out) as tmp:
+        write_outputs(tmp, args, tuned_pf, run1, steps, first, result)
+    print_summary(run1, steps, first)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def load_inputs(args: Args):
+    """(tuned ZL parameter file, tuned Q-4 file or None, arena); ValueError for a bad one."""
+    from zltorch import paramfile
+    from zltorch.arena import make_arena
     try:
         tuned_pf = paramfile.load(args.zl_params, "zl")
         q_pf = paramfile.load(args.q_params, "q") if args.q_params else None
-        arena = make_arena(args.layout)
-    except (paramfile.ParamFileError, ValueError) as e:
-        print(f"ablate.py: error: {e}", file=sys.stderr)
-        return 2
-    tuned, paper = tuned_pf.params, ZLParams()
+        return tuned_pf, q_pf, make_arena(args.layout)
+    except paramfile.ParamFileError as e:
+        raise ValueError(str(e)) from None
+
+
+def _q_tuned(q_pf):
+    from zltorch.agents.qlearning import QParams
+    return q_pf.params if q_pf else QParams()
+
+
+def run_single_changes(tuned, q_pf, arena, args: Args, seed: int) -> dict:
+    """Run 1 (one batch): one change at a time, both directions, beside Q-4 and the tuned Q-4;
+    ``{"changes", "scores", "loss", "ranked"}`` (the changes ranked by the loss without each)."""
+    from zltorch.agents.qlearning import QParams
+    from zltorch.fit.controller_search import Candidate, evaluate
+    from zltorch.params import ZLParams
+    paper = ZLParams()
     changes = changes_from_paper(tuned)
-    q_tuned = q_pf.params if q_pf else QParams()
-    try:
-        # run 1: one change at a time, both directions
-        cands = [Candidate("tuned", "zl", tuned), Candidate("table3", "zl", paper),
-                 Candidate("q4", "q4", QParams()), Candidate("q4_tuned", "q4", q_tuned)]
-        for f in changes:
-            cands.append(Candidate(f"tuned-{f}", "zl", tuned.replace(**{f: getattr(paper, f)})))
-            cands.append(Candidate(f"table3+{f}", "zl", paper.replace(**{f: getattr(tuned, f)})))
-        print(f"run 1: {len(cands)} agents x {args.reps} reps ({len(changes)} changes)", flush=True)
-        recs, *_ = evaluate(cands, args.reps, args.trials, args.moves, arena, args.seed,
-                            progress=True)
-        s1 = _score(recs, args)
-        loss = {f: float(s1["tuned"].mean() - s1[f"tuned-{f}"].mean()) for f in changes}
-        ranked = sorted(changes, key=lambda f: -loss[f])
-        # run 2: Table 3 plus the top-k changes
-        prefix = [Candidate(f"top{k}", "zl",
-                            paper.replace(**{f: getattr(tuned, f) for f in ranked[:k]}))
-                  for k in range(1, len(ranked) + 1)]
-        cands2 = prefix + [Candidate("q4_tuned", "q4", q_tuned)]
-        print(f"run 2: {len(cands2)} agents x {args.reps} reps", flush=True)
-        recs2, *_ = evaluate(cands2, args.reps, args.trials, args.moves, arena, args.seed + 1,
-                             progress=True)
-    except KeyboardInterrupt:
-        print("ablate.py: interrupted; nothing written", file=sys.stderr)
-        return 130
-    s2 = _score(recs2, args)
+    cands = [Candidate("tuned", "zl", tuned), Candidate("table3", "zl", paper),
+             Candidate("q4", "q4", QParams()), Candidate("q4_tuned", "q4", _q_tuned(q_pf))]
+    for f in changes:
+        cands.append(Candidate(f"tuned-{f}", "zl", tuned.replace(**{f: getattr(paper, f)})))
+        cands.append(Candidate(f"table3+{f}", "zl", paper.replace(**{f: getattr(tuned, f)})))
+    print(f"run 1: {len(cands)} agents x {args.reps} reps ({len(changes)} changes)", flush=True)
+    recs, *_ = evaluate(cands, args.reps, args.trials, args.moves, arena, seed, progress=True)
+    s1 = _score(recs, args)
+    loss = {f: float(s1["tuned"].mean() - s1[f"tuned-{f}"].mean()) for f in changes}
+    return {"changes": changes, "scores": s1, "loss": loss,
+            "ranked": sorted(changes, key=lambda f: -loss[f])}
+
+
+def run_top_k(tuned, ranked: list[str], q_pf, arena, args: Args, seed: int) -> dict:
+    """Run 2 (one batch): Table 3 plus the top k changes of the ranking, k = 1, 2, ..., beside
+    the tuned Q-4; ``{"prefix": candidates, "scores", "ranked"}``."""
+    from zltorch.fit.controller_search import Candidate, evaluate
+    from zltorch.params import ZLParams
+    paper = ZLParams()
+    prefix = [Candidate(f"top{k}", "zl",
+                        paper.replace(**{f: getattr(tuned, f) for f in ranked[:k]}))
+              for k in range(1, len(ranked) + 1)]
+    cands = prefix + [Candidate("q4_tuned", "q4", _q_tuned(q_pf))]
+    print(f"run 2: {len(cands)} agents x {args.reps} reps", flush=True)
+    recs, *_ = evaluate(cands, args.reps, args.trials, args.moves, arena, seed, progress=True)
+    return {"prefix": prefix, "scores": _score(recs, args), "ranked": ranked}
+
+
+def verdicts(run2: dict, alpha: float) -> tuple[list[dict], dict]:
+    """Per k, Table 3 + top k against the tuned Q-4 (ahead / keeps up), and the first k of each
+    verdict with its parameters: ``(steps, {"ahead": (k, params) | None, "keeps_up": ...})``."""
+    s2, ranked = run2["scores"], run2["ranked"]
     q_best = s2["q4_tuned"]
     steps, first = [], {"ahead": None, "keeps_up": None}
-    for k, c in enumerate(prefix, start=1):
+    for k, c in enumerate(run2["prefix"], start=1):
         p = _mw_p(s2[c.name], q_best)
         higher = bool(s2[c.name].mean() > q_best.mean())
-        verdict = {"ahead": higher and p < args.alpha, "keeps_up": higher or p >= args.alpha}
+        verdict = {"ahead": higher and p < alpha, "keeps_up": higher or p >= alpha}
         steps.append({"k": k, "added": ranked[k - 1], "travel": float(s2[c.name].mean()),
                       "q4_tuned": float(q_best.mean()), "mannwhitney_p": p, **verdict})
         for key, ok in verdict.items():
             if ok and first[key] is None:
                 first[key] = (k, c.params)
-    minimal = first["keeps_up"] or first["ahead"]
-    result = {"config": {f.name: getattr(args, f.name) for f in fields(Args)},
-              "tuned_file": tuned_pf.describe(), "q_file": q_pf.describe() if q_pf else None,
-              "changes": changes,
-              "run1": {n: {"travel": float(v.mean()), "sd": float(v.std())} for n, v in s1.items()},
-              "loss_without": loss, "ranking": ranked, "run2": steps,
-              "smallest": {key: None if v is None else {
-                  "k": v[0], "changes": {f: getattr(tuned, f) for f in ranked[:v[0]]}}
-                  for key, v in first.items()},
-              "minimal_written": None if minimal is None else minimal[0]}
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    return steps, first
+
+
+def _minimal(first: dict):
+    """The smallest change set written as a parameter file: the one that keeps up, else the one
+    ahead (module docstring)."""
+    return first["keeps_up"] or first["ahead"]
+
+
+def make_result(args: Args, tuned_pf, q_pf, run1: dict, steps: list[dict], first: dict) -> dict:
+    """ablation.json."""
+    tuned, ranked, minimal = tuned_pf.params, run1["ranked"], _minimal(first)
+    return {"config": {f.name: getattr(args, f.name) for f in fields(Args)},
+            "tuned_file": tuned_pf.describe(), "q_file": q_pf.describe() if q_pf else None,
+            "changes": run1["changes"],
+            "run1": {n: {"travel": float(v.mean()), "sd": float(v.std())}
+                     for n, v in run1["scores"].items()},
+            "loss_without": run1["loss"], "ranking": ranked, "run2": steps,
+            "smallest": {key: None if v is None else {
+                "k": v[0], "changes": {f: getattr(tuned, f) for f in ranked[:v[0]]}}
+                for key, v in first.items()},
+            "minimal_written": None if minimal is None else minimal[0]}
+
+
+def write_outputs(tmp: Path, args: Args, tuned_pf, run1: dict, steps: list[dict], first: dict,
+                  result: dict) -> None:
+    """ablation.json, ablation.csv, ablation.png and the minimal set's parameter file."""
+    import numpy as np
+
+    from zltorch import paramfile
+    ranked, loss, s1, minimal = run1["ranked"], run1["loss"], run1["scores"], _minimal(first)
     (tmp / "ablation.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
     with open(tmp / "ablation.csv", "w") as fh:
         fh.write("change,loss_without,travel_tuned_minus,travel_table3_plus\n")
         for f in ranked:
-            fh.write(f"{f},{loss[f]:.4f},{s1[f'tuned-{f}'].mean():.4f},{s1[f'table3+{f}'].mean():.4f}\n")
+            fh.write(f"{f},{loss[f]:.4f},{s1[f'tuned-{f}'].mean():.4f},"
+                     f"{s1[f'table3+{f}'].mean():.4f}\n")
     if minimal is not None:
         layout = Path(args.layout).stem
+        command = "python experiments/ablate.py " + " ".join(sys.argv[1:])
         paramfile.save(tmp / f"zl_minimal_{layout}.json", "zl", minimal[1], f"zl_minimal_{layout}",
-                       tuned_pf.arena, {"command": "python experiments/ablate.py "
-                                        + " ".join(sys.argv[1:]),
+                       tuned_pf.arena, {"command": command,
                                         "from": str(args.zl_params), "changes": ranked[:minimal[0]],
                                         "tuning_score_travel": steps[minimal[0] - 1]["travel"],
                                         "search": {"kind": "zl"},
@@ -178,8 +230,10 @@ def main(argv=None) -> int:
                                         "note": "Table 3 plus the smallest change set (ablate.py "
                                                 "run 2); not the paper's values"})
     _plot(tmp / "ablation.png", ranked, loss, s1, steps, np)
-    shutil.rmtree(out, ignore_errors=True)
-    tmp.replace(out)
+
+
+def print_summary(run1: dict, steps: list[dict], first: dict) -> None:
+    s1, loss, ranked = run1["scores"], run1["loss"], run1["ranked"]
     print(f"tuned {s1['tuned'].mean():.3f}, Table 3 {s1['table3'].mean():.3f}, "
           f"Q-4 {s1['q4'].mean():.3f}, tuned Q-4 {s1['q4_tuned'].mean():.3f} (run 1)")
     for f in ranked:
@@ -192,8 +246,6 @@ def main(argv=None) -> int:
     for key, v in first.items():
         print(f"smallest change set {key.replace('_', ' ')} with the tuned Q-4: "
               + (", ".join(ranked[:v[0]]) if v else "none"))
-    print(f"wrote {out}")
-    return 0
 
 
 def _plot(path, ranked, loss, s1, steps, np) -> None:

@@ -261,6 +261,7 @@ def make_arena(args: Args):
 
 def summarise(result, args: Args) -> dict:
     last = min(args.last, args.trials)
+    seed = result.config.seed             # the permutation tests draw from the run's seed
     succ = {n: result.records[n].success.numpy() for n in result.names}
     trav = {n: travelled(result.records[n], args.travel_cells).numpy() for n in result.names}
     agents = {}
@@ -298,8 +299,8 @@ def summarise(result, args: Args) -> dict:
         "torch_threads": torch.get_num_threads(),
         "last": last,
         "agents": agents,
-        "tests": stats.pairwise_tests(succ, last=last, seed=args.seed, n_perm=args.n_perm),
-        "tests_travel": stats.pairwise_tests(trav, last=last, seed=args.seed, n_perm=args.n_perm),
+        "tests": stats.pairwise_tests(succ, last=last, seed=seed, n_perm=args.n_perm),
+        "tests_travel": stats.pairwise_tests(trav, last=last, seed=seed, n_perm=args.n_perm),
         "spin": spin_check(result.config.arena),
     }
 
@@ -449,38 +450,47 @@ def main(argv=None) -> int:
         _parser().error(str(err))
     out = Path(args.out)
     finished = False
-    try:
-        files = run(args, arena, staging, out)
+    try:                                  # from here on, an unfinished run removes its staging
+        torch.set_num_threads(args.threads)
+        config = make_config(args, arena)     # --seed: every random number of the run, from there
+        print_header(args, arena, out)
+        result = run_experiment(config, progress=args.progress)
+        summary = write_outputs(result, args, staging)
         publish(staging, out)
         finished = True
     except KeyboardInterrupt:
-        end_bar = "\n" if args.progress else ""  # end the progress bar's line first
-        print(f"{end_bar}avoid.py: interrupted; nothing written to {out}", file=sys.stderr)
-        return 130
+        if args.progress:
+            print(file=sys.stderr)        # end the progress bar's line first
+        return cli.interrupted("avoid.py", f"nothing written to {out}")
     finally:
         if not finished:
             shutil.rmtree(staging, ignore_errors=True)
-    print(f"\nwrote {', '.join(files)} to {out}")
+    print_table(summary, result.names)
+    print(f"\nwrote {', '.join(summary['files'])} to {out}")
     return 0
 
 
-def run(args: Args, arena, staging: Path, out: Path) -> list[str]:
-    """Run the experiment, write every file into ``staging``, print the table; return the names
-    of the files written."""
-    torch.set_num_threads(args.threads)
+def make_config(args: Args, arena) -> ExperimentConfig:
+    """The experiment: --agents on ``arena``, R x T x M, ZL with --trace-reset, seeded by --seed."""
     zl = ZLParams(trace_reset=args.trace_reset)
-    config = ExperimentConfig(agents=agent_specs(args), reps=args.reps,
-                              trials=args.trials, moves=args.moves, seed=args.seed, arena=arena,
-                              zl_params=zl, backend=args.backend, route_reps=args.route_reps,
-                              route_last=min(args.last, args.trials))
+    return ExperimentConfig(agents=agent_specs(args), reps=args.reps,
+                            trials=args.trials, moves=args.moves, seed=args.seed, arena=arena,
+                            zl_params=zl, backend=args.backend, route_reps=args.route_reps,
+                            route_last=min(args.last, args.trials))
+
+
+def print_header(args: Args, arena, out: Path) -> None:
     print(f"{arena!r}\n{args.reps} reps x {args.trials} trials x {args.moves} moves of "
           f"{args.agents}; ZL trace reset {args.trace_reset!r}; out {out}")
     for opt, pf in args._paramfiles.items():
         print(f"--{opt.replace('_', '-')} {pf.path}: {pf.label}, tuned in "
               f"{pf.arena or 'no stated arena'}")
-    result = run_experiment(config, progress=args.progress)
-    rows = per_trial_rows(result, args.travel_cells)
-    write_rows_csv(staging / "per_trial.csv", rows)
+
+
+def write_outputs(result, args: Args, staging: Path) -> dict:
+    """Every file into ``staging`` (summary.json last); returns the summary, whose "files" names
+    them."""
+    write_rows_csv(staging / "per_trial.csv", per_trial_rows(result, args.travel_cells))
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
                         *plot_routes(result, args, staging), "summary.json"]
@@ -488,8 +498,7 @@ def run(args: Args, arena, staging: Path, out: Path) -> list[str]:
     plot_fig10(result, summary, args, staging / "fig10_last30.png")
     with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
-    print_table(summary, result.names)
-    return summary["files"]
+    return summary
 
 
 if __name__ == "__main__":

@@ -77,26 +77,36 @@ def follower(arena, p_forward: float, agents: int, moves: int, seed: int) -> dic
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    probs = _probs(a)
+    seed = a.seed            # every condition runs from this seed: common random numbers
     torch.set_num_threads(1)
-    arenas = {"raycast paper": RaycastArena(), "raycast open": RaycastArena(layout="open"),
-              "raycast field": RaycastArena(layout="field"), "grid paper": GridArena()}
-    rows = []
-    print(f"{'arena':15s} {'p_forward':>9s} {'survived':>9s} {'fwd frac':>9s}")
-    for name, arena in arenas.items():
-        for p in probs:
-            r = follower(arena, p, a.agents, a.moves, a.seed)
-            rows.append({"arena": name, "p_forward": p, **r})
-            print(f"{name:15s} {p:9.3f} {r['survived']:9.3f} {r['forward_fraction']:9.3f}")
+    arenas = make_arenas()
+    rows = run_conditions(arenas, _probs(a), a.agents, a.moves, seed)
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / "ceiling.json").write_text(json.dumps({"args": asdict(a), "rows": rows}, indent=1))
     except OSError as e:
-        print(f"error: cannot write to --out {out}: {e}", file=sys.stderr)
-        return 2
+        return cli.fail("ceiling.py", f"cannot write to --out {out}: {e}")
     print(f"wrote {out / 'ceiling.json'}")
     return 0
+
+
+def make_arenas() -> dict:
+    return {"raycast paper": RaycastArena(), "raycast open": RaycastArena(layout="open"),
+            "raycast field": RaycastArena(layout="field"), "grid paper": GridArena()}
+
+
+def run_conditions(arenas: dict, probs: list[float], agents: int, moves: int,
+                   seed: int) -> list[dict]:
+    """The follower in every arena at every p_forward; prints each row as it is done."""
+    rows = []
+    print(f"{'arena':15s} {'p_forward':>9s} {'survived':>9s} {'fwd frac':>9s}")
+    for name, arena in arenas.items():
+        for p in probs:
+            r = follower(arena, p, agents, moves, seed)
+            rows.append({"arena": name, "p_forward": p, **r})
+            print(f"{name:15s} {p:9.3f} {r['survived']:9.3f} {r['forward_fraction']:9.3f}")
+    return rows
 
 
 if __name__ == "__main__":

@@ -92,13 +92,24 @@ def block_means(x: torch.Tensor, width: int) -> list[float]:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    g = torch.Generator().manual_seed(args.seed)     # the one random stream of every paradigm
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        print(f"error: cannot create --out {out}: {e}", file=sys.stderr)
-        return 2
-    g = torch.Generator().manual_seed(args.seed)
+        return cli.fail("conditioning.py", f"cannot create --out {out}: {e}")
+    res = run_paradigms(args, g)
+    (out / "conditioning.json").write_text(json.dumps(res, indent=1))
+    plot(res, out / "conditioning.png")
+    summary(res)
+    print(f"\nwrote {out / 'conditioning.json'} and {out / 'conditioning.png'} "
+          f"in {res['wall_seconds']:.0f} s")
+    return 0
+
+
+def run_paradigms(args: Args, g: torch.Generator) -> dict:
+    """Every paradigm in turn, all drawing from ``g`` (so their order is part of the seed):
+    avoidance toy task, the classical suite under two parameter sets, reward learning."""
     t0 = time.time()
     res: dict = {"seed": args.seed, "agents": args.agents,
                  "classical_params": {"eta_d": CLASSICAL_PARAMS.eta_d,
@@ -115,12 +126,7 @@ def main(argv=None) -> int:
                                 batch=args.agents, generator=g)
         res[f"reward_{name}"] = block_means(chosen, 50)
     res["wall_seconds"] = time.time() - t0
-    (out / "conditioning.json").write_text(json.dumps(res, indent=1))
-    plot(res, out / "conditioning.png")
-    summary(res)
-    print(f"\nwrote {out / 'conditioning.json'} and {out / 'conditioning.png'} "
-          f"in {res['wall_seconds']:.0f} s")
-    return 0
+    return res
 
 
 def plot(res: dict, path: Path) -> None:

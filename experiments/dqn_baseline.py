@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -277,6 +276,7 @@ def plot_curve(rec: Records, args: Args, path: Path) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    seeds = [args.seed + r for r in range(args.reps)]     # repetition r: SB3, env, torch, numpy
     check_arena(args)
     try:
         import stable_baselines3  # noqa: F401
@@ -286,45 +286,53 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     out = Path(args.out or Path("results") / f"dqn-{args.arena}-{Path(args.layout).stem}-"
                                               f"{datetime.now():%Y%m%d-%H%M%S}")
-    tmp = out.parent / f".{out.name}.partial"
     try:
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
+        stage = cli.staged(out)                # an unwritable --out fails before training
     except OSError as err:
-        print(f"error: cannot write to --out {str(out)!r}: {err.strerror or err}", file=sys.stderr)
-        return 2
+        return cli.fail("dqn_baseline.py",
+                        f"cannot write to --out {str(out)!r}: {err.strerror or err}")
     print(f"SB3 DQN, {args.reps} reps x {args.episodes} trials x {args.moves} moves, {args.arena} "
           f"arena, layout {args.layout!r}, observation {args.observation!r}; out {out}")
-    from tqdm.auto import tqdm
-    t0 = time.perf_counter()
     try:
-        reps = [run_repetition(args, args.seed + r)
-                for r in tqdm(range(args.reps), desc="repetitions", disable=not args.progress)]
-        wall = time.perf_counter() - t0
-        rec = to_records(reps)
-        result = ExperimentResult(config=None, names=["dqn"], records={"dqn": rec}, routes={},
-                                  wall_time=wall, loop_moves=int(rec.moves.sum()))
-        write_rows_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
-        write_rows_csv(tmp / "per_episode.csv", episode_rows(rec, args))
-        summary = summarise(rec, args, wall)
-        summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json",
-                            "learning_curve.png"]
-        plot_curve(rec, args, tmp / "learning_curve.png")
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+        with stage as tmp:
+            t0 = time.perf_counter()
+            rec = to_records(train(args, seeds))
+            wall = time.perf_counter() - t0
+            summary = write_outputs(rec, args, wall, tmp)
     except KeyboardInterrupt:
-        shutil.rmtree(tmp, ignore_errors=True)
-        print(f"\ninterrupted: nothing written to {out}", file=sys.stderr)
-        return 130
-    if out.exists():  # empty, or --overwrite
-        shutil.rmtree(out)
-    tmp.rename(out)
-    s = summary
+        print(file=sys.stderr)                 # end the progress bar's line first
+        return cli.interrupted("dqn_baseline.py", f"nothing written to {out}")
+    print_summary(summary, wall)
+    print(f"wrote {', '.join(summary['files'])} to {out}")
+    return 0
+
+
+def train(args: Args, seeds: list[int]) -> list[list[dict]]:
+    """One fresh agent per seed, trained in turn; their per-trial records."""
+    from tqdm.auto import tqdm
+    return [run_repetition(args, seed)
+            for seed in tqdm(seeds, desc="repetitions", disable=not args.progress)]
+
+
+def write_outputs(rec: Records, args: Args, wall: float, tmp: Path) -> dict:
+    """per_trial.csv, per_episode.csv, learning_curve.png and summary.json; the summary."""
+    result = ExperimentResult(config=None, names=["dqn"], records={"dqn": rec}, routes={},
+                              wall_time=wall, loop_moves=int(rec.moves.sum()))
+    write_rows_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
+    write_rows_csv(tmp / "per_episode.csv", episode_rows(rec, args))
+    summary = summarise(rec, args, wall)
+    summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json",
+                        "learning_curve.png"]
+    plot_curve(rec, args, tmp / "learning_curve.png")
+    (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def print_summary(s: dict, wall: float) -> None:
     print(f"last {s['last']} trials: P(no collision) {s['last_p_no_collision']:.3f} (per-rep sd "
           f"{s['last_p_no_collision_sd']:.3f}), P(travel) {s['last_p_travel_no_collision']:.3f} "
           f"(sd {s['last_p_travel_no_collision_sd']:.3f}), forward fraction "
           f"{s['last_forward_fraction']:.2f}, cells {s['last_mean_cells']:.1f}; wall {wall:.0f} s")
-    print(f"wrote {', '.join(summary['files'])} to {out}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ docs/results.md), and prints the table.
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import time
 from dataclasses import dataclass, fields
@@ -276,49 +275,57 @@ def print_table(result: dict, files: dict) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    layouts = [s.strip() for s in args.layouts.split(",") if s.strip()]
+    seeds = [args.seed + i for i in range(len(layouts))]        # layout i runs from seed + i
     import torch
 
     from zltorch.paramfile import ParamFileError
     torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    tmp = out.with_name(out.name + ".partial")
     try:
-        cands, files = load_candidates(args)
-        layouts = [s.strip() for s in args.layouts.split(",") if s.strip()]
-        external: dict = {}
-        for folder in args.external:
-            lay, name, arr = load_external(folder)
-            external.setdefault(lay, {})[name] = arr
-        for lay in layouts:
-            make_arena(lay)                       # a bad layout fails before any simulation
+        cands, files, external = load_inputs(args, layouts)
         result = {"config": {**{f.name: getattr(args, f.name) for f in fields(Args)},
                              "params": list(args.params)},
-                  "files": {k: pf.describe() for k, pf in files.items()}, "layouts": []}
-        bar = None
-        if args.progress:
-            from tqdm.auto import tqdm
-            bar = tqdm(total=len(layouts), desc="layouts", unit="layout", file=sys.stderr)
-        for i, lay in enumerate(layouts):
-            result["layouts"].append(validate_layout(cands, args, lay, args.seed + i,
-                                                     external.get(Path(lay).stem, {})))
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
-        shutil.rmtree(tmp, ignore_errors=True)
-        write_outputs(result, files, tmp)
-        shutil.rmtree(out, ignore_errors=True)
-        tmp.replace(out)
+                  "files": {k: pf.describe() for k, pf in files.items()},
+                  "layouts": run_layouts(cands, args, layouts, seeds, external)}
+        with cli.staged(args.out) as tmp:
+            write_outputs(result, files, tmp)
     except (ParamFileError, ValueError, OSError) as e:
-        print(f"validate.py: error: {e}", file=sys.stderr)
-        return 2
+        return cli.fail("validate.py", e)
     except KeyboardInterrupt:
-        shutil.rmtree(tmp, ignore_errors=True)
-        print("validate.py: interrupted; nothing written", file=sys.stderr)
-        return 130
+        return cli.interrupted("validate.py")
     print_table(result, files)
-    print(f"\nwrote {out}/validation.json, validation.csv, validation.png, validation.md")
+    print(f"\nwrote {Path(args.out)}/validation.json, validation.csv, validation.png, "
+          "validation.md")
     return 0
+
+
+def load_inputs(args: Args, layouts: list[str]):
+    """(candidates, their parameter files, {layout stem: {name: external arrays}}); a bad file or
+    layout raises before any simulation."""
+    cands, files = load_candidates(args)
+    external: dict = {}
+    for folder in args.external:
+        lay, name, arr = load_external(folder)
+        external.setdefault(lay, {})[name] = arr
+    for lay in layouts:
+        make_arena(lay)                       # a bad layout fails before any simulation
+    return cands, files, external
+
+
+def run_layouts(cands, args: Args, layouts: list[str], seeds: list[int], external: dict) -> list:
+    """validate_layout for each layout in turn (with a progress bar over layouts)."""
+    bar = None
+    if args.progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(layouts), desc="layouts", unit="layout", file=sys.stderr)
+    done = []
+    for lay, seed in zip(layouts, seeds):
+        done.append(validate_layout(cands, args, lay, seed, external.get(Path(lay).stem, {})))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return done
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ why.json and why.png into --out and prints the comparison.
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,37 +55,59 @@ def parse_args(argv=None) -> Args:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    seed = args.seed                  # every parameter set runs from this seed (same agents' draws)
     import torch
-
-    from zltorch import paramfile
-    from zltorch.arena import make_arena
-    from zltorch.diagnostics import RESPONSES, STATES, diagnose_zl
-    from zltorch.params import ZLParams
     torch.set_num_threads(args.threads)
     window = tuple(int(x) for x in args.window.split(":"))
     try:
+        sets, arena = load_inputs(args)
+    except ValueError as e:
+        return cli.fail("why.py", e)
+    try:
+        report = explain(sets, arena, args, window, seed)
+    except KeyboardInterrupt:
+        return cli.interrupted("why.py")
+    with cli.staged(args.out) as tmp:
+        write_outputs(tmp, report)
+    print_report(report, window)
+    print(f"\nwrote {Path(args.out)}/why.json, why.png")
+    return 0
+
+
+def load_inputs(args: Args) -> tuple[list, object]:
+    """([(name, ZLParams)]: Table 3 and each --zl-params file, arena); ValueError for a bad one."""
+    from zltorch import paramfile
+    from zltorch.arena import make_arena
+    from zltorch.params import ZLParams
+    try:
         sets = [("table3", ZLParams())]
         sets += [(pf.label, pf.params) for pf in (paramfile.load(f, "zl") for f in args.zl_params)]
-        arena = make_arena(args.layout)
-    except (paramfile.ParamFileError, ValueError) as e:
-        print(f"why.py: error: {e}", file=sys.stderr)
-        return 2
+        return sets, make_arena(args.layout)
+    except paramfile.ParamFileError as e:
+        raise ValueError(str(e)) from None
+
+
+def explain(sets: list, arena, args: Args, window: tuple, seed: int) -> dict:
+    """{name: diagnose_zl's report plus the set's "params"} for every set."""
+    from zltorch import paramfile
+    from zltorch.diagnostics import diagnose_zl
     report = {}
-    try:
-        for name, params in sets:
-            report[name] = diagnose_zl(params, arena, args.agents, args.trials, args.moves, window,
-                                       args.seed)
-            report[name]["params"] = paramfile.params_dict(params)
-    except KeyboardInterrupt:
-        print("why.py: interrupted; nothing written", file=sys.stderr)
-        return 130
-    out, tmp = Path(args.out), Path(args.out + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    for name, params in sets:
+        report[name] = diagnose_zl(params, arena, args.agents, args.trials, args.moves, window,
+                                   seed)
+        report[name]["params"] = paramfile.params_dict(params)
+    return report
+
+
+def write_outputs(tmp: Path, report: dict) -> None:
+    """why.json and why.png."""
+    from zltorch.diagnostics import RESPONSES, STATES
     (tmp / "why.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     _plot(tmp / "why.png", report, STATES, RESPONSES)
-    shutil.rmtree(out, ignore_errors=True)
-    tmp.replace(out)
+
+
+def print_report(report: dict, window: tuple) -> None:
+    from zltorch.diagnostics import STATES
     for name, d in report.items():
         print(f"\n{name}: no collision in trials {window[0]}-{window[1] - 1}: "
               f"{d['no_collision_in_window']:.3f}")
@@ -99,8 +120,6 @@ def main(argv=None) -> int:
         print(f"  CX drive: {drive}")
         top = sorted(d["punished"].items(), key=lambda kv: -kv[1])[:4]
         print("  punished: " + (", ".join(f"{k} {v}" for k, v in top) or "nothing"))
-    print(f"\nwrote {out}/why.json, why.png")
-    return 0
 
 
 def _plot(path, report, states, responses) -> None:

@@ -116,27 +116,44 @@ def main(argv=None) -> int:
     import optuna
     import torch
 
-    from zltorch.fit.search_study import SearchConfig, StorageError, run_search, top_trials
+    from zltorch.fit.search_study import StorageError, run_search
     torch.set_num_threads(args.threads)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    cfg = SearchConfig(**{f.name: getattr(args, f.name) for f in fields(SearchConfig)
-                          if hasattr(args, f.name)})
+    cfg = make_config(args)               # --seed: the sampler's and every simulation's, there
     command = "python fitting/search.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
         study, rounds = run_search(cfg, log=lambda m: print(m, flush=True))
         if args.rounds:      # the shipped parameter files name every command that searched
-            import os
-            import socket
-            study.set_user_attr(f"command:{socket.gethostname()}:{os.getpid()}", command)
+            record_command(study, command)
         out = Path(args.out or f"results/search-{args.kind}")
         written = export_top(study, cfg, args.export_top, out, command) if args.export_top else []
     except (StorageError, ValueError) as e:
-        print(f"search.py: error: {e}", file=sys.stderr)
-        return 2
+        return cli.fail("search.py", e)
     except KeyboardInterrupt:
-        print("search.py: interrupted; completed sets are kept in the storage, rerun the same "
-              "command to resume", file=sys.stderr)
-        return 130
+        return cli.interrupted("search.py", "completed sets are kept in the storage, rerun the "
+                               "same command to resume")
+    print_summary(study, rounds)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def make_config(args: Args):
+    """The study's SearchConfig: every field of it that Args has."""
+    from zltorch.fit.search_study import SearchConfig
+    return SearchConfig(**{f.name: getattr(args, f.name) for f in fields(SearchConfig)
+                           if hasattr(args, f.name)})
+
+
+def record_command(study, command: str) -> None:
+    """The command, under a key of this host and process, in the study's user attributes."""
+    import os
+    import socket
+    study.set_user_attr(f"command:{socket.gethostname()}:{os.getpid()}", command)
+
+
+def print_summary(study, rounds) -> None:
+    from zltorch.fit.search_study import top_trials
     done = sum(r.completed for r in rounds)
     pruned = sum(r.pruned for r in rounds)
     secs = sum(r.seconds for r in rounds)
@@ -146,9 +163,6 @@ def main(argv=None) -> int:
         print(f"  trial {t.number:5d}: travel {t.value:.3f} over {t.user_attrs.get('reps')} reps, "
               f"no collision {t.user_attrs.get('p_no_collision')}, forward "
               f"{t.user_attrs.get('forward_fraction')}")
-    for path in written:
-        print(f"wrote {path}")
-    return 0
 
 
 if __name__ == "__main__":

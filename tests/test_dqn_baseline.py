@@ -105,5 +105,5 @@ def test_ctrl_c_exits_130_and_leaves_no_output(tmp_path):
     finally:
         p.kill()
     assert p.returncode == 130, err
-    assert err.strip().splitlines()[-1] == f"interrupted: nothing written to {out}"
+    assert err.strip().splitlines()[-1] == f"dqn_baseline.py: interrupted; nothing written to {out}"
     assert not out.exists() and list(tmp_path.iterdir()) == []  # no --out, no partial folder

@@ -19,19 +19,28 @@ defaulting to None; ``choices`` (and ``metavar``, ``nargs``, ``type``, ``positio
 the metadata. ``check`` sees the parsed arguments and raises :class:`ValueError` with a one-line
 message for bad input, which becomes argparse's own error: the usage, the message and exit status
 2. :func:`parse` creates nothing (no folder, no file).
+
+Each script's ``main`` then reads top to bottom: parse the arguments; derive the run's seeds from
+``--seed`` in one line; build; run; write; print a summary.  Three helpers serve the end of that
+path the same way everywhere: :func:`staged` writes a result folder whole or not at all,
+:func:`fail` and :func:`interrupted` are the one-line messages and exit statuses (2 for an input
+that turns out bad once the run starts, 130 for Ctrl-C).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import shutil
+import sys
 import types
 import typing
+from pathlib import Path
 from typing import Any, Callable, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["arg", "parser", "parse", "describe"]
+__all__ = ["arg", "parser", "parse", "describe", "staged", "fail", "interrupted"]
 
 
 def arg(default: Any = dataclasses.MISSING, help: str = "", **meta) -> Any:
@@ -133,3 +142,43 @@ def parse(cls: type[T], argv=None, description: str | None = None, epilog: str |
         except ValueError as err:
             p.error(str(err))
     return args
+
+
+class staged:
+    """A new empty folder ``<out>.partial`` to write a run's files into, made at once (so an
+    unwritable ``--out`` is an OSError before the run starts)::
+
+        with cli.staged(args.out) as tmp:
+            write_files(tmp)
+
+    When the block ends normally the folder replaces ``out`` whole (an older ``out`` is removed
+    first); when it raises (Ctrl-C included) it is removed, so no half-written folder can be
+    taken for a result."""
+
+    def __init__(self, out: Path | str) -> None:
+        self.out = Path(out)
+        self.path = self.out.with_name(self.out.name + ".partial")
+        shutil.rmtree(self.path, ignore_errors=True)
+        self.path.mkdir(parents=True)
+
+    def __enter__(self) -> Path:
+        return self.path
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+            return
+        shutil.rmtree(self.out, ignore_errors=True)
+        self.path.replace(self.out)
+
+
+def fail(prog: str, message: object) -> int:
+    """Print ``<prog>: error: <message>`` to stderr; return exit status 2 (argparse's)."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def interrupted(prog: str, what: str = "nothing written") -> int:
+    """Print ``<prog>: interrupted; <what>`` to stderr; return exit status 130 (Ctrl-C)."""
+    print(f"{prog}: interrupted; {what}", file=sys.stderr)
+    return 130
