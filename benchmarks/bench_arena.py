@@ -85,27 +85,37 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
-    ref = reference
     sizes = (1, 50, 200, 1024)
     fast, slow, grid = RaycastArena(backend="auto"), RaycastArena(backend="torch"), GridArena()
     print(f"RaycastArena('paper') backend={fast.backend!r} (auto), torch threads={args.threads}")
+    bench_moves(fast, slow, grid, sizes, args.seconds)
+    bench_sense(fast, slow, sizes, args.seconds)
+
+
+def bench_moves(fast, slow, grid, sizes, seconds: float) -> None:
+    """Agent-moves per second, C vs torch vs the grid, and the arena's own share of a move."""
     print(f"{'':6s} {'agent-moves/s: C':>17s} {'torch':>10s} {'C/torch':>8s} {'GridArena':>11s}"
           f" | {'arena only, us/move: C':>23s} {'torch':>9s} {'C/torch':>8s}")
     for b in sizes:
-        m_c, m_t = moves_per_second(fast, b, args.seconds), moves_per_second(slow, b, args.seconds)
-        m_g = moves_per_second(grid, b, args.seconds)
-        a_c = arena_move_seconds(fast, b, args.seconds)
-        a_t = arena_move_seconds(slow, b, args.seconds)
+        m_c, m_t = moves_per_second(fast, b, seconds), moves_per_second(slow, b, seconds)
+        m_g = moves_per_second(grid, b, seconds)
+        a_c = arena_move_seconds(fast, b, seconds)
+        a_t = arena_move_seconds(slow, b, seconds)
         print(f"B={b:<4d} {m_c:17,.0f} {m_t:10,.0f} {m_c / m_t:7.1f}x {m_g:11,.0f}"
               f" | {a_c * 1e6:23,.1f} {a_t * 1e6:9,.1f} {a_t / a_c:7.1f}x")
+
+
+def bench_sense(fast, slow, sizes, seconds: float) -> None:
+    """Poses sensed per second, C and torch, against the plain-loop reference raycaster."""
+    ref = reference
     poses = ref.random_clear_poses(RaycastArena(dtype=torch.float64, backend="torch"), 200, seed=0)
     t0 = time.perf_counter()
     ref.reference_energy(slow, poses)
     t_ref = (time.perf_counter() - t0) / len(poses)
     print(f"raycast (sense) poses/s; plain-loop reference {1 / t_ref:,.0f} poses/s")
     for b in sizes:
-        t_c = sense_seconds_per_pose(fast, poses, b, args.seconds)
-        t_t = sense_seconds_per_pose(slow, poses, b, args.seconds)
+        t_c = sense_seconds_per_pose(fast, poses, b, seconds)
+        t_t = sense_seconds_per_pose(slow, poses, b, seconds)
         print(f"raycast (sense) B={b:5d}: C {1 / t_c:12,.0f} ({t_ref / t_c:8.1f}x plain loop), "
               f"torch {1 / t_t:10,.0f} ({t_ref / t_t:7.1f}x plain loop), C/torch {t_t / t_c:6.1f}x")
 

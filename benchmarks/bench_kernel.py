@@ -357,6 +357,20 @@ def main(argv=None) -> int:
     if not fused_available():
         print("the fused kernel is not available:", kernel_info()["reason"])
         return 1
+    print_setup(args, argv if argv is not None else sys.argv[1:])
+    dtype = getattr(torch, args.dtype)
+    bench_sizes([int(s) for s in args.sizes.split(",")], args.repeat, args.python_agents, dtype)
+    if not args.skip_denormal:
+        bench_denormal(args.denormal_agents, args.repeat)
+    if args.profile:
+        bench_profile()
+    if not args.skip_scripts:
+        bench_scripts()
+    return 0
+
+
+def print_setup(args: Args, shown: list[str]) -> None:
+    """What the numbers were measured on: CPU, load, versions, kernel build, the command."""
     info = kernel_info()
     cpu = platform.processor() or platform.machine()
     try:
@@ -369,17 +383,7 @@ def main(argv=None) -> int:
           f"torch {torch.__version__}; threads {args.threads}")
     print(f"kernel: {info['compiler']}, flags {' '.join(info['flags'])}; vector group "
           f"{info['group_width_f32']} float32 / {info['group_width_f64']} float64 agents")
-    shown = argv if argv is not None else sys.argv[1:]
     print(f"command: python benchmarks/bench_kernel.py {' '.join(shown)}")
-    dtype = getattr(torch, args.dtype)
-    bench_sizes([int(s) for s in args.sizes.split(",")], args.repeat, args.python_agents, dtype)
-    if not args.skip_denormal:
-        bench_denormal(args.denormal_agents, args.repeat)
-    if args.profile:
-        bench_profile()
-    if not args.skip_scripts:
-        bench_scripts()
-    return 0
 
 
 if __name__ == "__main__":

@@ -166,7 +166,15 @@ def main(argv=None) -> None:
     set_kernel_options(threads=args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); compiled loop "
           f"available: {loop.loop_available()}")
+    section_loop(args)
+    if not args.skip_round:
+        section_round(args)
+    if not args.skip_avoid:
+        section_avoid()
 
+
+def section_loop(args: Args) -> None:
+    """1. The whole move (the loop) against the fused kernel alone, batched and as run."""
     B = args.agents
     print(f"\n== 1. whole move vs fused kernel, B = {B} paper ZL agents, {args.trials} trials x "
           f"{args.moves} moves, paper arena ==")
@@ -183,34 +191,38 @@ def main(argv=None) -> None:
         print(f"{name} loop, as run      {r:12.4g} agent-moves/s made by the agents  "
               f"({wall:.2f} s, {n_loop} loop moves, compaction at 75%); ratio {r / k:.3f}")
 
-    if not args.skip_round:
-        T = args.round_trials
-        print(f"\n== 2. search round: 64 ZL sets from ZL_SPACE x 8 reps x {T} trials x "
-              f"{args.moves} moves ==")
-        res = search_round(64, 8, T, args.moves, seed=0)
-        print(f"evaluate: {res['wall_s']:.1f} s ({res['zl_controllers']} ZL controllers, "
-              f"{res['loop_moves']} loop moves, {res['agent_moves']} agent-moves)")
-        if T < 150:
-            print(f"extrapolated to 150 trials (x {150 / T:.2f}, linear in trials): "
-                  f"{res['wall_s'] * 150 / T:.0f} s  (target <= 60 s)")
-        else:
-            print("target <= 60 s: " + ("MET" if res["wall_s"] <= 60 else "not met"))
-        if args.torch_loop:
-            import zltorch.fit.controller_search as cs_mod
-            orig = cs_mod.simulate
-            cs_mod.simulate = lambda *a, **kw: orig(*a, compiled=False, **kw)
-            try:
-                old = search_round(64, 8, T, args.moves, seed=0)
-            finally:
-                cs_mod.simulate = orig
-            print(f"torch loop: {old['wall_s']:.1f} s; compiled / torch "
-                  f"{old['wall_s'] / res['wall_s']:.2f}x")
 
-    if not args.skip_avoid:
-        print("\n== 3. python experiments/avoid.py --no-progress (default run) ==")
-        wall, loop_wall = avoid_wall()
-        print(f"wall {wall:.1f} s (the loop: {loop_wall:.1f} s; the rest: statistics, figures, "
-              f"start-up); target <= 10 s: {'MET' if wall <= 10 else 'not met'}")
+def section_round(args: Args) -> None:
+    """2. One round of the controller search (64 sets x 8 reps), compiled (and torch) loop."""
+    T = args.round_trials
+    print(f"\n== 2. search round: 64 ZL sets from ZL_SPACE x 8 reps x {T} trials x "
+          f"{args.moves} moves ==")
+    res = search_round(64, 8, T, args.moves, seed=0)
+    print(f"evaluate: {res['wall_s']:.1f} s ({res['zl_controllers']} ZL controllers, "
+          f"{res['loop_moves']} loop moves, {res['agent_moves']} agent-moves)")
+    if T < 150:
+        print(f"extrapolated to 150 trials (x {150 / T:.2f}, linear in trials): "
+              f"{res['wall_s'] * 150 / T:.0f} s  (target <= 60 s)")
+    else:
+        print("target <= 60 s: " + ("MET" if res["wall_s"] <= 60 else "not met"))
+    if args.torch_loop:
+        import zltorch.fit.controller_search as cs_mod
+        orig = cs_mod.simulate
+        cs_mod.simulate = lambda *a, **kw: orig(*a, compiled=False, **kw)
+        try:
+            old = search_round(64, 8, T, args.moves, seed=0)
+        finally:
+            cs_mod.simulate = orig
+        print(f"torch loop: {old['wall_s']:.1f} s; compiled / torch "
+              f"{old['wall_s'] / res['wall_s']:.2f}x")
+
+
+def section_avoid() -> None:
+    """3. The default avoid.py run, end to end."""
+    print("\n== 3. python experiments/avoid.py --no-progress (default run) ==")
+    wall, loop_wall = avoid_wall()
+    print(f"wall {wall:.1f} s (the loop: {loop_wall:.1f} s; the rest: statistics, figures, "
+          f"start-up); target <= 10 s: {'MET' if wall <= 10 else 'not met'}")
 
 
 if __name__ == "__main__":
