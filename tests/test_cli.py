@@ -94,3 +94,27 @@ def test_every_script_uses_the_convention(script):
     assert fields and all(isinstance(f.value, ast.Call) and getattr(f.value.func, "id", "") == "arg"
                           for f in fields)
     assert any(isinstance(n, ast.FunctionDef) and n.name == "parse_args" for n in tree.body)
+
+
+def test_staged_replaces_out_whole_or_leaves_nothing(tmp_path):
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    with cli.staged(out) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]      # replaced whole
+    with pytest.raises(KeyboardInterrupt):
+        with cli.staged(out) as tmp:
+            (tmp / "half.txt").write_text("half")
+            raise KeyboardInterrupt
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]      # the last result stays
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]        # and no partial folder
+    with pytest.raises(OSError):
+        cli.staged("/proc/zltorch-cannot-create-this/x")              # before any run starts
+
+
+def test_fail_and_interrupted_are_one_line_with_their_status(capsys):
+    assert cli.fail("x.py", "bad --out") == 2
+    assert cli.interrupted("x.py") == 130
+    assert capsys.readouterr().err.splitlines() == ["x.py: error: bad --out",
+                                                    "x.py: interrupted; nothing written"]
