@@ -1,4 +1,5 @@
-"""A modern baseline: Stable-Baselines3 DQN on zltorch/Avoid-v0 at the budget of Gutnisky & Zanutto (2004), §4.3.
+"""A modern baseline: Stable-Baselines3 DQN on zltorch/Avoid-v0 at the budget of Gutnisky & Zanutto
+(2004), §4.3.
 
 Each repetition is a fresh DQN agent trained for exactly --episodes trials (§4.3: 150) of up to
 --moves moves (400) from the start pose; a callback stops learning after the last trial, and the
@@ -22,7 +23,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -41,7 +41,8 @@ from zltorch.experiment import (
     write_rows_csv,
 )
 
-SB3_MISSING = 'experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium: pip install -e ".[rl]"'
+SB3_MISSING = ('experiments/dqn_baseline.py needs Stable-Baselines3 and gymnasium: '
+               'pip install -e ".[rl]"')
 
 
 @dataclass
@@ -162,7 +163,8 @@ def make_recorder(n_episodes: int, schedule: TrialEpsilon):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class TrialRecorder(BaseCallback):
-        """Records each finished trial from the env's info and stops learning after ``n_episodes``."""
+        """Records each finished trial from the env's info and stops learning after
+        ``n_episodes``."""
 
         def __init__(self):
             super().__init__()
@@ -171,7 +173,8 @@ def make_recorder(n_episodes: int, schedule: TrialEpsilon):
         def _on_step(self) -> bool:
             done, info = bool(self.locals["dones"][0]), self.locals["infos"][0]
             if done:  # SB3's VecEnv keeps the info of the trial's last move, before its reset
-                self.rows.append({k: info[k] for k in ("collided", "moves", "forward", "cells", "distance")})
+                self.rows.append({k: info[k]
+                                  for k in ("collided", "moves", "forward", "cells", "distance")})
                 schedule.trial = len(self.rows)
             return len(self.rows) < n_episodes
 
@@ -195,7 +198,8 @@ def run_repetition(args: Args, seed: int) -> list[dict]:
     model.learn(total_timesteps=args.episodes * args.moves + 1, callback=recorder)
     env.close()
     if len(recorder.rows) != args.episodes:
-        raise RuntimeError(f"seed {seed}: {len(recorder.rows)} trials recorded, expected {args.episodes}")
+        raise RuntimeError(f"seed {seed}: {len(recorder.rows)} trials recorded, expected "
+                           f"{args.episodes}")
     return recorder.rows
 
 
@@ -226,8 +230,9 @@ def summarise(rec: Records, args: Args, wall: float) -> dict:
     sd = lambda v: float(v.std(ddof=1)) if len(v) > 1 else 0.0  # noqa: E731
     return {
         "agent": "dqn", "config": asdict(args), "hyperparameters": dqn_kwargs(args),
-        "exploration": f"epsilon-greedy, linear from {args.eps_start} in trial 0 to {args.eps_final} "
-                       f"at trial {args.eps_trials}, then constant; the metric includes it",
+        "exploration": f"epsilon-greedy, linear from {args.eps_start} in trial 0 to "
+                       f"{args.eps_final} at trial {args.eps_trials}, then constant; the metric "
+                       "includes it",
         "last": last,
         "per_rep_last_p_no_collision": succ.tolist(),
         "per_rep_last_p_travel_no_collision": trav.tolist(),
@@ -271,6 +276,7 @@ def plot_curve(rec: Records, args: Args, path: Path) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    seeds = [args.seed + r for r in range(args.reps)]     # repetition r: SB3, env, torch, numpy
     check_arena(args)
     try:
         import stable_baselines3  # noqa: F401
@@ -280,44 +286,53 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     out = Path(args.out or Path("results") / f"dqn-{args.arena}-{Path(args.layout).stem}-"
                                               f"{datetime.now():%Y%m%d-%H%M%S}")
-    tmp = out.parent / f".{out.name}.partial"
     try:
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
+        stage = cli.staged(out)                # an unwritable --out fails before training
     except OSError as err:
-        print(f"error: cannot write to --out {str(out)!r}: {err.strerror or err}", file=sys.stderr)
-        return 2
+        return cli.fail("dqn_baseline.py",
+                        f"cannot write to --out {str(out)!r}: {err.strerror or err}")
     print(f"SB3 DQN, {args.reps} reps x {args.episodes} trials x {args.moves} moves, {args.arena} "
           f"arena, layout {args.layout!r}, observation {args.observation!r}; out {out}")
-    from tqdm.auto import tqdm
-    t0 = time.perf_counter()
     try:
-        reps = [run_repetition(args, args.seed + r)
-                for r in tqdm(range(args.reps), desc="repetitions", disable=not args.progress)]
-        wall = time.perf_counter() - t0
-        rec = to_records(reps)
-        result = ExperimentResult(config=None, names=["dqn"], records={"dqn": rec}, routes={},
-                                  wall_time=wall, loop_moves=int(rec.moves.sum()))
-        write_rows_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
-        write_rows_csv(tmp / "per_episode.csv", episode_rows(rec, args))
-        summary = summarise(rec, args, wall)
-        summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json", "learning_curve.png"]
-        plot_curve(rec, args, tmp / "learning_curve.png")
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+        with stage as tmp:
+            t0 = time.perf_counter()
+            rec = to_records(train(args, seeds))
+            wall = time.perf_counter() - t0
+            summary = write_outputs(rec, args, wall, tmp)
     except KeyboardInterrupt:
-        shutil.rmtree(tmp, ignore_errors=True)
-        print(f"\ninterrupted: nothing written to {out}", file=sys.stderr)
-        return 130
-    if out.exists():  # empty, or --overwrite
-        shutil.rmtree(out)
-    tmp.rename(out)
-    s = summary
-    print(f"last {s['last']} trials: P(no collision) {s['last_p_no_collision']:.3f} (per-rep sd "
-          f"{s['last_p_no_collision_sd']:.3f}), P(travel) {s['last_p_travel_no_collision']:.3f} (sd "
-          f"{s['last_p_travel_no_collision_sd']:.3f}), forward fraction {s['last_forward_fraction']:.2f}, "
-          f"cells {s['last_mean_cells']:.1f}; wall {wall:.0f} s")
+        print(file=sys.stderr)                 # end the progress bar's line first
+        return cli.interrupted("dqn_baseline.py", f"nothing written to {out}")
+    print_summary(summary, wall)
     print(f"wrote {', '.join(summary['files'])} to {out}")
     return 0
+
+
+def train(args: Args, seeds: list[int]) -> list[list[dict]]:
+    """One fresh agent per seed, trained in turn; their per-trial records."""
+    from tqdm.auto import tqdm
+    return [run_repetition(args, seed)
+            for seed in tqdm(seeds, desc="repetitions", disable=not args.progress)]
+
+
+def write_outputs(rec: Records, args: Args, wall: float, tmp: Path) -> dict:
+    """per_trial.csv, per_episode.csv, learning_curve.png and summary.json; the summary."""
+    result = ExperimentResult(config=None, names=["dqn"], records={"dqn": rec}, routes={},
+                              wall_time=wall, loop_moves=int(rec.moves.sum()))
+    write_rows_csv(tmp / "per_trial.csv", per_trial_rows(result, args.travel_cells))
+    write_rows_csv(tmp / "per_episode.csv", episode_rows(rec, args))
+    summary = summarise(rec, args, wall)
+    summary["files"] = ["per_trial.csv", "per_episode.csv", "summary.json",
+                        "learning_curve.png"]
+    plot_curve(rec, args, tmp / "learning_curve.png")
+    (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def print_summary(s: dict, wall: float) -> None:
+    print(f"last {s['last']} trials: P(no collision) {s['last_p_no_collision']:.3f} (per-rep sd "
+          f"{s['last_p_no_collision_sd']:.3f}), P(travel) {s['last_p_travel_no_collision']:.3f} "
+          f"(sd {s['last_p_travel_no_collision_sd']:.3f}), forward fraction "
+          f"{s['last_forward_fraction']:.2f}, cells {s['last_mean_cells']:.1f}; wall {wall:.0f} s")
 
 
 if __name__ == "__main__":

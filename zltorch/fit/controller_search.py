@@ -32,7 +32,7 @@ from ..agents.controllers import FAMILY, QController, ZLController
 from ..agents.qlearning import Q_RANGES, QParams
 from ..experiment import Records, simulate, travelled
 from ..params import NUMERIC_FIELDS, OPTION_FIELDS, PARAMS, ZLParams
-from .search_space import Dimension, search_dimension
+from .dimension import Dimension, search_dimension
 
 ParamsType = Union[ZLParams, QParams]
 UNBOUNDED_W = 1e30      # |W| <= 1e30 clips no finite weight: "none" as a clip (module docstring)
@@ -90,12 +90,8 @@ def params_from_values(family: str, values: Mapping[str, Any],
 
 def trial_values(family: str, trial_params: Mapping[str, Any]) -> dict[str, Any]:
     """``{field: value}`` from an Optuna trial's ``params`` (searched names, e.g. ``1-psi``)."""
-    out = {}
-    for d in SPACES[family]:
-        if d.name in trial_params:
-            v = trial_params[d.name]
-            out[d.field] = v if d.choices else d.to_value(v)
-    return out
+    return {d.field: d.from_trial(trial_params[d.name]) for d in SPACES[family]
+            if d.name in trial_params}
 
 
 # ----------------------------------------------------------------------------------------------
