@@ -46,10 +46,23 @@ import torch
 
 from ..move import MoveRandom, run_move
 from ..network import Relaxation, initial_state
-from ..params import RANGES, ZLParams
+from ..params import ZLParams
 from .choices import ChoiceData
 from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported
-from .search_space import FIT_DIMENSIONS, Dimension as FitParam
+from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
+    DEFAULT_FIT,
+    DEFAULT_RELAX,
+    FIT_SPACE,
+    FITTING_BASE,
+    OUTCOME_US,
+    FitParam,
+    TaskMapping,
+    check_names as _check_names,
+    parse_fit_names,
+    theta_to_values,
+    values_to_theta,
+    zl_params_from_values,
+)
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
@@ -57,123 +70,6 @@ __all__ = [
     "zl_loglik", "ZLFit", "fit_zl", "simulate_zl_bandit",
 ]
 
-
-# ------------------------------------------------------------------------------------------------
-# The declared parameter space
-# ------------------------------------------------------------------------------------------------
-#: The fittable parameters: every ZL parameter with a ``fit`` row in the table
-#: (zltorch.params.PARAMS, derived in zltorch.fit.search_space.FIT_DIMENSIONS, the same bounds as
-#: Optuna's default space) and the two of the choice rule.  Ψ is fitted as log(1 - ψ).
-FIT_SPACE: dict[str, FitParam] = {
-    **FIT_DIMENSIONS,
-    "temperature": FitParam("temperature", 0.01, 10.0, True, default=0.3, sample_low=0.05,
-                            sample_high=1.0,
-                            doc="softmax temperature of the choice rule on Y(t*)"),
-    "lapse": FitParam("lapse", 1e-4, 0.5, True, default=0.01, sample_low=0.005, sample_high=0.1,
-                      doc="lapse rate: probability of a uniformly random choice"),
-}
-for _p in FIT_SPACE.values():  # legality against the network's declared ranges
-    if _p.field in RANGES:
-        _p.validate()
-    _lo, _hi = _p.bounds
-    assert _lo <= _p.sample_low < _p.sample_high <= _hi, _p
-
-#: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
-DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
-
-
-def parse_fit_names(spec: Optional[str]) -> tuple[str, ...]:
-    """The fitted parameters named by a comma-separated ``spec`` (None: DEFAULT_FIT).
-
-    Raises ValueError naming an unknown parameter, or where 'temperature' (the choice rule's
-    own parameter) is missing."""
-    if spec is None:
-        return DEFAULT_FIT
-    names = tuple(s.strip() for s in spec.split(",") if s.strip())
-    for n in names:
-        if n not in FIT_SPACE:
-            raise ValueError(f"unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
-    if "temperature" not in names:
-        raise ValueError(f"{spec!r} must include 'temperature'")
-    return names
-
-#: The relaxation of Eq. 9 used for fitting (docs/fitting.md).
-DEFAULT_RELAX = Relaxation(omega_temperature=0.05, mean_field_pick=True)
-
-#: Table 3, with no exploration noise (teacher forcing: the subject's choice is executed).
-FITTING_BASE = ZLParams(explore_noise=0.0, random_response_prob=0.0)
-
-OUTCOME_US = ("win_appetitive", "loss_aversive")
-
-
-@dataclass(frozen=True)
-class TaskMapping:
-    """How a choice task becomes ZL moves (module docstring).
-
-    outcome_us: "win_appetitive" or "loss_aversive". use_cues: one CS per cue (True), a single
-    task CS (False), or decided by the data (None: cues if the data have more than one)."""
-
-    outcome_us: str = "win_appetitive"
-    use_cues: Optional[bool] = None
-
-    def __post_init__(self):
-        if self.outcome_us not in OUTCOME_US:
-            raise ValueError(f"TaskMapping.outcome_us: {self.outcome_us!r}; expected one of {OUTCOME_US}")
-
-    @property
-    def aversive(self) -> bool:
-        return self.outcome_us == "loss_aversive"
-
-    def n_cs(self, n_cues: int) -> int:
-        return (n_cues if self._cues(n_cues) else 1) + 1
-
-    def _cues(self, n_cues: int) -> bool:
-        return (n_cues > 1) if self.use_cues is None else bool(self.use_cues)
-
-    def cs(self, cues: torch.Tensor, n_cues: int, cs_int: torch.Tensor, cx_int: torch.Tensor) -> torch.Tensor:
-        """(B, n_cs) CS intensities for cues (B,) long: [cue one-hot or task CS] * cs_intensity, CX."""
-        B = cues.shape[0]
-        if self._cues(n_cues):
-            task = torch.nn.functional.one_hot(cues, n_cues).to(cs_int.dtype)
-        else:
-            task = torch.ones(B, 1, dtype=cs_int.dtype)
-        return torch.cat([task * cs_int[:, None], cx_int[:, None]], dim=1)
-
-    def us(self, outcome: torch.Tensor, us_int: torch.Tensor) -> torch.Tensor:
-        """(B,) US intensity of an outcome (B,)."""
-        mag = outcome.clamp(min=0) if not self.aversive else (-outcome).clamp(min=0)
-        return us_int * mag
-
-
-# ------------------------------------------------------------------------------------------------
-# Transforms
-# ------------------------------------------------------------------------------------------------
-def _check_names(names: Sequence[str]) -> tuple[str, ...]:
-    names = tuple(names)
-    for n in names:
-        if n not in FIT_SPACE:
-            raise ValueError(f"fitted parameter {n!r} is not declared; known: {sorted(FIT_SPACE)}")
-    if len(set(names)) != len(names):
-        raise ValueError(f"fitted parameters {names} repeat a name")
-    if "temperature" not in names:
-        raise ValueError(f"fitted parameters {names} must include 'temperature'")
-    return names
-
-
-def theta_to_values(theta: torch.Tensor, names: Sequence[str]) -> dict[str, torch.Tensor]:
-    """(B, k) unconstrained θ -> {name: (B,) natural value}."""
-    return {n: FIT_SPACE[n].to_natural(theta[:, i]) for i, n in enumerate(names)}
-
-
-def values_to_theta(values: dict, names: Sequence[str], dtype=torch.float64) -> torch.Tensor:
-    """{name: (B,) value} -> (B, k) θ (values clamped just inside the bounds)."""
-    return torch.stack([FIT_SPACE[n].to_theta(values[n]).to(dtype) for n in names], dim=1)
-
-
-def zl_params_from_values(values: dict, base: ZLParams = FITTING_BASE) -> tuple[ZLParams, torch.Tensor, Optional[torch.Tensor]]:
-    """Split fitted values into (ZLParams with per-agent tensors, temperature (B,), lapse or None)."""
-    net = {k: v for k, v in values.items() if k not in ("temperature", "lapse")}
-    return base.replace(**net), values["temperature"], values.get("lapse")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -286,7 +182,8 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
         res, y_star = _move(params, state, cs, us, choice, mapping, relax, n_r)
         logp = _choice_logprobs(y_star, temperature, lapse)
         valid = mask[:, t]
-        out.append(torch.where(valid, logp.gather(1, choice[:, None])[:, 0], torch.zeros((), dtype=dtype)))
+        chosen = logp.gather(1, choice[:, None])[:, 0]
+        out.append(torch.where(valid, chosen, torch.zeros((), dtype=dtype)))
         state = state.merge(res.state, valid) if not bool(valid.all()) else res.state
         if callback is not None:
             callback(t)
@@ -381,7 +278,8 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     if init_values:
         init.update(init_values)
     for i, n in enumerate(names):
-        theta0[0, :, i] = FIT_SPACE[n].to_theta(torch.as_tensor(init[n], dtype=torch.float64).expand(S))
+        start = torch.as_tensor(init[n], dtype=torch.float64).expand(S)
+        theta0[0, :, i] = FIT_SPACE[n].to_theta(start)
     theta0 = theta0[None].expand(M, K, S, k).reshape(B, k).to(dtype)
     agent_subject = torch.arange(S).repeat(M * K)
     agent_mask = torch.stack(masks)[:, None].expand(M, K, S, T).reshape(B, T).to(dtype)
@@ -446,7 +344,8 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
 @torch.no_grad()
 def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 100, *,
                        generator: Optional[torch.Generator] = None, base: ZLParams = FITTING_BASE,
-                       mapping: TaskMapping = TaskMapping(), relax: Optional[Relaxation] = DEFAULT_RELAX,
+                       mapping: TaskMapping = TaskMapping(),
+                       relax: Optional[Relaxation] = DEFAULT_RELAX,
                        win: float = 1.0, loss: float = -1.0, dtype=torch.float64,
                        progress: bool = False, backend: str = "auto") -> ChoiceData:
     """Simulate B relaxed-ZL agents on a bandit; values {name: (B,)} as :func:`fit_zl` returns.
@@ -502,11 +401,13 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     ar = torch.arange(B)
     for t in rng:
         dummy = torch.zeros(B, dtype=torch.long)
-        _, y_star = _move(params, state, cs, torch.zeros(B, dtype=dtype), dummy, mapping, relax, n_r)
+        no_us = torch.zeros(B, dtype=dtype)
+        _, y_star = _move(params, state, cs, no_us, dummy, mapping, relax, n_r)
         probs = _choice_logprobs(y_star, temp, lapse).exp()
         choice = (u[t][:, None] > probs.cumsum(dim=1)).sum(dim=1).clamp(max=n_r - 1)
         o = arm_outcome[t, ar, choice]
-        res, _ = _move(params, state, cs, mapping.us(o, tp.us_intensity), choice, mapping, relax, n_r)
+        us = mapping.us(o, tp.us_intensity)
+        res, _ = _move(params, state, cs, us, choice, mapping, relax, n_r)
         state = res.state
         resp[:, t], outc[:, t] = choice, o
     return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])

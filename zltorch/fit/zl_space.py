@@ -1,0 +1,146 @@
+"""The relaxed ZL choice model's declarations: the fitted parameters and their transforms, the
+relaxation, the base parameters and the task mapping (docs/fitting.md, "Fitting choice data by
+gradient"); used by the likelihood (zltorch.fit.likelihood, which re-exports every name) and the
+fused kernel's wrapper (zltorch.fit.fused).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import torch
+
+from ..network import Relaxation
+from ..params import RANGES, ZLParams
+from .search_space import FIT_DIMENSIONS, Dimension as FitParam
+
+__all__ = [
+    "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
+    "OUTCOME_US", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
+    "zl_params_from_values",
+]
+
+# ------------------------------------------------------------------------------------------------
+# The declared parameter space
+# ------------------------------------------------------------------------------------------------
+#: The fittable parameters: every ZL parameter with a ``fit`` row in the table
+#: (zltorch.params.PARAMS, derived in zltorch.fit.search_space.FIT_DIMENSIONS, the same bounds as
+#: Optuna's default space) and the two of the choice rule.  Ψ is fitted as log(1 - ψ).
+FIT_SPACE: dict[str, FitParam] = {
+    **FIT_DIMENSIONS,
+    "temperature": FitParam("temperature", 0.01, 10.0, True, default=0.3, sample_low=0.05,
+                            sample_high=1.0,
+                            doc="softmax temperature of the choice rule on Y(t*)"),
+    "lapse": FitParam("lapse", 1e-4, 0.5, True, default=0.01, sample_low=0.005, sample_high=0.1,
+                      doc="lapse rate: probability of a uniformly random choice"),
+}
+for _p in FIT_SPACE.values():  # legality against the network's declared ranges
+    if _p.field in RANGES:
+        _p.validate()
+    _lo, _hi = _p.bounds
+    assert _lo <= _p.sample_low < _p.sample_high <= _hi, _p
+
+#: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
+DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
+
+
+def parse_fit_names(spec: Optional[str]) -> tuple[str, ...]:
+    """The fitted parameters named by a comma-separated ``spec`` (None: DEFAULT_FIT).
+
+    Raises ValueError naming an unknown parameter, or where 'temperature' (the choice rule's
+    own parameter) is missing."""
+    if spec is None:
+        return DEFAULT_FIT
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    for n in names:
+        if n not in FIT_SPACE:
+            raise ValueError(f"unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
+    if "temperature" not in names:
+        raise ValueError(f"{spec!r} must include 'temperature'")
+    return names
+
+#: The relaxation of Eq. 9 used for fitting (docs/fitting.md).
+DEFAULT_RELAX = Relaxation(omega_temperature=0.05, mean_field_pick=True)
+
+#: Table 3, with no exploration noise (teacher forcing: the subject's choice is executed).
+FITTING_BASE = ZLParams(explore_noise=0.0, random_response_prob=0.0)
+
+OUTCOME_US = ("win_appetitive", "loss_aversive")
+
+
+@dataclass(frozen=True)
+class TaskMapping:
+    """How a choice task becomes ZL moves (module docstring).
+
+    outcome_us: "win_appetitive" or "loss_aversive". use_cues: one CS per cue (True), a single
+    task CS (False), or decided by the data (None: cues if the data have more than one)."""
+
+    outcome_us: str = "win_appetitive"
+    use_cues: Optional[bool] = None
+
+    def __post_init__(self):
+        if self.outcome_us not in OUTCOME_US:
+            raise ValueError(f"TaskMapping.outcome_us: {self.outcome_us!r}; expected one of "
+                             f"{OUTCOME_US}")
+
+    @property
+    def aversive(self) -> bool:
+        return self.outcome_us == "loss_aversive"
+
+    def n_cs(self, n_cues: int) -> int:
+        return (n_cues if self._cues(n_cues) else 1) + 1
+
+    def _cues(self, n_cues: int) -> bool:
+        return (n_cues > 1) if self.use_cues is None else bool(self.use_cues)
+
+    def cs(self, cues: torch.Tensor, n_cues: int, cs_int: torch.Tensor,
+           cx_int: torch.Tensor) -> torch.Tensor:
+        """(B, n_cs) CS intensities for cues (B,) long: [cue one-hot or task CS] *
+        cs_intensity, then CX."""
+        B = cues.shape[0]
+        if self._cues(n_cues):
+            task = torch.nn.functional.one_hot(cues, n_cues).to(cs_int.dtype)
+        else:
+            task = torch.ones(B, 1, dtype=cs_int.dtype)
+        return torch.cat([task * cs_int[:, None], cx_int[:, None]], dim=1)
+
+    def us(self, outcome: torch.Tensor, us_int: torch.Tensor) -> torch.Tensor:
+        """(B,) US intensity of an outcome (B,)."""
+        mag = outcome.clamp(min=0) if not self.aversive else (-outcome).clamp(min=0)
+        return us_int * mag
+
+
+# ------------------------------------------------------------------------------------------------
+# Transforms
+# ------------------------------------------------------------------------------------------------
+def check_names(names: Sequence[str]) -> tuple[str, ...]:
+    names = tuple(names)
+    for n in names:
+        if n not in FIT_SPACE:
+            raise ValueError(f"fitted parameter {n!r} is not declared; known: {sorted(FIT_SPACE)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"fitted parameters {names} repeat a name")
+    if "temperature" not in names:
+        raise ValueError(f"fitted parameters {names} must include 'temperature'")
+    return names
+
+
+def theta_to_values(theta: torch.Tensor, names: Sequence[str]) -> dict[str, torch.Tensor]:
+    """(B, k) unconstrained θ -> {name: (B,) natural value}."""
+    return {n: FIT_SPACE[n].to_natural(theta[:, i]) for i, n in enumerate(names)}
+
+
+def values_to_theta(values: dict, names: Sequence[str], dtype=torch.float64) -> torch.Tensor:
+    """{name: (B,) value} -> (B, k) θ (values clamped just inside the bounds)."""
+    return torch.stack([FIT_SPACE[n].to_theta(values[n]).to(dtype) for n in names], dim=1)
+
+
+def zl_params_from_values(values: dict, base: ZLParams = FITTING_BASE
+                          ) -> tuple[ZLParams, torch.Tensor, Optional[torch.Tensor]]:
+    """Split fitted values into (ZLParams with per-agent tensors, temperature (B,), lapse or
+    None)."""
+    net = {k: v for k, v in values.items() if k not in ("temperature", "lapse")}
+    return base.replace(**net), values["temperature"], values.get("lapse")
+
+
