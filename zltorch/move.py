@@ -180,9 +180,12 @@ def _use_fused(backend: str, state: ZLState, params: ZLParams, record: bool = Fa
 
 def _torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
                 rand: MoveRandom, aversive: bool = True, record: bool = False,
-                relax: Optional[Relaxation] = None) -> MoveResult:
+                relax: Optional[Relaxation] = None,
+                fire_at: Optional[torch.Tensor] = None) -> MoveResult:
     """The reference move: a Python loop over the 60 steps of :func:`zl_step`, batched over
-    agents, differentiable through its continuous parts."""
+    agents, differentiable through its continuous parts.  ``fire_at`` (B,) long: the response
+    is triggered exactly at that step of the CS window and at no other (the likelihood of ZL's
+    own choice rule, zltorch.fit.zl_rule, sets the firing step itself)."""
     B = state.batch_size
     dt = state.t_us.dtype
     tp = params.as_tensors(B, dt)
@@ -212,7 +215,10 @@ def _torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch
         can = ~responded if in_cs else torch.zeros(B, dtype=torch.bool)
         force = None
         ovr = override
-        if t == params.cs_steps - 1 and params.no_response == "random":
+        if fire_at is not None:
+            force = fire_at == t
+            can = can & force
+        elif t == params.cs_steps - 1 and params.no_response == "random":
             force = ~responded
             ovr = torch.where(force, forced_override, override)
         out, state = zl_step(tp, aversive, cs_t, us_t, state,

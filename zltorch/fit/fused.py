@@ -50,7 +50,7 @@ def _grad_names(params: ZLParams) -> tuple[str, ...]:
 
 
 def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Optional[Relaxation],
-                      tensors=()) -> Optional[str]:
+                      tensors=(), rule: str = "softmax") -> Optional[str]:
     """Why the kernel cannot compute this likelihood (None: it can)."""
     if not fit_kernel.fit_available():
         return "the compiled kernel is not available"
@@ -67,6 +67,10 @@ def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Option
                 f"{kernels.MAX_R})")
     if relax is None or not relax.mean_field_pick:
         return "the exact pick of Eq. 9 (the kernel computes the mean-field pick)"
+    if rule == "zl" and n_r != 2:
+        return f"ZL's choice rule with {n_r} responses (implemented for two)"
+    if rule == "zl" and params.cs_steps > 128:
+        return f"ZL's choice rule with a CS window of {params.cs_steps} steps (at most 128)"
     if params.no_response != "random":
         return "no_response='wasted' (the choice likelihood needs a response every move)"
     grads = _grad_names(params)
@@ -94,19 +98,22 @@ def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor,
 
 
 def _ints(params: ZLParams, B: int, T: int, n_cs: int, n_r: int, K: int, aversive: bool,
-          simulate: bool, has_lapse: bool) -> dict:
+          simulate: bool, has_lapse: bool, rule: str) -> dict:
     return dict(B=B, T=T, n_cs=n_cs, n_r=n_r, S=params.move_steps, cs_steps=params.cs_steps,
                 resp_steps=params.response_steps, us_steps=params.us_steps,
                 trace_reset_move=params.trace_reset == "move", clip=params.w_bound == "clip",
-                aversive=aversive, K=K, simulate=simulate, has_lapse=has_lapse)
+                aversive=aversive, K=K, simulate=simulate, has_lapse=has_lapse,
+                rule=fit_kernel.RULES[rule])
 
 
 @dataclass
 class FusedPass:
-    """What one kernel pass returns: logp (B, T); score (B, T, K + 2) d logp / d(names...,
-    temperature, lapse) (None when not asked); response_step (B, T) the decision step t*;
-    margin (B, T) the smallest |max_j Y_j - mu| where a response could have been triggered
-    (how close t* came to another step); y_star (B, T, n_r) Y(t*); choice (B, T)."""
+    """What one kernel pass returns: logp (B, T); score (B, T, K + 2) d logp / d(names..., the
+    rule's parameter (temperature or noise sd), lapse) (None when not asked); response_step
+    (B, T) the firing step; margin (B, T) how close that step came to another (softmax rule: the
+    smallest |max_j Y_j - mu| where a response could have been triggered; ZL rule: the log-odds
+    of the firing step against the next best); y_star (B, T, n_r) Y at the firing step;
+    choice (B, T)."""
 
     names: tuple
     logp: torch.Tensor
@@ -117,10 +124,10 @@ class FusedPass:
     choice: torch.Tensor
 
 
-def _run(params: ZLParams, names: tuple, temperature: torch.Tensor, lapse: Optional[torch.Tensor],
+def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Optional[torch.Tensor],
          cs: torch.Tensor, us_if: torch.Tensor, choice: torch.Tensor, mask: torch.Tensor,
          n_cs: int, aversive: bool, relax: Relaxation, scores: bool,
-         u: Optional[torch.Tensor] = None) -> FusedPass:
+         u: Optional[torch.Tensor] = None, rule: str = "softmax") -> FusedPass:
     B, T, n_r = us_if.shape
     f64 = torch.float64
     tp = params.as_tensors(B, f64)
@@ -134,26 +141,26 @@ def _run(params: ZLParams, names: tuple, temperature: torch.Tensor, lapse: Optio
     choice = choice.to(torch.long).contiguous().clone()
     tensors = dict(
         tan_rows=torch.tensor([_ROW[n] for n in names] or [0], dtype=torch.long),
-        params=table, temperature=temperature.detach().to(f64).contiguous(),
+        params=table, rule_param=rule_param.detach().to(f64).contiguous(),
         lapse=None if lapse is None else lapse.detach().to(f64).contiguous(),
         in_t_cs=state.t_cs, in_t_us=state.t_us, in_t_r=state.t_r, in_vx=state.vx,
         in_w=state.w.contiguous(), in_r_active=state.r_active, in_r_left=state.r_left,
         cs=cs.to(f64).contiguous(), us_if=us_if.to(f64).contiguous(), choice=choice,
         mask=mask.to(torch.bool).contiguous(),
         u=None if u is None else u.to(f64).contiguous(), **out)
-    ints = _ints(params, B, T, n_cs, n_r, K, aversive, u is not None, lapse is not None)
+    ints = _ints(params, B, T, n_cs, n_r, K, aversive, u is not None, lapse is not None, rule)
     fit_kernel.fit_pass(ints, relax.omega_temperature, tensors)
     return FusedPass(names=names, choice=choice, **out)
 
 
 class ZLChoiceLogProb(torch.autograd.Function):
     """(B, T) log-probabilities of the observed choices; differentiable in the parameters that
-    require grad (``names``), the temperature and the lapse.  Call through
+    require grad (``names``), the choice rule's parameter and the lapse.  Call through
     :func:`fused_trial_logprobs`."""
 
     @staticmethod
-    def forward(ctx, run_kwargs, holder, temperature, lapse, *param_tensors):
-        res = _run(scores=True, temperature=temperature, lapse=lapse, **run_kwargs)
+    def forward(ctx, run_kwargs, holder, rule_param, lapse, *param_tensors):
+        res = _run(scores=True, rule_param=rule_param, lapse=lapse, **run_kwargs)
         ctx.save_for_backward(res.score)
         ctx.has_lapse = lapse is not None
         holder.append(res)
@@ -168,14 +175,15 @@ class ZLChoiceLogProb(torch.autograd.Function):
         return (None, None, g[:, K], g[:, K + 1] if ctx.has_lapse else None) + grads_params
 
 
-def fused_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
+def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                          agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor],
                          mapping, relax: Relaxation, dtype: torch.dtype,
-                         return_pass: bool = False):
+                         rule: str = "softmax", return_pass: bool = False):
     """(B, T) log-probability of each agent's choice on each trial (0 on padding), as
-    zl_trial_logprobs computes it on the torch path; differentiable (ZLChoiceLogProb).  The
-    caller has checked :func:`fused_unsupported`.  With ``return_pass`` also the FusedPass
-    (decision steps, margins, Y(t*), scores)."""
+    zl_trial_logprobs computes it on the torch path; differentiable (ZLChoiceLogProb).
+    rule_param: the temperature (softmax rule) or the noise sd (``rule="zl"``). The caller has
+    checked :func:`fused_unsupported`.  With ``return_pass`` also the FusedPass (firing steps,
+    margins, Y at the firing step, scores)."""
     B = agent_subject.shape[0]
     f64 = torch.float64
     tp = params.as_tensors(B, f64)
@@ -183,21 +191,22 @@ def fused_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: Choi
     cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
     run_kwargs = dict(params=params, names=names, cs=cs, us_if=us_if,
                       choice=data.responses[agent_subject], mask=data.mask[agent_subject],
-                      n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax)
-    temperature = torch.as_tensor(temperature).to(f64).expand(B)
+                      n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax,
+                      rule=rule)
+    rule_param = torch.as_tensor(rule_param).to(f64).expand(B)
     if lapse is not None:
         lapse = torch.as_tensor(lapse).to(f64).expand(B)
     grad_inputs = [getattr(tp, n) for n in names]
-    needs = torch.is_grad_enabled() and (temperature.requires_grad
+    needs = torch.is_grad_enabled() and (rule_param.requires_grad
                                          or (lapse is not None and lapse.requires_grad)
                                          or bool(names))
     if needs:
         holder: list = []
-        logp = ZLChoiceLogProb.apply(run_kwargs, holder, temperature, lapse, *grad_inputs)
+        logp = ZLChoiceLogProb.apply(run_kwargs, holder, rule_param, lapse, *grad_inputs)
         res = holder[0]
     else:
         run_kwargs["names"] = ()
-        res = _run(scores=False, temperature=temperature, lapse=lapse, **run_kwargs)
+        res = _run(scores=False, rule_param=rule_param, lapse=lapse, **run_kwargs)
         logp = res.logp
     logp = logp.to(dtype)
     if return_pass:
@@ -205,36 +214,37 @@ def fused_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: Choi
     return logp
 
 
-def fused_scores(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
+def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                  agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor], mapping,
-                 relax: Relaxation, names: tuple) -> FusedPass:
+                 relax: Relaxation, names: tuple, rule: str = "softmax") -> FusedPass:
     """One pass that returns each trial's log-probability and its score, d log p_t /
-    d(names..., temperature, lapse) on the natural scale of each parameter (``names``: kernel
-    parameters; no autograd involved)."""
+    d(names..., the rule's parameter, lapse) on the natural scale of each parameter (``names``:
+    kernel parameters; no autograd involved)."""
     B = agent_subject.shape[0]
     for n in names:
         if n not in _ROW:
             raise ValueError(f"scores for {n!r}: not a kernel parameter ({', '.join(_ROW)})")
     cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
-    temperature = torch.as_tensor(temperature, dtype=torch.float64).expand(B)
+    rule_param = torch.as_tensor(rule_param, dtype=torch.float64).expand(B)
     if lapse is not None:
         lapse = torch.as_tensor(lapse, dtype=torch.float64).expand(B)
-    return _run(params, tuple(names), temperature, lapse, cs, us_if,
+    return _run(params, tuple(names), rule_param, lapse, cs, us_if,
                 data.responses[agent_subject], data.mask[agent_subject],
-                mapping.n_cs(data.n_cues), mapping.aversive, relax, scores=True)
+                mapping.n_cs(data.n_cues), mapping.aversive, relax, scores=True, rule=rule)
 
 
 @torch.no_grad()
-def fused_simulate(params: ZLParams, temperature: torch.Tensor, lapse: Optional[torch.Tensor],
+def fused_simulate(params: ZLParams, rule_param: torch.Tensor, lapse: Optional[torch.Tensor],
                    cs: torch.Tensor, us_if: torch.Tensor, u: torch.Tensor, *, aversive: bool,
-                   relax: Relaxation) -> FusedPass:
-    """Simulate B agents through T trials: at each trial's decision step the choice is drawn from
-    the same rule (inverse CDF of the uniform ``u`` (B, T)); the US is us_if[b, t, choice].
-    cs (B, T, n_cs), us_if (B, T, n_r).  Returns the FusedPass (``choice`` the drawn choices)."""
+                   relax: Relaxation, rule: str = "softmax") -> FusedPass:
+    """Simulate B agents through T trials: the choice is drawn from the rule with the uniform
+    ``u`` (B, T) (softmax: at the decision step; ZL rule: the firing step and the response
+    together); the US is us_if[b, t, choice].  cs (B, T, n_cs), us_if (B, T, n_r).  Returns the
+    FusedPass (``choice`` the drawn choices, ``response_step`` their firing steps)."""
     B, T, n_r = us_if.shape
-    temperature = torch.as_tensor(temperature, dtype=torch.float64).expand(B)
+    rule_param = torch.as_tensor(rule_param, dtype=torch.float64).expand(B)
     if lapse is not None:
         lapse = torch.as_tensor(lapse, dtype=torch.float64).expand(B)
-    return _run(params, (), temperature, lapse, cs, us_if, torch.zeros(B, T, dtype=torch.long),
+    return _run(params, (), rule_param, lapse, cs, us_if, torch.zeros(B, T, dtype=torch.long),
                 torch.ones(B, T, dtype=torch.bool), cs.shape[2], aversive, relax, scores=False,
-                u=u)
+                u=u, rule=rule)

@@ -49,6 +49,7 @@ from ..network import Relaxation, initial_state
 from ..params import ZLParams
 from .choices import ChoiceData
 from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported
+from .zl_rule import lapse_mix, zl_rule_move
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
     DEFAULT_FIT,
     DEFAULT_RELAX,
@@ -58,7 +59,9 @@ from .zl_space import (  # noqa: F401  (re-exported: the public names of the cho
     FitParam,
     TaskMapping,
     check_names as _check_names,
+    default_fit,
     parse_fit_names,
+    rule_param as rule_param_name,
     theta_to_values,
     values_to_theta,
     zl_params_from_values,
@@ -111,14 +114,14 @@ _warned: set = set()
 
 
 def _choose_backend(backend: str, params: ZLParams, data: ChoiceData, mapping: TaskMapping,
-                    relax: Optional[Relaxation], tensors) -> str:
+                    relax: Optional[Relaxation], tensors, rule: str = "softmax") -> str:
     """"fused" where the kernel can compute this likelihood, else "torch" ("auto": with one
     warning naming the reason, unless the kernel is simply not built; "fused": a ValueError)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend: {backend!r}; expected one of {BACKENDS}")
     if backend == "torch":
         return "torch"
-    why = fused_unsupported(params, data, mapping, relax, tensors)
+    why = fused_unsupported(params, data, mapping, relax, tensors, rule)
     if why is None:
         return "fused"
     if backend == "fused":
@@ -130,16 +133,20 @@ def _choose_backend(backend: str, params: ZLParams, data: ChoiceData, mapping: T
     return "torch"
 
 
-def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceData,
+def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                       agent_subject: Optional[torch.Tensor] = None, *,
                       lapse: Optional[torch.Tensor] = None, mapping: TaskMapping = TaskMapping(),
                       relax: Optional[Relaxation] = DEFAULT_RELAX,
                       dtype: torch.dtype = torch.float64, backend: str = "auto",
+                      choice_rule: str = "softmax",
                       callback: Optional[Callable[[int], None]] = None) -> torch.Tensor:
     """(B, T) log-probability of each subject's choice on each trial (0 on padding).
 
     params: ZLParams whose per-agent tensors have length B (e.g. from
-    :func:`zl_params_from_values`); temperature (B,), lapse (B,) or None.
+    :func:`zl_params_from_values`); rule_param (B,): the choice rule's parameter, the softmax
+    temperature (``choice_rule="softmax"``: softmax of Y at the decision step, the stand-in) or
+    the noise sd s of ZL's own rule (``choice_rule="zl"``: Eq. 8's threshold crossing with
+    Gaussian noise, zltorch.fit.zl_rule); lapse (B,) or None.
     agent_subject (B,) long: which subject of ``data`` agent b plays (default: agent b = subject
     b), so that one batch holds every subject x start. The network state runs through every real
     trial; pick trials out of the result with a mask (held-out trials, train trials).
@@ -159,14 +166,18 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
     n_r = data.n_responses
     if int(data.responses.max()) >= n_r or int(data.responses.min()) < 0:
         raise ValueError(f"responses outside 0..{n_r - 1}")
-    temperature = torch.as_tensor(temperature, dtype=dtype).expand(B)
+    rule_param = torch.as_tensor(rule_param, dtype=dtype).expand(B)
     if lapse is not None:
         lapse = torch.as_tensor(lapse, dtype=dtype).expand(B)
-    tensors = (temperature, lapse, data.outcomes,
+    rule_param_name(choice_rule)   # a known rule
+    if choice_rule == "zl" and n_r != 2:
+        raise ValueError(f"ZL's choice rule is implemented for two responses; the data have "
+                         f"{n_r} (use choice_rule='softmax')")
+    tensors = (rule_param, lapse, data.outcomes,
                *(v for v in params.numeric().values() if isinstance(v, torch.Tensor)))
-    if _choose_backend(backend, params, data, mapping, relax, tensors) == "fused":
-        return fused_trial_logprobs(params, temperature, data, agent_subject, lapse=lapse,
-                                    mapping=mapping, relax=relax, dtype=dtype)
+    if _choose_backend(backend, params, data, mapping, relax, tensors, choice_rule) == "fused":
+        return fused_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
+                                    mapping=mapping, relax=relax, dtype=dtype, rule=choice_rule)
     tp = params.as_tensors(B, dtype)
     n_cs = mapping.n_cs(data.n_cues)
     state = initial_state(B, n_cs, n_r, params, dtype=dtype)
@@ -179,12 +190,18 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
         choice = resp[:, t]
         cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
         us = mapping.us(outc[:, t], tp.us_intensity)
-        res, y_star = _move(params, state, cs, us, choice, mapping, relax, n_r)
-        logp = _choice_logprobs(y_star, temperature, lapse)
+        if choice_rule == "zl":
+            log_p, _, new_state = zl_rule_move(params, tp, state, cs, us, choice,
+                                               mapping.aversive, relax, rule_param)
+            chosen = lapse_mix(log_p, lapse, n_r)
+        else:
+            res, y_star = _move(params, state, cs, us, choice, mapping, relax, n_r)
+            logp = _choice_logprobs(y_star, rule_param, lapse)
+            chosen = logp.gather(1, choice[:, None])[:, 0]
+            new_state = res.state
         valid = mask[:, t]
-        chosen = logp.gather(1, choice[:, None])[:, 0]
         out.append(torch.where(valid, chosen, torch.zeros((), dtype=dtype)))
-        state = state.merge(res.state, valid) if not bool(valid.all()) else res.state
+        state = state.merge(new_state, valid) if not bool(valid.all()) else new_state
         if callback is not None:
             callback(t)
     return torch.stack(out, dim=1)
@@ -193,8 +210,9 @@ def zl_trial_logprobs(params: ZLParams, temperature: torch.Tensor, data: ChoiceD
 def zl_loglik(values: dict, data: ChoiceData, trial_mask: Optional[torch.Tensor] = None, *,
               base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
               relax: Optional[Relaxation] = DEFAULT_RELAX, dtype=torch.float64,
-              backend: str = "auto") -> torch.Tensor:
-    """(S,) log-likelihood of each subject under per-subject values {name: (S,) or float}.
+              backend: str = "auto", choice_rule: str = "softmax") -> torch.Tensor:
+    """(S,) log-likelihood of each subject under per-subject values {name: (S,) or float}
+    (the choice rule's parameter among them: "temperature", or "choice_noise" for the ZL rule).
 
     trial_mask (S, T) bool: trials whose terms are summed (default: every real trial); the state
     runs through all of them.
@@ -206,9 +224,9 @@ def zl_loglik(values: dict, data: ChoiceData, trial_mask: Optional[torch.Tensor]
     """
     S = data.n_subjects
     vals = {k: torch.as_tensor(v, dtype=dtype).expand(S) for k, v in values.items()}
-    params, temp, lapse = zl_params_from_values(vals, base)
-    lp = zl_trial_logprobs(params, temp, data, lapse=lapse, mapping=mapping, relax=relax,
-                           dtype=dtype, backend=backend)
+    params, rule_param, lapse = zl_params_from_values(vals, base, choice_rule)
+    lp = zl_trial_logprobs(params, rule_param, data, lapse=lapse, mapping=mapping, relax=relax,
+                           dtype=dtype, backend=backend, choice_rule=choice_rule)
     m = data.mask if trial_mask is None else (data.mask & trial_mask)
     return (lp * m.to(dtype)).sum(dim=1)
 
@@ -249,7 +267,7 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
            seed: int = 0, base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
            relax: Optional[Relaxation] = DEFAULT_RELAX, dtype: torch.dtype = torch.float64,
            progress: bool = False, init_values: Optional[dict] = None,
-           backend: str = "auto") -> list[ZLFit]:
+           backend: str = "auto", choice_rule: str = "softmax") -> list[ZLFit]:
     """Fit the named parameters per subject by maximum likelihood with Adam, for each trial mask.
 
     One batched run holds every (mask, start, subject) as an agent, B = len(masks) x n_starts x S:
@@ -260,7 +278,9 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     likelihood is piecewise smooth, so Adam's last iterate is not always its best). Returns one
     :class:`ZLFit` per mask (default: one mask, every real trial).
     """
-    names = _check_names(names)
+    if names is DEFAULT_FIT:
+        names = default_fit(choice_rule)
+    names = _check_names(names, choice_rule)
     if n_starts < 1:
         raise ValueError(f"n_starts={n_starts!r}; expected >= 1")
     if iters < 0:
@@ -298,9 +318,10 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
         last = it == iters
         with torch.set_grad_enabled(not last):
             values = theta_to_values(theta, names)
-            params, temp, lapse = zl_params_from_values(values, base)
-            lp = zl_trial_logprobs(params, temp, data, agent_subject, lapse=lapse, mapping=mapping,
-                                   relax=relax, dtype=dtype, backend=backend)
+            params, rule_param, lapse = zl_params_from_values(values, base, choice_rule)
+            lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
+                                   mapping=mapping, relax=relax, dtype=dtype, backend=backend,
+                                   choice_rule=choice_rule)
             ll = (lp * agent_mask).sum(dim=1)
         with torch.no_grad():
             better = ll.detach() > best_ll
@@ -347,7 +368,8 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
                        mapping: TaskMapping = TaskMapping(),
                        relax: Optional[Relaxation] = DEFAULT_RELAX,
                        win: float = 1.0, loss: float = -1.0, dtype=torch.float64,
-                       progress: bool = False, backend: str = "auto") -> ChoiceData:
+                       progress: bool = False, backend: str = "auto",
+                       choice_rule: str = "softmax") -> ChoiceData:
     """Simulate B relaxed-ZL agents on a bandit; values {name: (B,)} as :func:`fit_zl` returns.
 
     reward_probs: (n_r,) for every trial, or (n_trials, B, n_r) (a reversal schedule). Each
@@ -363,9 +385,10 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
 
     B = next(iter(values.values())).shape[0]
     vals = {k: torch.as_tensor(v, dtype=dtype).expand(B) for k, v in values.items()}
-    if "temperature" not in vals:
-        vals["temperature"] = torch.full((B,), FIT_SPACE["temperature"].default, dtype=dtype)
-    params, temp, lapse = zl_params_from_values(vals, base)
+    own = rule_param_name(choice_rule)
+    if own not in vals:
+        vals[own] = torch.full((B,), FIT_SPACE[own].default, dtype=dtype)
+    params, temp, lapse = zl_params_from_values(vals, base, choice_rule)
     p = torch.as_tensor(reward_probs, dtype=torch.float64)
     n_r = p.shape[-1]
     if p.dim() == 1:
@@ -378,7 +401,13 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
         u[t] = torch.rand(B, 1, generator=generator, dtype=torch.float64)[:, 0]
     shape = choice_data_from_tensors(torch.zeros(1, 1, dtype=torch.long), torch.zeros(1, 1), n_r)
     tp = params.as_tensors(B, dtype)
-    if _choose_backend(backend, params, shape, mapping, relax, (temp, lapse)) == "fused":
+    if choice_rule == "zl" and n_r != 2:
+        raise ValueError(f"ZL's choice rule is implemented for two responses, not {n_r}")
+    path = _choose_backend(backend, params, shape, mapping, relax, (temp, lapse), choice_rule)
+    if path == "torch" and choice_rule == "zl":
+        raise ValueError("simulating ZL's choice rule needs the compiled kernel "
+                         "(zltorch.kernels.fit.fit_available() is False)")
+    if path == "fused":
         cues = torch.zeros(B * n_trials, dtype=torch.long)
         cs_int = tp.cs_intensity[:, None].expand(B, n_trials).reshape(-1)
         cx_int = tp.cx_intensity[:, None].expand(B, n_trials).reshape(-1)
@@ -386,7 +415,7 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
         us_int = tp.us_intensity[:, None, None].expand(B, n_trials, n_r)
         us_if = mapping.us(arm_outcome.permute(1, 0, 2), us_int)
         res = fused_simulate(params, temp, lapse, cs, us_if, u.T, aversive=mapping.aversive,
-                             relax=relax)
+                             relax=relax, rule=choice_rule)
         resp = res.choice
         outc = arm_outcome.permute(1, 0, 2).gather(2, resp[:, :, None])[:, :, 0]
         return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])

@@ -17,8 +17,8 @@ from .search_space import FIT_DIMENSIONS, Dimension as FitParam
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
-    "OUTCOME_US", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
-    "zl_params_from_values",
+    "OUTCOME_US", "CHOICE_RULES", "default_fit", "rule_param", "parse_fit_names", "check_names",
+    "theta_to_values", "values_to_theta", "zl_params_from_values",
 ]
 
 # ------------------------------------------------------------------------------------------------
@@ -32,33 +32,52 @@ FIT_SPACE: dict[str, FitParam] = {
     "temperature": FitParam("temperature", 0.01, 10.0, True, default=0.3, sample_low=0.05,
                             sample_high=1.0,
                             doc="softmax temperature of the choice rule on Y(t*)"),
+    "choice_noise": FitParam("choice_noise", 0.005, 2.0, True, default=0.1, sample_low=0.02,
+                             sample_high=0.5,
+                             doc="sd s of Eq. 8's Gaussian noise in ZL's own choice rule"),
     "lapse": FitParam("lapse", 1e-4, 0.5, True, default=0.01, sample_low=0.005, sample_high=0.1,
                       doc="lapse rate: probability of a uniformly random choice"),
 }
+
+#: The choice rules (zltorch.fit.likelihood) and the parameter each one adds: the softmax
+#: stand-in on Y(t*), or ZL's own rule (Eq. 8 with Gaussian noise, zltorch.fit.zl_rule).
+CHOICE_RULES: dict[str, str] = {"softmax": "temperature", "zl": "choice_noise"}
+_RULE_PARAMS = set(CHOICE_RULES.values()) | {"lapse"}
 for _p in FIT_SPACE.values():  # legality against the network's declared ranges
     if _p.field in RANGES:
         _p.validate()
     _lo, _hi = _p.bounds
     assert _lo <= _p.sample_low < _p.sample_high <= _hi, _p
 
-#: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
+#: The default fitted subset: three learning parameters of Eq. 9 and the choice rule's own
+#: parameter (the softmax temperature; with ZL's rule, its noise sd).
 DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
 
 
-def parse_fit_names(spec: Optional[str]) -> tuple[str, ...]:
-    """The fitted parameters named by a comma-separated ``spec`` (None: DEFAULT_FIT).
+def default_fit(rule: str = "softmax") -> tuple[str, ...]:
+    """DEFAULT_FIT with the parameter of ``rule`` in place of the temperature."""
+    return DEFAULT_FIT[:-1] + (rule_param(rule),)
 
-    Raises ValueError naming an unknown parameter, or where 'temperature' (the choice rule's
-    own parameter) is missing."""
+
+def rule_param(rule: str) -> str:
+    """The parameter a choice rule adds ("temperature" or "choice_noise")."""
+    if rule not in CHOICE_RULES:
+        raise ValueError(f"choice rule {rule!r}; expected one of {tuple(CHOICE_RULES)}")
+    return CHOICE_RULES[rule]
+
+
+def parse_fit_names(spec: Optional[str], rule: str = "softmax") -> tuple[str, ...]:
+    """The fitted parameters named by a comma-separated ``spec`` (None: :func:`default_fit`).
+
+    Raises ValueError naming an unknown parameter, or where the choice rule's own parameter
+    ('temperature', or 'choice_noise' for the ZL rule) is missing."""
     if spec is None:
-        return DEFAULT_FIT
+        return default_fit(rule)
     names = tuple(s.strip() for s in spec.split(",") if s.strip())
     for n in names:
         if n not in FIT_SPACE:
             raise ValueError(f"unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
-    if "temperature" not in names:
-        raise ValueError(f"{spec!r} must include 'temperature'")
-    return names
+    return check_names(names, rule)
 
 #: The relaxation of Eq. 9 used for fitting (docs/fitting.md).
 DEFAULT_RELAX = Relaxation(omega_temperature=0.05, mean_field_pick=True)
@@ -114,15 +133,21 @@ class TaskMapping:
 # ------------------------------------------------------------------------------------------------
 # Transforms
 # ------------------------------------------------------------------------------------------------
-def check_names(names: Sequence[str]) -> tuple[str, ...]:
+def check_names(names: Sequence[str], rule: str = "softmax") -> tuple[str, ...]:
+    """``names`` as a tuple, or ValueError: an undeclared or repeated name, the rule's own
+    parameter missing, or the other rule's parameter present."""
     names = tuple(names)
     for n in names:
         if n not in FIT_SPACE:
             raise ValueError(f"fitted parameter {n!r} is not declared; known: {sorted(FIT_SPACE)}")
     if len(set(names)) != len(names):
         raise ValueError(f"fitted parameters {names} repeat a name")
-    if "temperature" not in names:
-        raise ValueError(f"fitted parameters {names} must include 'temperature'")
+    own = rule_param(rule)
+    if own not in names:
+        raise ValueError(f"fitted parameters {names} must include {own!r} (the {rule} rule's)")
+    other = [n for n in names if n in CHOICE_RULES.values() and n != own]
+    if other:
+        raise ValueError(f"{other[0]!r} belongs to another choice rule than {rule!r}")
     return names
 
 
@@ -136,11 +161,9 @@ def values_to_theta(values: dict, names: Sequence[str], dtype=torch.float64) -> 
     return torch.stack([FIT_SPACE[n].to_theta(values[n]).to(dtype) for n in names], dim=1)
 
 
-def zl_params_from_values(values: dict, base: ZLParams = FITTING_BASE
+def zl_params_from_values(values: dict, base: ZLParams = FITTING_BASE, rule: str = "softmax"
                           ) -> tuple[ZLParams, torch.Tensor, Optional[torch.Tensor]]:
-    """Split fitted values into (ZLParams with per-agent tensors, temperature (B,), lapse or
-    None)."""
-    net = {k: v for k, v in values.items() if k not in ("temperature", "lapse")}
-    return base.replace(**net), values["temperature"], values.get("lapse")
-
-
+    """Split fitted values into (ZLParams with per-agent tensors, the choice rule's parameter
+    (B,) (the temperature, or the ZL rule's noise sd), lapse or None)."""
+    net = {k: v for k, v in values.items() if k not in _RULE_PARAMS}
+    return base.replace(**net), values[rule_param(rule)], values.get("lapse")

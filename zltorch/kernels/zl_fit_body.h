@@ -4,11 +4,19 @@
  * (zv_f64, zexp_f64, zsel_f64, zld_f64, ...).  One call runs every trial of a choice data set
  * for B agents (subjects x starts x parameter sets): each trial is one teacher-forced move of
  * Table 2 (zltorch.fit.likelihood: the subject's choice is executed, no exploration noise, the
- * relaxed Eq. 9 of zltorch.network.Relaxation with the mean-field pick), and the choice rule is
- * scored at the step t* where the response is triggered (first Y_j > mu in the CS window, else
- * forced at the last CS step):
+ * relaxed Eq. 9 of zltorch.network.Relaxation with the mean-field pick), scored by one of two
+ * choice rules (``rule``):
  *
- *     log P(choice = c) = log[(1 - lapse) softmax_c(Y(t*) / temperature) + lapse / n_r]
+ * 0, softmax (the stand-in): at the step t* where the response is triggered (first Y_j > mu in
+ *    the CS window, else forced at the last CS step),
+ *        log P(c) = log[(1 - lapse) softmax_c(Y(t*) / temperature) + lapse / n_r];
+ * 1, ZL's own rule (Eq. 8 with Gaussian noise of sd s, two responses): Y(t) is deterministic
+ *    until a response fires, so P(c) = sum_t S_t q_c(t) + S_L+1 / n_r (the response forced at the
+ *    last CS step L when nothing crossed), with q_c(t) = P(Y_c + s e_c > mu and > Y_o + s e_o)
+ *    (a bivariate normal orthant, Drezner-Wesolowsky with 12-point Gauss-Legendre) and S_t the
+ *    probability that nothing fired before t; the move then fires at the most probable step
+ *    given c (argmax_t of the terms), which sets the state that follows.  Pass 1 runs the window
+ *    with nothing fired, pass 2 the move.
  *
  * Forward mode: every state variable carries its K tangents d(state)/d(theta_k), theta_k the
  * kernel parameter row tan_rows[k], through the same loop (no tape: memory does not grow with
@@ -16,13 +24,15 @@
  * written beside log P_t.  The derivatives are those of the continuous parts, as torch autograd
  * gives them for zltorch.network.zl_step: the trigger step t* and the clips of VX and W are
  * piecewise constant in the parameters (a clipped value's derivative is that of its bound).
- * ``margin`` reports, per trial, how close the trigger test came to flipping (the smallest
- * |max_j Y_j - mu| over the steps where a response could have been triggered): a margin within
- * rounding means the two implementations may legitimately disagree on t*.
+ * ``margin`` reports, per trial, how close the discrete choice of the firing step came to flipping:
+ * softmax rule, the smallest |max_j Y_j - mu| over the steps where a response could have been
+ * triggered; ZL rule, the log-odds of the chosen firing step against the next best.  A margin
+ * within rounding means two implementations may legitimately disagree on the step.
  *
- * With ``simulate`` set, the choice is not read but drawn at t* from the same rule with the
- * uniform u[b, t] (inverse CDF over the responses in order), the US is us_if[b, t, choice], and
- * the drawn choices are written into ``choice``.
+ * With ``simulate`` set, the choice is not read but drawn from the rule with the uniform u[b, t]
+ * (softmax: inverse CDF over the responses at t*; ZL rule: over the (step, response) events in
+ * order, so the firing step is drawn too), the US is us_if[b, t, choice], and the drawn choices
+ * are written into ``choice``.
  *
  * Computed in float64 (the Python side converts float32 inputs); agents are vectorised in the
  * lanes of zv_f64 as in the move kernel.
@@ -33,11 +43,11 @@
 /* Must match _FitArgs in zltorch/kernels/fit.py (8-byte fields). */
 typedef struct {
     int64_t B, T, n_cs, n_r, S, cs_steps, resp_steps, us_steps;
-    int64_t trace_reset_move, clip, aversive, K, simulate, has_lapse, ftz, nthreads;
+    int64_t trace_reset_move, clip, aversive, K, simulate, has_lapse, rule, ftz, nthreads;
     double omega_temperature;       /* 0: the exact step of Eq. 9's coefficient at Omega */
     const int64_t *tan_rows;        /* (K,) kernel rows (ZP_*) that carry tangents */
     const double *params;           /* (ZP_COUNT, B) */
-    const double *temperature;      /* (B,) */
+    const double *rule_param;       /* (B,) softmax temperature, or the ZL rule's noise sd s */
     const double *lapse;            /* (B,) or NULL */
     const double *in_t_cs, *in_t_us, *in_t_r, *in_vx, *in_w;  /* agent-major initial state */
     const int64_t *in_r_active, *in_r_left;
@@ -47,7 +57,7 @@ typedef struct {
     const uint8_t *mask;            /* (B, T) real trials; others leave the state unchanged */
     const double *u;                /* (B, T) uniforms (simulate) or NULL */
     double *logp;                   /* (B, T) out, 0 where not mask */
-    double *score;                  /* (B, T, K + 2) out or NULL: d logp / d(theta_k), temp, lapse */
+    double *score;                  /* (B, T, K + 2) out or NULL: d logp / d(theta_k), rule, lapse */
     int64_t *response_step;         /* (B, T) out: t* (-1 where not mask) */
     double *margin;                 /* (B, T) out or NULL */
     double *y_star;                 /* (B, T, n_r) out or NULL: Y(t*) */
@@ -99,6 +109,399 @@ static inline ZFV zf_log1p(ZFV x)
     return x;
 }
 
+/* The parameters of one group, the unit seeds of the tangents. */
+typedef struct {
+    ZFV beta, eps, xi, nu, sigma, mu, kappa, eta_i, eta_d, psi, omega, lp, ln, vus, vmax, wmax, phi;
+    ZFV one_m_eps, one_m_beta, lam_b, lam_a;
+    double s_lb, s_la, otemp;
+    /* u_X[k] = 1 where tangent k is the kernel row X (scalars, the same for every lane) */
+    double u_beta[ZF_MAX_K], u_eps[ZF_MAX_K], u_xi[ZF_MAX_K], u_nu[ZF_MAX_K], u_sigma[ZF_MAX_K];
+    double u_mu[ZF_MAX_K], u_kappa[ZF_MAX_K], u_etai[ZF_MAX_K], u_etad[ZF_MAX_K];
+    double u_psi[ZF_MAX_K], u_omega[ZF_MAX_K], u_lp[ZF_MAX_K], u_ln[ZF_MAX_K], u_vus[ZF_MAX_K];
+    double u_vmax[ZF_MAX_K], u_wmax[ZF_MAX_K], u_phi[ZF_MAX_K];
+    int clip, resp_steps;
+} zf_par;
+
+/* The state of a group and its tangents. */
+typedef struct {
+    ZFV tcs[ZL_MAX_CS], tr[ZL_MAX_R], vx[ZL_MAX_CS + ZL_MAX_R], w[ZL_MAX_R][ZL_MAX_CS + 2], tus;
+    ZFV dtcs[ZL_MAX_CS][ZF_MAX_K], dtr[ZL_MAX_R][ZF_MAX_K], dvx[ZL_MAX_CS + ZL_MAX_R][ZF_MAX_K];
+    ZFV dw[ZL_MAX_R][ZL_MAX_CS + 2][ZF_MAX_K], dtus[ZF_MAX_K];
+    ZFM ra, rl;
+} zf_state;
+
+/* What the first half of a step leaves for the decision and the second half. */
+typedef struct {
+    ZFV tcs1[ZL_MAX_CS], tr1[ZL_MAX_R], tus1;
+    ZFV dtcs1[ZL_MAX_CS][ZF_MAX_K], dtr1[ZL_MAX_R][ZF_MAX_K], dtus1[ZF_MAX_K];
+    ZFV p, dp[ZF_MAX_K];
+    ZFV qv[ZL_MAX_CS + 2], dq[ZL_MAX_CS + 2][ZF_MAX_K];
+    ZFV y[ZL_MAX_R], dy[ZL_MAX_R][ZF_MAX_K];
+    ZFM executing;
+} zf_step;
+
+/* dst = src for the parts in use (NCS CSs, NR responses, K tangents) */
+static inline __attribute__((always_inline)) void zf_copy(zf_state *dst, const zf_state *src,
+                                                          const int NCS, const int NR,
+                                                          const int K)
+{
+    const int NQ = 2 + NCS, NV = NCS + NR;
+    for (int i = 0; i < NCS; i++) {
+        dst->tcs[i] = src->tcs[i];
+        for (int k = 0; k < K; k++) dst->dtcs[i][k] = src->dtcs[i][k];
+    }
+    dst->tus = src->tus;
+    for (int k = 0; k < K; k++) dst->dtus[k] = src->dtus[k];
+    for (int j = 0; j < NR; j++) {
+        dst->tr[j] = src->tr[j];
+        for (int k = 0; k < K; k++) dst->dtr[j][k] = src->dtr[j][k];
+    }
+    for (int s = 0; s < NV; s++) {
+        dst->vx[s] = src->vx[s];
+        for (int k = 0; k < K; k++) dst->dvx[s][k] = src->dvx[s][k];
+    }
+    for (int j = 0; j < NR; j++)
+        for (int q = 0; q < NQ; q++) {
+            dst->w[j][q] = src->w[j][q];
+            for (int k = 0; k < K; k++) dst->dw[j][q][k] = src->dw[j][q][k];
+        }
+    dst->ra = src->ra;
+    dst->rl = src->rl;
+}
+
+/* st = m ? st : old, lane by lane (padding trials keep the state before the trial) */
+static inline __attribute__((always_inline)) void zf_keep(zf_state *st, const zf_state *old,
+                                                          ZFM m, const int NCS, const int NR,
+                                                          const int K)
+{
+    const int NQ = 2 + NCS, NV = NCS + NR;
+    for (int i = 0; i < NCS; i++) {
+        st->tcs[i] = FSEL(m, st->tcs[i], old->tcs[i]);
+        for (int k = 0; k < K; k++) st->dtcs[i][k] = FSEL(m, st->dtcs[i][k], old->dtcs[i][k]);
+    }
+    st->tus = FSEL(m, st->tus, old->tus);
+    for (int k = 0; k < K; k++) st->dtus[k] = FSEL(m, st->dtus[k], old->dtus[k]);
+    for (int j = 0; j < NR; j++) {
+        st->tr[j] = FSEL(m, st->tr[j], old->tr[j]);
+        for (int k = 0; k < K; k++) st->dtr[j][k] = FSEL(m, st->dtr[j][k], old->dtr[j][k]);
+    }
+    for (int s = 0; s < NV; s++) {
+        st->vx[s] = FSEL(m, st->vx[s], old->vx[s]);
+        for (int k = 0; k < K; k++) st->dvx[s][k] = FSEL(m, st->dvx[s][k], old->dvx[s][k]);
+    }
+    for (int j = 0; j < NR; j++)
+        for (int q = 0; q < NQ; q++) {
+            st->w[j][q] = FSEL(m, st->w[j][q], old->w[j][q]);
+            for (int k = 0; k < K; k++)
+                st->dw[j][q][k] = FSEL(m, st->dw[j][q][k], old->dw[j][q][k]);
+        }
+    st->ra = FSELI(m, st->ra, old->ra);
+    st->rl = FSELI(m, st->rl, old->rl);
+}
+
+/* move.py: reset_traces() at step 0 (traces times keep = 0, no response executing) */
+static inline __attribute__((always_inline)) void zf_reset(zf_state *st, const int NCS,
+                                                           const int NR, const int K)
+{
+    const ZFV zero = (ZFV){0};
+    for (int i = 0; i < NCS; i++) {
+        st->tcs[i] = st->tcs[i] * zero;
+        for (int k = 0; k < K; k++) st->dtcs[i][k] = zero;
+    }
+    st->tus = st->tus * zero;
+    for (int k = 0; k < K; k++) st->dtus[k] = zero;
+    for (int j = 0; j < NR; j++) {
+        st->tr[j] = st->tr[j] * zero;
+        for (int k = 0; k < K; k++) st->dtr[j][k] = zero;
+    }
+    st->ra = (ZFM){0} - 1;
+    st->rl = (ZFM){0};
+}
+
+/* First half of a step of zl_step (Eqs. 1-8) with its tangents: the new traces, X, P, VX
+ * (updated in st), Q and Y with W(n-1), no noise.  c: the CSs shown (0 outside the window). */
+static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_state *st,
+                                                            const ZFV *c, ZFV us_t, zf_step *o,
+                                                            const int NCS, const int NR,
+                                                            const int K)
+{
+    const int NQ = 2 + NCS, NV = NCS + NR;
+    const ZFV zero = (ZFV){0}, one = zero + 1.0, two = zero + 2.0;
+    const ZFM izero = (ZFM){0};
+    const ZFM executing = st->rl > 0;
+    const ZFM raj = FSELI(st->ra < 0, izero, st->ra);
+    const ZFM us_on = us_t > zero;
+    o->executing = executing;
+
+    /* Eqs. 1-2: stimulus traces, and their tangents */
+    o->tus1 = FSEL(us_on, st->tus * P->one_m_eps + P->eps * us_t, st->tus * P->one_m_beta);
+    for (int k = 0; k < K; k++)
+        o->dtus1[k] = FSEL(us_on, st->dtus[k] * P->one_m_eps + (us_t - st->tus) * P->u_eps[k],
+                           st->dtus[k] * P->one_m_beta - st->tus * P->u_beta[k]);
+    for (int i = 0; i < NCS; i++) {
+        const ZFM on = c[i] > zero;
+        o->tcs1[i] = FSEL(on, st->tcs[i] * P->one_m_eps + P->eps * c[i],
+                          st->tcs[i] * P->one_m_beta);
+        for (int k = 0; k < K; k++)
+            o->dtcs1[i][k] = FSEL(on,
+                                  st->dtcs[i][k] * P->one_m_eps + (c[i] - st->tcs[i]) * P->u_eps[k],
+                                  st->dtcs[i][k] * P->one_m_beta - st->tcs[i] * P->u_beta[k]);
+    }
+    /* Eq. 3 */
+    for (int j = 0; j < NR; j++) {
+        const ZFV rex = FSEL(executing & (raj == j), one, zero);
+        o->tr1[j] = st->tr[j] * P->one_m_beta + P->eps * (one - st->tr[j]) * rex;
+        for (int k = 0; k < K; k++)
+            o->dtr1[j][k] = st->dtr[j][k] * P->one_m_beta - st->tr[j] * P->u_beta[k]
+                            + ((one - st->tr[j]) * P->u_eps[k] - P->eps * st->dtr[j][k]) * rex;
+    }
+
+    /* Eq. 7 and Eq. 4: x = v_us T_US + sum V_s T_s; dV = 2 g (1 - g) d(kappa VX) */
+    ZFV acc = zero, dx[ZF_MAX_K];
+    for (int k = 0; k < K; k++) dx[k] = P->vus * o->dtus1[k] + o->tus1 * P->u_vus[k];
+    for (int s = 0; s < NV; s++) {
+        const ZFV e = FEXP(-P->kappa * st->vx[s]);
+        const ZFV v = two / (one + e) - one;
+        const ZFV g = one / (one + e);
+        const ZFV dvdz = two * g * (one - g);
+        const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
+        acc = acc + v * ts;
+        for (int k = 0; k < K; k++) {
+            const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
+            const ZFV dv = dvdz * (P->kappa * st->dvx[s][k] + st->vx[s] * P->u_kappa[k]);
+            dx[k] = dx[k] + dv * ts + v * dts;
+        }
+    }
+    const ZFV x = P->vus * o->tus1 + acc;
+    /* Eq. 5: p = xi g, g = 1 / (1 + exp(-nu (x - sigma))) */
+    const ZFV xs = x - P->sigma;
+    const ZFV en = FEXP(-P->nu * xs);
+    const ZFV p = P->xi / (one + en);
+    const ZFV g = one / (one + en);
+    const ZFV dpdx = P->xi * P->nu * g * (one - g);
+    o->p = p;
+    for (int k = 0; k < K; k++)
+        o->dp[k] = g * P->u_xi[k] + dpdx * (dx[k] - P->u_sigma[k])
+                   + P->xi * g * (one - g) * xs * P->u_nu[k];
+    /* Eq. 6, VX clipped to +-vx_max (a clipped VX follows its bound) */
+    const ZFV eta = FSEL(us_on, P->eta_i, P->eta_d);
+    const ZFV dus = us_t - x;
+    for (int s = 0; s < NV; s++) {
+        const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
+        ZFV v = st->vx[s] + eta * ts * dus;
+        const ZFM hi = v > P->vmax;
+        v = FSEL(hi, P->vmax, v);
+        const ZFM lo = v < -P->vmax;
+        st->vx[s] = FSEL(lo, -P->vmax, v);
+        for (int k = 0; k < K; k++) {
+            const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
+            const ZFV deta = FSEL(us_on, zero + P->u_etai[k], zero + P->u_etad[k]);
+            ZFV d = st->dvx[s][k] + (deta * ts + eta * dts) * dus - eta * ts * dx[k];
+            d = FSEL(hi, zero + P->u_vmax[k], d);
+            st->dvx[s][k] = FSEL(lo, zero - P->u_vmax[k], d);
+        }
+    }
+
+    /* Eq. 8 with W(n-1), Q = [P, T_US, T_CS...], no noise */
+    o->qv[0] = p;
+    o->qv[1] = o->tus1;
+    for (int k = 0; k < K; k++) {
+        o->dq[0][k] = o->dp[k];
+        o->dq[1][k] = o->dtus1[k];
+    }
+    for (int i = 0; i < NCS; i++) {
+        o->qv[2 + i] = o->tcs1[i];
+        for (int k = 0; k < K; k++) o->dq[2 + i][k] = o->dtcs1[i][k];
+    }
+    for (int j = 0; j < NR; j++) {
+        ZFV a = zero;
+        for (int q = 0; q < NQ; q++) a = a + st->w[j][q] * o->qv[q];
+        o->y[j] = a + zero;
+        for (int k = 0; k < K; k++) {
+            ZFV d = zero;
+            for (int q = 0; q < NQ; q++) d = d + st->dw[j][q][k] * o->qv[q] + st->w[j][q] * o->dq[q][k];
+            o->dy[j][k] = d;
+        }
+    }
+}
+
+/* Second half of a step: the response timing (§3.3; trig: a response of ``choice`` starts
+ * now), the relaxed Eq. 9 (sigmoid switch at Omega or the step, mean-field pick: every neuron
+ * moves 1/n_r of the way to its updated weights), and the new traces become the state. */
+static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_state *st,
+                                                            const zf_step *o, ZFM trig,
+                                                            ZFM choice, const int NCS,
+                                                            const int NR, const int K)
+{
+    const int NQ = 2 + NCS;
+    const ZFV zero = (ZFV){0}, one = zero + 1.0;
+    const ZFM izero = (ZFM){0}, iminus1 = izero - 1;
+    ZFM rl1 = FSELI(o->executing, st->rl - 1, st->rl);
+    rl1 = FSELI(trig, izero + P->resp_steps, rl1);
+    st->ra = FSELI(trig, choice, FSELI(rl1 > 0, st->ra, iminus1));
+    st->rl = rl1;
+
+    ZFV coef, dcoef[ZF_MAX_K];
+    if (P->otemp > 0) {
+        const ZFV above = one / (one + FEXP(-((o->p - P->omega) / P->otemp)));
+        coef = P->lam_b * (one - above) + P->lam_a * above;
+        const ZFV dab = above * (one - above) / P->otemp;
+        for (int k = 0; k < K; k++)
+            dcoef[k] = (one - above) * (P->s_lb * P->u_lp[k]) + above * (P->s_la * P->u_ln[k])
+                       + (P->lam_a - P->lam_b) * dab * (o->dp[k] - P->u_omega[k]);
+    } else {
+        const ZFM below = o->p < P->omega;
+        coef = FSEL(below, P->lam_b, P->lam_a);
+        for (int k = 0; k < K; k++)
+            dcoef[k] = FSEL(below, zero + P->s_lb * P->u_lp[k], zero + P->s_la * P->u_ln[k]);
+    }
+    const ZFV gain = P->phi * coef;
+    for (int j = 0; j < NR; j++) {
+        const ZFV gt = gain * o->tr1[j];
+        ZFV dgt[ZF_MAX_K];
+        for (int k = 0; k < K; k++)
+            dgt[k] = (coef * P->u_phi[k] + P->phi * dcoef[k]) * o->tr1[j] + gain * o->dtr1[j][k];
+        for (int q = 0; q < NQ; q++) {
+            ZFV wu = P->psi * st->w[j][q] + gt * o->qv[q];
+            ZFM hi = izero, lo = izero;
+            if (P->clip) {
+                hi = wu > P->wmax;
+                wu = FSEL(hi, P->wmax, wu);
+                lo = wu < -P->wmax;
+                wu = FSEL(lo, -P->wmax, wu);
+            }
+            for (int k = 0; k < K; k++) {
+                ZFV d = st->w[j][q] * P->u_psi[k] + P->psi * st->dw[j][q][k] + dgt[k] * o->qv[q]
+                        + gt * o->dq[q][k];
+                if (P->clip) {
+                    d = FSEL(hi, zero + P->u_wmax[k], d);
+                    d = FSEL(lo, zero - P->u_wmax[k], d);
+                }
+                st->dw[j][q][k] = st->dw[j][q][k] + (d - st->dw[j][q][k]) / (double)NR;
+            }
+            st->w[j][q] = st->w[j][q] + (wu - st->w[j][q]) / (double)NR;
+        }
+    }
+
+    st->tus = o->tus1;
+    for (int k = 0; k < K; k++) st->dtus[k] = o->dtus1[k];
+    for (int i = 0; i < NCS; i++) {
+        st->tcs[i] = o->tcs1[i];
+        for (int k = 0; k < K; k++) st->dtcs[i][k] = o->dtcs1[i][k];
+    }
+    for (int j = 0; j < NR; j++) {
+        st->tr[j] = o->tr1[j];
+        for (int k = 0; k < K; k++) st->dtr[j][k] = o->dtr1[j][k];
+    }
+}
+
+/* ---- the ZL rule's per-step probabilities (two responses) -------------------------------- */
+
+/* standard normal CDF Phi(x) and density phi(x), lane by lane */
+static inline ZFV zf_Phi(ZFV x)
+{
+    double t[ZFW];
+    memcpy(t, &x, sizeof x);
+    for (int l = 0; l < ZFW; l++) t[l] = 0.5 * erfc(-t[l] * M_SQRT1_2);
+    memcpy(&x, t, sizeof x);
+    return x;
+}
+static inline __attribute__((always_inline)) ZFV zf_phi(ZFV x)
+{
+    return FEXP(-0.5 * x * x) * 0.39894228040143267794;
+}
+
+/* 12-point Gauss-Legendre on theta in [0, asin(1/sqrt 2)] = [0, pi/4] (Drezner-Wesolowsky /
+ * Genz form of the bivariate normal at correlation 1/sqrt 2): sin, 1/(2 cos^2), weight / 2 pi.
+ * Filled once (zf_bvn_init). */
+static double zf_bvn_s[12], zf_bvn_c[12], zf_bvn_w[12];
+static pthread_once_t zf_bvn_once = PTHREAD_ONCE_INIT;
+static void zf_bvn_init(void)
+{
+    static const double x[6] = {0.1252334085114689, 0.3678314989981802, 0.5873179542866175,
+                                0.7699026741943047, 0.9041172563704749, 0.9815606342467192};
+    static const double wt[6] = {0.2491470458134028, 0.2334925365383548, 0.2031674267230659,
+                                 0.1600783285433462, 0.1069393259953184, 0.0471753363865118};
+    const double half = M_PI / 8.0; /* (pi/4) / 2 */
+    for (int i = 0; i < 12; i++) {
+        const double xi = i < 6 ? -x[5 - i] : x[i - 6];
+        const double wi = i < 6 ? wt[5 - i] : wt[i - 6];
+        const double th = half * (xi + 1.0);
+        const double c = cos(th);
+        zf_bvn_s[i] = sin(th);
+        zf_bvn_c[i] = 1.0 / (2.0 * c * c);
+        zf_bvn_w[i] = wi * half / (2.0 * M_PI);
+    }
+}
+
+/* L(h, k) = P(X1 > h, X2 > k), corr(X1, X2) = 1/sqrt 2, and dL/dh, dL/dk:
+ * L = Phi(-h) Phi(-k) + sum_i w_i exp(-(h^2 + k^2 - 2 h k s_i) / (2 c_i^2)) */
+static inline __attribute__((always_inline)) ZFV zf_bvn(ZFV h, ZFV k, ZFV Phm, ZFV Pkm, ZFV phh,
+                                                        ZFV phk, ZFV *dh, ZFV *dk)
+{
+    ZFV L = Phm * Pkm, Lh = -phh * Pkm, Lk = -Phm * phk;
+    const ZFV hh = h * h + k * k, hk = h * k;
+    for (int i = 0; i < 12; i++) {
+        const ZFV e = FEXP(-(hh - 2.0 * zf_bvn_s[i] * hk) * zf_bvn_c[i]) * zf_bvn_w[i];
+        L = L + e;
+        Lh = Lh - e * (2.0 * zf_bvn_c[i]) * (h - zf_bvn_s[i] * k);
+        Lk = Lk - e * (2.0 * zf_bvn_c[i]) * (k - zf_bvn_s[i] * h);
+    }
+    *dh = Lh;
+    *dk = Lk;
+    return L;
+}
+
+/* One step of the ZL rule for two responses: Y_j + s eps_j fires the largest above mu.
+ * a_j = (mu - Y_j)/s; survival factor Phi(a_0) Phi(a_1) (nothing fires); q_j = P(j fires) =
+ * L(a_j, (Y_o - Y_j)/(s sqrt 2)).  Returns log q_c, log survival, and their tangents (K
+ * parameters, then s) in dlq[K+1], dls[K+1]; q[j] the two probabilities (simulation). */
+static inline __attribute__((always_inline)) void zf_zl_terms(
+    const zf_par *P, const zf_step *o, ZFV s, ZFM c, const int K, ZFV *lq, ZFV *dlq, ZFV *ls,
+    ZFV *dls, ZFV *q)
+{
+    const ZFV zero = (ZFV){0};
+    ZFV a[2], da[2][ZF_MAX_K + 1], Pa[2], pa[2];
+    ZFV mills[2]; /* phi(a) / Phi(a), its asymptote -a where Phi(a) underflows */
+    for (int j = 0; j < 2; j++) {
+        a[j] = (P->mu - o->y[j]) / s;
+        for (int k = 0; k < K; k++) da[j][k] = (P->u_mu[k] - o->dy[j][k]) / s;
+        da[j][K] = -a[j] / s;
+        Pa[j] = zf_Phi(a[j]);
+        pa[j] = zf_phi(a[j]);
+        mills[j] = FSEL(Pa[j] > 1e-300, pa[j] / FSEL(Pa[j] > 1e-300, Pa[j], zero + 1.0), -a[j]);
+    }
+    /* log Phi(a): where Phi(a) underflows (a < -37), the asymptote -a^2/2 - log(-a) - log sqrt(2 pi) */
+    ZFV lPa[2];
+    for (int j = 0; j < 2; j++)
+        lPa[j] = FSEL(Pa[j] > 1e-300, zf_log(FSEL(Pa[j] > 1e-300, Pa[j], zero + 1.0)),
+                      -0.5 * a[j] * a[j] - zf_log(zf_abs(a[j])) - 0.91893853320467274178);
+    *ls = lPa[0] + lPa[1];
+    for (int k = 0; k <= K; k++) dls[k] = mills[0] * da[0][k] + mills[1] * da[1][k];
+    ZFV L[2], dL[2][ZF_MAX_K + 1];
+    for (int j = 0; j < 2; j++) {
+        const int o_ = 1 - j;
+        const ZFV kk = (o->y[o_] - o->y[j]) / s * M_SQRT1_2;
+        ZFV dkk[ZF_MAX_K + 1];
+        for (int k = 0; k < K; k++) dkk[k] = (o->dy[o_][k] - o->dy[j][k]) / s * M_SQRT1_2;
+        dkk[K] = -kk / s;
+        ZFV Lh, Lk;
+        /* Phi(-a) = 1 - Phi(a) computed as Phi(-a) for accuracy in the tail */
+        L[j] = zf_bvn(a[j], kk, zf_Phi(-a[j]), zf_Phi(-kk), pa[j], zf_phi(kk), &Lh, &Lk);
+        for (int k = 0; k <= K; k++) dL[j][k] = Lh * da[j][k] + Lk * dkk[k];
+        q[j] = L[j];
+    }
+    const ZFV Lc = FSEL(c == 0, L[0], L[1]);
+    const ZFV Lc_pos = FSEL(Lc > 1e-300, Lc, zero + 1e-300);
+    *lq = FSEL(Lc > 1e-300, zf_log(Lc_pos), zero - INFINITY);
+    for (int k = 0; k <= K; k++) {
+        const ZFV d = FSEL(c == 0, dL[0][k], dL[1][k]);
+        dlq[k] = FSEL(Lc > 1e-300, d / Lc_pos, zero);
+    }
+}
+
+#define ZF_MAX_CS_STEPS 128
+
 /* One group of nb <= ZFW agents through all T trials.  NCS, NR, K: compile-time constants in
  * the specialised wrappers, run-time values in the generic one. */
 static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int64_t b0, int nb,
@@ -107,77 +510,74 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
 {
     const int64_t B = A->B, T = A->T;
     const int S = (int)A->S, cs_steps = (int)A->cs_steps, resp_steps = (int)A->resp_steps;
-    const int us_steps = (int)A->us_steps, clip = (int)A->clip, aversive = (int)A->aversive;
+    const int us_steps = (int)A->us_steps, zl_rule = A->rule == 1;
     const int NQ = 2 + NCS, NV = NCS + NR;
-    const int KS = K + 2; /* score columns: K tangents, temperature, lapse */
-    const double otemp = A->omega_temperature;
-#define PAR(i) FLD(A->params + (int64_t)(i) * B + b0, 1, nb)
-    const ZFV beta = PAR(ZP_BETA), eps = PAR(ZP_EPSILON), xi = PAR(ZP_XI), nu = PAR(ZP_NU);
-    const ZFV sigma = PAR(ZP_SIGMA), mu = PAR(ZP_MU), kappa = PAR(ZP_KAPPA);
-    const ZFV eta_i = PAR(ZP_ETA_I), eta_d = PAR(ZP_ETA_D), psi = PAR(ZP_PSI);
-    const ZFV omega = PAR(ZP_OMEGA), lp = PAR(ZP_LAMBDA_POS), ln = PAR(ZP_LAMBDA_NEG);
-    const ZFV vus = PAR(ZP_V_US), vmax = PAR(ZP_VX_MAX), wmax = PAR(ZP_W_MAX);
-    const ZFV phi = PAR(ZP_PHI);
-#undef PAR
-    const ZFV temp = FLD(A->temperature + b0, 1, nb);
-    const ZFV lapse = A->has_lapse ? FLD(A->lapse + b0, 1, nb) : (ZFV){0};
+    const int KS = K + 2; /* score columns: K tangents, the rule's parameter, lapse */
     const ZFV zero = (ZFV){0};
-    const ZFV one = zero + 1.0, two = zero + 2.0;
-    const ZFV one_m_eps = one - eps, one_m_beta = one - beta;
-    const ZFV nkappa = -kappa, nnu = -nu, nvmax = -vmax, nwmax = -wmax;
+    const ZFV one = zero + 1.0;
     const ZFM izero = (ZFM){0}, iminus1 = izero - 1;
-    /* lam_below, lam_above of Eq. 9 (zl_step) and their derivatives' signs */
-    const ZFV lam_b = aversive ? lp : -lp, lam_a = aversive ? -ln : ln;
-    const double s_lb = aversive ? 1.0 : -1.0, s_la = aversive ? -1.0 : 1.0;
 
-    /* which parameter each tangent is: u_X[k] = 1 where tangent k is row X (scalars) */
-    double u_beta[ZF_MAX_K], u_eps[ZF_MAX_K], u_xi[ZF_MAX_K], u_nu[ZF_MAX_K], u_sigma[ZF_MAX_K];
-    double u_kappa[ZF_MAX_K], u_etai[ZF_MAX_K], u_etad[ZF_MAX_K], u_psi[ZF_MAX_K];
-    double u_omega[ZF_MAX_K], u_lp[ZF_MAX_K], u_ln[ZF_MAX_K], u_vus[ZF_MAX_K];
-    double u_vmax[ZF_MAX_K], u_wmax[ZF_MAX_K], u_phi[ZF_MAX_K];
+    zf_par P;
+#define PAR(i) FLD(A->params + (int64_t)(i) * B + b0, 1, nb)
+    P.beta = PAR(ZP_BETA); P.eps = PAR(ZP_EPSILON); P.xi = PAR(ZP_XI); P.nu = PAR(ZP_NU);
+    P.sigma = PAR(ZP_SIGMA); P.mu = PAR(ZP_MU); P.kappa = PAR(ZP_KAPPA);
+    P.eta_i = PAR(ZP_ETA_I); P.eta_d = PAR(ZP_ETA_D); P.psi = PAR(ZP_PSI);
+    P.omega = PAR(ZP_OMEGA); P.lp = PAR(ZP_LAMBDA_POS); P.ln = PAR(ZP_LAMBDA_NEG);
+    P.vus = PAR(ZP_V_US); P.vmax = PAR(ZP_VX_MAX); P.wmax = PAR(ZP_W_MAX);
+    P.phi = PAR(ZP_PHI);
+#undef PAR
+    P.one_m_eps = one - P.eps;
+    P.one_m_beta = one - P.beta;
+    /* lam_below, lam_above of Eq. 9 (zl_step) and the signs of their derivatives */
+    P.lam_b = A->aversive ? P.lp : -P.lp;
+    P.lam_a = A->aversive ? -P.ln : P.ln;
+    P.s_lb = A->aversive ? 1.0 : -1.0;
+    P.s_la = A->aversive ? -1.0 : 1.0;
+    P.otemp = A->omega_temperature;
+    P.clip = (int)A->clip;
+    P.resp_steps = resp_steps;
     for (int k = 0; k < K; k++) {
         const int64_t r = A->tan_rows[k];
-        u_beta[k] = r == ZP_BETA; u_eps[k] = r == ZP_EPSILON; u_xi[k] = r == ZP_XI;
-        u_nu[k] = r == ZP_NU; u_sigma[k] = r == ZP_SIGMA; u_kappa[k] = r == ZP_KAPPA;
-        u_etai[k] = r == ZP_ETA_I; u_etad[k] = r == ZP_ETA_D; u_psi[k] = r == ZP_PSI;
-        u_omega[k] = r == ZP_OMEGA; u_lp[k] = r == ZP_LAMBDA_POS; u_ln[k] = r == ZP_LAMBDA_NEG;
-        u_vus[k] = r == ZP_V_US; u_vmax[k] = r == ZP_VX_MAX; u_wmax[k] = r == ZP_W_MAX;
-        u_phi[k] = r == ZP_PHI;
+        P.u_beta[k] = r == ZP_BETA; P.u_eps[k] = r == ZP_EPSILON; P.u_xi[k] = r == ZP_XI;
+        P.u_nu[k] = r == ZP_NU; P.u_sigma[k] = r == ZP_SIGMA; P.u_mu[k] = r == ZP_MU;
+        P.u_kappa[k] = r == ZP_KAPPA; P.u_etai[k] = r == ZP_ETA_I; P.u_etad[k] = r == ZP_ETA_D;
+        P.u_psi[k] = r == ZP_PSI; P.u_omega[k] = r == ZP_OMEGA; P.u_lp[k] = r == ZP_LAMBDA_POS;
+        P.u_ln[k] = r == ZP_LAMBDA_NEG; P.u_vus[k] = r == ZP_V_US; P.u_vmax[k] = r == ZP_VX_MAX;
+        P.u_wmax[k] = r == ZP_W_MAX; P.u_phi[k] = r == ZP_PHI;
     }
+    const ZFV rpar = FLD(A->rule_param + b0, 1, nb); /* temperature, or the noise sd s */
+    const ZFV lapse = A->has_lapse ? FLD(A->lapse + b0, 1, nb) : zero;
+    const double log_nr = log((double)NR);
 
-    /* state and tangents (lanes = agents) */
-    ZFV tcs[ZL_MAX_CS], tr[ZL_MAX_R], vx[ZL_MAX_CS + ZL_MAX_R], w[ZL_MAX_R][ZL_MAX_CS + 2], tus;
-    ZFV dtcs[ZL_MAX_CS][ZF_MAX_K], dtr[ZL_MAX_R][ZF_MAX_K], dvx[ZL_MAX_CS + ZL_MAX_R][ZF_MAX_K];
-    ZFV dw[ZL_MAX_R][ZL_MAX_CS + 2][ZF_MAX_K], dtus[ZF_MAX_K];
-    ZFM ra, rl;
+    zf_state st, old, pre;
     for (int i = 0; i < NCS; i++) {
-        tcs[i] = FLD(A->in_t_cs + b0 * NCS + i, NCS, nb);
-        for (int k = 0; k < K; k++) dtcs[i][k] = zero;
+        st.tcs[i] = FLD(A->in_t_cs + b0 * NCS + i, NCS, nb);
+        for (int k = 0; k < K; k++) st.dtcs[i][k] = zero;
     }
-    tus = FLD(A->in_t_us + b0, 1, nb);
-    for (int k = 0; k < K; k++) dtus[k] = zero;
+    st.tus = FLD(A->in_t_us + b0, 1, nb);
+    for (int k = 0; k < K; k++) st.dtus[k] = zero;
     for (int j = 0; j < NR; j++) {
-        tr[j] = FLD(A->in_t_r + b0 * NR + j, NR, nb);
-        for (int k = 0; k < K; k++) dtr[j][k] = zero;
+        st.tr[j] = FLD(A->in_t_r + b0 * NR + j, NR, nb);
+        for (int k = 0; k < K; k++) st.dtr[j][k] = zero;
     }
     for (int s = 0; s < NV; s++) {
-        vx[s] = FLD(A->in_vx + b0 * NV + s, NV, nb);
-        for (int k = 0; k < K; k++) dvx[s][k] = zero;
+        st.vx[s] = FLD(A->in_vx + b0 * NV + s, NV, nb);
+        for (int k = 0; k < K; k++) st.dvx[s][k] = zero;
     }
     for (int j = 0; j < NR; j++)
         for (int q = 0; q < NQ; q++) {
-            w[j][q] = FLD(A->in_w + (b0 * NR + j) * NQ + q, NR * NQ, nb);
-            for (int k = 0; k < K; k++) dw[j][q][k] = zero;
+            st.w[j][q] = FLD(A->in_w + (b0 * NR + j) * NQ + q, NR * NQ, nb);
+            for (int k = 0; k < K; k++) st.dw[j][q][k] = zero;
         }
-    ra = zldi_f64(A->in_r_active + b0, 1, nb);
-    rl = zldi_f64(A->in_r_left + b0, 1, nb);
+    st.ra = zldi_f64(A->in_r_active + b0, 1, nb);
+    st.rl = zldi_f64(A->in_r_left + b0, 1, nb);
 
     for (int64_t tt = 0; tt < T; tt++) {
-        /* per-trial inputs of the nb agents (stride T * n between agents) */
         ZFM m;
         {
             int64_t tmp[ZFW];
-            for (int l = 0; l < ZFW; l++) tmp[l] = A->mask[(b0 + (l < nb ? l : 0)) * T + tt] ? -1 : 0;
+            for (int l = 0; l < ZFW; l++)
+                tmp[l] = A->mask[(b0 + (l < nb ? l : 0)) * T + tt] ? -1 : 0;
             memcpy(&m, tmp, sizeof m);
         }
         if (!zf_any(m)) {
@@ -193,9 +593,13 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             }
             continue;
         }
-        ZFV csv[ZL_MAX_CS], usif[ZL_MAX_R];
-        for (int i = 0; i < NCS; i++) csv[i] = FLD(A->cs + (b0 * T + tt) * NCS + i, T * NCS, nb);
-        for (int j = 0; j < NR; j++) usif[j] = FLD(A->us_if + (b0 * T + tt) * NR + j, T * NR, nb);
+        ZFV csv[ZL_MAX_CS], usif[ZL_MAX_R], nocs[ZL_MAX_CS];
+        for (int i = 0; i < NCS; i++) {
+            csv[i] = FLD(A->cs + (b0 * T + tt) * NCS + i, T * NCS, nb);
+            nocs[i] = zero;
+        }
+        for (int j = 0; j < NR; j++)
+            usif[j] = FLD(A->us_if + (b0 * T + tt) * NR + j, T * NR, nb);
         ZFM chosen = izero;
         ZFV uu = zero;
         if (A->simulate)
@@ -203,316 +607,202 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
         else
             chosen = zldi_f64(A->choice + b0 * T + tt, T, nb);
 
-        /* the state before the trial, kept for the agents whose trial is padding (saved only
-         * where some lane of the group is padding: the usual case is a full group) */
         const int all_valid = zf_all(m);
-        ZFV s_tcs[ZL_MAX_CS], s_tr[ZL_MAX_R], s_vx[ZL_MAX_CS + ZL_MAX_R], s_w[ZL_MAX_R][ZL_MAX_CS + 2];
-        ZFV s_dtcs[ZL_MAX_CS][ZF_MAX_K], s_dtr[ZL_MAX_R][ZF_MAX_K];
-        ZFV s_dvx[ZL_MAX_CS + ZL_MAX_R][ZF_MAX_K], s_dw[ZL_MAX_R][ZL_MAX_CS + 2][ZF_MAX_K];
-        ZFV s_tus = tus, s_dtus[ZF_MAX_K];
-        const ZFM s_ra = ra, s_rl = rl;
-        if (!all_valid) {
-            for (int i = 0; i < NCS; i++) {
-                s_tcs[i] = tcs[i];
-                for (int k = 0; k < K; k++) s_dtcs[i][k] = dtcs[i][k];
-            }
-            for (int k = 0; k < K; k++) s_dtus[k] = dtus[k];
-            for (int j = 0; j < NR; j++) {
-                s_tr[j] = tr[j];
-                for (int k = 0; k < K; k++) s_dtr[j][k] = dtr[j][k];
-            }
-            for (int s = 0; s < NV; s++) {
-                s_vx[s] = vx[s];
-                for (int k = 0; k < K; k++) s_dvx[s][k] = dvx[s][k];
-            }
-            for (int j = 0; j < NR; j++)
-                for (int q = 0; q < NQ; q++) {
-                    s_w[j][q] = w[j][q];
-                    for (int k = 0; k < K; k++) s_dw[j][q][k] = dw[j][q][k];
-                }
-        }
+        if (!all_valid) zf_copy(&old, &st, NCS, NR, K);
+        if (A->trace_reset_move) zf_reset(&st, NCS, NR, K);
 
-        if (A->trace_reset_move) { /* move.py: reset_traces() at step 0 (keep = 0) */
-            for (int i = 0; i < NCS; i++) {
-                tcs[i] = tcs[i] * zero;
-                for (int k = 0; k < K; k++) dtcs[i][k] = zero;
-            }
-            tus = tus * zero;
-            for (int k = 0; k < K; k++) dtus[k] = zero;
-            for (int j = 0; j < NR; j++) {
-                tr[j] = tr[j] * zero;
-                for (int k = 0; k < K; k++) dtr[j][k] = zero;
-            }
-            ra = iminus1;
-            rl = izero;
-        }
-
-        ZFM responded = izero, rstep = iminus1, us_start = izero + S, choice = izero;
-        ZFV usv = zero, lpt = zero, marg = zero + INFINITY;
+        ZFV lpt = zero, marg = zero + INFINITY;
         ZFV sc[ZF_MAX_K + 2], ystar[ZL_MAX_R];
         for (int k = 0; k < KS; k++) sc[k] = zero;
         for (int j = 0; j < NR; j++) ystar[j] = zero;
+        ZFM fire_at = iminus1; /* ZL rule: the step the response is executed from */
+        ZFM choice = chosen;
 
+        if (zl_rule) {
+            /* Pass 1, the CS window with nothing fired: w_t = S_t q_c(t) (S_t: nothing fired
+             * before t), plus at the last CS step the forced random response S_L+1 / n_r.
+             * P(c) = sum_t w_t; the move then fires at the most probable step given c. */
+            zf_copy(&pre, &st, NCS, NR, K);
+            ZFV lw[ZF_MAX_CS_STEPS], dlw[ZF_MAX_CS_STEPS][ZF_MAX_K + 1];
+            ZFV qall[ZF_MAX_CS_STEPS][2];
+            ZFV lsurv = zero, dlsurv[ZF_MAX_K + 1];
+            for (int k = 0; k <= K; k++) dlsurv[k] = zero;
+            for (int t = 0; t < cs_steps; t++) {
+                zf_step o;
+                zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K);
+                ZFV lq, dlq[ZF_MAX_K + 1], ls, dls[ZF_MAX_K + 1], q2[2];
+                zf_zl_terms(&P, &o, rpar, chosen, K, &lq, dlq, &ls, dls, q2);
+                lw[t] = lsurv + lq;
+                for (int k = 0; k <= K; k++) dlw[t][k] = dlsurv[k] + dlq[k];
+                qall[t][0] = q2[0];
+                qall[t][1] = q2[1];
+                lsurv = lsurv + ls;
+                for (int k = 0; k <= K; k++) dlsurv[k] = dlsurv[k] + dls[k];
+                zf_step_b(&P, &pre, &o, izero, izero, NCS, NR, K);
+            }
+            /* the forced response at the last CS step: log(S_L+1 / n_r), merged into step L */
+            {
+                const int L = cs_steps - 1;
+                const ZFV lf = lsurv - log_nr;
+                const ZFV mx = FSEL(lf > lw[L], lf, lw[L]), mn = FSEL(lf > lw[L], lw[L], lf);
+                const ZFV e = FSEL(mn > zero - INFINITY, FEXP(mn - mx), zero);
+                const ZFV wf = FSEL(lf > lw[L], one, e) / (one + e); /* share of the forced part */
+                for (int k = 0; k <= K; k++) dlw[L][k] = wf * dlsurv[k] + (one - wf) * dlw[L][k];
+                lw[L] = mx + zf_log1p(e);
+            }
+            if (A->simulate) {
+                /* draw (step, response) in order from the uniform: at each step j fires with
+                 * S_t q_j(t); past the window the forced response is uniform */
+                ZFV cum = zero, surv = one;
+                ZFM done = izero, fstep = izero + (cs_steps - 1), fch = izero;
+                for (int t = 0; t < cs_steps; t++) {
+                    for (int j = 0; j < 2; j++) {
+                        cum = cum + surv * qall[t][j];
+                        const ZFM hit = ~done & (uu < cum);
+                        fstep = FSELI(hit, izero + t, fstep);
+                        fch = FSELI(hit, izero + j, fch);
+                        done = done | hit;
+                    }
+                    surv = surv * (one - qall[t][0] - qall[t][1]);
+                }
+                /* the forced response: uniform over the remaining mass */
+                const ZFV rest = (uu - cum) / FSEL(surv > 0, surv, one);
+                const ZFM forced_ch = FSELI(rest * (double)NR >= one, izero + 1, izero);
+                fch = FSELI(done, fch, forced_ch);
+                choice = fch;
+                fire_at = fstep;
+                /* the likelihood of the drawn choice is not needed when simulating */
+            } else {
+                /* log P(c) = logsumexp_t lw_t; d log P = sum_t softmax(lw)_t d lw_t; the firing
+                 * step: argmax_t lw_t (ties: the first) */
+                ZFV mx = zero - INFINITY, second = zero - INFINITY;
+                ZFM best = izero;
+                for (int t = 0; t < cs_steps; t++) {
+                    const ZFM better = lw[t] > mx;
+                    second = FSEL(better, mx, FSEL(lw[t] > second, lw[t], second));
+                    best = FSELI(better, izero + t, best);
+                    mx = FSEL(better, lw[t], mx);
+                }
+                ZFV se = zero;
+                for (int t = 0; t < cs_steps; t++) se = se + FEXP(lw[t] - mx);
+                const ZFV logpc = mx + zf_log(se);
+                ZFV dl[ZF_MAX_K + 1];
+                for (int k = 0; k <= K; k++) dl[k] = zero;
+                for (int t = 0; t < cs_steps; t++) {
+                    const ZFV wt = FEXP(lw[t] - mx) / se;
+                    for (int k = 0; k <= K; k++) dl[k] = dl[k] + wt * dlw[t][k];
+                }
+                ZFV logP = logpc, wgt = one, dlap = zero;
+                if (A->has_lapse) {
+                    const ZFV pc = FEXP(logpc);
+                    const ZFV Pm = (one - lapse) * pc + lapse / (double)NR;
+                    const ZFV a1 = zf_log1p(-lapse) + logpc, a2 = zf_log(lapse) - log_nr;
+                    const ZFV hi = FSEL(a1 > a2, a1, a2), lo = FSEL(a1 > a2, a2, a1);
+                    logP = hi + zf_log1p(FEXP(lo - hi));
+                    wgt = (one - lapse) * pc / Pm;
+                    dlap = (one / (double)NR - pc) / Pm;
+                }
+                lpt = logP;
+                for (int k = 0; k < K; k++) sc[k] = wgt * dl[k];
+                sc[K] = wgt * dl[K];
+                sc[K + 1] = dlap;
+                fire_at = best;
+                marg = mx - second; /* log-odds of the firing step against the next best */
+            }
+        }
+
+        ZFM responded = izero, rstep = iminus1, us_start = izero + S;
+        ZFV usv = zero;
         for (int t = 0; t < S; t++) {
             const int in_cs = t < cs_steps;
             const ZFM in_us = (us_start <= t) & (us_start + us_steps > t);
             const ZFV us_t = FSEL(in_us, usv, zero);
-            const ZFM executing = rl > 0;
-            const ZFM raj = FSELI(ra < 0, izero, ra);
-            const ZFM us_on = us_t > zero;
-
-            /* Eqs. 1-2: stimulus traces, and their tangents */
-            const ZFV tus1 = FSEL(us_on, tus * one_m_eps + eps * us_t, tus * one_m_beta);
-            ZFV dtus1[ZF_MAX_K];
-            for (int k = 0; k < K; k++)
-                dtus1[k] = FSEL(us_on, dtus[k] * one_m_eps + (us_t - tus) * u_eps[k],
-                                dtus[k] * one_m_beta - tus * u_beta[k]);
-            ZFV tcs1[ZL_MAX_CS], tr1[ZL_MAX_R], rex[ZL_MAX_R];
-            ZFV dtcs1[ZL_MAX_CS][ZF_MAX_K], dtr1[ZL_MAX_R][ZF_MAX_K];
-            for (int i = 0; i < NCS; i++) {
-                const ZFV c = in_cs ? csv[i] : zero;
-                const ZFM on = c > zero;
-                tcs1[i] = FSEL(on, tcs[i] * one_m_eps + eps * c, tcs[i] * one_m_beta);
-                for (int k = 0; k < K; k++)
-                    dtcs1[i][k] = FSEL(on, dtcs[i][k] * one_m_eps + (c - tcs[i]) * u_eps[k],
-                                       dtcs[i][k] * one_m_beta - tcs[i] * u_beta[k]);
-            }
-            /* Eq. 3 */
-            for (int j = 0; j < NR; j++) {
-                rex[j] = FSEL(executing & (raj == j), one, zero);
-                tr1[j] = tr[j] * one_m_beta + eps * (one - tr[j]) * rex[j];
-                for (int k = 0; k < K; k++)
-                    dtr1[j][k] = dtr[j][k] * one_m_beta - tr[j] * u_beta[k]
-                                 + ((one - tr[j]) * u_eps[k] - eps * dtr[j][k]) * rex[j];
-            }
-
-            /* Eq. 7 and Eq. 4: x = v_us T_US + sum V_s T_s; dv = 2 s (1 - s) d(kappa VX) */
-            ZFV acc = zero, dx[ZF_MAX_K];
-            for (int k = 0; k < K; k++) dx[k] = vus * dtus1[k] + tus1 * u_vus[k];
-            for (int s = 0; s < NV; s++) {
-                const ZFV e = FEXP(nkappa * vx[s]);
-                const ZFV v = two / (one + e) - one;
-                const ZFV sg = one / (one + e);
-                const ZFV dvdz = two * sg * (one - sg);
-                const ZFV ts = s < NCS ? tcs1[s] : tr1[s - NCS];
-                acc = acc + v * ts;
-                for (int k = 0; k < K; k++) {
-                    const ZFV dts = s < NCS ? dtcs1[s][k] : dtr1[s - NCS][k];
-                    const ZFV dv = dvdz * (kappa * dvx[s][k] + vx[s] * u_kappa[k]);
-                    dx[k] = dx[k] + dv * ts + v * dts;
+            zf_step o;
+            zf_step_a(&P, &st, in_cs ? csv : nocs, us_t, &o, NCS, NR, K);
+            const ZFM freeb = ~o.executing & (in_cs ? ~responded : izero);
+            ZFM trig;
+            if (zl_rule) {
+                trig = freeb & (fire_at == t);
+            } else {
+                /* §3.3: the first Y_j > mu, else forced at the last CS step */
+                ZFM crossed = izero;
+                ZFV ymax = zero - INFINITY;
+                for (int j = 0; j < NR; j++) {
+                    crossed |= o.y[j] > P.mu;
+                    ymax = FSEL(o.y[j] > ymax, o.y[j], ymax);
                 }
-            }
-            const ZFV x = vus * tus1 + acc;
-            /* Eq. 5: p = xi g, g = 1 / (1 + exp(-nu (x - sigma))) */
-            const ZFV xs = x - sigma;
-            const ZFV en = FEXP(nnu * xs);
-            const ZFV p = xi / (one + en);
-            const ZFV g = one / (one + en);
-            const ZFV dpdx = xi * nu * g * (one - g);
-            ZFV dp[ZF_MAX_K];
-            for (int k = 0; k < K; k++)
-                dp[k] = g * u_xi[k] + dpdx * (dx[k] - u_sigma[k]) + xi * g * (one - g) * xs * u_nu[k];
-            /* Eq. 6, VX clipped to +-vx_max (a clipped VX follows its bound) */
-            const ZFV eta = FSEL(us_on, eta_i, eta_d);
-            const ZFV dus = us_t - x;
-            for (int s = 0; s < NV; s++) {
-                const ZFV ts = s < NCS ? tcs1[s] : tr1[s - NCS];
-                ZFV v = vx[s] + eta * ts * dus;
-                const ZFM hi = v > vmax, lo = FSEL(hi, vmax, v) < nvmax;
-                v = FSEL(hi, vmax, v);
-                vx[s] = FSEL(v < nvmax, nvmax, v);
-                for (int k = 0; k < K; k++) {
-                    const ZFV dts = s < NCS ? dtcs1[s][k] : dtr1[s - NCS][k];
-                    const ZFV deta = FSEL(us_on, zero + u_etai[k], zero + u_etad[k]);
-                    ZFV d = dvx[s][k] + (deta * ts + eta * dts) * dus - eta * ts * dx[k];
-                    d = FSEL(hi, zero + u_vmax[k], d);
-                    dvx[s][k] = FSEL(lo, zero - u_vmax[k], d);
-                }
-            }
-
-            /* Eq. 8 with W(n-1), Q = [P, T_US, T_CS...], no noise (teacher forcing) */
-            ZFV qv[ZL_MAX_CS + 2], dq[ZL_MAX_CS + 2][ZF_MAX_K];
-            qv[0] = p;
-            qv[1] = tus1;
-            for (int k = 0; k < K; k++) {
-                dq[0][k] = dp[k];
-                dq[1][k] = dtus1[k];
-            }
-            for (int i = 0; i < NCS; i++) {
-                qv[2 + i] = tcs1[i];
-                for (int k = 0; k < K; k++) dq[2 + i][k] = dtcs1[i][k];
-            }
-            ZFV y[ZL_MAX_R], dy[ZL_MAX_R][ZF_MAX_K];
-            ZFM crossed = izero;
-            ZFV ymax = zero - INFINITY;
-            for (int j = 0; j < NR; j++) {
-                ZFV a = zero;
-                for (int q = 0; q < NQ; q++) a = a + w[j][q] * qv[q];
-                y[j] = a + zero;
-                crossed |= y[j] > mu;
-                ymax = FSEL(y[j] > ymax, y[j], ymax);
-                for (int k = 0; k < K; k++) {
-                    ZFV d = zero;
-                    for (int q = 0; q < NQ; q++) d = d + dw[j][q][k] * qv[q] + w[j][q] * dq[q][k];
-                    dy[j][k] = d;
-                }
-            }
-
-            /* §3.3: the trigger; the subject's response (or, simulating, the drawn one) */
-            const ZFM freeb = ~executing & (in_cs ? ~responded : izero);
-            const ZFM force = (t == cs_steps - 1) ? ~responded : izero;
-            const ZFM trig = (crossed | force) & freeb;
-            {
-                const ZFV gap = zf_abs(ymax - mu);
+                const ZFM force = (t == cs_steps - 1) ? ~responded : izero;
+                trig = (crossed | force) & freeb;
+                const ZFV gap = zf_abs(ymax - P.mu);
                 marg = FSEL(freeb & (gap < marg), gap, marg);
             }
             if (zf_any(trig)) {
-                /* choice rule at t*: z = Y / temperature; log softmax; lapse mixture */
-                ZFV z[ZL_MAX_R], zmax = zero - INFINITY;
-                for (int j = 0; j < NR; j++) {
-                    z[j] = y[j] / temp;
-                    zmax = FSEL(z[j] > zmax, z[j], zmax);
-                }
-                ZFV se = zero, pi[ZL_MAX_R];
-                for (int j = 0; j < NR; j++) {
-                    pi[j] = FEXP(z[j] - zmax);
-                    se = se + pi[j];
-                }
-                for (int j = 0; j < NR; j++) pi[j] = pi[j] / se;
-                ZFM c = chosen;
-                if (A->simulate) { /* inverse CDF of the rule's probabilities */
-                    const ZFV lap_n = lapse / (double)NR;
-                    ZFV cum = zero;
-                    ZFM cnt = izero;
+                if (!zl_rule) {
+                    /* softmax rule at t*: z = Y / temperature; log softmax; lapse mixture */
+                    ZFV z[ZL_MAX_R], zmax = zero - INFINITY;
                     for (int j = 0; j < NR; j++) {
-                        cum = cum + ((one - lapse) * pi[j] + lap_n);
-                        cnt = cnt + FSELI(uu > cum, izero + 1, izero);
+                        z[j] = o.y[j] / rpar;
+                        zmax = FSEL(z[j] > zmax, z[j], zmax);
                     }
-                    c = FSELI(cnt > NR - 1, izero + (NR - 1), cnt);
+                    ZFV se = zero, pi[ZL_MAX_R];
+                    for (int j = 0; j < NR; j++) {
+                        pi[j] = FEXP(z[j] - zmax);
+                        se = se + pi[j];
+                    }
+                    for (int j = 0; j < NR; j++) pi[j] = pi[j] / se;
+                    ZFM c = chosen;
+                    if (A->simulate) { /* inverse CDF of the rule's probabilities */
+                        ZFV cum = zero;
+                        ZFM cnt = izero;
+                        for (int j = 0; j < NR; j++) {
+                            cum = cum + ((one - lapse) * pi[j] + lapse / (double)NR);
+                            cnt = cnt + FSELI(uu > cum, izero + 1, izero);
+                        }
+                        c = FSELI(cnt > NR - 1, izero + (NR - 1), cnt);
+                    }
+                    ZFV zc = zero, pic = zero;
+                    for (int j = 0; j < NR; j++) {
+                        zc = FSEL(c == j, z[j], zc);
+                        pic = FSEL(c == j, pi[j], pic);
+                    }
+                    const ZFV logpi = zc - zmax - zf_log(se);
+                    ZFV logP = logpi, wgt = one, dlap = zero;
+                    if (A->has_lapse) {
+                        const ZFV Pm = (one - lapse) * pic + lapse / (double)NR;
+                        const ZFV a1 = zf_log1p(-lapse) + logpi, a2 = zf_log(lapse) - log_nr;
+                        const ZFV hi = FSEL(a1 > a2, a1, a2), lo = FSEL(a1 > a2, a2, a1);
+                        logP = hi + zf_log1p(FEXP(lo - hi));
+                        wgt = (one - lapse) * pic / Pm;
+                        dlap = (one / (double)NR - pic) / Pm;
+                    }
+                    /* d log pi_c = sum_j (delta_cj - pi_j) dz_j, dz_j = dY_j/temp - Y_j dtemp/temp^2 */
+                    ZFV dtemp = zero, dk[ZF_MAX_K];
+                    for (int k = 0; k < K; k++) dk[k] = zero;
+                    for (int j = 0; j < NR; j++) {
+                        const ZFV coefj = FSEL(c == j, one, zero) - pi[j];
+                        dtemp = dtemp - coefj * z[j] / rpar;
+                        for (int k = 0; k < K; k++) dk[k] = dk[k] + coefj * o.dy[j][k] / rpar;
+                    }
+                    lpt = FSEL(trig, logP, lpt);
+                    for (int k = 0; k < K; k++) sc[k] = FSEL(trig, wgt * dk[k], sc[k]);
+                    sc[K] = FSEL(trig, wgt * dtemp, sc[K]);
+                    sc[K + 1] = FSEL(trig, dlap, sc[K + 1]);
+                    for (int j = 0; j < NR; j++) ystar[j] = FSEL(trig, o.y[j], ystar[j]);
+                    choice = FSELI(trig, c, choice);
+                } else {
+                    for (int j = 0; j < NR; j++) ystar[j] = FSEL(trig, o.y[j], ystar[j]);
                 }
-                ZFV zc = zero, pic = zero;
-                for (int j = 0; j < NR; j++) {
-                    zc = FSEL(c == j, z[j], zc);
-                    pic = FSEL(c == j, pi[j], pic);
-                }
-                const ZFV logpi = zc - zmax - zf_log(se);
-                ZFV logP = logpi, wgt = one; /* wgt = d logP / d log pi_c */
-                ZFV dlap = zero;
-                if (A->has_lapse) {
-                    const ZFV P = (one - lapse) * pic + lapse / (double)NR;
-                    const ZFV a1 = zf_log1p(-lapse) + logpi, a2 = zf_log(lapse) - log((double)NR);
-                    const ZFV mx = FSEL(a1 > a2, a1, a2), mn = FSEL(a1 > a2, a2, a1);
-                    logP = mx + zf_log1p(FEXP(mn - mx));
-                    wgt = (one - lapse) * pic / P;
-                    dlap = (one / (double)NR - pic) / P;
-                }
-                /* d log pi_c = sum_j (delta_cj - pi_j) dz_j, dz_j = dY_j / temp - Y_j dtemp / temp^2 */
-                ZFV dtemp = zero;
-                ZFV dk[ZF_MAX_K];
-                for (int k = 0; k < K; k++) dk[k] = zero;
-                for (int j = 0; j < NR; j++) {
-                    const ZFV coefj = FSEL(c == j, one, zero) - pi[j];
-                    dtemp = dtemp - coefj * z[j] / temp;
-                    for (int k = 0; k < K; k++) dk[k] = dk[k] + coefj * dy[j][k] / temp;
-                }
-                lpt = FSEL(trig, logP, lpt);
-                for (int k = 0; k < K; k++) sc[k] = FSEL(trig, wgt * dk[k], sc[k]);
-                sc[K] = FSEL(trig, wgt * dtemp, sc[K]);
-                sc[K + 1] = FSEL(trig, dlap, sc[K + 1]);
-                for (int j = 0; j < NR; j++) ystar[j] = FSEL(trig, y[j], ystar[j]);
-                choice = FSELI(trig, c, choice);
                 rstep = FSELI(trig, izero + t, rstep);
                 ZFV uv = usif[0];
-                for (int j = 1; j < NR; j++) uv = FSEL(c == j, usif[j], uv);
+                for (int j = 1; j < NR; j++) uv = FSEL(choice == j, usif[j], uv);
                 usv = FSEL(trig, uv, usv);
                 us_start = FSELI(trig, izero + (t + 1 + resp_steps), us_start);
                 responded = responded | trig;
             }
-            ZFM rl1 = FSELI(executing, rl - 1, rl);
-            rl1 = FSELI(trig, izero + resp_steps, rl1);
-            ra = FSELI(trig, choice, FSELI(rl1 > 0, ra, iminus1));
-            rl = rl1;
-
-            /* Eq. 9, relaxed: coefficient through sigmoid((P - Omega) / T) (or the step),
-             * mean-field pick: every neuron moves 1/n_r of the way to its updated weights */
-            ZFV coef, dcoef[ZF_MAX_K];
-            if (otemp > 0) {
-                const ZFV above = one / (one + FEXP(-((p - omega) / otemp)));
-                coef = lam_b * (one - above) + lam_a * above;
-                const ZFV dab = above * (one - above) / otemp;
-                for (int k = 0; k < K; k++)
-                    dcoef[k] = (one - above) * (s_lb * u_lp[k]) + above * (s_la * u_ln[k])
-                               + (lam_a - lam_b) * dab * (dp[k] - u_omega[k]);
-            } else {
-                const ZFM below = p < omega;
-                coef = FSEL(below, lam_b, lam_a);
-                for (int k = 0; k < K; k++)
-                    dcoef[k] = FSEL(below, zero + s_lb * u_lp[k], zero + s_la * u_ln[k]);
-            }
-            const ZFV gain = phi * coef;
-            for (int j = 0; j < NR; j++) {
-                const ZFV gt = gain * tr1[j];
-                ZFV dgt[ZF_MAX_K];
-                for (int k = 0; k < K; k++)
-                    dgt[k] = (coef * u_phi[k] + phi * dcoef[k]) * tr1[j] + gain * dtr1[j][k];
-                for (int q = 0; q < NQ; q++) {
-                    ZFV wu = psi * w[j][q] + gt * qv[q];
-                    ZFM hi = izero, lo = izero;
-                    if (clip) {
-                        hi = wu > wmax;
-                        wu = FSEL(hi, wmax, wu);
-                        lo = wu < nwmax;
-                        wu = FSEL(lo, nwmax, wu);
-                    }
-                    for (int k = 0; k < K; k++) {
-                        ZFV d = w[j][q] * u_psi[k] + psi * dw[j][q][k] + dgt[k] * qv[q]
-                                + gt * dq[q][k];
-                        if (clip) {
-                            d = FSEL(hi, zero + u_wmax[k], d);
-                            d = FSEL(lo, zero - u_wmax[k], d);
-                        }
-                        dw[j][q][k] = dw[j][q][k] + (d - dw[j][q][k]) / (double)NR;
-                    }
-                    w[j][q] = w[j][q] + (wu - w[j][q]) / (double)NR;
-                }
-            }
-
-            tus = tus1;
-            for (int k = 0; k < K; k++) dtus[k] = dtus1[k];
-            for (int i = 0; i < NCS; i++) {
-                tcs[i] = tcs1[i];
-                for (int k = 0; k < K; k++) dtcs[i][k] = dtcs1[i][k];
-            }
-            for (int j = 0; j < NR; j++) {
-                tr[j] = tr1[j];
-                for (int k = 0; k < K; k++) dtr[j][k] = dtr1[j][k];
-            }
+            zf_step_b(&P, &st, &o, trig, choice, NCS, NR, K);
         }
 
-        /* padding trials: the state before the trial */
-        if (!all_valid) {
-            for (int i = 0; i < NCS; i++) {
-                tcs[i] = FSEL(m, tcs[i], s_tcs[i]);
-                for (int k = 0; k < K; k++) dtcs[i][k] = FSEL(m, dtcs[i][k], s_dtcs[i][k]);
-            }
-            tus = FSEL(m, tus, s_tus);
-            for (int k = 0; k < K; k++) dtus[k] = FSEL(m, dtus[k], s_dtus[k]);
-            for (int j = 0; j < NR; j++) {
-                tr[j] = FSEL(m, tr[j], s_tr[j]);
-                for (int k = 0; k < K; k++) dtr[j][k] = FSEL(m, dtr[j][k], s_dtr[j][k]);
-            }
-            for (int s = 0; s < NV; s++) {
-                vx[s] = FSEL(m, vx[s], s_vx[s]);
-                for (int k = 0; k < K; k++) dvx[s][k] = FSEL(m, dvx[s][k], s_dvx[s][k]);
-            }
-            for (int j = 0; j < NR; j++)
-                for (int q = 0; q < NQ; q++) {
-                    w[j][q] = FSEL(m, w[j][q], s_w[j][q]);
-                    for (int k = 0; k < K; k++) dw[j][q][k] = FSEL(m, dw[j][q][k], s_dw[j][q][k]);
-                }
-        }
-        ra = FSELI(m, ra, s_ra);
-        rl = FSELI(m, rl, s_rl);
+        if (!all_valid) zf_keep(&st, &old, m, NCS, NR, K);
 
         /* outputs of the trial */
         {
@@ -541,15 +831,15 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     }
 
     if (A->out_w) { /* the final state */
-        for (int i = 0; i < NCS; i++) zst_f64(A->out_t_cs + b0 * NCS + i, NCS, nb, tcs[i], NULL);
-        zst_f64(A->out_t_us + b0, 1, nb, tus, NULL);
-        for (int j = 0; j < NR; j++) zst_f64(A->out_t_r + b0 * NR + j, NR, nb, tr[j], NULL);
-        for (int s = 0; s < NV; s++) zst_f64(A->out_vx + b0 * NV + s, NV, nb, vx[s], NULL);
+        for (int i = 0; i < NCS; i++) zst_f64(A->out_t_cs + b0 * NCS + i, NCS, nb, st.tcs[i], NULL);
+        zst_f64(A->out_t_us + b0, 1, nb, st.tus, NULL);
+        for (int j = 0; j < NR; j++) zst_f64(A->out_t_r + b0 * NR + j, NR, nb, st.tr[j], NULL);
+        for (int s = 0; s < NV; s++) zst_f64(A->out_vx + b0 * NV + s, NV, nb, st.vx[s], NULL);
         for (int j = 0; j < NR; j++)
             for (int q = 0; q < NQ; q++)
-                zst_f64(A->out_w + (b0 * NR + j) * NQ + q, NR * NQ, nb, w[j][q], NULL);
-        zsti_f64(A->out_r_active + b0, nb, ra, NULL);
-        zsti_f64(A->out_r_left + b0, nb, rl, NULL);
+                zst_f64(A->out_w + (b0 * NR + j) * NQ + q, NR * NQ, nb, st.w[j][q], NULL);
+        zsti_f64(A->out_r_active + b0, nb, st.ra, NULL);
+        zsti_f64(A->out_r_left + b0, nb, st.rl, NULL);
     }
 }
 
@@ -613,6 +903,9 @@ int zl_fit_f64(const zf_args *A)
     for (int64_t k = 0; k < A->K; k++)
         if (A->tan_rows[k] < 0 || A->tan_rows[k] >= ZP_COUNT) return 3;
     if (A->simulate && !A->u) return 4;
+    if (A->rule != 0 && A->rule != 1) return 5;
+    if (A->rule == 1 && (A->n_r != 2 || A->cs_steps > ZF_MAX_CS_STEPS)) return 6;
+    pthread_once(&zf_bvn_once, zf_bvn_init);
     const int64_t nchunks = (A->B + ZFW - 1) / ZFW;
     int64_t nt = A->nthreads < 1 ? 1 : (A->nthreads > 16 ? 16 : A->nthreads);
     if (nt > nchunks) nt = nchunks;

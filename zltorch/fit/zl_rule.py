@@ -1,0 +1,128 @@
+"""ZL's own choice rule as a likelihood (Eq. 8 with Gaussian noise), the torch reference.
+
+Eq. 8 fires the largest response neuron whose Y_j + noise crosses μ, at the first step that any
+does. Before a response fires, Y(t) is deterministic given the state: the noise only decides the
+firing (the mean-field pick of the relaxation removes the only other random number). So, with
+noise of standard deviation s on each Y_j and each step (``choice_noise``, fitted), the
+probability of each response follows exactly:
+
+* at step t of the CS window, with nothing fired before, response c fires with
+  q_c(t) = P(Y_c + s e_c > μ and Y_c + s e_c > Y_o + s e_o)
+         = L((μ - Y_c) / s, (Y_o - Y_c) / (s √2); ρ = 1/√2),
+  L(h, k; ρ) = P(X1 > h, X2 > k) for standard normals of correlation ρ (the bivariate normal
+  orthant, computed by the Drezner-Wesolowsky integral with 12-point Gauss-Legendre,
+  :func:`bvn_upper`, accurate to about 1e-15);
+* nothing fires at t with probability Φ((μ - Y_0)/s) Φ((μ - Y_1)/s); S_t is the product over the
+  steps before t;
+* if nothing fired by the last CS step L, a uniformly random response is forced (reading R18,
+  ``no_response="random"``): S_{L+1} / n_r each;
+* P(c) = Σ_t S_t q_c(t) + S_{L+1} / n_r, mixed with the lapse as in the softmax rule.
+
+**The state after the move** follows from the observed choice through the one approximation
+left: the move fires at the most probable step given the choice, argmax_t of the terms above
+(the forced response counted at step L), and runs on from there. docs/fitting.md states this.
+
+Two responses (the bandit and reversal tasks); the kernel (``rule = 1`` in
+``zltorch/kernels/zl_fit_body.h``) computes the same terms with forward-mode derivatives, and
+``tests/test_zl_rule.py`` checks the two against each other and :func:`bvn_upper` against SciPy.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import torch
+
+from ..move import MoveRandom, _torch_move
+from ..network import StepRandom, ZLState, zl_step
+from ..params import ZLParams
+
+__all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_move"]
+
+_GL_X = (0.1252334085114689, 0.3678314989981802, 0.5873179542866175, 0.7699026741943047,
+         0.9041172563704749, 0.9815606342467192)
+_GL_W = (0.2491470458134028, 0.2334925365383548, 0.2031674267230659, 0.1600783285433462,
+         0.1069393259953184, 0.0471753363865118)
+
+
+def _nodes(dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """sin θ_i, 1 / (2 cos² θ_i) and w_i / 2π of the 12 nodes on θ in [0, asin(1/√2)]."""
+    x = torch.tensor([-v for v in reversed(_GL_X)] + list(_GL_X), dtype=torch.float64)
+    w = torch.tensor(list(reversed(_GL_W)) + list(_GL_W), dtype=torch.float64)
+    half = math.pi / 8
+    th = half * (x + 1)
+    return (torch.sin(th).to(dtype), (1 / (2 * torch.cos(th) ** 2)).to(dtype),
+            (w * half / (2 * math.pi)).to(dtype))
+
+
+def _Phi(x: torch.Tensor) -> torch.Tensor:
+    return 0.5 * torch.special.erfc(-x / math.sqrt(2))
+
+
+def bvn_upper(h: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """P(X1 > h, X2 > k) for standard normals of correlation 1/√2 (Drezner & Wesolowsky 1990,
+    the form Genz 2004 uses for |ρ| < 0.925): Φ(-h) Φ(-k) + (1/2π) ∫_0^{asin ρ}
+    exp(-(h² + k² - 2hk sin θ) / (2 cos² θ)) dθ, 12-point Gauss-Legendre."""
+    s, c, w = _nodes(h.dtype)
+    hh = (h * h + k * k)[..., None]
+    hk = (h * k)[..., None]
+    return _Phi(-h) * _Phi(-k) + (w * torch.exp(-(hh - 2 * s * hk) * c)).sum(-1)
+
+
+def zl_rule_terms(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor, choice: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """One step of the rule for B agents with two responses: (log q_c, log of the probability
+    that nothing fires), each (B,). y (B, 2), mu, s (B,), choice (B,) long."""
+    a = (mu[:, None] - y) / s[:, None]                                   # (B, 2)
+    log_none = torch.special.log_ndtr(a).sum(dim=1)
+    yc = y.gather(1, choice[:, None])[:, 0]
+    yo = y.gather(1, (1 - choice)[:, None])[:, 0]
+    h = (mu - yc) / s
+    k = (yo - yc) / (s * math.sqrt(2))
+    q = bvn_upper(h, k)
+    # a probability below 1e-300 counts as 0 (its log -inf, no gradient), as in the kernel
+    log_q = torch.where(q > 1e-300, torch.log(q.clamp(min=1e-300)), -math.inf)
+    return log_q, log_none
+
+
+def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: torch.Tensor,
+                 choice: torch.Tensor, aversive: bool, relax, noise_sd: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, ZLState]:
+    """One trial for B agents: (log P(choice) (B,), the firing step (B,), the state after the
+    move). Pass 1 runs the CS window with nothing fired (zl_step with no response allowed);
+    pass 2 the move, firing ``choice`` at the most probable step given it."""
+    B, n_r = state.batch_size, state.n_responses
+    if n_r != 2:
+        raise ValueError(f"the ZL choice rule is implemented for two responses (got {n_r})")
+    dt = state.t_us.dtype
+    L = params.cs_steps - 1
+    start = state.reset_traces() if params.trace_reset == "move" else state
+    rand = StepRandom(noise=torch.zeros(B, n_r, dtype=dt), pick=torch.zeros(B, dtype=torch.long))
+    never = torch.zeros(B, dtype=torch.bool)
+    no_us = torch.zeros(B, dtype=dt)
+    s1, log_surv, log_terms = start, torch.zeros(B, dtype=dt), []
+    for _ in range(L + 1):
+        out, s1 = zl_step(tp, aversive, cs.to(dt), no_us, s1, rand, 0.0, never, None, None, relax)
+        log_q, log_none = zl_rule_terms(out.y, tp.mu, noise_sd, choice)
+        log_terms.append(log_surv + log_q)
+        log_surv = log_surv + log_none
+    forced = log_surv - math.log(n_r)
+    log_terms[L] = torch.logaddexp(log_terms[L], forced)
+    terms = torch.stack(log_terms, dim=1)                                # (B, L + 1)
+    log_p = torch.logsumexp(terms, dim=1)
+    fire_at = terms.detach().argmax(dim=1)
+    us_if = us.to(dt)[:, None].expand(B, n_r)
+    rand_move = MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dt),
+                           pick=torch.zeros(params.move_steps, B, dtype=torch.long),
+                           random_move=torch.ones(B, dtype=torch.bool), random_response=choice)
+    res = _torch_move(params, state, cs, us_if, rand_move, aversive=aversive, relax=relax,
+                      fire_at=fire_at)
+    return log_p, fire_at, res.state
+
+
+def lapse_mix(log_p: torch.Tensor, lapse: Optional[torch.Tensor], n_r: int) -> torch.Tensor:
+    """log[(1 - lapse) p + lapse / n_r] (log_p itself without a lapse)."""
+    if lapse is None:
+        return log_p
+    return torch.logaddexp(torch.log1p(-lapse) + log_p, torch.log(lapse) - math.log(n_r))
