@@ -15,6 +15,18 @@ The format (docs/fitting_data.md) is a delimited text file with a header, one ro
 Tab- or comma-separated, detected from the header line ('#' lines before or between rows are
 comments). Errors raise ``ChoiceFormatError`` naming file, line and problem.
 
+**Tasks** (``ChoiceData.task``; docs/group_fitting.md): ``"bandit"`` (k-armed bandit, the columns
+above), ``"reversal"`` (probabilistic reversal learning, hBayesDM's ``prl`` format: the same columns,
+outcome +1 / -1; chosen only by ``task="reversal"``, it cannot be told from a bandit file) and
+``"gng"`` (hBayesDM's orthogonalised go/no-go format, detected from its ``keyPressed`` column)::
+
+    subjID  trialNum  cue  keyPressed  success  congruentOutcome  outcome
+
+where ``cue`` is 1-based (1..4, read as 0..3), ``keyPressed`` is 0 (no-go) or 1 (go), read as the
+response (n_responses = 2, n_cues = 4), and ``outcome`` is 1, 0 or -1; ``success`` and
+``congruentOutcome`` are optional and not used. A subject with fewer than ``min_trials`` trials is
+an error (default :data:`MIN_TRIALS`: 10 for reversal and gng, 1 for bandit, as before).
+
 Example data: hBayesDM's ``bandit2arm_exampleData.txt`` (Ahn, Haines & Zhang 2017; 20 subjects x
 100 trials), from the ``extdata`` folder of the hBayesDM package (GPL-3, not shipped; README).
 A UTF-8 byte-order mark at the start of the file is accepted.
@@ -28,7 +40,19 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["ChoiceFormatError", "ChoiceData", "load_choices", "choice_data_from_tensors"]
+__all__ = ["ChoiceFormatError", "ChoiceData", "load_choices", "choice_data_from_tensors", "TASKS",
+           "MIN_TRIALS", "OUTCOME_SETS", "GNG_CUES"]
+
+#: The task formats the loader knows (module docstring).
+TASKS = ("bandit", "reversal", "gng")
+#: Default minimum number of trials per subject, by task (``load_choices(min_trials=...)``).
+MIN_TRIALS = {"bandit": 1, "reversal": 10, "gng": 10}
+#: The outcomes a task allows (None: any finite number).
+OUTCOME_SETS = {"bandit": None, "reversal": (-1.0, 1.0), "gng": (-1.0, 0.0, 1.0)}
+#: The go/no-go conditions of cues 1..4 (0-based 0..3 here), as in hBayesDM's
+#: ``gng_exampleData.txt`` (inferred from its success and outcome columns: cue 1 is rewarded for a
+#: press, cue 2 for withholding, cue 3 avoids a loss by a press, cue 4 by withholding).
+GNG_CUES = ("go-to-win", "nogo-to-win", "go-to-avoid", "nogo-to-avoid")
 
 
 class ChoiceFormatError(ValueError):
@@ -47,6 +71,7 @@ class ChoiceData:
     responses (S, T) long 0-based; outcomes (S, T) float; cues (S, T) long (0 if none);
     trials (S, T) long, the file's trial numbers; mask (S, T) bool, True on real trials (padding
     holds 0). subjects: S labels in order of first appearance; n_responses, n_cues: code counts.
+    task: "bandit", "reversal" or "gng" (module docstring; for gng responses are 0 no-go, 1 go).
     """
 
     responses: torch.Tensor
@@ -57,6 +82,7 @@ class ChoiceData:
     subjects: list[str]
     n_responses: int
     n_cues: int = 1
+    task: str = "bandit"
 
     @property
     def n_subjects(self) -> int:
@@ -76,14 +102,14 @@ class ChoiceData:
             responses=self.responses[idx], outcomes=self.outcomes[idx], cues=self.cues[idx],
             trials=self.trials[idx], mask=self.mask[idx],
             subjects=[self.subjects[i] for i in idx.tolist()],
-            n_responses=self.n_responses, n_cues=self.n_cues,
+            n_responses=self.n_responses, n_cues=self.n_cues, task=self.task,
         )
 
 
 _ALIASES = {
     "subject": ("subject", "subjID"),
-    "trial": ("trial",),
-    "response": ("response", "choice"),
+    "trial": ("trial", "trialNum"),
+    "response": ("response", "choice", "keyPressed"),
     "outcome": ("outcome",),
     "cue": ("cue", "stimulus"),
 }
@@ -112,12 +138,16 @@ def _int_field(text: str, path, line: int, column: str) -> int:
     return int(v)
 
 
-def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torch.float32) -> ChoiceData:
+def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torch.float32,
+                 task: str | None = None, min_trials: int | None = None) -> ChoiceData:
     """Read a choice-data file into padded tensors (format in the module docstring).
 
     n_responses: number of response codes; a code outside 0..n_responses-1 ('response') or
     1..n_responses ('choice') is an error naming file and line. ``None`` infers it as the number
     seen, max code + 1 (at least 2).
+    task: None detects it from the header ("gng" if it has a ``keyPressed`` column, else
+    "bandit"); "reversal" must be given. min_trials: fewest trials a subject may have (default
+    ``MIN_TRIALS[task]``).
 
     >>> d = load_choices("bandit2arm_exampleData.txt")                           # doctest: +SKIP
     >>> d.responses.shape, d.n_responses                                           # doctest: +SKIP
@@ -140,11 +170,29 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
     else:
         split = lambda s: s.split()  # noqa: E731
     header = [h.strip().strip('"') for h in split(header_text)]
+    gng_cols = {"keyPressed", "trialNum", "congruentOutcome", "success"}
+    if task is None:
+        task = "gng" if gng_cols & set(header) else "bandit"
+    if task not in TASKS:
+        raise ValueError(f"task={task!r} is unknown; expected one of {TASKS}")
+    if task == "gng" and "keyPressed" not in header:
+        raise ChoiceFormatError(path, header_line, f"missing column 'keyPressed' (the go/no-go "
+                                f"response, 0 or 1, of hBayesDM's gng format; header: {header})")
+    if task != "gng" and "keyPressed" in header:
+        raise ChoiceFormatError(path, header_line, f"a 'keyPressed' column (go/no-go) in a "
+                                f"{task} file; load it with task='gng'")
+    gng = task == "gng"
+    if gng:
+        if n_responses not in (None, 2):
+            raise ValueError(f"n_responses={n_responses}: a go/no-go task has 2 responses")
+        n_responses = 2
+    min_trials = MIN_TRIALS[task] if min_trials is None else int(min_trials)
+    allowed = OUTCOME_SETS[task]
     i_subj, _ = _find_column(header, "subject", path, header_line, True)
     i_trial, _ = _find_column(header, "trial", path, header_line, True)
     i_resp, resp_name = _find_column(header, "response", path, header_line, True)
     i_out, _ = _find_column(header, "outcome", path, header_line, True)
-    i_cue, _ = _find_column(header, "cue", path, header_line, False)
+    i_cue, _ = _find_column(header, "cue", path, header_line, gng)
     one_based = resp_name == "choice"  # hBayesDM convention
     if len(numbered) == 1:
         raise ChoiceFormatError(path, header_line, "empty file: a header but no data rows")
@@ -163,9 +211,10 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
                     path, lineno, f"unknown response code choice={code}: 'choice' is 1-based (hBayesDM), expected >= 1"
                 )
             code -= 1
-        elif code < 0:
-            raise ChoiceFormatError(path, lineno, f"unknown response code response={code}: "
-                                                  f"expected a 0-based code >= 0")
+        elif code < 0 or (gng and code > 1):
+            valid = "0 (no-go) or 1 (go)" if gng else "a 0-based code >= 0"
+            raise ChoiceFormatError(path, lineno, f"unknown response code {resp_name}={code}: "
+                                                  f"expected {valid}")
         if n_responses is not None and code >= n_responses:
             shown = code + 1 if one_based else code
             valid = f"1..{n_responses}" if one_based else f"0..{n_responses - 1}"
@@ -176,10 +225,18 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
             raise ChoiceFormatError(path, lineno, f"outcome={row[i_out]!r} is not numeric") from None
         if not math.isfinite(outcome):
             raise ChoiceFormatError(path, lineno, f"outcome={row[i_out]!r} is not a finite number")
+        if allowed is not None and outcome not in allowed:
+            raise ChoiceFormatError(path, lineno, f"outcome={row[i_out]!r} is outside the {task} "
+                                    f"task's outcomes {{{', '.join(f'{a:g}' for a in allowed)}}}")
         cue = 0
         if i_cue is not None:
             cue = _int_field(row[i_cue], path, lineno, "cue")
-            if cue < 0:
+            if gng:
+                if not 1 <= cue <= 4:
+                    raise ChoiceFormatError(path, lineno, f"cue={cue} is outside 1..4 (the four "
+                                            f"go/no-go cues, 1-based as in hBayesDM)")
+                cue -= 1
+            elif cue < 0:
                 raise ChoiceFormatError(path, lineno, f"cue={cue} must be a 0-based code >= 0")
         rows = per_subject.setdefault(subj, [])
         if rows and trial <= rows[-1][0]:
@@ -191,6 +248,11 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         rows.append((trial, code, cue, outcome, lineno))
 
     subjects = list(per_subject)
+    for subj, rows in per_subject.items():
+        if len(rows) < min_trials:
+            raise ChoiceFormatError(path, rows[0][4], f"subject {subj!r} has {len(rows)} trial(s); "
+                                    f"a {task} subject needs at least {min_trials} "
+                                    f"(min_trials={min_trials})")
     S, T = len(subjects), max(len(r) for r in per_subject.values())
     responses = torch.zeros(S, T, dtype=torch.long)
     cues = torch.zeros(S, T, dtype=torch.long)
@@ -209,7 +271,8 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         n_responses = max(2, int(responses.max()) + 1)
     return ChoiceData(
         responses=responses, outcomes=outcomes, cues=cues, trials=trials, mask=mask,
-        subjects=subjects, n_responses=int(n_responses), n_cues=int(cues.max()) + 1,
+        subjects=subjects, n_responses=int(n_responses),
+        n_cues=4 if gng else int(cues.max()) + 1, task=task,
     )
 
 
@@ -220,6 +283,8 @@ def choice_data_from_tensors(
     cues: torch.Tensor | None = None,
     mask: torch.Tensor | None = None,
     subjects: list[str] | None = None,
+    task: str = "bandit",
+    n_cues: int | None = None,
 ) -> ChoiceData:
     """Wrap (S, T) tensors (e.g. simulated choices) as ChoiceData; trials numbered 0..T-1."""
     S, T = responses.shape
@@ -229,5 +294,7 @@ def choice_data_from_tensors(
         responses=responses.long(), outcomes=outcomes, cues=cues,
         trials=torch.arange(T).expand(S, T).clone(), mask=mask,
         subjects=subjects if subjects is not None else [f"s{i}" for i in range(S)],
-        n_responses=int(n_responses), n_cues=int(cues.max()) + 1 if cues.numel() else 1,
+        n_responses=int(n_responses),
+        n_cues=n_cues if n_cues is not None else (int(cues.max()) + 1 if cues.numel() else 1),
+        task=task,
     )

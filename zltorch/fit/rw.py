@@ -12,11 +12,10 @@ trial has cue 0 and this is the plain bandit model.
 Everything is vectorised over subjects (and over optimisation starts, as leading dims); only the
 trials are a Python loop. The log-likelihood is differentiable in alpha and beta.
 
-Fitting is maximum likelihood per subject on unconstrained parameters (logit alpha, log beta), all
-subjects and starts in one batch. Because the objective is a sum of independent per-(start,
-subject) terms, we use a batched damped Newton method (Levenberg-Marquardt on the exact 2x2
-Hessian of each term, from autograd) that accepts or rejects each term's step on its own; a single
-L-BFGS over the sum would impose one line-search step length on all subjects.
+Fitting (``fit_rw``) is maximum likelihood per subject, all subjects and starts in one batch, by
+the generic :func:`zltorch.fit.ml.fit_ml` on the model ``rw`` of :mod:`zltorch.fit.models` with
+its closed-form gradient and Hessian (:mod:`zltorch.fit.fast_rw`): a batched damped Newton method
+in which each (start, subject) accepts or rejects its own steps and stops on its own.
 """
 
 from __future__ import annotations
@@ -29,8 +28,9 @@ from zltorch.fit.choices import ChoiceData, choice_data_from_tensors
 
 __all__ = ["rw_loglik", "fit_rw", "split_trials", "heldout_loglik", "simulate_rw"]
 
-# Bounds on the unconstrained parameters: alpha in [4.5e-5, 1 - 4.5e-5], beta in [1e-3, 100].
-# Without them a subject who always repeats one response drives beta to infinity.
+# The ranges of the fitted parameters (zltorch.fit.models.RW): alpha in [4.5e-5, 1 - 4.5e-5],
+# beta in [1e-3, 100]. Without them a subject who always repeats one response drives beta to
+# infinity.
 LOGIT_ALPHA_BOUNDS = (-10.0, 10.0)
 LOG_BETA_BOUNDS = (math.log(1e-3), math.log(100.0))
 
@@ -78,14 +78,13 @@ def rw_loglik(alpha, beta, data: ChoiceData, trial_mask: torch.Tensor | None = N
     return ll
 
 
-def _params_from_theta(theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    return torch.sigmoid(theta[..., 0]), torch.exp(theta[..., 1])
-
-
-def _clamp_theta(theta: torch.Tensor) -> torch.Tensor:
-    lo = torch.tensor([LOGIT_ALPHA_BOUNDS[0], LOG_BETA_BOUNDS[0]], dtype=theta.dtype)
-    hi = torch.tensor([LOGIT_ALPHA_BOUNDS[1], LOG_BETA_BOUNDS[1]], dtype=theta.dtype)
-    return torch.maximum(torch.minimum(theta, hi), lo)
+def _old_starts(n_starts: int, S: int, g: torch.Generator, dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """The starts of fit_rw since its first version: logit alpha ~ U(-3, 3), log beta ~
+    U(log 0.2, log 20) (same draws from the same generator)."""
+    u = torch.rand(n_starts, S, 2, generator=g, dtype=dtype)
+    alpha = torch.sigmoid(-3.0 + 6.0 * u[..., 0])
+    beta = torch.exp(math.log(0.2) + (math.log(20.0) - math.log(0.2)) * u[..., 1])
+    return alpha, beta
 
 
 def fit_rw(
@@ -101,87 +100,51 @@ def fit_rw(
     """Maximum-likelihood alpha, beta per subject; all subjects x starts optimised in one batch.
 
     Starts: logit alpha ~ U(-3, 3), log beta ~ U(log 0.2, log 20), drawn from ``generator`` (or
-    ``torch.Generator().manual_seed(seed)``). Each (start, subject) runs damped Newton on
-    (logit alpha, log beta), projected onto the bounds above; the best start per subject is kept.
-    train_mask (S, T) bool: trials whose likelihood is fitted (see ``split_trials``).
+    ``torch.Generator().manual_seed(seed)``). The fit is :func:`zltorch.fit.ml.fit_ml` with the
+    model ``rw`` (zltorch.fit.models.RW: alpha in (0, 1), beta in (1e-3, 100) on a log scale) and
+    its closed-form gradient and Hessian (zltorch.fit.fast_rw): each (start, subject) runs damped
+    Newton on its own and stops on its own; the best start per subject is kept.
+    train_mask (S, T) bool: trials whose likelihood is fitted (see ``split_trials``). ``tol`` is
+    kept for compatibility (the stop rules are those of ``newton_minimize``).
 
     Returns a dict of (S,) tensors ``alpha, beta, loglik, aic, bic, n_trials, at_bound`` plus
-    ``k = 2``, ``subjects``, ``n_iter``; AIC = 2k - 2 logL, BIC = k ln n - 2 logL with n the number
-    of trials fitted for that subject.
+    ``k = 2``, ``subjects``, ``n_iter``, ``se_alpha``, ``se_beta`` (delta method from the
+    Hessian; NaN where it is not positive definite), ``flags`` (HessianFlag list) and ``fit``
+    (the FitResult); AIC = 2k - 2 logL, BIC = k ln n - 2 logL with n the number of trials fitted
+    for that subject.
 
     >>> fit = fit_rw(load_choices(path), n_starts=10, seed=0)     # doctest: +SKIP
     >>> fit["alpha"].shape                                         # doctest: +SKIP
     torch.Size([20])
     """
+    from .ml import fit_ml
+    from .models import RW
+
     if n_starts < 1:
         raise ValueError(f"n_starts={n_starts!r} must be >= 1")
     g = generator if generator is not None else torch.Generator().manual_seed(seed)
-    S = data.n_subjects
-    u = torch.rand(n_starts, S, 2, generator=g, dtype=dtype)
-    theta = torch.stack(
-        [-3.0 + 6.0 * u[..., 0], math.log(0.2) + (math.log(20.0) - math.log(0.2)) * u[..., 1]], dim=-1
-    )  # (K, S, 2)
-
-    def loglik(th: torch.Tensor) -> torch.Tensor:
-        a, b = _params_from_theta(th)
-        return rw_loglik(a, b, data, trial_mask=train_mask)  # (K, S)
-
-    lam = torch.full((n_starts, S), 1e-3, dtype=dtype)  # per-term damping
-    eye = torch.eye(2, dtype=dtype)
-    with torch.no_grad():
-        ll = loglik(theta)
-    n_iter = 0
-    for n_iter in range(1, max_iter + 1):
-        th = theta.clone().requires_grad_(True)
-        nll = -loglik(th)  # (K, S)
-        (grad,) = torch.autograd.grad(nll.sum(), th, create_graph=True)  # (K, S, 2)
-        # The terms are independent, so d(sum_ks grad[..., j]) / d theta gives row j of every 2x2 block.
-        h0 = torch.autograd.grad(grad[..., 0].sum(), th, retain_graph=True)[0]
-        h1 = torch.autograd.grad(grad[..., 1].sum(), th)[0]
-        H = torch.stack([h0, h1], dim=-2).detach()  # (K, S, 2, 2)
-        grad = grad.detach()
-        H = 0.5 * (H + H.transpose(-1, -2))
-        # Shift indefinite blocks to positive definite, then Levenberg damping.
-        min_eig = torch.linalg.eigvalsh(H)[..., 0]  # (K, S)
-        shift = torch.clamp(-min_eig, min=0.0) + lam * (1.0 + H.diagonal(dim1=-2, dim2=-1).abs().amax(-1))
-        step = -torch.linalg.solve(H + shift[..., None, None] * eye, grad[..., None])[..., 0]  # (K, S, 2)
-        # Projected onto the bounds: a step that only pushes against a bound moves nothing.
-        new_theta = _clamp_theta(theta + step)
-        with torch.no_grad():
-            new_ll = loglik(new_theta)
-        better = new_ll >= ll - 1e-12
-        # Converged when every term's projected step, accepted or not, is tiny.
-        moved = float((new_theta - theta).abs().amax())
-        theta = torch.where(better[..., None], new_theta, theta)
-        ll = torch.where(better, new_ll, ll)
-        lam = torch.where(better, lam * 0.3, lam * 5.0).clamp(1e-8, 1e8)
-        if moved < tol:
-            break
-
-    best = ll.argmax(dim=0)  # (S,)
-    s_idx = torch.arange(S)
-    theta_best = theta[best, s_idx]  # (S, 2)
-    alpha, beta = _params_from_theta(theta_best)
-    loglik_best = ll[best, s_idx]
-    count = data.mask if train_mask is None else (data.mask & train_mask.bool())
-    n = count.sum(dim=1).to(dtype)
+    model = RW()
+    alpha0, beta0 = _old_starts(n_starts, data.n_subjects, g, dtype)
+    starts = model.values_to_theta({"alpha": alpha0, "beta": beta0}, dtype)
+    fit = fit_ml(model, data, starts=starts, train_mask=train_mask, max_iter=max_iter, dtype=dtype)
     k = 2
-    lo = torch.tensor([LOGIT_ALPHA_BOUNDS[0], LOG_BETA_BOUNDS[0]], dtype=dtype)
-    hi = torch.tensor([LOGIT_ALPHA_BOUNDS[1], LOG_BETA_BOUNDS[1]], dtype=dtype)
-    at_bound = ((theta_best - lo).abs() < 1e-6).any(-1) | ((theta_best - hi).abs() < 1e-6).any(-1)
     return {
-        "alpha": alpha.detach(),
-        "beta": beta.detach(),
-        "loglik": loglik_best.detach(),
-        "aic": (2 * k - 2 * loglik_best).detach(),
-        "bic": (k * torch.log(n) - 2 * loglik_best).detach(),
-        "n_trials": count.sum(dim=1),
-        "at_bound": at_bound,
+        "alpha": fit.values["alpha"],
+        "beta": fit.values["beta"],
+        "loglik": fit.loglik,
+        "aic": fit.aic,
+        "bic": fit.bic,
+        "n_trials": fit.n_trials,
+        "at_bound": fit.at_bound.any(-1),
         "k": k,
         "subjects": list(data.subjects),
-        "n_iter": n_iter,
-        "all_loglik": ll.detach(),  # (K, S), every start, for checking that starts agree
-        "all_theta": theta.detach(),  # (K, S, 2) logit alpha, log beta of every start
+        "n_iter": fit.n_iter,
+        "se_alpha": fit.se["alpha"],
+        "se_beta": fit.se["beta"],
+        "flags": fit.flags,
+        "fit": fit,
+        "all_loglik": fit.all_loglik,  # (K, S), every start, for checking that starts agree
+        "all_theta": fit.all_theta,  # (K, S, 2) θ of every start (zltorch.fit.models.RW dims)
     }
 
 

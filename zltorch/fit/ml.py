@@ -1,0 +1,359 @@
+"""Batched maximum-likelihood (and MAP) fitting of any :class:`~zltorch.fit.models.ChoiceModel`.
+
+Every (start, subject) pair is one independent term, and all terms are optimised in one batch by
+a damped (Levenberg-Marquardt) Newton method on the unconstrained θ of the model's dimensions:
+each term accepts or rejects its own step, adapts its own damping and stops on its own (then it
+leaves the batch, so late iterations only compute the terms still moving). θ is kept in
+[-THETA_BOUND, THETA_BOUND] (a natural value within sigmoid(-10) = 4.5e-5 of its bounds' span);
+a term pushing against a bound stops when its projected gradient vanishes.
+
+Gradients come from a ``grad_fn(theta (..., B, k)) -> (ll (..., B), grad (..., B, k))``
+(default: one autograd backward pass through the model's trial loop); the Hessian is the
+central difference of gradients, all 2k shifted points in the same batch
+(:func:`hessian_from_grad`), so one call of ``grad_fn`` per iteration gives every term's
+log-likelihood, gradient and Hessian. A faster, e.g. closed-form, ``grad_fn`` plugs in there.
+
+Why the old ``fit_rw`` took 10-40 s on 20 subjects x 100 trials: its exact Hessian came from
+``create_graph`` double backward (three backward passes per iteration through a graph of the
+trial loop), and it ran all 100 iterations because its stop rule waited for *every* term's step
+to be below 1e-6 at once (terms damped after a rejection never satisfy it); see
+docs/group_fitting.md for the timings.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import torch
+
+from .choices import ChoiceData
+from .models import ChoiceModel, get_model
+
+__all__ = ["THETA_BOUND", "GradFn", "autograd_grad_fn", "hessian_from_grad", "newton_minimize",
+           "FitResult", "HessianFlag", "fit_ml", "hessian_flags", "format_hessian_flags",
+           "random_starts", "natural_se"]
+
+THETA_BOUND = 10.0
+GradFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+def autograd_grad_fn(model: ChoiceModel, data: ChoiceData, agent_subject: torch.Tensor,
+                     trial_mask: Optional[torch.Tensor] = None) -> GradFn:
+    """grad_fn for ``model`` on ``data``: θ (..., B, k) -> (ll (..., B), dll/dθ (..., B, k)), row b
+    of the last batch dim playing subject ``agent_subject[b]``."""
+    agent_subject = torch.as_tensor(agent_subject, dtype=torch.long)
+
+    def grad_fn(theta):
+        lead = theta.shape[:-2]
+        B, k = theta.shape[-2:]
+        th = theta.detach().reshape(-1, k).clone().requires_grad_(True)
+        n_rep = th.shape[0] // B
+        agents = agent_subject.repeat(n_rep)
+        ll = model.loglik(model.theta_to_values(th), data, agents, trial_mask)
+        (g,) = torch.autograd.grad(ll.sum(), th)
+        return ll.detach().reshape(*lead, B), g.reshape(*lead, B, k)
+
+    return grad_fn
+
+
+def loglik_fn(model: ChoiceModel, data: ChoiceData, agent_subject: torch.Tensor,
+              trial_mask: Optional[torch.Tensor] = None):
+    """θ (..., B, k) -> ll (..., B), no gradient."""
+    agent_subject = torch.as_tensor(agent_subject, dtype=torch.long)
+
+    def f(theta):
+        lead = theta.shape[:-2]
+        B, k = theta.shape[-2:]
+        th = theta.reshape(-1, k)
+        agents = agent_subject.repeat(th.shape[0] // B)
+        with torch.no_grad():
+            return model.loglik(model.theta_to_values(th), data, agents, trial_mask).reshape(*lead, B)
+
+    return f
+
+
+def hessian_from_grad(grad_fn: GradFn, theta: torch.Tensor, h: float = 1e-4,
+                      batched: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(ll (B,), grad (B, k), Hessian (B, k, k)) of the log-likelihood at θ (B, k), the Hessian
+    by central differences of ``grad_fn`` (symmetrised): column j = (g(θ + h e_j) - g(θ - h e_j))
+    / 2h. ``batched``: ``grad_fn`` takes a leading dim, so the 2k + 1 points go in one call (else
+    2k + 1 calls)."""
+    B, k = theta.shape
+    E = torch.eye(k, dtype=theta.dtype) * h
+    pts = torch.cat([theta[None], theta[None] + E[:, None, :], theta[None] - E[:, None, :]])
+    if batched:
+        ll, g = grad_fn(pts)  # (2k+1, B), (2k+1, B, k)
+    else:
+        outs = [grad_fn(p) for p in pts]
+        ll = torch.stack([o[0] for o in outs])
+        g = torch.stack([o[1] for o in outs])
+    H = ((g[1:k + 1] - g[k + 1:]) / (2 * h)).permute(1, 2, 0)  # (B, k_grad, k_shift)
+    H = 0.5 * (H + H.transpose(-1, -2))
+    return ll[0], g[0], H
+
+
+def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
+                    hi: float = THETA_BOUND, max_iter: int = 100, gtol: float = 1e-5,
+                    ftol: float = 1e-10, xtol: float = 1e-6, stall_window: int = 10,
+                    stall_ftol: float = 1e-3):
+    """Minimise B independent terms from θ0 (B, k) by damped Newton, projected on [lo, hi].
+
+    ``fgh(theta (n, k), rows (n,)) -> (f (n,), g (n, k), H (n, k, k))``
+    evaluates the terms ``rows`` (once per iteration, at the proposed steps). A term stops when
+    its projected gradient is below ``gtol``, or an accepted step changes f by less than ``ftol (1 + |f|)`` and θ by less than
+    ``xtol``, or its damping exceeds 1e8, or it stalls: f fell by less than ``stall_ftol`` over
+    the last ``stall_window`` iterations (a term crawling along a ridge towards a bound, e.g. RW's
+    alpha -> 0 with beta -> infinity, which Newton follows slowly).
+    Returns (θ (B, k), f (B,), n_iter (B,), converged (B,)).
+    """
+    theta = theta0.clone().clamp(lo, hi)
+    B, k = theta.shape
+    dt = theta.dtype
+    rows = torch.arange(B)
+    f, g, H = fgh(theta, rows)
+    lam = torch.full((B,), 1e-3, dtype=dt)
+    n_iter = torch.zeros(B, dtype=torch.long)
+    done = torch.zeros(B, dtype=torch.bool)
+    eye = torch.eye(k, dtype=dt)
+
+    def proj_grad_small(th, gr):
+        pg = torch.where(((th <= lo) & (gr > 0)) | ((th >= hi) & (gr < 0)), torch.zeros_like(gr), gr)
+        return pg.abs().amax(-1) < gtol
+
+    done |= proj_grad_small(theta, g)
+    f_ref = f.clone()
+    for _ in range(max_iter):
+        act = rows[~done]
+        if act.numel() == 0:
+            break
+        n_iter[act] += 1
+        th, ga, Ha = theta[act], g[act], H[act]
+        # active bounds: a coordinate on a bound whose descent direction points outward stays
+        # put; Newton runs on the free coordinates only (projected Newton)
+        pinned = ((th <= lo) & (ga > 0)) | ((th >= hi) & (ga < 0))
+        free = (~pinned).to(dt)
+        ga = ga * free
+        Ha = Ha * free[:, :, None] * free[:, None, :] + torch.diag_embed(1.0 - free)
+        min_eig = torch.linalg.eigvalsh(Ha)[..., 0]
+        scale = 1.0 + Ha.diagonal(dim1=-2, dim2=-1).abs().amax(-1)
+        shift = torch.clamp(-min_eig, min=0.0) + lam[act] * scale
+        step = -torch.linalg.solve(Ha + shift[:, None, None] * eye, ga[..., None])[..., 0]
+        new = (th + step).clamp(lo, hi)
+        # one evaluation per iteration: f, g and H at the proposal (kept if it is accepted)
+        fn, gn, Hn = fgh(new, act)
+        tiny = 1e-13 * (1 + f[act].abs())  # rounding of f
+        better = torch.isfinite(fn) & (fn <= f[act] + tiny)
+        dx = (new - th).abs().amax(-1)
+        small = better & ((f[act] - fn).abs() < ftol * (1 + f[act].abs())) & (dx < xtol)
+        lam[act] = torch.where(better, lam[act] * 0.3, lam[act] * 10.0).clamp(min=1e-10)
+        acc = act[better]
+        theta[acc], f[acc], g[acc], H[acc] = new[better], fn[better], gn[better], Hn[better]
+        done[act[lam[act] > 1e8]] = True
+        done[act[small]] = True
+        done[acc] |= proj_grad_small(theta[acc], g[acc])
+        if stall_window:
+            chk = act[n_iter[act] % stall_window == 0]
+            done[chk] |= (f_ref[chk] - f[chk]) < stall_ftol
+            f_ref[chk] = f[chk]
+    converged = done.clone()
+    return theta, f, n_iter, converged
+
+
+def random_starts(model: ChoiceModel, n_starts: int, S: int, generator: torch.Generator,
+                  dtype=torch.float64) -> torch.Tensor:
+    """(n_starts, S, k) θ: start 0 at the model's defaults, the others uniform on the fitting
+    scale in the model's sampling box."""
+    vals = model.sample_values(n_starts * S, generator, dtype)
+    th = model.values_to_theta(vals, dtype).reshape(n_starts, S, model.k)
+    d = model.values_to_theta({n: torch.tensor(float(v), dtype=dtype) for n, v in model.defaults().items()})
+    th[0] = d
+    return th
+
+
+@dataclass
+class HessianFlag:
+    """A subject whose Hessian of -log p (at the fit) is not positive definite: ``parameter`` has
+    the largest weight in the eigenvector of the smallest eigenvalue ``min_eig``; ``at_bound``:
+    that parameter sits at a bound of its Dimension (θ = ±THETA_BOUND)."""
+
+    subject: str
+    index: int
+    parameter: str
+    min_eig: float
+    at_bound: bool
+    value: float
+
+    def message(self) -> str:
+        where = "at a bound of its range" if self.at_bound else "inside its range"
+        return (f"subject {self.subject!r}: the Hessian is not positive definite (smallest "
+                f"eigenvalue {self.min_eig:.3g}), mostly along {self.parameter} = {self.value:.4g}, "
+                f"{where}; its standard error is not defined (the parameter is not identified "
+                f"by this subject's data{'' if not self.at_bound else ', or the optimum lies on the bound'})")
+
+
+def format_hessian_flags(flags) -> str:
+    """One line per flag (empty string if none)."""
+    return "\n".join(f.message() for f in flags)
+
+
+def hessian_flags(model: ChoiceModel, H: torch.Tensor, theta: torch.Tensor, subjects,
+                  rel_tol: float = 1e-9) -> list[HessianFlag]:
+    """Flags for the subjects whose H (S, k, k) of -log p is not positive definite (smallest
+    eigenvalue <= rel_tol * max(1, largest))."""
+    ev, vec = torch.linalg.eigh(H)
+    bad = ev[:, 0] <= rel_tol * ev[:, -1].abs().clamp(min=1.0)
+    names = model.names
+    vals = model.theta_to_values(theta)
+    out = []
+    for s in torch.nonzero(bad).flatten().tolist():
+        j = int(vec[s, :, 0].abs().argmax())
+        out.append(HessianFlag(subjects[s], s, names[j], float(ev[s, 0]),
+                               bool(theta[s, j].abs() >= THETA_BOUND - 1e-6),
+                               float(vals[names[j]][s])))
+    return out
+
+
+def natural_se(model: ChoiceModel, theta: torch.Tensor, cov_theta: torch.Tensor) -> dict:
+    """Delta-method standard errors of the natural values: |d value / d θ_j| sqrt(cov_jj)."""
+    th = theta.detach().clone().requires_grad_(True)
+    vals = model.theta_to_values(th)
+    out = {}
+    var = cov_theta.diagonal(dim1=-2, dim2=-1).clamp(min=0)
+    for j, n in enumerate(model.names):
+        (d,) = torch.autograd.grad(vals[n].sum(), th, retain_graph=True)
+        out[n] = d[:, j].abs() * var[:, j].sqrt()
+    return out
+
+
+def _safe_inv(H: torch.Tensor) -> torch.Tensor:
+    """Inverse of PD blocks; NaN for blocks that are not PD."""
+    L, info = torch.linalg.cholesky_ex(H)
+    inv = torch.cholesky_inverse(torch.where(info[:, None, None] == 0, L, torch.eye(H.shape[-1], dtype=H.dtype)))
+    return torch.where(info[:, None, None] == 0, inv, torch.full_like(inv, math.nan))
+
+
+@dataclass
+class FitResult:
+    """Best start per subject of a batched ML (or MAP) fit.
+
+    theta (S, k) unconstrained; values {name: (S,)}; loglik (S,) on the fitted trials;
+    n_trials (S,); aic, bic (S,); hessian (S, k, k) of -loglik on θ; se_theta (S, k) and
+    se {name: (S,)} (delta method; NaN where the Hessian is not PD); at_bound (S, k) bool;
+    flags: HessianFlag list; all_loglik (K, S) and all_theta (K, S, k) of every start."""
+
+    model: str
+    names: tuple
+    subjects: list
+    theta: torch.Tensor
+    values: dict
+    loglik: torch.Tensor
+    n_trials: torch.Tensor
+    aic: torch.Tensor
+    bic: torch.Tensor
+    hessian: torch.Tensor
+    se_theta: torch.Tensor
+    se: dict
+    at_bound: torch.Tensor
+    flags: list
+    all_loglik: torch.Tensor
+    all_theta: torch.Tensor
+    n_iter: int
+    seconds: float
+    train_mask: Optional[torch.Tensor] = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def k(self) -> int:
+        return len(self.names)
+
+    def heldout_loglik(self, data: ChoiceData, test_mask: torch.Tensor) -> torch.Tensor:
+        """(S,) log-likelihood of the ``test_mask`` trials at the fitted values (the state runs
+        through all trials)."""
+        model = get_model(self.model)
+        with torch.no_grad():
+            return model.loglik(self.values, data, trial_mask=test_mask)
+
+
+def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
+           generator: Optional[torch.Generator] = None,
+           train_mask: Optional[torch.Tensor] = None, starts: Optional[torch.Tensor] = None,
+           prior: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+           grad_fn_factory=None, max_iter: int = 100, h: float = 1e-4,
+           dtype: torch.dtype = torch.float64) -> FitResult:
+    """Maximum likelihood (or, with ``prior = (m (k,), precision (k, k))`` on θ, MAP) per subject;
+    every subject x start in one batch (module docstring).
+
+    starts: (K, S, k) θ (default: :func:`random_starts` with ``n_starts`` from ``generator`` or
+    ``seed``). train_mask (S, T): the trials fitted. grad_fn_factory(model, data, agent_subject,
+    train_mask) -> grad_fn (default: the model's ``grad_fn_factory`` if it has one, e.g. the
+    closed form of :mod:`zltorch.fit.fast_rw` for rw / rw2, else :func:`autograd_grad_fn`); a
+    grad_fn with a ``hessian(theta) -> (ll, g, H)`` attribute skips the central differences."""
+    t0 = time.time()
+    model = get_model(model)
+    model.check_data(data)
+    S, k = data.n_subjects, model.k
+    if starts is None:
+        if n_starts < 1:
+            raise ValueError(f"n_starts={n_starts!r} must be >= 1")
+        g = generator if generator is not None else torch.Generator().manual_seed(seed)
+        starts = random_starts(model, n_starts, S, g, dtype)
+    starts = starts.to(dtype)
+    K = starts.shape[0]
+    agent = torch.arange(S).repeat(K)  # term (j, s) -> row j * S + s
+    factory = grad_fn_factory or getattr(model, "grad_fn_factory", None) or autograd_grad_fn
+    if prior is not None:
+        m, P = (torch.as_tensor(x, dtype=dtype) for x in prior)
+        logdetP = torch.logdet(P)
+    else:
+        m = P = None
+
+    def prior_terms(th):
+        if P is None:
+            return 0.0, 0.0, 0.0
+        d = th - m
+        lp = -0.5 * (d @ P * d).sum(-1) + 0.5 * logdetP - 0.5 * k * math.log(2 * math.pi)
+        return lp, -(d @ P), P
+
+    def derivs(th, agents):
+        gf = factory(model, data, agents, train_mask)
+        if hasattr(gf, "hessian"):  # a closed-form (ll, g, H)
+            return gf.hessian(th)
+        return hessian_from_grad(gf, th, h)
+
+    def fgh(th, rows):
+        ll, gr, H = derivs(th, agent[rows])
+        lp, glp, Hlp = prior_terms(th)
+        return -(ll + lp), -(gr + glp), -H + Hlp
+
+    theta, f, n_iter, _ = newton_minimize(fgh, starts.reshape(K * S, k), max_iter=max_iter)
+    f = f.reshape(K, S)
+    best = (-f).argmax(dim=0)
+    s_idx = torch.arange(S)
+    theta_all = theta.reshape(K, S, k)
+    theta_best = theta_all[best, s_idx]
+    # log-likelihood and Hessian of -ll at the best start of each subject
+    ll, _, Hll = derivs(theta_best, torch.arange(S))
+    Hneg = -Hll
+    lp, _, Hlp = prior_terms(theta_best)
+    Hobj = Hneg + Hlp if P is not None else Hneg
+    cov = _safe_inv(Hobj)
+    count = data.mask if train_mask is None else (data.mask & train_mask.bool())
+    n = count.sum(dim=1)
+    nf = n.to(dtype).clamp(min=1)
+    values = {kk: v.detach() for kk, v in model.theta_to_values(theta_best).items()}
+    all_ll = loglik_fn(model, data, agent, train_mask)(theta).reshape(K, S) if P is not None \
+        else -f
+    return FitResult(
+        model=model.name, names=model.names, subjects=list(data.subjects), theta=theta_best,
+        values=values, loglik=ll, n_trials=n, aic=2 * k - 2 * ll, bic=k * torch.log(nf) - 2 * ll,
+        hessian=Hobj, se_theta=cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt(),
+        se=natural_se(model, theta_best, cov),
+        at_bound=theta_best.abs() >= THETA_BOUND - 1e-6,
+        flags=hessian_flags(model, Hobj, theta_best, data.subjects),
+        all_loglik=all_ll, all_theta=theta_all, n_iter=int(n_iter.max()),
+        seconds=time.time() - t0, train_mask=train_mask,
+        extra={"log_prior": lp if P is not None else None, "n_iter_per_term": n_iter},
+    )
