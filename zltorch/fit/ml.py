@@ -289,7 +289,7 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     starts: (K, S, k) θ (default: :func:`random_starts` with ``n_starts`` from ``generator`` or
     ``seed``). train_mask (S, T): the trials fitted. grad_fn_factory(model, data, agent_subject,
     train_mask) -> grad_fn (default: the model's ``grad_fn_factory`` if it has one, e.g. the
-    closed form of :mod:`zltorch.fit.fast_rw` for rw / rw2, else :func:`autograd_grad_fn`); a
+    closed form of :mod:`zltorch.fit.closed_form` for rw / rw2, else :func:`autograd_grad_fn`); a
     grad_fn with a ``hessian(theta) -> (ll, g, H)`` attribute skips the central differences."""
     t0 = time.time()
     model = get_model(model)

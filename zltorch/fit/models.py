@@ -197,8 +197,8 @@ class RW(ChoiceModel):
 
     @staticmethod
     def grad_fn_factory(model, data, agent_subject, trial_mask=None):
-        """The closed-form derivatives (zltorch.fit.fast_rw) used by fit_ml."""
-        from .fast_rw import fast_grad_factory
+        """The closed-form derivatives (zltorch.fit.closed_form) used by fit_ml."""
+        from .closed_form import fast_grad_factory
         return fast_grad_factory(model, data, agent_subject, trial_mask)
 
     def init_state(self, values, B, n_cues, n_responses, dtype):
@@ -264,6 +264,12 @@ class GNG(ChoiceModel):
         "rhoPun": Dimension("rhoPun", 0.01, 100.0, True, default=5.0, sample_low=2.0,
                             sample_high=15.0, doc="punishment sensitivity"),
     }
+
+    @staticmethod
+    def grad_fn_factory(model, data, agent_subject, trial_mask=None):
+        """The closed-form derivatives (zltorch.fit.closed_form) used by fit_ml."""
+        from .closed_form import gng_grad_factory
+        return gng_grad_factory(model, data, agent_subject, trial_mask)
 
     def check_data(self, data):
         super().check_data(data)

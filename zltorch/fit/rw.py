@@ -14,7 +14,7 @@ trials are a Python loop. The log-likelihood is differentiable in alpha and beta
 
 Fitting (``fit_rw``) is maximum likelihood per subject, all subjects and starts in one batch, by
 the generic :func:`zltorch.fit.ml.fit_ml` on the model ``rw`` of :mod:`zltorch.fit.models` with
-its closed-form gradient and Hessian (:mod:`zltorch.fit.fast_rw`): a batched damped Newton method
+its closed-form gradient and Hessian (:mod:`zltorch.fit.closed_form`): a batched damped Newton method
 in which each (start, subject) accepts or rejects its own steps and stops on its own.
 """
 
@@ -102,7 +102,7 @@ def fit_rw(
     Starts: logit alpha ~ U(-3, 3), log beta ~ U(log 0.2, log 20), drawn from ``generator`` (or
     ``torch.Generator().manual_seed(seed)``). The fit is :func:`zltorch.fit.ml.fit_ml` with the
     model ``rw`` (zltorch.fit.models.RW: alpha in (0, 1), beta in (1e-3, 100) on a log scale) and
-    its closed-form gradient and Hessian (zltorch.fit.fast_rw): each (start, subject) runs damped
+    its closed-form gradient and Hessian (zltorch.fit.closed_form): each (start, subject) runs damped
     Newton on its own and stops on its own; the best start per subject is kept.
     train_mask (S, T) bool: trials whose likelihood is fitted (see ``split_trials``). ``tol`` is
     kept for compatibility (the stop rules are those of ``newton_minimize``).
