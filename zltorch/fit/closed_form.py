@@ -31,8 +31,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["delta_rule_derivatives", "gng_derivatives", "fast_grad_factory",
-           "gng_grad_factory", "transform_derivatives"]
+__all__ = ["delta_rule_derivatives", "gng_derivatives", "delta_rule_loglik", "gng_loglik",
+           "fast_grad_factory", "gng_grad_factory", "transform_derivatives"]
 
 
 def transform_derivatives(dim, theta: np.ndarray):
@@ -117,7 +117,9 @@ def fast_grad_factory(model, data, agent_subject, trial_mask=None):
     order = [names.index(nm) for nm in rate_names] + [names.index("beta")]
     return _wrap(model, agent, order, lambda nat: delta_rule_derivatives(
         nat[:, :-1], nat[:, -1], rate_index, resp, cues, outc, valid, count, data.n_cues,
-        data.n_responses))
+        data.n_responses), lambda nat, r: delta_rule_loglik(
+        nat[:, :-1], nat[:, -1], rate_index[r], resp[r], cues[r], outc[r], valid[r], count[r],
+        data.n_cues, data.n_responses))
 
 
 def gng_derivatives(nat: np.ndarray, responses, cues, outcomes, valid, count):
@@ -185,6 +187,44 @@ def gng_derivatives(nat: np.ndarray, responses, cues, outcomes, valid, count):
     return ll, G, H
 
 
+def delta_rule_loglik(rates, beta, rate_index, responses, cues, outcomes, valid, count,
+                      n_cues, n_responses):
+    """ll (B,) only (no derivatives) of the delta-rule softmax models: the fast forward pass."""
+    B, T = responses.shape
+    Q = np.zeros((B, n_cues, n_responses))
+    ll = np.zeros(B)
+    bi = np.arange(B)
+    for t in range(T):
+        c, a, o = cues[:, t], responses[:, t], outcomes[:, t]
+        z = beta[:, None] * Q[bi, c]
+        zmax = z.max(axis=1)
+        ll += count[:, t] * (z[bi, a] - zmax - np.log(np.exp(z - zmax[:, None]).sum(axis=1)))
+        qc = Q[bi, c, a]
+        Q[bi, c, a] = qc + rates[bi, rate_index[:, t]] * valid[:, t] * (o - qc)
+    return ll
+
+
+def gng_loglik(nat, responses, cues, outcomes, valid, count):
+    """ll (B,) only of gng_m4."""
+    B, T = responses.shape
+    xi, ep, b, pi, rr, rp = (nat[:, i] for i in range(6))
+    X = np.zeros((B, 3, 4))
+    ll = np.zeros(B)
+    bi = np.arange(B)
+    for t in range(T):
+        c, y, o = cues[:, t], responses[:, t], outcomes[:, t]
+        x = X[bi, :, c]
+        w = x[:, 0] - x[:, 1] + b + pi * x[:, 2]
+        p = (1 - xi) / (1.0 + np.exp(-np.clip(w, -700, 700))) + xi / 2
+        ll += count[:, t] * np.log(np.where(y == 1, p, 1 - p))
+        v = valid[:, t]
+        go = (y == 1) * v
+        gate = np.stack([go, v - go, v], 1)
+        r = np.where(o >= 0, rr, rp) * o
+        X[bi, :, c] = x + (ep[:, None] * gate) * (r[:, None] - x)
+    return ll
+
+
 def _prepare(data, agent_subject, trial_mask):
     agent = np.asarray(torch.as_tensor(agent_subject, dtype=torch.long))
     resp = data.responses.numpy()[agent]
@@ -195,10 +235,19 @@ def _prepare(data, agent_subject, trial_mask):
     return agent, resp, cues, outc, valid, count
 
 
-def _wrap(model, agent, order, natural_fn):
+def _wrap(model, agent, order, natural_fn, natural_ll=None):
     """grad_fn with a ``hessian`` attribute from natural_fn(nat (B, n)) -> (ll, G, H) in the
-    natural parameters listed in ``order`` (indices into model.names)."""
+    natural parameters listed in ``order`` (indices into model.names), and a ``loglik(theta
+    (..., B, k)) -> (..., B)`` attribute from natural_ll(nat, rows) (rows: indices into agent)."""
     names = model.names
+
+    def loglik(theta: torch.Tensor):
+        lead, k = theta.shape[:-2], theta.shape[-1]
+        th = theta.detach().reshape(-1, k).numpy()
+        reps = th.shape[0] // agent.shape[0]
+        nat = np.stack([transform_derivatives(model.dims[names[j]], th[:, j])[0] for j in order], 1)
+        rows = np.tile(np.arange(agent.shape[0]), reps)
+        return torch.from_numpy(natural_ll(nat, rows)).reshape(*lead, -1)
 
     def hessian(theta: torch.Tensor):
         th = theta.detach().numpy()
@@ -224,6 +273,8 @@ def _wrap(model, agent, order, natural_fn):
                 torch.cat([o[1] for o in outs]).reshape(*lead, -1, k))
 
     grad_fn.hessian = hessian
+    if natural_ll is not None:
+        grad_fn.loglik = loglik
     return grad_fn
 
 
@@ -232,4 +283,5 @@ def gng_grad_factory(model, data, agent_subject, trial_mask=None):
     agent, resp, cues, outc, valid, count = _prepare(data, agent_subject, trial_mask)
     order = [model.names.index(n) for n in ("xi", "ep", "b", "pi", "rhoRew", "rhoPun")]
     return _wrap(model, agent, order,
-                 lambda nat: gng_derivatives(nat, resp, cues, outc, valid, count))
+                 lambda nat: gng_derivatives(nat, resp, cues, outc, valid, count),
+                 lambda nat, r: gng_loglik(nat, resp[r], cues[r], outc[r], valid[r], count[r]))

@@ -61,8 +61,14 @@ def autograd_grad_fn(model: ChoiceModel, data: ChoiceData, agent_subject: torch.
 
 def loglik_fn(model: ChoiceModel, data: ChoiceData, agent_subject: torch.Tensor,
               trial_mask: Optional[torch.Tensor] = None):
-    """θ (..., B, k) -> ll (..., B), no gradient."""
+    """θ (..., B, k) -> ll (..., B), no gradient (the model's closed-form forward pass if its
+    grad_fn_factory offers one, else its trial_logp)."""
     agent_subject = torch.as_tensor(agent_subject, dtype=torch.long)
+    factory = getattr(model, "grad_fn_factory", None)
+    if factory is not None:
+        gf = factory(model, data, agent_subject, trial_mask)
+        if hasattr(gf, "loglik"):
+            return gf.loglik
 
     def f(theta):
         lead = theta.shape[:-2]
@@ -97,7 +103,7 @@ def hessian_from_grad(grad_fn: GradFn, theta: torch.Tensor, h: float = 1e-4,
 
 def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
                     hi: float = THETA_BOUND, max_iter: int = 100, gtol: float = 1e-5,
-                    ftol: float = 1e-10, xtol: float = 1e-6, stall_window: int = 10,
+                    ftol: float = 1e-10, xtol: float = 1e-6, stall_window: int = 5,
                     stall_ftol: float = 1e-3):
     """Minimise B independent terms from θ0 (B, k) by damped Newton, projected on [lo, hi].
 
@@ -281,7 +287,7 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
            generator: Optional[torch.Generator] = None,
            train_mask: Optional[torch.Tensor] = None, starts: Optional[torch.Tensor] = None,
            prior: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
-           grad_fn_factory=None, max_iter: int = 100, h: float = 1e-4,
+           grad_fn_factory=None, max_iter: int = 60, h: float = 1e-4,
            dtype: torch.dtype = torch.float64) -> FitResult:
     """Maximum likelihood (or, with ``prior = (m (k,), precision (k, k))`` on θ, MAP) per subject;
     every subject x start in one batch (module docstring).
@@ -344,8 +350,7 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     n = count.sum(dim=1)
     nf = n.to(dtype).clamp(min=1)
     values = {kk: v.detach() for kk, v in model.theta_to_values(theta_best).items()}
-    all_ll = loglik_fn(model, data, agent, train_mask)(theta).reshape(K, S) if P is not None \
-        else -f
+    all_ll = -f - prior_terms(theta.reshape(K, S, k))[0] if P is not None else -f
     return FitResult(
         model=model.name, names=model.names, subjects=list(data.subjects), theta=theta_best,
         values=values, loglik=ll, n_trials=n, aic=2 * k - 2 * ll, bic=k * torch.log(nf) - 2 * ll,
