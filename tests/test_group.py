@@ -9,8 +9,13 @@ from example_data import BANDIT, needs_bandit
 from zltorch.fit.choices import choice_data_from_tensors, load_choices
 from zltorch.fit.group import fit_em, laplace_log_evidence, sampled_log_evidence
 from zltorch.fit.ml import fit_ml, format_hessian_flags
-from zltorch.fit.model_recovery import (format_confusion, format_recovery, model_recovery,
-                                        parameter_recovery, verdict)
+from zltorch.fit.model_recovery import (
+    format_confusion,
+    format_recovery,
+    model_recovery,
+    parameter_recovery,
+    verdict,
+)
 from zltorch.fit.models import RW, RW2
 from zltorch.fit.rw import fit_rw
 from zltorch.fit.tasks import ReversalDesign

@@ -181,9 +181,9 @@ def gng_derivatives(nat: np.ndarray, responses, cues, outcomes, valid, count):
         X1[bi, :, c] = ((1 - a)[:, :, None] * x1 + (gate * (r[:, None] - x))[:, :, None] * e_ep
                         + a[:, :, None] * r_u[:, None, :])
         diff = r_u[:, None, :] - x1  # (B, 3 tables, 3)
-        X2[bi, :, c] = ((1 - a)[:, :, None, None] * x2
-                        + gate[:, :, None, None] * (e_ep[None, None, :, None] * diff[:, :, None, :]
-                                                    + diff[:, :, :, None] * e_ep[None, None, None, :]))
+        sym = e_ep[None, None, :, None] * diff[:, :, None, :]
+        sym = sym + sym.transpose(0, 1, 3, 2)
+        X2[bi, :, c] = (1 - a)[:, :, None, None] * x2 + gate[:, :, None, None] * sym
     return ll, G, H
 
 

@@ -147,7 +147,8 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
         ml = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train_mask, dtype=dtype)
     theta = ml.theta.clone()
     m = theta.mean(0)
-    Sigma = torch.diag(theta.var(0, unbiased=False).clamp(min=1.0)) if S > 1 else torch.eye(k, dtype=dtype)
+    Sigma = (torch.diag(theta.var(0, unbiased=False).clamp(min=1.0)) if S > 1
+             else torch.eye(k, dtype=dtype))
     history: list[float] = []
     best = None
     converged = False

@@ -76,7 +76,8 @@ def loglik_fn(model: ChoiceModel, data: ChoiceData, agent_subject: torch.Tensor,
         th = theta.reshape(-1, k)
         agents = agent_subject.repeat(th.shape[0] // B)
         with torch.no_grad():
-            return model.loglik(model.theta_to_values(th), data, agents, trial_mask).reshape(*lead, B)
+            ll = model.loglik(model.theta_to_values(th), data, agents, trial_mask)
+            return ll.reshape(*lead, B)
 
     return f
 
@@ -107,12 +108,12 @@ def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
                     stall_ftol: float = 1e-3):
     """Minimise B independent terms from θ0 (B, k) by damped Newton, projected on [lo, hi].
 
-    ``fgh(theta (n, k), rows (n,)) -> (f (n,), g (n, k), H (n, k, k))``
-    evaluates the terms ``rows`` (once per iteration, at the proposed steps). A term stops when
-    its projected gradient is below ``gtol``, or an accepted step changes f by less than ``ftol (1 + |f|)`` and θ by less than
-    ``xtol``, or its damping exceeds 1e8, or it stalls: f fell by less than ``stall_ftol`` over
-    the last ``stall_window`` iterations (a term crawling along a ridge towards a bound, e.g. RW's
-    alpha -> 0 with beta -> infinity, which Newton follows slowly).
+    ``fgh(theta (n, k), rows (n,)) -> (f (n,), g (n, k), H (n, k, k))`` evaluates the terms
+    ``rows`` (once per iteration, at the proposed steps). A term stops when its projected
+    gradient is below ``gtol``, or an accepted step changes f by less than ``ftol (1 + |f|)``
+    and θ by less than ``xtol``, or its damping exceeds 1e8, or it stalls: f fell by less than
+    ``stall_ftol`` over the last ``stall_window`` iterations (a term crawling along a ridge
+    towards a bound, e.g. RW's alpha -> 0 with beta -> infinity, which Newton follows slowly).
     Returns (θ (B, k), f (B,), n_iter (B,), converged (B,)).
     """
     theta = theta0.clone().clamp(lo, hi)
@@ -126,7 +127,8 @@ def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
     eye = torch.eye(k, dtype=dt)
 
     def proj_grad_small(th, gr):
-        pg = torch.where(((th <= lo) & (gr > 0)) | ((th >= hi) & (gr < 0)), torch.zeros_like(gr), gr)
+        out = ((th <= lo) & (gr > 0)) | ((th >= hi) & (gr < 0))
+        pg = torch.where(out, torch.zeros_like(gr), gr)
         return pg.abs().amax(-1) < gtol
 
     done |= proj_grad_small(theta, g)
@@ -174,7 +176,8 @@ def random_starts(model: ChoiceModel, n_starts: int, S: int, generator: torch.Ge
     scale in the model's sampling box."""
     vals = model.sample_values(n_starts * S, generator, dtype)
     th = model.values_to_theta(vals, dtype).reshape(n_starts, S, model.k)
-    d = model.values_to_theta({n: torch.tensor(float(v), dtype=dtype) for n, v in model.defaults().items()})
+    d = model.values_to_theta({n: torch.tensor(float(v), dtype=dtype)
+                               for n, v in model.defaults().items()})
     th[0] = d
     return th
 
@@ -195,9 +198,10 @@ class HessianFlag:
     def message(self) -> str:
         where = "at a bound of its range" if self.at_bound else "inside its range"
         return (f"subject {self.subject!r}: the Hessian is not positive definite (smallest "
-                f"eigenvalue {self.min_eig:.3g}), mostly along {self.parameter} = {self.value:.4g}, "
-                f"{where}; its standard error is not defined (the parameter is not identified "
-                f"by this subject's data{'' if not self.at_bound else ', or the optimum lies on the bound'})")
+                f"eigenvalue {self.min_eig:.3g}), mostly along {self.parameter} = "
+                f"{self.value:.4g}, {where}; its standard error is not defined (the parameter is "
+                f"not identified by this subject's data"
+                f"{', or the optimum lies on the bound' if self.at_bound else ''})")
 
 
 def format_hessian_flags(flags) -> str:
@@ -237,8 +241,9 @@ def natural_se(model: ChoiceModel, theta: torch.Tensor, cov_theta: torch.Tensor)
 def _safe_inv(H: torch.Tensor) -> torch.Tensor:
     """Inverse of PD blocks; NaN for blocks that are not PD."""
     L, info = torch.linalg.cholesky_ex(H)
-    inv = torch.cholesky_inverse(torch.where(info[:, None, None] == 0, L, torch.eye(H.shape[-1], dtype=H.dtype)))
-    return torch.where(info[:, None, None] == 0, inv, torch.full_like(inv, math.nan))
+    ok = info[:, None, None] == 0
+    inv = torch.cholesky_inverse(torch.where(ok, L, torch.eye(H.shape[-1], dtype=H.dtype)))
+    return torch.where(ok, inv, torch.full_like(inv, math.nan))
 
 
 @dataclass

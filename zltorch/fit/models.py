@@ -150,7 +150,8 @@ class ChoiceModel:
         """Simulate S = len(values[...]) agents on ``design`` (zltorch.fit.tasks); ChoiceData of
         the design's task with trials numbered 0..T-1."""
         if design.task not in self.tasks:
-            raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, not {design.task!r}")
+            raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, "
+                             f"not {design.task!r}")
         S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
         v = self._values(values, S, dtype)
         A, C, T = design.n_responses, design.n_cues, design.n_trials
@@ -274,7 +275,8 @@ class GNG(ChoiceModel):
     def check_data(self, data):
         super().check_data(data)
         if data.n_responses != 2:
-            raise ValueError(f"model 'gng' needs 2 responses (no-go, go); data have {data.n_responses}")
+            raise ValueError(f"model 'gng' needs 2 responses (no-go, go); data have "
+                             f"{data.n_responses}")
 
     def init_state(self, values, B, n_cues, n_responses, dtype):
         z = torch.zeros(B, n_cues, dtype=dtype)
