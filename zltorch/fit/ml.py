@@ -105,7 +105,7 @@ def hessian_from_grad(grad_fn: GradFn, theta: torch.Tensor, h: float = 1e-4,
 def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
                     hi: float = THETA_BOUND, max_iter: int = 100, gtol: float = 1e-5,
                     ftol: float = 1e-10, xtol: float = 1e-6, stall_window: int = 5,
-                    stall_ftol: float = 1e-3):
+                    stall_ftol: float = 1e-4):
     """Minimise B independent terms from θ0 (B, k) by damped Newton, projected on [lo, hi].
 
     ``fgh(theta (n, k), rows (n,)) -> (f (n,), g (n, k), H (n, k, k))`` evaluates the terms

@@ -144,3 +144,40 @@ def format_confusion(rec: dict, key: str = "by_ibic") -> str:
         lines.append(f"{n:>{w}}" + "".join(f"{int(c):>{w}}" for c in rec[key][i]))
     return "\n".join(lines)
 
+
+
+def main(argv=None) -> int:
+    """``python -m zltorch.fit.model_recovery``: parameter recovery of each --model on the
+    default design of --task, then model recovery among them (docs/group_fitting.md)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m zltorch.fit.model_recovery",
+                                 description=main.__doc__)
+    ap.add_argument("--models", default="rw,rw2", help="comma-separated model names")
+    ap.add_argument("--task", default="reversal", choices=("bandit", "reversal", "gng"))
+    ap.add_argument("--trials", type=int, default=None, help="trials (default: the design's)")
+    ap.add_argument("--sets", type=int, default=50, help="parameter sets per model")
+    ap.add_argument("--subjects", type=int, default=30, help="subjects per model-recovery set")
+    ap.add_argument("--datasets", type=int, default=3, help="data sets per generating model")
+    ap.add_argument("--samples", type=int, default=1000, help="prior samples of the iBIC")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-model-recovery", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    design = default_design(a.task, a.trials)
+    names = [n.strip() for n in a.models.split(",") if n.strip()]
+    for n in names:
+        rec = parameter_recovery(n, design, n_sets=a.sets, seed=a.seed)
+        print(format_recovery(rec), f"\n({rec['seconds']:.1f} s; ML Hessian flags: "
+                                    f"{len(rec['ml_flags'])})\n")
+    if len(names) > 1 and not a.no_model_recovery:
+        conf = model_recovery(names, design, n_subjects=a.subjects, n_datasets=a.datasets,
+                              seed=a.seed, n_samples=a.samples)
+        for key in ("by_ibic", "by_bic", "by_subject_bic"):
+            print(format_confusion(conf, key))
+        print(f"({conf['seconds']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
