@@ -84,9 +84,10 @@ def _check_agreement(fz, tr, res, rtol=1e-8):
     assert torch.allclose(lp_f[ok], lp_t[ok], rtol=1e-12, atol=1e-12)
     for n in g_t:
         a, b = g_f[n][ok], g_t[n][ok]
-        scale = b.abs().clamp(min=1e-6 * float(b.abs().max()) + 1e-300)
-        worst = float(((a - b).abs() / scale).max())
-        assert worst <= rtol, f"{n}: relative gradient difference {worst:.2e}"
+        # relative rtol, with an absolute floor at the rounding of sums of terms of size max|b|
+        tol = rtol * b.abs() + 1e-12 * (float(b.abs().max()) + 1.0)
+        worst = float((a - b).abs().max())
+        assert bool(((a - b).abs() <= tol).all()), f"{n}: gradient difference {worst:.2e}"
 
 
 @pytest.mark.parametrize("outcome_us", ["win_appetitive", "loss_aversive"])

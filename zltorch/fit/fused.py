@@ -127,7 +127,8 @@ class FusedPass:
 def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Optional[torch.Tensor],
          cs: torch.Tensor, us_if: torch.Tensor, choice: torch.Tensor, mask: torch.Tensor,
          n_cs: int, aversive: bool, relax: Relaxation, scores: bool,
-         u: Optional[torch.Tensor] = None, rule: str = "softmax") -> FusedPass:
+         u: Optional[torch.Tensor] = None, rule: str = "softmax",
+         fire_step: Optional[torch.Tensor] = None) -> FusedPass:
     B, T, n_r = us_if.shape
     f64 = torch.float64
     tp = params.as_tensors(B, f64)
@@ -147,7 +148,8 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
         in_w=state.w.contiguous(), in_r_active=state.r_active, in_r_left=state.r_left,
         cs=cs.to(f64).contiguous(), us_if=us_if.to(f64).contiguous(), choice=choice,
         mask=mask.to(torch.bool).contiguous(),
-        u=None if u is None else u.to(f64).contiguous(), **out)
+        u=None if u is None else u.to(f64).contiguous(),
+        fire_step=None if fire_step is None else fire_step.to(torch.long).contiguous(), **out)
     ints = _ints(params, B, T, n_cs, n_r, K, aversive, u is not None, lapse is not None, rule)
     fit_kernel.fit_pass(ints, relax.omega_temperature, tensors)
     return FusedPass(names=names, choice=choice, **out)
@@ -178,12 +180,14 @@ class ZLChoiceLogProb(torch.autograd.Function):
 def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                          agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor],
                          mapping, relax: Relaxation, dtype: torch.dtype,
-                         rule: str = "softmax", return_pass: bool = False):
+                         rule: str = "softmax", firing_steps: Optional[torch.Tensor] = None,
+                         return_pass: bool = False):
     """(B, T) log-probability of each agent's choice on each trial (0 on padding), as
     zl_trial_logprobs computes it on the torch path; differentiable (ZLChoiceLogProb).
     rule_param: the temperature (softmax rule) or the noise sd (``rule="zl"``). The caller has
-    checked :func:`fused_unsupported`.  With ``return_pass`` also the FusedPass (firing steps,
-    margins, Y at the firing step, scores)."""
+    checked :func:`fused_unsupported`.  firing_steps (S, T) long: the observed firing step of
+    each trial (ZL rule; -1 where unknown).  With ``return_pass`` also the FusedPass (firing
+    steps, margins, Y at the firing step, scores)."""
     B = agent_subject.shape[0]
     f64 = torch.float64
     tp = params.as_tensors(B, f64)
@@ -192,7 +196,8 @@ def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: Choic
     run_kwargs = dict(params=params, names=names, cs=cs, us_if=us_if,
                       choice=data.responses[agent_subject], mask=data.mask[agent_subject],
                       n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax,
-                      rule=rule)
+                      rule=rule,
+                      fire_step=None if firing_steps is None else firing_steps[agent_subject])
     rule_param = torch.as_tensor(rule_param).to(f64).expand(B)
     if lapse is not None:
         lapse = torch.as_tensor(lapse).to(f64).expand(B)

@@ -138,7 +138,7 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
                       lapse: Optional[torch.Tensor] = None, mapping: TaskMapping = TaskMapping(),
                       relax: Optional[Relaxation] = DEFAULT_RELAX,
                       dtype: torch.dtype = torch.float64, backend: str = "auto",
-                      choice_rule: str = "softmax",
+                      choice_rule: str = "softmax", firing_steps: Optional[torch.Tensor] = None,
                       callback: Optional[Callable[[int], None]] = None) -> torch.Tensor:
     """(B, T) log-probability of each subject's choice on each trial (0 on padding).
 
@@ -146,7 +146,10 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     :func:`zl_params_from_values`); rule_param (B,): the choice rule's parameter, the softmax
     temperature (``choice_rule="softmax"``: softmax of Y at the decision step, the stand-in) or
     the noise sd s of ZL's own rule (``choice_rule="zl"``: Eq. 8's threshold crossing with
-    Gaussian noise, zltorch.fit.zl_rule); lapse (B,) or None.
+    Gaussian noise, zltorch.fit.zl_rule); lapse (B,) or None. firing_steps (S, T) long: with
+    the ZL rule, the step of the CS window at which each response was made (response times
+    mapped to steps; -1 where unknown): the trial's term is then the joint probability of that
+    step and the choice, and the move fires there.
     agent_subject (B,) long: which subject of ``data`` agent b plays (default: agent b = subject
     b), so that one batch holds every subject x start. The network state runs through every real
     trial; pick trials out of the result with a mask (held-out trials, train trials).
@@ -170,6 +173,17 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     if lapse is not None:
         lapse = torch.as_tensor(lapse, dtype=dtype).expand(B)
     rule_param_name(choice_rule)   # a known rule
+    if firing_steps is not None:
+        if choice_rule != "zl":
+            raise ValueError("firing_steps (response times) need choice_rule='zl': the softmax "
+                             "rule's decision step is deterministic")
+        firing_steps = torch.as_tensor(firing_steps, dtype=torch.long)
+        if firing_steps.shape != (S, T):
+            raise ValueError(f"firing_steps has shape {tuple(firing_steps.shape)}; expected "
+                             f"{(S, T)}")
+        if int(firing_steps.max()) >= params.cs_steps:
+            raise ValueError(f"firing_steps must be < cs_steps={params.cs_steps} (the CS "
+                             f"window) or -1 (unknown)")
     if choice_rule == "zl" and n_r != 2:
         raise ValueError(f"ZL's choice rule is implemented for two responses; the data have "
                          f"{n_r} (use choice_rule='softmax')")
@@ -177,7 +191,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
                *(v for v in params.numeric().values() if isinstance(v, torch.Tensor)))
     if _choose_backend(backend, params, data, mapping, relax, tensors, choice_rule) == "fused":
         return fused_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
-                                    mapping=mapping, relax=relax, dtype=dtype, rule=choice_rule)
+                                    mapping=mapping, relax=relax, dtype=dtype, rule=choice_rule,
+                                    firing_steps=firing_steps)
     tp = params.as_tensors(B, dtype)
     n_cs = mapping.n_cs(data.n_cues)
     state = initial_state(B, n_cs, n_r, params, dtype=dtype)
@@ -191,8 +206,9 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
         us = mapping.us(outc[:, t], tp.us_intensity)
         if choice_rule == "zl":
+            obs = None if firing_steps is None else firing_steps[agent_subject][:, t]
             log_p, _, new_state = zl_rule_move(params, tp, state, cs, us, choice,
-                                               mapping.aversive, relax, rule_param)
+                                               mapping.aversive, relax, rule_param, obs)
             chosen = lapse_mix(log_p, lapse, n_r)
         else:
             res, y_star = _move(params, state, cs, us, choice, mapping, relax, n_r)
@@ -369,7 +385,7 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
                        relax: Optional[Relaxation] = DEFAULT_RELAX,
                        win: float = 1.0, loss: float = -1.0, dtype=torch.float64,
                        progress: bool = False, backend: str = "auto",
-                       choice_rule: str = "softmax") -> ChoiceData:
+                       choice_rule: str = "softmax", return_steps: bool = False):
     """Simulate B relaxed-ZL agents on a bandit; values {name: (B,)} as :func:`fit_zl` returns.
 
     reward_probs: (n_r,) for every trial, or (n_trials, B, n_r) (a reversal schedule). Each
@@ -380,7 +396,9 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     choice executed and its outcome's US. The draws are made trial by trial (outcomes, then the
     uniform) from ``generator``; the moves run in the compiled kernel (one call for every trial,
     zltorch.fit.fused.fused_simulate) or, with backend="torch" or where it cannot run, in torch
-    (the same numbers). Returns ChoiceData (subjects "sim0"...)."""
+    (the same numbers). With ``choice_rule="zl"`` the firing step is drawn with the response
+    (Eq. 8 with Gaussian noise of sd ``choice_noise``; kernel only). Returns ChoiceData
+    (subjects "sim0"...), with ``return_steps`` also the (B, n_trials) firing steps (kernel path)."""
     from .choices import choice_data_from_tensors
 
     B = next(iter(values.values())).shape[0]
@@ -418,7 +436,8 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
                              relax=relax, rule=choice_rule)
         resp = res.choice
         outc = arm_outcome.permute(1, 0, 2).gather(2, resp[:, :, None])[:, :, 0]
-        return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])
+        sim = choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])
+        return (sim, res.response_step) if return_steps else sim
     state = initial_state(B, mapping.n_cs(1), n_r, params, dtype=dtype)
     cs = mapping.cs(torch.zeros(B, dtype=torch.long), 1, tp.cs_intensity, tp.cx_intensity)
     resp = torch.zeros(B, n_trials, dtype=torch.long)

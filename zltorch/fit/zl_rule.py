@@ -87,11 +87,14 @@ def zl_rule_terms(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor, choice: to
 
 
 def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: torch.Tensor,
-                 choice: torch.Tensor, aversive: bool, relax, noise_sd: torch.Tensor
+                 choice: torch.Tensor, aversive: bool, relax, noise_sd: torch.Tensor,
+                 fire_obs: Optional[torch.Tensor] = None
                  ) -> tuple[torch.Tensor, torch.Tensor, ZLState]:
     """One trial for B agents: (log P(choice) (B,), the firing step (B,), the state after the
     move). Pass 1 runs the CS window with nothing fired (zl_step with no response allowed);
-    pass 2 the move, firing ``choice`` at the most probable step given it."""
+    pass 2 the move, firing ``choice`` at the most probable step given it, or where
+    ``fire_obs`` (B,) long is >= 0 at that observed step (a response time), whose joint
+    probability with the choice is then the likelihood."""
     B, n_r = state.batch_size, state.n_responses
     if n_r != 2:
         raise ValueError(f"the ZL choice rule is implemented for two responses (got {n_r})")
@@ -112,6 +115,11 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
     terms = torch.stack(log_terms, dim=1)                                # (B, L + 1)
     log_p = torch.logsumexp(terms, dim=1)
     fire_at = terms.detach().argmax(dim=1)
+    if fire_obs is not None:
+        known = fire_obs >= 0
+        joint = terms.gather(1, fire_obs.clamp(min=0)[:, None])[:, 0]
+        log_p = torch.where(known, joint, log_p)
+        fire_at = torch.where(known, fire_obs, fire_at)
     us_if = us.to(dt)[:, None].expand(B, n_r)
     rand_move = MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dt),
                            pick=torch.zeros(params.move_steps, B, dtype=torch.long),

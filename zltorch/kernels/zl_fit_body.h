@@ -56,6 +56,7 @@ typedef struct {
     int64_t *choice;                /* (B, T) 0-based; read (fit) or written (simulate) */
     const uint8_t *mask;            /* (B, T) real trials; others leave the state unchanged */
     const double *u;                /* (B, T) uniforms (simulate) or NULL */
+    const int64_t *fire_step;       /* (B, T) observed firing steps (ZL rule; -1 unknown) or NULL */
     double *logp;                   /* (B, T) out, 0 where not mask */
     double *score;                  /* (B, T, K + 2) out or NULL: d logp / d(theta_k), rule, lapse */
     int64_t *response_step;         /* (B, T) out: t* (-1 where not mask) */
@@ -600,8 +601,9 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
         }
         for (int j = 0; j < NR; j++)
             usif[j] = FLD(A->us_if + (b0 * T + tt) * NR + j, T * NR, nb);
-        ZFM chosen = izero;
+        ZFM chosen = izero, tobs = iminus1;
         ZFV uu = zero;
+        if (A->fire_step) tobs = zldi_f64(A->fire_step + b0 * T + tt, T, nb);
         if (A->simulate)
             uu = FLD(A->u + b0 * T + tt, T, nb);
         else
@@ -685,12 +687,24 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 }
                 ZFV se = zero;
                 for (int t = 0; t < cs_steps; t++) se = se + FEXP(lw[t] - mx);
-                const ZFV logpc = mx + zf_log(se);
+                ZFV logpc = mx + zf_log(se);
                 ZFV dl[ZF_MAX_K + 1];
                 for (int k = 0; k <= K; k++) dl[k] = zero;
                 for (int t = 0; t < cs_steps; t++) {
                     const ZFV wt = FEXP(lw[t] - mx) / se;
                     for (int k = 0; k <= K; k++) dl[k] = dl[k] + wt * dlw[t][k];
+                }
+                /* an observed firing step (a response time): the joint probability of the
+                 * step and the choice, and the move fires there */
+                const ZFM known = tobs >= 0;
+                if (zf_any(known)) {
+                    for (int t = 0; t < cs_steps; t++) {
+                        const ZFM at = known & (tobs == t);
+                        logpc = FSEL(at, lw[t], logpc);
+                        for (int k = 0; k <= K; k++) dl[k] = FSEL(at, dlw[t][k], dl[k]);
+                    }
+                    best = FSELI(known, tobs, best);
+                    second = FSEL(known, zero - INFINITY, second);
                 }
                 ZFV logP = logpc, wgt = one, dlap = zero;
                 if (A->has_lapse) {
@@ -905,6 +919,9 @@ int zl_fit_f64(const zf_args *A)
     if (A->simulate && !A->u) return 4;
     if (A->rule != 0 && A->rule != 1) return 5;
     if (A->rule == 1 && (A->n_r != 2 || A->cs_steps > ZF_MAX_CS_STEPS)) return 6;
+    if (A->fire_step)
+        for (int64_t i = 0; i < A->B * A->T; i++)
+            if (A->fire_step[i] >= A->cs_steps) return 7;
     pthread_once(&zf_bvn_once, zf_bvn_init);
     const int64_t nchunks = (A->B + ZFW - 1) / ZFW;
     int64_t nt = A->nthreads < 1 ? 1 : (A->nthreads > 16 ? 16 : A->nthreads);
