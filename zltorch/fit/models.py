@@ -37,6 +37,7 @@ from typing import Mapping
 import torch
 
 from .choices import ChoiceData, choice_data_from_tensors
+from ..params import from_scale
 from .search_space import Dimension
 
 __all__ = ["ChoiceModel", "RW", "RW2", "GNG", "MODELS", "get_model"]
@@ -79,7 +80,7 @@ class ChoiceModel:
             lo, hi = d.fitting_scale(d.sample_low), d.fitting_scale(d.sample_high)
             u = torch.rand(n, generator=generator, dtype=dtype)
             z = lo + (hi - lo) * u
-            out[name] = torch.exp(z) if d.scale == "log" else z
+            out[name] = from_scale(d.scale, z)   # log, log(1 - value) or linear
         return out
 
     def defaults(self) -> dict[str, float]:

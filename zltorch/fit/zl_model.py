@@ -1,0 +1,120 @@
+"""The ZL network as a :class:`~zltorch.fit.models.ChoiceModel`, beside rw, rw2 and gng, so that
+the same fitters (zltorch.fit.ml, the group EM of zltorch.fit.group) and recovery
+(zltorch.fit.model_recovery) serve it; and the registry of every model by name.
+
+Two ZL models, one per choice rule (zltorch.fit.likelihood):
+
+* ``zl``: ZL's own rule, Eq. 8's threshold crossing with Gaussian noise of sd ``choice_noise``
+  (zltorch.fit.zl_rule), two responses;
+* ``zl_softmax``: the softmax stand-in on Y at the decision step (``temperature``).
+
+Each fits ``default_fit(rule)`` (λ_pos, λ_neg, ψ and the rule's parameter) unless other names
+are given, with the transforms and bounds of FIT_SPACE (the one declaration). The likelihood and
+its gradient run in the compiled kernel (zltorch.fit.fused); simulation too.  Tasks: the bandit
+and the reversal task with a fixed schedule (a choice-dependent reversal criterion needs the
+choices trial by trial, which the one-call simulator does not give).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Optional, Sequence
+
+import torch
+
+from .choices import ChoiceData
+from .likelihood import (
+    FIT_SPACE,
+    FITTING_BASE,
+    TaskMapping,
+    default_fit,
+    simulate_zl_bandit,
+    zl_params_from_values,
+    zl_trial_logprobs,
+)
+from .models import MODELS, ChoiceModel
+from .tasks import BanditDesign, ReversalDesign
+from .zl_space import check_names
+
+__all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model"]
+
+
+class ZLModel(ChoiceModel):
+    """The relaxed ZL network with one choice rule ("zl" or "softmax") as a ChoiceModel."""
+
+    tasks = ("bandit", "reversal")
+
+    def __init__(self, rule: str = "zl", names: Optional[Sequence[str]] = None,
+                 mapping: TaskMapping = TaskMapping(), base=FITTING_BASE):
+        names = check_names(names if names is not None else default_fit(rule), rule)
+        self.rule, self.mapping, self.base = rule, mapping, base
+        self.name = "zl" if rule == "zl" else "zl_softmax"
+        self.dims = {n: FIT_SPACE[n] for n in names}
+
+    def check_data(self, data: ChoiceData) -> None:
+        if data.task not in self.tasks:
+            raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, not "
+                             f"{data.task!r} (go/no-go needs a network that learns from both "
+                             f"rewards and losses: not implemented)")
+        if self.rule == "zl" and data.n_responses != 2:
+            raise ValueError(f"model 'zl' (ZL's own choice rule) needs two responses; the data "
+                             f"have {data.n_responses} (use 'zl_softmax')")
+
+    def trial_logp(self, values: Mapping, data: ChoiceData,
+                   agent_subject: Optional[torch.Tensor] = None,
+                   dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        self.check_data(data)
+        if agent_subject is None:
+            agent_subject = torch.arange(data.n_subjects)
+        agent_subject = torch.as_tensor(agent_subject, dtype=torch.long)
+        v = self._values(values, agent_subject.shape[0], dtype)
+        params, rule_param, lapse = zl_params_from_values(v, self.base, self.rule)
+        return zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
+                                 mapping=self.mapping, dtype=dtype, choice_rule=self.rule)
+
+    def simulate(self, values: Mapping, design, generator: Optional[torch.Generator] = None,
+                 dtype: torch.dtype = torch.float64) -> ChoiceData:
+        if isinstance(design, ReversalDesign) and design.criterion is not None:
+            raise ValueError("ZL simulation takes a fixed reversal schedule, not a criterion")
+        if not isinstance(design, (BanditDesign, ReversalDesign)):
+            raise ValueError(f"model {self.name!r} simulates the bandit and reversal tasks, "
+                             f"not {design.task!r}")
+        S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
+        v = self._values(values, S, dtype)
+        sim = simulate_zl_bandit(v, _reward_table(design, S), design.n_trials,
+                                 generator=generator, base=self.base, mapping=self.mapping,
+                                 win=design.win, loss=design.loss, choice_rule=self.rule)
+        sim.task = design.task
+        return sim
+
+
+def _reward_table(design, S: int) -> torch.Tensor:
+    """(T, S, A) reward probability of each arm on each trial of a fixed design."""
+    if isinstance(design, BanditDesign):
+        return design.probs(S)
+    p = torch.empty(design.n_trials, S, 2, dtype=torch.float64)
+    good = 0
+    rev = set(design.schedule())
+    for t in range(design.n_trials):
+        if t in rev:
+            good = 1 - good
+        p[t, :, good], p[t, :, 1 - good] = design.p_high, design.p_low
+    return p
+
+
+#: Every model by name: the ZL network (two choice rules) and the baselines of models.py.
+ALL_MODELS: dict[str, ChoiceModel] = {"zl": ZLModel("zl"), "zl_softmax": ZLModel("softmax"),
+                                      **MODELS}
+
+
+def model_names() -> tuple[str, ...]:
+    return tuple(ALL_MODELS)
+
+
+def get_any_model(name) -> ChoiceModel:
+    """A model of ALL_MODELS by name (a ChoiceModel passes through); ValueError naming the
+    known ones."""
+    if isinstance(name, ChoiceModel):
+        return name
+    if name not in ALL_MODELS:
+        raise ValueError(f"unknown model {name!r}; known: {', '.join(ALL_MODELS)}")
+    return ALL_MODELS[name]
