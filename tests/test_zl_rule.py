@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from zltorch.fit.choices import choice_data_from_tensors
+from zltorch.fit.fused import fused_trial_logprobs
 from zltorch.fit.likelihood import (
     DEFAULT_RELAX,
     TaskMapping,
@@ -18,12 +19,12 @@ from zltorch.fit.likelihood import (
     zl_params_from_values,
     zl_trial_logprobs,
 )
-from zltorch.fit.fused import fused_trial_logprobs
 from zltorch.fit.recovery import sample_true_values
 from zltorch.fit.zl_rule import bvn_upper
 from zltorch.kernels.fit import fit_available
 
-needs_kernel = pytest.mark.skipif(not fit_available(), reason="the compiled kernel is not available")
+needs_kernel = pytest.mark.skipif(not fit_available(),
+                                  reason="the compiled kernel is not available")
 NAMES = ("lambda_pos", "lambda_neg", "psi", "mu", "omega", "eta_i", "choice_noise", "lapse")
 
 

@@ -398,7 +398,8 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     zltorch.fit.fused.fused_simulate) or, with backend="torch" or where it cannot run, in torch
     (the same numbers). With ``choice_rule="zl"`` the firing step is drawn with the response
     (Eq. 8 with Gaussian noise of sd ``choice_noise``; kernel only). Returns ChoiceData
-    (subjects "sim0"...), with ``return_steps`` also the (B, n_trials) firing steps (kernel path)."""
+    (subjects "sim0"...), with ``return_steps`` also the (B, n_trials) firing steps (kernel
+    path)."""
     from .choices import choice_data_from_tensors
 
     B = next(iter(values.values())).shape[0]

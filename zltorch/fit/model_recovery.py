@@ -6,7 +6,7 @@ design of :mod:`zltorch.fit.tasks` (docs/group_fitting.md, "Recovery").
   subject each, fitted individually (ML, :func:`~zltorch.fit.ml.fit_ml`) and by EM
   (:func:`~zltorch.fit.group.fit_em`, the simulated subjects as one group); per parameter the
   Pearson r between true and fitted values on the fitting scale (log for log-scaled parameters)
-  and a verdict: "identified" (r >= 0.75), "weakly identified" (0.4 <= r < 0.75) or
+  and a verdict: "identified" (r >= 0.7), "weakly identified" (0.4 <= r < 0.7) or
   "not identified" (r < 0.4).
 * :func:`model_recovery`: for each generating model, ``n_datasets`` groups of ``n_subjects``
   simulated subjects (true values from its box), each fitted by every candidate model; the
@@ -26,14 +26,14 @@ import torch
 
 from .group import fit_em
 from .ml import fit_ml
-from .models import get_model
 from .tasks import default_design
+from .zl_model import get_any_model as get_model
 
 __all__ = ["pearson", "verdict", "parameter_recovery", "model_recovery", "format_recovery",
            "format_confusion", "IDENTIFIED", "WEAK"]
 
-#: The verdict thresholds on Pearson r.
-IDENTIFIED = 0.75
+#: The verdict thresholds on Pearson r (the same for every model, zltorch.fit.recovery too).
+IDENTIFIED = 0.7
 WEAK = 0.4
 
 
@@ -44,6 +44,10 @@ def pearson(x: torch.Tensor, y: torch.Tensor) -> float:
 
 
 def verdict(r: float) -> str:
+    """"identified" (r >= IDENTIFIED), "weakly identified" (>= WEAK) or "not identified" (below,
+    or r undefined)."""
+    if not r == r:
+        return "not identified"
     if r >= IDENTIFIED:
         return "identified"
     if r >= WEAK:

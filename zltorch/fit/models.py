@@ -36,8 +36,8 @@ from typing import Mapping
 
 import torch
 
-from .choices import ChoiceData, choice_data_from_tensors
 from ..params import from_scale
+from .choices import ChoiceData, choice_data_from_tensors
 from .search_space import Dimension
 
 __all__ = ["ChoiceModel", "RW", "RW2", "GNG", "MODELS", "get_model"]

@@ -14,7 +14,6 @@ check recovery").
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Optional, Sequence
@@ -32,6 +31,7 @@ from .likelihood import (
     zl_params_from_values,
     zl_trial_logprobs,
 )
+from .model_recovery import pearson, verdict
 
 __all__ = ["sample_true_values", "fit_optuna", "pearson_r", "RecoveryResult", "run_recovery",
            "identification"]
@@ -100,19 +100,9 @@ def fit_optuna(data: ChoiceData, names: Sequence[str] = DEFAULT_FIT, n_rounds: i
             "n_trials": n_rounds * per_round}
 
 
-def pearson_r(x, y) -> float:
-    x = torch.as_tensor(x, dtype=torch.float64)
-    y = torch.as_tensor(y, dtype=torch.float64)
-    xc, yc = x - x.mean(), y - y.mean()
-    den = math.sqrt(float((xc * xc).sum()) * float((yc * yc).sum()))
-    return float((xc * yc).sum()) / den if den > 0 else float("nan")
-
-
-def identification(r: float) -> str:
-    """Verdict from recovery r: >= 0.7 identified, >= 0.4 weakly identified, else not."""
-    if not math.isfinite(r):
-        return "not identified"
-    return "identified" if r >= 0.7 else ("weakly identified" if r >= 0.4 else "not identified")
+#: The correlation and the verdict of every recovery (zltorch.fit.model_recovery).
+pearson_r = pearson
+identification = verdict
 
 
 @dataclass
