@@ -13,6 +13,20 @@ find parameters that reproduce it (parameter recovery), and a user can swap in a
 
 The file (format: docs/fitting_data.md) starts with '#' provenance lines; tune.py reads the
 '# moves:' and '# arena:' lines to simulate at the reference's own conditions.
+
+Two more modes make the reference of a choice task (tune.py --task bandit|reversal; the success
+of a choice is defined in zltorch/fit/choice_task.py and docs/fitting_data.md):
+
+    python fitting/make_reference.py --from-choices DATA --out CURVE   # curve of choice data
+    python fitting/make_reference.py --task bandit --set lambda_pos=0.005 --set temperature=0.1 \
+        --subjects 20 --trials 100 --probs 0.8,0.2                    # the shipped bandit default
+    python fitting/make_reference.py --task reversal --reversal-every 50 --set lambda_pos=0.01 \
+        --set temperature=0.1                                         # the shipped reversal default
+
+The second SIMULATES a relaxed-ZL population (zltorch.fit.likelihood.simulate_zl_bandit, one
+compiled call) and writes the curve CURVE.csv, the choices CURVE_choices.txt (hBayesDM format:
+subjID, trial, choice (1-based), outcome, and best, the best arm) and the generating parameters
+CURVE.json, named in the curve's '# generating:' line (tune.py reports the distance to them).
 """
 
 import json
@@ -26,6 +40,9 @@ import numpy as np
 
 from zltorch import cli
 from zltorch.cli import arg
+
+TASKS = ("arena", "bandit", "reversal")
+BEST_ARM_FROM = ("auto", "column", "empirical")
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -55,7 +72,8 @@ def default_name(arena: str, reps: int, trials: int, moves: int, seed: int, chan
 @dataclass
 class Args:
     reps: int = arg(20, "repetitions = n of the curve")
-    trials: int = arg(40, "trials")
+    trials: int | None = arg(None, "trials (default: 40; bandit/reversal: 100)",
+                             show_default=False)
     moves: int = arg(12, "moves per trial (the paper's 400 is far too slow to fit here)")
     arena: str = arg("paper", "raycast layout name/path or 'grid'")
     seed: int = arg(0, "simulation seed")
@@ -63,6 +81,21 @@ class Args:
                      action="append", metavar="NAME=VALUE")
     out: str | None = arg(None, "output CSV (default: fitting/references/<name from the "
                           "settings>.csv)", show_default=False)
+    task: str = arg("arena", "arena: the arena engine (run_agents); bandit or reversal: simulate "
+                    "relaxed-ZL subjects on a two-armed task (--set then takes the choice-model "
+                    "values, e.g. temperature=0.1, psi=0.9999)", choices=TASKS)
+    from_choices: str | None = arg(None, "write the success curve of this choice-data file "
+                                   "(docs/fitting_data.md; --task: bandit unless reversal)",
+                                   show_default=False, metavar="DATA")
+    best_arm_from: str = arg("auto", "choice data: the best arm from the file's 'best' column "
+                             "(column), the subject's empirical win rates (empirical), or the "
+                             "column if there is one (auto)", choices=BEST_ARM_FROM)
+    subjects: int = arg(20, "bandit/reversal: simulated subjects = n of the curve")
+    probs: str | None = arg(None, "bandit/reversal: reward probability of each arm (default when "
+                            "simulating: 0.8,0.2; recorded for --from-choices)",
+                            show_default=False)
+    reversal_every: int | None = arg(None, "reversal: the arms' probabilities swap every N trials",
+                                     show_default=False, metavar="N")
 
 
 def parse_args(argv=None) -> Args:
@@ -72,6 +105,12 @@ def parse_args(argv=None) -> Args:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.from_choices is not None:
+        return from_choices(args)
+    if args.task != "arena":
+        return simulate_choices(args)
+    if args.trials is None:
+        args.trials = 40
 
     import torch
 
@@ -127,6 +166,174 @@ def main(argv=None) -> int:
     save_curve(curve, out, comment=comment)
     print(f"wrote {out}: {T} trials, n={args.reps}, mean proportion {succ.mean() / args.reps:.3f}, "
           f"{wall:.0f} s")
+    return 0
+
+
+PROG = "make_reference.py"
+
+
+def _stamp() -> str:
+    import torch
+
+    import zltorch
+    return (f"date: {time.strftime('%Y-%m-%d')}; zltorch {zltorch.__version__}, "
+            f"torch {torch.__version__}, python {platform.python_version()}")
+
+
+def _summary(curve) -> str:
+    """First-10 and last-10 trial proportions of a curve (its signal)."""
+    k, n = curve.successes, curve.n
+    return (f"first-10-trial proportion {k[:10].sum() / n[:10].sum():.3f}, last-10-trial "
+            f"proportion {k[-10:].sum() / n[-10:].sum():.3f}")
+
+
+def from_choices(args: Args) -> int:
+    """--from-choices DATA: the success curve of a choice-data file."""
+    from zltorch.fit.choice_task import (
+        empirical_best_arm,
+        parse_probs,
+        read_best_column,
+        success_curve,
+    )
+    from zltorch.fit.choices import load_choices
+    from zltorch.fit.curves import save_curve
+
+    task = "bandit" if args.task == "arena" else args.task
+    data_path = Path(args.from_choices)
+    try:
+        probs = parse_probs(args.probs) if args.probs else None
+        data = load_choices(data_path)
+        best = None if args.best_arm_from == "empirical" else read_best_column(data_path, data)
+        if best is None and args.best_arm_from == "column":
+            raise ValueError(f"{data_path}: no column 'best' (--best-arm-from column)")
+        how = "the file's 'best' column (the arm of highest reward probability)"
+        if best is None:
+            if task == "reversal":
+                raise ValueError(f"{data_path}: reversal data need a column 'best' (the best arm "
+                                 f"of each trial): empirical win rates over a subject's data "
+                                 f"mean nothing across a reversal")
+            best = empirical_best_arm(data)
+            how = ("each subject's arm of highest empirical win rate (wins + 1) / (chosen + 2) "
+                   "over all its trials (the file has no 'best' column)")
+    except ValueError as e:
+        return cli.fail(PROG, e)
+    curve = success_curve(data, best)
+    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / (
+        f"choices_{data_path.stem}.csv")
+    cmd = f"python fitting/make_reference.py --from-choices {data_path}" + (
+        f" --task {task}" if task != "bandit" else "") + (
+        f" --probs {args.probs}" if args.probs else "") + (
+        f" --best-arm-from {args.best_arm_from}" if args.best_arm_from != "auto" else "")
+    lines = [f"source: choice data {data_path.name} ({data.n_subjects} subjects, up to "
+             f"{data.responses.shape[1]} trials, {data.n_responses} arms, {data.n_cues} cue(s))",
+             f"metric: successes = subjects whose t-th trial (0-based position) chose the best "
+             f"arm, n = subjects with a t-th trial{'; one curve per cue (agent cue<k>)' if data.n_cues > 1 else ''}",
+             f"best arm: {how}",
+             f"command: {cmd}",
+             f"task: {task}"]
+    if probs:
+        lines.append(f"probs: {','.join(f'{p:g}' for p in probs)}")
+    lines.append(_stamp())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_curve(curve, out, comment="\n".join(lines))
+    print(f"wrote {out}: {len(curve)} rows, {data.n_subjects} subjects, {_summary(curve)}")
+    return 0
+
+
+def _choice_set(items) -> dict:
+    """--set NAME=VALUE of the choice model: the temperature, lapse or a ZLParams field."""
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise ValueError(f"--set {it!r}: expected name=value")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise ValueError(f"--set {it!r}: the value must be a number") from None
+    return out
+
+
+def simulate_choices(args: Args) -> int:
+    """--task bandit|reversal: simulate relaxed-ZL subjects, write choices, curve and JSON."""
+    import torch
+
+    from zltorch.fit.choice_task import ChoiceDesign, parse_probs, simulate_successes, success_curve
+    from zltorch.fit.curves import save_curve
+    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FIT_SPACE, FITTING_BASE
+
+    trials = args.trials or 100
+    try:
+        probs = parse_probs(args.probs or "0.8,0.2")
+        design = ChoiceDesign(args.task, probs, trials, args.reversal_every)
+        changes = _choice_set(args.set)
+        if args.subjects < 1:
+            raise ValueError(f"--subjects {args.subjects}: expected >= 1")
+        net = {k: v for k, v in changes.items() if k not in ("temperature", "lapse")}
+        base = FITTING_BASE.replace(**net)          # checks the names and ranges
+        for k in ("temperature", "lapse"):
+            if k in changes:
+                lo, hi = FIT_SPACE[k].bounds
+                if not lo <= changes[k] <= hi:
+                    raise ValueError(f"--set {k}={changes[k]:g} is outside {lo:g}..{hi:g}")
+    except (ValueError, TypeError) as e:
+        return cli.fail(PROG, e)
+    gen = {d.field: (changes.get(d.field, d.default) if d.field in CHOICE_TASK_SPACE.extra
+                     else float(getattr(base, d.field))) for d in CHOICE_TASK_SPACE}
+    gen.update(changes)
+    S = args.subjects
+    values = {k: torch.full((S,), float(v), dtype=torch.float64) for k, v in gen.items()}
+    t0 = time.perf_counter()
+    data, _ = simulate_successes(values, design, args.seed)
+    wall = time.perf_counter() - t0
+    best = design.best_arm()[None, :].expand(S, trials)
+    curve = success_curve(data, best)
+    tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
+    p_tag = "-".join(f"{p:g}" for p in probs)
+    rev = f"_rev{args.reversal_every}" if args.reversal_every else ""
+    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / (
+        f"zl_{args.task}_p{p_tag}{rev}{tag}_s{S}_t{trials}_seed{args.seed}.csv")
+    choices_path = out.with_name(out.stem + "_choices.txt")
+    json_path = out.with_suffix(".json")
+    cmd = " ".join([f"python fitting/make_reference.py --task {args.task}",
+                    f"--probs {args.probs or '0.8,0.2'}"]
+                   + ([f"--reversal-every {args.reversal_every}"] if args.reversal_every else [])
+                   + [f"--subjects {S}", f"--trials {trials}", f"--seed {args.seed}"]
+                   + [f"--set {x}" for x in args.set])
+    lines = [
+        "source: SIMULATED by zltorch (relaxed-ZL subjects, zltorch.fit.likelihood."
+        "simulate_zl_bandit), not anyone's data",
+        "metric: successes = subjects that chose the best arm (highest reward probability) on "
+        "the trial, n = subjects",
+        f"command: {cmd}",
+        *design.meta_lines(),
+        f"subjects: {S}",
+        f"seed: {args.seed}",
+        "base: zltorch.fit.likelihood.FITTING_BASE (Table 3, no exploration noise), relaxation "
+        "DEFAULT_RELAX",
+        f"generating values: {json.dumps(gen, sort_keys=True)}",
+        f"generating: {json_path.name}",
+        f"choices: {choices_path.name}",
+        f"{_summary(curve)}",
+        f"{_stamp()}; wall time {wall:.1f} s",
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_curve(curve, out, comment="\n".join(lines))
+    rows = ["# " + ln for ln in lines[:3]] + ["subjID\ttrial\tchoice\toutcome\tbest"]
+    for s in range(S):
+        for t in range(trials):
+            o = float(data.outcomes[s, t])
+            rows.append(f"{s + 1}\t{t + 1}\t{int(data.responses[s, t]) + 1}\t"
+                        f"{int(o) if o == int(o) else o}\t{int(best[s, t]) + 1}")
+    choices_path.write_text("\n".join(rows) + "\n")
+    json_path.write_text(json.dumps({
+        "format": "zltorch-generating/1", "task": args.task, "design": {
+            "probs": list(probs), "trials": trials, "reversal_every": args.reversal_every},
+        "subjects": S, "seed": args.seed, "command": cmd, "base": "FITTING_BASE",
+        "values": gen, "changed": changes, "curve": out.name, "choices": choices_path.name},
+        indent=2) + "\n")
+    print(f"wrote {out}, {choices_path.name}, {json_path.name}: {trials} trials, n={S}, "
+          f"{_summary(curve)}, {wall:.1f} s")
     return 0
 
 

@@ -6,6 +6,13 @@ parameter sets and scores all of them with one simulation of K x R agents.
     python fitting/tune.py --objective fit --rounds 6    # fit the shipped reference curve
     python fitting/tune.py --objective performance --trials 60 --moves 20
     python fitting/tune.py --storage postgresql://user:pw@db-host/optuna --study-name s1   # many machines
+    python fitting/tune.py --task bandit --reps 20 --rounds 8   # a two-armed bandit reference
+    python fitting/tune.py --task reversal --reference CURVE.csv    # a curve of make_reference.py
+
+--task bandit|reversal fits a choice task's success curve (fitting/make_reference.py writes one,
+from choice data or simulated): each round's K sets x R simulated subjects are ONE call of the
+compiled relaxed-ZL simulator; when the reference was simulated, best_params.json ('generating')
+and the printout give the distance of the best set from the generating parameters.
 
 Outputs in --out: best_params.json, fit_vs_reference.png, optuna_history.png,
 optuna_importance.png, trials.csv (and study.db, the default storage).  docs/fitting.md,
@@ -22,6 +29,15 @@ from zltorch.cli import arg
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0.csv"
+#: the default reference of each --task (the choice tasks': simulated by make_reference.py)
+DEFAULT_REFERENCES = {
+    "arena": DEFAULT_REFERENCE,
+    "bandit": ROOT / "fitting" / "references"
+    / "zl_bandit_p0.8-0.2_lambda_pos0.005_temperature0.1_s20_t100_seed0.csv",
+    "reversal": ROOT / "fitting" / "references"
+    / "zl_reversal_p0.8-0.2_rev50_lambda_pos0.01_temperature0.1_s20_t100_seed0.csv",
+}
+TASKS = tuple(DEFAULT_REFERENCES)
 
 EPILOG = """\
 search space (default; override with --space FILE and/or --params):
@@ -59,8 +75,12 @@ def _space_table() -> str:
 class Args:
     objective: str = arg("fit", "fit a reference curve, or maximise task performance",
                          choices=("fit", "performance"))
+    task: str | None = arg(None, "arena (the ZL robot), or a two-armed choice task: bandit, "
+                           "reversal (default: the reference's '# task:' line; arena if it has "
+                           "none or there is no --reference)", choices=TASKS, show_default=False)
     reference: str | None = arg(None, "reference curve CSV for --objective fit (default: "
-                                f"{DEFAULT_REFERENCE.relative_to(ROOT)})", show_default=False)
+                                f"{DEFAULT_REFERENCE.relative_to(ROOT)}; --task bandit|reversal: "
+                                "the shipped simulated one)", show_default=False)
     reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
                                       "only one)", show_default=False)
     rounds: int | None = arg(None, "rounds run by this invocation (default: 4; --quick: 2)",
@@ -101,8 +121,8 @@ class Args:
                                "the paper's values score?)")
     out: str | None = arg(None, "output folder (default: results/tune-<timestamp>)",
                           show_default=False)
-    quick: bool = arg(False, "tiny run (first 6 trials, K=8, R=2, 2 rounds): under a minute, "
-                      "every file written")
+    quick: bool = arg(False, "tiny run (K=8, R=2, 2 rounds; arena: first 6 trials): under a "
+                      "minute, every file written")
     progress: bool = arg(True, "progress bar")
 
 
@@ -110,7 +130,7 @@ def _defaults(args: Args) -> None:
     """The defaults that depend on --quick: --rounds, --batch, --reps (and --trials)."""
     defaults = {"rounds": 4, "batch": 8, "reps": 4}
     if args.quick:
-        defaults = {"rounds": 2, "batch": 8, "reps": 2, "trials": 6}
+        defaults = {"rounds": 2, "batch": 8, "reps": 2}   # and, for the arena, trials 6 (main)
     for name, value in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
@@ -129,25 +149,38 @@ def main(argv=None) -> int:
     # imports after parsing, so that --help is fast
     from zltorch.fit.curves import CurveFormatError
     from zltorch.fit.optuna_study import StorageError, TuneConfig, run_study, write_outputs
-    from zltorch.fit.search_space import build_space
+    from zltorch.fit.search_space import DEFAULT_SPACE, build_space
+    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE
+    from zltorch.params import ZLParams
 
     out = Path(args.out) if args.out else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}"
     reference = Path(args.reference) if args.reference else None
     if args.objective == "fit" and reference is None:
-        reference = DEFAULT_REFERENCE
+        reference = DEFAULT_REFERENCES[args.task or "arena"]
     import optuna
     optuna.logging.set_verbosity(optuna.logging.WARNING)   # tune.py prints its own summary
     t0 = time.perf_counter()
     try:
-        space = build_space(Path(args.space) if args.space else None, list(args.params),
-                            args.only)
         from zltorch.fit.optuna_study import load_reference
+        task = args.task
+        if task is None:
+            task = (load_reference(reference, args.reference_agent).meta.get("task", "arena")
+                    if reference is not None else "arena")
+            if task not in TASKS:
+                raise ValueError(f"{reference}: '# task: {task}' is not one of {TASKS}")
+        choice_task = task != "arena"
+        if args.quick and args.trials is None and not choice_task:
+            args.trials = 6
+        space = build_space(Path(args.space) if args.space else None, list(args.params),
+                            args.only, base=CHOICE_TASK_SPACE if choice_task else DEFAULT_SPACE)
         arena = args.arena
         if arena is None:
             arena = (load_reference(reference, args.reference_agent).meta.get("arena", "paper")
-                     if args.objective == "fit" else "paper")
+                     if args.objective == "fit" and not choice_task else "paper")
         cfg = TuneConfig(
-            objective=args.objective, reference=reference, reference_agent=args.reference_agent,
+            objective=args.objective, task=task, reference=reference,
+            base_params=FITTING_BASE if choice_task else ZLParams(),
+            reference_agent=args.reference_agent,
             space=space, arena=arena, trials=args.trials, moves=args.moves, reps=args.reps,
             batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
             pruner=args.pruner, last=args.last, min_forward=args.min_forward, storage=args.storage,
@@ -179,6 +212,19 @@ def main(argv=None) -> int:
                      f"{summary['best_forward_fraction']:.3f}")
         print(f"best value {summary['best_value']:.5g} (trial {summary['best_trial']}){extra}")
         print(f"best params: {vals}")
+        gen = summary.get("generating")
+        if gen:
+            print(f"generating parameters ({Path(gen['file']).name}); best - generating on the "
+                  f"search scale:")
+            for name, d in gen["distance"].items():
+                print(f"  {name:<11} best {d['best']:<10.4g} generating {d['generating']:<10.4g} "
+                      f"difference {d['difference']:+.3f} ({d['scale']}; "
+                      f"{d['fraction_of_range']:+.1%} of the range)")
+            print(f"NLL: best in study {gen['nll_best_in_study']:.4g}; rescored on one fresh seed, "
+                  f"R={gen['rescore_reps']}: best {gen['nll_best_rescored']:.4g}, generating "
+                  f"{gen['nll_generating_rescored']:.4g}; R={gen['rescore_reps_many']}: best "
+                  f"{gen['nll_best_rescored_many']:.4g}, generating "
+                  f"{gen['nll_generating_rescored_many']:.4g}")
     print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png, optuna_history.png, "
           f"optuna_importance.png, trials.csv}} in {wall:.1f} s")
     return 0

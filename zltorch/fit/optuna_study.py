@@ -31,6 +31,7 @@ from typing import Callable, NamedTuple, Optional
 from ..arena import make_arena
 from ..params import ZLParams
 from .ask_tell import RoundStats, ask_score_tell, block_sizes
+from .choice_task import CHOICE_TASKS, TASKS, ChoiceDesign, ChoiceTaskScorer, reference_design
 from .objectives import (
     CurveScorer,
     Reference,
@@ -65,6 +66,7 @@ class TuneConfig:
     """Everything a study run needs (``fitting/tune.py --help`` documents each)."""
 
     objective: str = "fit"
+    task: str = "arena"                       # arena | bandit | reversal (choice tasks: fit only)
     reference: Optional[Path] = None          # fit: reference CSV
     reference_agent: Optional[str] = None
     space: SearchSpace = DEFAULT_SPACE
@@ -88,10 +90,16 @@ class TuneConfig:
     max_retry: int = 1                        # re-enqueue a dead worker's trial this many times
     enqueue_base: bool = False                # new study: first trial = base_params' values
     progress: bool = True
+    design: Optional[ChoiceDesign] = None     # a choice task's design (from the reference)
 
     def validate(self) -> None:
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective {self.objective!r}; expected one of {OBJECTIVES}")
+        if self.task not in TASKS:
+            raise ValueError(f"task {self.task!r}; expected one of {TASKS}")
+        if self.task in CHOICE_TASKS and self.objective != "fit":
+            raise ValueError(f"task {self.task!r} has only the objective 'fit' (a reference "
+                             f"curve made by fitting/make_reference.py)")
         for name in ("reps", "batch", "seed_blocks"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -158,7 +166,7 @@ def open_study(cfg: TuneConfig):
 
 
 def _config_summary(cfg: TuneConfig) -> dict:
-    return {"objective": cfg.objective, "reference": str(cfg.reference) if cfg.reference else None,
+    return {"objective": cfg.objective, "task": cfg.task, "reference": str(cfg.reference) if cfg.reference else None,
             "arena": cfg.arena, "trials": cfg.trials, "moves": cfg.moves, "reps": cfg.reps,
             "batch": cfg.batch, "seed": cfg.seed, "seed_blocks": cfg.seed_blocks,
             "last": cfg.last, "min_forward": cfg.min_forward,
@@ -170,6 +178,16 @@ def _resolve(cfg: TuneConfig) -> tuple[TuneConfig, Optional[Reference]]:
     ref = None
     if cfg.objective == "fit":
         ref = load_reference(cfg.reference, cfg.reference_agent)
+        ref_task = ref.meta.get("task", "arena")
+        if ref_task != cfg.task:
+            raise ValueError(f"{cfg.reference}: a reference of task {ref_task!r} ('# task:' "
+                             f"line; none: arena), not of task {cfg.task!r}")
+    if cfg.task in CHOICE_TASKS:
+        trials = cfg.trials or int(ref.trials.max()) + 1
+        ref = ref.first(trials)
+        design = reference_design(ref)
+        return dataclasses.replace(cfg, trials=design.trials, moves=None, design=design), ref
+    if cfg.objective == "fit":
         moves = cfg.moves or int(ref.meta.get("moves", 20))
         trials = cfg.trials or int(ref.trials.max()) + 1
         ref = ref.first(trials)
@@ -178,6 +196,14 @@ def _resolve(cfg: TuneConfig) -> tuple[TuneConfig, Optional[Reference]]:
     else:
         cfg = dataclasses.replace(cfg, moves=cfg.moves or 20, trials=cfg.trials or 60)
     return cfg, ref
+
+
+def base_value(cfg: TuneConfig, d) -> float:
+    """The base value of a dimension: ``cfg.base_params``' field, or (the temperature of a choice
+    task, not a ZLParams field) the dimension's own default."""
+    if d.field in cfg.space.extra:
+        return float(d.default)
+    return float(getattr(cfg.base_params, d.field))
 
 
 class TuneResult(NamedTuple):
@@ -199,8 +225,10 @@ def run_study(cfg: TuneConfig, engine: Callable | None = None, arena=None,
     from optuna.trial import TrialState
     cfg.validate()
     cfg, ref = _resolve(cfg)
-    engine = engine or default_engine()
-    arena = arena if arena is not None else make_arena(cfg.arena)
+    choice_task = cfg.task in CHOICE_TASKS
+    if not choice_task:
+        engine = engine or default_engine()
+        arena = arena if arena is not None else make_arena(cfg.arena)
     study = open_study(cfg)
     study.set_user_attr(f"config:{HOST}:{os.getpid()}", _config_summary(cfg))
     grace = cfg.grace or (4 * cfg.heartbeat if cfg.heartbeat else 300)
@@ -209,14 +237,19 @@ def run_study(cfg: TuneConfig, engine: Callable | None = None, arena=None,
         log(f"resume: trials {rec} were left RUNNING by a dead worker: marked FAIL, parameters "
             f"enqueued again")
     if cfg.enqueue_base and not study.trials:
-        base = {d.name: d.from_value(float(getattr(cfg.base_params, d.field))) for d in cfg.space}
+        base = {d.name: d.from_value(float(base_value(cfg, d))) for d in cfg.space}
         study.enqueue_trial(base, user_attrs={"enqueued": "base parameters (Table 3)"})
         log(f"enqueued the base parameters as the first trial: {base}")
     n_done = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
     log(f"study {study.study_name!r} ({cfg.direction}) in {redact(cfg.storage_url())}: "
         f"{len(study.trials)} trials so far ({n_done} complete); {cfg.rounds} rounds x "
-        f"{cfg.batch} sets x {cfg.reps} reps, {cfg.trials} trials x {cfg.moves} moves, "
-        f"{len(cfg.space)} parameters")
+        f"{cfg.batch} sets x {cfg.reps} reps, "
+        + (f"{cfg.trials} trials of {cfg.task} (reward probabilities "
+           f"{','.join(f'{p:g}' for p in cfg.design.probs)}"
+           + (f", reversed every {cfg.design.reversal_every}" if cfg.design.reversal_every
+              else "") + "), "
+           if choice_task else f"{cfg.trials} trials x {cfg.moves} moves, ")
+        + f"{len(cfg.space)} parameters")
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
@@ -228,7 +261,8 @@ def run_study(cfg: TuneConfig, engine: Callable | None = None, arena=None,
             for r in range(cfg.rounds):
                 if r:
                     recover_dead_trials(study, cfg.max_retry, grace)
-                scorer = CurveScorer(cfg, ref, engine, arena, cfg.batch, sizes)
+                scorer = (ChoiceTaskScorer(cfg, ref, cfg.design, cfg.batch, sizes) if choice_task
+                          else CurveScorer(cfg, ref, engine, arena, cfg.batch, sizes))
                 stats += ask_score_tell(study, cfg.batch, cfg.space.suggest, scorer.score,
                                         blocks=len(sizes), record=scorer.record,
                                         worker=worker_id())

@@ -45,6 +45,7 @@ string ``"drop"`` (``--params mu=drop``) is removed.  An empty resulting space i
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -62,14 +63,20 @@ __all__ = ["Dimension", "fit_dimension", "search_dimension", "SearchSpace", "FIT
 class SearchSpace:
     """An ordered, validated set of :class:`Dimension`\\ s (no two setting the same field)."""
 
-    def __init__(self, dims: Iterable[Dimension]):
+    def __init__(self, dims: Iterable[Dimension], extra: Iterable[str] = ()):
         dims = tuple(dims)
+        #: fields searched beside the ZLParams ones (a choice task's ``temperature``): checked for
+        #: their bounds only, and kept out of :meth:`params_for` / :meth:`batch_params`
+        self.extra = tuple(extra)
         if not dims:
             raise ValueError("search space is empty: give at least one parameter to search "
                              "(e.g. --params mu=0.1:1.0)")
         seen: dict[str, str] = {}
         for d in dims:
-            d.validate()
+            if d.field in self.extra:
+                _check_bounds(d)
+            else:
+                d.validate()
             if d.field in seen:
                 raise ValueError(f"search space: {d.name!r} and {seen[d.field]!r} both set "
                                  f"ZLParams.{d.field}")
@@ -118,7 +125,11 @@ class SearchSpace:
     def params_for(self, values: Mapping[str, float], base: ZLParams | None = None) -> ZLParams:
         """One scalar ZLParams: ``base`` with the searched fields set to ``values``."""
         base = ZLParams() if base is None else base
-        return base.replace(**{k: float(v) for k, v in values.items()})
+        return base.replace(**{k: float(v) for k, v in values.items() if k not in self.extra})
+
+    def extra_values(self, values: Mapping[str, float]) -> dict[str, float]:
+        """The values of the :attr:`extra` fields (not ZLParams fields), e.g. the temperature."""
+        return {k: float(v) for k, v in values.items() if k in self.extra}
 
     def batch_params(self, sets: Sequence[Mapping[str, float]], reps: int = 1,
                      base: ZLParams | None = None) -> ZLParams:
@@ -142,7 +153,7 @@ class SearchSpace:
         """A new space: ``overrides`` merged into this one (same name replaced, ``None`` drops),
         or, with ``replace``, only the overrides."""
         if replace:
-            return SearchSpace(d for d in overrides.values() if d is not None)
+            return SearchSpace((d for d in overrides.values() if d is not None), self.extra)
         dims = {d.name: d for d in self.dims}
         for name, d in overrides.items():
             same_field = [o for o in dims if _field_of(o) == _field_of(name)]
@@ -154,7 +165,18 @@ class SearchSpace:
                 del dims[other]
             if d is not None:
                 dims[name] = d
-        return SearchSpace(dims.values())
+        return SearchSpace(dims.values(), self.extra)
+
+
+def _check_bounds(d: Dimension) -> None:
+    """The checks of :meth:`Dimension.validate` that do not need a ZLParams field."""
+    for what, b in (("low", d.low), ("high", d.high)):
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b):
+            raise ValueError(f"search space: {d.name}: {what}={b!r} is not a finite number")
+    if not d.low < d.high:
+        raise ValueError(f"search space: {d.name}: low={d.low:g} must be < high={d.high:g}")
+    if d.log and d.low <= 0:
+        raise ValueError(f"search space: {d.name}: a log scale needs low > 0 (got {d.low:g})")
 
 
 def _field_of(name: str) -> str:
@@ -169,7 +191,7 @@ FIT_DIMENSIONS: dict[str, Dimension] = {p.name: fit_dimension(p) for p in PARAMS
 DEFAULT_SPACE = SearchSpace(FIT_DIMENSIONS[p.name] for p in PARAMS if p.fit and p.fit.tune)
 
 
-def parse_param_override(text: str) -> tuple[str, Dimension | None]:
+def parse_param_override(text: str, extra: Sequence[str] = ()) -> tuple[str, Dimension | None]:
     """``"name=low:high[:log|lin]"`` -> ``(name, Dimension)``; ``"name=drop"`` -> ``(name,
     None)``."""
     if "=" not in text:
@@ -187,7 +209,10 @@ def parse_param_override(text: str) -> tuple[str, Dimension | None]:
     except ValueError:
         raise ValueError(f"--params {text!r}: low and high must be numbers") from None
     d = Dimension(name, low, high, log=len(parts) == 3 and parts[2].lower() == "log")
-    d.validate()
+    if d.field in extra:
+        _check_bounds(d)
+    else:
+        d.validate()
     return name, d
 
 
@@ -248,16 +273,16 @@ def build_space(space_file=None, overrides: Sequence[str] = (), only: bool = Fal
             if not dims:
                 raise ValueError(f"search space is empty: {space_file} replaces the space with no "
                                  f"parameter")
-            space = SearchSpace(dims)
+            space = SearchSpace(dims, base.extra)
         else:
             space = space.merged(ov)
-    parsed = dict(parse_param_override(t) for t in overrides)
+    parsed = dict(parse_param_override(t, base.extra) for t in overrides)
     if only:
         dims = [d for d in parsed.values() if d is not None]
         if not dims:
             raise ValueError("search space is empty: --only needs at least one --params "
                              "name=low:high")
-        return SearchSpace(dims)
+        return SearchSpace(dims, base.extra)
     if parsed:
         space = space.merged(parsed)
     return space

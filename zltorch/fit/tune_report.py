@@ -8,6 +8,7 @@ cannot draw one).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from pathlib import Path
@@ -37,6 +38,7 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     done = _completed(study)
+    choice_task = cfg.design is not None
     summary: dict[str, Any] = {
         "study_name": study.study_name, "storage": redact(cfg.storage_url()),
         "objective": cfg.objective, "direction": cfg.direction,
@@ -45,7 +47,9 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
                           f"proportion of the last {min(cfg.last, cfg.trials)} trials with no "
                           f"collision x min(1, forward fraction / {cfg.min_forward})"),
         "reference": str(cfg.reference) if cfg.reference else None,
-        "arena": cfg.arena, "trials": cfg.trials, "moves": cfg.moves, "reps": cfg.reps,
+        "task": cfg.task,
+        "arena": None if choice_task else cfg.arena, "trials": cfg.trials, "moves": cfg.moves,
+        "reps": cfg.reps,
         "n_trials": len(study.trials), "n_complete": len(done),
         "n_pruned": sum(t.state.name == "PRUNED" for t in study.trials),
         "n_failed": sum(t.state.name == "FAIL" for t in study.trials),
@@ -63,11 +67,23 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
             "best_worker": best.user_attrs.get("worker"),
             "params": cfg.space.params_for(values, cfg.base_params).to_dict(),
         })
-        if cfg.objective == "fit":
+        if choice_task:
+            summary["design"] = dataclasses.asdict(cfg.design)
+            summary["choice_rule"] = cfg.space.extra_values(values)
+        if choice_task:
+            summary["table3_values"] = {d.field: float(d.default if d.field in cfg.space.extra
+                                                       else getattr(ZLParams(), d.field))
+                                        for d in cfg.space}
+        elif cfg.objective == "fit":
             table3 = cfg.space.params_for({d.field: getattr(ZLParams(), d.field)
                                            for d in cfg.space},
                                           cfg.base_params)
             summary["table3_values"] = {d.field: getattr(table3, d.field) for d in cfg.space}
+        if choice_task:
+            from .choice_task import compare_to_generating
+            gen = compare_to_generating(cfg, ref, values, best.value)
+            if gen is not None:
+                summary["generating"] = gen
     else:
         summary.update({"best_value": None, "params": None,
                         "note": "no completed trial yet: nothing to report as best"})
@@ -90,7 +106,8 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
                     color="k", alpha=0.6,
                     label=f"reference {Path(ref.path).name} (n={int(n.max())}, 95% Wilson)")
     ax.set_xlabel("trial")
-    ax.set_ylabel("proportion with no collision")
+    ax.set_ylabel("proportion choosing the best arm" if choice_task
+                  else "proportion with no collision")
     ax.set_ylim(-0.02, 1.02)
     ttl = ("fit: best simulated curve vs reference" if cfg.objective == "fit"
            else "performance: curve of the best parameter set")

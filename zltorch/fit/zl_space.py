@@ -13,11 +13,11 @@ import torch
 
 from ..network import Relaxation
 from ..params import RANGES, ZLParams
-from .search_space import FIT_DIMENSIONS, Dimension as FitParam
+from .search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
-    "OUTCOME_US", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
+    "OUTCOME_US", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
     "zl_params_from_values",
 ]
 
@@ -43,6 +43,14 @@ for _p in FIT_SPACE.values():  # legality against the network's declared ranges
 
 #: The default fitted subset: three learning parameters of Eq. 9 and the choice temperature.
 DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
+
+
+#: tune.py's space for a choice task (--task bandit|reversal): the learning parameters of Eq. 9 and
+#: the choice rule's temperature, with FIT_SPACE's bounds and scales (Ψ searched as 1-psi).
+CHOICE_TASK_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "omega", "eta_i", "eta_d",
+                                    "temperature")
+CHOICE_TASK_SPACE = SearchSpace((FIT_SPACE[n] for n in CHOICE_TASK_FIT),
+                                extra=("temperature", "lapse"))
 
 
 def parse_fit_names(spec: Optional[str]) -> tuple[str, ...]:
