@@ -166,7 +166,8 @@ def open_study(cfg: TuneConfig):
 
 
 def _config_summary(cfg: TuneConfig) -> dict:
-    return {"objective": cfg.objective, "task": cfg.task, "reference": str(cfg.reference) if cfg.reference else None,
+    return {"objective": cfg.objective, "task": cfg.task,
+            "reference": str(cfg.reference) if cfg.reference else None,
             "arena": cfg.arena, "trials": cfg.trials, "moves": cfg.moves, "reps": cfg.reps,
             "batch": cfg.batch, "seed": cfg.seed, "seed_blocks": cfg.seed_blocks,
             "last": cfg.last, "min_forward": cfg.min_forward,

@@ -17,7 +17,8 @@ from .search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
-    "OUTCOME_US", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
+    "OUTCOME_US", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "parse_fit_names", "check_names",
+    "theta_to_values", "values_to_theta",
     "zl_params_from_values",
 ]
 
