@@ -102,7 +102,8 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
         p, n, z = ref.proportion, ref.n, 1.96
         centre = (p + z * z / (2 * n)) / (1 + z * z / n)            # Wilson score interval
         half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-        ax.errorbar(ref.trials, p, yerr=[p - (centre - half), centre + half - p], fmt="s", ms=3,
+        yerr = np.clip([p - (centre - half), centre + half - p], 0, None)   # rounding at 0, 1
+        ax.errorbar(ref.trials, p, yerr=yerr, fmt="s", ms=3,
                     color="k", alpha=0.6,
                     label=f"reference {Path(ref.path).name} (n={int(n.max())}, 95% Wilson)")
     ax.set_xlabel("trial")
