@@ -105,7 +105,8 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
         yerr = np.clip([p - (centre - half), centre + half - p], 0, None)   # rounding at 0, 1
         ax.errorbar(ref.trials, p, yerr=yerr, fmt="s", ms=3,
                     color="k", alpha=0.6,
-                    label=f"reference {Path(ref.path).name} (n={int(n.max())}, 95% Wilson)")
+                    label=f"reference {'' if choice_task else Path(ref.path).name + ' '}"
+                          f"(n={int(n.max())}, 95% Wilson)")
     ax.set_xlabel("trial")
     ax.set_ylabel("proportion choosing the best arm" if choice_task
                   else "proportion with no collision")
@@ -115,7 +116,7 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
     if best is not None:
         ttl += f"  (value {best.value:.4g})"
     ax.set_title(ttl, fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, **({"loc": "lower right"} if choice_task else {}))
     if best is None:
         ax.text(0.5, 0.5, "no completed trial yet", ha="center", transform=ax.transAxes)
     fig.tight_layout()
