@@ -223,6 +223,7 @@ def from_choices(args: Args) -> int:
     cmd = f"python fitting/make_reference.py --from-choices {data_path}" + (
         f" --task {task}" if task != "bandit" else "") + (
         f" --probs {args.probs}" if args.probs else "") + (
+        f" --reversal-every {args.reversal_every}" if args.reversal_every else "") + (
         f" --best-arm-from {args.best_arm_from}" if args.best_arm_from != "auto" else "")
     lines = [f"source: choice data {data_path.name} ({data.n_subjects} subjects, up to "
              f"{data.responses.shape[1]} trials, {data.n_responses} arms, {data.n_cues} cue(s))",
@@ -233,6 +234,8 @@ def from_choices(args: Args) -> int:
              f"task: {task}"]
     if probs:
         lines.append(f"probs: {','.join(f'{p:g}' for p in probs)}")
+    if args.reversal_every:
+        lines.append(f"reversal every: {args.reversal_every}")
     lines.append(_stamp())
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))

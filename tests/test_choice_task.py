@@ -200,3 +200,19 @@ def test_bad_input_exits_2(tmp_path, capsys):
     rc = tune.main(["--reference", str(fc), "--quick", "--no-progress", "--out",
                     str(tmp_path / "e3")])
     assert rc == 2 and "no '# probs:'" in capsys.readouterr().err
+
+
+def test_from_choices_reversal_feeds_tune(tmp_path, capsys):
+    """A reversal curve made from choice data (best column, --probs, --reversal-every) is a
+    reference tune.py runs on."""
+    _simulate(tmp_path, "--reversal-every", "10", "--task", "reversal")
+    out = tmp_path / "fc.csv"
+    mr = _main("make_reference.py")
+    assert mr.main(["--from-choices", str(tmp_path / "ref_choices.txt"), "--task", "reversal",
+                    "--probs", "0.8,0.2", "--reversal-every", "10", "--out", str(out)]) == 0
+    assert np.array_equal(load_curve(out).successes, load_curve(tmp_path / "ref.csv").successes)
+    rc = _main("tune.py").main(["--reference", str(out), "--quick", "--no-progress",
+                                "--rounds", "1", "--out", str(tmp_path / "q")])
+    assert rc == 0
+    best = json.loads((tmp_path / "q" / "best_params.json").read_text())
+    assert best["design"]["reversal_every"] == 10 and "generating" not in best
