@@ -44,6 +44,8 @@ search space (default; override with --space FILE and/or --params):
 {space}
   '1-psi' searches 1 - psi on a log scale (Table 3: psi = 0.99977, i.e. 1 - psi = 2.3e-4).
   --params mu=0.2:0.5 lambda_neg=0.5:5:log 1-psi=drop; --only: the --params alone are the space.
+  --task bandit|reversal searches CHOICE_TASK_SPACE instead (zltorch/fit/zl_space.py):
+{choice_space}
 
 objectives:
   fit          minimise -sum_t log Binom(k_t; n_t, p_t) of the reference successes k_t of n_t,
@@ -58,6 +60,12 @@ storage: default sqlite:///OUT/study.db; any Optuna URL (sqlite:///f.db,
 pruning: the R repetitions run as --seed-blocks blocks with different seeds; after each block the
   MedianPruner stops the sets worse than the median of completed trials (--pruner none: off).
 """
+
+
+def _choice_space_table() -> str:
+    from zltorch.fit.zl_space import CHOICE_TASK_SPACE
+    return "\n".join(f"  {d.name:<11} {d.low:<8g} {d.high:<8g} {'log' if d.log else 'lin'}"
+                     for d in CHOICE_TASK_SPACE)
 
 
 def _space_table() -> str:
@@ -140,7 +148,7 @@ def parse_args(argv=None) -> Args:
     """The arguments, with --quick's defaults; creates nothing. The search-space table of the
     epilog is read from zltorch.fit.search_space."""
     description, rest = cli.describe(__doc__)
-    return cli.parse(Args, argv, description, f"{rest}\n\n{EPILOG.format(space=_space_table())}",
+    return cli.parse(Args, argv, description, f"{rest}\n\n{EPILOG.format(space=_space_table(), choice_space=_choice_space_table())}",
                      prog="fitting/tune.py", check=_defaults)
 
 

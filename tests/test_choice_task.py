@@ -216,3 +216,24 @@ def test_from_choices_reversal_feeds_tune(tmp_path, capsys):
     assert rc == 0
     best = json.loads((tmp_path / "q" / "best_params.json").read_text())
     assert best["design"]["reversal_every"] == 10 and "generating" not in best
+
+
+def test_choice_space_overrides_keep_the_temperature(tmp_path):
+    from zltorch.fit.search_space import build_space
+    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE
+    sp = build_space(None, ["temperature=0.02:1:log", "mu=0.2:0.6", "omega=drop"],
+                     base=CHOICE_TASK_SPACE)
+    assert sp["temperature"].high == 1 and "omega" not in sp.names and sp.extra
+    f = tmp_path / "space.json"
+    f.write_text(json.dumps({"params": {"temperature": [0.05, 0.5, "log"]}}))
+    sp2 = build_space(f, [], base=CHOICE_TASK_SPACE)
+    assert sp2["temperature"].low == 0.05
+    only = build_space(None, ["temperature=0.05:0.5:log"], only=True, base=CHOICE_TASK_SPACE)
+    assert only.names == ["temperature"]
+    p = sp.params_for({"mu": 0.3, "temperature": 0.2}, FITTING_BASE)
+    assert p.mu == 0.3 and sp.extra_values({"mu": 0.3, "temperature": 0.2}) == {"temperature": 0.2}
+    with pytest.raises(ValueError, match="low=1 must be < high=0.5"):
+        build_space(None, ["temperature=1:0.5"], base=CHOICE_TASK_SPACE)
+    rc = _main("tune.py").main(["--task", "bandit", "--objective", "performance", "--quick",
+                                "--no-progress", "--out", str(tmp_path / "e")])
+    assert rc == 2

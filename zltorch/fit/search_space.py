@@ -216,7 +216,8 @@ def parse_param_override(text: str, extra: Sequence[str] = ()) -> tuple[str, Dim
     return name, d
 
 
-def _dim_from_entry(name: str, entry: Any, where: str) -> Dimension | None:
+def _dim_from_entry(name: str, entry: Any, where: str,
+                    extra: Sequence[str] = ()) -> Dimension | None:
     if entry is None or (isinstance(entry, str) and entry.lower() == "drop"):
         return None
     if isinstance(entry, Mapping):
@@ -235,14 +236,18 @@ def _dim_from_entry(name: str, entry: Any, where: str) -> Dimension | None:
         raise ValueError(f"{where}: params.{name}: expected {{low, high, log}}, "
                          f"[low, high(, \"log\")] or null (got {entry!r})")
     try:
-        d.validate()
+        if d.field in extra:
+            _check_bounds(d)
+        else:
+            d.validate()
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
     return d
 
 
-def load_space_file(path) -> tuple[dict[str, Dimension | None], bool]:
-    """Read a JSON (``.json``) or TOML (``.toml``) space file; return ``(overrides, replace)``."""
+def load_space_file(path, extra: Sequence[str] = ()) -> tuple[dict[str, Dimension | None], bool]:
+    """Read a JSON (``.json``) or TOML (``.toml``) space file; return ``(overrides, replace)``
+    (``extra``: fields allowed beside the ZLParams ones, see :attr:`SearchSpace.extra`)."""
     path = Path(path)
     data = read_table(path, "search-space")
     if (not isinstance(data, Mapping) or "params" not in data
@@ -256,7 +261,8 @@ def load_space_file(path) -> tuple[dict[str, Dimension | None], bool]:
     replace = data.get("replace", False)
     if not isinstance(replace, bool):
         raise ValueError(f"{path}: 'replace' must be true or false")
-    dims = {name: _dim_from_entry(name, e, str(path)) for name, e in data["params"].items()}
+    dims = {name: _dim_from_entry(name, e, str(path), extra)
+            for name, e in data["params"].items()}
     return dims, replace
 
 
@@ -267,7 +273,7 @@ def build_space(space_file=None, overrides: Sequence[str] = (), only: bool = Fal
     ``--params`` alone make the space."""
     space = base
     if space_file is not None:
-        ov, replace = load_space_file(space_file)
+        ov, replace = load_space_file(space_file, base.extra)
         if replace:
             dims = [d for d in ov.values() if d is not None]
             if not dims:
