@@ -148,7 +148,8 @@ def parse_args(argv=None) -> Args:
     """The arguments, with --quick's defaults; creates nothing. The search-space table of the
     epilog is read from zltorch.fit.search_space."""
     description, rest = cli.describe(__doc__)
-    return cli.parse(Args, argv, description, f"{rest}\n\n{EPILOG.format(space=_space_table(), choice_space=_choice_space_table())}",
+    epilog = EPILOG.format(space=_space_table(), choice_space=_choice_space_table())
+    return cli.parse(Args, argv, description, f"{rest}\n\n{epilog}",
                      prog="fitting/tune.py", check=_defaults)
 
 

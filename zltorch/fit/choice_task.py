@@ -23,7 +23,6 @@ counts the subjects whose t-th trial showed cue k.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +37,8 @@ from .curves import LearningCurve
 from .objectives import Reference, fit_nll
 
 __all__ = ["TASKS", "CHOICE_TASKS", "ChoiceDesign", "read_best_column", "empirical_best_arm",
-           "success_curve", "simulate_successes", "ChoiceTaskScorer", "BEST_ARM_FROM"]
+           "success_curve", "simulate_successes", "ChoiceTaskScorer", "BEST_ARM_FROM",
+           "reference_design", "compare_to_generating", "base_value", "parse_probs"]
 
 TASKS = ("arena", "bandit", "reversal")
 CHOICE_TASKS = ("bandit", "reversal")
@@ -258,9 +258,6 @@ def reference_design(ref: Reference) -> ChoiceDesign:
     return ChoiceDesign.from_meta(ref.meta, ref.path, int(ref.trials.max()) + 1)
 
 
-def first_trials(design: ChoiceDesign, n: int) -> ChoiceDesign:
-    return dataclasses.replace(design, trials=n)
-
 
 # ----------------------------------------------------------------------------------------------
 # a simulated reference: distance of the best set from its generating parameters
@@ -297,7 +294,7 @@ def compare_to_generating(cfg, ref: Reference, best: dict, best_value: float,
     if path is None:
         return None
     gen_all = load_generating(path)
-    gen = {d.field: gen_all.get(d.field, base_of(cfg, d)) for d in cfg.space}
+    gen = {d.field: gen_all.get(d.field, base_value(cfg, d)) for d in cfg.space}
     dist = {}
     for d in cfg.space:
         g, b = gen[d.field], float(best[d.field])
@@ -331,6 +328,9 @@ def compare_to_generating(cfg, ref: Reference, best: dict, best_value: float,
     return out
 
 
-def base_of(cfg, d) -> float:
-    return float(d.default) if d.field in cfg.space.extra else float(getattr(cfg.base_params,
-                                                                             d.field))
+def base_value(cfg, d) -> float:
+    """The base value of a dimension of ``cfg`` (a TuneConfig): ``cfg.base_params``' field, or
+    (the temperature of a choice task, not a ZLParams field) the dimension's own default."""
+    if d.field in cfg.space.extra:
+        return float(d.default)
+    return float(getattr(cfg.base_params, d.field))

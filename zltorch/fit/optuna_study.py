@@ -31,7 +31,14 @@ from typing import Callable, NamedTuple, Optional
 from ..arena import make_arena
 from ..params import ZLParams
 from .ask_tell import RoundStats, ask_score_tell, block_sizes
-from .choice_task import CHOICE_TASKS, TASKS, ChoiceDesign, ChoiceTaskScorer, reference_design
+from .choice_task import (
+    CHOICE_TASKS,
+    TASKS,
+    ChoiceDesign,
+    ChoiceTaskScorer,
+    base_value,
+    reference_design,
+)
 from .objectives import (
     CurveScorer,
     Reference,
@@ -197,14 +204,6 @@ def _resolve(cfg: TuneConfig) -> tuple[TuneConfig, Optional[Reference]]:
     else:
         cfg = dataclasses.replace(cfg, moves=cfg.moves or 20, trials=cfg.trials or 60)
     return cfg, ref
-
-
-def base_value(cfg: TuneConfig, d) -> float:
-    """The base value of a dimension: ``cfg.base_params``' field, or (the temperature of a choice
-    task, not a ZLParams field) the dimension's own default."""
-    if d.field in cfg.space.extra:
-        return float(d.default)
-    return float(getattr(cfg.base_params, d.field))
 
 
 class TuneResult(NamedTuple):
