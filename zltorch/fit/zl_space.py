@@ -13,12 +13,13 @@ import torch
 
 from ..network import Relaxation
 from ..params import RANGES, ZLParams
-from .search_space import FIT_DIMENSIONS, Dimension as FitParam
+from .search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
-    "OUTCOME_US", "CHOICE_RULES", "default_fit", "rule_param", "parse_fit_names", "check_names",
-    "theta_to_values", "values_to_theta", "zl_params_from_values",
+    "OUTCOME_US", "CHOICE_RULES", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "default_fit",
+    "rule_param", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
+    "zl_params_from_values",
 ]
 
 # ------------------------------------------------------------------------------------------------
@@ -52,6 +53,14 @@ for _p in FIT_SPACE.values():  # legality against the network's declared ranges
 #: The default fitted subset: three learning parameters of Eq. 9 and the choice rule's own
 #: parameter (the softmax temperature; with ZL's rule, its noise sd).
 DEFAULT_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "temperature")
+
+
+#: tune.py's space for a choice task (--task bandit|reversal): the learning parameters of Eq. 9
+#: and the choice rule's temperature, with FIT_SPACE's bounds and scales (Ψ searched as 1-psi).
+CHOICE_TASK_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "omega", "eta_i", "eta_d",
+                                    "temperature")
+CHOICE_TASK_SPACE = SearchSpace((FIT_SPACE[n] for n in CHOICE_TASK_FIT),
+                                extra=("temperature", "lapse"))
 
 
 def default_fit(rule: str = "softmax") -> tuple[str, ...]:
