@@ -1,5 +1,13 @@
 #!/usr/bin/env python
-"""Parameter recovery for the relaxed ZL choice model: simulate, fit (gradient and Optuna), correlate.
+"""Parameter and model recovery for every choice model: simulate, fit, correlate.
+
+--model zl_softmax (default) or zl (ZL with its own choice rule): the ZL network, as below.
+--model rw, rw2 or gng: the baselines (zltorch.fit.model_recovery): --sets simulated subjects
+on --task, fitted individually (ML) and, with --group, by empirical-Bayes EM; r per parameter.
+--model-recovery M1,M2,...: simulate groups from each model and fit every one; the confusion
+matrices by integrated BIC and by summed BIC (model_confusion.json).
+
+For ZL:
 
 Draws --sets parameter sets from the declared space (zltorch/fit/likelihood.py, FIT_SPACE; the
 sample boxes), simulates each on a two-armed bandit (reward probabilities --probs, 100 trials,
@@ -14,6 +22,9 @@ identity line, one panel per parameter and method).
 Examples:
     python fitting/recover.py                      # 50 sets, default settings
     python fitting/recover.py --sets 8 --quick     # smoke run
+    python fitting/recover.py --model zl --task reversal --trials 320 --no-optuna
+    python fitting/recover.py --model rw2 --task reversal --group
+    python fitting/recover.py --model-recovery rw,rw2,zl_softmax --task reversal
 """
 
 import csv
@@ -51,6 +62,14 @@ class Args:
     optuna: bool = arg(True, "the Optuna fits beside the gradient fits (--no-optuna: gradient "
                        "fits only)")
     seed: int = arg(0, "seed (true values, simulation, starts, TPE)")
+    model: str = arg("zl_softmax", "the model recovered (zl, zl_softmax, rw, rw2, gng)")
+    task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng"))
+    reversal_every: int = arg(40, "reversal task: the arms swap every this many trials")
+    group: bool = arg(False, "baselines: the group-level EM fit beside the individual one")
+    model_recovery: str | None = arg(None, "comma-separated models: model recovery instead "
+                                     "(confusion by iBIC and BIC)", show_default=False)
+    subjects: int = arg(30, "model recovery: subjects per simulated group")
+    datasets: int = arg(2, "model recovery: groups per generating model")
     quick: bool = arg(False, "smoke run: 30 trials, 2 starts, 3 iterations, 2x2 TPE")
     threads: int = arg(1, "torch threads")
     progress: bool = arg(True, "progress bars")
@@ -94,22 +113,44 @@ def main(argv=None) -> int:
 
     from zltorch.fit.likelihood import FIT_SPACE, parse_fit_names
     from zltorch.fit.recovery import identification, run_recovery
+    from zltorch.fit.tasks import BanditDesign, ReversalDesign, default_design
+    from zltorch.fit.zl_model import _reward_table, get_any_model
 
     torch.set_num_threads(args.threads)
+    if args.task == "bandit":
+        design = BanditDesign(reward_probs=tuple(probs), n_trials=args.trials)
+    elif args.task == "reversal":
+        design = ReversalDesign(n_trials=args.trials, every=args.reversal_every)
+    else:
+        design = default_design("gng", args.trials)
+    out = Path(args.out)
+    if args.model_recovery is not None:
+        return _model_recovery(args, design, out)
     try:
-        names = parse_fit_names(args.params)
+        model = get_any_model(args.model)
+    except ValueError as e:
+        _fail(f"--model: {e}")
+    if design.task not in model.tasks:
+        _fail(f"--model {model.name} applies to the tasks {model.tasks}, not --task {args.task}")
+    if model.name not in ("zl", "zl_softmax"):
+        return _baseline_recovery(args, model, design, out)
+    rule = "zl" if model.name == "zl" else "softmax"
+    if rule == "zl" and args.optuna:
+        _fail("--model zl: the Optuna fits use the softmax rule; add --no-optuna")
+    try:
+        names = parse_fit_names(args.params, rule)
     except ValueError as e:
         _fail(f"--params: {e}")
-    out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         _fail(f"cannot create --out {out}: {e.strerror or e}")
 
-    res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=probs,
+    reward = probs if args.task == "bandit" else _reward_table(design, args.sets)
+    res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=reward,
                        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
                        optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
-                       progress=args.progress, skip_optuna=not args.optuna)
+                       progress=args.progress, skip_optuna=not args.optuna, choice_rule=rule)
 
     rows = []
     for i in range(args.sets):
@@ -127,6 +168,7 @@ def main(argv=None) -> int:
         w.writerows(rows)
     summary = {
         "settings": settings(args) | {"params": list(names)},
+        "model": model.name, "task": args.task,
         "r_gradient": res.r_gradient, "r_optuna": res.r_optuna,
         "identified_gradient": {n: identification(res.r_gradient[n]) for n in names},
         "identified_optuna": {n: identification(res.r_optuna[n]) for n in names},
@@ -152,6 +194,71 @@ def main(argv=None) -> int:
     s = res.seconds
     print(f"seconds: simulate {s['simulate']:.0f}, gradient {s['gradient']:.0f}, Optuna {s['optuna']:.0f}")
     print(f"wrote {out / 'recovery.csv'}, {out / 'recovery.json'}, {out / 'recovery.png'}")
+    return 0
+
+
+def _baseline_recovery(args, model, design, out: Path) -> int:
+    """rw, rw2, gng: zltorch.fit.model_recovery.parameter_recovery, written and printed."""
+    from zltorch.fit.model_recovery import format_recovery, parameter_recovery
+
+    rec = parameter_recovery(model, design, n_sets=args.sets, seed=args.seed,
+                             n_starts=args.starts, em=args.group)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _fail(f"cannot create --out {out}: {e.strerror or e}")
+    rows = []
+    for i in range(args.sets):
+        r = {"set": i}
+        for n in model.names:
+            r[f"true_{n}"] = float(rec["true"][n][i])
+            r[f"ml_{n}"] = float(rec["ml"][n][i])
+            if "em" in rec:
+                r[f"em_{n}"] = float(rec["em"][n][i])
+        rows.append(r)
+    with open(out / "recovery.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    keep = ("model", "task", "n_sets", "n_trials", "r_ml", "verdict_ml", "r_em", "verdict_em",
+            "seconds")
+    summary = {k: rec[k] for k in keep if k in rec} | {"settings": settings(args)}
+    with open(out / "recovery.json", "w") as f:
+        json.dump(summary, f, indent=2, default=str)
+    print(format_recovery(rec))
+    print(f"seconds {rec['seconds']:.1f}; wrote {out / 'recovery.csv'}, {out / 'recovery.json'}")
+    return 0
+
+
+def _model_recovery(args, design, out: Path) -> int:
+    """--model-recovery: confusion matrices by iBIC and by summed BIC."""
+    from zltorch.fit.model_recovery import format_confusion, model_recovery
+    from zltorch.fit.zl_model import get_any_model
+
+    try:
+        models = [get_any_model(m.strip()) for m in args.model_recovery.split(",") if m.strip()]
+    except ValueError as e:
+        _fail(f"--model-recovery: {e}")
+    if len(models) < 2:
+        _fail("--model-recovery: name at least two models")
+    for m in models:
+        if design.task not in m.tasks:
+            _fail(f"--model-recovery: {m.name} does not apply to --task {args.task}")
+    rec = model_recovery(models, design, n_subjects=args.subjects, n_datasets=args.datasets,
+                         seed=args.seed, n_starts=args.starts)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _fail(f"cannot create --out {out}: {e.strerror or e}")
+    with open(out / "model_confusion.json", "w") as f:
+        json.dump({k: rec[k] for k in ("models", "by_ibic", "by_bic", "by_subject_bic",
+                                       "seconds") if k in rec}
+                  | {"settings": settings(args)}, f, indent=2, default=lambda x: x.tolist())
+    print("by iBIC (rows: generating model, columns: winner)")
+    print(format_confusion(rec, "by_ibic"))
+    print("by summed BIC")
+    print(format_confusion(rec, "by_bic"))
+    print(f"wrote {out / 'model_confusion.json'}")
     return 0
 
 
