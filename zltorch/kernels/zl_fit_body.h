@@ -92,23 +92,20 @@ static inline __attribute__((always_inline)) int zf_any(ZFM m)
     return a != 0;
 }
 
-/* log(x) lane by lane (libm; called once per trial, not per step) */
-static inline ZFV zf_log(ZFV x)
+/* f(x) lane by lane with a libm function (log, log1p, the normal CDF): called a few times per
+ * trial or step, not in the tangent loops */
+static inline __attribute__((always_inline)) ZFV zf_map(ZFV x, double (*f)(double))
 {
     double t[ZFW];
     memcpy(t, &x, sizeof x);
-    for (int l = 0; l < ZFW; l++) t[l] = log(t[l]);
+    for (int l = 0; l < ZFW; l++) t[l] = f(t[l]);
     memcpy(&x, t, sizeof x);
     return x;
 }
-static inline ZFV zf_log1p(ZFV x)
-{
-    double t[ZFW];
-    memcpy(t, &x, sizeof x);
-    for (int l = 0; l < ZFW; l++) t[l] = log1p(t[l]);
-    memcpy(&x, t, sizeof x);
-    return x;
-}
+static double zf_Phi1(double x) { return 0.5 * erfc(-x * M_SQRT1_2); }
+#define zf_log(x) zf_map((x), log)
+#define zf_log1p(x) zf_map((x), log1p)
+#define zf_Phi(x) zf_map((x), zf_Phi1)
 
 /* The parameters of one group, the unit seeds of the tangents. */
 typedef struct {
@@ -141,35 +138,6 @@ typedef struct {
     ZFM executing;
 } zf_step;
 
-/* dst = src for the parts in use (NCS CSs, NR responses, K tangents) */
-static inline __attribute__((always_inline)) void zf_copy(zf_state *dst, const zf_state *src,
-                                                          const int NCS, const int NR,
-                                                          const int K)
-{
-    const int NQ = 2 + NCS, NV = NCS + NR;
-    for (int i = 0; i < NCS; i++) {
-        dst->tcs[i] = src->tcs[i];
-        for (int k = 0; k < K; k++) dst->dtcs[i][k] = src->dtcs[i][k];
-    }
-    dst->tus = src->tus;
-    for (int k = 0; k < K; k++) dst->dtus[k] = src->dtus[k];
-    for (int j = 0; j < NR; j++) {
-        dst->tr[j] = src->tr[j];
-        for (int k = 0; k < K; k++) dst->dtr[j][k] = src->dtr[j][k];
-    }
-    for (int s = 0; s < NV; s++) {
-        dst->vx[s] = src->vx[s];
-        for (int k = 0; k < K; k++) dst->dvx[s][k] = src->dvx[s][k];
-    }
-    for (int j = 0; j < NR; j++)
-        for (int q = 0; q < NQ; q++) {
-            dst->w[j][q] = src->w[j][q];
-            for (int k = 0; k < K; k++) dst->dw[j][q][k] = src->dw[j][q][k];
-        }
-    dst->ra = src->ra;
-    dst->rl = src->rl;
-}
-
 /* st = m ? st : old, lane by lane (padding trials keep the state before the trial) */
 static inline __attribute__((always_inline)) void zf_keep(zf_state *st, const zf_state *old,
                                                           ZFM m, const int NCS, const int NR,
@@ -198,6 +166,14 @@ static inline __attribute__((always_inline)) void zf_keep(zf_state *st, const zf
         }
     st->ra = FSELI(m, st->ra, old->ra);
     st->rl = FSELI(m, st->rl, old->rl);
+}
+
+/* dst = src for the parts in use (NCS CSs, NR responses, K tangents) */
+static inline __attribute__((always_inline)) void zf_copy(zf_state *dst, const zf_state *src,
+                                                          const int NCS, const int NR,
+                                                          const int K)
+{
+    zf_keep(dst, src, (ZFM){0}, NCS, NR, K);
 }
 
 /* move.py: reset_traces() at step 0 (traces times keep = 0, no response executing) */
@@ -398,15 +374,7 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
 
 /* ---- the ZL rule's per-step probabilities (two responses) -------------------------------- */
 
-/* standard normal CDF Phi(x) and density phi(x), lane by lane */
-static inline ZFV zf_Phi(ZFV x)
-{
-    double t[ZFW];
-    memcpy(t, &x, sizeof x);
-    for (int l = 0; l < ZFW; l++) t[l] = 0.5 * erfc(-t[l] * M_SQRT1_2);
-    memcpy(&x, t, sizeof x);
-    return x;
-}
+/* standard normal density phi(x) (the CDF is zf_Phi above) */
 static inline __attribute__((always_inline)) ZFV zf_phi(ZFV x)
 {
     return FEXP(-0.5 * x * x) * 0.39894228040143267794;
@@ -953,3 +921,6 @@ int zl_fit_max_k(void) { return ZF_MAX_K; }
 #undef FEXP
 #undef FLD
 #undef ZFW
+#undef zf_log
+#undef zf_log1p
+#undef zf_Phi
