@@ -8,7 +8,8 @@ exist so that the fitting code has a target whose true parameters are known: fit
 find parameters that reproduce it (parameter recovery), and a user can swap in a curve of their own.
 
     python fitting/make_reference.py                       # the shipped default reference
-    python fitting/make_reference.py --reps 50 --trials 150 --moves 400 --out my_ref.csv   # paper scale (slow)
+    python fitting/make_reference.py --reps 50 --trials 150 --moves 400 --out my_ref.csv \
+  # paper scale (slow)
     python fitting/make_reference.py --set mu=0.5 --set trace_reset=trial --out ref_mu05.csv
 
 The file (format: docs/fitting_data.md) starts with '#' provenance lines; tune.py reads the
@@ -159,8 +160,8 @@ def main(argv=None) -> int:
         f"zl_params: {json.dumps(params.to_dict(), sort_keys=True)}",
         f"mean forward fraction: {ff:.3f}; last-10-trial no-collision proportion: "
         f"{float(rec.success[:, -10:].float().mean()):.3f}",
-        f"date: {time.strftime('%Y-%m-%d')}; zltorch {zltorch.__version__}, torch {torch.__version__}, "
-        f"python {platform.python_version()}; wall time {wall:.0f} s",
+        f"date: {time.strftime('%Y-%m-%d')}; zltorch {zltorch.__version__}, "
+        f"torch {torch.__version__}, python {platform.python_version()}; wall time {wall:.0f} s",
     ])
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment=comment)
@@ -228,7 +229,8 @@ def from_choices(args: Args) -> int:
     lines = [f"source: choice data {data_path.name} ({data.n_subjects} subjects, up to "
              f"{data.responses.shape[1]} trials, {data.n_responses} arms, {data.n_cues} cue(s))",
              f"metric: successes = subjects whose t-th trial (0-based position) chose the best "
-             f"arm, n = subjects with a t-th trial{'; one curve per cue (agent cue<k>)' if data.n_cues > 1 else ''}",
+             f"arm, n = subjects with a t-th trial"
+             f"{'; one curve per cue (agent cue<k>)' if data.n_cues > 1 else ''}",
              f"best arm: {how}",
              f"command: {cmd}",
              f"task: {task}"]

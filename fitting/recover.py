@@ -154,7 +154,8 @@ def main(argv=None) -> int:
 
     rows = []
     for i in range(args.sets):
-        r = {"set": i, "ll_true": float(res.loglik_true[i]), "ll_gradient": float(res.loglik_gradient[i]),
+        r = {"set": i, "ll_true": float(res.loglik_true[i]),
+             "ll_gradient": float(res.loglik_gradient[i]),
              "ll_optuna": float(res.loglik_optuna[i]),
              "p_best_arm": float((res.data.responses[i] == 0).double().mean())}
         for n in names:
@@ -174,7 +175,8 @@ def main(argv=None) -> int:
         "identified_optuna": {n: identification(res.r_optuna[n]) for n in names},
         "scale": {n: FIT_SPACE[n].scale for n in names},
         "sample_box": {n: [FIT_SPACE[n].sample_low, FIT_SPACE[n].sample_high] for n in names},
-        "loglik_total": {"true": float(res.loglik_true.sum()), "gradient": float(res.loglik_gradient.sum()),
+        "loglik_total": {"true": float(res.loglik_true.sum()),
+                         "gradient": float(res.loglik_gradient.sum()),
                          "optuna": float(res.loglik_optuna.sum())},
         "sets_gradient_below_true": int((res.loglik_gradient < res.loglik_true - 1e-6).sum()),
         "seconds": res.seconds,
@@ -184,15 +186,18 @@ def main(argv=None) -> int:
         json.dump(summary, f, indent=2, default=str)
     _plot(res, names, out / "recovery.png", skip_optuna=not args.optuna)
 
-    print(f"\n{'parameter':>12} {'scale':>6} {'r gradient':>11} {'r optuna':>9}  verdict (gradient)")
+    print(f"\n{'parameter':>12} {'scale':>6} {'r gradient':>11} {'r optuna':>9}  "
+          f"verdict (gradient)")
     for n in names:
         print(f"{n:>12} {FIT_SPACE[n].scale:>6} {res.r_gradient[n]:11.3f} {res.r_optuna[n]:9.3f}  "
               f"{identification(res.r_gradient[n])}")
     lt = summary["loglik_total"]
-    print(f"summed LL: at true {lt['true']:.1f}, gradient fit {lt['gradient']:.1f}, Optuna fit {lt['optuna']:.1f}; "
+    print(f"summed LL: at true {lt['true']:.1f}, gradient fit {lt['gradient']:.1f}, "
+          f"Optuna fit {lt['optuna']:.1f}; "
           f"{summary['sets_gradient_below_true']}/{args.sets} gradient fits below the true LL")
     s = res.seconds
-    print(f"seconds: simulate {s['simulate']:.0f}, gradient {s['gradient']:.0f}, Optuna {s['optuna']:.0f}")
+    print(f"seconds: simulate {s['simulate']:.0f}, gradient {s['gradient']:.0f}, "
+          f"Optuna {s['optuna']:.0f}")
     print(f"wrote {out / 'recovery.csv'}, {out / 'recovery.json'}, {out / 'recovery.png'}")
     return 0
 

@@ -5,7 +5,8 @@ parameter sets and scores all of them with one simulation of K x R agents.
     python fitting/tune.py --quick                       # < 1 min, writes every output file
     python fitting/tune.py --objective fit --rounds 6    # fit the shipped reference curve
     python fitting/tune.py --objective performance --trials 60 --moves 20
-    python fitting/tune.py --storage postgresql://user:pw@db-host/optuna --study-name s1   # many machines
+    python fitting/tune.py --storage postgresql://user:pw@db-host/optuna --study-name s1 \
+  # many machines
     python fitting/tune.py --task bandit --reps 20 --rounds 8   # a two-armed bandit reference
     python fitting/tune.py --task reversal --reference CURVE.csv    # a curve of make_reference.py
 
@@ -162,7 +163,8 @@ def main(argv=None) -> int:
     from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE
     from zltorch.params import ZLParams
 
-    out = Path(args.out) if args.out else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = (Path(args.out) if args.out
+           else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}")
     reference = Path(args.reference) if args.reference else None
     if args.objective == "fit" and reference is None:
         reference = DEFAULT_REFERENCES[args.task or "arena"]

@@ -28,12 +28,14 @@ def write(tmp_path, text, name="f.csv"):
 
 
 def test_load_counts_with_agents_and_comments(tmp_path):
-    p = write(tmp_path, "# source: test\n# second line\nagent,trial,successes,n\nzl,0,10,50\nzl,1,20,50\n\nq4,0,5,50\n")
+    p = write(tmp_path, "# source: test\n# second line\n"
+                        "agent,trial,successes,n\nzl,0,10,50\nzl,1,20,50\n\nq4,0,5,50\n")
     c = load_curve(p)
     assert len(c) == 3 and c.agents == ["zl", "q4"]
     np.testing.assert_allclose(c.proportion, [0.2, 0.4, 0.1])
     zl = c.select("zl")
-    assert zl.trials.tolist() == [0, 1] and zl.n.tolist() == [50, 50] and zl.successes.tolist() == [10, 20]
+    assert (zl.trials.tolist() == [0, 1] and zl.n.tolist() == [50, 50]
+            and zl.successes.tolist() == [10, 20])
     with pytest.raises(KeyError, match="q32"):
         c.select("q32")
 
@@ -59,7 +61,8 @@ def test_round_trip(tmp_path):
     assert c2.trials.tolist() == c.trials.tolist() and c2.successes.tolist() == c.successes.tolist()
     assert c2.agent.tolist() == c.agent.tolist()
     # proportion-only round trip keeps the values exactly
-    c3 = LearningCurve(np.arange(2), np.array([0.123456789, 0.9]), None, None, np.array(["", ""], dtype=object))
+    c3 = LearningCurve(np.arange(2), np.array([0.123456789, 0.9]), None, None,
+                       np.array(["", ""], dtype=object))
     save_curve(c3, p)
     assert load_curve(p).proportion.tolist() == [0.123456789, 0.9]
 
@@ -78,7 +81,8 @@ def test_round_trip(tmp_path):
         ("trial,successes,n\n-1,1,4\n", 2, "trial=-1 must be >= 0"),
         ("trial,successes,n\n0,5,4\n", 2, "successes=5 > n=4"),
         ("trial,proportion\n0,0.5\n1,1.2\n", 3, "outside [0, 1]"),
-        ("# c\nagent,trial,successes,n\nzl,0,1,4\nq,0,1,4\nzl,0,2,4\n", 5, "duplicate trial 0 for agent 'zl'"),
+        ("# c\nagent,trial,successes,n\nzl,0,1,4\nq,0,1,4\nzl,0,2,4\n", 5,
+         "duplicate trial 0 for agent 'zl'"),
         ("trial,successes,n\n0,1\n", 2, "fields"),
     ],
 )
@@ -118,7 +122,8 @@ def test_binomial_loglik_matches_scipy_numpy_and_torch():
 
 
 def test_load_choices_our_format_unequal_lengths(tmp_path):
-    p = write(tmp_path, "subject,trial,cue,response,outcome\na,1,0,0,1\na,2,1,1,0.5\nb,1,1,2,-1\n# c\na,5,0,1,2\n")
+    p = write(tmp_path, "subject,trial,cue,response,outcome\n"
+                        "a,1,0,0,1\na,2,1,1,0.5\nb,1,1,2,-1\n# c\na,5,0,1,2\n")
     d = load_choices(p)
     assert d.subjects == ["a", "b"] and d.n_responses == 3 and d.n_cues == 2
     assert d.responses.shape == (2, 3)
@@ -129,7 +134,8 @@ def test_load_choices_our_format_unequal_lengths(tmp_path):
 
 
 def test_load_choices_hbayesdm_names_tab_one_based(tmp_path):
-    p = write(tmp_path, "subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n2\t1\t2\t1\n", "x.txt")
+    p = write(tmp_path, "subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n2\t1\t2\t1\n",
+              "x.txt")
     d = load_choices(p)
     assert d.responses.tolist() == [[0, 1], [1, 0]]  # choice 1 -> response 0
     assert d.cues.abs().sum() == 0 and d.n_responses == 2
@@ -143,7 +149,8 @@ def test_load_choices_hbayesdm_names_tab_one_based(tmp_path):
         ("subjID\ttrial\tchoice\toutcome\n1\t1\t0\t1\n", 2, "choice=0"),
         ("subject,trial,response,outcome\na,1,-1,1\n", 2, "unknown response code response=-1"),
         ("subject,trial,response,outcome\na,1,0,win\n", 2, "outcome='win' is not numeric"),
-        ("subject,trial,response,outcome\na,1,0,1\nb,1,0,1\na,1,1,1\n", 4, "trials out of order for subject 'a'"),
+        ("subject,trial,response,outcome\na,1,0,1\nb,1,0,1\na,1,1,1\n", 4,
+         "trials out of order for subject 'a'"),
         ("subject,trial,response,outcome\na,2,0,1\na,1,0,1\n", 3, "trial 1 after trial 2"),
         ("subject,trial,response,outcome\na,x,0,1\n", 2, "trial='x'"),
         ("subject,trial,response,outcome\na,1,0.5,1\n", 2, "response='0.5'"),

@@ -18,7 +18,8 @@ def test_sample_inside_boxes_and_reproducible():
     for n, v in a.items():
         p = FIT_SPACE[n]
         assert torch.equal(v, b[n])
-        assert float(v.min()) >= p.sample_low * (1 - 1e-9) and float(v.max()) <= p.sample_high * (1 + 1e-9), n
+        assert (float(v.min()) >= p.sample_low * (1 - 1e-9)
+                and float(v.max()) <= p.sample_high * (1 + 1e-9)), n
         # uniform on the fitting scale: the median sits mid-box on that scale
         mid = 0.5 * (float(p.fitting_scale(p.sample_low)) + float(p.fitting_scale(p.sample_high)))
         width = abs(float(p.fitting_scale(p.sample_high)) - float(p.fitting_scale(p.sample_low)))
@@ -51,7 +52,8 @@ def test_tiny_recovery_runs_and_is_reproducible():
 
 
 def _cli(argv, capsys):
-    spec = importlib.util.spec_from_file_location("recover", Path(__file__).parents[1] / "fitting" / "recover.py")
+    spec = importlib.util.spec_from_file_location(
+        "recover", Path(__file__).parents[1] / "fitting" / "recover.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     with pytest.raises(SystemExit) as e:

@@ -1,4 +1,5 @@
-"""Rescorla-Wagner softmax baseline: golden value, gradients, parameter recovery, real bandit data."""
+"""Rescorla-Wagner softmax baseline: golden value, gradients, parameter recovery, real bandit
+data."""
 
 import math
 
@@ -14,7 +15,8 @@ def test_loglik_two_trials_by_hand():
     # Trial 1: Q = (0, 0) -> P(0) = 1/2; outcome +1 -> Q0 = 0 + 0.5 * (1 - 0) = 0.5.
     # Trial 2: P(1) = 1 / (1 + e^{beta * 0.5}) with beta = 2 -> 1 / (1 + e).
     d = choice_data_from_tensors(torch.tensor([[0, 1]]), torch.tensor([[1.0, -1.0]]), 2)
-    ll = rw_loglik(torch.tensor([0.5], dtype=torch.float64), torch.tensor([2.0], dtype=torch.float64), d)
+    ll = rw_loglik(torch.tensor([0.5], dtype=torch.float64),
+                   torch.tensor([2.0], dtype=torch.float64), d)
     assert ll.shape == (1,)
     assert ll.item() == pytest.approx(math.log(0.5) - math.log(1 + math.e), abs=1e-12)
     # Padding (mask False) contributes nothing and does not update Q.
@@ -22,7 +24,8 @@ def test_loglik_two_trials_by_hand():
         torch.tensor([[0, 1, 1], [0, 0, 0]]), torch.tensor([[1.0, -1.0, 0.0], [1.0, 1.0, 1.0]]), 2,
         mask=torch.tensor([[True, True, False], [True, True, True]]),
     )
-    ll2 = rw_loglik(torch.tensor([0.5, 0.5], dtype=torch.float64), torch.tensor([2.0, 2.0], dtype=torch.float64), d2)
+    ll2 = rw_loglik(torch.tensor([0.5, 0.5], dtype=torch.float64),
+                    torch.tensor([2.0, 2.0], dtype=torch.float64), d2)
     assert ll2[0].item() == pytest.approx(ll.item(), abs=1e-12)
 
 
@@ -41,7 +44,8 @@ def test_gradient_matches_finite_differences():
     d = simulate_rw(torch.tensor([0.3, 0.6, 0.1]), torch.tensor([1.0, 3.0, 2.0]), [0.8, 0.2], 25, g)
     alpha = torch.tensor([0.35, 0.55, 0.2], dtype=torch.float64, requires_grad=True)
     beta = torch.tensor([1.2, 2.5, 1.7], dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a, b: rw_loglik(a, b, d), (alpha, beta), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(lambda a, b: rw_loglik(a, b, d), (alpha, beta),
+                                    eps=1e-6, atol=1e-6)
 
 
 def test_parameter_recovery():
@@ -51,7 +55,8 @@ def test_parameter_recovery():
     beta = 0.5 + 4.5 * torch.rand(S, generator=g, dtype=torch.float64)
     # 0.8 / 0.2 bandit with a reversal every 50 trials, so learning keeps showing in the choices.
     p = torch.tensor([0.8, 0.2], dtype=torch.float64)
-    sched = torch.stack([p if (t // 50) % 2 == 0 else p.flip(0) for t in range(T)])[:, None, :].expand(T, S, 2)
+    sched = torch.stack([p if (t // 50) % 2 == 0 else p.flip(0)
+                         for t in range(T)])[:, None, :].expand(T, S, 2)
     d = simulate_rw(alpha, beta, sched, T, g)
     fit = fit_rw(d, n_starts=4, seed=1, max_iter=25)
     r_alpha = torch.corrcoef(torch.stack([alpha, fit["alpha"]]))[0, 1].item()

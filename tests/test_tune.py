@@ -122,7 +122,8 @@ def test_batch_params_repeat_interleave():
     p = space.batch_params(sets, reps=2)
     assert p.batch_size() == 6
     assert torch.allclose(p.mu, torch.tensor([0.2, 0.2, 0.3, 0.3, 0.4, 0.4], dtype=torch.float64))
-    assert torch.allclose(p.psi, torch.tensor([0.999, 0.999, 0.99, 0.99, 0.9, 0.9], dtype=torch.float64))
+    assert torch.allclose(p.psi, torch.tensor([0.999, 0.999, 0.99, 0.99, 0.9, 0.9],
+                                              dtype=torch.float64))
     assert p.kappa == ZLParams().kappa                     # unsearched fields untouched
 
 
@@ -562,7 +563,8 @@ def test_shipped_reference_is_labelled_simulated_and_regenerates(tmp_path, capsy
     assert "NOT data from Gutnisky & Zanutto" in text and "# seed: 0" in text
     cmd = next(ln for ln in text.splitlines() if ln.startswith("# command:"))
     argv = cmd.split("make_reference.py", 1)[1].split()
-    spec = importlib.util.spec_from_file_location("make_reference", ROOT / "fitting" / "make_reference.py")
+    spec = importlib.util.spec_from_file_location(
+        "make_reference", ROOT / "fitting" / "make_reference.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.main(argv + ["--out", str(tmp_path / "again.csv")]) == 0

@@ -16,9 +16,10 @@ Tab- or comma-separated, detected from the header line ('#' lines before or betw
 comments). Errors raise ``ChoiceFormatError`` naming file, line and problem.
 
 **Tasks** (``ChoiceData.task``; docs/group_fitting.md): ``"bandit"`` (k-armed bandit, the columns
-above), ``"reversal"`` (probabilistic reversal learning, hBayesDM's ``prl`` format: the same columns,
-outcome +1 / -1; chosen only by ``task="reversal"``, it cannot be told from a bandit file) and
-``"gng"`` (hBayesDM's orthogonalised go/no-go format, detected from its ``keyPressed`` column)::
+above), ``"reversal"`` (probabilistic reversal learning, hBayesDM's ``prl`` format: the same
+columns, outcome +1 / -1; chosen only by ``task="reversal"``, it cannot be told from a bandit
+file) and ``"gng"`` (hBayesDM's orthogonalised go/no-go format, detected from its
+``keyPressed`` column)::
 
     subjID  trialNum  cue  keyPressed  success  congruentOutcome  outcome
 
@@ -115,14 +116,16 @@ _ALIASES = {
 }
 
 
-def _find_column(header: list[str], key: str, path, line: int, required: bool) -> tuple[int | None, str | None]:
+def _find_column(header: list[str], key: str, path, line: int,
+                 required: bool) -> tuple[int | None, str | None]:
     found = [(header.index(a), a) for a in _ALIASES[key] if a in header]
     if len(found) > 1:
         raise ChoiceFormatError(path, line, f"give only one of the columns {[a for _, a in found]}")
     if not found:
         if required:
             raise ChoiceFormatError(
-                path, line, f"missing column {key!r} (accepted names: {list(_ALIASES[key])}; header: {header})"
+                path, line, f"missing column {key!r} (accepted names: {list(_ALIASES[key])}; "
+                            f"header: {header})"
             )
         return None, None
     return found[0]
@@ -158,7 +161,8 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         lines = path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark is dropped
     except OSError as e:
         raise ChoiceFormatError(path, None, f"cannot read file ({e.strerror})") from None
-    numbered = [(i, ln) for i, ln in enumerate(lines, start=1) if ln.strip() and not ln.lstrip().startswith("#")]
+    numbered = [(i, ln) for i, ln in enumerate(lines, start=1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
     if not numbered:
         raise ChoiceFormatError(path, None, "empty file: no header and no data rows")
     header_line, header_text = numbered[0]
@@ -201,14 +205,16 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
     for lineno, text in numbered[1:]:
         row = [c.strip().strip('"') for c in split(text)]
         if len(row) < len(header):
-            raise ChoiceFormatError(path, lineno, f"{len(row)} fields, expected {len(header)} ({header})")
+            raise ChoiceFormatError(path, lineno,
+                                    f"{len(row)} fields, expected {len(header)} ({header})")
         subj = row[i_subj]
         trial = _int_field(row[i_trial], path, lineno, "trial")
         code = _int_field(row[i_resp], path, lineno, resp_name)
         if one_based:
             if code < 1:
                 raise ChoiceFormatError(
-                    path, lineno, f"unknown response code choice={code}: 'choice' is 1-based (hBayesDM), expected >= 1"
+                    path, lineno, f"unknown response code choice={code}: 'choice' is 1-based "
+                                  f"(hBayesDM), expected >= 1"
                 )
             code -= 1
         elif code < 0 or (gng and code > 1):
@@ -218,11 +224,13 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         if n_responses is not None and code >= n_responses:
             shown = code + 1 if one_based else code
             valid = f"1..{n_responses}" if one_based else f"0..{n_responses - 1}"
-            raise ChoiceFormatError(path, lineno, f"unknown response code {resp_name}={shown}; expected {valid}")
+            raise ChoiceFormatError(path, lineno, f"unknown response code {resp_name}={shown}; "
+                                                  f"expected {valid}")
         try:
             outcome = float(row[i_out])
         except ValueError:
-            raise ChoiceFormatError(path, lineno, f"outcome={row[i_out]!r} is not numeric") from None
+            raise ChoiceFormatError(path, lineno,
+                                    f"outcome={row[i_out]!r} is not numeric") from None
         if not math.isfinite(outcome):
             raise ChoiceFormatError(path, lineno, f"outcome={row[i_out]!r} is not a finite number")
         if allowed is not None and outcome not in allowed:
@@ -242,8 +250,8 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         if rows and trial <= rows[-1][0]:
             raise ChoiceFormatError(
                 path, lineno,
-                f"trials out of order for subject {subj!r}: trial {trial} after trial {rows[-1][0]} "
-                f"(line {rows[-1][4]}); trials must increase within a subject",
+                f"trials out of order for subject {subj!r}: trial {trial} after trial "
+                f"{rows[-1][0]} (line {rows[-1][4]}); trials must increase within a subject",
             )
         rows.append((trial, code, cue, outcome, lineno))
 

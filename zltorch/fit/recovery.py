@@ -1,8 +1,9 @@
 """Parameter recovery for the relaxed ZL choice model (Wilson & Collins 2019, "simulate, fit,
 check recovery").
 
-1. Draw N parameter sets uniformly on the fitting scale (log, log(1 - ψ), or linear) inside each
-   declared parameter's ``sample_low .. sample_high`` box (:data:`zltorch.fit.likelihood.FIT_SPACE`).
+1. Draw N parameter sets uniformly on the fitting scale (log, log(1 - ψ), or linear) inside
+   each declared parameter's ``sample_low .. sample_high`` box
+   (:data:`zltorch.fit.likelihood.FIT_SPACE`).
 2. Simulate each on a two-armed bandit (reward probabilities 0.7 / 0.3, outcome +1 / -1, as
    hBayesDM's bandit2arm task) with the same relaxed choice rule the fit uses
    (:func:`zltorch.fit.likelihood.simulate_zl_bandit`); all N sets in one batch.
@@ -68,7 +69,8 @@ def fit_optuna(data: ChoiceData, names: Sequence[str] = DEFAULT_FIT, n_rounds: i
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     S = data.n_subjects
     studies = [optuna.create_study(direction="maximize",
-                                   sampler=optuna.samplers.TPESampler(seed=seed + s, n_startup_trials=8))
+                                   sampler=optuna.samplers.TPESampler(seed=seed + s,
+                                                                      n_startup_trials=8))
                for s in range(S)]
     specs = [FIT_SPACE[n] for n in names]
     t0 = time.time()
@@ -145,15 +147,18 @@ def run_recovery(n_sets: int = 50, names: Sequence[str] = DEFAULT_FIT, n_trials:
     fit = fit_zl(data, names=names, n_starts=starts, iters=iters, lr=lr, seed=seed + 1,
                  progress=progress, choice_rule=choice_rule)[0]
     if skip_optuna:
-        opt = {"values": {n: torch.full((n_sets,), float("nan"), dtype=torch.float64) for n in names},
+        opt = {"values": {n: torch.full((n_sets,), float("nan"), dtype=torch.float64)
+                          for n in names},
                "loglik": torch.full((n_sets,), float("nan"), dtype=torch.float64), "seconds": 0.0}
     else:
-        opt = fit_optuna(data, names, optuna_rounds, optuna_per_round, seed=seed + 2, progress=progress)
+        opt = fit_optuna(data, names, optuna_rounds, optuna_per_round, seed=seed + 2,
+                         progress=progress)
     fs = {n: FIT_SPACE[n].fitting_scale for n in names}
     r_g = {n: pearson_r(fs[n](true[n]), fs[n](fit.values[n])) for n in names}
     r_o = {n: pearson_r(fs[n](true[n]), fs[n](opt["values"][n])) for n in names}
     return RecoveryResult(names=names, true=true, gradient=fit.values, optuna=opt["values"],
-                          r_gradient=r_g, r_optuna=r_o, loglik_true=ll_true, loglik_gradient=fit.loglik,
-                          loglik_optuna=opt["loglik"],
-                          seconds={"simulate": t_sim, "gradient": fit.seconds, "optuna": opt["seconds"]},
+                          r_gradient=r_g, r_optuna=r_o, loglik_true=ll_true,
+                          loglik_gradient=fit.loglik, loglik_optuna=opt["loglik"],
+                          seconds={"simulate": t_sim, "gradient": fit.seconds,
+                                   "optuna": opt["seconds"]},
                           data=data)

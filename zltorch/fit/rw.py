@@ -14,8 +14,8 @@ trials are a Python loop. The log-likelihood is differentiable in alpha and beta
 
 Fitting (``fit_rw``) is maximum likelihood per subject, all subjects and starts in one batch, by
 the generic :func:`zltorch.fit.ml.fit_ml` on the model ``rw`` of :mod:`zltorch.fit.models` with
-its closed-form gradient and Hessian (:mod:`zltorch.fit.closed_form`): a batched damped Newton method
-in which each (start, subject) accepts or rejects its own steps and stops on its own.
+its closed-form gradient and Hessian (:mod:`zltorch.fit.closed_form`): a batched damped Newton
+method in which each (start, subject) accepts or rejects its own steps and stops on its own.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ LOGIT_ALPHA_BOUNDS = (-10.0, 10.0)
 LOG_BETA_BOUNDS = (math.log(1e-3), math.log(100.0))
 
 
-def rw_loglik(alpha, beta, data: ChoiceData, trial_mask: torch.Tensor | None = None) -> torch.Tensor:
+def rw_loglik(alpha, beta, data: ChoiceData,
+              trial_mask: torch.Tensor | None = None) -> torch.Tensor:
     """Log-likelihood of each subject's responses under RW + softmax (Eqs. RW1-RW2).
 
     alpha, beta: tensors broadcastable to (..., S) (e.g. (S,) or (K, S) for K starts), or floats.
@@ -78,7 +79,8 @@ def rw_loglik(alpha, beta, data: ChoiceData, trial_mask: torch.Tensor | None = N
     return ll
 
 
-def _old_starts(n_starts: int, S: int, g: torch.Generator, dtype) -> tuple[torch.Tensor, torch.Tensor]:
+def _old_starts(n_starts: int, S: int, g: torch.Generator,
+                dtype) -> tuple[torch.Tensor, torch.Tensor]:
     """The starts of fit_rw since its first version: logit alpha ~ U(-3, 3), log beta ~
     U(log 0.2, log 20) (same draws from the same generator)."""
     u = torch.rand(n_starts, S, 2, generator=g, dtype=dtype)
@@ -102,8 +104,8 @@ def fit_rw(
     Starts: logit alpha ~ U(-3, 3), log beta ~ U(log 0.2, log 20), drawn from ``generator`` (or
     ``torch.Generator().manual_seed(seed)``). The fit is :func:`zltorch.fit.ml.fit_ml` with the
     model ``rw`` (zltorch.fit.models.RW: alpha in (0, 1), beta in (1e-3, 100) on a log scale) and
-    its closed-form gradient and Hessian (zltorch.fit.closed_form): each (start, subject) runs damped
-    Newton on its own and stops on its own; the best start per subject is kept.
+    its closed-form gradient and Hessian (zltorch.fit.closed_form): each (start, subject) runs
+    damped Newton on its own and stops on its own; the best start per subject is kept.
     train_mask (S, T) bool: trials whose likelihood is fitted (see ``split_trials``). ``tol`` is
     kept for compatibility (the stop rules are those of ``newton_minimize``).
 
@@ -148,7 +150,8 @@ def fit_rw(
     }
 
 
-def split_trials(data: ChoiceData, holdout: str = "last", frac: float = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
+def split_trials(data: ChoiceData, holdout: str = "last",
+                 frac: float = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
     """Split each subject's real trials into (train_mask, test_mask), both (S, T) bool.
 
     holdout="last": the last round(frac * n_s) trials of each subject (at least 1, at most n_s - 1)
@@ -171,7 +174,8 @@ def split_trials(data: ChoiceData, holdout: str = "last", frac: float = 0.2) -> 
     return valid & ~test, test
 
 
-def heldout_loglik(fit_or_alpha, data: ChoiceData, test_mask: torch.Tensor, beta=None) -> torch.Tensor:
+def heldout_loglik(fit_or_alpha, data: ChoiceData, test_mask: torch.Tensor,
+                   beta=None) -> torch.Tensor:
     """(S,) log-likelihood of the held-out trials under fitted parameters.
 
     Pass the dict from ``fit_rw`` (or alpha and ``beta=``). Q is learned through every trial, train
@@ -211,7 +215,8 @@ def simulate_rw(
     elif p.dim() == 2:
         p = p.expand(n_trials, -1, -1)
     if p.shape[:2] != (n_trials, S):
-        raise ValueError(f"reward_probs of shape {tuple(p.shape)} do not fit n_trials={n_trials}, S={S}")
+        raise ValueError(f"reward_probs of shape {tuple(p.shape)} do not fit "
+                         f"n_trials={n_trials}, S={S}")
     A = p.shape[-1]
     Q = torch.zeros(S, A, dtype=torch.float64)
     resp = torch.zeros(S, n_trials, dtype=torch.long)
