@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Regenerate a reference learning curve from zltorch's OWN simulation, with its provenance.
+r"""Regenerate a reference learning curve from zltorch's OWN simulation, with its provenance.
 
 The curves in fitting/references/ are NOT data from Gutnisky & Zanutto (2004): they are what this
 project's experiment engine (zltorch.experiment.run_agents, ZL agent) produces at stated parameters
@@ -8,8 +8,7 @@ exist so that the fitting code has a target whose true parameters are known: fit
 find parameters that reproduce it (parameter recovery), and a user can swap in a curve of their own.
 
     python fitting/make_reference.py                       # the shipped default reference
-    python fitting/make_reference.py --reps 50 --trials 150 --moves 400 --out my_ref.csv \
-  # paper scale (slow)
+    python fitting/make_reference.py --reps 50 --trials 150 --moves 400 --out ref.csv  # slow
     python fitting/make_reference.py --set mu=0.5 --set trace_reset=trial --out ref_mu05.csv
 
 The file (format: docs/fitting_data.md) starts with '#' provenance lines; tune.py reads the
@@ -48,18 +47,28 @@ BEST_ARM_FROM = ("auto", "column", "empirical")
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _parse_set(items):
-    out = {}
+def _split_set(items) -> list[tuple[str, str]]:
+    """--set NAME=VALUE items as (name, text) pairs; ValueError for an item without '='."""
+    pairs = []
     for it in items:
         if "=" not in it:
             raise ValueError(f"--set {it!r}: expected name=value")
         k, v = it.split("=", 1)
+        pairs.append((k.strip(), v))
+    return pairs
+
+
+_INT_OPTIONS = ("move_steps", "cs_steps", "response_steps", "us_steps", "explore_noise_step",
+                "random_response_trials")
+
+
+def _parse_set(items):
+    """--set of the arena simulation: ints for the timing options, else numbers, else option
+    strings (such as trace_reset=trial)."""
+    out = {}
+    for k, v in _split_set(items):
         try:
-            out[k] = int(v) if v.lstrip("-").isdigit() and k in ("move_steps", "cs_steps",
-                                                                 "response_steps", "us_steps",
-                                                                 "explore_noise_step",
-                                                                 "random_response_trials") \
-                else float(v)
+            out[k] = int(v) if v.lstrip("-").isdigit() and k in _INT_OPTIONS else float(v)
         except ValueError:
             out[k] = v          # an option such as trace_reset=trial
     return out
@@ -248,14 +257,11 @@ def from_choices(args: Args) -> int:
 def _choice_set(items) -> dict:
     """--set NAME=VALUE of the choice model: the temperature, lapse or a ZLParams field."""
     out = {}
-    for it in items:
-        if "=" not in it:
-            raise ValueError(f"--set {it!r}: expected name=value")
-        k, v = it.split("=", 1)
+    for k, v in _split_set(items):
         try:
-            out[k.strip()] = float(v)
+            out[k] = float(v)
         except ValueError:
-            raise ValueError(f"--set {it!r}: the value must be a number") from None
+            raise ValueError(f"--set {k}={v}: the value must be a number") from None
     return out
 
 

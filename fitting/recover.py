@@ -141,10 +141,6 @@ def main(argv=None) -> int:
         names = parse_fit_names(args.params, rule)
     except ValueError as e:
         _fail(f"--params: {e}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        _fail(f"cannot create --out {out}: {e.strerror or e}")
 
     reward = probs if args.task == "bandit" else _reward_table(design, args.sets)
     res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=reward,
@@ -163,10 +159,6 @@ def main(argv=None) -> int:
             r[f"gradient_{n}"] = float(res.gradient[n][i])
             r[f"optuna_{n}"] = float(res.optuna[n][i])
         rows.append(r)
-    with open(out / "recovery.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
     summary = {
         "settings": settings(args) | {"params": list(names)},
         "model": model.name, "task": args.task,
@@ -182,9 +174,10 @@ def main(argv=None) -> int:
         "seconds": res.seconds,
         "mean_p_best_arm": float((res.data.responses == 0).double().mean()),
     }
-    with open(out / "recovery.json", "w") as f:
-        json.dump(summary, f, indent=2, default=str)
-    _plot(res, names, out / "recovery.png", skip_optuna=not args.optuna)
+    with _stage(out) as tmp:
+        _write_csv(tmp / "recovery.csv", rows)
+        _write_json(tmp / "recovery.json", summary)
+        _plot(res, names, tmp / "recovery.png", skip_optuna=not args.optuna)
 
     print(f"\n{'parameter':>12} {'scale':>6} {'r gradient':>11} {'r optuna':>9}  "
           f"verdict (gradient)")
@@ -202,16 +195,33 @@ def main(argv=None) -> int:
     return 0
 
 
+def _stage(out: Path):
+    """cli.staged(out): the files appear in --out whole, or not at all (Ctrl-C, an error)."""
+    try:
+        return cli.staged(out)
+    except OSError as e:
+        _fail(f"cannot create --out {out}: {e.strerror or e}")
+
+
+def _write_csv(path: Path, rows: list) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _write_json(path: Path, obj) -> None:
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2,
+                  default=lambda x: x.tolist() if hasattr(x, "tolist") else str(x))
+
+
 def _baseline_recovery(args, model, design, out: Path) -> int:
     """rw, rw2, gng: zltorch.fit.model_recovery.parameter_recovery, written and printed."""
     from zltorch.fit.model_recovery import format_recovery, parameter_recovery
 
     rec = parameter_recovery(model, design, n_sets=args.sets, seed=args.seed,
                              n_starts=args.starts, em=args.group)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        _fail(f"cannot create --out {out}: {e.strerror or e}")
     rows = []
     for i in range(args.sets):
         r = {"set": i}
@@ -221,15 +231,12 @@ def _baseline_recovery(args, model, design, out: Path) -> int:
             if "em" in rec:
                 r[f"em_{n}"] = float(rec["em"][n][i])
         rows.append(r)
-    with open(out / "recovery.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
     keep = ("model", "task", "n_sets", "n_trials", "r_ml", "verdict_ml", "r_em", "verdict_em",
             "seconds")
     summary = {k: rec[k] for k in keep if k in rec} | {"settings": settings(args)}
-    with open(out / "recovery.json", "w") as f:
-        json.dump(summary, f, indent=2, default=str)
+    with _stage(out) as tmp:
+        _write_csv(tmp / "recovery.csv", rows)
+        _write_json(tmp / "recovery.json", summary)
     print(format_recovery(rec))
     print(f"seconds {rec['seconds']:.1f}; wrote {out / 'recovery.csv'}, {out / 'recovery.json'}")
     return 0
@@ -251,14 +258,10 @@ def _model_recovery(args, design, out: Path) -> int:
             _fail(f"--model-recovery: {m.name} does not apply to --task {args.task}")
     rec = model_recovery(models, design, n_subjects=args.subjects, n_datasets=args.datasets,
                          seed=args.seed, n_starts=args.starts)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        _fail(f"cannot create --out {out}: {e.strerror or e}")
-    with open(out / "model_confusion.json", "w") as f:
-        json.dump({k: rec[k] for k in ("models", "by_ibic", "by_bic", "by_subject_bic",
-                                       "seconds") if k in rec}
-                  | {"settings": settings(args)}, f, indent=2, default=lambda x: x.tolist())
+    keep = ("models", "by_ibic", "by_bic", "by_subject_bic", "seconds")
+    with _stage(out) as tmp:
+        _write_json(tmp / "model_confusion.json",
+                    {k: rec[k] for k in keep if k in rec} | {"settings": settings(args)})
     print("by iBIC (rows: generating model, columns: winner)")
     print(format_confusion(rec, "by_ibic"))
     print("by summed BIC")
@@ -299,4 +302,7 @@ def _plot(res, names, path, skip_optuna=False):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:                 # the staged folder is removed: nothing written
+        sys.exit(cli.interrupted("recover.py"))
