@@ -66,6 +66,8 @@ class Args:
     task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng"))
     reversal_every: int = arg(40, "reversal task: the arms swap every this many trials")
     group: bool = arg(False, "baselines: the group-level EM fit beside the individual one")
+    response_times: bool = arg(False, "--model zl: the fit sees the simulated firing steps "
+                               "(data with response times: the exact likelihood)")
     model_recovery: str | None = arg(None, "comma-separated models: model recovery instead "
                                      "(confusion by iBIC and BIC)", show_default=False)
     subjects: int = arg(30, "model recovery: subjects per simulated group")
@@ -135,6 +137,8 @@ def main(argv=None) -> int:
     if model.name not in ("zl", "zl_softmax"):
         return _baseline_recovery(args, model, design, out)
     rule = "zl" if model.name == "zl" else "softmax"
+    if args.response_times and rule != "zl":
+        _fail("--response-times: only --model zl has a likelihood of the firing step")
     if rule == "zl" and args.optuna:
         _fail("--model zl: the Optuna fits use the softmax rule; add --no-optuna")
     try:
@@ -146,7 +150,8 @@ def main(argv=None) -> int:
     res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=reward,
                        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
                        optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
-                       progress=args.progress, skip_optuna=not args.optuna, choice_rule=rule)
+                       progress=args.progress, skip_optuna=not args.optuna, choice_rule=rule,
+                       response_times=args.response_times)
 
     rows = []
     for i in range(args.sets):

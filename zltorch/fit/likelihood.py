@@ -283,7 +283,8 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
            seed: int = 0, base: ZLParams = FITTING_BASE, mapping: TaskMapping = TaskMapping(),
            relax: Optional[Relaxation] = DEFAULT_RELAX, dtype: torch.dtype = torch.float64,
            progress: bool = False, init_values: Optional[dict] = None,
-           backend: str = "auto", choice_rule: str = "softmax") -> list[ZLFit]:
+           backend: str = "auto", choice_rule: str = "softmax",
+           firing_steps: Optional[torch.Tensor] = None) -> list[ZLFit]:
     """Fit the named parameters per subject by maximum likelihood with Adam, for each trial mask.
 
     One batched run holds every (mask, start, subject) as an agent, B = len(masks) x n_starts x S:
@@ -337,7 +338,7 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
             params, rule_param, lapse = zl_params_from_values(values, base, choice_rule)
             lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
                                    mapping=mapping, relax=relax, dtype=dtype, backend=backend,
-                                   choice_rule=choice_rule)
+                                   choice_rule=choice_rule, firing_steps=firing_steps)
             ll = (lp * agent_mask).sum(dim=1)
         with torch.no_grad():
             better = ll.detach() > best_ll

@@ -126,11 +126,12 @@ def run_recovery(n_sets: int = 50, names: Sequence[str] = DEFAULT_FIT, n_trials:
                  reward_probs=(0.7, 0.3), seed: int = 0, starts: int = 3, iters: int = 40,
                  lr: float = 0.1, optuna_rounds: int = 15, optuna_per_round: int = 4,
                  progress: bool = False, skip_optuna: bool = False,
-                 choice_rule: str = "softmax") -> RecoveryResult:
+                 choice_rule: str = "softmax", response_times: bool = False) -> RecoveryResult:
     """Simulate, fit by gradient and by Optuna, and correlate (module docstring).
     reward_probs: (n_r,) or a (n_trials, n_sets, n_r) table (a reversal schedule);
     choice_rule: "softmax" or "zl" (ZL's own rule; its parameter ``choice_noise`` in
-    ``names``)."""
+    ``names``); response_times: with the ZL rule, the simulated firing steps are given to the
+    fit (data with response times), so that its likelihood is exact."""
     names = tuple(names)
     if choice_rule != "softmax" and skip_optuna is False:
         raise ValueError("the Optuna fits of recovery use the softmax rule; skip_optuna=True")
@@ -138,14 +139,19 @@ def run_recovery(n_sets: int = 50, names: Sequence[str] = DEFAULT_FIT, n_trials:
     true = sample_true_values(n_sets, names, g)
     t0 = time.time()
     data = simulate_zl_bandit(true, reward_probs, n_trials, generator=g, progress=progress,
-                              choice_rule=choice_rule)
+                              choice_rule=choice_rule, return_steps=True)
+    data, steps = data if isinstance(data, tuple) else (data, None)
+    steps = steps if response_times else None
+    if response_times and choice_rule != "zl":
+        raise ValueError("response_times need choice_rule='zl'")
     t_sim = time.time() - t0
     with torch.no_grad():
         params, rule_param, lapse = zl_params_from_values(true, rule=choice_rule)
         ll_true = (zl_trial_logprobs(params, rule_param, data, lapse=lapse,
-                                     choice_rule=choice_rule) * data.mask).sum(dim=1)
+                                     choice_rule=choice_rule, firing_steps=steps)
+                   * data.mask).sum(dim=1)
     fit = fit_zl(data, names=names, n_starts=starts, iters=iters, lr=lr, seed=seed + 1,
-                 progress=progress, choice_rule=choice_rule)[0]
+                 progress=progress, choice_rule=choice_rule, firing_steps=steps)[0]
     if skip_optuna:
         opt = {"values": {n: torch.full((n_sets,), float("nan"), dtype=torch.float64)
                           for n in names},
