@@ -1,27 +1,46 @@
 #!/usr/bin/env python
-"""Fit the ZL network and a Rescorla-Wagner softmax model to choice data, per subject.
+"""Fit choice models (the ZL network with its own rule and with a softmax, RW, RW2, go/no-go) to
+choice data, per subject and optionally at the group level, compare them, and check them by
+posterior predictive simulation.
 
-ZL is fitted by maximum likelihood with autograd (Adam) through the relaxed network
-(zltorch/fit/likelihood.py; docs/fitting.md, "Fitting choice data by gradient"); RW by the batched
-damped Newton of zltorch/fit/rw.py. Each model is fitted twice, in one batch: on every trial (for
-log-likelihood, AIC, BIC) and on the training trials only (the last --holdout fraction of each
-subject's trials held out; the state / Q values still run through them), whose fit scores the
-held-out trials.
+Models (zltorch.fit.zl_model.ALL_MODELS; --models, comma-separated):
 
-Outputs in --out: fit_choices.csv (one row per subject), fit_choices.json (totals, settings,
-timing), fit_choices.png (per-subject BIC difference and held-out log-likelihood).
+* ``zl``: the ZL network with its own choice rule (Eq. 8's threshold crossing with Gaussian noise
+  of sd ``choice_noise``; two responses);
+* ``zl_softmax``: the ZL network with the softmax stand-in on Y at the decision step
+  (``temperature``);
+* ``rw``: Rescorla-Wagner + softmax; ``rw2``: RW with a learning rate for wins and one for losses;
+* ``gng``: Guitart-Masip et al. 2012 (hBayesDM gng_m4), go/no-go data only.
+
+Default: zl,zl_softmax,rw,rw2 for bandit / reversal data (zl only with two responses), rw,gng for
+go/no-go data. The ZL models are fitted by Adam on the compiled kernel's gradient (fit_zl, both
+trial masks in one batch); rw, rw2, gng by batched damped Newton (fit_ml). Every model is fitted
+on all trials (log-likelihood, AIC, BIC) and on the training trials (the last --holdout fraction
+of each subject's trials held out; the state still runs through them), whose fit scores the
+held-out trials. --hierarchical adds the empirical-Bayes EM fit (fit_em: group mean and
+covariance, per-subject MAP values and Laplace SEs, iBIC) of every model, also on both masks.
+
+Outputs in --out (written whole or not at all): fit_choices.csv (one row per subject x model),
+models.csv (one row per model), fit_choices.json (totals per model, settings, chance),
+comparison.png (total BIC / held-out LL per model, per-subject BIC difference to rw), ppc.png and
+ppc.csv (posterior predictive check: every subject's fitted values simulated --ppc-sims times on
+the task's design; learning curves of the data and of the simulations, one panel per model).
 
 DATA is required: a choice-data file (docs/fitting_data.md). hBayesDM's example files (e.g.
 bandit2arm_exampleData.txt, in hBayesDM's inst/extdata, GPL-3) are not shipped; see the README.
 
 Examples:
-    python fitting/fit_choices.py bandit2arm_exampleData.txt   # hBayesDM's 2-armed bandit data
-    python fitting/fit_choices.py data.txt --starts 5 --iters 40 --out results/fit
-    python fitting/fit_choices.py data.txt --n-responses 2     # a code outside 1..2 is an error
-    python fitting/fit_choices.py data.txt --quick             # 3 subjects, a few iterations
+    python fitting/fit_choices.py bandit2arm_exampleData.txt --hierarchical --out results/fc
+    python fitting/fit_choices.py data.txt --models rw,rw2 --holdout 0.25
+    python fitting/fit_choices.py gng_exampleData.txt              # rw and gng
+    python fitting/fit_choices.py data.txt --task reversal --reversal-every 40
+    python fitting/fit_choices.py data.txt --quick                 # 3 subjects, a few iterations
 
-Exit status 2 with a one-line message on bad input (missing or malformed file, bad option).
+Exit status 2 with a one-line message on bad input (missing or malformed file, unknown model, a
+model not for the task, bad option); 130 on Ctrl-C (nothing written).
 """
+
+from __future__ import annotations
 
 import csv
 import json
@@ -30,22 +49,34 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 from zltorch import cli
 from zltorch.cli import arg
 
 REPO = Path(__file__).resolve().parents[1]
+PROG = "fit_choices.py"
+ZL_MODELS = ("zl", "zl_softmax")
+DEFAULT_MODELS = {"bandit": "zl,zl_softmax,rw,rw2", "reversal": "zl,zl_softmax,rw,rw2",
+                  "gng": "rw,gng"}
 
 
-def _fail(msg: str) -> None:
-    print(f"fit_choices.py: error: {msg}", file=sys.stderr)
-    sys.exit(2)
+class BadInput(Exception):
+    """An input found bad once the run has started: exit status 2 with its one-line message."""
 
 
 @dataclass
 class Args:
     data: str | None = arg(None, "choice-data file (docs/fitting_data.md); required",
                            positional=True)
+    models: str | None = arg(None, "comma-separated models (zl, zl_softmax, rw, rw2, gng; "
+                             "default: zl,zl_softmax,rw,rw2 for bandit / reversal data, rw,gng "
+                             "for go/no-go)", show_default=False)
+    task: str | None = arg(None, "the task of the data (default: detected from the header: gng "
+                           "if it has keyPressed, else bandit)", show_default=False,
+                           choices=("bandit", "reversal", "gng"))
+    hierarchical: bool = arg(False, "also fit every model by empirical-Bayes EM (group prior; "
+                             "MAP values, Laplace SEs, iBIC)")
     n_responses: int | None = arg(None, "number of response codes (arms); a code outside 1..N "
                                   "('choice') or 0..N-1 ('response') is an error naming file and "
                                   "line (default: the number seen in the data, stated in the "
@@ -53,181 +84,574 @@ class Args:
     out: str = arg(str(REPO / "results" / "fit_choices"),
                    "output directory (default: results/fit_choices in the repository)",
                    show_default=False)
-    starts: int = arg(5, "random starts per subject (ZL; RW uses 2x)")
-    iters: int = arg(40, "Adam iterations for ZL")
-    lr: float = arg(0.1, "Adam learning rate (on the unconstrained scale)")
-    seed: int = arg(0, "seed of the random starts")
+    starts: int = arg(5, "random starts per subject (ZL: Adam starts; rw/rw2/gng: Newton starts, "
+                      "2x)")
+    iters: int = arg(150, "Adam iterations of the ZL fits")
+    lr: float = arg(0.1, "Adam learning rate of the ZL fits (on the unconstrained scale)")
+    seed: int = arg(0, "seed of the random starts, the iBIC samples and the simulations")
     holdout: float = arg(0.2, "fraction of each subject's last trials held out (0 < f < 1)")
-    params: str | None = arg(None, "comma-separated fitted ZL parameters (default: "
-                             "lambda_pos,lambda_neg,psi,temperature); see FIT_SPACE",
-                             show_default=False)
-    outcome_us: str = arg("win_appetitive", "outcome -> US mapping (docs/fitting.md)",
+    params: str | None = arg(None, "comma-separated ZL network parameters fitted besides the "
+                             "choice rule's own (temperature / choice_noise; default: "
+                             "lambda_pos,lambda_neg,psi); see FIT_SPACE", show_default=False)
+    outcome_us: str = arg("win_appetitive", "ZL outcome -> US mapping (docs/fitting.md)",
                           choices=("win_appetitive", "loss_aversive"))
+    cov: str = arg("diag", "covariance of the group prior (--hierarchical)",
+                   choices=("diag", "full"))
+    em_samples: int = arg(1000, "prior samples of the iBIC (--hierarchical)")
+    em_iters: int = arg(30, "most EM iterations (--hierarchical)")
+    ppc_sims: int = arg(20, "simulations per subject of the posterior predictive check")
+    ppc_window: int = arg(5, "moving-average window (trials) of the PPC learning curves")
+    design_probs: str = arg("0.7,0.3", "bandit reward probability of each arm for the PPC "
+                            "(hBayesDM bandit2arm's)")
+    reversal_every: int = arg(40, "reversal task: the PPC design reverses every N trials (the "
+                              "data's curve is scored against the same schedule)")
     subjects: int | None = arg(None, "fit only the first N subjects", show_default=False)
-    quick: bool = arg(False, "smoke run: 3 subjects, 2 starts, 3 iterations")
+    quick: bool = arg(False, "smoke run: 3 subjects, 2 starts, 3 iterations, 2 simulations; "
+                      "writes every file")
     threads: int = arg(1, "torch threads")
     progress: bool = arg(True, "progress bars")
 
 
+def check(args: Args) -> None:
+    if args.data is None:
+        raise ValueError("no DATA given: name a choice-data file (docs/fitting_data.md), e.g. "
+                         "hBayesDM's bandit2arm_exampleData.txt (where to get it: README, "
+                         "'Fitting choice data')")
+    if args.n_responses is not None and args.n_responses < 2:
+        raise ValueError(f"--n-responses {args.n_responses!r}: expected >= 2")
+    if not 0.0 < args.holdout < 1.0:
+        raise ValueError(f"--holdout {args.holdout!r}: expected a fraction in (0, 1)")
+    for name in ("starts", "ppc_sims", "ppc_window", "em_iters", "reversal_every"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)!r}: expected >= 1")
+    if args.iters < 0 or args.em_samples < 0:
+        raise ValueError("--iters and --em-samples: expected >= 0")
+    if args.subjects is not None and args.subjects < 1:
+        raise ValueError(f"--subjects {args.subjects!r}: expected >= 1")
+    try:
+        probs = tuple(float(p) for p in args.design_probs.split(","))
+    except ValueError:
+        raise ValueError(f"--design-probs {args.design_probs!r}: expected comma-separated "
+                         f"probabilities") from None
+    if len(probs) < 2 or not all(0.0 <= p <= 1.0 for p in probs):
+        raise ValueError(f"--design-probs {args.design_probs!r}: expected >= 2 probabilities in "
+                         f"[0, 1]")
+    if args.quick:
+        args.subjects = args.subjects or 3
+        args.starts, args.iters, args.ppc_sims = 2, 3, 2
+        args.em_samples, args.em_iters = min(args.em_samples, 50), min(args.em_iters, 3)
+
+
 def parse_args(argv=None) -> Args:
     """The arguments; creates nothing (:func:`main` checks them against the data)."""
-    return cli.parse(Args, argv, __doc__, prog="fit_choices.py")
+    return cli.parse(Args, argv, __doc__, prog=PROG, check=check)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.quick:
-        args.subjects = args.subjects or 3
-        args.starts, args.iters = 2, 3
-    if args.data is None:
-        _fail("no DATA given: name a choice-data file (docs/fitting_data.md), e.g. hBayesDM's "
-              "bandit2arm_exampleData.txt (where to get it: README, 'Fitting choice data')")
-    if not Path(args.data).is_file():
-        _fail(f"{args.data}: cannot read file (no such file; DATA is a choice-data file, "
-              f"docs/fitting_data.md)")
-    if args.n_responses is not None and args.n_responses < 2:
-        _fail(f"--n-responses {args.n_responses!r}: expected >= 2")
-    if not 0.0 < args.holdout < 1.0:
-        _fail(f"--holdout {args.holdout!r}: expected a fraction in (0, 1)")
-    if args.starts < 1:
-        _fail(f"--starts {args.starts!r}: expected >= 1")
-    if args.iters < 0:
-        _fail(f"--iters {args.iters!r}: expected >= 0")
-    if args.subjects is not None and args.subjects < 1:
-        _fail(f"--subjects {args.subjects!r}: expected >= 1")
+    try:
+        return _run(args)
+    except BadInput as e:
+        return cli.fail(PROG, e)
+    except KeyboardInterrupt:
+        return cli.interrupted(PROG, f"nothing written to {args.out}")
 
-    import torch
 
+# ------------------------------------------------------------------------------------------------
+# Set-up: data, models, masks
+# ------------------------------------------------------------------------------------------------
+def _load(args: Args):
     from zltorch.fit.choices import ChoiceFormatError, load_choices
-    from zltorch.fit.likelihood import TaskMapping, fit_zl, parse_fit_names
-    from zltorch.fit.rw import fit_rw, heldout_loglik, split_trials
 
-    torch.set_num_threads(args.threads)
+    if not Path(args.data).is_file():
+        raise BadInput(f"{args.data}: cannot read file (no such file; DATA is a choice-data "
+                       f"file, docs/fitting_data.md)")
     try:
-        names = parse_fit_names(args.params)
-    except ValueError as e:
-        _fail(f"--params: {e}")
-    try:
-        data = load_choices(args.data, n_responses=args.n_responses)
+        data = load_choices(args.data, n_responses=args.n_responses, task=args.task)
     except ChoiceFormatError as e:
-        _fail(str(e))
+        raise BadInput(str(e)) from None
     if args.subjects is not None:
         data = data.subset(list(range(min(args.subjects, data.n_subjects))))
     if int(data.n_trials.min()) < 2:
-        _fail(f"{args.data}: every subject needs at least 2 trials to hold some out "
-              f"(subject {data.subjects[int(data.n_trials.argmin())]!r} has {int(data.n_trials.min())})")
-    out = Path(args.out)
+        s = int(data.n_trials.argmin())
+        raise BadInput(f"{args.data}: every subject needs at least 2 trials to hold some out "
+                       f"(subject {data.subjects[s]!r} has {int(data.n_trials[s])})")
+    return data
+
+
+def _models(args: Args, data):
+    """{name: ChoiceModel} in the order given; BadInput for an unknown model or one not for
+    the data."""
+    from zltorch.fit.likelihood import TaskMapping
+    from zltorch.fit.zl_model import ALL_MODELS, ZLModel
+
+    explicit = args.models is not None
+    spec = args.models if explicit else DEFAULT_MODELS[data.task]
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if not names:
+        raise BadInput(f"--models {spec!r}: no model named; known: {', '.join(ALL_MODELS)}")
+    for n in names:
+        if n not in ALL_MODELS:
+            raise BadInput(f"--models: unknown model {n!r}; known: {', '.join(ALL_MODELS)}")
+    if len(set(names)) != len(names):
+        raise BadInput(f"--models {spec!r}: a model is named twice")
+    if not explicit and data.n_responses != 2 and "zl" in names:
+        names.remove("zl")   # ZL's own rule is for two responses; zl_softmax stands in
+    mapping = TaskMapping(outcome_us=args.outcome_us)
+    out = {}
+    for n in names:
+        if n in ZL_MODELS:
+            rule = "zl" if n == "zl" else "softmax"
+            try:
+                m = ZLModel(rule, names=_zl_names(args.params, rule), mapping=mapping)
+            except ValueError as e:
+                raise BadInput(f"--params: {e}") from None
+        else:
+            m = ALL_MODELS[n]
+        try:
+            m.check_data(data)
+        except ValueError as e:
+            raise BadInput(f"--models: {e} ({args.data})") from None
+        out[n] = m
+    return out
+
+
+def _zl_names(spec, rule):
+    from zltorch.fit.likelihood import FIT_SPACE, default_fit, rule_param_name
+
+    own = rule_param_name(rule)
+    if spec is None:
+        return default_fit(rule)
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    for n in names:
+        if n not in FIT_SPACE:
+            raise ValueError(f"unknown parameter {n!r}; known: {', '.join(sorted(FIT_SPACE))}")
+    names = [n for n in names if n not in ("temperature", "choice_noise")]
+    return tuple(names) + (own,)
+
+
+# ------------------------------------------------------------------------------------------------
+# Fitting
+# ------------------------------------------------------------------------------------------------
+def _fit_individual(name, model, data, train, test, args):
+    """{loglik, aic, bic, heldout, values, se (or None), seconds, at_bound} per subject."""
+    import torch
+
+    from zltorch.fit.likelihood import fit_zl
+    from zltorch.fit.ml import fit_ml
+
+    t0 = time.time()
+    if name in ZL_MODELS:
+        full, tr = fit_zl(data, [data.mask, train], names=model.names, n_starts=args.starts,
+                          iters=args.iters, lr=args.lr, seed=args.seed, mapping=model.mapping,
+                          choice_rule=model.rule, progress=args.progress)
+        held = tr.heldout_loglik(test)
+        res = dict(loglik=full.loglik, aic=full.aic, bic=full.bic, heldout=held,
+                   values=full.values, se=None, at_bound=full.at_bound, flags=[],
+                   theta=model.values_to_theta(full.values))
+    else:
+        full = fit_ml(model, data, n_starts=2 * args.starts, seed=args.seed)
+        tr = fit_ml(model, data, n_starts=2 * args.starts, seed=args.seed, train_mask=train)
+        held = tr.heldout_loglik(data, test)
+        res = dict(loglik=full.loglik, aic=full.aic, bic=full.bic, heldout=held,
+                   values=full.values, se=full.se, at_bound=full.at_bound.any(dim=1),
+                   flags=full.flags, theta=full.theta)
+    res["seconds"] = time.time() - t0
+    res = {k: (v.detach() if isinstance(v, torch.Tensor) else v) for k, v in res.items()}
+    return res
+
+
+def _fit_group(name, model, data, train, test, ind, args):
+    """The EM fit on all trials (iBIC, MAP, SE) and on the training trials (held-out LL)."""
+    import torch
+
+    from zltorch.fit.group import fit_em
+
+    t0 = time.time()
+    kw = dict(cov=args.cov, seed=args.seed, max_iter=args.em_iters, n_samples=args.em_samples)
+    if name in ZL_MODELS:   # start from the Adam fit (no second ML fit of the network)
+        kw["ml"] = SimpleNamespace(theta=ind["theta"].clamp(-10, 10), flags=[])
+    em = fit_em(model, data, n_starts=2 * args.starts, **kw)
+    kw.pop("ml", None)
+    if name in ZL_MODELS:
+        kw["ml"] = SimpleNamespace(theta=em.theta, flags=[])
+    em_tr = fit_em(model, data, n_starts=2 * args.starts, train_mask=train, **kw)
+    with torch.no_grad():   # the model itself (EMResult.heldout_loglik knows rw/rw2/gng only)
+        held = model.loglik(em_tr.values, data, trial_mask=test)
+    return dict(em=em, heldout=held.detach(), seconds=time.time() - t0)
+
+
+# ------------------------------------------------------------------------------------------------
+# Posterior predictive check
+# ------------------------------------------------------------------------------------------------
+def _design(data, args):
+    from zltorch.fit.tasks import BanditDesign, GngDesign, ReversalDesign
+
+    T = int(data.n_trials.max())
+    if data.task == "gng":
+        return GngDesign(trials_per_cue=max(1, math.ceil(T / 4)))
+    if data.task == "reversal":
+        return ReversalDesign(n_trials=T, every=args.reversal_every)
+    probs = tuple(float(p) for p in args.design_probs.split(","))
+    if len(probs) != data.n_responses:
+        raise BadInput(f"--design-probs {args.design_probs!r}: {len(probs)} arms, the data have "
+                       f"{data.n_responses} responses")
+    return BanditDesign(reward_probs=probs, n_trials=T)
+
+
+def _better_arm(design, T):
+    """(T,) the better arm of each trial, or None (no arm is better)."""
+    import torch
+
+    from zltorch.fit.tasks import BanditDesign
+
+    if isinstance(design, BanditDesign):
+        p = torch.as_tensor(design.reward_probs)
+        if (p == p.max()).sum() > 1:
+            return None
+        return torch.full((T,), int(p.argmax()), dtype=torch.long)
+    good, out, rev = 0, torch.empty(T, dtype=torch.long), set(design.schedule())
+    for t in range(T):
+        if t in rev:
+            good = 1 - good
+        out[t] = good
+    return out
+
+
+def _curves(d, design, window):
+    """{label: (T',) curve} of ChoiceData ``d``: P(better arm) (or P(arm 1)) per trial for the
+    bandit / reversal, P(go) per presentation of each cue for go/no-go; moving average."""
+    import torch
+
+    from zltorch.fit.choices import GNG_CUES
+
+    resp, mask = d.responses, d.mask
+    out = {}
+    if d.task == "gng":
+        for c, label in enumerate(GNG_CUES):
+            on = mask & (d.cues == c)
+            n = int(on.sum(dim=1).max()) if bool(on.any()) else 0
+            num, den = torch.zeros(n), torch.zeros(n)
+            for s in range(resp.shape[0]):
+                r = resp[s][on[s]].float()
+                num[: r.numel()] += r
+                den[: r.numel()] += 1
+            out[f"P(go) {label}"] = _smooth(num / den.clamp(min=1), window)
+        return out
+    T = resp.shape[1]
+    better = _better_arm(design, T)
+    target = better if better is not None else torch.zeros(T, dtype=torch.long)
+    hit = (resp == target[None, :T]).float() * mask
+    label = "P(better arm)" if better is not None else "P(arm 1)"
+    out[label] = _smooth(hit.sum(0) / mask.sum(0).clamp(min=1), window)
+    return out
+
+
+def _smooth(x, window):
+    import torch
+
+    if window <= 1 or x.numel() == 0:
+        return x
+    k = torch.ones(1, 1, window, dtype=x.dtype) / window
+    pad = torch.nn.functional.pad(x[None, None], (window // 2, (window - 1) // 2), mode="replicate")
+    return torch.nn.functional.conv1d(pad, k)[0, 0]
+
+
+def _ppc(models, values, data, design, args):
+    """{model: {label: (sim_mean, sim_lo, sim_hi)}}, {label: data curve}: every subject's values
+    simulated args.ppc_sims times on ``design``; the band is the 2.5-97.5 % range over the
+    simulated groups (one group = every subject once)."""
+    import torch
+    from tqdm import tqdm
+
+    S, R = data.n_subjects, args.ppc_sims
+    g = torch.Generator().manual_seed(args.seed + 7)
+    data_curves = _curves(data, design, args.ppc_window)
+    out = {}
+    for name in tqdm(list(models), desc="PPC", disable=not args.progress):
+        v = {n: torch.as_tensor(x, dtype=torch.float64).repeat(R) for n, x in values[name].items()}
+        sim = models[name].simulate(v, design, generator=g)
+        per = []
+        for r in range(R):
+            part = sim.subset(list(range(r * S, (r + 1) * S)))
+            per.append(_curves(part, design, args.ppc_window))
+        res = {}
+        for label in data_curves:
+            c = torch.stack([p[label] for p in per])   # (R, T)
+            lo, hi = torch.quantile(c, torch.tensor([0.025, 0.975], dtype=c.dtype), dim=0)
+            res[label] = (c.mean(0), lo, hi)
+        out[name] = res
+    return out, data_curves
+
+
+# ------------------------------------------------------------------------------------------------
+# The run
+# ------------------------------------------------------------------------------------------------
+def _run(args: Args) -> int:
+    import torch
+
+    from zltorch.fit.ml import format_hessian_flags
+    from zltorch.fit.rw import split_trials
+
+    torch.set_num_threads(args.threads)
+    data = _load(args)
+    models = _models(args, data)
+    design = _design(data, args)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        stage = cli.staged(args.out)
     except OSError as e:
-        _fail(f"cannot create --out {out}: {e.strerror or e}")
+        raise BadInput(f"cannot create --out {args.out}: {e.strerror or e}") from None
     S = data.n_subjects
     given = ("--n-responses" if args.n_responses is not None
              else "seen in the data; --n-responses N makes a code outside 1..N an error")
-    print(f"{args.data}: {S} subjects, {int(data.n_trials.sum())} trials, {data.n_responses} responses "
-          f"({given}), {data.n_cues} cue(s)")
+    print(f"{args.data}: task {data.task}, {S} subjects, {int(data.n_trials.sum())} trials, "
+          f"{data.n_responses} responses ({given}), {data.n_cues} cue(s); models "
+          f"{', '.join(models)}")
     train, test = split_trials(data, "last", args.holdout)
-
-    t0 = time.time()
-    rw_full = fit_rw(data, n_starts=2 * args.starts, seed=args.seed)
-    rw_train = fit_rw(data, n_starts=2 * args.starts, seed=args.seed, train_mask=train)
-    rw_held = heldout_loglik(rw_train, data, test)
-    t_rw = time.time() - t0
-
-    mapping = TaskMapping(outcome_us=args.outcome_us)
-    zl_full, zl_train = fit_zl(data, [data.mask, train], names=names, n_starts=args.starts,
-                               iters=args.iters, lr=args.lr, seed=args.seed, mapping=mapping,
-                               progress=args.progress)
-    zl_held = zl_train.heldout_loglik(test)
-    t_zl = zl_full.seconds
-
-    rows = []
-    for s in range(S):
-        r = {"subject": data.subjects[s], "n_trials": int(data.n_trials[s]), "n_heldout": int(test[s].sum()),
-             "zl_loglik": float(zl_full.loglik[s]), "zl_aic": float(zl_full.aic[s]), "zl_bic": float(zl_full.bic[s]),
-             "zl_heldout_loglik": float(zl_held[s]),
-             "rw_loglik": float(rw_full["loglik"][s]), "rw_aic": float(rw_full["aic"][s]),
-             "rw_bic": float(rw_full["bic"][s]), "rw_heldout_loglik": float(rw_held[s]),
-             "bic_zl_minus_rw": float(zl_full.bic[s] - rw_full["bic"][s]),
-             "heldout_zl_minus_rw": float(zl_held[s] - rw_held[s]),
-             "zl_at_bound": bool(zl_full.at_bound[s])}
-        for n in names:
-            r[f"zl_{n}"] = float(zl_full.values[n][s])
-        r["rw_alpha"], r["rw_beta"] = float(rw_full["alpha"][s]), float(rw_full["beta"][s])
-        rows.append(r)
-    with open(out / "fit_choices.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-
-    def tot(key):
-        return sum(r[key] for r in rows)
-
-    n_total = int(data.n_trials.sum())
-    chance = n_total * math.log(1.0 / data.n_responses)
-    summary = {
-        "data": str(args.data), "responses": data.n_responses, "subjects": S, "trials": n_total,
-        "heldout_trials": int(test.sum()),
-        "settings": {"zl_params": list(names), "starts": args.starts, "iters": args.iters, "lr": args.lr,
-                     "seed": args.seed, "holdout_last_fraction": args.holdout, "outcome_us": args.outcome_us,
-                     "relaxation": "softmax(Y(t*)/temperature); "
-                                   "Relaxation(omega_temperature=0.05, mean_field_pick=True)"},
-        "zl": {"k": zl_full.k, "loglik": tot("zl_loglik"), "aic": tot("zl_aic"), "bic": tot("zl_bic"),
-               "heldout_loglik": tot("zl_heldout_loglik"), "seconds": t_zl,
-               "subjects_at_bound": int(zl_full.at_bound.sum())},
-        "rw": {"k": 2, "loglik": tot("rw_loglik"), "aic": tot("rw_aic"), "bic": tot("rw_bic"),
-               "heldout_loglik": tot("rw_heldout_loglik"), "seconds": t_rw},
-        "chance": {"loglik": chance, "heldout_loglik": int(test.sum()) * math.log(1.0 / data.n_responses)},
-        "subjects_bic_favour_zl": sum(r["bic_zl_minus_rw"] < 0 for r in rows),
-        "subjects_heldout_favour_zl": sum(r["heldout_zl_minus_rw"] > 0 for r in rows),
-    }
-    with open(out / "fit_choices.json", "w") as f:
-        json.dump(summary, f, indent=2)
-    _plot(rows, summary, out / "fit_choices.png")
-
-    print(f"\n{'subject':>8} {'ZL LL':>8} {'ZL BIC':>8} {'ZL held':>8} | {'RW LL':>8} {'RW BIC':>8} "
-          f"{'RW held':>8} | {'dBIC':>7}")
-    for r in rows:
-        print(f"{r['subject']:>8} {r['zl_loglik']:8.2f} {r['zl_bic']:8.2f} {r['zl_heldout_loglik']:8.2f} | "
-              f"{r['rw_loglik']:8.2f} {r['rw_bic']:8.2f} {r['rw_heldout_loglik']:8.2f} | "
-              f"{r['bic_zl_minus_rw']:7.2f}")
-    z, q = summary["zl"], summary["rw"]
-    print(f"{'total':>8} {z['loglik']:8.1f} {z['bic']:8.1f} {z['heldout_loglik']:8.1f} | "
-          f"{q['loglik']:8.1f} {q['bic']:8.1f} {q['heldout_loglik']:8.1f} | {z['bic'] - q['bic']:7.1f}")
-    print(f"chance: LL {chance:.1f}, held-out LL {summary['chance']['heldout_loglik']:.1f}")
-    print(f"BIC favours ZL for {summary['subjects_bic_favour_zl']}/{S} subjects; held-out LL for "
-          f"{summary['subjects_heldout_favour_zl']}/{S}. ZL fit {t_zl:.0f} s, RW {t_rw:.1f} s.")
-    print(f"wrote {out / 'fit_choices.csv'}, {out / 'fit_choices.json'}, {out / 'fit_choices.png'}")
+    t_start = time.time()
+    with stage as tmp:
+        ind, grp = {}, {}
+        for name, model in models.items():
+            print(f"fitting {name} (k={model.k}: {', '.join(model.names)}) ...", flush=True)
+            ind[name] = _fit_individual(name, model, data, train, test, args)
+            _warn(f"{name} (individual fit)", format_hessian_flags(ind[name]["flags"]))
+            if args.hierarchical:
+                grp[name] = _fit_group(name, model, data, train, test, ind[name], args)
+                em = grp[name]["em"]
+                print(f"  EM: {em.summary()}")
+                _warn(f"{name} (EM MAP)", format_hessian_flags(em.flags))
+        values = {n: (grp[n]["em"].values if args.hierarchical else ind[n]["values"])
+                  for n in models}
+        ppc, data_curves = _ppc(models, values, data, design, args)
+        summary = _write(tmp, args, data, test, models, ind, grp, ppc, data_curves,
+                         time.time() - t_start)
+    _print_table(summary, models, args)
+    out = Path(args.out)
+    print(f"wrote {out}/: fit_choices.csv, models.csv, fit_choices.json, comparison.png, "
+          f"ppc.png, ppc.csv ({summary['settings']['seconds_total']:.1f} s)")
     return 0
 
 
-def _plot(rows, summary, path):
+def _warn(what, lines):
+    """A non-positive-definite Hessian is a warning (one line per subject), not an error."""
+    for line in lines.splitlines():
+        print(f"warning: {what}: {line}", flush=True)
+
+
+def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
+    import torch
+
+    S = data.n_subjects
+    rows = []
+    for name, model in models.items():
+        r_ind = ind[name]
+        for s in range(S):
+            r = {"subject": data.subjects[s], "model": name, "n_trials": int(data.n_trials[s]),
+                 "n_heldout": int(test[s].sum()), "loglik": float(r_ind["loglik"][s]),
+                 "aic": float(r_ind["aic"][s]), "bic": float(r_ind["bic"][s]),
+                 "heldout_loglik": float(r_ind["heldout"][s]),
+                 "at_bound": bool(r_ind["at_bound"][s])}
+            for p in model.names:
+                r[p] = float(r_ind["values"][p][s])
+                r[f"{p}_se"] = float(r_ind["se"][p][s]) if r_ind["se"] is not None else math.nan
+            if args.hierarchical:
+                em = grp[name]["em"]
+                r["em_loglik"] = float(em.loglik[s])
+                r["em_log_evidence"] = float(em.log_evidence[s])
+                r["em_heldout_loglik"] = float(grp[name]["heldout"][s])
+                for p in model.names:
+                    r[f"em_{p}"] = float(em.values[p][s])
+                    r[f"em_{p}_se"] = float(em.se[p][s])
+            rows.append(r)
+    fields = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    with open(tmp / "fit_choices.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, restval="")
+        w.writeheader()
+        w.writerows(rows)
+
+    # best model per subject by BIC
+    names = list(models)
+    bic = torch.stack([ind[n]["bic"].to(torch.float64) for n in names])   # (M, S)
+    best = bic.argmin(0)
+    n_trials = int(data.n_trials.sum())
+    n_held = int(test.sum())
+    summary = {"data": str(args.data), "task": data.task, "responses": data.n_responses,
+               "cues": data.n_cues, "subjects": S, "subject_ids": list(data.subjects),
+               "trials": n_trials, "heldout_trials": n_held}
+    model_rows = []
+    for i, name in enumerate(names):
+        r_ind = ind[name]
+        entry = {"k": models[name].k, "params": list(models[name].names),
+                 "loglik": float(r_ind["loglik"].sum()), "aic": float(r_ind["aic"].sum()),
+                 "bic": float(r_ind["bic"].sum()), "heldout_loglik": float(r_ind["heldout"].sum()),
+                 "seconds": r_ind["seconds"],
+                 "subjects_at_bound": int(r_ind["at_bound"].sum()),
+                 "hessian_flags": [f.message() for f in r_ind["flags"]],
+                 "n_subjects_best_bic": int((best == i).sum())}
+        if args.hierarchical:
+            em = grp[name]["em"]
+            entry["ibic"] = em.ibic
+            entry["em"] = {
+                "ibic": em.ibic, "ibic_laplace": em.ibic_laplace, "k_group": em.k_group,
+                "cov_type": em.cov_type, "mean_theta": em.mean.tolist(),
+                "cov_theta": em.cov.tolist(),
+                "group_values": {p: float(v) for p, v in em.group_values.items()},
+                "loglik": float(em.loglik.sum()), "log_evidence": float(em.log_evidence.sum()),
+                "heldout_loglik": float(grp[name]["heldout"].sum()),
+                "n_iter": em.n_iter, "converged": em.converged, "seconds": grp[name]["seconds"],
+                "hessian_flags": [f.message() for f in em.flags]}
+        summary[name] = entry
+        model_rows.append({"model": name, **{k: entry[k] for k in (
+            "k", "loglik", "aic", "bic", "heldout_loglik", "seconds")},
+            "ibic": entry.get("ibic", math.nan),
+            "em_heldout_loglik": (entry["em"]["heldout_loglik"] if args.hierarchical
+                                  else math.nan),
+            "n_subjects_best_bic": entry["n_subjects_best_bic"]})
+    with open(tmp / "models.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(model_rows[0]))
+        w.writeheader()
+        w.writerows(model_rows)
+    summary["models"] = names
+    summary["chance"] = {"loglik": n_trials * math.log(1.0 / data.n_responses),
+                         "heldout_loglik": n_held * math.log(1.0 / data.n_responses)}
+    summary["verdict"] = _verdict(summary, names, args.hierarchical)
+    summary["settings"] = {
+        "models": names, "hierarchical": args.hierarchical, "starts": args.starts,
+        "iters": args.iters, "lr": args.lr, "seed": args.seed,
+        "holdout_last_fraction": args.holdout, "outcome_us": args.outcome_us,
+        "cov": args.cov, "em_samples": args.em_samples, "em_iters": args.em_iters,
+        "ppc_sims": args.ppc_sims, "ppc_window": args.ppc_window,
+        "ppc_values": "EM MAP" if args.hierarchical else "individual ML",
+        "design": repr(_design_for_json(data, args)), "threads": args.threads,
+        "quick": args.quick, "seconds_total": seconds,
+        "zl_relaxation": "Relaxation(omega_temperature=0.05, mean_field_pick=True)"}
+    with open(tmp / "fit_choices.json", "w") as f:
+        json.dump(summary, f, indent=2)
+
+    with open(tmp / "ppc.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["model", "curve", "trial", "value", "lo", "hi"])
+        for label, c in data_curves.items():
+            for t, v in enumerate(c.tolist()):
+                w.writerow(["data", label, t + 1, v, "", ""])
+        for name, res in ppc.items():
+            for label, (m, lo, hi) in res.items():
+                for t in range(m.numel()):
+                    w.writerow([name, label, t + 1, float(m[t]), float(lo[t]), float(hi[t])])
+    _plot_comparison(summary, names, ind, data, tmp / "comparison.png", args.hierarchical)
+    _plot_ppc(ppc, data_curves, names, summary, tmp / "ppc.png")
+    return summary
+
+
+def _design_for_json(data, args):
+    return _design(data, args)
+
+
+def _verdict(summary, names, hierarchical):
+    bic = min(names, key=lambda n: summary[n]["bic"])
+    held = max(names, key=lambda n: summary[n]["heldout_loglik"])
+    v = {"bic": bic, "heldout_loglik": held}
+    if hierarchical:
+        v["ibic"] = min(names, key=lambda n: summary[n]["ibic"])
+    return v
+
+
+def _print_table(summary, models, args):
+    print(f"\n{'model':<11} {'k':>2} {'LL':>9} {'AIC':>9} {'BIC':>9} {'held-out LL':>11} "
+          f"{'iBIC':>9} {'best BIC':>8} {'s':>6}")
+    for n in models:
+        e = summary[n]
+        ibic = f"{e['ibic']:9.1f}" if "ibic" in e else f"{'-':>9}"
+        print(f"{n:<11} {e['k']:>2} {e['loglik']:9.1f} {e['aic']:9.1f} {e['bic']:9.1f} "
+              f"{e['heldout_loglik']:11.1f} {ibic} {e['n_subjects_best_bic']:>5}/"
+              f"{summary['subjects']:<2} {e['seconds']:6.1f}")
+    c = summary["chance"]
+    print(f"{'chance':<11} {0:>2} {c['loglik']:9.1f} {'':>9} {'':>9} {c['heldout_loglik']:11.1f}")
+    v = summary["verdict"]
+    line = f"verdict: BIC prefers {v['bic']}; held-out LL prefers {v['heldout_loglik']}"
+    if "ibic" in v:
+        line += f"; iBIC prefers {v['ibic']}"
+    print(line + ".")
+
+
+def _plot_comparison(summary, names, ind, data, path, hierarchical):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    S = len(rows)
-    x = np.arange(S)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    d = np.array([r["bic_zl_minus_rw"] for r in rows])
-    axes[0].bar(x, d, color=np.where(d < 0, "tab:blue", "tab:red"))
-    axes[0].axhline(0, color="k", lw=0.8)
-    axes[0].set_xticks(x, [r["subject"] for r in rows], rotation=90, fontsize=7)
-    axes[0].set_ylabel("BIC(ZL) - BIC(RW)   (< 0 favours ZL)")
-    axes[0].set_title(f"BIC difference per subject (total {summary['zl']['bic'] - summary['rw']['bic']:+.1f})")
-    w = 0.4
-    axes[1].bar(x - w / 2, [r["zl_heldout_loglik"] for r in rows], w, label="ZL")
-    axes[1].bar(x + w / 2, [r["rw_heldout_loglik"] for r in rows], w, label="RW")
-    chance = summary["chance"]["heldout_loglik"] / S
-    axes[1].axhline(chance, color="k", ls="--", lw=0.8, label="chance")
-    axes[1].set_xticks(x, [r["subject"] for r in rows], rotation=90, fontsize=7)
-    axes[1].set_ylabel("held-out log-likelihood")
-    axes[1].set_title(f"held-out LL (total ZL {summary['zl']['heldout_loglik']:.1f}, "
-                      f"RW {summary['rw']['heldout_loglik']:.1f})")
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    x = np.arange(len(names))
+    bic = [summary[n]["bic"] for n in names]
+    axes[0].bar(x - 0.2 if hierarchical else x, bic, 0.4 if hierarchical else 0.6, label="BIC")
+    if hierarchical:
+        axes[0].bar(x + 0.2, [summary[n]["ibic"] for n in names], 0.4, label="iBIC")
+        axes[0].legend(fontsize=8)
+    lo = min(bic + ([summary[n]["ibic"] for n in names] if hierarchical else []))
+    hi = max(bic + ([summary[n]["ibic"] for n in names] if hierarchical else []))
+    axes[0].set_ylim(lo - 0.1 * (hi - lo + 1), hi + 0.1 * (hi - lo + 1))
+    axes[0].set_xticks(x, names)
+    axes[0].set_ylabel("total (lower is better)")
+    axes[0].set_title("BIC" + (" and iBIC" if hierarchical else ""))
+    held = [summary[n]["heldout_loglik"] for n in names]
+    axes[1].bar(x, held, 0.6, color="tab:green")
+    axes[1].axhline(summary["chance"]["heldout_loglik"], color="k", ls="--", lw=0.8,
+                    label="chance")
+    axes[1].set_ylim(min(held + [summary["chance"]["heldout_loglik"]]) * 1.05,
+                     max(held) * 0.95 if max(held) < 0 else 0)
+    axes[1].set_xticks(x, names)
+    axes[1].set_ylabel("held-out log-likelihood (higher is better)")
+    axes[1].set_title(f"held-out LL ({summary['heldout_trials']} trials)")
     axes[1].legend(fontsize=8)
+    ref = "rw" if "rw" in names else names[0]
+    S = data.n_subjects
+    xs = np.arange(S)
+    others = [n for n in names if n != ref]
+    w = 0.8 / max(1, len(others))
+    for j, n in enumerate(others):
+        d = (ind[n]["bic"] - ind[ref]["bic"]).numpy()
+        axes[2].bar(xs - 0.4 + w * (j + 0.5), d, w, label=n)
+    axes[2].axhline(0, color="k", lw=0.8)
+    axes[2].set_xticks(xs, data.subjects, rotation=90, fontsize=7)
+    axes[2].set_ylabel(f"BIC(model) - BIC({ref})  (< 0 favours the model)")
+    axes[2].set_title(f"per-subject BIC difference to {ref}")
+    if others:
+        axes[2].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_ppc(ppc, data_curves, names, summary, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), squeeze=False,
+                             sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, name in zip(axes[0], names):
+        for j, (label, dc) in enumerate(data_curves.items()):
+            col = colors[j % len(colors)]
+            m, lo, hi = (c.numpy() for c in ppc[name][label])
+            t = np.arange(1, m.size + 1)
+            ax.fill_between(t, lo, hi, color=col, alpha=0.2, lw=0)
+            ax.plot(t, m, color=col, lw=1.5, label=f"sim {label}")
+            ax.plot(np.arange(1, dc.numel() + 1), dc.numpy(), color=col, lw=1.0, ls="--",
+                    marker=".", ms=2, label=f"data {label}")
+        ax.set_title(f"{name} (BIC {summary[name]['bic']:.0f})")
+        ax.set_xlabel("trial" if summary["task"] != "gng" else "presentation of the cue")
+        ax.set_ylim(0, 1)
+    axes[0][0].set_ylabel("proportion (moving average)")
+    axes[0][0].legend(fontsize=6, loc="lower right")
+    fig.suptitle(f"posterior predictive check: {summary['settings']['ppc_values']} values, "
+                 f"{summary['settings']['ppc_sims']} simulations per subject (band: 95% of "
+                 f"simulated groups)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
