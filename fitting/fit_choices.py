@@ -40,8 +40,6 @@ Exit status 2 with a one-line message on bad input (missing or malformed file, u
 model not for the task, bad option); 130 on Ctrl-C (nothing written).
 """
 
-from __future__ import annotations
-
 import csv
 import json
 import math
@@ -100,9 +98,11 @@ class Args:
     em_samples: int = arg(1000, "prior samples of the iBIC (--hierarchical)")
     em_iters: int = arg(30, "most EM iterations (--hierarchical)")
     ppc_sims: int = arg(20, "simulations per subject of the posterior predictive check")
-    ppc_window: int = arg(5, "moving-average window (trials) of the PPC learning curves")
-    design_probs: str = arg("0.7,0.3", "bandit reward probability of each arm for the PPC "
-                            "(hBayesDM bandit2arm's)")
+    ppc_window: int = arg(9, "moving-average window (trials) of the PPC learning curves")
+    design_probs: str | None = arg(None, "bandit: reward probability of each arm in the PPC "
+                                   "design (default: 0.7,0.3, hBayesDM bandit2arm's, for two "
+                                   "arms; else evenly spaced from 0.8 down to 0.2)",
+                                   show_default=False)
     reversal_every: int = arg(40, "reversal task: the PPC design reverses every N trials (the "
                               "data's curve is scored against the same schedule)")
     subjects: int | None = arg(None, "fit only the first N subjects", show_default=False)
@@ -128,14 +128,15 @@ def check(args: Args) -> None:
         raise ValueError("--iters and --em-samples: expected >= 0")
     if args.subjects is not None and args.subjects < 1:
         raise ValueError(f"--subjects {args.subjects!r}: expected >= 1")
-    try:
-        probs = tuple(float(p) for p in args.design_probs.split(","))
-    except ValueError:
-        raise ValueError(f"--design-probs {args.design_probs!r}: expected comma-separated "
-                         f"probabilities") from None
-    if len(probs) < 2 or not all(0.0 <= p <= 1.0 for p in probs):
-        raise ValueError(f"--design-probs {args.design_probs!r}: expected >= 2 probabilities in "
-                         f"[0, 1]")
+    if args.design_probs is not None:
+        try:
+            probs = tuple(float(p) for p in args.design_probs.split(","))
+        except ValueError:
+            raise ValueError(f"--design-probs {args.design_probs!r}: expected comma-separated "
+                             f"probabilities") from None
+        if len(probs) < 2 or not all(0.0 <= p <= 1.0 for p in probs):
+            raise ValueError(f"--design-probs {args.design_probs!r}: expected >= 2 "
+                             f"probabilities in [0, 1]")
     if args.quick:
         args.subjects = args.subjects or 3
         args.starts, args.iters, args.ppc_sims = 2, 3, 2
@@ -292,8 +293,12 @@ def _design(data, args):
         return GngDesign(trials_per_cue=max(1, math.ceil(T / 4)))
     if data.task == "reversal":
         return ReversalDesign(n_trials=T, every=args.reversal_every)
+    A = data.n_responses
+    if args.design_probs is None:
+        probs = (0.7, 0.3) if A == 2 else tuple(0.8 - 0.6 * j / (A - 1) for j in range(A))
+        return BanditDesign(reward_probs=probs, n_trials=T)
     probs = tuple(float(p) for p in args.design_probs.split(","))
-    if len(probs) != data.n_responses:
+    if len(probs) != A:
         raise BadInput(f"--design-probs {args.design_probs!r}: {len(probs)} arms, the data have "
                        f"{data.n_responses} responses")
     return BanditDesign(reward_probs=probs, n_trials=T)
@@ -595,16 +600,14 @@ def _plot_comparison(summary, names, ind, data, path, hierarchical):
     axes[0].set_xticks(x, names)
     axes[0].set_ylabel("total (lower is better)")
     axes[0].set_title("BIC" + (" and iBIC" if hierarchical else ""))
-    held = [summary[n]["heldout_loglik"] for n in names]
+    chance = summary["chance"]["heldout_loglik"]
+    held = [summary[n]["heldout_loglik"] - chance for n in names]
     axes[1].bar(x, held, 0.6, color="tab:green")
-    axes[1].axhline(summary["chance"]["heldout_loglik"], color="k", ls="--", lw=0.8,
-                    label="chance")
-    axes[1].set_ylim(min(held + [summary["chance"]["heldout_loglik"]]) * 1.05,
-                     max(held) * 0.95 if max(held) < 0 else 0)
+    axes[1].axhline(0, color="k", lw=0.8)
     axes[1].set_xticks(x, names)
-    axes[1].set_ylabel("held-out log-likelihood (higher is better)")
-    axes[1].set_title(f"held-out LL ({summary['heldout_trials']} trials)")
-    axes[1].legend(fontsize=8)
+    axes[1].set_ylabel("held-out LL - chance (higher is better)")
+    axes[1].set_title(f"held-out LL above chance ({summary['heldout_trials']} trials, "
+                      f"chance {chance:.1f})")
     ref = "rw" if "rw" in names else names[0]
     S = data.n_subjects
     xs = np.arange(S)

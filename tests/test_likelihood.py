@@ -221,9 +221,12 @@ def _run_cli(argv, capsys):
         "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    with pytest.raises(SystemExit) as e:
-        mod.main(argv)
-    return e.value.code, capsys.readouterr().err
+    try:      # argparse's errors exit; an input found bad later is main's return value
+        code = mod.main(argv)
+    except SystemExit as e:
+        code = e.code
+    assert code != 0
+    return code, capsys.readouterr().err
 
 
 def test_cli_missing_file(tmp_path, capsys):

@@ -1,0 +1,158 @@
+"""fitting/fit_choices.py: every model, --hierarchical, the posterior predictive check, bad inputs
+(issue 12 items 6 and 8). Small simulated data written with zltorch.fit.tasks.write_choices."""
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from zltorch.fit.models import GNG, RW
+from zltorch.fit.tasks import BanditDesign, GngDesign, write_choices
+
+FILES = ("fit_choices.csv", "models.csv", "fit_choices.json", "comparison.png", "ppc.png",
+         "ppc.csv")
+KEYS = ("loglik", "aic", "bic", "heldout_loglik", "seconds", "k")
+
+
+def _mod():
+    spec = importlib.util.spec_from_file_location(
+        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _run(argv):
+    """Exit status of the command (main's return value, or argparse's SystemExit)."""
+    try:
+        return _mod().main([str(a) for a in argv])
+    except SystemExit as e:
+        return e.code
+
+
+@pytest.fixture(scope="module")
+def bandit_file(tmp_path_factory):
+    g = torch.Generator().manual_seed(1)
+    m = RW()
+    sim = m.simulate(m.sample_values(3, g), BanditDesign(n_trials=30), generator=g)
+    return write_choices(sim, tmp_path_factory.mktemp("bandit") / "bandit.txt")
+
+
+@pytest.fixture(scope="module")
+def gng_file(tmp_path_factory):
+    g = torch.Generator().manual_seed(2)
+    m = GNG()
+    sim = m.simulate(m.sample_values(3, g), GngDesign(trials_per_cue=10), generator=g)
+    return write_choices(sim, tmp_path_factory.mktemp("gng") / "gng.txt")
+
+
+def _read(out):
+    summary = json.loads((out / "fit_choices.json").read_text())
+    with open(out / "fit_choices.csv") as f:
+        rows = list(csv.DictReader(f))
+    with open(out / "models.csv") as f:
+        models = list(csv.DictReader(f))
+    with open(out / "ppc.csv") as f:
+        ppc = list(csv.DictReader(f))
+    return summary, rows, models, ppc
+
+
+def test_bandit_every_model_every_file(bandit_file, tmp_path, capsys):
+    out = tmp_path / "fc"
+    assert _run([bandit_file, "--quick", "--no-progress", "--out", out]) == 0
+    for name in FILES:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert not (tmp_path / "fc.partial").exists()
+    summary, rows, models, ppc = _read(out)
+    names = ("zl", "zl_softmax", "rw", "rw2")
+    assert summary["models"] == list(names) and summary["task"] == "bandit"
+    for n in names:
+        assert all(k in summary[n] for k in KEYS), summary[n]
+        assert "ibic" not in summary[n] and "em" not in summary[n]
+    assert summary["zl"]["params"][-1] == "choice_noise"       # "zl" is ZL's own rule now
+    assert summary["zl_softmax"]["params"][-1] == "temperature"
+    assert {"settings", "chance", "data", "task", "verdict"} <= set(summary)
+    assert len(rows) == 3 * len(names) and {r["model"] for r in rows} == set(names)
+    assert {"subject", "loglik", "aic", "bic", "heldout_loglik", "alpha", "alpha_se"} <= set(
+        rows[0])
+    assert [r["model"] for r in models] == list(names)
+    assert sum(int(r["n_subjects_best_bic"]) for r in models) == 3
+    assert {r["model"] for r in ppc} == {"data", *names}
+    assert {r["curve"] for r in ppc} == {"P(better arm)"}
+    text = capsys.readouterr().out
+    assert "verdict: BIC prefers" in text and "held-out LL prefers" in text
+
+
+def test_gng_hierarchical_adds_ibic(gng_file, tmp_path, capsys):
+    out = tmp_path / "g"
+    assert _run([gng_file, "--quick", "--hierarchical", "--no-progress", "--out", out]) == 0
+    summary, rows, models, ppc = _read(out)
+    assert summary["task"] == "gng" and summary["models"] == ["rw", "gng"]
+    for n in ("rw", "gng"):
+        assert all(k in summary[n] for k in KEYS)
+        assert isinstance(summary[n]["ibic"], float)
+        assert {"ibic", "group_values", "heldout_loglik", "loglik"} <= set(summary[n]["em"])
+    assert {"em_loglik", "em_heldout_loglik", "em_xi", "em_xi_se"} <= set(rows[-1])
+    assert all(r["ibic"] not in ("", "nan") for r in models)
+    assert len({r["curve"] for r in ppc}) == 4                      # P(go) per cue
+    assert "iBIC prefers" in capsys.readouterr().out
+
+
+def test_bandit_hierarchical_zl(bandit_file, tmp_path):
+    out = tmp_path / "h"
+    assert _run([bandit_file, "--quick", "--hierarchical", "--models", "zl,rw", "--no-progress",
+                 "--out", out]) == 0
+    summary, rows, _, _ = _read(out)
+    assert summary["models"] == ["zl", "rw"]
+    assert all("ibic" in summary[n] and "em" in summary[n] for n in ("zl", "rw"))
+    assert "em_choice_noise" in rows[0]
+    assert summary["settings"]["ppc_values"] == "EM MAP"
+
+
+@pytest.mark.parametrize("which, argv, needles", [
+    ("bandit", ["--models", "rw,bogus"], ["bogus", "known", "zl_softmax", "gng"]),
+    ("bandit", ["--models", "gng"], ["gng", "bandit"]),
+    ("gng", ["--models", "zl,rw"], ["'zl'", "gng"]),
+    ("bandit", ["--holdout", "0"], ["--holdout"]),
+    ("bandit", ["--holdout", "1"], ["--holdout"]),
+    ("bandit", ["--params", "lambda_pos,bogus"], ["bogus"]),
+    ("bandit", ["--design-probs", "0.7,0.2,0.1"], ["--design-probs"]),
+])
+def test_bad_input_exits_2(which, argv, needles, bandit_file, gng_file, tmp_path, capsys):
+    f = bandit_file if which == "bandit" else gng_file
+    out = tmp_path / "o"
+    assert _run([f, "--quick", "--no-progress", *argv, "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert all(n in err.strip().splitlines()[-1] for n in needles), err
+    last = err.strip().splitlines()[-1]     # argparse's usage may come first, then one line
+    assert "Traceback" not in err and last.startswith("fit_choices.py: error: "), err
+    assert not out.exists() and not (tmp_path / "o.partial").exists()
+
+
+def test_bad_files_exit_2(tmp_path, capsys):
+    assert _run([tmp_path / "nope.txt", "--quick", "--out", tmp_path / "o"]) == 2
+    assert "nope.txt" in capsys.readouterr().err
+    bad = tmp_path / "bad.txt"
+    bad.write_text("subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t5x\t1\n")
+    assert _run([bad, "--quick", "--out", tmp_path / "o"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}, line 3" in err and "Traceback" not in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_interrupt_exits_130_and_writes_nothing(bandit_file, tmp_path, capsys, monkeypatch):
+    mod = _mod()
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mod, "_ppc", boom)   # after the fits, before the files
+    out = tmp_path / "o"
+    assert mod.main([str(bandit_file), "--quick", "--no-progress", "--models", "rw",
+                     "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and not (tmp_path / "o.partial").exists()
