@@ -505,7 +505,8 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                 "group_values": {p: float(v) for p, v in em.group_values.items()},
                 "loglik": float(em.loglik.sum()), "log_evidence": float(em.log_evidence.sum()),
                 "heldout_loglik": float(grp[name]["heldout"].sum()),
-                "n_iter": em.n_iter, "converged": em.converged, "seconds": grp[name]["seconds"],
+                "n_iter": em.n_iter, "converged": em.converged, "history": em.history,
+                "seconds": grp[name]["seconds"],
                 "hessian_flags": [f.message() for f in em.flags]}
         summary[name] = entry
         model_rows.append({"model": name, **{k: entry[k] for k in (
@@ -560,24 +561,28 @@ def _verdict(summary, names, hierarchical):
     v = {"bic": bic, "heldout_loglik": held}
     if hierarchical:
         v["ibic"] = min(names, key=lambda n: summary[n]["ibic"])
+        v["em_heldout_loglik"] = max(names, key=lambda n: summary[n]["em"]["heldout_loglik"])
     return v
 
 
 def _print_table(summary, models, args):
     print(f"\n{'model':<11} {'k':>2} {'LL':>9} {'AIC':>9} {'BIC':>9} {'held-out LL':>11} "
-          f"{'iBIC':>9} {'best BIC':>8} {'s':>6}")
+          f"{'iBIC':>9} {'EM held-out':>11} {'best BIC':>8} {'s':>6}")
     for n in models:
         e = summary[n]
         ibic = f"{e['ibic']:9.1f}" if "ibic" in e else f"{'-':>9}"
+        em_held = f"{e['em']['heldout_loglik']:11.1f}" if "em" in e else f"{'-':>11}"
+        secs = e["seconds"] + (e["em"]["seconds"] if "em" in e else 0.0)
         print(f"{n:<11} {e['k']:>2} {e['loglik']:9.1f} {e['aic']:9.1f} {e['bic']:9.1f} "
-              f"{e['heldout_loglik']:11.1f} {ibic} {e['n_subjects_best_bic']:>5}/"
-              f"{summary['subjects']:<2} {e['seconds']:6.1f}")
+              f"{e['heldout_loglik']:11.1f} {ibic} {em_held} {e['n_subjects_best_bic']:>5}/"
+              f"{summary['subjects']:<2} {secs:6.1f}")
     c = summary["chance"]
     print(f"{'chance':<11} {0:>2} {c['loglik']:9.1f} {'':>9} {'':>9} {c['heldout_loglik']:11.1f}")
     v = summary["verdict"]
     line = f"verdict: BIC prefers {v['bic']}; held-out LL prefers {v['heldout_loglik']}"
     if "ibic" in v:
-        line += f"; iBIC prefers {v['ibic']}"
+        line += (f"; iBIC prefers {v['ibic']}; held-out LL of the EM (MAP) fits prefers "
+                 f"{v['em_heldout_loglik']}")
     print(line + ".")
 
 
