@@ -402,10 +402,6 @@ def _run(args: Args) -> int:
     data = _load(args)
     models = _models(args, data)
     design = _design(data, args)
-    try:
-        stage = cli.staged(args.out)
-    except OSError as e:
-        raise BadInput(f"cannot create --out {args.out}: {e.strerror or e}") from None
     S = data.n_subjects
     given = ("--n-responses" if args.n_responses is not None
              else "seen in the data; --n-responses N makes a code outside 1..N an error")
@@ -413,6 +409,10 @@ def _run(args: Args) -> int:
           f"{data.n_responses} responses ({given}), {data.n_cues} cue(s); models "
           f"{', '.join(models)}")
     train, test = split_trials(data, "last", args.holdout)
+    try:   # the folder is made now, so an unwritable --out is an error before the fits
+        stage = cli.staged(args.out)
+    except OSError as e:
+        raise BadInput(f"cannot create --out {args.out}: {e.strerror or e}") from None
     t_start = time.time()
     with stage as tmp:
         ind, grp = {}, {}
