@@ -607,7 +607,13 @@ def _plot_comparison(summary, names, ind, data, path, hierarchical):
     axes[0].set_title("BIC" + (" and iBIC" if hierarchical else ""))
     chance = summary["chance"]["heldout_loglik"]
     held = [summary[n]["heldout_loglik"] - chance for n in names]
-    axes[1].bar(x, held, 0.6, color="tab:green")
+    if hierarchical:
+        axes[1].bar(x - 0.2, held, 0.4, color="tab:green", label="individual ML fit")
+        axes[1].bar(x + 0.2, [summary[n]["em"]["heldout_loglik"] - chance for n in names], 0.4,
+                    color="tab:olive", label="EM (MAP) fit")
+        axes[1].legend(fontsize=8)
+    else:
+        axes[1].bar(x, held, 0.6, color="tab:green")
     axes[1].axhline(0, color="k", lw=0.8)
     axes[1].set_xticks(x, names)
     axes[1].set_ylabel("held-out LL - chance (higher is better)")
