@@ -28,7 +28,9 @@ from zltorch.kernels.fit import fit_available
 
 pytestmark = pytest.mark.skipif(not fit_available(), reason="the compiled kernel is not available")
 
-FITTABLE = tuple(FIT_SPACE)          # every ZL parameter with a fit row, temperature, lapse
+# every ZL parameter with a fit row, the temperature and the lapse (the ZL rule's noise sd is
+# tested with that rule, tests/test_zl_rule.py)
+FITTABLE = tuple(n for n in FIT_SPACE if n != "choice_noise")
 OTHER_KERNEL = ("xi", "nu", "sigma", "kappa", "v_us", "phi", "w_max", "vx_max")
 ROUNDING = 1e-9                      # a trigger margin below this may flip between implementations
 

@@ -27,7 +27,8 @@ SHORT = dict(move_steps=20, cs_steps=6, response_steps=3, us_steps=5, explore_no
 
 
 def _data(resp, outc, n_r=2):
-    return choice_data_from_tensors(torch.tensor(resp), torch.tensor(outc, dtype=torch.float64), n_r)
+    return choice_data_from_tensors(torch.tensor(resp), torch.tensor(outc, dtype=torch.float64),
+                                    n_r)
 
 
 @pytest.mark.parametrize("n_r", [2, 3])
@@ -35,10 +36,11 @@ def test_first_trial_is_uniform(n_r):
     # W = 0 and VX = 0 at the start: every Y is 0 at the decision step, so p = 1/n_r exactly.
     d = _data([[n_r - 1], [0]], [[1.0], [-1.0]], n_r)
     ll = zl_loglik({"temperature": 0.2}, d)
-    assert torch.allclose(ll, torch.full((2,), math.log(1.0 / n_r), dtype=torch.float64), atol=0, rtol=1e-15)
+    uniform = torch.full((2,), math.log(1.0 / n_r), dtype=torch.float64)
+    assert torch.allclose(ll, uniform, atol=0, rtol=1e-15)
     # A lapse mixes with the uniform distribution: still 1/n_r.
     ll = zl_loglik({"temperature": 0.2, "lapse": 0.3}, d)
-    assert torch.allclose(ll, torch.full((2,), math.log(1.0 / n_r), dtype=torch.float64), rtol=1e-14)
+    assert torch.allclose(ll, uniform, rtol=1e-14)
 
 
 def _reference_loglik(p, temp, choices, outcomes, tau, n_r=2):
@@ -60,7 +62,8 @@ def _reference_loglik(p, temp, choices, outcomes, tau, n_r=2):
             US = us_val if us_start <= t < us_start + p.us_steps else 0.0
             executing = r_left > 0
             Rx = [1.0 if (executing and j == r_active) else 0.0 for j in range(n_r)]
-            tcs = [tcs[i] * (1 - eps) + eps * S[i] if S[i] > 0 else tcs[i] * (1 - beta) for i in range(n_cs)]
+            tcs = [tcs[i] * (1 - eps) + eps * S[i] if S[i] > 0 else tcs[i] * (1 - beta)
+                   for i in range(n_cs)]
             tus = tus * (1 - eps) + eps * US if US > 0 else tus * (1 - beta)
             tr = [tr[j] * (1 - beta) + eps * (1 - tr[j]) * Rx[j] for j in range(n_r)]
             V = [2 / (1 + math.exp(-p.kappa * v)) - 1 for v in vx]
@@ -132,14 +135,17 @@ def test_transforms_round_trip_and_legal():
 
 
 def _grad_case():
-    d = _data([[0, 1, 1, 0, 1], [1, 1, 0, 0, 1]], [[1.0, -1.0, 1.0, 1.0, -1.0], [-1.0, 1.0, 1.0, -1.0, 1.0]])
+    d = _data([[0, 1, 1, 0, 1], [1, 1, 0, 0, 1]],
+              [[1.0, -1.0, 1.0, 1.0, -1.0], [-1.0, 1.0, 1.0, -1.0, 1.0]])
     # mu large: every response is forced at the last CS step, so the decision step does not move
     # with the parameters and the likelihood is smooth; small lambdas keep W inside the clip.
     base = FITTING_BASE.replace(mu=50.0, w_init=0.05, **SHORT)
     return d, base
 
 
-@pytest.mark.parametrize("names", [DEFAULT_FIT, pytest.param(tuple(FIT_SPACE), marks=pytest.mark.slow)])
+@pytest.mark.parametrize("names", [DEFAULT_FIT,
+                                   pytest.param(tuple(n for n in FIT_SPACE if n != "choice_noise"),
+                                                marks=pytest.mark.slow)])
 def test_gradient_matches_finite_differences(names):
     d, base = _grad_case()
     S = d.n_subjects
@@ -188,8 +194,10 @@ def test_two_masks_in_one_batch():
 def test_simulation_reproducible_and_relaxed_rule():
     vals = {"lambda_neg": torch.tensor([0.5, 0.5]), "temperature": torch.tensor([0.05, 5.0])}
     base = FITTING_BASE.replace(**SHORT)
-    a = simulate_zl_bandit(vals, (0.9, 0.1), 12, generator=torch.Generator().manual_seed(1), base=base)
-    b = simulate_zl_bandit(vals, (0.9, 0.1), 12, generator=torch.Generator().manual_seed(1), base=base)
+    a = simulate_zl_bandit(vals, (0.9, 0.1), 12, generator=torch.Generator().manual_seed(1),
+                           base=base)
+    b = simulate_zl_bandit(vals, (0.9, 0.1), 12, generator=torch.Generator().manual_seed(1),
+                           base=base)
     assert torch.equal(a.responses, b.responses) and torch.equal(a.outcomes, b.outcomes)
     assert set(a.outcomes.unique().tolist()) <= {-1.0, 1.0}
 
@@ -221,9 +229,12 @@ def _run_cli(argv, capsys):
         "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    with pytest.raises(SystemExit) as e:
-        mod.main(argv)
-    return e.value.code, capsys.readouterr().err
+    try:      # argparse's errors exit; an input found bad later is main's return value
+        code = mod.main(argv)
+    except SystemExit as e:
+        code = e.code
+    assert code != 0
+    return code, capsys.readouterr().err
 
 
 def test_cli_missing_file(tmp_path, capsys):

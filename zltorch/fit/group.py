@@ -34,7 +34,8 @@ import torch
 
 from .choices import ChoiceData
 from .ml import FitResult, fit_ml, hessian_flags, loglik_fn, natural_se
-from .models import ChoiceModel, get_model
+from .models import ChoiceModel
+from .zl_model import get_any_model as get_model  # every model by name, ZL's too
 
 __all__ = ["EMResult", "fit_em", "sampled_log_evidence", "laplace_log_evidence"]
 

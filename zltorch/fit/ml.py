@@ -30,7 +30,8 @@ from typing import Callable, Optional
 import torch
 
 from .choices import ChoiceData
-from .models import ChoiceModel, get_model
+from .models import ChoiceModel
+from .zl_model import get_any_model as get_model  # every model by name, ZL's too
 
 __all__ = ["THETA_BOUND", "GradFn", "autograd_grad_fn", "hessian_from_grad", "newton_minimize",
            "FitResult", "HessianFlag", "fit_ml", "hessian_flags", "format_hessian_flags",
