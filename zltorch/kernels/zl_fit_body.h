@@ -426,10 +426,10 @@ static inline __attribute__((always_inline)) ZFV zf_bvn(ZFV h, ZFV k, ZFV Phm, Z
  * L(a_j, (Y_o - Y_j)/(s sqrt 2)).  Returns log q_c, log survival, and their tangents (K
  * parameters, then s) in dlq[K+1], dls[K+1]; q[j] the two probabilities (simulation). */
 static inline __attribute__((always_inline)) void zf_zl_terms(
-    const zf_par *P, const zf_step *o, ZFV s, ZFM c, const int K, ZFV *lq, ZFV *dlq, ZFV *ls,
-    ZFV *dls, ZFV *q)
+    const zf_par *P, const zf_step *o, ZFV s, ZFM c, const int K, int both, ZFV *lq, ZFV *dlq,
+    ZFV *ls, ZFV *dls, ZFV *q)
 {
-    const ZFV zero = (ZFV){0};
+    const ZFV zero = (ZFV){0}, one = zero + 1.0;
     ZFV a[2], da[2][ZF_MAX_K + 1], Pa[2], pa[2];
     ZFV mills[2]; /* phi(a) / Phi(a), its asymptote -a where Phi(a) underflows */
     for (int j = 0; j < 2; j++) {
@@ -438,35 +438,50 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
         da[j][K] = -a[j] / s;
         Pa[j] = zf_Phi(a[j]);
         pa[j] = zf_phi(a[j]);
-        mills[j] = FSEL(Pa[j] > 1e-300, pa[j] / FSEL(Pa[j] > 1e-300, Pa[j], zero + 1.0), -a[j]);
+        mills[j] = FSEL(Pa[j] > 1e-300, pa[j] / FSEL(Pa[j] > 1e-300, Pa[j], one), -a[j]);
     }
-    /* log Phi(a): where Phi(a) underflows (a < -37), the asymptote -a^2/2 - log(-a) - log sqrt(2 pi) */
-    ZFV lPa[2];
-    for (int j = 0; j < 2; j++)
-        lPa[j] = FSEL(Pa[j] > 1e-300, zf_log(FSEL(Pa[j] > 1e-300, Pa[j], zero + 1.0)),
-                      -0.5 * a[j] * a[j] - zf_log(zf_abs(a[j])) - 0.91893853320467274178);
-    *ls = lPa[0] + lPa[1];
+    /* log of the probability that nothing fires: one log of the product, except in lanes where
+     * it underflows (a < about -26): there log Phi(a) by its asymptote
+     * -a^2/2 - log(-a) - log sqrt(2 pi) where Phi(a) itself underflows */
+    const ZFV prod = Pa[0] * Pa[1];
+    const ZFM fine = prod > 1e-300;
+    *ls = zf_log(FSEL(fine, prod, one));
+    if (!zf_all(fine)) {
+        ZFV lPa[2];
+        for (int j = 0; j < 2; j++)
+            lPa[j] = FSEL(Pa[j] > 1e-300, zf_log(FSEL(Pa[j] > 1e-300, Pa[j], one)),
+                          -0.5 * a[j] * a[j] - zf_log(zf_abs(a[j])) - 0.91893853320467274178);
+        *ls = FSEL(fine, *ls, lPa[0] + lPa[1]);
+    }
     for (int k = 0; k <= K; k++) dls[k] = mills[0] * da[0][k] + mills[1] * da[1][k];
-    ZFV L[2], dL[2][ZF_MAX_K + 1];
-    for (int j = 0; j < 2; j++) {
-        const int o_ = 1 - j;
-        const ZFV kk = (o->y[o_] - o->y[j]) / s * M_SQRT1_2;
-        ZFV dkk[ZF_MAX_K + 1];
-        for (int k = 0; k < K; k++) dkk[k] = (o->dy[o_][k] - o->dy[j][k]) / s * M_SQRT1_2;
-        dkk[K] = -kk / s;
+    /* q_j = L(a_j, (Y_o - Y_j) / (s sqrt 2)): for both responses when simulating, else only for
+     * the observed choice (lane by lane: j = c) */
+    const ZFM all1 = (ZFM){0} - 1, none = (ZFM){0};
+    ZFV Lc = zero, dLc[ZF_MAX_K + 1];
+    for (int k = 0; k <= K; k++) dLc[k] = zero;
+    for (int j = 0; j < (both ? 2 : 1); j++) {
+        /* the response scored in each lane: j (simulation), or the observed choice c (fit) */
+        const ZFM is1 = both ? (j == 1 ? all1 : none) : (c == 1);
+        const ZFM mine = both ? (c == j) : all1; /* lanes whose log q_c this gives */
+        const ZFV aj = FSEL(is1, a[1], a[0]), pj = FSEL(is1, pa[1], pa[0]);
+        const ZFV yj = FSEL(is1, o->y[1], o->y[0]), yo = FSEL(is1, o->y[0], o->y[1]);
+        const ZFV kk = (yo - yj) / s * M_SQRT1_2;
         ZFV Lh, Lk;
-        /* Phi(-a) = 1 - Phi(a) computed as Phi(-a) for accuracy in the tail */
-        L[j] = zf_bvn(a[j], kk, zf_Phi(-a[j]), zf_Phi(-kk), pa[j], zf_phi(kk), &Lh, &Lk);
-        for (int k = 0; k <= K; k++) dL[j][k] = Lh * da[j][k] + Lk * dkk[k];
-        q[j] = L[j];
+        /* Phi(-a) computed as such (not 1 - Phi(a)) for accuracy in the tail */
+        const ZFV L = zf_bvn(aj, kk, zf_Phi(-aj), zf_Phi(-kk), pj, zf_phi(kk), &Lh, &Lk);
+        if (both) q[j] = L;
+        Lc = FSEL(mine, L, Lc);
+        for (int k = 0; k <= K; k++) {
+            const ZFV dkk = k < K ? (FSEL(is1, o->dy[0][k], o->dy[1][k])
+                                     - FSEL(is1, o->dy[1][k], o->dy[0][k])) / s * M_SQRT1_2
+                                  : -kk / s;
+            const ZFV d = Lh * FSEL(is1, da[1][k], da[0][k]) + Lk * dkk;
+            dLc[k] = FSEL(mine, d, dLc[k]);
+        }
     }
-    const ZFV Lc = FSEL(c == 0, L[0], L[1]);
     const ZFV Lc_pos = FSEL(Lc > 1e-300, Lc, zero + 1e-300);
     *lq = FSEL(Lc > 1e-300, zf_log(Lc_pos), zero - INFINITY);
-    for (int k = 0; k <= K; k++) {
-        const ZFV d = FSEL(c == 0, dL[0][k], dL[1][k]);
-        dlq[k] = FSEL(Lc > 1e-300, d / Lc_pos, zero);
-    }
+    for (int k = 0; k <= K; k++) dlq[k] = FSEL(Lc > 1e-300, dLc[k] / Lc_pos, zero);
 }
 
 #define ZF_MAX_CS_STEPS 128
@@ -518,7 +533,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     const ZFV lapse = A->has_lapse ? FLD(A->lapse + b0, 1, nb) : zero;
     const double log_nr = log((double)NR);
 
-    zf_state st, old, pre;
+    zf_state st, old = {0}, pre = {0}; /* zeroed: zf_copy selects over every lane */
     for (int i = 0; i < NCS; i++) {
         st.tcs[i] = FLD(A->in_t_cs + b0 * NCS + i, NCS, nb);
         for (int k = 0; k < K; k++) st.dtcs[i][k] = zero;
@@ -601,7 +616,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 zf_step o;
                 zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K);
                 ZFV lq, dlq[ZF_MAX_K + 1], ls, dls[ZF_MAX_K + 1], q2[2];
-                zf_zl_terms(&P, &o, rpar, chosen, K, &lq, dlq, &ls, dls, q2);
+                zf_zl_terms(&P, &o, rpar, chosen, K, (int)A->simulate, &lq, dlq, &ls, dls, q2);
                 lw[t] = lsurv + lq;
                 for (int k = 0; k <= K; k++) dlw[t][k] = dlsurv[k] + dlq[k];
                 qall[t][0] = q2[0];
