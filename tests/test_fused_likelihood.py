@@ -92,8 +92,11 @@ def _check_agreement(fz, tr, res, rtol=1e-8):
         assert bool(((a - b).abs() <= tol).all()), f"{n}: gradient difference {worst:.2e}"
 
 
-@pytest.mark.parametrize("outcome_us", ["win_appetitive", "loss_aversive"])
-@pytest.mark.parametrize("n_cues", [1, 3])
+# Both mappings and both cue settings in the default run; their other two pairings are slow.
+@pytest.mark.parametrize("outcome_us,n_cues", [
+    ("win_appetitive", 1), ("loss_aversive", 3),
+    pytest.param("win_appetitive", 3, marks=pytest.mark.slow),
+    pytest.param("loss_aversive", 1, marks=pytest.mark.slow)])
 def test_gradients_agree_for_every_fittable_parameter(outcome_us, n_cues):
     S, T = 6, 100
     data = _task(S, T, 2, n_cues, seed=11 + n_cues)

@@ -2,7 +2,8 @@
 
 :func:`fused_trial_logprobs` computes exactly what :func:`zltorch.fit.likelihood.zl_trial_logprobs`
 computes on its torch path (the reference: teacher-forced moves of ``zl_step``, the relaxation,
-softmax(Y(t*) / temperature) with the lapse) in ONE call of ``zl_fit_f64``
+and either choice rule with the lapse: softmax(Y(t*) / temperature), or ZL's own rule,
+zltorch.fit.zl_rule) in ONE call of ``zl_fit_f64``
 (``zltorch/kernels/zl_fit_body.h``) over every trial, with no Python per time step.  Its gradient
 comes from forward-mode sensitivities carried through the same loop: every state variable carries
 its derivative with respect to each parameter that requires grad (at most

@@ -1,7 +1,7 @@
 /* Choice likelihood of the ZL network with forward-mode sensitivities (zltorch.kernels.fit).
  *
  * Included once by zl_move.c, after the float64 move body, whose vector helpers it uses
- * (zv_f64, zexp_f64, zsel_f64, zld_f64, ...).  One call runs every trial of a choice data set
+ * (ZV, ZLF(zexp), ZLF(zsel), ZLF(zld), ...).  One call runs every trial of a choice data set
  * for B agents (subjects x starts x parameter sets): each trial is one teacher-forced move of
  * Table 2 (zltorch.fit.likelihood: the subject's choice is executed, no exploration noise, the
  * relaxed Eq. 9 of zltorch.network.Relaxation with the mean-field pick), scored by one of two
@@ -35,7 +35,7 @@
  * are written into ``choice``.
  *
  * Computed in float64 (the Python side converts float32 inputs); agents are vectorised in the
- * lanes of zv_f64 as in the move kernel.
+ * lanes of ZV as in the move kernel.
  */
 
 #define ZF_MAX_K 16
@@ -66,13 +66,13 @@ typedef struct {
     int64_t *out_r_active, *out_r_left;
 } zf_args;
 
-typedef zv_f64 ZFV;
-typedef zm_f64 ZFM;
-#define ZFW ((int)(ZL_VBYTES / sizeof(double)))
-#define FSEL zsel_f64
-#define FSELI zseli_f64
-#define FEXP zexp_f64
-#define FLD zld_f64
+typedef ZV ZFV;
+typedef ZM ZFM;
+#define ZFW ZW
+#define FSEL ZLF(zsel)
+#define FSELI ZLF(zseli)
+#define FEXP ZLF(zexp)
+#define FLD ZLF(zld)
 
 static inline __attribute__((always_inline)) ZFV zf_abs(ZFV a) { return FSEL(a < 0, -a, a); }
 static inline __attribute__((always_inline)) int zf_all(ZFM m)
@@ -212,40 +212,53 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
 
     /* Eqs. 1-2: stimulus traces, and their tangents */
     o->tus1 = FSEL(us_on, st->tus * P->one_m_eps + P->eps * us_t, st->tus * P->one_m_beta);
-    for (int k = 0; k < K; k++)
-        o->dtus1[k] = FSEL(us_on, st->dtus[k] * P->one_m_eps + (us_t - st->tus) * P->u_eps[k],
-                           st->dtus[k] * P->one_m_beta - st->tus * P->u_beta[k]);
+    /* the explicit partial of a parameter is added only to its own tangent (a seed u_X[k] is 0
+     * or 1, the same in every lane: skipping the zeros saves much of the tangent work) */
+    for (int k = 0; k < K; k++) {
+        ZFV d = FSEL(us_on, st->dtus[k] * P->one_m_eps, st->dtus[k] * P->one_m_beta);
+        if (P->u_eps[k] != 0.0) d = d + FSEL(us_on, us_t - st->tus, zero);
+        if (P->u_beta[k] != 0.0) d = d - FSEL(us_on, zero, st->tus);
+        o->dtus1[k] = d;
+    }
     for (int i = 0; i < NCS; i++) {
         const ZFM on = c[i] > zero;
         o->tcs1[i] = FSEL(on, st->tcs[i] * P->one_m_eps + P->eps * c[i],
                           st->tcs[i] * P->one_m_beta);
-        for (int k = 0; k < K; k++)
-            o->dtcs1[i][k] = FSEL(on,
-                                  st->dtcs[i][k] * P->one_m_eps + (c[i] - st->tcs[i]) * P->u_eps[k],
-                                  st->dtcs[i][k] * P->one_m_beta - st->tcs[i] * P->u_beta[k]);
+        for (int k = 0; k < K; k++) {
+            ZFV d = FSEL(on, st->dtcs[i][k] * P->one_m_eps, st->dtcs[i][k] * P->one_m_beta);
+            if (P->u_eps[k] != 0.0) d = d + FSEL(on, c[i] - st->tcs[i], zero);
+            if (P->u_beta[k] != 0.0) d = d - FSEL(on, zero, st->tcs[i]);
+            o->dtcs1[i][k] = d;
+        }
     }
     /* Eq. 3 */
     for (int j = 0; j < NR; j++) {
         const ZFV rex = FSEL(executing & (raj == j), one, zero);
         o->tr1[j] = st->tr[j] * P->one_m_beta + P->eps * (one - st->tr[j]) * rex;
-        for (int k = 0; k < K; k++)
-            o->dtr1[j][k] = st->dtr[j][k] * P->one_m_beta - st->tr[j] * P->u_beta[k]
-                            + ((one - st->tr[j]) * P->u_eps[k] - P->eps * st->dtr[j][k]) * rex;
+        for (int k = 0; k < K; k++) {
+            ZFV d = st->dtr[j][k] * P->one_m_beta - P->eps * st->dtr[j][k] * rex;
+            if (P->u_beta[k] != 0.0) d = d - st->tr[j];
+            if (P->u_eps[k] != 0.0) d = d + (one - st->tr[j]) * rex;
+            o->dtr1[j][k] = d;
+        }
     }
 
     /* Eq. 7 and Eq. 4: x = v_us T_US + sum V_s T_s; dV = 2 g (1 - g) d(kappa VX) */
     ZFV acc = zero, dx[ZF_MAX_K];
-    for (int k = 0; k < K; k++) dx[k] = P->vus * o->dtus1[k] + o->tus1 * P->u_vus[k];
+    for (int k = 0; k < K; k++)
+        dx[k] = P->u_vus[k] != 0.0 ? P->vus * o->dtus1[k] + o->tus1 : P->vus * o->dtus1[k];
     for (int s = 0; s < NV; s++) {
         const ZFV e = FEXP(-P->kappa * st->vx[s]);
         const ZFV v = two / (one + e) - one;
-        const ZFV g = one / (one + e);
+        const ZFV g = (v + one) * 0.5; /* 1 / (1 + e) to an ulp: for the tangent only, no divide */
         const ZFV dvdz = two * g * (one - g);
         const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
         acc = acc + v * ts;
         for (int k = 0; k < K; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
-            const ZFV dv = dvdz * (P->kappa * st->dvx[s][k] + st->vx[s] * P->u_kappa[k]);
+            const ZFV dz = P->u_kappa[k] != 0.0 ? P->kappa * st->dvx[s][k] + st->vx[s]
+                                                : P->kappa * st->dvx[s][k];
+            const ZFV dv = dvdz * dz;
             dx[k] = dx[k] + dv * ts + v * dts;
         }
     }
@@ -257,9 +270,13 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     const ZFV g = one / (one + en);
     const ZFV dpdx = P->xi * P->nu * g * (one - g);
     o->p = p;
-    for (int k = 0; k < K; k++)
-        o->dp[k] = g * P->u_xi[k] + dpdx * (dx[k] - P->u_sigma[k])
-                   + P->xi * g * (one - g) * xs * P->u_nu[k];
+    for (int k = 0; k < K; k++) {
+        ZFV d = dpdx * dx[k];
+        if (P->u_xi[k] != 0.0) d = d + g;
+        if (P->u_sigma[k] != 0.0) d = d - dpdx;
+        if (P->u_nu[k] != 0.0) d = d + P->xi * g * (one - g) * xs;
+        o->dp[k] = d;
+    }
     /* Eq. 6, VX clipped to +-vx_max (a clipped VX follows its bound) */
     const ZFV eta = FSEL(us_on, P->eta_i, P->eta_d);
     const ZFV dus = us_t - x;
@@ -272,8 +289,9 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         st->vx[s] = FSEL(lo, -P->vmax, v);
         for (int k = 0; k < K; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
-            const ZFV deta = FSEL(us_on, zero + P->u_etai[k], zero + P->u_etad[k]);
-            ZFV d = st->dvx[s][k] + (deta * ts + eta * dts) * dus - eta * ts * dx[k];
+            ZFV d = st->dvx[s][k] + eta * dts * dus - eta * ts * dx[k];
+            if (P->u_etai[k] != 0.0 || P->u_etad[k] != 0.0)
+                d = d + FSEL(us_on, zero + P->u_etai[k], zero + P->u_etad[k]) * ts * dus;
             d = FSEL(hi, zero + P->u_vmax[k], d);
             st->dvx[s][k] = FSEL(lo, zero - P->u_vmax[k], d);
         }
@@ -322,10 +340,15 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
     if (P->otemp > 0) {
         const ZFV above = one / (one + FEXP(-((o->p - P->omega) / P->otemp)));
         coef = P->lam_b * (one - above) + P->lam_a * above;
-        const ZFV dab = above * (one - above) / P->otemp;
+        const ZFV dab = above * (one - above) * (1.0 / P->otemp);
         for (int k = 0; k < K; k++)
-            dcoef[k] = (one - above) * (P->s_lb * P->u_lp[k]) + above * (P->s_la * P->u_ln[k])
-                       + (P->lam_a - P->lam_b) * dab * (o->dp[k] - P->u_omega[k]);
+        {
+            ZFV d = (P->lam_a - P->lam_b) * dab * o->dp[k];
+            if (P->u_omega[k] != 0.0) d = d - (P->lam_a - P->lam_b) * dab;
+            if (P->u_lp[k] != 0.0) d = d + (one - above) * P->s_lb;
+            if (P->u_ln[k] != 0.0) d = d + above * P->s_la;
+            dcoef[k] = d;
+        }
     } else {
         const ZFM below = o->p < P->omega;
         coef = FSEL(below, P->lam_b, P->lam_a);
@@ -333,11 +356,14 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
             dcoef[k] = FSEL(below, zero + P->s_lb * P->u_lp[k], zero + P->s_la * P->u_ln[k]);
     }
     const ZFV gain = P->phi * coef;
+    const double inv_nr = 1.0 / (double)NR;
     for (int j = 0; j < NR; j++) {
         const ZFV gt = gain * o->tr1[j];
         ZFV dgt[ZF_MAX_K];
         for (int k = 0; k < K; k++)
-            dgt[k] = (coef * P->u_phi[k] + P->phi * dcoef[k]) * o->tr1[j] + gain * o->dtr1[j][k];
+            dgt[k] = P->u_phi[k] != 0.0
+                         ? (coef + P->phi * dcoef[k]) * o->tr1[j] + gain * o->dtr1[j][k]
+                         : P->phi * dcoef[k] * o->tr1[j] + gain * o->dtr1[j][k];
         for (int q = 0; q < NQ; q++) {
             ZFV wu = P->psi * st->w[j][q] + gt * o->qv[q];
             ZFM hi = izero, lo = izero;
@@ -348,13 +374,15 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
                 wu = FSEL(lo, -P->wmax, wu);
             }
             for (int k = 0; k < K; k++) {
-                ZFV d = st->w[j][q] * P->u_psi[k] + P->psi * st->dw[j][q][k] + dgt[k] * o->qv[q]
-                        + gt * o->dq[q][k];
+                ZFV d = P->psi * st->dw[j][q][k] + dgt[k] * o->qv[q] + gt * o->dq[q][k];
+                if (P->u_psi[k] != 0.0) d = d + st->w[j][q];
                 if (P->clip) {
                     d = FSEL(hi, zero + P->u_wmax[k], d);
                     d = FSEL(lo, zero - P->u_wmax[k], d);
                 }
-                st->dw[j][q][k] = st->dw[j][q][k] + (d - st->dw[j][q][k]) / (double)NR;
+                /* the tangent multiplies by 1/n_r (the primal divides, as zl_step does): a
+                 * vector divide per element and step would cost more than the rest of Eq. 9 */
+                st->dw[j][q][k] = st->dw[j][q][k] + (d - st->dw[j][q][k]) * inv_nr;
             }
             st->w[j][q] = st->w[j][q] + (wu - st->w[j][q]) / (double)NR;
         }
@@ -553,8 +581,8 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             st.w[j][q] = FLD(A->in_w + (b0 * NR + j) * NQ + q, NR * NQ, nb);
             for (int k = 0; k < K; k++) st.dw[j][q][k] = zero;
         }
-    st.ra = zldi_f64(A->in_r_active + b0, 1, nb);
-    st.rl = zldi_f64(A->in_r_left + b0, 1, nb);
+    st.ra = ZLF(zldi)(A->in_r_active + b0, 1, nb);
+    st.rl = ZLF(zldi)(A->in_r_left + b0, 1, nb);
 
     for (int64_t tt = 0; tt < T; tt++) {
         ZFM m;
@@ -586,11 +614,11 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             usif[j] = FLD(A->us_if + (b0 * T + tt) * NR + j, T * NR, nb);
         ZFM chosen = izero, tobs = iminus1;
         ZFV uu = zero;
-        if (A->fire_step) tobs = zldi_f64(A->fire_step + b0 * T + tt, T, nb);
+        if (A->fire_step) tobs = ZLF(zldi)(A->fire_step + b0 * T + tt, T, nb);
         if (A->simulate)
             uu = FLD(A->u + b0 * T + tt, T, nb);
         else
-            chosen = zldi_f64(A->choice + b0 * T + tt, T, nb);
+            chosen = ZLF(zldi)(A->choice + b0 * T + tt, T, nb);
 
         const int all_valid = zf_all(m);
         if (!all_valid) zf_copy(&old, &st, NCS, NR, K);
@@ -828,15 +856,15 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     }
 
     if (A->out_w) { /* the final state */
-        for (int i = 0; i < NCS; i++) zst_f64(A->out_t_cs + b0 * NCS + i, NCS, nb, st.tcs[i], NULL);
-        zst_f64(A->out_t_us + b0, 1, nb, st.tus, NULL);
-        for (int j = 0; j < NR; j++) zst_f64(A->out_t_r + b0 * NR + j, NR, nb, st.tr[j], NULL);
-        for (int s = 0; s < NV; s++) zst_f64(A->out_vx + b0 * NV + s, NV, nb, st.vx[s], NULL);
+        for (int i = 0; i < NCS; i++) ZLF(zst)(A->out_t_cs + b0 * NCS + i, NCS, nb, st.tcs[i], NULL);
+        ZLF(zst)(A->out_t_us + b0, 1, nb, st.tus, NULL);
+        for (int j = 0; j < NR; j++) ZLF(zst)(A->out_t_r + b0 * NR + j, NR, nb, st.tr[j], NULL);
+        for (int s = 0; s < NV; s++) ZLF(zst)(A->out_vx + b0 * NV + s, NV, nb, st.vx[s], NULL);
         for (int j = 0; j < NR; j++)
             for (int q = 0; q < NQ; q++)
-                zst_f64(A->out_w + (b0 * NR + j) * NQ + q, NR * NQ, nb, st.w[j][q], NULL);
-        zsti_f64(A->out_r_active + b0, nb, st.ra, NULL);
-        zsti_f64(A->out_r_left + b0, nb, st.rl, NULL);
+                ZLF(zst)(A->out_w + (b0 * NR + j) * NQ + q, NR * NQ, nb, st.w[j][q], NULL);
+        ZLF(zsti)(A->out_r_active + b0, nb, st.ra, NULL);
+        ZLF(zsti)(A->out_r_left + b0, nb, st.rl, NULL);
     }
 }
 
@@ -844,29 +872,28 @@ static void zf_group_gen(const zf_args *A, int64_t b0, int nb)
 {
     zf_group(A, b0, nb, (int)A->n_cs, (int)A->n_r, (int)A->K);
 }
-/* the hBayesDM bandit shape (task CS + CX, two arms) with the usual numbers of fitted parameters */
+/* the hBayesDM bandit shape (task CS + CX, two arms) with no tangents (simulation, evidence
+ * sampling) and the default fits' 3 and 4; other shapes run the generic group (each
+ * specialisation costs compile time on first use) */
 #define ZF_SPEC(K_)                                                        \
     static void zf_group_2_2_##K_(const zf_args *A, int64_t b0, int nb)   \
     {                                                                      \
         zf_group(A, b0, nb, 2, 2, K_);                                     \
     }
 ZF_SPEC(0)
-ZF_SPEC(1)
-ZF_SPEC(2)
 ZF_SPEC(3)
 ZF_SPEC(4)
-ZF_SPEC(5)
-ZF_SPEC(6)
 #undef ZF_SPEC
 
 typedef void (*zf_group_fn)(const zf_args *, int64_t, int);
 
 static zf_group_fn zf_pick(const zf_args *A)
 {
-    static const zf_group_fn two_two[] = {zf_group_2_2_0, zf_group_2_2_1, zf_group_2_2_2,
-                                          zf_group_2_2_3, zf_group_2_2_4, zf_group_2_2_5,
-                                          zf_group_2_2_6};
-    if (A->n_cs == 2 && A->n_r == 2 && A->K >= 0 && A->K <= 6) return two_two[A->K];
+    if (A->n_cs == 2 && A->n_r == 2) {
+        if (A->K == 0) return zf_group_2_2_0;
+        if (A->K == 3) return zf_group_2_2_3;
+        if (A->K == 4) return zf_group_2_2_4;
+    }
     return zf_group_gen;
 }
 

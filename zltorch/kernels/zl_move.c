@@ -84,9 +84,32 @@ typedef struct {
 
 #include "zl_rng.h"
 
-/* The choice likelihood with forward-mode sensitivities (zltorch.kernels.fit), on the float64
- * vector helpers above. */
+/* The choice likelihood with forward-mode sensitivities (zltorch.kernels.fit): float64 groups of
+ * one machine vector, helpers of their own (zl_vec.h).  Groups of two machine vectors (more
+ * independent work per step) compiled for over 7 minutes with GCC 12: not worth it. */
+#define ZT double
+#define ZI int64_t
+#define ZSUF f64f
+#define ZL_IS_DOUBLE 1
+#define ZL_VEC_BYTES ZL_VBYTES
+#include "zl_vec.h"
 #include "zl_fit_body.h"
+#undef SEL
+#undef SELI
+#undef LD
+#undef LDI
+#undef ST
+#undef ZV
+#undef ZM
+#undef ZW
+#undef ZLF
+#undef ZL_CAT
+#undef ZL_CAT2
+#undef ZT
+#undef ZI
+#undef ZSUF
+#undef ZL_IS_DOUBLE
+#undef ZL_VEC_BYTES
 
 typedef void (*zl_range_fn)(const zl_args *, int64_t, int64_t);
 
