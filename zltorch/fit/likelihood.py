@@ -38,17 +38,16 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
 import torch
 
-from ..move import MoveRandom, run_move
 from ..network import Relaxation, initial_state
 from ..params import ZLParams
 from .choices import ChoiceData
-from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported
+from .fused import fused_simulate, fused_trial_logprobs
+from .zl_backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
 from .zl_rule import lapse_mix, zl_rule_move
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
     DEFAULT_FIT,
@@ -78,61 +77,6 @@ __all__ = [
 # ------------------------------------------------------------------------------------------------
 # The likelihood
 # ------------------------------------------------------------------------------------------------
-def _teacher_rand(params: ZLParams, B: int, n_r: int, choice: torch.Tensor, dtype) -> MoveRandom:
-    return MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dtype),
-                      pick=torch.zeros(params.move_steps, B, dtype=torch.long),
-                      random_move=torch.ones(B, dtype=torch.bool), random_response=choice)
-
-
-def _choice_logprobs(y_star: torch.Tensor, temperature: torch.Tensor,
-                     lapse: Optional[torch.Tensor]) -> torch.Tensor:
-    logp = torch.log_softmax(y_star / temperature[:, None], dim=1)
-    if lapse is not None:
-        n_r = y_star.shape[1]
-        logp = torch.logaddexp(torch.log1p(-lapse)[:, None] + logp,
-                               (torch.log(lapse) - math.log(n_r))[:, None].expand_as(logp))
-    return logp
-
-
-def _move(params, state, cs, us_scalar, choice, mapping, relax, n_r):
-    B = state.batch_size
-    dt = state.t_us.dtype
-    rand = _teacher_rand(params, B, n_r, choice, dt)
-    us_if = us_scalar[:, None].expand(B, n_r)
-    res = run_move(params, state, cs, us_if, aversive=mapping.aversive, rand=rand,
-                   backend="torch", record=True, relax=relax)
-    t_star = res.response_step
-    if bool((t_star < 0).any()):  # only possible with no_response="wasted"
-        raise ValueError("a move passed with no response (no_response='wasted'); the choice "
-                         "likelihood needs no_response='random'")
-    y_star = res.y[t_star, torch.arange(B)]  # (B, n_r)
-    return res, y_star
-
-
-BACKENDS = ("auto", "fused", "torch")
-_warned: set = set()
-
-
-def _choose_backend(backend: str, params: ZLParams, data: ChoiceData, mapping: TaskMapping,
-                    relax: Optional[Relaxation], tensors, rule: str = "softmax") -> str:
-    """"fused" where the kernel can compute this likelihood, else "torch" ("auto": with one
-    warning naming the reason, unless the kernel is simply not built; "fused": a ValueError)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: {backend!r}; expected one of {BACKENDS}")
-    if backend == "torch":
-        return "torch"
-    why = fused_unsupported(params, data, mapping, relax, tensors, rule)
-    if why is None:
-        return "fused"
-    if backend == "fused":
-        raise ValueError(f"the fused likelihood cannot run: {why}; use backend='torch'")
-    if why not in _warned and "not available" not in why:
-        _warned.add(why)
-        warnings.warn(f"zltorch: the choice likelihood runs on the torch path ({why}); "
-                      f"same numbers, about 100-1000x slower", RuntimeWarning, stacklevel=3)
-    return "torch"
-
-
 def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                       agent_subject: Optional[torch.Tensor] = None, *,
                       lapse: Optional[torch.Tensor] = None, mapping: TaskMapping = TaskMapping(),
@@ -189,7 +133,7 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
                          f"{n_r} (use choice_rule='softmax')")
     tensors = (rule_param, lapse, data.outcomes,
                *(v for v in params.numeric().values() if isinstance(v, torch.Tensor)))
-    if _choose_backend(backend, params, data, mapping, relax, tensors, choice_rule) == "fused":
+    if choose_backend(backend, params, data, mapping, relax, tensors, choice_rule) == "fused":
         return fused_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
                                     mapping=mapping, relax=relax, dtype=dtype, rule=choice_rule,
                                     firing_steps=firing_steps)
@@ -211,8 +155,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
                                                mapping.aversive, relax, rule_param, obs)
             chosen = lapse_mix(log_p, lapse, n_r)
         else:
-            res, y_star = _move(params, state, cs, us, choice, mapping, relax, n_r)
-            logp = _choice_logprobs(y_star, rule_param, lapse)
+            res, y_star = torch_trial_move(params, state, cs, us, choice, mapping, relax, n_r)
+            logp = choice_logprobs(y_star, rule_param, lapse)
             chosen = logp.gather(1, choice[:, None])[:, 0]
             new_state = res.state
         valid = mask[:, t]
@@ -423,7 +367,7 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     tp = params.as_tensors(B, dtype)
     if choice_rule == "zl" and n_r != 2:
         raise ValueError(f"ZL's choice rule is implemented for two responses, not {n_r}")
-    path = _choose_backend(backend, params, shape, mapping, relax, (temp, lapse), choice_rule)
+    path = choose_backend(backend, params, shape, mapping, relax, (temp, lapse), choice_rule)
     if path == "torch" and choice_rule == "zl":
         raise ValueError("simulating ZL's choice rule needs the compiled kernel "
                          "(zltorch.kernels.fit.fit_available() is False)")
@@ -452,12 +396,12 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     for t in rng:
         dummy = torch.zeros(B, dtype=torch.long)
         no_us = torch.zeros(B, dtype=dtype)
-        _, y_star = _move(params, state, cs, no_us, dummy, mapping, relax, n_r)
-        probs = _choice_logprobs(y_star, temp, lapse).exp()
+        _, y_star = torch_trial_move(params, state, cs, no_us, dummy, mapping, relax, n_r)
+        probs = choice_logprobs(y_star, temp, lapse).exp()
         choice = (u[t][:, None] > probs.cumsum(dim=1)).sum(dim=1).clamp(max=n_r - 1)
         o = arm_outcome[t, ar, choice]
         us = mapping.us(o, tp.us_intensity)
-        res, _ = _move(params, state, cs, us, choice, mapping, relax, n_r)
+        res, _ = torch_trial_move(params, state, cs, us, choice, mapping, relax, n_r)
         state = res.state
         resp[:, t], outc[:, t] = choice, o
     return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])

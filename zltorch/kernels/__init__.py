@@ -49,7 +49,7 @@ __all__ = ["fused_available", "kernel_info", "set_kernel_options", "require_para
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h",
-            "zl_fit_body.h", "zl_vec.h")
+            "zl_fit_body.h", "zl_vec.h", "zl_vec_end.h")
 _ABI_VERSION = 3
 
 #: Rows of the packed parameter table that the caller packs (require_param_rows), checked against

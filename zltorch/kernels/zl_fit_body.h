@@ -512,6 +512,20 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
     for (int k = 0; k <= K; k++) dlq[k] = FSEL(Lc > 1e-300, dLc[k] / Lc_pos, zero);
 }
 
+/* The lapse mixture of either rule: log P = log[(1 - lapse) p + lapse / n_r] from log p and p,
+ * with wgt = d log P / d log p and dlap = d log P / d lapse. */
+static inline __attribute__((always_inline)) void zf_lapse(ZFV logp, ZFV p, ZFV lapse, int NR,
+                                                           ZFV *logP, ZFV *wgt, ZFV *dlap)
+{
+    const ZFV one = (ZFV){0} + 1.0;
+    const ZFV Pm = (one - lapse) * p + lapse / (double)NR;
+    const ZFV a1 = zf_log1p(-lapse) + logp, a2 = zf_log(lapse) - log((double)NR);
+    const ZFV hi = FSEL(a1 > a2, a1, a2), lo = FSEL(a1 > a2, a2, a1);
+    *logP = hi + zf_log1p(FEXP(lo - hi));
+    *wgt = (one - lapse) * p / Pm;
+    *dlap = (one / (double)NR - p) / Pm;
+}
+
 #define ZF_MAX_CS_STEPS 128
 
 /* One group of nb <= ZFW agents through all T trials.  NCS, NR, K: compile-time constants in
@@ -718,15 +732,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                     second = FSEL(known, zero - INFINITY, second);
                 }
                 ZFV logP = logpc, wgt = one, dlap = zero;
-                if (A->has_lapse) {
-                    const ZFV pc = FEXP(logpc);
-                    const ZFV Pm = (one - lapse) * pc + lapse / (double)NR;
-                    const ZFV a1 = zf_log1p(-lapse) + logpc, a2 = zf_log(lapse) - log_nr;
-                    const ZFV hi = FSEL(a1 > a2, a1, a2), lo = FSEL(a1 > a2, a2, a1);
-                    logP = hi + zf_log1p(FEXP(lo - hi));
-                    wgt = (one - lapse) * pc / Pm;
-                    dlap = (one / (double)NR - pc) / Pm;
-                }
+                if (A->has_lapse) zf_lapse(logpc, FEXP(logpc), lapse, NR, &logP, &wgt, &dlap);
                 lpt = logP;
                 for (int k = 0; k < K; k++) sc[k] = wgt * dl[k];
                 sc[K] = wgt * dl[K];
@@ -792,14 +798,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                     }
                     const ZFV logpi = zc - zmax - zf_log(se);
                     ZFV logP = logpi, wgt = one, dlap = zero;
-                    if (A->has_lapse) {
-                        const ZFV Pm = (one - lapse) * pic + lapse / (double)NR;
-                        const ZFV a1 = zf_log1p(-lapse) + logpi, a2 = zf_log(lapse) - log_nr;
-                        const ZFV hi = FSEL(a1 > a2, a1, a2), lo = FSEL(a1 > a2, a2, a1);
-                        logP = hi + zf_log1p(FEXP(lo - hi));
-                        wgt = (one - lapse) * pic / Pm;
-                        dlap = (one / (double)NR - pic) / Pm;
-                    }
+                    if (A->has_lapse) zf_lapse(logpi, pic, lapse, NR, &logP, &wgt, &dlap);
                     /* d log pi_c = sum_j (delta_cj - pi_j) dz_j, dz_j = dY_j/temp - Y_j dtemp/temp^2 */
                     ZFV dtemp = zero, dk[ZF_MAX_K];
                     for (int k = 0; k < K; k++) dk[k] = zero;

@@ -94,22 +94,11 @@ typedef struct {
 #define ZL_VEC_BYTES ZL_VBYTES
 #include "zl_vec.h"
 #include "zl_fit_body.h"
-#undef SEL
-#undef SELI
-#undef LD
-#undef LDI
-#undef ST
-#undef ZV
-#undef ZM
-#undef ZW
-#undef ZLF
-#undef ZL_CAT
-#undef ZL_CAT2
+#include "zl_vec_end.h"
 #undef ZT
 #undef ZI
 #undef ZSUF
 #undef ZL_IS_DOUBLE
-#undef ZL_VEC_BYTES
 
 typedef void (*zl_range_fn)(const zl_args *, int64_t, int64_t);
 

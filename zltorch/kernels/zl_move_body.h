@@ -303,15 +303,4 @@ static void ZLF(zl_range)(const zl_args *A, int64_t c0, int64_t c1)
 
 static int64_t ZLF(zl_group_width)(void) { return ZW; }
 
-#undef SEL
-#undef SELI
-#undef LD
-#undef LDI
-#undef ST
-#undef ZV
-#undef ZM
-#undef ZW
-#undef ZLF
-#undef ZL_CAT
-#undef ZL_CAT2
-#undef ZL_VEC_BYTES
+#include "zl_vec_end.h"
