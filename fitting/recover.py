@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     from zltorch.fit.likelihood import FIT_SPACE, parse_fit_names
     from zltorch.fit.recovery import identification, run_recovery
     from zltorch.fit.tasks import BanditDesign, ReversalDesign, default_design
-    from zltorch.fit.zl_model import _reward_table, get_any_model
+    from zltorch.fit.zl_model import get_any_model, reward_table
 
     torch.set_num_threads(args.threads)
     if args.task == "bandit":
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     except ValueError as e:
         _fail(f"--params: {e}")
 
-    reward = probs if args.task == "bandit" else _reward_table(design, args.sets)
+    reward = probs if args.task == "bandit" else reward_table(design, args.sets)
     res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=reward,
                        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
                        optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,

@@ -35,7 +35,7 @@ from .models import MODELS, ChoiceModel
 from .tasks import BanditDesign, ReversalDesign
 from .zl_space import check_names
 
-__all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model"]
+__all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table"]
 
 
 class ZLModel(ChoiceModel):
@@ -80,14 +80,14 @@ class ZLModel(ChoiceModel):
                              f"not {design.task!r}")
         S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
         v = self._values(values, S, dtype)
-        sim = simulate_zl_bandit(v, _reward_table(design, S), design.n_trials,
+        sim = simulate_zl_bandit(v, reward_table(design, S), design.n_trials,
                                  generator=generator, base=self.base, mapping=self.mapping,
                                  win=design.win, loss=design.loss, choice_rule=self.rule)
         sim.task = design.task
         return sim
 
 
-def _reward_table(design, S: int) -> torch.Tensor:
+def reward_table(design, S: int) -> torch.Tensor:
     """(T, S, A) reward probability of each arm on each trial of a fixed design."""
     if isinstance(design, BanditDesign):
         return design.probs(S)
