@@ -304,91 +304,6 @@ def _design(data, args):
     return BanditDesign(reward_probs=probs, n_trials=T)
 
 
-def _better_arm(design, T):
-    """(T,) the better arm of each trial, or None (no arm is better)."""
-    import torch
-
-    from zltorch.fit.tasks import BanditDesign
-
-    if isinstance(design, BanditDesign):
-        p = torch.as_tensor(design.reward_probs)
-        if (p == p.max()).sum() > 1:
-            return None
-        return torch.full((T,), int(p.argmax()), dtype=torch.long)
-    good, out, rev = 0, torch.empty(T, dtype=torch.long), set(design.schedule())
-    for t in range(T):
-        if t in rev:
-            good = 1 - good
-        out[t] = good
-    return out
-
-
-def _curves(d, design, window):
-    """{label: (T',) curve} of ChoiceData ``d``: P(better arm) (or P(arm 1)) per trial for the
-    bandit / reversal, P(go) per presentation of each cue for go/no-go; moving average."""
-    import torch
-
-    from zltorch.fit.choices import GNG_CUES
-
-    resp, mask = d.responses, d.mask
-    out = {}
-    if d.task == "gng":
-        for c, label in enumerate(GNG_CUES):
-            on = mask & (d.cues == c)
-            n = int(on.sum(dim=1).max()) if bool(on.any()) else 0
-            num, den = torch.zeros(n), torch.zeros(n)
-            for s in range(resp.shape[0]):
-                r = resp[s][on[s]].float()
-                num[: r.numel()] += r
-                den[: r.numel()] += 1
-            out[f"P(go) {label}"] = _smooth(num / den.clamp(min=1), window)
-        return out
-    T = resp.shape[1]
-    better = _better_arm(design, T)
-    target = better if better is not None else torch.zeros(T, dtype=torch.long)
-    hit = (resp == target[None, :T]).float() * mask
-    label = "P(better arm)" if better is not None else "P(arm 1)"
-    out[label] = _smooth(hit.sum(0) / mask.sum(0).clamp(min=1), window)
-    return out
-
-
-def _smooth(x, window):
-    import torch
-
-    if window <= 1 or x.numel() == 0:
-        return x
-    k = torch.ones(1, 1, window, dtype=x.dtype) / window
-    pad = torch.nn.functional.pad(x[None, None], (window // 2, (window - 1) // 2), mode="replicate")
-    return torch.nn.functional.conv1d(pad, k)[0, 0]
-
-
-def _ppc(models, values, data, design, args):
-    """{model: {label: (sim_mean, sim_lo, sim_hi)}}, {label: data curve}: every subject's values
-    simulated args.ppc_sims times on ``design``; the band is the 2.5-97.5 % range over the
-    simulated groups (one group = every subject once)."""
-    import torch
-    from tqdm import tqdm
-
-    S, R = data.n_subjects, args.ppc_sims
-    g = torch.Generator().manual_seed(args.seed + 7)
-    data_curves = _curves(data, design, args.ppc_window)
-    out = {}
-    for name in tqdm(list(models), desc="PPC", disable=not args.progress):
-        v = {n: torch.as_tensor(x, dtype=torch.float64).repeat(R) for n, x in values[name].items()}
-        sim = models[name].simulate(v, design, generator=g)
-        per = []
-        for r in range(R):
-            part = sim.subset(list(range(r * S, (r + 1) * S)))
-            per.append(_curves(part, design, args.ppc_window))
-        res = {}
-        for label in data_curves:
-            c = torch.stack([p[label] for p in per])   # (R, T)
-            lo, hi = torch.quantile(c, torch.tensor([0.025, 0.975], dtype=c.dtype), dim=0)
-            res[label] = (c.mean(0), lo, hi)
-        out[name] = res
-    return out, data_curves
-
-
 # ------------------------------------------------------------------------------------------------
 # The run
 # ------------------------------------------------------------------------------------------------
@@ -396,6 +311,7 @@ def _run(args: Args) -> int:
     import torch
 
     from zltorch.fit.ml import format_hessian_flags
+    from zltorch.fit.ppc import posterior_predictive
     from zltorch.fit.rw import split_trials
 
     torch.set_num_threads(args.threads)
@@ -427,7 +343,9 @@ def _run(args: Args) -> int:
                 _warn(f"{name} (EM MAP)", format_hessian_flags(em.flags))
         values = {n: (grp[n]["em"].values if args.hierarchical else ind[n]["values"])
                   for n in models}
-        ppc, data_curves = _ppc(models, values, data, design, args)
+        ppc, data_curves = posterior_predictive(models, values, data, design,
+                                                n_sims=args.ppc_sims, window=args.ppc_window,
+                                                seed=args.seed + 7, progress=args.progress)
         summary = _write(tmp, args, data, test, models, ind, grp, ppc, data_curves,
                          time.time() - t_start)
     _print_table(summary, models, args)

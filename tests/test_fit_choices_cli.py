@@ -149,7 +149,8 @@ def test_interrupt_exits_130_and_writes_nothing(bandit_file, tmp_path, capsys, m
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(mod, "_ppc", boom)   # after the fits, before the files
+    import zltorch.fit.ppc
+    monkeypatch.setattr(zltorch.fit.ppc, "posterior_predictive", boom)   # after the fits
     out = tmp_path / "o"
     assert mod.main([str(bandit_file), "--quick", "--no-progress", "--models", "rw",
                      "--out", str(out)]) == 130
