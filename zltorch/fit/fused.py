@@ -35,7 +35,7 @@ from ..params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
 from .choices import ChoiceData
 
 __all__ = ["fused_unsupported", "fused_trial_logprobs", "fused_scores", "FusedPass",
-           "ZLChoiceLogProb", "fused_simulate", "task_inputs"]
+           "ZLChoiceLogProb", "fused_simulate", "task_inputs", "trial_cs"]
 
 _ROW = {name: i for i, name in enumerate(KERNEL_PARAMS)}
 
@@ -83,6 +83,16 @@ def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Option
     return None
 
 
+def trial_cs(params: ZLParams, cues: torch.Tensor, n_cues: int, mapping) -> torch.Tensor:
+    """(B, T, n_cs) float64 CS intensities of every trial for cues (B, T), as the torch path
+    builds them per trial (TaskMapping.cs)."""
+    B, T = cues.shape
+    tp = params.as_tensors(B, torch.float64)
+    cs_int = tp.cs_intensity.detach()[:, None].expand(B, T).reshape(-1)
+    cx_int = tp.cx_intensity.detach()[:, None].expand(B, T).reshape(-1)
+    return mapping.cs(cues.reshape(-1), n_cues, cs_int, cx_int).reshape(B, T, -1).contiguous()
+
+
 def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor, mapping,
                 B: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(cs (B, T, n_cs), us_if (B, T, n_r)) float64 of every trial, as the torch path builds them
@@ -90,12 +100,15 @@ def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor,
     tp = params.as_tensors(B, torch.float64)
     cues = data.cues[agent_subject]
     T = cues.shape[1]
-    cs_int = tp.cs_intensity.detach()[:, None].expand(B, T).reshape(-1)
-    cx_int = tp.cx_intensity.detach()[:, None].expand(B, T).reshape(-1)
-    cs = mapping.cs(cues.reshape(-1), data.n_cues, cs_int, cx_int).reshape(B, T, -1)
+    cs = trial_cs(params, cues, data.n_cues, mapping)
     us = mapping.us(data.outcomes[agent_subject].to(torch.float64).reshape(-1),
                     tp.us_intensity.detach()[:, None].expand(B, T).reshape(-1)).reshape(B, T)
-    return cs.contiguous(), us[:, :, None].expand(B, T, data.n_responses).contiguous()
+    return cs, us[:, :, None].expand(B, T, data.n_responses).contiguous()
+
+
+def _per_agent(x, B: int) -> Optional[torch.Tensor]:
+    """A scalar or (B,) value as a (B,) float64 tensor (None stays None: no lapse)."""
+    return None if x is None else torch.as_tensor(x).to(torch.float64).expand(B)
 
 
 def _ints(params: ZLParams, B: int, T: int, n_cs: int, n_r: int, K: int, aversive: bool,
@@ -199,9 +212,7 @@ def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: Choic
                       n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax,
                       rule=rule,
                       fire_step=None if firing_steps is None else firing_steps[agent_subject])
-    rule_param = torch.as_tensor(rule_param).to(f64).expand(B)
-    if lapse is not None:
-        lapse = torch.as_tensor(lapse).to(f64).expand(B)
+    rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     grad_inputs = [getattr(tp, n) for n in names]
     needs = torch.is_grad_enabled() and (rule_param.requires_grad
                                          or (lapse is not None and lapse.requires_grad)
@@ -231,9 +242,7 @@ def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
         if n not in _ROW:
             raise ValueError(f"scores for {n!r}: not a kernel parameter ({', '.join(_ROW)})")
     cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
-    rule_param = torch.as_tensor(rule_param, dtype=torch.float64).expand(B)
-    if lapse is not None:
-        lapse = torch.as_tensor(lapse, dtype=torch.float64).expand(B)
+    rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     return _run(params, tuple(names), rule_param, lapse, cs, us_if,
                 data.responses[agent_subject], data.mask[agent_subject],
                 mapping.n_cs(data.n_cues), mapping.aversive, relax, scores=True, rule=rule)
@@ -248,9 +257,7 @@ def fused_simulate(params: ZLParams, rule_param: torch.Tensor, lapse: Optional[t
     together); the US is us_if[b, t, choice].  cs (B, T, n_cs), us_if (B, T, n_r).  Returns the
     FusedPass (``choice`` the drawn choices, ``response_step`` their firing steps)."""
     B, T, n_r = us_if.shape
-    rule_param = torch.as_tensor(rule_param, dtype=torch.float64).expand(B)
-    if lapse is not None:
-        lapse = torch.as_tensor(lapse, dtype=torch.float64).expand(B)
+    rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     return _run(params, (), rule_param, lapse, cs, us_if, torch.zeros(B, T, dtype=torch.long),
                 torch.ones(B, T, dtype=torch.bool), cs.shape[2], aversive, relax, scores=False,
                 u=u, rule=rule)

@@ -46,7 +46,7 @@ import torch
 from ..network import Relaxation, initial_state
 from ..params import ZLParams
 from .choices import ChoiceData
-from .fused import fused_simulate, fused_trial_logprobs
+from .fused import fused_simulate, fused_trial_logprobs, trial_cs
 from .zl_backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
 from .zl_rule import lapse_mix, zl_rule_move
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
@@ -372,10 +372,7 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
         raise ValueError("simulating ZL's choice rule needs the compiled kernel "
                          "(zltorch.kernels.fit.fit_available() is False)")
     if path == "fused":
-        cues = torch.zeros(B * n_trials, dtype=torch.long)
-        cs_int = tp.cs_intensity[:, None].expand(B, n_trials).reshape(-1)
-        cx_int = tp.cx_intensity[:, None].expand(B, n_trials).reshape(-1)
-        cs = mapping.cs(cues, 1, cs_int, cx_int).reshape(B, n_trials, -1)
+        cs = trial_cs(params, torch.zeros(B, n_trials, dtype=torch.long), 1, mapping)
         us_int = tp.us_intensity[:, None, None].expand(B, n_trials, n_r)
         us_if = mapping.us(arm_outcome.permute(1, 0, 2), us_int)
         res = fused_simulate(params, temp, lapse, cs, us_if, u.T, aversive=mapping.aversive,

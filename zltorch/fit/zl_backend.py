@@ -5,7 +5,6 @@ Y(t*)); used by zltorch.fit.likelihood (the likelihood, the fit, the simulation)
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Optional
 
@@ -16,6 +15,7 @@ from ..network import Relaxation
 from ..params import ZLParams
 from .choices import ChoiceData
 from .fused import fused_unsupported
+from .zl_rule import lapse_mix
 from .zl_space import TaskMapping
 
 __all__ = ["BACKENDS", "choose_backend", "choice_logprobs", "torch_trial_move"]
@@ -30,11 +30,7 @@ def _teacher_rand(params: ZLParams, B: int, n_r: int, choice: torch.Tensor, dtyp
 def choice_logprobs(y_star: torch.Tensor, temperature: torch.Tensor,
                      lapse: Optional[torch.Tensor]) -> torch.Tensor:
     logp = torch.log_softmax(y_star / temperature[:, None], dim=1)
-    if lapse is not None:
-        n_r = y_star.shape[1]
-        logp = torch.logaddexp(torch.log1p(-lapse)[:, None] + logp,
-                               (torch.log(lapse) - math.log(n_r))[:, None].expand_as(logp))
-    return logp
+    return lapse_mix(logp, None if lapse is None else lapse[:, None], y_star.shape[1])
 
 
 def torch_trial_move(params, state, cs, us_scalar, choice, mapping, relax, n_r):

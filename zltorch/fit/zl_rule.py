@@ -38,7 +38,7 @@ from ..move import MoveRandom, _torch_move
 from ..network import StepRandom, ZLState, zl_step
 from ..params import ZLParams
 
-__all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_move"]
+__all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_move", "lapse_mix"]
 
 _GL_X = (0.1252334085114689, 0.3678314989981802, 0.5873179542866175, 0.7699026741943047,
          0.9041172563704749, 0.9815606342467192)
@@ -130,7 +130,8 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
 
 
 def lapse_mix(log_p: torch.Tensor, lapse: Optional[torch.Tensor], n_r: int) -> torch.Tensor:
-    """log[(1 - lapse) p + lapse / n_r] (log_p itself without a lapse)."""
+    """log[(1 - lapse) p + lapse / n_r] (log_p itself without a lapse); lapse broadcasts
+    against log_p (e.g. (B, 1) against the (B, n_r) log-probabilities of every response)."""
     if lapse is None:
         return log_p
     return torch.logaddexp(torch.log1p(-lapse) + log_p, torch.log(lapse) - math.log(n_r))

@@ -183,12 +183,14 @@ def set_kernel_options(flush_denormals: Optional[bool] = None, threads=_KEEP) ->
     return old
 
 
-def _threads_for(B: int) -> int:
+def _threads_for(B: int, parallel_from: int = 4096) -> int:
+    """Threads of one call: the kernel option or ZLTORCH_THREADS where set, else one below
+    ``parallel_from`` agents and min(2, torch threads) from there on."""
     if _options["threads"] is not None:
         return max(1, int(_options["threads"]))
     if _ENV_THREADS is not None:
         return _ENV_THREADS
-    return 1 if B < 4096 else max(1, min(2, torch.get_num_threads()))
+    return 1 if B < parallel_from else max(1, min(2, torch.get_num_threads()))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from typing import Mapping, Optional
 
 import torch
 
-from . import _ENV_THREADS, _options, _state, fused_available
+from . import _options, _state, _threads_for, fused_available
 
 __all__ = ["fit_available", "fit_pass", "MAX_TANGENTS", "RULES"]
 
@@ -43,14 +43,8 @@ class _FitArgs(ctypes.Structure):
 _checked = {"ok": None}
 
 
-def _threads(B: int) -> int:
-    """Threads of one call: the kernel option or ZLTORCH_THREADS where set, else two from 16
-    agents on (a pass over a data set is ~10^4 steps per agent, so threads pay off early)."""
-    if _options["threads"] is not None:
-        return max(1, int(_options["threads"]))
-    if _ENV_THREADS is not None:
-        return _ENV_THREADS
-    return 1 if B < 16 else max(1, min(2, torch.get_num_threads()))
+#: A pass over a data set is ~10^4 steps per agent, so threads pay off from a few groups on.
+_PARALLEL_FROM = 16
 
 
 def fit_available() -> bool:
@@ -75,7 +69,8 @@ def fit_pass(ints: Mapping[str, int], omega_temperature: float,
     tensor of the documented dtype and shape, or None (NULL) where the field is optional.  The
     caller checks shapes and dtypes (zltorch.fit.fused does)."""
     args = _FitArgs(**{n: int(ints[n]) for n in _INT_FIELDS if n not in ("ftz", "nthreads")},
-                    ftz=int(_options["flush_denormals"]), nthreads=_threads(int(ints["B"])),
+                    ftz=int(_options["flush_denormals"]),
+                    nthreads=_threads_for(int(ints["B"]), _PARALLEL_FROM),
                     omega_temperature=float(omega_temperature))
     for n in _PTR_FIELDS:
         t = tensors.get(n)
