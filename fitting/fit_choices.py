@@ -13,8 +13,9 @@ Models (zltorch.fit.zl_model.ALL_MODELS; --models, comma-separated):
 * ``gng``: Guitart-Masip et al. 2012 (hBayesDM gng_m4), go/no-go data only.
 
 Default: zl,zl_softmax,rw,rw2 for bandit / reversal data (zl only with two responses), rw,gng for
-go/no-go data. The ZL models are fitted by Adam on the compiled kernel's gradient (fit_zl, both
-trial masks in one batch); rw, rw2, gng by batched damped Newton (fit_ml). Every model is fitted
+go/no-go data. The ZL models are fitted by damped Gauss-Newton on the compiled kernel's per-trial
+scores (fit_zl optimizer="newton", both trial masks in one batch; --optimizer adam for Adam);
+rw, rw2, gng by batched damped Newton (fit_ml). Every model is fitted
 on all trials (log-likelihood, AIC, BIC) and on the training trials (the last --holdout fraction
 of each subject's trials held out; the state still runs through them), whose fit scores the
 held-out trials. --hierarchical adds the empirical-Bayes EM fit (fit_em: group mean and
@@ -82,9 +83,11 @@ class Args:
     out: str = arg(str(REPO / "results" / "fit_choices"),
                    "output directory (default: results/fit_choices in the repository)",
                    show_default=False)
-    starts: int = arg(5, "random starts per subject (ZL: Adam starts; rw/rw2/gng: Newton starts, "
-                      "2x)")
-    iters: int = arg(150, "Adam iterations of the ZL fits")
+    starts: int = arg(5, "random starts per subject (Newton fits, i.e. rw/rw2/gng and ZL with "
+                      "--optimizer newton, use 2x)")
+    optimizer: str = arg("newton", "optimizer of the ZL fits: damped Gauss-Newton on the "
+                         "kernel's per-trial scores, or Adam", choices=("newton", "adam"))
+    iters: int = arg(100, "iterations of the ZL fits (Adam: exactly; Newton: at most)")
     lr: float = arg(0.1, "Adam learning rate of the ZL fits (on the unconstrained scale)")
     seed: int = arg(0, "seed of the random starts, the iBIC samples and the simulations")
     holdout: float = arg(0.2, "fraction of each subject's last trials held out (0 < f < 1)")
@@ -108,7 +111,7 @@ class Args:
     subjects: int | None = arg(None, "fit only the first N subjects", show_default=False)
     quick: bool = arg(False, "smoke run: 3 subjects, 2 starts, 3 iterations, 2 simulations; "
                       "writes every file")
-    threads: int = arg(1, "torch threads")
+    threads: int = arg(2, "threads (torch, and the compiled kernel from 16 agents on)")
     progress: bool = arg(True, "progress bars")
 
 
@@ -243,9 +246,11 @@ def _fit_individual(name, model, data, train, test, args):
 
     t0 = time.time()
     if name in ZL_MODELS:
-        full, tr = fit_zl(data, [data.mask, train], names=model.names, n_starts=args.starts,
+        starts = 2 * args.starts if args.optimizer == "newton" else args.starts
+        full, tr = fit_zl(data, [data.mask, train], names=model.names, n_starts=starts,
                           iters=args.iters, lr=args.lr, seed=args.seed, mapping=model.mapping,
-                          choice_rule=model.rule, progress=args.progress)
+                          choice_rule=model.rule, progress=args.progress,
+                          optimizer=args.optimizer)
         held = tr.heldout_loglik(test)
         res = dict(loglik=full.loglik, aic=full.aic, bic=full.bic, heldout=held,
                    values=full.values, se=None, at_bound=full.at_bound, flags=[],
@@ -443,7 +448,7 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
     summary["verdict"] = _verdict(summary, names, args.hierarchical)
     summary["settings"] = {
         "models": names, "hierarchical": args.hierarchical, "starts": args.starts,
-        "iters": args.iters, "lr": args.lr, "seed": args.seed,
+        "optimizer": args.optimizer, "iters": args.iters, "lr": args.lr, "seed": args.seed,
         "holdout_last_fraction": args.holdout, "outcome_us": args.outcome_us,
         "cov": args.cov, "em_samples": args.em_samples, "em_iters": args.em_iters,
         "ppc_sims": args.ppc_sims, "ppc_window": args.ppc_window,

@@ -46,7 +46,7 @@ import torch
 from ..network import Relaxation, initial_state
 from ..params import ZLParams
 from .choices import ChoiceData
-from .fused import fused_simulate, fused_trial_logprobs, trial_cs
+from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported, trial_cs
 from .zl_backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
 from .zl_rule import lapse_mix, zl_rule_move
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
@@ -228,8 +228,9 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
            relax: Optional[Relaxation] = DEFAULT_RELAX, dtype: torch.dtype = torch.float64,
            progress: bool = False, init_values: Optional[dict] = None,
            backend: str = "auto", choice_rule: str = "softmax",
-           firing_steps: Optional[torch.Tensor] = None) -> list[ZLFit]:
-    """Fit the named parameters per subject by maximum likelihood with Adam, for each trial mask.
+           firing_steps: Optional[torch.Tensor] = None, optimizer: str = "adam"
+           ) -> list[ZLFit]:
+    """Fit the named parameters per subject by maximum likelihood, for each trial mask.
 
     One batched run holds every (mask, start, subject) as an agent, B = len(masks) x n_starts x S:
     the summed negative log-likelihood separates, so its gradient is each agent's own. Start 0 is
@@ -238,7 +239,13 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     iteration's forward pass scores the current θ; the best θ seen per agent is kept (the
     likelihood is piecewise smooth, so Adam's last iterate is not always its best). Returns one
     :class:`ZLFit` per mask (default: one mask, every real trial).
+
+    optimizer: "adam" (``iters`` steps of size ``lr``) or "newton": damped Gauss-Newton on the
+    per-trial scores of the compiled kernel (:mod:`zltorch.fit.zl_newton`; at most ``iters``
+    iterations, each agent stopping when it has converged; needs the kernel).
     """
+    if optimizer not in ("adam", "newton"):
+        raise ValueError(f"optimizer={optimizer!r}; expected 'adam' or 'newton'")
     if names is DEFAULT_FIT:
         names = default_fit(choice_rule)
     names = _check_names(names, choice_rule)
@@ -264,41 +271,33 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     theta0 = theta0[None].expand(M, K, S, k).reshape(B, k).to(dtype)
     agent_subject = torch.arange(S).repeat(M * K)
     agent_mask = torch.stack(masks)[:, None].expand(M, K, S, T).reshape(B, T).to(dtype)
-    theta = theta0.clone().requires_grad_(True)
-    opt = torch.optim.Adam([theta], lr=lr)
-    best_ll = torch.full((B,), -math.inf, dtype=dtype)
-    best_theta = theta0.clone()
-    best_lp = torch.zeros(B, T, dtype=dtype)
-    history = []
     t0 = time.time()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=iters + 1, desc=f"ZL fit (B={B})", unit="it")
-    for it in range(iters + 1):
-        last = it == iters
-        with torch.set_grad_enabled(not last):
-            values = theta_to_values(theta, names)
-            params, rule_param, lapse = zl_params_from_values(values, base, choice_rule)
-            lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
-                                   mapping=mapping, relax=relax, dtype=dtype, backend=backend,
-                                   choice_rule=choice_rule, firing_steps=firing_steps)
-            ll = (lp * agent_mask).sum(dim=1)
-        with torch.no_grad():
-            better = ll.detach() > best_ll
-            best_ll = torch.where(better, ll.detach(), best_ll)
-            best_theta = torch.where(better[:, None], theta.detach(), best_theta)
-            best_lp = torch.where(better[:, None], lp.detach(), best_lp)
-        history.append(float(best_ll.sum()))
-        if not last:
-            opt.zero_grad()
-            (-ll.sum()).backward()
-            opt.step()
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(sumLL=f"{float(ll.detach().sum()):.1f}")
-    if bar is not None:
-        bar.close()
+    run = dict(names=names, agent_subject=agent_subject, agent_mask=agent_mask, base=base,
+               mapping=mapping, relax=relax, choice_rule=choice_rule, firing_steps=firing_steps)
+    if optimizer == "newton":
+        if backend == "torch":
+            raise ValueError("optimizer='newton' needs the compiled kernel's per-trial scores; "
+                             "backend='torch' goes with optimizer='adam'")
+        params0, rp0, lapse0 = zl_params_from_values(theta_to_values(theta0, names), base,
+                                                     choice_rule)
+        why = fused_unsupported(params0, data, mapping, relax, (rp0, lapse0), choice_rule)
+        if why is not None:
+            raise ValueError(f"optimizer='newton' needs the compiled kernel, which cannot run "
+                             f"here ({why}); use optimizer='adam'")
+        best_theta, best_ll, history = _newton(data, theta0, iters, progress, **run)
+        iters_done = history[-1][0] if history else 0
+        history = [h[1] for h in history]
+    else:
+        best_theta, best_ll, history = _adam(data, theta0, iters, lr, progress, dtype, backend,
+                                             **run)
+        iters_done = iters
+    with torch.no_grad():   # the trial terms at the fitted θ (held-out scores)
+        params, rule_param, lapse = zl_params_from_values(theta_to_values(best_theta, names),
+                                                          base, choice_rule)
+        best_lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
+                                    mapping=mapping, relax=relax, dtype=dtype, backend=backend,
+                                    choice_rule=choice_rule, firing_steps=firing_steps)
+        best_ll = (best_lp * agent_mask).sum(dim=1)
     seconds = time.time() - t0
 
     fits = []
@@ -316,8 +315,77 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
         fits.append(ZLFit(names=names, subjects=list(data.subjects), values=vals, loglik=ll_s,
                           aic=2 * k - 2 * ll_s, bic=k * torch.log(n) - 2 * ll_s, n_trials=n.long(),
                           trial_logp=best_lp[idx], all_loglik=ll_ks, at_bound=at_bound, k=k,
-                          seconds=seconds, iters=iters, history=history))
+                          seconds=seconds, iters=iters_done, history=history))
     return fits
+
+
+def _adam(data, theta0, iters, lr, progress, dtype, backend, *, names, agent_subject,
+          agent_mask, base, mapping, relax, choice_rule, firing_steps):
+    """Adam on the summed negative log-likelihood; the best θ seen per agent (the likelihood
+    is piecewise smooth, so the last iterate is not always the best)."""
+    B = theta0.shape[0]
+    theta = theta0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([theta], lr=lr)
+    best_ll = torch.full((B,), -math.inf, dtype=dtype)
+    best_theta = theta0.clone()
+    history = []
+    bar = _bar(progress, iters + 1, B, "Adam")
+    for it in range(iters + 1):
+        last = it == iters
+        with torch.set_grad_enabled(not last):
+            values = theta_to_values(theta, names)
+            params, rule_param, lapse = zl_params_from_values(values, base, choice_rule)
+            lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
+                                   mapping=mapping, relax=relax, dtype=dtype, backend=backend,
+                                   choice_rule=choice_rule, firing_steps=firing_steps)
+            ll = (lp * agent_mask).sum(dim=1)
+        with torch.no_grad():
+            better = ll.detach() > best_ll
+            best_ll = torch.where(better, ll.detach(), best_ll)
+            best_theta = torch.where(better[:, None], theta.detach(), best_theta)
+        history.append(float(best_ll.sum()))
+        if not last:
+            opt.zero_grad()
+            (-ll.sum()).backward()
+            opt.step()
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(sumLL=f"{float(ll.detach().sum()):.1f}")
+    if bar is not None:
+        bar.close()
+    return best_theta, best_ll, history
+
+
+def _newton(data, theta0, iters, progress, *, names, agent_subject, agent_mask, base, mapping,
+            relax, choice_rule, firing_steps):
+    """Damped Gauss-Newton (BHHH) from the kernel's per-trial scores (zltorch.fit.zl_newton);
+    history: (iteration, summed log-likelihood) after each iteration."""
+    from .ml import newton_minimize
+    from .zl_newton import score_fgh
+
+    fgh = score_fgh(data, names, agent_subject, agent_mask, base=base, mapping=mapping,
+                    relax=relax, choice_rule=choice_rule, firing_steps=firing_steps)
+    bar = _bar(progress, iters, theta0.shape[0], "Gauss-Newton")
+    history = []
+
+    def on_iter(it, f, n_active):
+        history.append((it, float(-f.sum())))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(sumLL=f"{history[-1][1]:.1f}", moving=n_active)
+
+    theta, f, _, _ = newton_minimize(fgh, theta0.to(torch.float64), max_iter=iters,
+                                     callback=on_iter)
+    if bar is not None:
+        bar.close()
+    return theta.to(theta0.dtype), -f, history
+
+
+def _bar(progress, total, B, what):
+    if not progress:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=f"ZL fit, {what} (B={B})", unit="it")
 
 
 # ------------------------------------------------------------------------------------------------

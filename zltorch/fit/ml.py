@@ -106,7 +106,7 @@ def hessian_from_grad(grad_fn: GradFn, theta: torch.Tensor, h: float = 1e-4,
 def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
                     hi: float = THETA_BOUND, max_iter: int = 100, gtol: float = 1e-5,
                     ftol: float = 1e-10, xtol: float = 1e-6, stall_window: int = 5,
-                    stall_ftol: float = 1e-4):
+                    stall_ftol: float = 1e-4, callback=None):
     """Minimise B independent terms from θ0 (B, k) by damped Newton, projected on [lo, hi].
 
     ``fgh(theta (n, k), rows (n,)) -> (f (n,), g (n, k), H (n, k, k))`` evaluates the terms
@@ -115,6 +115,7 @@ def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
     and θ by less than ``xtol``, or its damping exceeds 1e8, or it stalls: f fell by less than
     ``stall_ftol`` over the last ``stall_window`` iterations (a term crawling along a ridge
     towards a bound, e.g. RW's alpha -> 0 with beta -> infinity, which Newton follows slowly).
+    ``callback(iteration, f (B,), n_active)``, if given, runs after every iteration.
     Returns (θ (B, k), f (B,), n_iter (B,), converged (B,)).
     """
     theta = theta0.clone().clamp(lo, hi)
@@ -134,7 +135,7 @@ def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
 
     done |= proj_grad_small(theta, g)
     f_ref = f.clone()
-    for _ in range(max_iter):
+    for it in range(max_iter):
         act = rows[~done]
         if act.numel() == 0:
             break
@@ -167,6 +168,8 @@ def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
             chk = act[n_iter[act] % stall_window == 0]
             done[chk] |= (f_ref[chk] - f[chk]) < stall_ftol
             f_ref[chk] = f[chk]
+        if callback is not None:
+            callback(it + 1, f, int((~done).sum()))
     converged = done.clone()
     return theta, f, n_iter, converged
 
