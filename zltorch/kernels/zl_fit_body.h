@@ -196,7 +196,7 @@ static inline __attribute__((always_inline)) void zf_reset(zf_state *st, const i
 }
 
 /* First half of a step of zl_step (Eqs. 1-8) with its tangents: the new traces, X, P, VX
- * (updated in st), Q and Y with W(n-1), no noise.  c: the CSs shown (0 outside the window). */
+ * (updated in st), Q and Y with W(n-1), no noise (Y's tangents: zf_dy).  c: the CSs shown (0 outside the window). */
 static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_state *st,
                                                             const ZFV *c, ZFV us_t, zf_step *o,
                                                             const int NCS, const int NR,
@@ -214,8 +214,9 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     o->tus1 = FSEL(us_on, st->tus * P->one_m_eps + P->eps * us_t, st->tus * P->one_m_beta);
     /* the explicit partial of a parameter is added only to its own tangent (a seed u_X[k] is 0
      * or 1, the same in every lane: skipping the zeros saves much of the tangent work) */
+    const ZFV keep_us = FSEL(us_on, P->one_m_eps, P->one_m_beta); /* d of the decay factor */
     for (int k = 0; k < K; k++) {
-        ZFV d = FSEL(us_on, st->dtus[k] * P->one_m_eps, st->dtus[k] * P->one_m_beta);
+        ZFV d = st->dtus[k] * keep_us;
         if (P->u_eps[k] != 0.0) d = d + FSEL(us_on, us_t - st->tus, zero);
         if (P->u_beta[k] != 0.0) d = d - FSEL(us_on, zero, st->tus);
         o->dtus1[k] = d;
@@ -224,8 +225,9 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         const ZFM on = c[i] > zero;
         o->tcs1[i] = FSEL(on, st->tcs[i] * P->one_m_eps + P->eps * c[i],
                           st->tcs[i] * P->one_m_beta);
+        const ZFV keep_cs = FSEL(on, P->one_m_eps, P->one_m_beta);
         for (int k = 0; k < K; k++) {
-            ZFV d = FSEL(on, st->dtcs[i][k] * P->one_m_eps, st->dtcs[i][k] * P->one_m_beta);
+            ZFV d = st->dtcs[i][k] * keep_cs;
             if (P->u_eps[k] != 0.0) d = d + FSEL(on, c[i] - st->tcs[i], zero);
             if (P->u_beta[k] != 0.0) d = d - FSEL(on, zero, st->tcs[i]);
             o->dtcs1[i][k] = d;
@@ -235,8 +237,9 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     for (int j = 0; j < NR; j++) {
         const ZFV rex = FSEL(executing & (raj == j), one, zero);
         o->tr1[j] = st->tr[j] * P->one_m_beta + P->eps * (one - st->tr[j]) * rex;
+        const ZFV keep_r = P->one_m_beta - P->eps * rex; /* d tr1 / d tr */
         for (int k = 0; k < K; k++) {
-            ZFV d = st->dtr[j][k] * P->one_m_beta - P->eps * st->dtr[j][k] * rex;
+            ZFV d = st->dtr[j][k] * keep_r;
             if (P->u_beta[k] != 0.0) d = d - st->tr[j];
             if (P->u_eps[k] != 0.0) d = d + (one - st->tr[j]) * rex;
             o->dtr1[j][k] = d;
@@ -254,20 +257,20 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         const ZFV dvdz = two * g * (one - g);
         const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
         acc = acc + v * ts;
+        const ZFV a = dvdz * ts * P->kappa; /* d(v ts) / d VX */
         for (int k = 0; k < K; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
-            const ZFV dz = P->u_kappa[k] != 0.0 ? P->kappa * st->dvx[s][k] + st->vx[s]
-                                                : P->kappa * st->dvx[s][k];
-            const ZFV dv = dvdz * dz;
-            dx[k] = dx[k] + dv * ts + v * dts;
+            ZFV d = dx[k] + a * st->dvx[s][k] + v * dts;
+            if (P->u_kappa[k] != 0.0) d = d + dvdz * ts * st->vx[s];
+            dx[k] = d;
         }
     }
     const ZFV x = P->vus * o->tus1 + acc;
     /* Eq. 5: p = xi g, g = 1 / (1 + exp(-nu (x - sigma))) */
     const ZFV xs = x - P->sigma;
     const ZFV en = FEXP(-P->nu * xs);
-    const ZFV p = P->xi / (one + en);
     const ZFV g = one / (one + en);
+    const ZFV p = P->xi * g;
     const ZFV dpdx = P->xi * P->nu * g * (one - g);
     o->p = p;
     for (int k = 0; k < K; k++) {
@@ -280,6 +283,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     /* Eq. 6, VX clipped to +-vx_max (a clipped VX follows its bound) */
     const ZFV eta = FSEL(us_on, P->eta_i, P->eta_d);
     const ZFV dus = us_t - x;
+    const ZFV eta_dus = eta * dus;
     for (int s = 0; s < NV; s++) {
         const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
         ZFV v = st->vx[s] + eta * ts * dus;
@@ -287,9 +291,10 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         v = FSEL(hi, P->vmax, v);
         const ZFM lo = v < -P->vmax;
         st->vx[s] = FSEL(lo, -P->vmax, v);
+        const ZFV eta_ts = eta * ts;
         for (int k = 0; k < K; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
-            ZFV d = st->dvx[s][k] + eta * dts * dus - eta * ts * dx[k];
+            ZFV d = st->dvx[s][k] + eta_dus * dts - eta_ts * dx[k];
             if (P->u_etai[k] != 0.0 || P->u_etad[k] != 0.0)
                 d = d + FSEL(us_on, zero + P->u_etai[k], zero + P->u_etad[k]) * ts * dus;
             d = FSEL(hi, zero + P->u_vmax[k], d);
@@ -312,12 +317,22 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         ZFV a = zero;
         for (int q = 0; q < NQ; q++) a = a + st->w[j][q] * o->qv[q];
         o->y[j] = a + zero;
+    }
+}
+
+/* The tangents of Y (Eq. 8) for a step whose first half is in o, before its second half
+ * (st->w is still W(n-1)).  Only the choice rule needs them: at the decision step (softmax)
+ * or at every step of the CS window (ZL's rule), so they are not computed at every step. */
+static inline __attribute__((always_inline)) void zf_dy(const zf_state *st, zf_step *o,
+                                                        const int NCS, const int NR, const int K)
+{
+    const int NQ = 2 + NCS;
+    for (int j = 0; j < NR; j++)
         for (int k = 0; k < K; k++) {
-            ZFV d = zero;
+            ZFV d = (ZFV){0};
             for (int q = 0; q < NQ; q++) d = d + st->dw[j][q][k] * o->qv[q] + st->w[j][q] * o->dq[q][k];
             o->dy[j][k] = d;
         }
-    }
 }
 
 /* Second half of a step: the response timing (§3.3; trig: a response of ``choice`` starts
@@ -338,7 +353,7 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
 
     ZFV coef, dcoef[ZF_MAX_K];
     if (P->otemp > 0) {
-        const ZFV above = one / (one + FEXP(-((o->p - P->omega) / P->otemp)));
+        const ZFV above = one / (one + FEXP((P->omega - o->p) * (1.0 / P->otemp)));
         coef = P->lam_b * (one - above) + P->lam_a * above;
         const ZFV dab = above * (one - above) * (1.0 / P->otemp);
         for (int k = 0; k < K; k++)
@@ -658,6 +673,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 zf_step o;
                 zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K);
                 ZFV lq, dlq[ZF_MAX_K + 1], ls, dls[ZF_MAX_K + 1], q2[2];
+                zf_dy(&pre, &o, NCS, NR, K);
                 zf_zl_terms(&P, &o, rpar, chosen, K, (int)A->simulate, &lq, dlq, &ls, dls, q2);
                 lw[t] = lsurv + lq;
                 for (int k = 0; k <= K; k++) dlw[t][k] = dlsurv[k] + dlq[k];
@@ -770,6 +786,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             if (zf_any(trig)) {
                 if (!zl_rule) {
                     /* softmax rule at t*: z = Y / temperature; log softmax; lapse mixture */
+                    zf_dy(&st, &o, NCS, NR, K);
                     ZFV z[ZL_MAX_R], zmax = zero - INFINITY;
                     for (int j = 0; j < NR; j++) {
                         z[j] = o.y[j] / rpar;

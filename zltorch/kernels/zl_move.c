@@ -92,9 +92,14 @@ typedef struct {
 #define ZSUF f64f
 #define ZL_IS_DOUBLE 1
 #define ZL_VEC_BYTES ZL_VBYTES
+/* Fused multiply-add here only: the likelihood agrees with torch to a tolerance (1e-12 on log p,
+ * 1e-8 relative on gradients), not operation for operation as the move kernel must */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=fast")
 #include "zl_vec.h"
 #include "zl_fit_body.h"
 #include "zl_vec_end.h"
+#pragma GCC pop_options
 #undef ZT
 #undef ZI
 #undef ZSUF
