@@ -17,11 +17,15 @@ Sections:
    parameters): passes per second of the fused path and of torch autograd, and their ratio
    (target: >= 100x at B = 200).  Both on --threads threads (default 1).
 2. the whole Rescorla-Wagner fit of the data (fit_rw, default starts; target <= 1 s).
-3. the wall time of ``python fitting/fit_choices.py DATA`` with its defaults (target <= 30 s)
+3. the ZL fits (fit_zl, all trials, both choice rules): Adam (5 starts x 150 iterations, the
+   fit_choices default before Gauss-Newton) against damped Gauss-Newton on the per-trial scores
+   (10 starts, <= 100 iterations, fit_choices' default now): total log-likelihood and seconds
+   (--skip-optimizers to leave out).
+4. the wall time of ``python fitting/fit_choices.py DATA`` with its defaults (target <= 30 s)
    and of ``python fitting/recover.py`` with the settings docs/fitting.md documents.
 
 Timings are wall-clock, the best of --repeat runs. Prints its report; writes no file (the
-scripts of section 3 write into a temporary folder, removed at the end).
+scripts of section 4 write into a temporary folder, removed at the end).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from zltorch.cli import arg  # noqa: E402
 from zltorch.fit.choices import load_choices  # noqa: E402
 from zltorch.fit.likelihood import (  # noqa: E402
     DEFAULT_FIT,
+    fit_zl,
     theta_to_values,
     zl_params_from_values,
     zl_trial_logprobs,
@@ -65,7 +70,8 @@ class Args:
     repeat: int = arg(3, "best of this many runs")
     threads: int = arg(1, "torch and kernel threads")
     torch_repeat: int = arg(1, "runs of the (slow) torch pass")
-    skip_scripts: bool = arg(False, "skip section 3 (the commands' wall times)")
+    skip_optimizers: bool = arg(False, "skip section 3 (Adam against Gauss-Newton)")
+    skip_scripts: bool = arg(False, "skip section 4 (the commands' wall times)")
 
 
 def parse_args(argv=None) -> Args:
@@ -137,8 +143,20 @@ def main(argv=None) -> int:
     t_rw = _best(lambda: fit_rw(data), args.repeat)
     print(f"   {t_rw:.3f} s (target <= 1 s)")
 
+    if not args.skip_optimizers:
+        print("\n3. ZL fits of every subject (all trials): Adam against Gauss-Newton")
+        print(f"   {'rule':<8} {'optimizer':<28} {'total LL':>10} {'seconds':>8}")
+        for rule in ("softmax", "zl"):
+            for opt, starts, iters in (("adam", 5, 150), ("newton", 10, 100)):
+                t0 = time.perf_counter()
+                fit = fit_zl(data, n_starts=starts, iters=iters, seed=0, choice_rule=rule,
+                             optimizer=opt)[0]
+                what = f"{opt}, {starts} starts x {'<= ' if opt == 'newton' else ''}{iters}"
+                print(f"   {rule:<8} {what:<28} {float(fit.loglik.sum()):>10.1f} "
+                      f"{time.perf_counter() - t0:>8.1f}")
+
     if not args.skip_scripts:
-        print("\n3. the commands, wall time (threads as their defaults)")
+        print("\n4. the commands, wall time (threads as their defaults)")
         with tempfile.TemporaryDirectory() as tmp:
             t_fc = _script([str(ROOT / "fitting" / "fit_choices.py"), args.data, "--out",
                             str(Path(tmp) / "fc"), "--no-progress"], ROOT)

@@ -274,7 +274,8 @@ def _fit_group(name, model, data, train, test, ind, args):
     from zltorch.fit.group import fit_em
 
     t0 = time.time()
-    kw = dict(cov=args.cov, seed=args.seed, max_iter=args.em_iters, n_samples=args.em_samples)
+    kw = dict(cov=args.cov, seed=args.seed, max_iter=args.em_iters, n_samples=args.em_samples,
+              progress=args.progress)
     if name in ZL_MODELS:   # start from the Adam fit (no second ML fit of the network)
         kw["ml"] = SimpleNamespace(theta=ind["theta"].clamp(-10, 10), flags=[])
     em = fit_em(model, data, n_starts=2 * args.starts, **kw)
@@ -428,7 +429,8 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                 "group_values": {p: float(v) for p, v in em.group_values.items()},
                 "loglik": float(em.loglik.sum()), "log_evidence": float(em.log_evidence.sum()),
                 "heldout_loglik": float(grp[name]["heldout"].sum()),
-                "n_iter": em.n_iter, "converged": em.converged, "history": em.history,
+                "n_iter": em.n_iter, "converged": em.converged, "stopped": em.stopped,
+                "history": em.history,
                 "seconds": grp[name]["seconds"],
                 "hessian_flags": [f.message() for f in em.flags]}
         summary[name] = entry

@@ -98,3 +98,28 @@ def test_newton_needs_the_kernel():
         fit_zl(data, n_starts=1, iters=2, optimizer="newton", backend="torch")
     with pytest.raises(ValueError, match="optimizer='sgd'"):
         fit_zl(data, n_starts=1, iters=2, optimizer="sgd")
+
+
+def test_zl_model_fits_by_bhhh_and_its_em_laplace_step_is_defined():
+    """ZLModel's grad_fn gives fit_ml the kernel's gradient and -BHHH as the Hessian, so the MAP
+    Hessian of the group EM (BHHH + the prior's precision) is positive definite on the
+    piecewise-smooth likelihood, where central differences of the gradient were not (14 of 20
+    subjects of the bandit data)."""
+    from zltorch.fit.group import fit_em
+    from zltorch.fit.ml import autograd_grad_fn
+    from zltorch.fit.zl_model import ZLModel
+
+    model = ZLModel("softmax")
+    data = _sim(S=5, T=60, seed=11)
+    agents = torch.arange(5)
+    gf = ZLModel.grad_fn_factory(model, data, agents)
+    theta = torch.randn(5, model.k, generator=torch.Generator().manual_seed(2),
+                        dtype=torch.float64)
+    ll, g, H = gf.hessian(theta)
+    ll_ref, g_ref = autograd_grad_fn(model, data, agents)(theta)
+    torch.testing.assert_close(ll, ll_ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(g, g_ref, rtol=1e-8, atol=1e-10)
+    assert (torch.linalg.eigvalsh(-H) >= -1e-9).all()          # -BHHH: negative semi-definite
+    em = fit_em(model, data, n_starts=2, max_iter=6, n_samples=0)
+    assert em.flags == []                                        # every MAP Hessian is PD
+    assert em.n_iter >= 3 and em.stopped

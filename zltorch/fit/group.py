@@ -113,6 +113,7 @@ class EMResult:
     converged: bool
     flags: list
     ml: FitResult
+    stopped: str
     seconds: float
     extra: dict = field(default_factory=dict)
 
@@ -126,19 +127,24 @@ class EMResult:
         sd = ", ".join(f"{n}={float(s):.3g}" for n, s in
                        zip(self.names, self.cov.diagonal().sqrt()))
         return (f"{self.model}: group mean {g}; prior sd on θ {sd}; iBIC {self.ibic:.1f} "
-                f"(Laplace {self.ibic_laplace:.1f}); {self.n_iter} EM iterations"
-                f"{'' if self.converged else ' (not converged)'}")
+                f"(Laplace {self.ibic_laplace:.1f}); {self.n_iter} EM iterations "
+                f"({self.stopped})")
 
 
 def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: int = 0,
            max_iter: int = 100, tol: float = 1e-2, train_mask: Optional[torch.Tensor] = None,
            n_samples: int = 2000, var_floor: float = 1e-4, ml: Optional[FitResult] = None,
-           dtype: torch.dtype = torch.float64) -> EMResult:
+           dtype: torch.dtype = torch.float64, progress: bool = False) -> EMResult:
     """Empirical-Bayes EM with a Gaussian prior on θ (module docstring).
 
     n_starts, seed: the ML fit that starts it (``ml`` to reuse one); it also initialises the prior
     (m = mean of the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior samples
-    of the iBIC (0: skip). train_mask (S, T): the fitted trials."""
+    of the iBIC (0: skip). train_mask (S, T): the fitted trials.
+
+    Stops when the summed Laplace evidence changes by less than ``tol`` (converged), when it
+    falls by more (the Laplace approximation makes EM non-monotone: the best iteration is kept and
+    ``converged`` is False) or after ``max_iter`` iterations; ``stopped`` says which.
+    progress: a progress bar over the EM iterations."""
     t0 = time.time()
     model = get_model(model)
     if cov not in ("diag", "full"):
@@ -153,7 +159,12 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
     history: list[float] = []
     best = None
     converged = False
+    stopped = f"not converged in {max_iter} iterations"
     it = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=max_iter, desc=f"EM {model.name}", unit="it", leave=False)
     for it in range(1, max_iter + 1):
         P = torch.linalg.inv(Sigma)
         starts = torch.stack([theta, m.expand(S, k)])
@@ -164,8 +175,15 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
         history.append(total)
         if best is None or total > best[0]:
             best = (total, fit, ev, m.clone(), Sigma.clone())
-        if len(history) > 1 and total - history[-2] < tol:
-            converged = True
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(evidence=f"{total:.1f}")
+        if len(history) > 1 and abs(total - history[-2]) < tol:
+            converged, stopped = True, "converged"
+            break
+        if len(history) > 1 and total < history[-2]:
+            stopped = (f"stopped: the Laplace evidence fell from {history[-2]:.1f} to "
+                       f"{total:.1f}; the best iteration is kept")
             break
         # M-step
         theta = fit.theta
@@ -178,6 +196,8 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
         else:
             ev_, vec = torch.linalg.eigh(second)
             Sigma = vec @ torch.diag(ev_.clamp(min=var_floor)) @ vec.T
+    if bar is not None:
+        bar.close()
     total, fit, ev, m, Sigma = best
     _, Hinv = _psd_logdet_inv(fit.hessian)
     count = data.mask if train_mask is None else (data.mask & train_mask.bool())
@@ -198,5 +218,5 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
         ibic=ibic, ibic_laplace=float(-2 * ev.sum() + k_group * math.log(n_total)),
         k_group=k_group, n_trials_total=n_total, history=history, n_iter=it,
         converged=converged, flags=hessian_flags(model, fit.hessian, fit.theta, data.subjects),
-        ml=ml, seconds=time.time() - t0,
+        ml=ml, stopped=stopped, seconds=time.time() - t0,
     )

@@ -360,7 +360,7 @@ def _newton(data, theta0, iters, progress, *, names, agent_subject, agent_mask, 
             relax, choice_rule, firing_steps):
     """Damped Gauss-Newton (BHHH) from the kernel's per-trial scores (zltorch.fit.zl_newton);
     history: (iteration, summed log-likelihood) after each iteration."""
-    from .ml import newton_minimize
+    from .newton import newton_minimize
     from .zl_newton import score_fgh
 
     fgh = score_fgh(data, names, agent_subject, agent_mask, base=base, mapping=mapping,

@@ -1,7 +1,8 @@
 """Batched maximum-likelihood (and MAP) fitting of any :class:`~zltorch.fit.models.ChoiceModel`.
 
 Every (start, subject) pair is one independent term, and all terms are optimised in one batch by
-a damped (Levenberg-Marquardt) Newton method on the unconstrained θ of the model's dimensions:
+a damped (Levenberg-Marquardt) Newton method (:mod:`zltorch.fit.newton`) on the unconstrained θ
+of the model's dimensions:
 each term accepts or rejects its own step, adapts its own damping and stops on its own (then it
 leaves the batch, so late iterations only compute the terms still moving). θ is kept in
 [-THETA_BOUND, THETA_BOUND] (a natural value within sigmoid(-10) = 4.5e-5 of its bounds' span);
@@ -11,7 +12,9 @@ Gradients come from a ``grad_fn(theta (..., B, k)) -> (ll (..., B), grad (..., B
 (default: one autograd backward pass through the model's trial loop); the Hessian is the
 central difference of gradients, all 2k shifted points in the same batch
 (:func:`hessian_from_grad`), so one call of ``grad_fn`` per iteration gives every term's
-log-likelihood, gradient and Hessian. A faster, e.g. closed-form, ``grad_fn`` plugs in there.
+log-likelihood, gradient and Hessian. A faster ``grad_fn`` plugs in there: the closed form of
+rw / rw2 / gng, and for ZL the kernel's per-trial scores with the BHHH matrix as the Hessian
+(ZLModel.grad_fn_factory).
 
 Why the old ``fit_rw`` took 10-40 s on 20 subjects x 100 trials: its exact Hessian came from
 ``create_graph`` double backward (three backward passes per iteration through a graph of the
@@ -31,13 +34,13 @@ import torch
 
 from .choices import ChoiceData
 from .models import ChoiceModel
+from .newton import THETA_BOUND, newton_minimize  # noqa: F401  (re-exported)
 from .zl_model import get_any_model as get_model  # every model by name, ZL's too
 
 __all__ = ["THETA_BOUND", "GradFn", "autograd_grad_fn", "hessian_from_grad", "newton_minimize",
            "FitResult", "HessianFlag", "fit_ml", "hessian_flags", "format_hessian_flags",
            "random_starts", "natural_se"]
 
-THETA_BOUND = 10.0
 GradFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
@@ -101,77 +104,6 @@ def hessian_from_grad(grad_fn: GradFn, theta: torch.Tensor, h: float = 1e-4,
     H = ((g[1:k + 1] - g[k + 1:]) / (2 * h)).permute(1, 2, 0)  # (B, k_grad, k_shift)
     H = 0.5 * (H + H.transpose(-1, -2))
     return ll[0], g[0], H
-
-
-def newton_minimize(fgh, theta0: torch.Tensor, lo: float = -THETA_BOUND,
-                    hi: float = THETA_BOUND, max_iter: int = 100, gtol: float = 1e-5,
-                    ftol: float = 1e-10, xtol: float = 1e-6, stall_window: int = 5,
-                    stall_ftol: float = 1e-4, callback=None):
-    """Minimise B independent terms from θ0 (B, k) by damped Newton, projected on [lo, hi].
-
-    ``fgh(theta (n, k), rows (n,)) -> (f (n,), g (n, k), H (n, k, k))`` evaluates the terms
-    ``rows`` (once per iteration, at the proposed steps). A term stops when its projected
-    gradient is below ``gtol``, or an accepted step changes f by less than ``ftol (1 + |f|)``
-    and θ by less than ``xtol``, or its damping exceeds 1e8, or it stalls: f fell by less than
-    ``stall_ftol`` over the last ``stall_window`` iterations (a term crawling along a ridge
-    towards a bound, e.g. RW's alpha -> 0 with beta -> infinity, which Newton follows slowly).
-    ``callback(iteration, f (B,), n_active)``, if given, runs after every iteration.
-    Returns (θ (B, k), f (B,), n_iter (B,), converged (B,)).
-    """
-    theta = theta0.clone().clamp(lo, hi)
-    B, k = theta.shape
-    dt = theta.dtype
-    rows = torch.arange(B)
-    f, g, H = fgh(theta, rows)
-    lam = torch.full((B,), 1e-3, dtype=dt)
-    n_iter = torch.zeros(B, dtype=torch.long)
-    done = torch.zeros(B, dtype=torch.bool)
-    eye = torch.eye(k, dtype=dt)
-
-    def proj_grad_small(th, gr):
-        out = ((th <= lo) & (gr > 0)) | ((th >= hi) & (gr < 0))
-        pg = torch.where(out, torch.zeros_like(gr), gr)
-        return pg.abs().amax(-1) < gtol
-
-    done |= proj_grad_small(theta, g)
-    f_ref = f.clone()
-    for it in range(max_iter):
-        act = rows[~done]
-        if act.numel() == 0:
-            break
-        n_iter[act] += 1
-        th, ga, Ha = theta[act], g[act], H[act]
-        # active bounds: a coordinate on a bound whose descent direction points outward stays
-        # put; Newton runs on the free coordinates only (projected Newton)
-        pinned = ((th <= lo) & (ga > 0)) | ((th >= hi) & (ga < 0))
-        free = (~pinned).to(dt)
-        ga = ga * free
-        Ha = Ha * free[:, :, None] * free[:, None, :] + torch.diag_embed(1.0 - free)
-        min_eig = torch.linalg.eigvalsh(Ha)[..., 0]
-        scale = 1.0 + Ha.diagonal(dim1=-2, dim2=-1).abs().amax(-1)
-        shift = torch.clamp(-min_eig, min=0.0) + lam[act] * scale
-        step = -torch.linalg.solve(Ha + shift[:, None, None] * eye, ga[..., None])[..., 0]
-        new = (th + step).clamp(lo, hi)
-        # one evaluation per iteration: f, g and H at the proposal (kept if it is accepted)
-        fn, gn, Hn = fgh(new, act)
-        tiny = 1e-13 * (1 + f[act].abs())  # rounding of f
-        better = torch.isfinite(fn) & (fn <= f[act] + tiny)
-        dx = (new - th).abs().amax(-1)
-        small = better & ((f[act] - fn).abs() < ftol * (1 + f[act].abs())) & (dx < xtol)
-        lam[act] = torch.where(better, lam[act] * 0.3, lam[act] * 10.0).clamp(min=1e-10)
-        acc = act[better]
-        theta[acc], f[acc], g[acc], H[acc] = new[better], fn[better], gn[better], Hn[better]
-        done[act[lam[act] > 1e8]] = True
-        done[act[small]] = True
-        done[acc] |= proj_grad_small(theta[acc], g[acc])
-        if stall_window:
-            chk = act[n_iter[act] % stall_window == 0]
-            done[chk] |= (f_ref[chk] - f[chk]) < stall_ftol
-            f_ref[chk] = f[chk]
-        if callback is not None:
-            callback(it + 1, f, int((~done).sum()))
-    converged = done.clone()
-    return theta, f, n_iter, converged
 
 
 def random_starts(model: ChoiceModel, n_starts: int, S: int, generator: torch.Generator,
@@ -304,7 +236,8 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     starts: (K, S, k) θ (default: :func:`random_starts` with ``n_starts`` from ``generator`` or
     ``seed``). train_mask (S, T): the trials fitted. grad_fn_factory(model, data, agent_subject,
     train_mask) -> grad_fn (default: the model's ``grad_fn_factory`` if it has one, e.g. the
-    closed form of :mod:`zltorch.fit.closed_form` for rw / rw2, else :func:`autograd_grad_fn`); a
+    closed form of :mod:`zltorch.fit.closed_form` for rw / rw2 or the kernel's scores for ZL,
+    else :func:`autograd_grad_fn`; a factory returning None falls back to the latter); a
     grad_fn with a ``hessian(theta) -> (ll, g, H)`` attribute skips the central differences."""
     t0 = time.time()
     model = get_model(model)
@@ -334,6 +267,8 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
 
     def derivs(th, agents):
         gf = factory(model, data, agents, train_mask)
+        if gf is None:   # the model's factory cannot serve here (e.g. no compiled kernel)
+            gf = autograd_grad_fn(model, data, agents, train_mask)
         if hasattr(gf, "hessian"):  # a closed-form (ll, g, H)
             return gf.hessian(th)
         return hessian_from_grad(gf, th, h)

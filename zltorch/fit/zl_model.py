@@ -21,8 +21,10 @@ from typing import Mapping, Optional, Sequence
 
 import torch
 
+from ..kernels.fit import fit_available
 from .choices import ChoiceData
 from .likelihood import (
+    DEFAULT_RELAX,
     FIT_SPACE,
     FITTING_BASE,
     TaskMapping,
@@ -33,6 +35,7 @@ from .likelihood import (
 )
 from .models import MODELS, ChoiceModel
 from .tasks import BanditDesign, ReversalDesign
+from .zl_newton import score_fgh
 from .zl_space import check_names
 
 __all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table"]
@@ -49,6 +52,19 @@ class ZLModel(ChoiceModel):
         self.rule, self.mapping, self.base = rule, mapping, base
         self.name = "zl" if rule == "zl" else "zl_softmax"
         self.dims = {n: FIT_SPACE[n] for n in names}
+
+    @staticmethod
+    def grad_fn_factory(model, data: ChoiceData, agent_subject, trial_mask=None):
+        """The grad_fn of :func:`zltorch.fit.ml.fit_ml` from the kernel's per-trial scores:
+        θ -> (ll, dll/dθ), and ``hessian(θ) -> (ll, g, H)`` with H = -Σ_t s_t s_tᵀ (BHHH; one
+        pass, negative semi-definite everywhere, so a MAP Hessian with the prior's precision
+        added is positive definite: the Laplace step of the group EM stays defined on the
+        piecewise-smooth ZL likelihood, where central differences of the gradient are not).
+        None where the kernel cannot run (fit_ml then takes autograd through the torch path)."""
+        if not fit_available():
+            return None
+        return _ScoreGradFn(model, data, torch.as_tensor(agent_subject, dtype=torch.long),
+                            trial_mask)
 
     def check_data(self, data: ChoiceData) -> None:
         if data.task not in self.tasks:
@@ -85,6 +101,28 @@ class ZLModel(ChoiceModel):
                                  win=design.win, loss=design.loss, choice_rule=self.rule)
         sim.task = design.task
         return sim
+
+
+class _ScoreGradFn:
+    """ZLModel.grad_fn_factory's grad_fn: rows of θ (..., B, k) play ``agent_subject``."""
+
+    def __init__(self, model: ZLModel, data: ChoiceData, agent_subject: torch.Tensor,
+                 trial_mask: Optional[torch.Tensor]):
+        mask = data.mask if trial_mask is None else data.mask & trial_mask.bool()
+        self.B = agent_subject.shape[0]
+        self.fgh = score_fgh(data, model.names, agent_subject,
+                             mask[agent_subject].to(torch.float64), base=model.base,
+                             mapping=model.mapping, relax=DEFAULT_RELAX, choice_rule=model.rule)
+
+    def hessian(self, theta: torch.Tensor):
+        f, g, H = self.fgh(theta, torch.arange(self.B))
+        return -f, -g, -H
+
+    def __call__(self, theta: torch.Tensor):
+        lead, k = theta.shape[:-2], theta.shape[-1]
+        th = theta.reshape(-1, k)
+        f, g, _ = self.fgh(th, torch.arange(self.B).repeat(th.shape[0] // self.B))
+        return -f.reshape(*lead, self.B), -g.reshape(*lead, self.B, k)
 
 
 def reward_table(design, S: int) -> torch.Tensor:

@@ -5,7 +5,7 @@ One kernel pass returns every trial's log-probability and its score s_t = d log 
 the scores, H = Σ_t s_t s_tᵀ (Berndt, Hall, Hall & Hausman 1974), estimates the information
 matrix of a subject's likelihood from that same pass, so a Levenberg-Marquardt step
 θ ← θ + (H + shift·I)⁻¹ Σ_t s_t costs one pass, where Adam needs one pass for a much smaller
-step. :func:`zltorch.fit.ml.newton_minimize` runs the steps: each (mask, start, subject) accepts
+step. :func:`zltorch.fit.newton.newton_minimize` runs the steps: each (mask, start, subject) accepts
 or rejects its own step, adapts its own damping and leaves the batch when it has converged, so
 late iterations only run the agents still moving.
 
