@@ -57,7 +57,7 @@ REPO = Path(__file__).resolve().parents[1]
 PROG = "fit_choices.py"
 ZL_MODELS = ("zl", "zl_softmax")
 DEFAULT_MODELS = {"bandit": "zl,zl_softmax,rw,rw2", "reversal": "zl,zl_softmax,rw,rw2",
-                  "gng": "rw,gng"}
+                  "gng": "zl,rw,gng"}
 
 
 class BadInput(Exception):

@@ -4,6 +4,8 @@
 --model zl_softmax (default) or zl (ZL with its own choice rule): the ZL network, as below.
 --model rw, rw2 or gng: the baselines (zltorch.fit.model_recovery): --sets simulated subjects
 on --task, fitted individually (ML) and, with --group, by empirical-Bayes EM; r per parameter.
+--model zl --task gng (ZL on go/no-go, the extension of docs/model.md) takes the same path, the
+Newton fits on the kernel's scores (ZLModel).
 --model-recovery M1,M2,...: simulate groups from each model and fit every one; the confusion
 matrices by integrated BIC and by summed BIC (model_confusion.json).
 
@@ -134,7 +136,8 @@ def main(argv=None) -> int:
         _fail(f"--model: {e}")
     if design.task not in model.tasks:
         _fail(f"--model {model.name} applies to the tasks {model.tasks}, not --task {args.task}")
-    if model.name not in ("zl", "zl_softmax"):
+    if model.name not in ("zl", "zl_softmax") or design.task == "gng":
+        # ZL on go/no-go: the ChoiceModel path (simulate + Newton on the kernel's scores)
         return _baseline_recovery(args, model, design, out)
     rule = "zl" if model.name == "zl" else "softmax"
     if args.response_times and rule != "zl":
@@ -222,7 +225,8 @@ def _write_json(path: Path, obj) -> None:
 
 
 def _baseline_recovery(args, model, design, out: Path) -> int:
-    """rw, rw2, gng: zltorch.fit.model_recovery.parameter_recovery, written and printed."""
+    """rw, rw2, gng (and ZL on go/no-go): zltorch.fit.model_recovery.parameter_recovery,
+    written and printed."""
     from zltorch.fit.model_recovery import format_recovery, parameter_recovery
 
     rec = parameter_recovery(model, design, n_sets=args.sets, seed=args.seed,

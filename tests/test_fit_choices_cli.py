@@ -90,8 +90,8 @@ def test_gng_hierarchical_adds_ibic(gng_file, tmp_path, capsys):
     out = tmp_path / "g"
     assert _run([gng_file, "--quick", "--hierarchical", "--no-progress", "--out", out]) == 0
     summary, rows, models, ppc = _read(out)
-    assert summary["task"] == "gng" and summary["models"] == ["rw", "gng"]
-    for n in ("rw", "gng"):
+    assert summary["task"] == "gng" and summary["models"] == ["zl", "rw", "gng"]
+    for n in ("zl", "rw", "gng"):
         assert all(k in summary[n] for k in KEYS)
         assert isinstance(summary[n]["ibic"], float)
         assert {"ibic", "group_values", "heldout_loglik", "loglik"} <= set(summary[n]["em"])
@@ -115,7 +115,7 @@ def test_bandit_hierarchical_zl(bandit_file, tmp_path):
 @pytest.mark.parametrize("which, argv, needles", [
     ("bandit", ["--models", "rw,bogus"], ["bogus", "known", "zl_softmax", "gng"]),
     ("bandit", ["--models", "gng"], ["gng", "bandit"]),
-    ("gng", ["--models", "zl,rw"], ["'zl'", "gng"]),
+    ("gng", ["--models", "zl_softmax,rw"], ["'zl_softmax'", "go/no-go"]),
     ("bandit", ["--holdout", "0"], ["--holdout"]),
     ("bandit", ["--holdout", "1"], ["--holdout"]),
     ("bandit", ["--params", "lambda_pos,bogus"], ["bogus"]),

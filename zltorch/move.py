@@ -181,11 +181,14 @@ def _use_fused(backend: str, state: ZLState, params: ZLParams, record: bool = Fa
 def _torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
                 rand: MoveRandom, aversive: bool = True, record: bool = False,
                 relax: Optional[Relaxation] = None,
-                fire_at: Optional[torch.Tensor] = None) -> MoveResult:
+                fire_at: Optional[torch.Tensor] = None,
+                us_no_response: Optional[torch.Tensor] = None) -> MoveResult:
     """The reference move: a Python loop over the 60 steps of :func:`zl_step`, batched over
     agents, differentiable through its continuous parts.  ``fire_at`` (B,) long: the response
     is triggered exactly at that step of the CS window and at no other (the likelihood of ZL's
-    own choice rule, zltorch.fit.zl_rule, sets the firing step itself)."""
+    own choice rule, zltorch.fit.zl_rule, sets the firing step itself; -1: never).
+    ``us_no_response`` (B,): the US of an agent that has not responded by the last CS step
+    (go/no-go: a no-go's outcome), from when a response at that step would have had its US."""
     B = state.batch_size
     dt = state.t_us.dtype
     tp = params.as_tensors(B, dt)
@@ -233,6 +236,10 @@ def _torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch
             us_start = torch.where(new, torch.full_like(us_start, t + 1 + params.response_steps),
                                    us_start)
             responded = responded | new
+        if us_no_response is not None and t == params.cs_steps - 1:
+            us_value = torch.where(responded, us_value, us_no_response.to(dt))
+            us_start = torch.where(responded, us_start,
+                                   torch.full_like(us_start, t + 1 + params.response_steps))
         if record:
             ps.append(out.p)
             ys.append(out.y)

@@ -216,7 +216,7 @@ def _stimulus_trace(trace: torch.Tensor, s: torch.Tensor, eps: torch.Tensor,
     return torch.where(s > 0, trace * (1 - eps) + eps * s, trace * (1 - beta))
 
 
-def zl_step(tp: TensorParams, aversive: bool, cs: torch.Tensor, us: torch.Tensor,
+def zl_step(tp: TensorParams, aversive: bool | torch.Tensor, cs: torch.Tensor, us: torch.Tensor,
             state: ZLState, rand: StepRandom, noise_level: torch.Tensor | float = 0.0,
             can_respond: Optional[torch.Tensor] = None, override: Optional[torch.Tensor] = None,
             force: Optional[torch.Tensor] = None,
@@ -226,7 +226,8 @@ def zl_step(tp: TensorParams, aversive: bool, cs: torch.Tensor, us: torch.Tensor
     Args:
         tp: the parameters: the per-agent numbers as (B,) tensors and the fixed options
             (``ZLParams.as_tensors``; ``tp.options.w_bound``, ``tp.options.response_steps``).
-        aversive: the US mode (sign of Eq. 9's coefficient).
+        aversive: the US mode (sign of Eq. 9's coefficient), or (B,) bool per agent (the
+            go/no-go extension, docs/model.md).
         cs: (B, n_cs) CS intensities S(n).  us: (B,) US intensity US(n).
         state: the state after step n-1.
         rand: this step's random numbers (:func:`draw_step_random`).
@@ -302,8 +303,12 @@ def zl_step(tp: TensorParams, aversive: bool, cs: torch.Tensor, us: torch.Tensor
                                                         torch.full_like(choice, -1)))
 
     # Eq. 9: the randomly picked neuron j only: W_j = Ψ W_j + φ Ω(P) Q T_Rj.
-    lam_below, lam_above = (tp.lambda_pos, -tp.lambda_neg) if aversive else (-tp.lambda_pos,
-                                                                             tp.lambda_neg)
+    if isinstance(aversive, torch.Tensor):   # the US mode per agent (go/no-go: per cue)
+        lam_below = torch.where(aversive, tp.lambda_pos, -tp.lambda_pos)
+        lam_above = torch.where(aversive, -tp.lambda_neg, tp.lambda_neg)
+    else:
+        lam_below, lam_above = ((tp.lambda_pos, -tp.lambda_neg) if aversive
+                                else (-tp.lambda_pos, tp.lambda_neg))
     if relax is not None and relax.omega_temperature > 0:
         above = torch.sigmoid((p - tp.omega) / relax.omega_temperature)
         coef = lam_below * (1 - above) + lam_above * above

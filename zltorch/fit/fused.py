@@ -33,6 +33,7 @@ from ..kernels import fit as fit_kernel
 from ..network import Relaxation, initial_state
 from ..params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
 from .choices import ChoiceData
+from .zl_gng import network_choices, trial_aversive, us_magnitude
 
 __all__ = ["fused_unsupported", "fused_trial_logprobs", "fused_scores", "FusedPass",
            "ZLChoiceLogProb", "fused_simulate", "task_inputs", "trial_cs"]
@@ -63,12 +64,16 @@ def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Option
         if t.is_floating_point() and t.dtype not in (torch.float32, torch.float64):
             return f"dtype {t.dtype} (the kernel computes float32 and float64 inputs in float64)"
     n_cs, n_r = mapping.n_cs(data.n_cues), data.n_responses
+    if data.task == "gng":
+        if rule != "zl":
+            return "go/no-go with the softmax rule (the network's no-go is not firing: ZL's rule)"
+        n_r = 2   # the check below: go and no-go
     if n_cs > kernels.MAX_CS or n_r > kernels.MAX_R:
         return (f"{n_cs} CSs and {n_r} responses (the kernel holds at most {kernels.MAX_CS} and "
                 f"{kernels.MAX_R})")
     if relax is None or not relax.mean_field_pick:
         return "the exact pick of Eq. 9 (the kernel computes the mean-field pick)"
-    if rule == "zl" and n_r != 2:
+    if rule == "zl" and n_r != 2 and data.task != "gng":
         return f"ZL's choice rule with {n_r} responses (implemented for two)"
     if rule == "zl" and params.cs_steps > 128:
         return f"ZL's choice rule with a CS window of {params.cs_steps} steps (at most 128)"
@@ -96,14 +101,27 @@ def trial_cs(params: ZLParams, cues: torch.Tensor, n_cues: int, mapping) -> torc
 def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor, mapping,
                 B: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(cs (B, T, n_cs), us_if (B, T, n_r)) float64 of every trial, as the torch path builds them
-    per trial (TaskMapping.cs and .us)."""
+    per trial (TaskMapping.cs and .us; go/no-go: |outcome| for the go and the no-go column,
+    zltorch.fit.zl_gng)."""
     tp = params.as_tensors(B, torch.float64)
     cues = data.cues[agent_subject]
     T = cues.shape[1]
     cs = trial_cs(params, cues, data.n_cues, mapping)
-    us = mapping.us(data.outcomes[agent_subject].to(torch.float64).reshape(-1),
-                    tp.us_intensity.detach()[:, None].expand(B, T).reshape(-1)).reshape(B, T)
+    outc = data.outcomes[agent_subject].to(torch.float64)
+    us_int = tp.us_intensity.detach()[:, None].expand(B, T)
+    if data.task == "gng":
+        return cs, us_magnitude(outc, us_int)[:, :, None].expand(B, T, 2).contiguous()
+    us = mapping.us(outc.reshape(-1), us_int.reshape(-1)).reshape(B, T)
     return cs, us[:, :, None].expand(B, T, data.n_responses).contiguous()
+
+
+def _choices(data: ChoiceData, agent_subject: torch.Tensor) -> dict:
+    """The kernel's choice, go/no-go flag and per-trial US mode for the data's task."""
+    resp = data.responses[agent_subject]
+    if data.task == "gng":
+        return dict(choice=network_choices(resp), go_nogo=True,
+                    trial_aversive=trial_aversive(data.cues[agent_subject]))
+    return dict(choice=resp)
 
 
 def _per_agent(x, B: int) -> Optional[torch.Tensor]:
@@ -112,12 +130,12 @@ def _per_agent(x, B: int) -> Optional[torch.Tensor]:
 
 
 def _ints(params: ZLParams, B: int, T: int, n_cs: int, n_r: int, K: int, aversive: bool,
-          simulate: bool, has_lapse: bool, rule: str) -> dict:
+          simulate: bool, has_lapse: bool, rule: str, go_nogo: bool) -> dict:
     return dict(B=B, T=T, n_cs=n_cs, n_r=n_r, S=params.move_steps, cs_steps=params.cs_steps,
                 resp_steps=params.response_steps, us_steps=params.us_steps,
                 trace_reset_move=params.trace_reset == "move", clip=params.w_bound == "clip",
                 aversive=aversive, K=K, simulate=simulate, has_lapse=has_lapse,
-                rule=fit_kernel.RULES[rule])
+                rule=fit_kernel.RULES[rule], go_nogo=go_nogo)
 
 
 @dataclass
@@ -142,8 +160,10 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
          cs: torch.Tensor, us_if: torch.Tensor, choice: torch.Tensor, mask: torch.Tensor,
          n_cs: int, aversive: bool, relax: Relaxation, scores: bool,
          u: Optional[torch.Tensor] = None, rule: str = "softmax",
-         fire_step: Optional[torch.Tensor] = None) -> FusedPass:
-    B, T, n_r = us_if.shape
+         fire_step: Optional[torch.Tensor] = None, go_nogo: bool = False,
+         trial_aversive: Optional[torch.Tensor] = None) -> FusedPass:
+    B, T, n_u = us_if.shape
+    n_r = n_u - int(go_nogo)      # go/no-go: one neuron; us_if's last column is the no-go's
     f64 = torch.float64
     tp = params.as_tensors(B, f64)
     table = torch.stack([getattr(tp, n).detach().to(f64) for n in KERNEL_PARAMS]).contiguous()
@@ -163,8 +183,11 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
         cs=cs.to(f64).contiguous(), us_if=us_if.to(f64).contiguous(), choice=choice,
         mask=mask.to(torch.bool).contiguous(),
         u=None if u is None else u.to(f64).contiguous(),
-        fire_step=None if fire_step is None else fire_step.to(torch.long).contiguous(), **out)
-    ints = _ints(params, B, T, n_cs, n_r, K, aversive, u is not None, lapse is not None, rule)
+        fire_step=None if fire_step is None else fire_step.to(torch.long).contiguous(),
+        trial_aversive=(None if trial_aversive is None
+                        else trial_aversive.to(torch.uint8).contiguous()), **out)
+    ints = _ints(params, B, T, n_cs, n_r, K, aversive, u is not None, lapse is not None, rule,
+                 go_nogo)
     fit_kernel.fit_pass(ints, relax.omega_temperature, tensors)
     return FusedPass(names=names, choice=choice, **out)
 
@@ -208,10 +231,11 @@ def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: Choic
     names = _grad_names(params)
     cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
     run_kwargs = dict(params=params, names=names, cs=cs, us_if=us_if,
-                      choice=data.responses[agent_subject], mask=data.mask[agent_subject],
+                      mask=data.mask[agent_subject],
                       n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax,
                       rule=rule,
-                      fire_step=None if firing_steps is None else firing_steps[agent_subject])
+                      fire_step=None if firing_steps is None else firing_steps[agent_subject],
+                      **_choices(data, agent_subject))
     rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     grad_inputs = [getattr(tp, n) for n in names]
     needs = torch.is_grad_enabled() and (rule_param.requires_grad
@@ -244,20 +268,24 @@ def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
     cs, us_if = task_inputs(params, data, agent_subject, mapping, B)
     rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     return _run(params, tuple(names), rule_param, lapse, cs, us_if,
-                data.responses[agent_subject], data.mask[agent_subject],
-                mapping.n_cs(data.n_cues), mapping.aversive, relax, scores=True, rule=rule)
+                mask=data.mask[agent_subject], n_cs=mapping.n_cs(data.n_cues),
+                aversive=mapping.aversive, relax=relax, scores=True, rule=rule,
+                **_choices(data, agent_subject))
 
 
 @torch.no_grad()
 def fused_simulate(params: ZLParams, rule_param: torch.Tensor, lapse: Optional[torch.Tensor],
                    cs: torch.Tensor, us_if: torch.Tensor, u: torch.Tensor, *, aversive: bool,
-                   relax: Relaxation, rule: str = "softmax") -> FusedPass:
+                   relax: Relaxation, rule: str = "softmax", go_nogo: bool = False,
+                   trial_aversive: Optional[torch.Tensor] = None) -> FusedPass:
     """Simulate B agents through T trials: the choice is drawn from the rule with the uniform
     ``u`` (B, T) (softmax: at the decision step; ZL rule: the firing step and the response
     together); the US is us_if[b, t, choice].  cs (B, T, n_cs), us_if (B, T, n_r).  Returns the
-    FusedPass (``choice`` the drawn choices, ``response_step`` their firing steps)."""
-    B, T, n_r = us_if.shape
+    FusedPass (``choice`` the drawn choices, ``response_step`` their firing steps).  go_nogo:
+    one response neuron, us_if (B, T, 2) the US of a go and of a no-go, choice -1 a no-go;
+    trial_aversive (B, T) bool: Eq. 9's US mode per trial (zltorch.fit.zl_gng)."""
+    B, T = us_if.shape[:2]
     rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     return _run(params, (), rule_param, lapse, cs, us_if, torch.zeros(B, T, dtype=torch.long),
                 torch.ones(B, T, dtype=torch.bool), cs.shape[2], aversive, relax, scores=False,
-                u=u, rule=rule)
+                u=u, rule=rule, go_nogo=go_nogo, trial_aversive=trial_aversive)

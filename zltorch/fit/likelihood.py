@@ -48,6 +48,7 @@ from ..params import ZLParams
 from .choices import ChoiceData
 from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported, trial_cs
 from .zl_backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
+from .zl_gng import is_gng, network_choices, trial_aversive, us_magnitude
 from .zl_rule import lapse_mix, zl_rule_move
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
     DEFAULT_FIT,
@@ -131,6 +132,10 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     if choice_rule == "zl" and n_r != 2:
         raise ValueError(f"ZL's choice rule is implemented for two responses; the data have "
                          f"{n_r} (use choice_rule='softmax')")
+    gng = is_gng(data)   # one response neuron; its not firing is the no-go (zltorch.fit.zl_gng)
+    if gng and choice_rule != "zl":
+        raise ValueError("go/no-go data need choice_rule='zl': the network's no-go is not "
+                         "firing, which the softmax stand-in does not score")
     tensors = (rule_param, lapse, data.outcomes,
                *(v for v in params.numeric().values() if isinstance(v, torch.Tensor)))
     if choose_backend(backend, params, data, mapping, relax, tensors, choice_rule) == "fused":
@@ -139,7 +144,7 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
                                     firing_steps=firing_steps)
     tp = params.as_tensors(B, dtype)
     n_cs = mapping.n_cs(data.n_cues)
-    state = initial_state(B, n_cs, n_r, params, dtype=dtype)
+    state = initial_state(B, n_cs, 1 if gng else n_r, params, dtype=dtype)
     resp = data.responses[agent_subject]
     outc = data.outcomes[agent_subject].to(dtype)
     cues = data.cues[agent_subject]
@@ -149,7 +154,16 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         choice = resp[:, t]
         cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
         us = mapping.us(outc[:, t], tp.us_intensity)
-        if choice_rule == "zl":
+        if gng:
+            log_p, _, new_state = zl_rule_move(params, tp, state, cs,
+                                               us_magnitude(outc[:, t], tp.us_intensity),
+                                               network_choices(choice),
+                                               trial_aversive(cues[:, t]), relax, rule_param,
+                                               None if firing_steps is None
+                                               else firing_steps[agent_subject][:, t],
+                                               go_nogo=True)
+            chosen = lapse_mix(log_p, lapse, 2)
+        elif choice_rule == "zl":
             obs = None if firing_steps is None else firing_steps[agent_subject][:, t]
             log_p, _, new_state = zl_rule_move(params, tp, state, cs, us, choice,
                                                mapping.aversive, relax, rule_param, obs)

@@ -22,7 +22,8 @@ from typing import Mapping, Optional, Sequence
 import torch
 
 from ..kernels.fit import fit_available
-from .choices import ChoiceData
+from .choices import ChoiceData, choice_data_from_tensors
+from .fused import fused_simulate, trial_cs
 from .likelihood import (
     DEFAULT_RELAX,
     FIT_SPACE,
@@ -34,23 +35,26 @@ from .likelihood import (
     zl_trial_logprobs,
 )
 from .models import MODELS, ChoiceModel
-from .tasks import BanditDesign, ReversalDesign
+from .tasks import BanditDesign, GngDesign, ReversalDesign
+from .zl_gng import trial_aversive, us_magnitude
 from .zl_newton import score_fgh
 from .zl_space import check_names
 
-__all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table"]
+__all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table",
+           "simulate_zl_gng"]
 
 
 class ZLModel(ChoiceModel):
     """The relaxed ZL network with one choice rule ("zl" or "softmax") as a ChoiceModel."""
 
-    tasks = ("bandit", "reversal")
 
     def __init__(self, rule: str = "zl", names: Optional[Sequence[str]] = None,
                  mapping: TaskMapping = TaskMapping(), base=FITTING_BASE):
         names = check_names(names if names is not None else default_fit(rule), rule)
         self.rule, self.mapping, self.base = rule, mapping, base
         self.name = "zl" if rule == "zl" else "zl_softmax"
+        # go/no-go: the no-go is the network not firing, which only ZL's own rule scores
+        self.tasks = ("bandit", "reversal", "gng") if rule == "zl" else ("bandit", "reversal")
         self.dims = {n: FIT_SPACE[n] for n in names}
 
     @staticmethod
@@ -67,10 +71,12 @@ class ZLModel(ChoiceModel):
                             trial_mask)
 
     def check_data(self, data: ChoiceData) -> None:
+        if data.task == "gng" and self.rule != "zl":
+            raise ValueError(f"model {self.name!r} does not apply to go/no-go data: the "
+                             f"network's no-go is not firing, which ZL's own rule ('zl') scores")
         if data.task not in self.tasks:
             raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, not "
-                             f"{data.task!r} (go/no-go needs a network that learns from both "
-                             f"rewards and losses: not implemented)")
+                             f"{data.task!r}")
         if self.rule == "zl" and data.n_responses != 2:
             raise ValueError(f"model 'zl' (ZL's own choice rule) needs two responses; the data "
                              f"have {data.n_responses} (use 'zl_softmax')")
@@ -91,11 +97,16 @@ class ZLModel(ChoiceModel):
                  dtype: torch.dtype = torch.float64) -> ChoiceData:
         if isinstance(design, ReversalDesign) and design.criterion is not None:
             raise ValueError("ZL simulation takes a fixed reversal schedule, not a criterion")
-        if not isinstance(design, (BanditDesign, ReversalDesign)):
-            raise ValueError(f"model {self.name!r} simulates the bandit and reversal tasks, "
-                             f"not {design.task!r}")
+        if not isinstance(design, (BanditDesign, ReversalDesign, GngDesign)):
+            raise ValueError(f"model {self.name!r} simulates the bandit, reversal and go/no-go "
+                             f"tasks, not {design.task!r}")
         S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
         v = self._values(values, S, dtype)
+        if isinstance(design, GngDesign):
+            if self.rule != "zl":
+                raise ValueError(f"model {self.name!r} does not simulate go/no-go (use 'zl')")
+            return simulate_zl_gng(v, design, generator, base=self.base, mapping=self.mapping,
+                                   relax=DEFAULT_RELAX)
         sim = simulate_zl_bandit(v, reward_table(design, S), design.n_trials,
                                  generator=generator, base=self.base, mapping=self.mapping,
                                  win=design.win, loss=design.loss, choice_rule=self.rule)
@@ -123,6 +134,48 @@ class _ScoreGradFn:
         th = theta.reshape(-1, k)
         f, g, _ = self.fgh(th, torch.arange(self.B).repeat(th.shape[0] // self.B))
         return -f.reshape(*lead, self.B), -g.reshape(*lead, self.B, k)
+
+
+@torch.no_grad()
+def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.Generator],
+                    *, base, mapping, relax) -> ChoiceData:
+    """B agents of the ZL network (ZL's own rule, one neuron) on ``design``; values {name: (B,)}.
+
+    Draws, in this order: each agent's cue order (``design.start``), then per trial the outcome
+    of a go and of a no-go with one uniform (the better outcome if u < p of that action), then
+    the uniforms of the choices. The moves run in the compiled kernel (one call), which draws
+    the firing step and the go/no-go from the rule. Returns gng ChoiceData (1 go, 0 no-go; the
+    realised outcome)."""
+    if not fit_available():
+        raise ValueError("simulating ZL on go/no-go needs the compiled kernel "
+                         "(zltorch.kernels.fit.fit_available() is False)")
+    B = next(iter(values.values())).shape[0]
+    values = dict(values)
+    values.setdefault("choice_noise", torch.full((B,), FIT_SPACE["choice_noise"].default,
+                                                 dtype=torch.float64))
+    params, noise_sd, lapse = zl_params_from_values(values, base, "zl")
+    run = design.start(B, generator)
+    cues = run.cues                                                    # (B, T)
+    T = cues.shape[1]
+    correct = torch.tensor(design.CORRECT)[cues]
+    better = torch.tensor([o[0] for o in design.OUTCOMES], dtype=torch.float64)[cues]
+    worse = torch.tensor([o[1] for o in design.OUTCOMES], dtype=torch.float64)[cues]
+    u_out = torch.rand(B, T, generator=generator, dtype=torch.float64)
+    p_go = torch.where(correct == 1, design.p_correct, 1.0 - design.p_correct)
+    out_go = torch.where(u_out < p_go, better, worse)
+    out_nogo = torch.where(u_out < 1.0 - p_go, better, worse)
+    u = torch.rand(B, T, generator=generator, dtype=torch.float64)
+    tp = params.as_tensors(B, torch.float64)
+    us_int = tp.us_intensity.detach()[:, None]
+    us_if = torch.stack([us_magnitude(out_go, us_int), us_magnitude(out_nogo, us_int)], dim=2)
+    cs = trial_cs(params, cues, design.n_cues, mapping)
+    res = fused_simulate(params, noise_sd, lapse, cs, us_if, u, aversive=False, relax=relax,
+                         rule="zl", go_nogo=True, trial_aversive=trial_aversive(cues))
+    go = res.choice >= 0
+    outcome = torch.where(go, out_go, out_nogo)
+    return choice_data_from_tensors(go.long(), outcome, 2, cues=cues,
+                                    subjects=[f"sim{i}" for i in range(B)], task="gng",
+                                    n_cues=design.n_cues)
 
 
 def reward_table(design, S: int) -> torch.Tensor:

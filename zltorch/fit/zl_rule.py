@@ -22,7 +22,12 @@ probability of each response follows exactly:
 left: the move fires at the most probable step given the choice, argmax_t of the terms above
 (the forced response counted at step L), and runs on from there. docs/fitting.md states this.
 
-Two responses (the bandit and reversal tasks); the kernel (``rule = 1`` in
+**Go/no-go** (one response neuron, the go; the extension of docs/model.md): it fires at step t
+with q(t) = Φ((Y - μ)/s); nothing is forced at the end of the window, and not firing is the
+no-go, of probability S_{L+1}; a no-go's US starts when a response at the last CS step would
+have had it.
+
+Two responses (the bandit and reversal tasks) or one (go/no-go); the kernel (``rule = 1`` in
 ``zltorch/kernels/zl_fit_body.h``) computes the same terms with forward-mode derivatives, and
 ``tests/test_zl_rule.py`` checks the two against each other and :func:`bvn_upper` against SciPy.
 """
@@ -72,10 +77,13 @@ def bvn_upper(h: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
 
 def zl_rule_terms(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor, choice: torch.Tensor
                   ) -> tuple[torch.Tensor, torch.Tensor]:
-    """One step of the rule for B agents with two responses: (log q_c, log of the probability
-    that nothing fires), each (B,). y (B, 2), mu, s (B,), choice (B,) long."""
-    a = (mu[:, None] - y) / s[:, None]                                   # (B, 2)
+    """One step of the rule for B agents with two responses or one: (log q_c, log of the
+    probability that nothing fires), each (B,). y (B, 2) or (B, 1), mu, s (B,), choice (B,)
+    long (one response: q is that of firing, whatever ``choice``)."""
+    a = (mu[:, None] - y) / s[:, None]                                   # (B, n_r)
     log_none = torch.special.log_ndtr(a).sum(dim=1)
+    if y.shape[1] == 1:
+        return torch.special.log_ndtr(-a[:, 0]), log_none
     yc = y.gather(1, choice[:, None])[:, 0]
     yo = y.gather(1, (1 - choice)[:, None])[:, 0]
     h = (mu - yc) / s
@@ -87,17 +95,20 @@ def zl_rule_terms(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor, choice: to
 
 
 def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: torch.Tensor,
-                 choice: torch.Tensor, aversive: bool, relax, noise_sd: torch.Tensor,
-                 fire_obs: Optional[torch.Tensor] = None
+                 choice: torch.Tensor, aversive, relax, noise_sd: torch.Tensor,
+                 fire_obs: Optional[torch.Tensor] = None, go_nogo: bool = False
                  ) -> tuple[torch.Tensor, torch.Tensor, ZLState]:
     """One trial for B agents: (log P(choice) (B,), the firing step (B,), the state after the
     move). Pass 1 runs the CS window with nothing fired (zl_step with no response allowed);
     pass 2 the move, firing ``choice`` at the most probable step given it, or where
     ``fire_obs`` (B,) long is >= 0 at that observed step (a response time), whose joint
-    probability with the choice is then the likelihood."""
+    probability with the choice is then the likelihood. ``go_nogo``: one response neuron,
+    ``choice`` 0 (go) or -1 (no-go: nothing fires, firing step -1). aversive: a bool, or (B,)
+    bool tensor of the trial's US mode."""
     B, n_r = state.batch_size, state.n_responses
-    if n_r != 2:
-        raise ValueError(f"the ZL choice rule is implemented for two responses (got {n_r})")
+    if n_r != (1 if go_nogo else 2):
+        raise ValueError(f"the ZL choice rule is implemented for two responses, or one with "
+                         f"go_nogo (got {n_r}, go_nogo={go_nogo})")
     dt = state.t_us.dtype
     L = params.cs_steps - 1
     start = state.reset_traces() if params.trace_reset == "move" else state
@@ -110,8 +121,9 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
         log_q, log_none = zl_rule_terms(out.y, tp.mu, noise_sd, choice)
         log_terms.append(log_surv + log_q)
         log_surv = log_surv + log_none
-    forced = log_surv - math.log(n_r)
-    log_terms[L] = torch.logaddexp(log_terms[L], forced)
+    if not go_nogo:
+        forced = log_surv - math.log(n_r)
+        log_terms[L] = torch.logaddexp(log_terms[L], forced)
     terms = torch.stack(log_terms, dim=1)                                # (B, L + 1)
     log_p = torch.logsumexp(terms, dim=1)
     fire_at = terms.detach().argmax(dim=1)
@@ -120,12 +132,17 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
         joint = terms.gather(1, fire_obs.clamp(min=0)[:, None])[:, 0]
         log_p = torch.where(known, joint, log_p)
         fire_at = torch.where(known, fire_obs, fire_at)
+    if go_nogo:
+        nogo = choice < 0
+        log_p = torch.where(nogo, log_surv, log_p)
+        fire_at = torch.where(nogo, torch.full_like(fire_at, -1), fire_at)
     us_if = us.to(dt)[:, None].expand(B, n_r)
     rand_move = MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dt),
                            pick=torch.zeros(params.move_steps, B, dtype=torch.long),
-                           random_move=torch.ones(B, dtype=torch.bool), random_response=choice)
+                           random_move=torch.ones(B, dtype=torch.bool),
+                           random_response=choice.clamp(min=0))
     res = _torch_move(params, state, cs, us_if, rand_move, aversive=aversive, relax=relax,
-                      fire_at=fire_at)
+                      fire_at=fire_at, us_no_response=us.to(dt) if go_nogo else None)
     return log_p, fire_at, res.state
 
 

@@ -22,10 +22,10 @@ RULES = {"softmax": 0, "zl": 1}
 
 _INT_FIELDS = ("B", "T", "n_cs", "n_r", "S", "cs_steps", "resp_steps", "us_steps",
                "trace_reset_move", "clip", "aversive", "K", "simulate", "has_lapse", "rule",
-               "ftz", "nthreads")
+               "go_nogo", "ftz", "nthreads")
 _PTR_FIELDS = ("tan_rows", "params", "rule_param", "lapse", "in_t_cs", "in_t_us", "in_t_r",
                "in_vx", "in_w", "in_r_active", "in_r_left", "cs", "us_if", "choice", "mask", "u",
-               "fire_step",
+               "fire_step", "trial_aversive",
                "logp", "score", "response_step", "margin", "y_star", "out_t_cs", "out_t_us",
                "out_t_r", "out_vx", "out_w", "out_r_active", "out_r_left")
 

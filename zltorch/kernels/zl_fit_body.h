@@ -34,6 +34,11 @@
  * order, so the firing step is drawn too), the US is us_if[b, t, choice], and the drawn choices
  * are written into ``choice``.
  *
+ * ``go_nogo`` (ZL rule, one response neuron): not firing in the CS window is the other choice
+ * (choice -1, probability S_L+1; no forced response), whose US (us_if column n_r) starts when a
+ * response at the last CS step would have had it.  ``trial_aversive`` gives Eq. 9's US mode per
+ * trial (the go/no-go extension of docs/model.md: win cues appetitive, avoid cues aversive).
+ *
  * Computed in float64 (the Python side converts float32 inputs); agents are vectorised in the
  * lanes of ZV as in the move kernel.
  */
@@ -43,7 +48,7 @@
 /* Must match _FitArgs in zltorch/kernels/fit.py (8-byte fields). */
 typedef struct {
     int64_t B, T, n_cs, n_r, S, cs_steps, resp_steps, us_steps;
-    int64_t trace_reset_move, clip, aversive, K, simulate, has_lapse, rule, ftz, nthreads;
+    int64_t trace_reset_move, clip, aversive, K, simulate, has_lapse, rule, go_nogo, ftz, nthreads;
     double omega_temperature;       /* 0: the exact step of Eq. 9's coefficient at Omega */
     const int64_t *tan_rows;        /* (K,) kernel rows (ZP_*) that carry tangents */
     const double *params;           /* (ZP_COUNT, B) */
@@ -52,11 +57,13 @@ typedef struct {
     const double *in_t_cs, *in_t_us, *in_t_r, *in_vx, *in_w;  /* agent-major initial state */
     const int64_t *in_r_active, *in_r_left;
     const double *cs;               /* (B, T, n_cs) CS intensities of each trial */
-    const double *us_if;            /* (B, T, n_r) US intensity if response j is executed */
+    const double *us_if;            /* (B, T, n_r + go_nogo) US intensity if response j is
+                                     * executed (go_nogo: column n_r, if none is) */
     int64_t *choice;                /* (B, T) 0-based; read (fit) or written (simulate) */
     const uint8_t *mask;            /* (B, T) real trials; others leave the state unchanged */
     const double *u;                /* (B, T) uniforms (simulate) or NULL */
     const int64_t *fire_step;       /* (B, T) observed firing steps (ZL rule; -1 unknown) or NULL */
+    const uint8_t *trial_aversive;  /* (B, T) Eq. 9's US mode per trial, or NULL: ``aversive`` */
     double *logp;                   /* (B, T) out, 0 where not mask */
     double *score;                  /* (B, T, K + 2) out or NULL: d logp / d(theta_k), rule, lapse */
     int64_t *response_step;         /* (B, T) out: t* (-1 where not mask) */
@@ -111,7 +118,8 @@ static double zf_Phi1(double x) { return 0.5 * erfc(-x * M_SQRT1_2); }
 typedef struct {
     ZFV beta, eps, xi, nu, sigma, mu, kappa, eta_i, eta_d, psi, omega, lp, ln, vus, vmax, wmax, phi;
     ZFV one_m_eps, one_m_beta, lam_b, lam_a;
-    double s_lb, s_la, otemp;
+    ZFV s_lb, s_la; /* d lam_b / d lambda_pos, d lam_a / d lambda_neg: +-1 */
+    double otemp;
     /* u_X[k] = 1 where tangent k is the kernel row X (scalars, the same for every lane) */
     double u_beta[ZF_MAX_K], u_eps[ZF_MAX_K], u_xi[ZF_MAX_K], u_nu[ZF_MAX_K], u_sigma[ZF_MAX_K];
     double u_mu[ZF_MAX_K], u_kappa[ZF_MAX_K], u_etai[ZF_MAX_K], u_etad[ZF_MAX_K];
@@ -368,7 +376,7 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
         const ZFM below = o->p < P->omega;
         coef = FSEL(below, P->lam_b, P->lam_a);
         for (int k = 0; k < K; k++)
-            dcoef[k] = FSEL(below, zero + P->s_lb * P->u_lp[k], zero + P->s_la * P->u_ln[k]);
+            dcoef[k] = FSEL(below, P->s_lb * P->u_lp[k], P->s_la * P->u_ln[k]);
     }
     const ZFV gain = P->phi * coef;
     const double inv_nr = 1.0 / (double)NR;
@@ -527,6 +535,42 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
     for (int k = 0; k <= K; k++) dlq[k] = FSEL(Lc > 1e-300, dLc[k] / Lc_pos, zero);
 }
 
+/* log Phi(x) and phi(x) / Phi(x), with the asymptotes where Phi(x) underflows (x < about -37):
+ * log Phi(x) ~ -x^2/2 - log(-x) - log sqrt(2 pi), phi / Phi ~ -x */
+static inline __attribute__((always_inline)) void zf_logPhi(ZFV x, ZFV *lP, ZFV *mills)
+{
+    const ZFV one = (ZFV){0} + 1.0;
+    const ZFV Px = zf_Phi(x);
+    const ZFM fine = Px > 1e-300;
+    const ZFV Pf = FSEL(fine, Px, one);
+    *lP = zf_log(Pf);
+    *mills = FSEL(fine, zf_phi(x) / Pf, -x);
+    if (!zf_all(fine))
+        *lP = FSEL(fine, *lP, -0.5 * x * x - zf_log(zf_abs(x)) - 0.91893853320467274178);
+}
+
+/* One step of the ZL rule for one response neuron (go/no-go): it fires if Y + s eps > mu, so
+ * with a = (mu - Y)/s: log q = log Phi(-a) (fires), log survival = log Phi(a), and their
+ * tangents (K parameters, then s); q[0] the probability of firing (simulation). */
+static inline __attribute__((always_inline)) void zf_zl_terms1(
+    const zf_par *P, const zf_step *o, ZFV s, const int K, ZFV *lq, ZFV *dlq, ZFV *ls, ZFV *dls,
+    ZFV *q)
+{
+    const ZFV a = (P->mu - o->y[0]) / s;
+    ZFV da[ZF_MAX_K + 1];
+    for (int k = 0; k < K; k++) da[k] = (P->u_mu[k] - o->dy[0][k]) / s;
+    da[K] = -a / s;
+    ZFV m_pos, m_neg;
+    zf_logPhi(a, ls, &m_pos);
+    zf_logPhi(-a, lq, &m_neg);
+    for (int k = 0; k <= K; k++) {
+        dls[k] = m_pos * da[k];
+        dlq[k] = -m_neg * da[k];
+    }
+    q[0] = zf_Phi(-a);
+    q[1] = (ZFV){0};
+}
+
 /* The lapse mixture of either rule: log P = log[(1 - lapse) p + lapse / n_r] from log p and p,
  * with wgt = d log P / d log p and dlap = d log P / d lapse. */
 static inline __attribute__((always_inline)) void zf_lapse(ZFV logp, ZFV p, ZFV lapse, int NR,
@@ -569,11 +613,12 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
 #undef PAR
     P.one_m_eps = one - P.eps;
     P.one_m_beta = one - P.beta;
-    /* lam_below, lam_above of Eq. 9 (zl_step) and the signs of their derivatives */
+    /* lam_below, lam_above of Eq. 9 (zl_step) and the signs of their derivatives (set per trial
+     * below where the US mode is given per trial) */
     P.lam_b = A->aversive ? P.lp : -P.lp;
     P.lam_a = A->aversive ? -P.ln : P.ln;
-    P.s_lb = A->aversive ? 1.0 : -1.0;
-    P.s_la = A->aversive ? -1.0 : 1.0;
+    P.s_lb = zero + (A->aversive ? 1.0 : -1.0);
+    P.s_la = zero + (A->aversive ? -1.0 : 1.0);
     P.otemp = A->omega_temperature;
     P.clip = (int)A->clip;
     P.resp_steps = resp_steps;
@@ -589,6 +634,9 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     const ZFV rpar = FLD(A->rule_param + b0, 1, nb); /* temperature, or the noise sd s */
     const ZFV lapse = A->has_lapse ? FLD(A->lapse + b0, 1, nb) : zero;
     const double log_nr = log((double)NR);
+    const int GNG = (int)A->go_nogo; /* one response neuron; not firing is the other choice */
+    const int NU = NR + GNG;          /* columns of us_if */
+    const int NOPT = NR + GNG;        /* choices the lapse spreads over */
 
     zf_state st, old = {0}, pre = {0}; /* zeroed: zf_copy selects over every lane */
     for (int i = 0; i < NCS; i++) {
@@ -634,13 +682,24 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             }
             continue;
         }
-        ZFV csv[ZL_MAX_CS], usif[ZL_MAX_R], nocs[ZL_MAX_CS];
+        ZFV csv[ZL_MAX_CS], usif[ZL_MAX_R + 1], nocs[ZL_MAX_CS];
         for (int i = 0; i < NCS; i++) {
             csv[i] = FLD(A->cs + (b0 * T + tt) * NCS + i, T * NCS, nb);
             nocs[i] = zero;
         }
-        for (int j = 0; j < NR; j++)
-            usif[j] = FLD(A->us_if + (b0 * T + tt) * NR + j, T * NR, nb);
+        for (int j = 0; j < NU; j++)
+            usif[j] = FLD(A->us_if + (b0 * T + tt) * NU + j, T * NU, nb);
+        if (A->trial_aversive) { /* this trial's US mode (Eq. 9's signs), lane by lane */
+            int64_t tmp[ZFW];
+            for (int l = 0; l < ZFW; l++)
+                tmp[l] = A->trial_aversive[(b0 + (l < nb ? l : 0)) * T + tt] ? -1 : 0;
+            ZFM av;
+            memcpy(&av, tmp, sizeof av);
+            P.lam_b = FSEL(av, P.lp, -P.lp);
+            P.lam_a = FSEL(av, -P.ln, P.ln);
+            P.s_lb = FSEL(av, one, -one);
+            P.s_la = FSEL(av, -one, one);
+        }
         ZFM chosen = izero, tobs = iminus1;
         ZFV uu = zero;
         if (A->fire_step) tobs = ZLF(zldi)(A->fire_step + b0 * T + tt, T, nb);
@@ -674,7 +733,11 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K);
                 ZFV lq, dlq[ZF_MAX_K + 1], ls, dls[ZF_MAX_K + 1], q2[2];
                 zf_dy(&pre, &o, NCS, NR, K);
-                zf_zl_terms(&P, &o, rpar, chosen, K, (int)A->simulate, &lq, dlq, &ls, dls, q2);
+                if (NR == 1)
+                    zf_zl_terms1(&P, &o, rpar, K, &lq, dlq, &ls, dls, q2);
+                else
+                    zf_zl_terms(&P, &o, rpar, chosen, K, (int)A->simulate, &lq, dlq, &ls, dls,
+                                q2);
                 lw[t] = lsurv + lq;
                 for (int k = 0; k <= K; k++) dlw[t][k] = dlsurv[k] + dlq[k];
                 qall[t][0] = q2[0];
@@ -683,8 +746,9 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 for (int k = 0; k <= K; k++) dlsurv[k] = dlsurv[k] + dls[k];
                 zf_step_b(&P, &pre, &o, izero, izero, NCS, NR, K);
             }
-            /* the forced response at the last CS step: log(S_L+1 / n_r), merged into step L */
-            {
+            /* the forced response at the last CS step: log(S_L+1 / n_r), merged into step L
+             * (go/no-go: none; not firing is the no-go, of probability S_L+1) */
+            if (!GNG) {
                 const int L = cs_steps - 1;
                 const ZFV lf = lsurv - log_nr;
                 const ZFV mx = FSEL(lf > lw[L], lf, lw[L]), mn = FSEL(lf > lw[L], lw[L], lf);
@@ -699,7 +763,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 ZFV cum = zero, surv = one;
                 ZFM done = izero, fstep = izero + (cs_steps - 1), fch = izero;
                 for (int t = 0; t < cs_steps; t++) {
-                    for (int j = 0; j < 2; j++) {
+                    for (int j = 0; j < NR; j++) {
                         cum = cum + surv * qall[t][j];
                         const ZFM hit = ~done & (uu < cum);
                         fstep = FSELI(hit, izero + t, fstep);
@@ -708,10 +772,14 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                     }
                     surv = surv * (one - qall[t][0] - qall[t][1]);
                 }
-                /* the forced response: uniform over the remaining mass */
-                const ZFV rest = (uu - cum) / FSEL(surv > 0, surv, one);
-                const ZFM forced_ch = FSELI(rest * (double)NR >= one, izero + 1, izero);
-                fch = FSELI(done, fch, forced_ch);
+                if (GNG) { /* nothing fired: no-go (-1), never fires */
+                    fch = FSELI(done, fch, iminus1);
+                    fstep = FSELI(done, fstep, iminus1);
+                } else { /* the forced response: uniform over the remaining mass */
+                    const ZFV rest = (uu - cum) / FSEL(surv > 0, surv, one);
+                    const ZFM forced_ch = FSELI(rest * (double)NR >= one, izero + 1, izero);
+                    fch = FSELI(done, fch, forced_ch);
+                }
                 choice = fch;
                 fire_at = fstep;
                 /* the likelihood of the drawn choice is not needed when simulating */
@@ -747,8 +815,16 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                     best = FSELI(known, tobs, best);
                     second = FSEL(known, zero - INFINITY, second);
                 }
+                if (GNG) { /* a no-go (choice -1): nothing fired in the window, S_L+1 */
+                    const ZFM nogo = chosen < 0;
+                    logpc = FSEL(nogo, lsurv, logpc);
+                    for (int k = 0; k <= K; k++) dl[k] = FSEL(nogo, dlsurv[k], dl[k]);
+                    best = FSELI(nogo, iminus1, best);
+                    second = FSEL(nogo, zero - INFINITY, second);
+                    mx = FSEL(nogo, zero + INFINITY, mx);
+                }
                 ZFV logP = logpc, wgt = one, dlap = zero;
-                if (A->has_lapse) zf_lapse(logpc, FEXP(logpc), lapse, NR, &logP, &wgt, &dlap);
+                if (A->has_lapse) zf_lapse(logpc, FEXP(logpc), lapse, NOPT, &logP, &wgt, &dlap);
                 lpt = logP;
                 for (int k = 0; k < K; k++) sc[k] = wgt * dl[k];
                 sc[K] = wgt * dl[K];
@@ -839,6 +915,11 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 usv = FSEL(trig, uv, usv);
                 us_start = FSELI(trig, izero + (t + 1 + resp_steps), us_start);
                 responded = responded | trig;
+            }
+            if (GNG && t == cs_steps - 1) { /* a no-go's outcome comes when a response made at
+                                             * the last CS step would have had it */
+                usv = FSEL(responded, usv, usif[NR]);
+                us_start = FSELI(responded, us_start, izero + (t + 1 + resp_steps));
             }
             zf_step_b(&P, &st, &o, trig, choice, NCS, NR, K);
         }
@@ -944,7 +1025,9 @@ int zl_fit_f64(const zf_args *A)
         if (A->tan_rows[k] < 0 || A->tan_rows[k] >= ZP_COUNT) return 3;
     if (A->simulate && !A->u) return 4;
     if (A->rule != 0 && A->rule != 1) return 5;
-    if (A->rule == 1 && (A->n_r != 2 || A->cs_steps > ZF_MAX_CS_STEPS)) return 6;
+    if (A->rule == 1 && (A->n_r != (A->go_nogo ? 1 : 2) || A->cs_steps > ZF_MAX_CS_STEPS))
+        return 6;
+    if (A->go_nogo && A->rule != 1) return 8;
     if (A->fire_step)
         for (int64_t i = 0; i < A->B * A->T; i++)
             if (A->fire_step[i] >= A->cs_steps) return 7;
