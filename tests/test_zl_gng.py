@@ -71,7 +71,8 @@ def test_simulated_go_rates_follow_the_likelihood():
     vals = {"lambda_pos": 0.3, "lambda_neg": 0.6, "psi": 0.999, "choice_noise": 0.3}
     vals = {k: torch.full((B,), v, dtype=torch.float64) for k, v in vals.items()}
     model = ZLModel("zl")
-    sim = model.simulate(vals, GngDesign(trials_per_cue=1), generator=torch.Generator().manual_seed(1))
+    sim = model.simulate(vals, GngDesign(trials_per_cue=1),
+                         generator=torch.Generator().manual_seed(1))
     one = {k: v[:1] for k, v in vals.items()}
     params, s, _ = zl_params_from_values(one, FITTING_BASE, "zl")
     first = sim.cues[:, 0]
