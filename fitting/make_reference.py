@@ -40,9 +40,7 @@ import numpy as np
 
 from zltorch import cli
 from zltorch.cli import arg
-
-TASKS = ("arena", "bandit", "reversal")
-BEST_ARM_FROM = ("auto", "column", "empirical")
+from zltorch.fit.choice_task import BEST_ARM_FROM, TASKS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -93,17 +91,20 @@ class Args:
                           "settings>.csv)", show_default=False)
     task: str = arg("arena", "arena: the arena engine (run_agents); bandit or reversal: simulate "
                     "relaxed-ZL subjects on a two-armed task (--set then takes the choice-model "
-                    "values, e.g. temperature=0.1, psi=0.9999)", choices=TASKS)
+                    "values, e.g. temperature=0.1, psi=0.9999); gng: ZL on go/no-go (ZL's own "
+                    "rule: --set choice_noise=...)", choices=TASKS)
     from_choices: str | None = arg(None, "write the success curve of this choice-data file "
-                                   "(docs/fitting_data.md; --task: bandit unless reversal)",
+                                   "(docs/fitting_data.md; --task: bandit unless reversal; "
+                                   "go/no-go files are detected)",
                                    show_default=False, metavar="DATA")
     best_arm_from: str = arg("auto", "choice data: the best arm from the file's 'best' column "
                              "(column), the subject's empirical win rates (empirical), or the "
                              "column if there is one (auto)", choices=BEST_ARM_FROM)
-    subjects: int = arg(20, "bandit/reversal: simulated subjects = n of the curve")
+    subjects: int = arg(20, "bandit/reversal/gng: simulated subjects = n of the curve")
     probs: str | None = arg(None, "bandit/reversal: reward probability of each arm (default when "
-                            "simulating: 0.8,0.2; recorded for --from-choices)",
-                            show_default=False)
+                            "simulating: 0.8,0.2); gng: the probability of the better outcome "
+                            "after the correct action (default 0.8); recorded for "
+                            "--from-choices", show_default=False)
     reversal_every: int | None = arg(None, "reversal: the arms' probabilities swap every N trials",
                                      show_default=False, metavar="N")
 
@@ -211,8 +212,11 @@ def from_choices(args: Args) -> int:
     task = "bandit" if args.task == "arena" else args.task
     data_path = Path(args.from_choices)
     try:
-        probs = parse_probs(args.probs) if args.probs else None
         data = load_choices(data_path)
+        gng = data.task == "gng" or task == "gng"
+        probs = parse_probs(args.probs, n_min=1 if gng else 2) if args.probs else None
+        if gng:
+            return _from_gng_choices(args, data, data_path, probs)
         best = None if args.best_arm_from == "empirical" else read_best_column(data_path, data)
         if best is None and args.best_arm_from == "column":
             raise ValueError(f"{data_path}: no column 'best' (--best-arm-from column)")
@@ -254,6 +258,44 @@ def from_choices(args: Args) -> int:
     return 0
 
 
+def _from_gng_choices(args: Args, data, data_path: Path, probs) -> int:
+    """--from-choices on go/no-go data: the cue-major success curve (zltorch.fit.choice_task)."""
+    from zltorch.fit.choice_task import gng_success_curve
+    from zltorch.fit.curves import save_curve
+
+    if data.task != "gng":
+        raise ValueError(f"{data_path}: --task gng, but the file is {data.task} data (no "
+                         f"'keyPressed' column)")
+    curve = gng_success_curve(data)
+    N = (int(curve.trials.max()) + 1) // 4
+    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / (
+        f"choices_{data_path.stem}.csv")
+    lines = [f"source: go/no-go choice data {data_path.name} ({data.n_subjects} subjects, up to "
+             f"{N} presentations per cue)",
+             "metric: successes = subjects whose k-th presentation of cue c got the cue's correct "
+             "action (go to win / go to avoid: go; the no-go cues: no-go), n = subjects with that "
+             f"presentation; row c * {N} + k (cue-major, hBayesDM's cue order)",
+             f"command: python fitting/make_reference.py --from-choices {data_path}"
+             + (f" --probs {args.probs}" if args.probs else ""),
+             "task: gng", f"trials per cue: {N}"]
+    if probs:
+        lines.append(f"probs: {probs[0]:g}")
+    lines.append(_stamp())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_curve(curve, out, comment="\n".join(lines))
+    print(f"wrote {out}: {len(curve)} rows (4 cues x {N}), {data.n_subjects} subjects, "
+          f"{_gng_summary(curve, N)}")
+    return 0
+
+
+def _gng_summary(curve, N: int) -> str:
+    """First-10 and last-10 presentation proportions, over the four cues."""
+    k, n, t = curve.successes, curve.n, curve.trials % N
+    first, last = t < min(10, N), t >= max(N - 10, 0)
+    return (f"first-10-presentation proportion {k[first].sum() / n[first].sum():.3f}, "
+            f"last-10 {k[last].sum() / n[last].sum():.3f}")
+
+
 def _choice_set(items) -> dict:
     """--set NAME=VALUE of the choice model: the temperature, lapse or a ZLParams field."""
     out = {}
@@ -269,34 +311,49 @@ def simulate_choices(args: Args) -> int:
     """--task bandit|reversal: simulate relaxed-ZL subjects, write choices, curve and JSON."""
     import torch
 
-    from zltorch.fit.choice_task import ChoiceDesign, parse_probs, simulate_successes, success_curve
+    from zltorch.fit.choice_task import (
+        ChoiceDesign,
+        gng_success_curve,
+        parse_probs,
+        simulate_successes,
+        success_curve,
+    )
     from zltorch.fit.curves import save_curve
-    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FIT_SPACE, FITTING_BASE
+    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FIT_SPACE, FITTING_BASE, GNG_TASK_SPACE
 
-    trials = args.trials or 100
+    gng = args.task == "gng"
+    trials = args.trials or (240 if gng else 100)
+    default_probs = "0.8" if gng else "0.8,0.2"
     try:
-        probs = parse_probs(args.probs or "0.8,0.2")
+        probs = parse_probs(args.probs or default_probs, n_min=1 if gng else 2)
         design = ChoiceDesign(args.task, probs, trials, args.reversal_every)
         changes = _choice_set(args.set)
         if args.subjects < 1:
             raise ValueError(f"--subjects {args.subjects}: expected >= 1")
-        net = {k: v for k, v in changes.items() if k not in ("temperature", "lapse")}
+        own = ("choice_noise", "lapse") if gng else ("temperature", "lapse")
+        if gng and "temperature" in changes:
+            raise ValueError("--set temperature: go/no-go uses ZL's own rule (choice_noise)")
+        net = {k: v for k, v in changes.items() if k not in own}
         base = FITTING_BASE.replace(**net)          # checks the names and ranges
-        for k in ("temperature", "lapse"):
+        for k in own:
             if k in changes:
                 lo, hi = FIT_SPACE[k].bounds
                 if not lo <= changes[k] <= hi:
                     raise ValueError(f"--set {k}={changes[k]:g} is outside {lo:g}..{hi:g}")
     except (ValueError, TypeError) as e:
         return cli.fail(PROG, e)
-    gen = {d.field: (changes.get(d.field, d.default) if d.field in CHOICE_TASK_SPACE.extra
-                     else float(getattr(base, d.field))) for d in CHOICE_TASK_SPACE}
+    space = GNG_TASK_SPACE if gng else CHOICE_TASK_SPACE
+    gen = {d.field: (changes.get(d.field, d.default) if d.field in space.extra
+                     else float(getattr(base, d.field))) for d in space}
     gen.update(changes)
     S = args.subjects
     values = {k: torch.full((S,), float(v), dtype=torch.float64) for k, v in gen.items()}
     t0 = time.perf_counter()
     data, _ = simulate_successes(values, design, args.seed)
     wall = time.perf_counter() - t0
+    if gng:
+        curve = gng_success_curve(data)
+        return _write_gng_simulated(args, data, curve, design, gen, changes, wall)
     best = design.best_arm()[None, :].expand(S, trials)
     curve = success_curve(data, best)
     tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
@@ -345,6 +402,56 @@ def simulate_choices(args: Args) -> int:
         indent=2) + "\n")
     print(f"wrote {out}, {choices_path.name}, {json_path.name}: {trials} trials, n={S}, "
           f"{_summary(curve)}, {wall:.1f} s")
+    return 0
+
+
+def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: dict,
+                         wall: float) -> int:
+    """--task gng: the curve, the choices in hBayesDM's gng format, the generating JSON."""
+    from zltorch.fit.curves import save_curve
+    from zltorch.fit.tasks import GngDesign, write_choices
+
+    S, T, N = data.n_subjects, design.trials, design.trials // 4
+    tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
+    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / (
+        f"zl_gng_p{design.probs[0]:g}{tag}_s{S}_t{T}_seed{args.seed}.csv")
+    choices_path = out.with_name(out.stem + "_choices.txt")
+    json_path = out.with_suffix(".json")
+    cmd = " ".join([f"python fitting/make_reference.py --task gng --probs {design.probs[0]:g}",
+                    f"--subjects {S}", f"--trials {T}", f"--seed {args.seed}"]
+                   + [f"--set {x}" for x in args.set])
+    lines = [
+        "source: SIMULATED by zltorch (ZL on go/no-go, the extension of docs/model.md; "
+        "zltorch.fit.zl_model.simulate_zl_gng), not anyone's data",
+        "metric: successes = subjects whose k-th presentation of cue c got the cue's correct "
+        f"action, n = subjects; row c * {N} + k (cue-major, hBayesDM's cue order "
+        + ", ".join(f"{c}: {'go' if GngDesign.CORRECT[c] else 'no-go'}" for c in range(4)) + ")",
+        f"command: {cmd}",
+        *design.meta_lines(),
+        f"trials per cue: {N}",
+        f"subjects: {S}",
+        f"seed: {args.seed}",
+        "base: zltorch.fit.likelihood.FITTING_BASE (Table 3, no exploration noise), relaxation "
+        "DEFAULT_RELAX, ZL's own choice rule",
+        f"generating values: {json.dumps(gen, sort_keys=True)}",
+        f"generating: {json_path.name}",
+        f"choices: {choices_path.name}",
+        _gng_summary(curve, N),
+        f"{_stamp()}; wall time {wall:.1f} s",
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_curve(curve, out, comment="\n".join(lines))
+    write_choices(data, choices_path)
+    choices_path.write_text("".join("# " + ln + "\n" for ln in lines[:3])
+                            + choices_path.read_text())
+    json_path.write_text(json.dumps({
+        "format": "zltorch-generating/1", "task": "gng", "design": {
+            "probs": list(design.probs), "trials": T, "trials_per_cue": N},
+        "subjects": S, "seed": args.seed, "command": cmd, "base": "FITTING_BASE",
+        "values": gen, "changed": changes, "curve": out.name, "choices": choices_path.name},
+        indent=2) + "\n")
+    print(f"wrote {out}, {choices_path.name}, {json_path.name}: 4 cues x {N} presentations, "
+          f"n={S}, {_gng_summary(curve, N)}, {wall:.1f} s")
     return 0
 
 

@@ -10,7 +10,7 @@ parameter sets and scores all of them with one simulation of K x R agents.
     python fitting/tune.py --task bandit --reps 20 --rounds 8   # a two-armed bandit reference
     python fitting/tune.py --task reversal --reference CURVE.csv    # a curve of make_reference.py
 
---task bandit|reversal fits a choice task's success curve (fitting/make_reference.py writes one,
+--task bandit|reversal|gng fits a choice task's success curve (fitting/make_reference.py writes one,
 from choice data or simulated): each round's K sets x R simulated subjects are ONE call of the
 compiled relaxed-ZL simulator; when the reference was simulated, best_params.json ('generating')
 and the printout give the distance of the best set from the generating parameters.
@@ -37,6 +37,8 @@ DEFAULT_REFERENCES = {
     / "zl_bandit_p0.8-0.2_lambda_pos0.005_temperature0.1_s20_t100_seed0.csv",
     "reversal": ROOT / "fitting" / "references"
     / "zl_reversal_p0.8-0.2_rev50_lambda_pos0.01_temperature0.1_s20_t100_seed0.csv",
+    "gng": ROOT / "fitting" / "references"
+    / "zl_gng_p0.9_lambda_pos0.01_lambda_neg1_choice_noise0.3_s20_t240_seed0.csv",
 }
 TASKS = tuple(DEFAULT_REFERENCES)
 
@@ -45,7 +47,8 @@ search space (default; override with --space FILE and/or --params):
 {space}
   '1-psi' searches 1 - psi on a log scale (Table 3: psi = 0.99977, i.e. 1 - psi = 2.3e-4).
   --params mu=0.2:0.5 lambda_neg=0.5:5:log 1-psi=drop; --only: the --params alone are the space.
-  --task bandit|reversal searches CHOICE_TASK_SPACE instead (zltorch/fit/zl_space.py):
+  --task bandit|reversal searches CHOICE_TASK_SPACE instead (zltorch/fit/zl_space.py; --task gng:
+  GNG_TASK_SPACE, choice_noise in place of temperature):
 {choice_space}
 
 objectives:
@@ -84,11 +87,12 @@ def _space_table() -> str:
 class Args:
     objective: str = arg("fit", "fit a reference curve, or maximise task performance",
                          choices=("fit", "performance"))
-    task: str | None = arg(None, "arena (the ZL robot), or a two-armed choice task: bandit, "
-                           "reversal (default: the reference's '# task:' line; arena if it has "
+    task: str | None = arg(None, "arena (the ZL robot), or a choice task: bandit, reversal "
+                           "(two-armed), gng (go/no-go, ZL's own rule) (default: the "
+                           "reference's '# task:' line; arena if it has "
                            "none or there is no --reference)", choices=TASKS, show_default=False)
     reference: str | None = arg(None, "reference curve CSV for --objective fit (default: "
-                                f"{DEFAULT_REFERENCE.relative_to(ROOT)}; --task bandit|reversal: "
+                                f"{DEFAULT_REFERENCE.relative_to(ROOT)}; --task bandit|reversal|gng: "
                                 "the shipped simulated one)", show_default=False)
     reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
                                       "only one)", show_default=False)
@@ -160,7 +164,7 @@ def main(argv=None) -> int:
     from zltorch.fit.curves import CurveFormatError
     from zltorch.fit.optuna_study import StorageError, TuneConfig, run_study, write_outputs
     from zltorch.fit.search_space import DEFAULT_SPACE, build_space
-    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE
+    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
     from zltorch.params import ZLParams
 
     out = (Path(args.out) if args.out
@@ -183,7 +187,8 @@ def main(argv=None) -> int:
         if args.quick and args.trials is None and not choice_task:
             args.trials = 6
         space = build_space(Path(args.space) if args.space else None, list(args.params),
-                            args.only, base=CHOICE_TASK_SPACE if choice_task else DEFAULT_SPACE)
+                            args.only, base=(GNG_TASK_SPACE if task == "gng" else
+                                             CHOICE_TASK_SPACE if choice_task else DEFAULT_SPACE))
         arena = args.arena
         if arena is None:
             arena = (load_reference(reference, args.reference_agent).meta.get("arena", "paper")

@@ -237,3 +237,42 @@ def test_choice_space_overrides_keep_the_temperature(tmp_path):
     rc = _main("tune.py").main(["--task", "bandit", "--objective", "performance", "--quick",
                                 "--no-progress", "--out", str(tmp_path / "e")])
     assert rc == 2
+
+
+def test_gng_reference_tune_and_from_choices(tmp_path, capsys):
+    """Go/no-go end to end: the shipped simulated reference (cue-major presentations) carries
+    signal and regenerates; --from-choices of its choices file gives the same counts; tune.py
+    --task gng fits it on ZL's own rule (choice_noise in the space, not the temperature)."""
+    from zltorch.fit.choice_task import gng_success_curve
+    from zltorch.fit.choices import load_choices
+
+    tune, mr = _main("tune.py"), _main("make_reference.py")
+    path = tune.DEFAULT_REFERENCES["gng"]
+    r = load_reference(path)
+    assert r.meta["task"] == "gng" and int(r.meta["trials per cue"]) == 60
+    assert len(r.trials) == 240 and "SIMULATED" in path.read_text()
+    first = np.concatenate([r.successes[c * 60:c * 60 + 10] for c in range(4)]).sum() / 800
+    last = np.concatenate([r.successes[c * 60 + 50:c * 60 + 60] for c in range(4)]).sum() / 800
+    assert last > first + 0.05, (first, last)
+    cmd = next(ln for ln in path.read_text().splitlines() if ln.startswith("# command:"))
+    again = tmp_path / "again.csv"
+    assert mr.main([*cmd.split("make_reference.py", 1)[1].split(), "--out", str(again)]) == 0
+    assert np.array_equal(load_curve(again).successes, load_curve(path).successes)
+    choices = again.with_name(again.stem + "_choices.txt")
+    data = load_choices(choices)
+    assert data.task == "gng" and data.n_subjects == 20
+    fc = tmp_path / "fc.csv"
+    assert mr.main(["--from-choices", str(choices), "--probs", "0.9", "--out", str(fc)]) == 0
+    assert np.array_equal(load_curve(fc).successes, load_curve(path).successes)
+    assert np.array_equal(gng_success_curve(data).successes, load_curve(path).successes)
+    out = tmp_path / "t"
+    assert tune.main(["--task", "gng", "--quick", "--no-progress", "--out", str(out)]) == 0
+    best = json.loads((out / "best_params.json").read_text())
+    assert best["task"] == "gng" and best["trials"] == 240
+    assert "choice_noise" in best["generating"]["distance"]
+    assert "temperature" not in best["generating"]["distance"]
+    assert "generating parameters" in capsys.readouterr().out
+    # bad input: a gng design of trials not a multiple of 4, a temperature for ZL's own rule
+    assert mr.main(["--task", "gng", "--trials", "30", "--out", str(tmp_path / "b.csv")]) == 2
+    assert mr.main(["--task", "gng", "--set", "temperature=0.1",
+                    "--out", str(tmp_path / "c.csv")]) == 2

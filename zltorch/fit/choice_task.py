@@ -1,6 +1,13 @@
-"""Learning curves of a choice task (a two-armed bandit, with or without reversals): the success
-of a choice, the curve of a choice-data file, the task design a reference records, and the scorer
-of a tune.py round on that task (``fitting/tune.py --task bandit|reversal``).
+"""Learning curves of a choice task (a two-armed bandit, with or without reversals; go/no-go):
+the success of a choice, the curve of a choice-data file, the task design a reference records,
+and the scorer of a tune.py round on that task (``fitting/tune.py --task bandit|reversal|gng``).
+
+**Go/no-go** (``task="gng"``): a choice succeeds when it is the cue's correct action (go for
+go-to-win and go-to-avoid, no-go for the two no-go cues; GngDesign.CORRECT). The curve is indexed
+by *presentation*: row ``c * trials_per_cue + k`` is the k-th presentation of cue c (cue-major,
+one agent ``gng``), whatever the order the cues came in, so that one curve holds the four cues'
+learning and a tune.py round compares like with like; the design's ``probs`` is
+``(p_correct,)``, the probability of the better outcome after the correct action.
 
 **Success** (docs/fitting_data.md, "Learning curves from choice data"): on trial t a subject
 succeeds when it chooses the *best arm*, the arm with the highest reward probability.
@@ -37,11 +44,11 @@ from .curves import LearningCurve
 from .objectives import Reference, fit_nll
 
 __all__ = ["TASKS", "CHOICE_TASKS", "ChoiceDesign", "read_best_column", "empirical_best_arm",
-           "success_curve", "simulate_successes", "ChoiceTaskScorer", "BEST_ARM_FROM",
+           "success_curve", "gng_success", "gng_success_curve", "simulate_successes", "ChoiceTaskScorer", "BEST_ARM_FROM",
            "reference_design", "compare_to_generating", "base_value", "parse_probs"]
 
-TASKS = ("arena", "bandit", "reversal")
-CHOICE_TASKS = ("bandit", "reversal")
+TASKS = ("arena", "bandit", "reversal", "gng")
+CHOICE_TASKS = ("bandit", "reversal", "gng")
 BEST_ARM_FROM = ("auto", "column", "empirical")
 
 
@@ -60,6 +67,16 @@ class ChoiceDesign:
     def __post_init__(self):
         if self.task not in CHOICE_TASKS:
             raise ValueError(f"task {self.task!r}; a choice task is one of {CHOICE_TASKS}")
+        if self.task == "gng":
+            if len(self.probs) != 1 or not 0.5 < self.probs[0] <= 1.0:
+                raise ValueError(f"probs {self.probs}: go/no-go takes one probability in "
+                                 f"(0.5, 1], that of the better outcome after the correct action")
+            if self.trials < 4 or self.trials % 4:
+                raise ValueError(f"trials={self.trials}: go/no-go needs a multiple of 4 "
+                                 f"(the same number of trials per cue)")
+            if self.reversal_every:
+                raise ValueError("--reversal-every is for --task reversal")
+            return
         if len(self.probs) < 2 or not all(0.0 <= p <= 1.0 for p in self.probs):
             raise ValueError(f"probs {self.probs}: expected >= 2 reward probabilities in [0, 1]")
         if len(set(self.probs)) < 2:
@@ -74,6 +91,11 @@ class ChoiceDesign:
     @property
     def n_arms(self) -> int:
         return len(self.probs)
+
+    def gng_design(self):
+        """The go/no-go design (zltorch.fit.tasks.GngDesign) of a gng ChoiceDesign."""
+        from .tasks import GngDesign
+        return GngDesign(trials_per_cue=self.trials // 4, p_correct=self.probs[0])
 
     def schedule(self) -> torch.Tensor:
         """(trials, n_arms) reward probability of each arm on each trial."""
@@ -104,7 +126,7 @@ class ChoiceDesign:
             raise ValueError(f"{path}: no '# probs:' provenance line: the reward probabilities of "
                              f"the task are unknown (make the reference with make_reference.py "
                              f"--probs P1,P2)")
-        probs = parse_probs(meta["probs"], f"{path}: '# probs:'")
+        probs = parse_probs(meta["probs"], f"{path}: '# probs:'", 1 if task == "gng" else 2)
         rev = meta.get("reversal every")
         try:
             rev = int(rev) if rev else None
@@ -113,14 +135,14 @@ class ChoiceDesign:
         return cls(task, probs, trials, rev)
 
 
-def parse_probs(text: str, what: str = "--probs") -> tuple[float, ...]:
+def parse_probs(text: str, what: str = "--probs", n_min: int = 2) -> tuple[float, ...]:
     try:
         probs = tuple(float(x) for x in str(text).split(",") if x.strip())
     except ValueError:
         raise ValueError(f"{what} {text!r}: expected reward probabilities such as 0.8,0.2") \
             from None
-    if len(probs) < 2 or not all(math.isfinite(p) and 0 <= p <= 1 for p in probs):
-        raise ValueError(f"{what} {text!r}: expected >= 2 reward probabilities in [0, 1]")
+    if len(probs) < n_min or not all(math.isfinite(p) and 0 <= p <= 1 for p in probs):
+        raise ValueError(f"{what} {text!r}: expected >= {n_min} reward probabilities in [0, 1]")
     return probs
 
 
@@ -201,14 +223,55 @@ def success_curve(data: ChoiceData, best: torch.Tensor) -> LearningCurve:
                          successes=ks_a, n=ns_a, agent=np.asarray(labels, dtype=object))
 
 
+def gng_success(data: ChoiceData) -> tuple[torch.Tensor, torch.Tensor]:
+    """Go/no-go data -> (success (S, 4 N) float, seen (S, 4 N) bool) in the cue-major
+    presentation layout (module doc; N: the most presentations of a cue to one subject)."""
+    from .tasks import GngDesign
+    S, T = data.responses.shape
+    correct = torch.tensor(GngDesign.CORRECT)[data.cues]
+    ok = (data.responses == correct) & data.mask
+    onehot = torch.nn.functional.one_hot(data.cues, 4).bool() & data.mask[:, :, None]
+    rank = onehot.long().cumsum(dim=1) - 1                  # k-th presentation of its cue
+    N = max(int(onehot.sum(dim=1).max()), 1)
+    succ = torch.zeros(S, 4 * N, dtype=torch.float64)
+    seen = torch.zeros(S, 4 * N, dtype=torch.bool)
+    for c in range(4):
+        on = onehot[:, :, c]
+        s_idx, t_idx = on.nonzero(as_tuple=True)
+        col = c * N + rank[s_idx, t_idx, c]
+        succ[s_idx, col] = ok[s_idx, t_idx].double()
+        seen[s_idx, col] = True
+    return succ, seen
+
+
+def gng_success_curve(data: ChoiceData) -> LearningCurve:
+    """The go/no-go success curve of ``data`` (module doc): row c N + k = the k-th
+    presentation of cue c, successes of the n subjects that had it; one agent, ``gng``."""
+    succ, seen = gng_success(data)
+    n = seen.sum(0)
+    keep = (n > 0).numpy()
+    ks = succ.sum(0).numpy()[keep]
+    ns = n.numpy()[keep].astype(np.int64)
+    trials = np.nonzero(keep)[0].astype(np.int64)
+    return LearningCurve(trials=trials, proportion=ks / ns, successes=ks, n=ns,
+                         agent=np.asarray(["gng"] * len(trials), dtype=object))
+
+
 # ----------------------------------------------------------------------------------------------
 # simulation
 def simulate_successes(values: dict, design: ChoiceDesign, seed: int, base=None):
-    """Simulate B relaxed-ZL agents (values {field: (B,)}, the temperature included) on
-    ``design`` in ONE :func:`~zltorch.fit.likelihood.simulate_zl_bandit` call; return
-    ``(ChoiceData, success (B, T) bool)``."""
-    from .likelihood import FITTING_BASE, simulate_zl_bandit
+    """Simulate B relaxed-ZL agents (values {field: (B,)}, the choice rule's parameter included)
+    on ``design`` in ONE kernel call (:func:`~zltorch.fit.likelihood.simulate_zl_bandit`; go/no-go:
+    :func:`~zltorch.fit.zl_model.simulate_zl_gng`, ZL's own rule); return ``(ChoiceData,
+    success (B, T))`` (go/no-go: in the cue-major presentation layout)."""
+    from .likelihood import DEFAULT_RELAX, FITTING_BASE, TaskMapping, simulate_zl_bandit
     B = next(iter(values.values())).shape[0]
+    if design.task == "gng":
+        from .zl_model import simulate_zl_gng
+        data = simulate_zl_gng(values, design.gng_design(), torch.Generator().manual_seed(
+            int(seed)), base=FITTING_BASE if base is None else base, mapping=TaskMapping(),
+            relax=DEFAULT_RELAX)
+        return data, gng_success(data)[0]
     table = design.schedule()[:, None, :].expand(design.trials, B, design.n_arms).contiguous()
     g = torch.Generator().manual_seed(int(seed))
     data = simulate_zl_bandit(values, table, design.trials, generator=g,

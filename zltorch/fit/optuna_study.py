@@ -191,7 +191,8 @@ def _resolve(cfg: TuneConfig) -> tuple[TuneConfig, Optional[Reference]]:
             raise ValueError(f"{cfg.reference}: a reference of task {ref_task!r} ('# task:' "
                              f"line; none: arena), not of task {cfg.task!r}")
     if cfg.task in CHOICE_TASKS:
-        trials = cfg.trials or int(ref.trials.max()) + 1
+        # go/no-go: the curve is cue-major (choice_task), so --trials cannot cut it
+        trials = (cfg.trials if cfg.task != "gng" else None) or int(ref.trials.max()) + 1
         ref = ref.first(trials)
         design = reference_design(ref)
         return dataclasses.replace(cfg, trials=design.trials, moves=None, design=design), ref

@@ -107,8 +107,17 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
                     color="k", alpha=0.6,
                     label=f"reference {'' if choice_task else Path(ref.path).name + ' '}"
                           f"(n={int(n.max())}, 95% Wilson)")
-    ax.set_xlabel("trial")
-    ax.set_ylabel("proportion choosing the best arm" if choice_task
+    gng = choice_task and cfg.design.task == "gng"
+    if gng:   # the cue-major presentation layout of zltorch.fit.choice_task
+        per_cue = cfg.design.trials // 4
+        for c in range(1, 4):
+            ax.axvline(c * per_cue - 0.5, color="0.7", lw=0.8)
+        ax.set_xlabel(f"presentation of cue 1 | 2 | 3 | 4 ({per_cue} each; hBayesDM's order: "
+                      f"go-to-win, no-go-to-win, go-to-avoid, no-go-to-avoid)", fontsize=8)
+    else:
+        ax.set_xlabel("trial")
+    ax.set_ylabel("proportion taking the cue's correct action" if gng
+                  else "proportion choosing the best arm" if choice_task
                   else "proportion with no collision")
     ax.set_ylim(-0.02, 1.02)
     ttl = ("fit: best simulated curve vs reference" if cfg.objective == "fit"

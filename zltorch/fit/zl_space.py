@@ -17,7 +17,8 @@ from .search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
-    "OUTCOME_US", "CHOICE_RULES", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "default_fit",
+    "OUTCOME_US", "CHOICE_RULES", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "GNG_TASK_SPACE",
+    "default_fit",
     "rule_param", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
     "zl_params_from_values",
 ]
@@ -61,6 +62,10 @@ CHOICE_TASK_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "omega", 
                                     "temperature")
 CHOICE_TASK_SPACE = SearchSpace((FIT_SPACE[n] for n in CHOICE_TASK_FIT),
                                 extra=("temperature", "lapse"))
+#: The same for go/no-go, whose network scores its choices by ZL's own rule (the no-go is not
+#: firing): the noise sd in place of the temperature (zltorch.fit.zl_gng).
+GNG_TASK_SPACE = SearchSpace((FIT_SPACE[n] for n in CHOICE_TASK_FIT[:-1] + ("choice_noise",)),
+                             extra=("choice_noise", "lapse"))
 
 
 def default_fit(rule: str = "softmax") -> tuple[str, ...]:
