@@ -92,8 +92,9 @@ class Args:
                            "reference's '# task:' line; arena if it has "
                            "none or there is no --reference)", choices=TASKS, show_default=False)
     reference: str | None = arg(None, "reference curve CSV for --objective fit (default: "
-                                f"{DEFAULT_REFERENCE.relative_to(ROOT)}; --task bandit|reversal|gng: "
-                                "the shipped simulated one)", show_default=False)
+                                f"{DEFAULT_REFERENCE.relative_to(ROOT)}; --task "
+                                "bandit|reversal|gng: the shipped simulated one)",
+                                show_default=False)
     reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
                                       "only one)", show_default=False)
     rounds: int | None = arg(None, "rounds run by this invocation (default: 4; --quick: 2)",

@@ -44,7 +44,8 @@ from .curves import LearningCurve
 from .objectives import Reference, fit_nll
 
 __all__ = ["TASKS", "CHOICE_TASKS", "ChoiceDesign", "read_best_column", "empirical_best_arm",
-           "success_curve", "gng_success", "gng_success_curve", "simulate_successes", "ChoiceTaskScorer", "BEST_ARM_FROM",
+           "success_curve", "gng_success", "gng_success_curve", "simulate_successes",
+           "ChoiceTaskScorer", "BEST_ARM_FROM",
            "reference_design", "compare_to_generating", "base_value", "parse_probs"]
 
 TASKS = ("arena", "bandit", "reversal", "gng")
