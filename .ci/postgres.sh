@@ -63,7 +63,9 @@ start() {
     mkdir -p "$PGDIR"
     [ "$(id -u)" = 0 ] && chown postgres "$PGDIR"
     port="$(python -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
-    as_pg "$bin/initdb" -D "$PGDIR/data" -A trust -U tuner >"$PGDIR/../zltorch-ci-pg-initdb.log" 2>&1 \
+    # SQL_ASCII, as initdb makes it in the C locale: the storage must cope (zltorch/fit/storage.py)
+    as_pg "$bin/initdb" -D "$PGDIR/data" -A trust -U tuner -E SQL_ASCII --locale=C \
+        >"$PGDIR/../zltorch-ci-pg-initdb.log" 2>&1 \
         || { log "initdb failed: $(tail -3 "$PGDIR/../zltorch-ci-pg-initdb.log")"; return 1; }
     as_pg "$bin/pg_ctl" -D "$PGDIR/data" -l "$PGDIR/server.log" -w -t 30 \
         -o "-p $port -k $PGDIR -c listen_addresses=127.0.0.1 -c fsync=off" start >&2 \

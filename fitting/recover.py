@@ -57,8 +57,10 @@ class Args:
     params: str | None = arg(None, "comma-separated fitted parameters (default DEFAULT_FIT)",
                              show_default=False)
     starts: int = arg(3, "gradient random starts per set")
-    iters: int = arg(40, "Adam iterations")
+    iters: int = arg(40, "iterations of the gradient fit (Adam: exactly; Newton: at most)")
     lr: float = arg(0.1, "Adam learning rate")
+    optimizer: str = arg("adam", "the ZL gradient fit: Adam, or damped Gauss-Newton on the "
+                         "kernel's per-trial scores (fit_zl)", choices=("adam", "newton"))
     optuna_rounds: int = arg(15, "lockstep rounds of the TPE studies")
     optuna_per_round: int = arg(4, "trials asked per study per round")
     optuna: bool = arg(True, "the Optuna fits beside the gradient fits (--no-optuna: gradient "
@@ -154,7 +156,7 @@ def main(argv=None) -> int:
                        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
                        optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
                        progress=args.progress, skip_optuna=not args.optuna, choice_rule=rule,
-                       response_times=args.response_times)
+                       response_times=args.response_times, optimizer=args.optimizer)
 
     rows = []
     for i in range(args.sets):

@@ -532,7 +532,10 @@ def postgres_url():
     def run(*a):
         return subprocess.run(pre + list(a), capture_output=True, text=True, timeout=120)
 
-    r = run(f"{bindir}/initdb", "-D", f"{d}/data", "-A", "trust", "-U", "tuner")
+    # SQL_ASCII (what initdb makes in the C locale): open_storage must cope with it (its text
+    # comes back as bytes unless the client encoding is set; it once failed intermittently)
+    r = run(f"{bindir}/initdb", "-D", f"{d}/data", "-A", "trust", "-U", "tuner", "-E", "SQL_ASCII",
+            "--locale=C")
     if r.returncode:
         shutil.rmtree(d, ignore_errors=True)
         pytest.skip(f"initdb failed: {r.stderr.strip()[-300:]}")

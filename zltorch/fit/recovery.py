@@ -126,12 +126,15 @@ def run_recovery(n_sets: int = 50, names: Sequence[str] = DEFAULT_FIT, n_trials:
                  reward_probs=(0.7, 0.3), seed: int = 0, starts: int = 3, iters: int = 40,
                  lr: float = 0.1, optuna_rounds: int = 15, optuna_per_round: int = 4,
                  progress: bool = False, skip_optuna: bool = False,
-                 choice_rule: str = "softmax", response_times: bool = False) -> RecoveryResult:
+                 choice_rule: str = "softmax", response_times: bool = False,
+                 optimizer: str = "adam") -> RecoveryResult:
     """Simulate, fit by gradient and by Optuna, and correlate (module docstring).
     reward_probs: (n_r,) or a (n_trials, n_sets, n_r) table (a reversal schedule);
     choice_rule: "softmax" or "zl" (ZL's own rule; its parameter ``choice_noise`` in
     ``names``); response_times: with the ZL rule, the simulated firing steps are given to the
-    fit (data with response times), so that its likelihood is exact."""
+    fit (data with response times), so that its likelihood is exact; optimizer: of the gradient
+    fit (fit_zl: "adam", ``iters`` steps, or "newton", Gauss-Newton on the per-trial scores, at
+    most ``iters`` iterations)."""
     names = tuple(names)
     if choice_rule != "softmax" and skip_optuna is False:
         raise ValueError("the Optuna fits of recovery use the softmax rule; skip_optuna=True")
@@ -151,7 +154,8 @@ def run_recovery(n_sets: int = 50, names: Sequence[str] = DEFAULT_FIT, n_trials:
                                      choice_rule=choice_rule, firing_steps=steps)
                    * data.mask).sum(dim=1)
     fit = fit_zl(data, names=names, n_starts=starts, iters=iters, lr=lr, seed=seed + 1,
-                 progress=progress, choice_rule=choice_rule, firing_steps=steps)[0]
+                 progress=progress, choice_rule=choice_rule, firing_steps=steps,
+                 optimizer=optimizer)[0]
     if skip_optuna:
         opt = {"values": {n: torch.full((n_sets,), float("nan"), dtype=torch.float64)
                           for n in names},

@@ -144,8 +144,9 @@ def open_storage(url: str, heartbeat: int | None = 20, grace: int | None = None,
     anything else -> RDBStorage (with ``heartbeat_interval=heartbeat``, ``grace_period=grace``
     (default 4 x heartbeat) and :class:`RetryDeadTrial` when ``heartbeat``; SQLite gets a 60 s lock
     timeout and WAL journaling so that several local processes can share the file; PostgreSQL/MySQL
-    a 10 s connect timeout).  Opening is retried when another worker is creating the same schema at
-    that moment.  Raises :class:`StorageError` naming the URL when it cannot be opened."""
+    a 10 s connect timeout, PostgreSQL the UTF-8 client encoding).  Opening is retried when another
+    worker is creating the same schema at that moment.  Raises :class:`StorageError` naming the
+    URL when it cannot be opened."""
     import optuna
     shown = redact(url)
     if url.startswith("journal:"):
@@ -179,7 +180,13 @@ def open_storage(url: str, heartbeat: int | None = 20, grace: int | None = None,
                 raise StorageError(f"cannot open storage {shown}: {type(e).__name__}: "
                                    f"{e}") from None
         engine_kwargs = {"connect_args": {"timeout": 60}}
-    elif scheme.startswith(("postgresql", "mysql")):
+    elif scheme.startswith("postgresql"):
+        # client_encoding: a database created in the C locale is SQL_ASCII, whose text psycopg
+        # returns as bytes, and SQLAlchemy's parse of "select version()" then fails with
+        # "TypeError: cannot use a string pattern on a bytes-like object" (psycopg/psycopg#813)
+        engine_kwargs = {"connect_args": {"connect_timeout": 10, "client_encoding": "utf8"},
+                         "pool_pre_ping": True}
+    elif scheme.startswith("mysql"):
         engine_kwargs = {"connect_args": {"connect_timeout": 10}, "pool_pre_ping": True}
     hb: dict[str, Any] = {}
     if heartbeat:
