@@ -394,15 +394,22 @@ def simulate_choices(args: Args) -> int:
             rows.append(f"{s + 1}\t{t + 1}\t{int(data.responses[s, t]) + 1}\t"
                         f"{int(o) if o == int(o) else o}\t{int(best[s, t]) + 1}")
     choices_path.write_text("\n".join(rows) + "\n")
-    json_path.write_text(json.dumps({
-        "format": "zltorch-generating/1", "task": args.task, "design": {
-            "probs": list(probs), "trials": trials, "reversal_every": args.reversal_every},
-        "subjects": S, "seed": args.seed, "command": cmd, "base": "FITTING_BASE",
-        "values": gen, "changed": changes, "curve": out.name, "choices": choices_path.name},
-        indent=2) + "\n")
+    _write_generating(json_path, args, {"probs": list(probs), "trials": trials,
+                                        "reversal_every": args.reversal_every},
+                      cmd, gen, changes, out, choices_path)
     print(f"wrote {out}, {choices_path.name}, {json_path.name}: {trials} trials, n={S}, "
           f"{_summary(curve)}, {wall:.1f} s")
     return 0
+
+
+def _write_generating(path: Path, args: Args, design: dict, cmd: str, gen: dict, changes: dict,
+                      curve: Path, choices: Path) -> None:
+    """The JSON of a simulated reference's generating parameters (tune.py reads its values)."""
+    path.write_text(json.dumps({
+        "format": "zltorch-generating/1", "task": args.task, "design": design,
+        "subjects": args.subjects, "seed": args.seed, "command": cmd, "base": "FITTING_BASE",
+        "values": gen, "changed": changes, "curve": curve.name, "choices": choices.name},
+        indent=2) + "\n")
 
 
 def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: dict,
@@ -444,12 +451,9 @@ def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: di
     write_choices(data, choices_path)
     choices_path.write_text("".join("# " + ln + "\n" for ln in lines[:3])
                             + choices_path.read_text())
-    json_path.write_text(json.dumps({
-        "format": "zltorch-generating/1", "task": "gng", "design": {
-            "probs": list(design.probs), "trials": T, "trials_per_cue": N},
-        "subjects": S, "seed": args.seed, "command": cmd, "base": "FITTING_BASE",
-        "values": gen, "changed": changes, "curve": out.name, "choices": choices_path.name},
-        indent=2) + "\n")
+    _write_generating(json_path, args, {"probs": list(design.probs), "trials": T,
+                                        "trials_per_cue": N},
+                      cmd, gen, changes, out, choices_path)
     print(f"wrote {out}, {choices_path.name}, {json_path.name}: 4 cues x {N} presentations, "
           f"n={S}, {_gng_summary(curve, N)}, {wall:.1f} s")
     return 0
