@@ -6,16 +6,17 @@ posterior predictive simulation.
 Models (zltorch.fit.zl_model.ALL_MODELS; --models, comma-separated):
 
 * ``zl``: the ZL network with its own choice rule (Eq. 8's threshold crossing with Gaussian noise
-  of sd ``choice_noise``; two responses);
+  of sd ``choice_noise``; on go/no-go data one response neuron, whose not firing is the no-go);
 * ``zl_softmax``: the ZL network with the softmax stand-in on Y at the decision step
   (``temperature``);
 * ``rw``: Rescorla-Wagner + softmax; ``rw2``: RW with a learning rate for wins and one for losses;
 * ``gng``: Guitart-Masip et al. 2012 (hBayesDM gng_m4), go/no-go data only.
 
-Default: zl,zl_softmax,rw,rw2 for bandit / reversal data (zl only with two responses), rw,gng for
-go/no-go data. The ZL models are fitted by damped Gauss-Newton on the compiled kernel's per-trial
-scores (fit_zl optimizer="newton", both trial masks in one batch; --optimizer adam for Adam);
-rw, rw2, gng by batched damped Newton (fit_ml). Every model is fitted
+Default: zl,zl_softmax,rw,rw2 for bandit / reversal data (zl left out with more than two arms:
+its likelihood then runs on the slow torch path; ``--models zl --optimizer adam`` asks for it),
+zl,rw,gng for go/no-go data. The ZL models are fitted by damped Gauss-Newton on the compiled
+kernel's per-trial scores (fit_zl optimizer="newton", both trial masks in one batch; --optimizer
+adam for Adam); rw, rw2, gng by batched damped Newton (fit_ml). Every model is fitted
 on all trials (log-likelihood, AIC, BIC) and on the training trials (the last --holdout fraction
 of each subject's trials held out; the state still runs through them), whose fit scores the
 held-out trials. --hierarchical adds the empirical-Bayes EM fit (fit_em: group mean and
@@ -199,8 +200,12 @@ def _models(args: Args, data):
             raise BadInput(f"--models: unknown model {n!r}; known: {', '.join(ALL_MODELS)}")
     if len(set(names)) != len(names):
         raise BadInput(f"--models {spec!r}: a model is named twice")
-    if not explicit and data.n_responses != 2 and "zl" in names:
-        names.remove("zl")   # ZL's own rule is for two responses; zl_softmax stands in
+    if not explicit and data.task != "gng" and data.n_responses > 2 and "zl" in names:
+        names.remove("zl")   # ZL's own rule with > 2 arms: the torch path only, too slow here
+    if "zl" in names and data.task != "gng" and data.n_responses > 2 and args.optimizer != "adam":
+        raise BadInput(f"--models zl on {data.n_responses} arms: ZL's own rule runs on the torch "
+                       f"path for more than two responses, where Gauss-Newton (the kernel's "
+                       f"per-trial scores) is not available; add --optimizer adam (slow)")
     mapping = TaskMapping(outcome_us=args.outcome_us)
     out = {}
     for n in names:

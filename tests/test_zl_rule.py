@@ -143,9 +143,63 @@ def test_fit_with_the_zl_rule_runs_and_improves():
 def test_bad_input_of_the_rule():
     three = choice_data_from_tensors(torch.tensor([[2, 0]]), torch.tensor([[1.0, 1.0]]), 3)
     params, s, _ = zl_params_from_values({"choice_noise": torch.tensor([0.1])}, rule="zl")
-    with pytest.raises(ValueError, match="two responses"):
-        zl_trial_logprobs(params, s, three, choice_rule="zl")
+    # three responses: the torch reference, with one warning (the kernel computes two)
+    with pytest.warns(RuntimeWarning, match="3 responses"):
+        lp = zl_trial_logprobs(params, s, three, choice_rule="zl")
+    assert bool(torch.isfinite(lp).all()) and bool((lp < 0).all())
+    with pytest.raises(ValueError, match="two"):
+        zl_trial_logprobs(params, s, three, choice_rule="zl", backend="fused")
     with pytest.raises(ValueError, match="choice rule"):
         zl_trial_logprobs(params, s, three, choice_rule="argmax")
     with pytest.raises(ValueError, match="choice_noise"):
         fit_zl(three, names=("lambda_pos", "temperature"), choice_rule="zl")
+
+
+def test_the_k_response_integral_is_the_orthant_for_two_and_sums_to_one():
+    """q_c for any number of responses (zl_rule_terms_k, one Gauss-Legendre integral) against
+    the bivariate orthant for two, and P(each response) + P(none) = 1 for three and five."""
+    from zltorch.fit.zl_rule import zl_rule_terms_k
+    g = torch.Generator().manual_seed(0)
+    B = 300
+    mu = torch.full((B,), 0.35, dtype=torch.float64)
+    s = torch.rand(B, generator=g, dtype=torch.float64) * 0.6 + 0.01
+    y = torch.randn(B, 2, generator=g, dtype=torch.float64) * 0.3
+    c = torch.randint(0, 2, (B,), generator=g)
+    yc, yo = y.gather(1, c[:, None])[:, 0], y.gather(1, (1 - c)[:, None])[:, 0]
+    want = bvn_upper((mu - yc) / s, (yo - yc) / (s * math.sqrt(2)))
+    torch.testing.assert_close(zl_rule_terms_k(y, mu, s, c), want, rtol=0, atol=1e-13)
+    for k in (3, 5):
+        yk = torch.randn(B, k, generator=g, dtype=torch.float64) * 0.3
+        none = torch.special.log_ndtr((mu[:, None] - yk) / s[:, None]).sum(1).exp()
+        total = none + sum(zl_rule_terms_k(yk, mu, s, torch.full((B,), j)) for j in range(k))
+        # 1e-10 at worst: at s = 0.01 the factors Φ(z + d) are steep steps inside the interval
+        torch.testing.assert_close(total, torch.ones_like(total), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("arms", [(0.8, 0.5, 0.2), (0.7, 0.3)])
+def test_torch_draw_follows_the_likelihood_for_any_number_of_arms(arms):
+    """The torch simulator of ZL's rule (zl_rule_draw; the only one for more than two arms):
+    on trial 1 every agent is in the same state, so each (response, step) event's frequency is
+    its probability under the likelihood (firing steps given as response times)."""
+    B = 20000
+    vals = {"lambda_pos": 0.3, "lambda_neg": 0.6, "psi": 0.999, "choice_noise": 0.25}
+    vals = {k: torch.full((B,), v, dtype=torch.float64) for k, v in vals.items()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # the torch path's one warning
+        sim, steps = simulate_zl_bandit(vals, arms, 1, generator=torch.Generator().manual_seed(3),
+                                        choice_rule="zl", return_steps=True, backend="torch")
+    one = {k: v[:1] for k, v in vals.items()}
+    params, s, _ = zl_params_from_values(one, rule="zl")
+    key = sim.responses[:, 0] * 100 + steps[:, 0]
+    values, counts = key.unique(return_counts=True)
+    n_arms = len(arms)
+    for v in values[counts.argsort(descending=True)[:5]]:
+        c, t = int(v) // 100, int(v) % 100
+        probe = choice_data_from_tensors(torch.tensor([[c]]), torch.tensor([[1.0]]), n_arms)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lp = zl_trial_logprobs(params, s, probe, choice_rule="zl",
+                                   firing_steps=torch.tensor([[t]]))
+        p = math.exp(float(lp[0, 0]))
+        f = float((key == v).double().mean())
+        assert abs(f - p) < 4 * math.sqrt(p / B) + 1e-4, (c, t, f, p)

@@ -74,7 +74,8 @@ def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Option
     if relax is None or not relax.mean_field_pick:
         return "the exact pick of Eq. 9 (the kernel computes the mean-field pick)"
     if rule == "zl" and n_r != 2 and data.task != "gng":
-        return f"ZL's choice rule with {n_r} responses (implemented for two)"
+        return (f"ZL's choice rule with {n_r} responses (the kernel computes two; the torch "
+                f"reference any number)")
     if rule == "zl" and params.cs_steps > 128:
         return f"ZL's choice rule with a CS window of {params.cs_steps} steps (at most 128)"
     if params.no_response != "random":

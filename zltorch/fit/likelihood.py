@@ -46,10 +46,11 @@ import torch
 from ..network import Relaxation, initial_state
 from ..params import ZLParams
 from .choices import ChoiceData
-from .fused import fused_simulate, fused_trial_logprobs, fused_unsupported, trial_cs
+from .fused import fused_trial_logprobs, fused_unsupported
 from .zl_backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
 from .zl_gng import is_gng, network_choices, trial_aversive, us_magnitude
 from .zl_rule import lapse_mix, zl_rule_move
+from .zl_simulate import simulate_zl_bandit  # noqa: F401  (re-exported)
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
     DEFAULT_FIT,
     DEFAULT_RELAX,
@@ -129,9 +130,6 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         if int(firing_steps.max()) >= params.cs_steps:
             raise ValueError(f"firing_steps must be < cs_steps={params.cs_steps} (the CS "
                              f"window) or -1 (unknown)")
-    if choice_rule == "zl" and n_r != 2:
-        raise ValueError(f"ZL's choice rule is implemented for two responses; the data have "
-                         f"{n_r} (use choice_rule='softmax')")
     gng = is_gng(data)   # one response neuron; its not firing is the no-go (zltorch.fit.zl_gng)
     if gng and choice_rule != "zl":
         raise ValueError("go/no-go data need choice_rule='zl': the network's no-go is not "
@@ -400,87 +398,3 @@ def _bar(progress, total, B, what):
         return None
     from tqdm import tqdm
     return tqdm(total=total, desc=f"ZL fit, {what} (B={B})", unit="it")
-
-
-# ------------------------------------------------------------------------------------------------
-# Simulation with the same relaxed choice rule
-# ------------------------------------------------------------------------------------------------
-@torch.no_grad()
-def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 100, *,
-                       generator: Optional[torch.Generator] = None, base: ZLParams = FITTING_BASE,
-                       mapping: TaskMapping = TaskMapping(),
-                       relax: Optional[Relaxation] = DEFAULT_RELAX,
-                       win: float = 1.0, loss: float = -1.0, dtype=torch.float64,
-                       progress: bool = False, backend: str = "auto",
-                       choice_rule: str = "softmax", return_steps: bool = False):
-    """Simulate B relaxed-ZL agents on a bandit; values {name: (B,)} as :func:`fit_zl` returns.
-
-    reward_probs: (n_r,) for every trial, or (n_trials, B, n_r) (a reversal schedule). Each
-    trial: every arm's outcome is drawn (win with its reward probability, else loss); the move
-    runs to the decision step t* (Y(t*) does not depend on the choice: before t* nothing is
-    executing); the choice is drawn from the same relaxed rule the fit uses, softmax(Y(t*) /
-    temperature) with the lapse, by the inverse CDF of a uniform; the move goes on with that
-    choice executed and its outcome's US. The draws are made trial by trial (outcomes, then the
-    uniform) from ``generator``; the moves run in the compiled kernel (one call for every trial,
-    zltorch.fit.fused.fused_simulate) or, with backend="torch" or where it cannot run, in torch
-    (the same numbers). With ``choice_rule="zl"`` the firing step is drawn with the response
-    (Eq. 8 with Gaussian noise of sd ``choice_noise``; kernel only). Returns ChoiceData
-    (subjects "sim0"...), with ``return_steps`` also the (B, n_trials) firing steps (kernel
-    path)."""
-    from .choices import choice_data_from_tensors
-
-    B = next(iter(values.values())).shape[0]
-    vals = {k: torch.as_tensor(v, dtype=dtype).expand(B) for k, v in values.items()}
-    own = rule_param_name(choice_rule)
-    if own not in vals:
-        vals[own] = torch.full((B,), FIT_SPACE[own].default, dtype=dtype)
-    params, temp, lapse = zl_params_from_values(vals, base, choice_rule)
-    p = torch.as_tensor(reward_probs, dtype=torch.float64)
-    n_r = p.shape[-1]
-    if p.dim() == 1:
-        p = p.expand(n_trials, B, n_r)
-    arm_outcome = torch.empty(n_trials, B, n_r, dtype=dtype)
-    u = torch.empty(n_trials, B, dtype=torch.float64)
-    for t in range(n_trials):  # the draws only, in the order of the per-trial loop
-        wins = torch.rand(B, n_r, generator=generator, dtype=torch.float64) < p[t]
-        arm_outcome[t] = torch.where(wins, win, loss).to(dtype)
-        u[t] = torch.rand(B, 1, generator=generator, dtype=torch.float64)[:, 0]
-    shape = choice_data_from_tensors(torch.zeros(1, 1, dtype=torch.long), torch.zeros(1, 1), n_r)
-    tp = params.as_tensors(B, dtype)
-    if choice_rule == "zl" and n_r != 2:
-        raise ValueError(f"ZL's choice rule is implemented for two responses, not {n_r}")
-    path = choose_backend(backend, params, shape, mapping, relax, (temp, lapse), choice_rule)
-    if path == "torch" and choice_rule == "zl":
-        raise ValueError("simulating ZL's choice rule needs the compiled kernel "
-                         "(zltorch.kernels.fit.fit_available() is False)")
-    if path == "fused":
-        cs = trial_cs(params, torch.zeros(B, n_trials, dtype=torch.long), 1, mapping)
-        us_int = tp.us_intensity[:, None, None].expand(B, n_trials, n_r)
-        us_if = mapping.us(arm_outcome.permute(1, 0, 2), us_int)
-        res = fused_simulate(params, temp, lapse, cs, us_if, u.T, aversive=mapping.aversive,
-                             relax=relax, rule=choice_rule)
-        resp = res.choice
-        outc = arm_outcome.permute(1, 0, 2).gather(2, resp[:, :, None])[:, :, 0]
-        sim = choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])
-        return (sim, res.response_step) if return_steps else sim
-    state = initial_state(B, mapping.n_cs(1), n_r, params, dtype=dtype)
-    cs = mapping.cs(torch.zeros(B, dtype=torch.long), 1, tp.cs_intensity, tp.cx_intensity)
-    resp = torch.zeros(B, n_trials, dtype=torch.long)
-    outc = torch.zeros(B, n_trials, dtype=dtype)
-    rng = range(n_trials)
-    if progress:
-        from tqdm import tqdm
-        rng = tqdm(rng, desc=f"simulate ZL (B={B})", unit="trial")
-    ar = torch.arange(B)
-    for t in rng:
-        dummy = torch.zeros(B, dtype=torch.long)
-        no_us = torch.zeros(B, dtype=dtype)
-        _, y_star = torch_trial_move(params, state, cs, no_us, dummy, mapping, relax, n_r)
-        probs = choice_logprobs(y_star, temp, lapse).exp()
-        choice = (u[t][:, None] > probs.cumsum(dim=1)).sum(dim=1).clamp(max=n_r - 1)
-        o = arm_outcome[t, ar, choice]
-        us = mapping.us(o, tp.us_intensity)
-        res, _ = torch_trial_move(params, state, cs, us, choice, mapping, relax, n_r)
-        state = res.state
-        resp[:, t], outc[:, t] = choice, o
-    return choice_data_from_tensors(resp, outc, n_r, subjects=[f"sim{i}" for i in range(B)])

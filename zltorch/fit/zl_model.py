@@ -5,7 +5,7 @@ the same fitters (zltorch.fit.ml, the group EM of zltorch.fit.group) and recover
 Two ZL models, one per choice rule (zltorch.fit.likelihood):
 
 * ``zl``: ZL's own rule, Eq. 8's threshold crossing with Gaussian noise of sd ``choice_noise``
-  (zltorch.fit.zl_rule), two responses;
+  (zltorch.fit.zl_rule); any number of responses (more than two on the torch path);
 * ``zl_softmax``: the softmax stand-in on Y at the decision step (``temperature``).
 
 Each fits ``default_fit(rule)`` (λ_pos, λ_neg, ψ and the rule's parameter) unless other names
@@ -77,9 +77,6 @@ class ZLModel(ChoiceModel):
         if data.task not in self.tasks:
             raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, not "
                              f"{data.task!r}")
-        if self.rule == "zl" and data.n_responses != 2:
-            raise ValueError(f"model 'zl' (ZL's own choice rule) needs two responses; the data "
-                             f"have {data.n_responses} (use 'zl_softmax')")
 
     def trial_logp(self, values: Mapping, data: ChoiceData,
                    agent_subject: Optional[torch.Tensor] = None,

@@ -27,6 +27,10 @@ with q(t) = Φ((Y - μ)/s); nothing is forced at the end of the window, and not 
 no-go, of probability S_{L+1}; a no-go's US starts when a response at the last CS step would
 have had it.
 
+More than two responses (a k-armed bandit): q_c is the one-dimensional integral of
+:func:`zl_rule_terms_k`; this reference computes it (the kernel does not: the likelihood falls
+back to this path with one warning).
+
 Two responses (the bandit and reversal tasks) or one (go/no-go); the kernel (``rule = 1`` in
 ``zltorch/kernels/zl_fit_body.h``) computes the same terms with forward-mode derivatives, and
 ``tests/test_zl_rule.py`` checks the two against each other and :func:`bvn_upper` against SciPy.
@@ -37,13 +41,15 @@ from __future__ import annotations
 import math
 from typing import Optional
 
+import numpy as np
 import torch
 
 from ..move import MoveRandom, _torch_move
 from ..network import StepRandom, ZLState, zl_step
 from ..params import ZLParams
 
-__all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_move", "lapse_mix"]
+__all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_terms_k", "zl_rule_move", "zl_rule_draw",
+           "lapse_mix"]
 
 _GL_X = (0.1252334085114689, 0.3678314989981802, 0.5873179542866175, 0.7699026741943047,
          0.9041172563704749, 0.9815606342467192)
@@ -75,15 +81,49 @@ def bvn_upper(h: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     return _Phi(-h) * _Phi(-k) + (w * torch.exp(-(hh - 2 * s * hk) * c)).sum(-1)
 
 
+#: Gauss-Legendre nodes of q_c for more than two responses (zl_rule_terms_k), on [a_c, Z_TOP].
+_K_NODES = 64
+_K_GL = tuple(torch.from_numpy(v) for v in np.polynomial.legendre.leggauss(_K_NODES))
+Z_TOP = 9.0     # φ(9) = 1e-18: the integrand beyond is below rounding
+
+
+def zl_rule_terms_k(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor,
+                    choice: torch.Tensor) -> torch.Tensor:
+    """q_c (B,) for any number of responses: response c fires when its noisy Y_c + s e_c crosses
+    μ and is the largest, so with z = e_c,
+
+        q_c = ∫_{a_c}^{∞} φ(z) Π_{o≠c} Φ(z + (Y_c - Y_o)/s) dz,   a_c = (μ - Y_c)/s,
+
+    a one-dimensional integral (64-point Gauss-Legendre on [a_c, 9]; the bivariate orthant of
+    :func:`bvn_upper` is its two-response case, tests/test_zl_rule.py compares them: 1e-15, and
+    the probabilities of three or five responses and of none sum to 1 within 1e-10, the worst
+    at a noise sd of 0.01 where the factors Φ are steep steps)."""
+    x, w = (v.to(y.dtype) for v in _K_GL)
+    yc = y.gather(1, choice[:, None])                                    # (B, 1)
+    a = ((mu[:, None] - yc) / s[:, None]).clamp(max=Z_TOP)               # (B, 1)
+    half = (Z_TOP - a) / 2
+    z = a + half * (x + 1)                                               # (B, n)
+    d = (yc - y) / s[:, None]                                            # (B, n_r): 0 at c
+    others = torch.nn.functional.one_hot(choice, y.shape[1]).to(torch.bool).logical_not()
+    log_phi = torch.special.log_ndtr(z[:, :, None] + d[:, None, :])      # (B, n, n_r)
+    log_prod = (log_phi * others[:, None, :]).sum(dim=2)
+    dens = torch.exp(-0.5 * z * z + log_prod) / math.sqrt(2 * math.pi)
+    return half[:, 0] * (dens * w).sum(dim=1)
+
+
 def zl_rule_terms(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor, choice: torch.Tensor
                   ) -> tuple[torch.Tensor, torch.Tensor]:
-    """One step of the rule for B agents with two responses or one: (log q_c, log of the
-    probability that nothing fires), each (B,). y (B, 2) or (B, 1), mu, s (B,), choice (B,)
-    long (one response: q is that of firing, whatever ``choice``)."""
+    """One step of the rule for B agents: (log q_c, log of the probability that nothing fires),
+    each (B,). y (B, n_r), mu, s (B,), choice (B,) long. One response: q is that of firing,
+    whatever ``choice``; two: the bivariate orthant; more: :func:`zl_rule_terms_k`."""
     a = (mu[:, None] - y) / s[:, None]                                   # (B, n_r)
     log_none = torch.special.log_ndtr(a).sum(dim=1)
     if y.shape[1] == 1:
         return torch.special.log_ndtr(-a[:, 0]), log_none
+    if y.shape[1] > 2:
+        q = zl_rule_terms_k(y, mu, s, choice)
+        log_q = torch.where(q > 1e-300, torch.log(q.clamp(min=1e-300)), -math.inf)
+        return log_q, log_none
     yc = y.gather(1, choice[:, None])[:, 0]
     yo = y.gather(1, (1 - choice)[:, None])[:, 0]
     h = (mu - yc) / s
@@ -106,9 +146,9 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
     ``choice`` 0 (go) or -1 (no-go: nothing fires, firing step -1). aversive: a bool, or (B,)
     bool tensor of the trial's US mode."""
     B, n_r = state.batch_size, state.n_responses
-    if n_r != (1 if go_nogo else 2):
-        raise ValueError(f"the ZL choice rule is implemented for two responses, or one with "
-                         f"go_nogo (got {n_r}, go_nogo={go_nogo})")
+    if (n_r == 1) != go_nogo:
+        raise ValueError(f"the ZL choice rule: one response neuron goes with go_nogo and only "
+                         f"with it (got {n_r}, go_nogo={go_nogo})")
     dt = state.t_us.dtype
     L = params.cs_steps - 1
     start = state.reset_traces() if params.trace_reset == "move" else state
@@ -144,6 +184,50 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
     res = _torch_move(params, state, cs, us_if, rand_move, aversive=aversive, relax=relax,
                       fire_at=fire_at, us_no_response=us.to(dt) if go_nogo else None)
     return log_p, fire_at, res.state
+
+
+@torch.no_grad()
+def zl_rule_draw(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, arm_us: torch.Tensor,
+                 u: torch.Tensor, aversive, relax, noise_sd: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, ZLState]:
+    """One simulated trial of the rule for B agents, any number of responses (the kernel's draw
+    for two): pass 1 gives q_j(t) of every response and step; the uniform ``u`` (B,) picks the
+    event (step, response) in that order, and past the window the forced response uniformly from
+    the remaining mass (R18); the move then fires it there, with its US ``arm_us`` (B, n_r).
+    Returns (choice (B,), firing step (B,), state after the move)."""
+    B, n_r = state.batch_size, state.n_responses
+    dt = state.t_us.dtype
+    L = params.cs_steps - 1
+    start = state.reset_traces() if params.trace_reset == "move" else state
+    rand = StepRandom(noise=torch.zeros(B, n_r, dtype=dt), pick=torch.zeros(B, dtype=torch.long))
+    never = torch.zeros(B, dtype=torch.bool)
+    no_us = torch.zeros(B, dtype=dt)
+    s1, surv, cum = start, torch.ones(B, dtype=dt), torch.zeros(B, dtype=dt)
+    done = torch.zeros(B, dtype=torch.bool)
+    step = torch.full((B,), L, dtype=torch.long)
+    choice = torch.zeros(B, dtype=torch.long)
+    for t in range(L + 1):
+        out, s1 = zl_step(tp, aversive, cs.to(dt), no_us, s1, rand, 0.0, never, None, None, relax)
+        q = torch.stack([zl_rule_terms_k(out.y, tp.mu, noise_sd, torch.full((B,), j))
+                         if n_r > 2 else zl_rule_terms(out.y, tp.mu, noise_sd,
+                                                       torch.full((B,), j))[0].exp()
+                         for j in range(n_r)], dim=1)                     # (B, n_r)
+        for j in range(n_r):
+            cum = cum + surv * q[:, j]
+            hit = ~done & (u < cum)
+            step = torch.where(hit, t, step)
+            choice = torch.where(hit, j, choice)
+            done = done | hit
+        surv = surv * (1 - q.sum(dim=1)).clamp(min=0)
+    rest = (u - cum) / torch.where(surv > 0, surv, torch.ones_like(surv))
+    forced = (rest * n_r).floor().long().clamp(0, n_r - 1)
+    choice = torch.where(done, choice, forced)
+    rand_move = MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dt),
+                           pick=torch.zeros(params.move_steps, B, dtype=torch.long),
+                           random_move=torch.ones(B, dtype=torch.bool), random_response=choice)
+    res = _torch_move(params, state, cs, arm_us.to(dt), rand_move, aversive=aversive,
+                      relax=relax, fire_at=step)
+    return choice, step, res.state
 
 
 def lapse_mix(log_p: torch.Tensor, lapse: Optional[torch.Tensor], n_r: int) -> torch.Tensor:
