@@ -203,3 +203,10 @@ def test_torch_draw_follows_the_likelihood_for_any_number_of_arms(arms):
         p = math.exp(float(lp[0, 0]))
         f = float((key == v).double().mean())
         assert abs(f - p) < 4 * math.sqrt(p / B) + 1e-4, (c, t, f, p)
+
+
+def test_simulating_the_rule_with_a_lapse_is_refused():
+    vals = {"choice_noise": torch.full((2,), 0.2, dtype=torch.float64),
+            "lapse": torch.full((2,), 0.05, dtype=torch.float64)}
+    with pytest.raises(ValueError, match="with a lapse is not implemented"):
+        simulate_zl_bandit(vals, (0.7, 0.3), 3, choice_rule="zl")

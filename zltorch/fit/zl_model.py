@@ -151,6 +151,9 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     values.setdefault("choice_noise", torch.full((B,), FIT_SPACE["choice_noise"].default,
                                                  dtype=torch.float64))
     params, noise_sd, lapse = zl_params_from_values(values, base, "zl")
+    if lapse is not None:
+        raise ValueError("simulating ZL's own rule with a lapse is not implemented (the draw of "
+                         "the firing step has no lapse)")
     run = design.start(B, generator)
     cues = run.cues                                                    # (B, T)
     T = cues.shape[1]

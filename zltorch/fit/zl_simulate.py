@@ -60,6 +60,10 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     if own not in vals:
         vals[own] = torch.full((B,), FIT_SPACE[own].default, dtype=dtype)
     params, temp, lapse = zl_params_from_values(vals, base, choice_rule)
+    if choice_rule == "zl" and lapse is not None:
+        raise ValueError("simulating ZL's own rule with a lapse is not implemented (the draw of "
+                         "the firing step has no lapse); fit the lapse with the softmax rule, or "
+                         "leave it out")
     p = torch.as_tensor(reward_probs, dtype=torch.float64)
     n_r = p.shape[-1]
     if p.dim() == 1:
