@@ -24,7 +24,9 @@ Sections:
 4. the wall time of ``python fitting/fit_choices.py DATA`` with its defaults (target <= 30 s)
    and of ``python fitting/recover.py`` with the settings docs/fitting.md documents.
 
-Timings are wall-clock, the best of --repeat runs. Prints its report; writes no file (the
+Timings are wall-clock, the best of --repeat runs (section 1: the kernel's --repeat runs before
+each of the --torch-repeat torch runs and after the last, so that both see the same phases of a
+machine whose speed drifts). Prints its report; writes no file (the
 scripts of section 4 write into a temporary folder, removed at the end).
 """
 
@@ -94,6 +96,19 @@ def _best(fn, repeat: int) -> float:
     return best
 
 
+def _best_interleaved(fast, slow, repeat: int, slow_repeat: int) -> tuple[float, float]:
+    """Best times of ``fast`` and ``slow``, measured in alternation: ``repeat`` runs of ``fast``
+    before each run of ``slow`` and after the last, so that both see the same phases of the
+    machine (this VM's speed drifts by tens of per cent within minutes; a ratio of two bests
+    taken in different minutes would measure the drift)."""
+    t_fast = t_slow = math.inf
+    for i in range(slow_repeat + 1):
+        t_fast = min(t_fast, _best(fast, repeat))
+        if i < slow_repeat:
+            t_slow = min(t_slow, _best(slow, 1))
+    return t_fast, t_slow
+
+
 def one_pass(data, B: int, backend: str, seed: int = 0):
     """A closure running one likelihood + gradient pass for B agents on ``backend``."""
     S = data.n_subjects
@@ -132,8 +147,7 @@ def main(argv=None) -> int:
           f"{'max |dlogp|':>12} {'max rel dgrad':>14}")
     for B in (int(s) for s in args.sizes.split(",")):
         fused, ref = one_pass(data, B, "fused"), one_pass(data, B, "torch")
-        t_f = _best(fused, args.repeat)
-        t_t = _best(ref, args.torch_repeat)
+        t_f, t_t = _best_interleaved(fused, ref, args.repeat, args.torch_repeat)
         (lp_f, g_f), (lp_t, g_t) = fused(), ref()
         rel = float(((g_f - g_t).abs() / g_t.abs().clamp(min=1e-12)).max())
         print(f"{B:>6} {1 / t_f:>15.1f} {1 / t_t:>15.3f} {t_t / t_f:>7.0f}x "
