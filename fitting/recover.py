@@ -4,8 +4,8 @@
 --model zl_softmax (default) or zl (ZL with its own choice rule): the ZL network, as below.
 --model rw, rw2 or gng: the baselines (zltorch.fit.model_recovery): --sets simulated subjects
 on --task, fitted individually (ML) and, with --group, by empirical-Bayes EM; r per parameter.
---model zl --task gng (ZL on go/no-go, the extension of docs/model.md) takes the same path, the
-Newton fits on the kernel's scores (ZLModel).
+--model zl --task gng (ZL on go/no-go, the extension of docs/model.md), and --model zl|zl_softmax
+with --group, take the same path: the Newton fits on the kernel's scores (ZLModel) and the EM.
 --model-recovery M1,M2,...: simulate groups from each model and fit every one; the confusion
 matrices by integrated BIC and by summed BIC (model_confusion.json).
 
@@ -69,7 +69,8 @@ class Args:
     model: str = arg("zl_softmax", "the model recovered (zl, zl_softmax, rw, rw2, gng)")
     task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng"))
     reversal_every: int = arg(40, "reversal task: the arms swap every this many trials")
-    group: bool = arg(False, "baselines: the group-level EM fit beside the individual one")
+    group: bool = arg(False, "the group-level EM fit beside the individual one (ZL models: "
+                      "then fitted as ChoiceModels, Newton on the kernel's scores)")
     response_times: bool = arg(False, "--model zl: the fit sees the simulated firing steps "
                                "(data with response times: the exact likelihood)")
     model_recovery: str | None = arg(None, "comma-separated models: model recovery instead "
@@ -138,8 +139,9 @@ def main(argv=None) -> int:
         _fail(f"--model: {e}")
     if design.task not in model.tasks:
         _fail(f"--model {model.name} applies to the tasks {model.tasks}, not --task {args.task}")
-    if model.name not in ("zl", "zl_softmax") or design.task == "gng":
-        # ZL on go/no-go: the ChoiceModel path (simulate + Newton on the kernel's scores)
+    if model.name not in ("zl", "zl_softmax") or design.task == "gng" or args.group:
+        # ZL on go/no-go, or with the group fit: the ChoiceModel path (ZLModel.simulate, Newton
+        # on the kernel's scores with the BHHH Hessian, and the EM)
         return _baseline_recovery(args, model, design, out)
     rule = "zl" if model.name == "zl" else "softmax"
     if args.response_times and rule != "zl":
