@@ -78,7 +78,7 @@ typedef ZM ZFM;
 #define ZFW ZW
 #define FSEL ZLF(zsel)
 #define FSELI ZLF(zseli)
-#define FEXP ZLF(zexp)
+#define FEXP zf_exp
 #define FLD ZLF(zld)
 
 static inline __attribute__((always_inline)) ZFV zf_abs(ZFV a) { return FSEL(a < 0, -a, a); }
@@ -97,6 +97,38 @@ static inline __attribute__((always_inline)) int zf_any(ZFM m)
     int64_t a = 0;
     for (int l = 0; l < ZFW; l++) a |= t[l];
     return a != 0;
+}
+
+/* exp(x) without a divide, for the likelihood's step: x = n ln2 + r (Cody-Waite, |r| <=
+ * ln2 / 2), e^r by its Taylor polynomial to degree 13 evaluated in Estrin's scheme (depth 5 of
+ * fused multiply-adds instead of 13 in Horner's; truncation < 5e-18 relative), 2^n from the
+ * exponent bits.  The Pade form of zexp (zl_vec.h, shared with the move kernel) spends a vector
+ * divide per call; a profile of the B = 200 pass put 27 % of its time in the six exps a step. */
+static inline __attribute__((always_inline)) ZFV zf_exp(ZFV x)
+{
+    typedef uint64_t ZU __attribute__((vector_size(sizeof(ZFV))));
+    const double hi = 709.0, lo = -708.0;
+    ZFV xc = FSEL(x > hi, (ZFV){0} + hi, x);
+    xc = FSEL(xc < lo, (ZFV){0} + lo, xc);
+    const double magic = 6755399441055744.0; /* 1.5 * 2^52: round to nearest */
+    const ZFV t = xc * 1.4426950408889634073599 + magic;
+    const ZFV n = t - magic;
+    const ZFV scale = (ZFV)(((ZU)t + (uint64_t)1023) << 52); /* 2^n */
+    ZFV r = xc - n * 6.93145751953125E-1;
+    r = r - n * 1.42860682030941723212E-6;
+    const ZFV r2 = r * r, r4 = r2 * r2, r8 = r4 * r4;
+    /* c_i = 1 / i!, paired: (c0 + c1 r) + r^2 (c2 + c3 r) + ... */
+    const ZFV p01 = 1.0 + r, p23 = 0.5 + r * (1.0 / 6.0);
+    const ZFV p45 = (1.0 / 24.0) + r * (1.0 / 120.0), p67 = (1.0 / 720.0) + r * (1.0 / 5040.0);
+    const ZFV p89 = (1.0 / 40320.0) + r * (1.0 / 362880.0);
+    const ZFV p1011 = (1.0 / 3628800.0) + r * (1.0 / 39916800.0);
+    const ZFV p1213 = (1.0 / 479001600.0) + r * (1.0 / 6227020800.0);
+    const ZFV q03 = p01 + r2 * p23, q47 = p45 + r2 * p67, q811 = p89 + r2 * p1011;
+    const ZFV s07 = q03 + r4 * q47, s813 = q811 + r4 * p1213;
+    ZFV res = (s07 + r8 * s813) * scale;
+    res = FSEL(x > hi, (ZFV){0} + (double)INFINITY, res);
+    res = FSEL(x < lo, (ZFV){0}, res);
+    return FSEL(x != x, x, res);
 }
 
 /* f(x) lane by lane with a libm function (log, log1p, the normal CDF): called a few times per
