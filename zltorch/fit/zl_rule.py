@@ -134,6 +134,20 @@ def zl_rule_terms(y: torch.Tensor, mu: torch.Tensor, s: torch.Tensor, choice: to
     return log_q, log_none
 
 
+def _window(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, aversive, relax):
+    """Pass 1 of a trial: the output of zl_step at each step of the CS window with no response
+    allowed (Y(t) before anything fires)."""
+    B, n_r = state.batch_size, state.n_responses
+    dt = state.t_us.dtype
+    s1 = state.reset_traces() if params.trace_reset == "move" else state
+    rand = StepRandom(noise=torch.zeros(B, n_r, dtype=dt), pick=torch.zeros(B, dtype=torch.long))
+    never = torch.zeros(B, dtype=torch.bool)
+    no_us = torch.zeros(B, dtype=dt)
+    for _ in range(params.cs_steps):
+        out, s1 = zl_step(tp, aversive, cs.to(dt), no_us, s1, rand, 0.0, never, None, None, relax)
+        yield out
+
+
 def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: torch.Tensor,
                  choice: torch.Tensor, aversive, relax, noise_sd: torch.Tensor,
                  fire_obs: Optional[torch.Tensor] = None, go_nogo: bool = False
@@ -151,13 +165,8 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
                          f"with it (got {n_r}, go_nogo={go_nogo})")
     dt = state.t_us.dtype
     L = params.cs_steps - 1
-    start = state.reset_traces() if params.trace_reset == "move" else state
-    rand = StepRandom(noise=torch.zeros(B, n_r, dtype=dt), pick=torch.zeros(B, dtype=torch.long))
-    never = torch.zeros(B, dtype=torch.bool)
-    no_us = torch.zeros(B, dtype=dt)
-    s1, log_surv, log_terms = start, torch.zeros(B, dtype=dt), []
-    for _ in range(L + 1):
-        out, s1 = zl_step(tp, aversive, cs.to(dt), no_us, s1, rand, 0.0, never, None, None, relax)
+    log_surv, log_terms = torch.zeros(B, dtype=dt), []
+    for out in _window(params, tp, state, cs, aversive, relax):
         log_q, log_none = zl_rule_terms(out.y, tp.mu, noise_sd, choice)
         log_terms.append(log_surv + log_q)
         log_surv = log_surv + log_none
@@ -198,16 +207,11 @@ def zl_rule_draw(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, arm_us:
     B, n_r = state.batch_size, state.n_responses
     dt = state.t_us.dtype
     L = params.cs_steps - 1
-    start = state.reset_traces() if params.trace_reset == "move" else state
-    rand = StepRandom(noise=torch.zeros(B, n_r, dtype=dt), pick=torch.zeros(B, dtype=torch.long))
-    never = torch.zeros(B, dtype=torch.bool)
-    no_us = torch.zeros(B, dtype=dt)
-    s1, surv, cum = start, torch.ones(B, dtype=dt), torch.zeros(B, dtype=dt)
+    surv, cum = torch.ones(B, dtype=dt), torch.zeros(B, dtype=dt)
     done = torch.zeros(B, dtype=torch.bool)
     step = torch.full((B,), L, dtype=torch.long)
     choice = torch.zeros(B, dtype=torch.long)
-    for t in range(L + 1):
-        out, s1 = zl_step(tp, aversive, cs.to(dt), no_us, s1, rand, 0.0, never, None, None, relax)
+    for t, out in enumerate(_window(params, tp, state, cs, aversive, relax)):
         q = torch.stack([zl_rule_terms_k(out.y, tp.mu, noise_sd, torch.full((B,), j))
                          if n_r > 2 else zl_rule_terms(out.y, tp.mu, noise_sd,
                                                        torch.full((B,), j))[0].exp()
