@@ -236,7 +236,8 @@ static inline __attribute__((always_inline)) void zf_reset(zf_state *st, const i
 }
 
 /* First half of a step of zl_step (Eqs. 1-8) with its tangents: the new traces, X, P, VX
- * (updated in st), Q and Y with W(n-1), no noise (Y's tangents: zf_dy).  c: the CSs shown (0 outside the window). */
+ * (updated in st), Q and Y with W(n-1), no noise (Y's tangents: zf_dy).  c: the CSs shown
+ * (0 outside the window). */
 static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_state *st,
                                                             const ZFV *c, ZFV us_t, zf_step *o,
                                                             const int NCS, const int NR,
@@ -254,7 +255,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     o->tus1 = FSEL(us_on, st->tus * P->one_m_eps + P->eps * us_t, st->tus * P->one_m_beta);
     /* the explicit partial of a parameter is added only to its own tangent (a seed u_X[k] is 0
      * or 1, the same in every lane: skipping the zeros saves much of the tangent work) */
-    const ZFV keep_us = FSEL(us_on, P->one_m_eps, P->one_m_beta); /* d of the decay factor */
+    const ZFV keep_us = FSEL(us_on, P->one_m_eps, P->one_m_beta); /* d tus1 / d tus */
     for (int k = 0; k < K; k++) {
         ZFV d = st->dtus[k] * keep_us;
         if (P->u_eps[k] != 0.0) d = d + FSEL(us_on, us_t - st->tus, zero);
@@ -370,7 +371,8 @@ static inline __attribute__((always_inline)) void zf_dy(const zf_state *st, zf_s
     for (int j = 0; j < NR; j++)
         for (int k = 0; k < K; k++) {
             ZFV d = (ZFV){0};
-            for (int q = 0; q < NQ; q++) d = d + st->dw[j][q][k] * o->qv[q] + st->w[j][q] * o->dq[q][k];
+            for (int q = 0; q < NQ; q++)
+                d = d + st->dw[j][q][k] * o->qv[q] + st->w[j][q] * o->dq[q][k];
             o->dy[j][k] = d;
         }
 }
