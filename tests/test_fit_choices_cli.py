@@ -33,20 +33,21 @@ def _run(argv):
         return e.code
 
 
+def _simulated_file(tmp_path_factory, model, design, seed, name):
+    """3 subjects of ``model`` on ``design``, written in hBayesDM's format."""
+    g = torch.Generator().manual_seed(seed)
+    sim = model.simulate(model.sample_values(3, g), design, generator=g)
+    return write_choices(sim, tmp_path_factory.mktemp(name) / f"{name}.txt")
+
+
 @pytest.fixture(scope="module")
 def bandit_file(tmp_path_factory):
-    g = torch.Generator().manual_seed(1)
-    m = RW()
-    sim = m.simulate(m.sample_values(3, g), BanditDesign(n_trials=30), generator=g)
-    return write_choices(sim, tmp_path_factory.mktemp("bandit") / "bandit.txt")
+    return _simulated_file(tmp_path_factory, RW(), BanditDesign(n_trials=30), 1, "bandit")
 
 
 @pytest.fixture(scope="module")
 def gng_file(tmp_path_factory):
-    g = torch.Generator().manual_seed(2)
-    m = GNG()
-    sim = m.simulate(m.sample_values(3, g), GngDesign(trials_per_cue=10), generator=g)
-    return write_choices(sim, tmp_path_factory.mktemp("gng") / "gng.txt")
+    return _simulated_file(tmp_path_factory, GNG(), GngDesign(trials_per_cue=10), 2, "gng")
 
 
 def _read(out):

@@ -125,3 +125,19 @@ def test_gng_design():
         oc = o.T[run.cues == c]
         assert set(oc.unique().tolist()) <= set(vals)
         assert abs(float((oc == vals[0]).double().mean()) - p_win) < 0.05
+
+
+def test_reversal_probability_table_follows_the_schedule():
+    """ReversalDesign.probs against a trial-by-trial transcription of the schedule (float64
+    values exactly: the table feeds the simulator's draws)."""
+    for d in (ReversalDesign(), ReversalDesign(n_trials=50, every=7, p_high=0.9, p_low=0.3),
+              ReversalDesign(reversal_trials=(0, 3, 3, 99), n_trials=10)):
+        want = torch.empty(d.n_trials, 3, 2, dtype=torch.float64)
+        good, rev = 0, set(d.schedule())
+        for t in range(d.n_trials):
+            if t in rev:
+                good = 1 - good
+            want[t, :, good], want[t, :, 1 - good] = d.p_high, d.p_low
+        assert torch.equal(d.probs(3), want)
+    with pytest.raises(ValueError, match="criterion"):
+        ReversalDesign(criterion=5).probs(2)

@@ -229,7 +229,7 @@ def gng_success(data: ChoiceData) -> tuple[torch.Tensor, torch.Tensor]:
     presentation layout (module doc; N: the most presentations of a cue to one subject)."""
     from .tasks import GngDesign
     S, T = data.responses.shape
-    correct = torch.tensor(GngDesign.CORRECT)[data.cues]
+    correct = GngDesign.tables()[0][data.cues]
     ok = (data.responses == correct) & data.mask
     onehot = torch.nn.functional.one_hot(data.cues, 4).bool() & data.mask[:, :, None]
     rank = onehot.long().cumsum(dim=1) - 1                  # k-th presentation of its cue

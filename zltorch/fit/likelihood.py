@@ -151,7 +151,7 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     for t in range(T):
         choice = resp[:, t]
         cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
-        us = mapping.us(outc[:, t], tp.us_intensity)
+        us = None if gng else mapping.us(outc[:, t], tp.us_intensity)
         if gng:
             log_p, _, new_state = zl_rule_move(params, tp, state, cs,
                                                us_magnitude(outc[:, t], tp.us_intensity),

@@ -106,6 +106,22 @@ class ReversalDesign:
             return tuple(self.reversal_trials)
         return tuple(range(self.every, self.n_trials, self.every))
 
+    def probs(self, S: int) -> torch.Tensor:
+        """(T, S, 2) reward probability of each arm on each trial of the fixed schedule (arm 0
+        the better one until the first reversal); not for a criterion design, whose reversals
+        depend on the choices."""
+        if self.criterion is not None:
+            raise ValueError("ReversalDesign: a criterion design has no fixed probability table")
+        flips = torch.zeros(self.n_trials, dtype=torch.long)
+        for t in self.schedule():
+            if 0 <= t < self.n_trials:
+                flips[t] = 1
+        good = flips.cumsum(0) % 2                                     # (T,) the better arm
+        high = torch.nn.functional.one_hot(good, 2).bool()
+        p = torch.full((self.n_trials, 2), self.p_low, dtype=torch.float64)
+        p[high] = self.p_high
+        return p[:, None, :].expand(self.n_trials, S, 2)
+
     def start(self, S: int, generator: torch.Generator | None = None) -> DesignRun:
         if self.criterion is not None and self.reversal_trials is not None:
             raise ValueError("ReversalDesign: give reversal_trials or criterion, not both")
@@ -146,13 +162,19 @@ class GngDesign:
     def n_trials(self) -> int:
         return 4 * self.trials_per_cue
 
+    @classmethod
+    def tables(cls) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(correct action, better outcome, worse outcome) of each cue, (4,) tensors: index
+        them with the cues."""
+        return (torch.tensor(cls.CORRECT),
+                torch.tensor([o[0] for o in cls.OUTCOMES], dtype=torch.float64),
+                torch.tensor([o[1] for o in cls.OUTCOMES], dtype=torch.float64))
+
     def start(self, S: int, generator: torch.Generator | None = None) -> DesignRun:
         base = torch.arange(4).repeat_interleave(self.trials_per_cue)
         order = torch.argsort(torch.rand(S, base.numel(), generator=generator), dim=1)
         cues = base[order]  # (S, T), each agent its own random order
-        correct = torch.tensor(self.CORRECT)
-        better = torch.tensor([o[0] for o in self.OUTCOMES], dtype=torch.float64)
-        worse = torch.tensor([o[1] for o in self.OUTCOMES], dtype=torch.float64)
+        correct, better, worse = self.tables()
 
         def outcome(t, a):
             c = cues[:, t]
@@ -194,9 +216,7 @@ def write_choices(data: ChoiceData, path) -> Path:
     lines = []
     if data.task == "gng":
         lines.append("subjID\ttrialNum\tcue\tkeyPressed\tsuccess\tcongruentOutcome\toutcome")
-        correct = torch.tensor(GngDesign.CORRECT)
-        better = torch.tensor([o[0] for o in GngDesign.OUTCOMES], dtype=torch.float64)
-        worse = torch.tensor([o[1] for o in GngDesign.OUTCOMES], dtype=torch.float64)
+        correct, better, worse = GngDesign.tables()
     else:
         cue_col = data.n_cues > 1
         lines.append("subjID\ttrial\tchoice\toutcome" + ("\tcue" if cue_col else ""))

@@ -47,11 +47,7 @@ def network_choices(responses: torch.Tensor) -> torch.Tensor:
 
 def trial_aversive(cues: torch.Tensor) -> torch.Tensor:
     """(..., T) bool: the US mode of each trial from its cue."""
-    av = torch.zeros(int(cues.max()) + 1 if cues.numel() else 1, dtype=torch.bool)
-    for c in AVERSIVE_CUES:
-        if c < av.shape[0]:
-            av[c] = True
-    return av[cues]
+    return torch.isin(cues, torch.tensor(AVERSIVE_CUES))
 
 
 def us_magnitude(outcomes: torch.Tensor, us_intensity: torch.Tensor) -> torch.Tensor:

@@ -157,9 +157,7 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     run = design.start(B, generator)
     cues = run.cues                                                    # (B, T)
     T = cues.shape[1]
-    correct = torch.tensor(design.CORRECT)[cues]
-    better = torch.tensor([o[0] for o in design.OUTCOMES], dtype=torch.float64)[cues]
-    worse = torch.tensor([o[1] for o in design.OUTCOMES], dtype=torch.float64)[cues]
+    correct, better, worse = (x[cues] for x in design.tables())
     u_out = torch.rand(B, T, generator=generator, dtype=torch.float64)
     p_go = torch.where(correct == 1, design.p_correct, 1.0 - design.p_correct)
     out_go = torch.where(u_out < p_go, better, worse)
@@ -179,17 +177,9 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
 
 
 def reward_table(design, S: int) -> torch.Tensor:
-    """(T, S, A) reward probability of each arm on each trial of a fixed design."""
-    if isinstance(design, BanditDesign):
-        return design.probs(S)
-    p = torch.empty(design.n_trials, S, 2, dtype=torch.float64)
-    good = 0
-    rev = set(design.schedule())
-    for t in range(design.n_trials):
-        if t in rev:
-            good = 1 - good
-        p[t, :, good], p[t, :, 1 - good] = design.p_high, design.p_low
-    return p
+    """(T, S, A) reward probability of each arm on each trial of a fixed design (a bandit, or a
+    reversal schedule): the design's own table."""
+    return design.probs(S)
 
 
 #: Every model by name: the ZL network (two choice rules) and the baselines of models.py.

@@ -23,7 +23,7 @@ import torch
 
 from .choices import ChoiceData
 from .fused import fused_trial_logprobs
-from .zl_space import theta_to_values, zl_params_from_values
+from .zl_space import CHOICE_RULES, theta_to_values, zl_params_from_values
 
 __all__ = ["score_fgh"]
 
@@ -50,7 +50,7 @@ def score_fgh(data: ChoiceData, names: Sequence[str], agent_subject: torch.Tenso
                                              dtype=torch.float64, rule=choice_rule,
                                              firing_steps=firing_steps, return_pass=True)
         K = len(res.names)
-        cols = [K if n in ("temperature", "choice_noise") else K + 1 if n == "lapse"
+        cols = [K if n in CHOICE_RULES.values() else K + 1 if n == "lapse"
                 else res.names.index(n) for n in names]
         mask = agent_mask[rows].to(torch.float64)
         score = res.score[:, :, cols] * dv[:, None, :] * mask[:, :, None]     # (n, T, k)
