@@ -118,6 +118,22 @@ def test_gradients_agree_for_the_other_kernel_parameters_and_the_w_clip():
     _check_agreement(fz, tr, res)
 
 
+def test_the_default_fit_with_the_w_clip():
+    # lambda_pos, lambda_neg, psi are parameters of Eq. 9 only: the kernel runs them without the
+    # tangents of Eqs. 1-7 (zf_critic_free), in its specialisation for two CSs and two responses.
+    # Large lambdas drive W into its clip; without the clip the log-probabilities differ.
+    S, T = 4, 100
+    data = _task(S, T, 2, 1, seed=6)
+    values = _values(("lambda_pos", "lambda_neg", "psi", "temperature"), S, seed=6)
+    values["lambda_pos"] = values["lambda_pos"] * 20
+    values["lambda_neg"] = values["lambda_neg"] * 20
+    fz, tr, res = _both(values, data, TaskMapping())
+    _check_agreement(fz, tr, res)
+    unclipped = _both(values, data, TaskMapping(), base=FITTING_BASE.replace(w_bound="none"))
+    _check_agreement(*unclipped)
+    assert not torch.allclose(fz[0], unclipped[0][0], rtol=1e-6, atol=1e-6)
+
+
 def test_every_reading_the_kernel_takes():
     S, T = 3, 40
     data = _task(S, T, 2, 1, seed=8)

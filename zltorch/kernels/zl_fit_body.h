@@ -45,6 +45,10 @@
 
 #define ZF_MAX_K 16
 
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
+
 /* Must match _FitArgs in zltorch/kernels/fit.py (8-byte fields). */
 typedef struct {
     int64_t B, T, n_cs, n_r, S, cs_steps, resp_steps, us_steps;
@@ -76,7 +80,16 @@ typedef struct {
 typedef ZV ZFV;
 typedef ZM ZFM;
 #define ZFW ZW
+#if defined(__AVX512DQ__) && ZL_VEC_BYTES == 64
+/* m ? a : b as one masked blend (the generic ZLF(zsel) is two bitwise operations) */
+static inline __attribute__((always_inline)) ZV zf_sel(ZM m, ZV a, ZV b)
+{
+    return (ZV)_mm512_mask_blend_pd(_mm512_movepi64_mask((__m512i)m), (__m512d)b, (__m512d)a);
+}
+#define FSEL zf_sel
+#else
 #define FSEL ZLF(zsel)
+#endif
 #define FSELI ZLF(zseli)
 #define FEXP zf_exp
 #define FLD ZLF(zld)
@@ -99,17 +112,33 @@ static inline __attribute__((always_inline)) int zf_any(ZFM m)
     return a != 0;
 }
 
+/* min(max(x, lo), hi) lane by lane, NaN kept: one instruction each way where the target has
+ * them (MINPD/MAXPD return their second operand when one is NaN), two selects otherwise */
+static inline __attribute__((always_inline)) ZFV zf_clamp(ZFV x, double lo, double hi)
+{
+#if defined(__AVX512F__) && ZL_VEC_BYTES == 64
+    return (ZFV)_mm512_max_pd(_mm512_set1_pd(lo), _mm512_min_pd(_mm512_set1_pd(hi), (__m512d)x));
+#elif defined(__AVX__) && ZL_VEC_BYTES == 32
+    return (ZFV)_mm256_max_pd(_mm256_set1_pd(lo), _mm256_min_pd(_mm256_set1_pd(hi), (__m256d)x));
+#else
+    const ZFV xh = FSEL(x > hi, (ZFV){0} + hi, x);
+    return FSEL(xh < lo, (ZFV){0} + lo, xh);
+#endif
+}
+
 /* exp(x) without a divide, for the likelihood's step: x = n ln2 + r (Cody-Waite, |r| <=
  * ln2 / 2), e^r by its Taylor polynomial to degree 13 evaluated in Estrin's scheme (depth 5 of
  * fused multiply-adds instead of 13 in Horner's; truncation < 5e-18 relative), 2^n from the
  * exponent bits.  The Pade form of zexp (zl_vec.h, shared with the move kernel) spends a vector
- * divide per call; a profile of the B = 200 pass put 27 % of its time in the six exps a step. */
+ * divide per call; a profile of the B = 200 pass put 27 % of its time in the six exps a step.
+ * x is first clamped to [-708, 709], so exp saturates at 3.3e-308 and 8.2e307 rather than
+ * reaching 0 and inf: no term of the likelihood can tell (each exp is a logistic's e^-z, a
+ * softmax term or a probability beside 1), and the fix-ups of the extremes cost a third of the
+ * function.  NaN stays NaN (through the clamp and r). */
 static inline __attribute__((always_inline)) ZFV zf_exp(ZFV x)
 {
     typedef uint64_t ZU __attribute__((vector_size(sizeof(ZFV))));
-    const double hi = 709.0, lo = -708.0;
-    ZFV xc = FSEL(x > hi, (ZFV){0} + hi, x);
-    xc = FSEL(xc < lo, (ZFV){0} + lo, xc);
+    const ZFV xc = zf_clamp(x, -708.0, 709.0);
     const double magic = 6755399441055744.0; /* 1.5 * 2^52: round to nearest */
     const ZFV t = xc * 1.4426950408889634073599 + magic;
     const ZFV n = t - magic;
@@ -125,10 +154,7 @@ static inline __attribute__((always_inline)) ZFV zf_exp(ZFV x)
     const ZFV p1213 = (1.0 / 479001600.0) + r * (1.0 / 6227020800.0);
     const ZFV q03 = p01 + r2 * p23, q47 = p45 + r2 * p67, q811 = p89 + r2 * p1011;
     const ZFV s07 = q03 + r4 * q47, s813 = q811 + r4 * p1213;
-    ZFV res = (s07 + r8 * s813) * scale;
-    res = FSEL(x > hi, (ZFV){0} + (double)INFINITY, res);
-    res = FSEL(x < lo, (ZFV){0}, res);
-    return FSEL(x != x, x, res);
+    return (s07 + r8 * s813) * scale;
 }
 
 /* f(x) lane by lane with a libm function (log, log1p, the normal CDF): called a few times per
@@ -181,22 +207,22 @@ typedef struct {
 /* st = m ? st : old, lane by lane (padding trials keep the state before the trial) */
 static inline __attribute__((always_inline)) void zf_keep(zf_state *st, const zf_state *old,
                                                           ZFM m, const int NCS, const int NR,
-                                                          const int K)
+                                                          const int K, const int CT)
 {
-    const int NQ = 2 + NCS, NV = NCS + NR;
+    const int NQ = 2 + NCS, NV = NCS + NR, KC = CT ? K : 0;
     for (int i = 0; i < NCS; i++) {
         st->tcs[i] = FSEL(m, st->tcs[i], old->tcs[i]);
-        for (int k = 0; k < K; k++) st->dtcs[i][k] = FSEL(m, st->dtcs[i][k], old->dtcs[i][k]);
+        for (int k = 0; k < KC; k++) st->dtcs[i][k] = FSEL(m, st->dtcs[i][k], old->dtcs[i][k]);
     }
     st->tus = FSEL(m, st->tus, old->tus);
-    for (int k = 0; k < K; k++) st->dtus[k] = FSEL(m, st->dtus[k], old->dtus[k]);
+    for (int k = 0; k < KC; k++) st->dtus[k] = FSEL(m, st->dtus[k], old->dtus[k]);
     for (int j = 0; j < NR; j++) {
         st->tr[j] = FSEL(m, st->tr[j], old->tr[j]);
-        for (int k = 0; k < K; k++) st->dtr[j][k] = FSEL(m, st->dtr[j][k], old->dtr[j][k]);
+        for (int k = 0; k < KC; k++) st->dtr[j][k] = FSEL(m, st->dtr[j][k], old->dtr[j][k]);
     }
     for (int s = 0; s < NV; s++) {
         st->vx[s] = FSEL(m, st->vx[s], old->vx[s]);
-        for (int k = 0; k < K; k++) st->dvx[s][k] = FSEL(m, st->dvx[s][k], old->dvx[s][k]);
+        for (int k = 0; k < KC; k++) st->dvx[s][k] = FSEL(m, st->dvx[s][k], old->dvx[s][k]);
     }
     for (int j = 0; j < NR; j++)
         for (int q = 0; q < NQ; q++) {
@@ -211,25 +237,27 @@ static inline __attribute__((always_inline)) void zf_keep(zf_state *st, const zf
 /* dst = src for the parts in use (NCS CSs, NR responses, K tangents) */
 static inline __attribute__((always_inline)) void zf_copy(zf_state *dst, const zf_state *src,
                                                           const int NCS, const int NR,
-                                                          const int K)
+                                                          const int K, const int CT)
 {
-    zf_keep(dst, src, (ZFM){0}, NCS, NR, K);
+    zf_keep(dst, src, (ZFM){0}, NCS, NR, K, CT);
 }
 
 /* move.py: reset_traces() at step 0 (traces times keep = 0, no response executing) */
 static inline __attribute__((always_inline)) void zf_reset(zf_state *st, const int NCS,
-                                                           const int NR, const int K)
+                                                           const int NR, const int K,
+                                                           const int CT)
 {
     const ZFV zero = (ZFV){0};
+    const int KC = CT ? K : 0;
     for (int i = 0; i < NCS; i++) {
         st->tcs[i] = st->tcs[i] * zero;
-        for (int k = 0; k < K; k++) st->dtcs[i][k] = zero;
+        for (int k = 0; k < KC; k++) st->dtcs[i][k] = zero;
     }
     st->tus = st->tus * zero;
-    for (int k = 0; k < K; k++) st->dtus[k] = zero;
+    for (int k = 0; k < KC; k++) st->dtus[k] = zero;
     for (int j = 0; j < NR; j++) {
         st->tr[j] = st->tr[j] * zero;
-        for (int k = 0; k < K; k++) st->dtr[j][k] = zero;
+        for (int k = 0; k < KC; k++) st->dtr[j][k] = zero;
     }
     st->ra = (ZFM){0} - 1;
     st->rl = (ZFM){0};
@@ -241,9 +269,9 @@ static inline __attribute__((always_inline)) void zf_reset(zf_state *st, const i
 static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_state *st,
                                                             const ZFV *c, ZFV us_t, zf_step *o,
                                                             const int NCS, const int NR,
-                                                            const int K)
+                                                            const int K, const int CT)
 {
-    const int NQ = 2 + NCS, NV = NCS + NR;
+    const int NQ = 2 + NCS, NV = NCS + NR, KC = CT ? K : 0;
     const ZFV zero = (ZFV){0}, one = zero + 1.0, two = zero + 2.0;
     const ZFM izero = (ZFM){0};
     const ZFM executing = st->rl > 0;
@@ -256,7 +284,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     /* the explicit partial of a parameter is added only to its own tangent (a seed u_X[k] is 0
      * or 1, the same in every lane: skipping the zeros saves much of the tangent work) */
     const ZFV keep_us = FSEL(us_on, P->one_m_eps, P->one_m_beta); /* d tus1 / d tus */
-    for (int k = 0; k < K; k++) {
+    for (int k = 0; k < KC; k++) {
         ZFV d = st->dtus[k] * keep_us;
         if (P->u_eps[k] != 0.0) d = d + FSEL(us_on, us_t - st->tus, zero);
         if (P->u_beta[k] != 0.0) d = d - FSEL(us_on, zero, st->tus);
@@ -267,7 +295,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         o->tcs1[i] = FSEL(on, st->tcs[i] * P->one_m_eps + P->eps * c[i],
                           st->tcs[i] * P->one_m_beta);
         const ZFV keep_cs = FSEL(on, P->one_m_eps, P->one_m_beta);
-        for (int k = 0; k < K; k++) {
+        for (int k = 0; k < KC; k++) {
             ZFV d = st->dtcs[i][k] * keep_cs;
             if (P->u_eps[k] != 0.0) d = d + FSEL(on, c[i] - st->tcs[i], zero);
             if (P->u_beta[k] != 0.0) d = d - FSEL(on, zero, st->tcs[i]);
@@ -279,7 +307,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         const ZFV rex = FSEL(executing & (raj == j), one, zero);
         o->tr1[j] = st->tr[j] * P->one_m_beta + P->eps * (one - st->tr[j]) * rex;
         const ZFV keep_r = P->one_m_beta - P->eps * rex; /* d tr1 / d tr */
-        for (int k = 0; k < K; k++) {
+        for (int k = 0; k < KC; k++) {
             ZFV d = st->dtr[j][k] * keep_r;
             if (P->u_beta[k] != 0.0) d = d - st->tr[j];
             if (P->u_eps[k] != 0.0) d = d + (one - st->tr[j]) * rex;
@@ -289,7 +317,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
 
     /* Eq. 7 and Eq. 4: x = v_us T_US + sum V_s T_s; dV = 2 g (1 - g) d(kappa VX) */
     ZFV acc = zero, dx[ZF_MAX_K];
-    for (int k = 0; k < K; k++)
+    for (int k = 0; k < KC; k++)
         dx[k] = P->u_vus[k] != 0.0 ? P->vus * o->dtus1[k] + o->tus1 : P->vus * o->dtus1[k];
     for (int s = 0; s < NV; s++) {
         const ZFV e = FEXP(-P->kappa * st->vx[s]);
@@ -299,7 +327,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
         acc = acc + v * ts;
         const ZFV a = dvdz * ts * P->kappa; /* d(v ts) / d VX */
-        for (int k = 0; k < K; k++) {
+        for (int k = 0; k < KC; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
             ZFV d = dx[k] + a * st->dvx[s][k] + v * dts;
             if (P->u_kappa[k] != 0.0) d = d + dvdz * ts * st->vx[s];
@@ -314,7 +342,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     const ZFV p = P->xi * g;
     const ZFV dpdx = P->xi * P->nu * g * (one - g);
     o->p = p;
-    for (int k = 0; k < K; k++) {
+    for (int k = 0; k < KC; k++) {
         ZFV d = dpdx * dx[k];
         if (P->u_xi[k] != 0.0) d = d + g;
         if (P->u_sigma[k] != 0.0) d = d - dpdx;
@@ -333,7 +361,7 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
         const ZFM lo = v < -P->vmax;
         st->vx[s] = FSEL(lo, -P->vmax, v);
         const ZFV eta_ts = eta * ts;
-        for (int k = 0; k < K; k++) {
+        for (int k = 0; k < KC; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
             ZFV d = st->dvx[s][k] + eta_dus * dts - eta_ts * dx[k];
             if (P->u_etai[k] != 0.0 || P->u_etad[k] != 0.0)
@@ -346,13 +374,13 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     /* Eq. 8 with W(n-1), Q = [P, T_US, T_CS...], no noise */
     o->qv[0] = p;
     o->qv[1] = o->tus1;
-    for (int k = 0; k < K; k++) {
+    for (int k = 0; k < KC; k++) {
         o->dq[0][k] = o->dp[k];
         o->dq[1][k] = o->dtus1[k];
     }
     for (int i = 0; i < NCS; i++) {
         o->qv[2 + i] = o->tcs1[i];
-        for (int k = 0; k < K; k++) o->dq[2 + i][k] = o->dtcs1[i][k];
+        for (int k = 0; k < KC; k++) o->dq[2 + i][k] = o->dtcs1[i][k];
     }
     for (int j = 0; j < NR; j++) {
         ZFV a = zero;
@@ -365,14 +393,17 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
  * (st->w is still W(n-1)).  Only the choice rule needs them: at the decision step (softmax)
  * or at every step of the CS window (ZL's rule), so they are not computed at every step. */
 static inline __attribute__((always_inline)) void zf_dy(const zf_state *st, zf_step *o,
-                                                        const int NCS, const int NR, const int K)
+                                                        const int NCS, const int NR, const int K,
+                                                        const int CT)
 {
     const int NQ = 2 + NCS;
     for (int j = 0; j < NR; j++)
         for (int k = 0; k < K; k++) {
             ZFV d = (ZFV){0};
-            for (int q = 0; q < NQ; q++)
-                d = d + st->dw[j][q][k] * o->qv[q] + st->w[j][q] * o->dq[q][k];
+            for (int q = 0; q < NQ; q++) {
+                d = d + st->dw[j][q][k] * o->qv[q];
+                if (CT) d = d + st->w[j][q] * o->dq[q][k];
+            }
             o->dy[j][k] = d;
         }
 }
@@ -383,9 +414,10 @@ static inline __attribute__((always_inline)) void zf_dy(const zf_state *st, zf_s
 static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_state *st,
                                                             const zf_step *o, ZFM trig,
                                                             ZFM choice, const int NCS,
-                                                            const int NR, const int K)
+                                                            const int NR, const int K,
+                                                            const int CT)
 {
-    const int NQ = 2 + NCS;
+    const int NQ = 2 + NCS, KC = CT ? K : 0;
     const ZFV zero = (ZFV){0}, one = zero + 1.0;
     const ZFM izero = (ZFM){0}, iminus1 = izero - 1;
     ZFM rl1 = FSELI(o->executing, st->rl - 1, st->rl);
@@ -400,7 +432,7 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
         const ZFV dab = above * (one - above) * (1.0 / P->otemp);
         for (int k = 0; k < K; k++)
         {
-            ZFV d = (P->lam_a - P->lam_b) * dab * o->dp[k];
+            ZFV d = CT ? (P->lam_a - P->lam_b) * dab * o->dp[k] : zero;
             if (P->u_omega[k] != 0.0) d = d - (P->lam_a - P->lam_b) * dab;
             if (P->u_lp[k] != 0.0) d = d + (one - above) * P->s_lb;
             if (P->u_ln[k] != 0.0) d = d + above * P->s_la;
@@ -413,14 +445,23 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
             dcoef[k] = FSEL(below, P->s_lb * P->u_lp[k], P->s_la * P->u_ln[k]);
     }
     const ZFV gain = P->phi * coef;
-    const double inv_nr = 1.0 / (double)NR;
+    /* The mean-field step w <- w + (wu - w) / n_r, differentiated:
+     *     dw <- (1 - 1/n_r) dw + d(wu) / n_r,  d(wu) = psi dw + dgt q + gt dq (+ w if psi is
+     * tangent k), or +-d(w_max) where wu clipped.  So the unclipped tangent is
+     *     a dw + (dgt / n_r) q + (gt / n_r) dq + (w / n_r) [psi],  a = 1 - (1 - psi) / n_r,
+     * one multiply and fused multiply-adds; the clipped one (1 - 1/n_r) dw +- d(w_max) / n_r. */
+    const double inv_nr = 1.0 / (double)NR, keep_nr = 1.0 - inv_nr;
+    const ZFV a_nr = keep_nr + P->psi * inv_nr;
+    const ZFV gain_nr = gain * inv_nr;
     for (int j = 0; j < NR; j++) {
-        const ZFV gt = gain * o->tr1[j];
-        ZFV dgt[ZF_MAX_K];
-        for (int k = 0; k < K; k++)
-            dgt[k] = P->u_phi[k] != 0.0
-                         ? (coef + P->phi * dcoef[k]) * o->tr1[j] + gain * o->dtr1[j][k]
-                         : P->phi * dcoef[k] * o->tr1[j] + gain * o->dtr1[j][k];
+        const ZFV gt = gain * o->tr1[j], gt_nr = gain_nr * o->tr1[j];
+        ZFV dgt_nr[ZF_MAX_K];
+        for (int k = 0; k < K; k++) {
+            ZFV d = P->phi * dcoef[k] * o->tr1[j];
+            if (P->u_phi[k] != 0.0) d = d + coef * o->tr1[j];
+            if (CT) d = d + gain * o->dtr1[j][k];
+            dgt_nr[k] = d * inv_nr;
+        }
         for (int q = 0; q < NQ; q++) {
             ZFV wu = P->psi * st->w[j][q] + gt * o->qv[q];
             ZFM hi = izero, lo = izero;
@@ -430,30 +471,33 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
                 lo = wu < -P->wmax;
                 wu = FSEL(lo, -P->wmax, wu);
             }
+            const ZFM clipped = hi | lo;
+            const ZFV w_nr = st->w[j][q] * inv_nr;
             for (int k = 0; k < K; k++) {
-                ZFV d = P->psi * st->dw[j][q][k] + dgt[k] * o->qv[q] + gt * o->dq[q][k];
-                if (P->u_psi[k] != 0.0) d = d + st->w[j][q];
+                const ZFV dw = st->dw[j][q][k];
+                ZFV d = a_nr * dw + dgt_nr[k] * o->qv[q];
+                if (CT) d = d + gt_nr * o->dq[q][k];
+                if (P->u_psi[k] != 0.0) d = d + w_nr;
                 if (P->clip) {
-                    d = FSEL(hi, zero + P->u_wmax[k], d);
-                    d = FSEL(lo, zero - P->u_wmax[k], d);
+                    ZFV dc = dw * keep_nr;
+                    if (P->u_wmax[k] != 0.0) dc = dc + FSEL(lo, zero - inv_nr, zero + inv_nr);
+                    d = FSEL(clipped, dc, d);
                 }
-                /* the tangent multiplies by 1/n_r (the primal divides, as zl_step does): a
-                 * vector divide per element and step would cost more than the rest of Eq. 9 */
-                st->dw[j][q][k] = st->dw[j][q][k] + (d - st->dw[j][q][k]) * inv_nr;
+                st->dw[j][q][k] = d;
             }
             st->w[j][q] = st->w[j][q] + (wu - st->w[j][q]) / (double)NR;
         }
     }
 
     st->tus = o->tus1;
-    for (int k = 0; k < K; k++) st->dtus[k] = o->dtus1[k];
+    for (int k = 0; k < KC; k++) st->dtus[k] = o->dtus1[k];
     for (int i = 0; i < NCS; i++) {
         st->tcs[i] = o->tcs1[i];
-        for (int k = 0; k < K; k++) st->dtcs[i][k] = o->dtcs1[i][k];
+        for (int k = 0; k < KC; k++) st->dtcs[i][k] = o->dtcs1[i][k];
     }
     for (int j = 0; j < NR; j++) {
         st->tr[j] = o->tr1[j];
-        for (int k = 0; k < K; k++) st->dtr[j][k] = o->dtr1[j][k];
+        for (int k = 0; k < KC; k++) st->dtr[j][k] = o->dtr1[j][k];
     }
 }
 
@@ -622,10 +666,12 @@ static inline __attribute__((always_inline)) void zf_lapse(ZFV logp, ZFV p, ZFV 
 #define ZF_MAX_CS_STEPS 128
 
 /* One group of nb <= ZFW agents through all T trials.  NCS, NR, K: compile-time constants in
- * the specialised wrappers, run-time values in the generic one. */
+ * the specialised wrappers, run-time values in the generic one.  CT: whether Eqs. 1-7 (the
+ * traces, VX, P) carry tangents; they do not when every tangent is a parameter of Eq. 8's
+ * threshold or Eq. 9 only (zf_critic_free), and their tangents are then zero throughout. */
 static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int64_t b0, int nb,
                                                            const int NCS, const int NR,
-                                                           const int K)
+                                                           const int K, const int CT)
 {
     const int64_t B = A->B, T = A->T;
     const int S = (int)A->S, cs_steps = (int)A->cs_steps, resp_steps = (int)A->resp_steps;
@@ -743,8 +789,8 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             chosen = ZLF(zldi)(A->choice + b0 * T + tt, T, nb);
 
         const int all_valid = zf_all(m);
-        if (!all_valid) zf_copy(&old, &st, NCS, NR, K);
-        if (A->trace_reset_move) zf_reset(&st, NCS, NR, K);
+        if (!all_valid) zf_copy(&old, &st, NCS, NR, K, CT);
+        if (A->trace_reset_move) zf_reset(&st, NCS, NR, K, CT);
 
         ZFV lpt = zero, marg = zero + INFINITY;
         ZFV sc[ZF_MAX_K + 2], ystar[ZL_MAX_R];
@@ -757,16 +803,16 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             /* Pass 1, the CS window with nothing fired: w_t = S_t q_c(t) (S_t: nothing fired
              * before t), plus at the last CS step the forced random response S_L+1 / n_r.
              * P(c) = sum_t w_t; the move then fires at the most probable step given c. */
-            zf_copy(&pre, &st, NCS, NR, K);
+            zf_copy(&pre, &st, NCS, NR, K, CT);
             ZFV lw[ZF_MAX_CS_STEPS], dlw[ZF_MAX_CS_STEPS][ZF_MAX_K + 1];
             ZFV qall[ZF_MAX_CS_STEPS][2];
             ZFV lsurv = zero, dlsurv[ZF_MAX_K + 1];
             for (int k = 0; k <= K; k++) dlsurv[k] = zero;
             for (int t = 0; t < cs_steps; t++) {
                 zf_step o;
-                zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K);
+                zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K, CT);
                 ZFV lq, dlq[ZF_MAX_K + 1], ls, dls[ZF_MAX_K + 1], q2[2];
-                zf_dy(&pre, &o, NCS, NR, K);
+                zf_dy(&pre, &o, NCS, NR, K, CT);
                 if (NR == 1)
                     zf_zl_terms1(&P, &o, rpar, K, &lq, dlq, &ls, dls, q2);
                 else
@@ -778,7 +824,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 qall[t][1] = q2[1];
                 lsurv = lsurv + ls;
                 for (int k = 0; k <= K; k++) dlsurv[k] = dlsurv[k] + dls[k];
-                zf_step_b(&P, &pre, &o, izero, izero, NCS, NR, K);
+                zf_step_b(&P, &pre, &o, izero, izero, NCS, NR, K, CT);
             }
             /* the forced response at the last CS step: log(S_L+1 / n_r), merged into step L
              * (go/no-go: none; not firing is the no-go, of probability S_L+1) */
@@ -875,7 +921,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             const ZFM in_us = (us_start <= t) & (us_start + us_steps > t);
             const ZFV us_t = FSEL(in_us, usv, zero);
             zf_step o;
-            zf_step_a(&P, &st, in_cs ? csv : nocs, us_t, &o, NCS, NR, K);
+            zf_step_a(&P, &st, in_cs ? csv : nocs, us_t, &o, NCS, NR, K, CT);
             const ZFM freeb = ~o.executing & (in_cs ? ~responded : izero);
             ZFM trig;
             if (zl_rule) {
@@ -896,7 +942,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             if (zf_any(trig)) {
                 if (!zl_rule) {
                     /* softmax rule at t*: z = Y / temperature; log softmax; lapse mixture */
-                    zf_dy(&st, &o, NCS, NR, K);
+                    zf_dy(&st, &o, NCS, NR, K, CT);
                     ZFV z[ZL_MAX_R], zmax = zero - INFINITY;
                     for (int j = 0; j < NR; j++) {
                         z[j] = o.y[j] / rpar;
@@ -955,10 +1001,10 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 usv = FSEL(responded, usv, usif[NR]);
                 us_start = FSELI(responded, us_start, izero + (t + 1 + resp_steps));
             }
-            zf_step_b(&P, &st, &o, trig, choice, NCS, NR, K);
+            zf_step_b(&P, &st, &o, trig, choice, NCS, NR, K, CT);
         }
 
-        if (!all_valid) zf_keep(&st, &old, m, NCS, NR, K);
+        if (!all_valid) zf_keep(&st, &old, m, NCS, NR, K, CT);
 
         /* outputs of the trial */
         {
@@ -999,17 +1045,32 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     }
 }
 
+/* Whether no tangent is a parameter of Eqs. 1-7: the traces, VX and P then do not depend on
+ * the tangents' parameters (the response timing that drives them is piecewise constant), and
+ * their tangents are identically zero.  Rows not named here count as Eqs. 1-7's. */
+static int zf_critic_free(const zf_args *A)
+{
+    for (int64_t k = 0; k < A->K; k++) {
+        const int64_t r = A->tan_rows[k];
+        if (r != ZP_MU && r != ZP_PSI && r != ZP_OMEGA && r != ZP_LAMBDA_POS &&
+            r != ZP_LAMBDA_NEG && r != ZP_PHI && r != ZP_W_MAX)
+            return 0;
+    }
+    return 1;
+}
+
 static void zf_group_gen(const zf_args *A, int64_t b0, int nb)
 {
-    zf_group(A, b0, nb, (int)A->n_cs, (int)A->n_r, (int)A->K);
+    zf_group(A, b0, nb, (int)A->n_cs, (int)A->n_r, (int)A->K, !zf_critic_free(A));
 }
 /* the hBayesDM bandit shape (task CS + CX, two arms) with no tangents (simulation, evidence
- * sampling) and the default fits' 3 and 4; other shapes run the generic group (each
+ * sampling) and the default fits' 3 and 4 tangents, all of Eqs. 8-9 (lambda_pos, lambda_neg,
+ * psi, and mu for ZL's rule); other shapes and tangent sets run the generic group (each
  * specialisation costs compile time on first use) */
 #define ZF_SPEC(K_)                                                        \
     static void zf_group_2_2_##K_(const zf_args *A, int64_t b0, int nb)   \
     {                                                                      \
-        zf_group(A, b0, nb, 2, 2, K_);                                     \
+        zf_group(A, b0, nb, 2, 2, K_, 0);                                  \
     }
 ZF_SPEC(0)
 ZF_SPEC(3)
@@ -1020,7 +1081,7 @@ typedef void (*zf_group_fn)(const zf_args *, int64_t, int);
 
 static zf_group_fn zf_pick(const zf_args *A)
 {
-    if (A->n_cs == 2 && A->n_r == 2) {
+    if (A->n_cs == 2 && A->n_r == 2 && zf_critic_free(A)) {
         if (A->K == 0) return zf_group_2_2_0;
         if (A->K == 3) return zf_group_2_2_3;
         if (A->K == 4) return zf_group_2_2_4;
