@@ -272,7 +272,11 @@ def test_gng_reference_tune_and_from_choices(tmp_path, capsys):
     assert "choice_noise" in best["generating"]["distance"]
     assert "temperature" not in best["generating"]["distance"]
     assert "generating parameters" in capsys.readouterr().out
-    # bad input: a gng design of trials not a multiple of 4, a temperature for ZL's own rule
+    # bad input: --trials on a cue-major curve, a gng design of trials not a multiple of 4, a
+    # temperature for ZL's own rule
+    assert tune.main(["--task", "gng", "--trials", "100", "--quick", "--no-progress",
+                      "--out", str(tmp_path / "t2")]) == 2
+    assert "cue-major" in capsys.readouterr().err
     assert mr.main(["--task", "gng", "--trials", "30", "--out", str(tmp_path / "b.csv")]) == 2
     assert mr.main(["--task", "gng", "--set", "temperature=0.1",
                     "--out", str(tmp_path / "c.csv")]) == 2

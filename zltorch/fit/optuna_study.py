@@ -191,8 +191,12 @@ def _resolve(cfg: TuneConfig) -> tuple[TuneConfig, Optional[Reference]]:
             raise ValueError(f"{cfg.reference}: a reference of task {ref_task!r} ('# task:' "
                              f"line; none: arena), not of task {cfg.task!r}")
     if cfg.task in CHOICE_TASKS:
-        # go/no-go: the curve is cue-major (choice_task), so --trials cannot cut it
-        trials = (cfg.trials if cfg.task != "gng" else None) or int(ref.trials.max()) + 1
+        if cfg.task == "gng" and cfg.trials is not None:
+            raise ValueError(f"--trials {cfg.trials}: a go/no-go curve is cue-major (every "
+                             f"presentation of cue 0, then of cue 1, ...; choice_task), so it "
+                             f"cannot be cut at a trial; make a shorter reference instead "
+                             f"(make_reference.py --task gng --trials N)")
+        trials = cfg.trials or int(ref.trials.max()) + 1
         ref = ref.first(trials)
         design = reference_design(ref)
         return dataclasses.replace(cfg, trials=design.trials, moves=None, design=design), ref
