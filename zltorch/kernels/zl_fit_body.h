@@ -503,6 +503,12 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
 
 /* ---- the ZL rule's per-step probabilities (two responses) -------------------------------- */
 
+/* log Phi(x) by its asymptote -x^2/2 - log(-x) - log sqrt(2 pi), where Phi(x) underflows */
+static inline __attribute__((always_inline)) ZFV zf_logPhi_tail(ZFV x)
+{
+    return -0.5 * x * x - zf_log(zf_abs(x)) - 0.91893853320467274178;
+}
+
 /* standard normal density phi(x) (the CDF is zf_Phi above) */
 static inline __attribute__((always_inline)) ZFV zf_phi(ZFV x)
 {
@@ -570,8 +576,8 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
         mills[j] = FSEL(Pa[j] > 1e-300, pa[j] / FSEL(Pa[j] > 1e-300, Pa[j], one), -a[j]);
     }
     /* log of the probability that nothing fires: one log of the product, except in lanes where
-     * it underflows (a < about -26): there log Phi(a) by its asymptote
-     * -a^2/2 - log(-a) - log sqrt(2 pi) where Phi(a) itself underflows */
+     * it underflows (a < about -26): there log Phi(a), by its asymptote where Phi(a) itself
+     * underflows */
     const ZFV prod = Pa[0] * Pa[1];
     const ZFM fine = prod > 1e-300;
     *ls = zf_log(FSEL(fine, prod, one));
@@ -579,7 +585,7 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
         ZFV lPa[2];
         for (int j = 0; j < 2; j++)
             lPa[j] = FSEL(Pa[j] > 1e-300, zf_log(FSEL(Pa[j] > 1e-300, Pa[j], one)),
-                          -0.5 * a[j] * a[j] - zf_log(zf_abs(a[j])) - 0.91893853320467274178);
+                          zf_logPhi_tail(a[j]));
         *ls = FSEL(fine, *ls, lPa[0] + lPa[1]);
     }
     for (int k = 0; k <= K; k++) dls[k] = mills[0] * da[0][k] + mills[1] * da[1][k];
@@ -614,7 +620,7 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
 }
 
 /* log Phi(x) and phi(x) / Phi(x), with the asymptotes where Phi(x) underflows (x < about -37):
- * log Phi(x) ~ -x^2/2 - log(-x) - log sqrt(2 pi), phi / Phi ~ -x */
+ * zf_logPhi_tail, phi / Phi ~ -x */
 static inline __attribute__((always_inline)) void zf_logPhi(ZFV x, ZFV *lP, ZFV *mills)
 {
     const ZFV one = (ZFV){0} + 1.0;
@@ -624,7 +630,7 @@ static inline __attribute__((always_inline)) void zf_logPhi(ZFV x, ZFV *lP, ZFV 
     *lP = zf_log(Pf);
     *mills = FSEL(fine, zf_phi(x) / Pf, -x);
     if (!zf_all(fine))
-        *lP = FSEL(fine, *lP, -0.5 * x * x - zf_log(zf_abs(x)) - 0.91893853320467274178);
+        *lP = FSEL(fine, *lP, zf_logPhi_tail(x));
 }
 
 /* One step of the ZL rule for one response neuron (go/no-go): it fires if Y + s eps > mu, so
@@ -1064,27 +1070,30 @@ static void zf_group_gen(const zf_args *A, int64_t b0, int nb)
     zf_group(A, b0, nb, (int)A->n_cs, (int)A->n_r, (int)A->K, !zf_critic_free(A));
 }
 /* the hBayesDM bandit shape (task CS + CX, two arms) with no tangents (simulation, evidence
- * sampling) and the default fits' 3 and 4 tangents, all of Eqs. 8-9 (lambda_pos, lambda_neg,
- * psi, and mu for ZL's rule); other shapes and tangent sets run the generic group (each
- * specialisation costs compile time on first use) */
-#define ZF_SPEC(K_)                                                        \
-    static void zf_group_2_2_##K_(const zf_args *A, int64_t b0, int nb)   \
-    {                                                                      \
-        zf_group(A, b0, nb, 2, 2, K_, 0);                                  \
+ * sampling) and 3 or 4 tangents: all of Eqs. 8-9 (the default fits: lambda_pos, lambda_neg,
+ * psi, and mu for ZL's rule) or some of Eqs. 1-7; other shapes and counts run the generic
+ * group (each specialisation costs compile time on first use) */
+#define ZF_SPEC(K_, CT_)                                                        \
+    static void zf_group_2_2_##K_##_##CT_(const zf_args *A, int64_t b0, int nb) \
+    {                                                                           \
+        zf_group(A, b0, nb, 2, 2, K_, CT_);                                     \
     }
-ZF_SPEC(0)
-ZF_SPEC(3)
-ZF_SPEC(4)
+ZF_SPEC(0, 0)
+ZF_SPEC(3, 0)
+ZF_SPEC(4, 0)
+ZF_SPEC(3, 1)
+ZF_SPEC(4, 1)
 #undef ZF_SPEC
 
 typedef void (*zf_group_fn)(const zf_args *, int64_t, int);
 
 static zf_group_fn zf_pick(const zf_args *A)
 {
-    if (A->n_cs == 2 && A->n_r == 2 && zf_critic_free(A)) {
-        if (A->K == 0) return zf_group_2_2_0;
-        if (A->K == 3) return zf_group_2_2_3;
-        if (A->K == 4) return zf_group_2_2_4;
+    if (A->n_cs == 2 && A->n_r == 2) {
+        const int free = zf_critic_free(A);
+        if (A->K == 0) return zf_group_2_2_0_0;
+        if (A->K == 3) return free ? zf_group_2_2_3_0 : zf_group_2_2_3_1;
+        if (A->K == 4) return free ? zf_group_2_2_4_0 : zf_group_2_2_4_1;
     }
     return zf_group_gen;
 }
