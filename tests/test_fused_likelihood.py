@@ -134,6 +134,18 @@ def test_the_default_fit_with_the_w_clip():
     assert not torch.allclose(fz[0], unclipped[0][0], rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.parametrize("names", [("lambda_pos", "eta_i", "epsilon"),
+                                   ("lambda_pos", "lambda_neg", "psi", "beta")])
+def test_three_and_four_tangents_with_parameters_of_eqs_1_to_7(names):
+    # the full forward mode in the kernel's specialisations for 3 and 4 tangents (two CSs, two
+    # responses): a parameter of Eqs. 1-7 among them, so nothing is pruned
+    S, T = 4, 100
+    data = _task(S, T, 2, 1, seed=12)
+    values = _values(names + ("temperature",), S, seed=12)
+    fz, tr, res = _both(values, data, TaskMapping(outcome_us="loss_aversive"))
+    _check_agreement(fz, tr, res)
+
+
 def test_every_reading_the_kernel_takes():
     S, T = 3, 40
     data = _task(S, T, 2, 1, seed=8)
