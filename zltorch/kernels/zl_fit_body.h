@@ -1,11 +1,12 @@
 /* Choice likelihood of the ZL network with forward-mode sensitivities (zltorch.kernels.fit).
  *
- * Included once by zl_move.c, after the float64 move body, whose vector helpers it uses
- * (ZV, ZLF(zexp), ZLF(zsel), ZLF(zld), ...).  One call runs every trial of a choice data set
- * for B agents (subjects x starts x parameter sets): each trial is one teacher-forced move of
- * Table 2 (zltorch.fit.likelihood: the subject's choice is executed, no exploration noise, the
- * relaxed Eq. 9 of zltorch.network.Relaxation with the mean-field pick), scored by one of two
- * choice rules (``rule``):
+ * Included once by zl_move.c, on its own inclusion of zl_vec.h, whose vector helpers it uses
+ * (ZV, ZLF(zld), ZLF(zldb), ZLF(zsel), ...; its exp is zf_exp, its select zf_sel on AVX-512).
+ * One call runs every trial of a choice data set for B agents (subjects x starts x parameter
+ * sets): each trial is one teacher-forced move of Table 2 (zltorch.fit.likelihood: the
+ * subject's choice is executed, no exploration noise, the relaxed Eq. 9 of
+ * zltorch.network.Relaxation with the mean-field pick), scored by one of two choice rules
+ * (``rule``):
  *
  * 0, softmax (the stand-in): at the step t* where the response is triggered (first Y_j > mu in
  *    the CS window, else forced at the last CS step),
@@ -81,7 +82,8 @@ typedef ZV ZFV;
 typedef ZM ZFM;
 #define ZFW ZW
 #if defined(__AVX512DQ__) && ZL_VEC_BYTES == 64
-/* m ? a : b as one masked blend (the generic ZLF(zsel) is two bitwise operations) */
+/* m ? a : b as one masked blend: the generic ZLF(zsel) compiles to bitwise operations on the
+ * mask vector, and this was 9 % faster on the B = 200 pass (docs/performance.md) */
 static inline __attribute__((always_inline)) ZV zf_sel(ZM m, ZV a, ZV b)
 {
     return (ZV)_mm512_mask_blend_pd(_mm512_movepi64_mask((__m512i)m), (__m512d)b, (__m512d)a);
@@ -234,7 +236,8 @@ static inline __attribute__((always_inline)) void zf_keep(zf_state *st, const zf
     st->rl = FSELI(m, st->rl, old->rl);
 }
 
-/* dst = src for the parts in use (NCS CSs, NR responses, K tangents) */
+/* dst = src for the parts in use (NCS CSs, NR responses, K tangents; those of Eqs. 1-7 only if
+ * CT) */
 static inline __attribute__((always_inline)) void zf_copy(zf_state *dst, const zf_state *src,
                                                           const int NCS, const int NR,
                                                           const int K, const int CT)
@@ -355,12 +358,12 @@ static inline __attribute__((always_inline)) void zf_step_a(const zf_par *P, zf_
     const ZFV eta_dus = eta * dus;
     for (int s = 0; s < NV; s++) {
         const ZFV ts = s < NCS ? o->tcs1[s] : o->tr1[s - NCS];
-        ZFV v = st->vx[s] + eta * ts * dus;
+        const ZFV eta_ts = eta * ts;
+        ZFV v = st->vx[s] + eta_ts * dus;
         const ZFM hi = v > P->vmax;
         v = FSEL(hi, P->vmax, v);
         const ZFM lo = v < -P->vmax;
         st->vx[s] = FSEL(lo, -P->vmax, v);
-        const ZFV eta_ts = eta * ts;
         for (int k = 0; k < KC; k++) {
             const ZFV dts = s < NCS ? o->dtcs1[s][k] : o->dtr1[s - NCS][k];
             ZFV d = st->dvx[s][k] + eta_dus * dts - eta_ts * dx[k];
@@ -503,10 +506,21 @@ static inline __attribute__((always_inline)) void zf_step_b(const zf_par *P, zf_
 
 /* ---- the ZL rule's per-step probabilities (two responses) -------------------------------- */
 
-/* log Phi(x) by its asymptote -x^2/2 - log(-x) - log sqrt(2 pi), where Phi(x) underflows */
-static inline __attribute__((always_inline)) ZFV zf_logPhi_tail(ZFV x)
+/* log Phi(x) from Px = Phi(x), by its asymptote -x^2/2 - log(-x) - log sqrt(2 pi) where Phi(x)
+ * underflows (x < about -37) */
+static inline __attribute__((always_inline)) ZFV zf_logPhi(ZFV x, ZFV Px)
 {
-    return -0.5 * x * x - zf_log(zf_abs(x)) - 0.91893853320467274178;
+    const ZFM fine = Px > 1e-300;
+    const ZFV lP = zf_log(FSEL(fine, Px, (ZFV){0} + 1.0));
+    if (zf_all(fine)) return lP;
+    return FSEL(fine, lP, -0.5 * x * x - zf_log(zf_abs(x)) - 0.91893853320467274178);
+}
+
+/* phi(x) / Phi(x) from Px = Phi(x) and phx = phi(x), its asymptote -x where Phi(x) underflows */
+static inline __attribute__((always_inline)) ZFV zf_mills(ZFV x, ZFV Px, ZFV phx)
+{
+    const ZFM fine = Px > 1e-300;
+    return FSEL(fine, phx / FSEL(fine, Px, (ZFV){0} + 1.0), -x);
 }
 
 /* standard normal density phi(x) (the CDF is zf_Phi above) */
@@ -573,7 +587,7 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
         da[j][K] = -a[j] / s;
         Pa[j] = zf_Phi(a[j]);
         pa[j] = zf_phi(a[j]);
-        mills[j] = FSEL(Pa[j] > 1e-300, pa[j] / FSEL(Pa[j] > 1e-300, Pa[j], one), -a[j]);
+        mills[j] = zf_mills(a[j], Pa[j], pa[j]);
     }
     /* log of the probability that nothing fires: one log of the product, except in lanes where
      * it underflows (a < about -26): there log Phi(a), by its asymptote where Phi(a) itself
@@ -582,11 +596,7 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
     const ZFM fine = prod > 1e-300;
     *ls = zf_log(FSEL(fine, prod, one));
     if (!zf_all(fine)) {
-        ZFV lPa[2];
-        for (int j = 0; j < 2; j++)
-            lPa[j] = FSEL(Pa[j] > 1e-300, zf_log(FSEL(Pa[j] > 1e-300, Pa[j], one)),
-                          zf_logPhi_tail(a[j]));
-        *ls = FSEL(fine, *ls, lPa[0] + lPa[1]);
+        *ls = FSEL(fine, *ls, zf_logPhi(a[0], Pa[0]) + zf_logPhi(a[1], Pa[1]));
     }
     for (int k = 0; k <= K; k++) dls[k] = mills[0] * da[0][k] + mills[1] * da[1][k];
     /* q_j = L(a_j, (Y_o - Y_j) / (s sqrt 2)): for both responses when simulating, else only for
@@ -619,20 +629,6 @@ static inline __attribute__((always_inline)) void zf_zl_terms(
     for (int k = 0; k <= K; k++) dlq[k] = FSEL(Lc > 1e-300, dLc[k] / Lc_pos, zero);
 }
 
-/* log Phi(x) and phi(x) / Phi(x), with the asymptotes where Phi(x) underflows (x < about -37):
- * zf_logPhi_tail, phi / Phi ~ -x */
-static inline __attribute__((always_inline)) void zf_logPhi(ZFV x, ZFV *lP, ZFV *mills)
-{
-    const ZFV one = (ZFV){0} + 1.0;
-    const ZFV Px = zf_Phi(x);
-    const ZFM fine = Px > 1e-300;
-    const ZFV Pf = FSEL(fine, Px, one);
-    *lP = zf_log(Pf);
-    *mills = FSEL(fine, zf_phi(x) / Pf, -x);
-    if (!zf_all(fine))
-        *lP = FSEL(fine, *lP, zf_logPhi_tail(x));
-}
-
 /* One step of the ZL rule for one response neuron (go/no-go): it fires if Y + s eps > mu, so
  * with a = (mu - Y)/s: log q = log Phi(-a) (fires), log survival = log Phi(a), and their
  * tangents (K parameters, then s); q[0] the probability of firing (simulation). */
@@ -644,14 +640,16 @@ static inline __attribute__((always_inline)) void zf_zl_terms1(
     ZFV da[ZF_MAX_K + 1];
     for (int k = 0; k < K; k++) da[k] = (P->u_mu[k] - o->dy[0][k]) / s;
     da[K] = -a / s;
-    ZFV m_pos, m_neg;
-    zf_logPhi(a, ls, &m_pos);
-    zf_logPhi(-a, lq, &m_neg);
+    /* Phi(-a) computed as such (not 1 - Phi(a)) for accuracy in the tail; phi is even */
+    const ZFV Pa = zf_Phi(a), Pna = zf_Phi(-a), pa = zf_phi(a);
+    *ls = zf_logPhi(a, Pa);
+    *lq = zf_logPhi(-a, Pna);
+    const ZFV m_pos = zf_mills(a, Pa, pa), m_neg = zf_mills(-a, Pna, pa);
     for (int k = 0; k <= K; k++) {
         dls[k] = m_pos * da[k];
         dlq[k] = -m_neg * da[k];
     }
-    q[0] = zf_Phi(-a);
+    q[0] = Pna;
     q[1] = (ZFV){0};
 }
 
@@ -670,6 +668,17 @@ static inline __attribute__((always_inline)) void zf_lapse(ZFV logp, ZFV p, ZFV 
 }
 
 #define ZF_MAX_CS_STEPS 128
+
+/* lam_below, lam_above of Eq. 9 (zl_step) in US mode av (-1: aversive, 0: appetitive, lane by
+ * lane) and the signs of their derivatives by lambda_pos and lambda_neg */
+static inline __attribute__((always_inline)) void zf_us_mode(zf_par *P, ZFM av)
+{
+    const ZFV one = (ZFV){0} + 1.0;
+    P->lam_b = FSEL(av, P->lp, -P->lp);
+    P->lam_a = FSEL(av, -P->ln, P->ln);
+    P->s_lb = FSEL(av, one, -one);
+    P->s_la = FSEL(av, -one, one);
+}
 
 /* One group of nb <= ZFW agents through all T trials.  NCS, NR, K: compile-time constants in
  * the specialised wrappers, run-time values in the generic one.  CT: whether Eqs. 1-7 (the
@@ -699,12 +708,8 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
 #undef PAR
     P.one_m_eps = one - P.eps;
     P.one_m_beta = one - P.beta;
-    /* lam_below, lam_above of Eq. 9 (zl_step) and the signs of their derivatives (set per trial
-     * below where the US mode is given per trial) */
-    P.lam_b = A->aversive ? P.lp : -P.lp;
-    P.lam_a = A->aversive ? -P.ln : P.ln;
-    P.s_lb = zero + (A->aversive ? 1.0 : -1.0);
-    P.s_la = zero + (A->aversive ? -1.0 : 1.0);
+    /* Eq. 9's US mode: set again per trial below where it is given per trial */
+    zf_us_mode(&P, A->aversive ? iminus1 : izero);
     P.otemp = A->omega_temperature;
     P.clip = (int)A->clip;
     P.resp_steps = resp_steps;
@@ -721,8 +726,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     const ZFV lapse = A->has_lapse ? FLD(A->lapse + b0, 1, nb) : zero;
     const double log_nr = log((double)NR);
     const int GNG = (int)A->go_nogo; /* one response neuron; not firing is the other choice */
-    const int NU = NR + GNG;          /* columns of us_if */
-    const int NOPT = NR + GNG;        /* choices the lapse spreads over */
+    const int NU = NR + GNG; /* the choices: the columns of us_if, what the lapse spreads over */
 
     zf_state st, old = {0}, pre = {0}; /* zeroed: zf_copy selects over every lane */
     for (int i = 0; i < NCS; i++) {
@@ -748,13 +752,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     st.rl = ZLF(zldi)(A->in_r_left + b0, 1, nb);
 
     for (int64_t tt = 0; tt < T; tt++) {
-        ZFM m;
-        {
-            int64_t tmp[ZFW];
-            for (int l = 0; l < ZFW; l++)
-                tmp[l] = A->mask[(b0 + (l < nb ? l : 0)) * T + tt] ? -1 : 0;
-            memcpy(&m, tmp, sizeof m);
-        }
+        const ZFM m = ZLF(zldb)(A->mask + b0 * T + tt, T, nb);
         if (!zf_any(m)) {
             for (int l = 0; l < nb; l++) {
                 const int64_t bt = (b0 + l) * T + tt;
@@ -775,17 +773,8 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
         }
         for (int j = 0; j < NU; j++)
             usif[j] = FLD(A->us_if + (b0 * T + tt) * NU + j, T * NU, nb);
-        if (A->trial_aversive) { /* this trial's US mode (Eq. 9's signs), lane by lane */
-            int64_t tmp[ZFW];
-            for (int l = 0; l < ZFW; l++)
-                tmp[l] = A->trial_aversive[(b0 + (l < nb ? l : 0)) * T + tt] ? -1 : 0;
-            ZFM av;
-            memcpy(&av, tmp, sizeof av);
-            P.lam_b = FSEL(av, P.lp, -P.lp);
-            P.lam_a = FSEL(av, -P.ln, P.ln);
-            P.s_lb = FSEL(av, one, -one);
-            P.s_la = FSEL(av, -one, one);
-        }
+        if (A->trial_aversive) /* this trial's US mode, lane by lane */
+            zf_us_mode(&P, ZLF(zldb)(A->trial_aversive + b0 * T + tt, T, nb));
         ZFM chosen = izero, tobs = iminus1;
         ZFV uu = zero;
         if (A->fire_step) tobs = ZLF(zldi)(A->fire_step + b0 * T + tt, T, nb);
@@ -819,7 +808,7 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 zf_step_a(&P, &pre, csv, zero, &o, NCS, NR, K, CT);
                 ZFV lq, dlq[ZF_MAX_K + 1], ls, dls[ZF_MAX_K + 1], q2[2];
                 zf_dy(&pre, &o, NCS, NR, K, CT);
-                if (NR == 1)
+                if (NR == 1) /* go/no-go, the only one-neuron case (zl_fit_f64 checks) */
                     zf_zl_terms1(&P, &o, rpar, K, &lq, dlq, &ls, dls, q2);
                 else
                     zf_zl_terms(&P, &o, rpar, chosen, K, (int)A->simulate, &lq, dlq, &ls, dls,
@@ -906,11 +895,10 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                     logpc = FSEL(nogo, lsurv, logpc);
                     for (int k = 0; k <= K; k++) dl[k] = FSEL(nogo, dlsurv[k], dl[k]);
                     best = FSELI(nogo, iminus1, best);
-                    second = FSEL(nogo, zero - INFINITY, second);
-                    mx = FSEL(nogo, zero + INFINITY, mx);
+                    mx = FSEL(nogo, zero + INFINITY, mx); /* no firing step to flip: margin inf */
                 }
                 ZFV logP = logpc, wgt = one, dlap = zero;
-                if (A->has_lapse) zf_lapse(logpc, FEXP(logpc), lapse, NOPT, &logP, &wgt, &dlap);
+                if (A->has_lapse) zf_lapse(logpc, FEXP(logpc), lapse, NU, &logP, &wgt, &dlap);
                 lpt = logP;
                 for (int k = 0; k < K; k++) sc[k] = wgt * dl[k];
                 sc[K] = wgt * dl[K];

@@ -8,7 +8,8 @@
  *
  * Compile flags (set by the loader): -O3 -march=native -ffp-contract=off ... and NO -ffast-math:
  * the arithmetic is IEEE, operation for operation as in zl_step (no fused multiply-add, which
- * torch does not use for these element-wise ops either).  Subnormal numbers are flushed to zero
+ * torch does not use for these element-wise ops either); only the choice likelihood below is
+ * compiled with fused multiply-adds (its pragma says why).  Subnormal numbers are flushed to zero
  * (MXCSR FTZ + DAZ on x86 with SSE) for the duration of the call when args->ftz is set, and the
  * caller's MXCSR is restored on exit; on other architectures subnormal results are kept.
  */

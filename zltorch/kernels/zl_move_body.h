@@ -82,7 +82,7 @@ static inline __attribute__((always_inline)) void ZLF(zl_group)(const zl_args *A
     }
     const ZM rresp = LDI(A->random_response + g0, 1, nb);
     const ZM ovr_forced = rresp;
-    const ZM ovr_move = SELI(ZLF(zldb)(A->random_move + g0, nb), rresp, iminus1);
+    const ZM ovr_move = SELI(ZLF(zldb)(A->random_move + g0, 1, nb), rresp, iminus1);
     ZM responded = izero, response = iminus1, response_step = iminus1;
     ZM us_start = izero + S;
     ZV usv = zero;

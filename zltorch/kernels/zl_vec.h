@@ -114,10 +114,11 @@ static inline __attribute__((always_inline)) ZM ZLF(zldi)(const int64_t *base, i
     memcpy(&v, tmp, sizeof v);
     return v;
 }
-static inline __attribute__((always_inline)) ZM ZLF(zldb)(const uint8_t *base, int nb)
+static inline __attribute__((always_inline)) ZM ZLF(zldb)(const uint8_t *base, int64_t stride,
+                                                          int nb)
 {
     ZI tmp[ZW];
-    for (int l = 0; l < ZW; l++) tmp[l] = base[l < nb ? l : 0] ? (ZI)-1 : (ZI)0;
+    for (int l = 0; l < ZW; l++) tmp[l] = base[(l < nb ? l : 0) * stride] ? (ZI)-1 : (ZI)0;
     ZM v;
     memcpy(&v, tmp, sizeof v);
     return v;
