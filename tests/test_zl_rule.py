@@ -155,6 +155,20 @@ def test_bad_input_of_the_rule():
         fit_zl(three, names=("lambda_pos", "temperature"), choice_rule="zl")
 
 
+@needs_kernel
+def test_the_group_fit_takes_the_kernel_only_where_it_runs():
+    # ZLModel's BHHH grad_fn (fit_ml, fit_em) comes from the kernel's scores; ZL's own rule on
+    # three responses is torch-only, so fit_ml must get None (autograd), not a kernel error
+    from zltorch.fit.zl_model import ZLModel
+
+    three = choice_data_from_tensors(torch.tensor([[2, 0, 1]]), torch.tensor([[1.0, -1.0, 1.0]]),
+                                     3)
+    agents = torch.arange(1)
+    assert ZLModel.grad_fn_factory(ZLModel("zl"), three, agents) is None
+    assert ZLModel.grad_fn_factory(ZLModel("softmax"), three, agents) is not None
+    assert ZLModel.grad_fn_factory(ZLModel("zl"), _task(1, 3, seed=1), agents) is not None
+
+
 def test_the_k_response_integral_is_the_orthant_for_two_and_sums_to_one():
     """q_c for any number of responses (zl_rule_terms_k, one Gauss-Legendre integral) against
     the bivariate orthant for two, and P(each response) + P(none) = 1 for three and five."""

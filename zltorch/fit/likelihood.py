@@ -296,12 +296,10 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
         if why is not None:
             raise ValueError(f"optimizer='newton' needs the compiled kernel, which cannot run "
                              f"here ({why}); use optimizer='adam'")
-        best_theta, best_ll, history = _newton(data, theta0, iters, progress, **run)
-        iters_done = history[-1][0] if history else 0
-        history = [h[1] for h in history]
+        best_theta, history = _newton(data, theta0, iters, progress, **run)
+        iters_done = len(history)
     else:
-        best_theta, best_ll, history = _adam(data, theta0, iters, lr, progress, dtype, backend,
-                                             **run)
+        best_theta, history = _adam(data, theta0, iters, lr, progress, dtype, backend, **run)
         iters_done = iters
     with torch.no_grad():   # the trial terms at the fitted θ (held-out scores)
         params, rule_param, lapse = zl_params_from_values(theta_to_values(best_theta, names),
@@ -365,13 +363,13 @@ def _adam(data, theta0, iters, lr, progress, dtype, backend, *, names, agent_sub
             bar.set_postfix(sumLL=f"{float(ll.detach().sum()):.1f}")
     if bar is not None:
         bar.close()
-    return best_theta, best_ll, history
+    return best_theta, history
 
 
 def _newton(data, theta0, iters, progress, *, names, agent_subject, agent_mask, base, mapping,
             relax, choice_rule, firing_steps):
     """Damped Gauss-Newton (BHHH) from the kernel's per-trial scores (zltorch.fit.zl_newton);
-    history: (iteration, summed log-likelihood) after each iteration."""
+    history: the summed log-likelihood after each iteration."""
     from .newton import newton_minimize
     from .zl_newton import score_fgh
 
@@ -381,16 +379,16 @@ def _newton(data, theta0, iters, progress, *, names, agent_subject, agent_mask, 
     history = []
 
     def on_iter(it, f, n_active):
-        history.append((it, float(-f.sum())))
+        history.append(float(-f.sum()))
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(sumLL=f"{history[-1][1]:.1f}", moving=n_active)
+            bar.set_postfix(sumLL=f"{history[-1]:.1f}", moving=n_active)
 
-    theta, f, _, _ = newton_minimize(fgh, theta0.to(torch.float64), max_iter=iters,
+    theta, _, _, _ = newton_minimize(fgh, theta0.to(torch.float64), max_iter=iters,
                                      callback=on_iter)
     if bar is not None:
         bar.close()
-    return theta.to(theta0.dtype), -f, history
+    return theta.to(theta0.dtype), history
 
 
 def _bar(progress, total, B, what):

@@ -21,9 +21,8 @@ from typing import Mapping, Optional, Sequence
 
 import torch
 
-from ..kernels.fit import fit_available
 from .choices import ChoiceData, choice_data_from_tensors
-from .fused import fused_simulate, trial_cs
+from .fused import fused_simulate, fused_unsupported, trial_cs
 from .likelihood import (
     DEFAULT_RELAX,
     FIT_SPACE,
@@ -65,7 +64,8 @@ class ZLModel(ChoiceModel):
         added is positive definite: the Laplace step of the group EM stays defined on the
         piecewise-smooth ZL likelihood, where central differences of the gradient are not).
         None where the kernel cannot run (fit_ml then takes autograd through the torch path)."""
-        if not fit_available():
+        if fused_unsupported(model.base, data, model.mapping, DEFAULT_RELAX, (),
+                             model.rule) is not None:
             return None
         return _ScoreGradFn(model, data, torch.as_tensor(agent_subject, dtype=torch.long),
                             trial_mask)
@@ -143,9 +143,6 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     the uniforms of the choices. The moves run in the compiled kernel (one call), which draws
     the firing step and the go/no-go from the rule. Returns gng ChoiceData (1 go, 0 no-go; the
     realised outcome)."""
-    if not fit_available():
-        raise ValueError("simulating ZL on go/no-go needs the compiled kernel "
-                         "(zltorch.kernels.fit.fit_available() is False)")
     B = next(iter(values.values())).shape[0]
     values = dict(values)
     values.setdefault("choice_noise", torch.full((B,), FIT_SPACE["choice_noise"].default,
@@ -157,6 +154,12 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     run = design.start(B, generator)
     cues = run.cues                                                    # (B, T)
     T = cues.shape[1]
+    shape = choice_data_from_tensors(torch.zeros(B, T, dtype=torch.long), torch.zeros(B, T), 2,
+                                     cues=cues, task="gng", n_cues=design.n_cues)
+    why = fused_unsupported(params, shape, mapping, relax, (), "zl")
+    if why is not None:
+        raise ValueError(f"simulating ZL on go/no-go needs the compiled kernel, which cannot run "
+                         f"here ({why})")
     correct, better, worse = (x[cues] for x in design.tables())
     u_out = torch.rand(B, T, generator=generator, dtype=torch.float64)
     p_go = torch.where(correct == 1, design.p_correct, 1.0 - design.p_correct)
