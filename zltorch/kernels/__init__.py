@@ -65,7 +65,8 @@ def require_param_rows(names: Sequence[str]) -> None:
 
 #: Compiler flags.  No -ffast-math (it would break the operation-for-operation equivalence with
 #: torch and NaN semantics); -ffp-contract=off: no fused multiply-add, as in torch's element-wise
-#: ops (the choice likelihood in zl_move.c turns it on for itself with a pragma).  -march=native is in the cache key (with the compiler's version and the CPU flags).
+#: ops (the choice likelihood in zl_move.c turns it on for itself with a pragma).
+#: -march=native is in the cache key (with the compiler's version and the CPU flags).
 _BASE_FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-pthread", "-ffp-contract=off",
                "-fno-math-errno", "-fno-strict-aliasing"]
 _NATIVE_FLAGS = ["-march=native"]
