@@ -200,9 +200,10 @@ def _models(args: Args, data):
             raise BadInput(f"--models: unknown model {n!r}; known: {', '.join(ALL_MODELS)}")
     if len(set(names)) != len(names):
         raise BadInput(f"--models {spec!r}: a model is named twice")
-    if not explicit and data.task != "gng" and data.n_responses > 2 and "zl" in names:
-        names.remove("zl")   # ZL's own rule with > 2 arms: the torch path only, too slow here
-    if "zl" in names and data.task != "gng" and data.n_responses > 2 and args.optimizer != "adam":
+    zl_torch_only = data.task != "gng" and data.n_responses > 2   # ZL's own rule: torch path
+    if not explicit and zl_torch_only and "zl" in names:
+        names.remove("zl")   # too slow here
+    if "zl" in names and zl_torch_only and args.optimizer != "adam":
         raise BadInput(f"--models zl on {data.n_responses} arms: ZL's own rule runs on the torch "
                        f"path for more than two responses, where Gauss-Newton (the kernel's "
                        f"per-trial scores) is not available; add --optimizer adam (slow)")
@@ -281,7 +282,7 @@ def _fit_group(name, model, data, train, test, ind, args):
     t0 = time.time()
     kw = dict(cov=args.cov, seed=args.seed, max_iter=args.em_iters, n_samples=args.em_samples,
               progress=args.progress)
-    if name in ZL_MODELS:   # start from the Adam fit (no second ML fit of the network)
+    if name in ZL_MODELS:   # start from the individual fit (no second ML fit of the network)
         kw["ml"] = SimpleNamespace(theta=ind["theta"].clamp(-10, 10), flags=[])
     em = fit_em(model, data, n_starts=2 * args.starts, **kw)
     kw.pop("ml", None)

@@ -322,6 +322,7 @@ def simulate_choices(args: Args) -> int:
     from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FIT_SPACE, FITTING_BASE, GNG_TASK_SPACE
 
     gng = args.task == "gng"
+    space = GNG_TASK_SPACE if gng else CHOICE_TASK_SPACE
     trials = args.trials or (240 if gng else 100)
     default_probs = "0.8" if gng else "0.8,0.2"
     try:
@@ -330,7 +331,7 @@ def simulate_choices(args: Args) -> int:
         changes = _choice_set(args.set)
         if args.subjects < 1:
             raise ValueError(f"--subjects {args.subjects}: expected >= 1")
-        own = ("choice_noise", "lapse") if gng else ("temperature", "lapse")
+        own = space.extra                          # the choice rule's parameters
         if gng and "temperature" in changes:
             raise ValueError("--set temperature: go/no-go uses ZL's own rule (choice_noise)")
         net = {k: v for k, v in changes.items() if k not in own}
@@ -342,7 +343,6 @@ def simulate_choices(args: Args) -> int:
                     raise ValueError(f"--set {k}={changes[k]:g} is outside {lo:g}..{hi:g}")
     except (ValueError, TypeError) as e:
         return cli.fail(PROG, e)
-    space = GNG_TASK_SPACE if gng else CHOICE_TASK_SPACE
     gen = {d.field: (changes.get(d.field, d.default) if d.field in space.extra
                      else float(getattr(base, d.field))) for d in space}
     gen.update(changes)

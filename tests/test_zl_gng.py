@@ -1,7 +1,7 @@
 """ZL on go/no-go (zltorch/fit/zl_gng.py; the extension of docs/model.md): one response neuron,
 not firing is the no-go, Eq. 9's US mode per cue. The kernel (rule 1 with go_nogo) against the
 torch reference (log-probabilities and gradients), the simulator against the likelihood, the
-reading's consequences, recovery and the command line."""
+reading's consequences, and the fit reaching the likelihood of the true values."""
 
 import math
 
@@ -20,8 +20,8 @@ pytestmark = pytest.mark.skipif(not fit_available(), reason="the compiled kernel
 NAMES = ("lambda_pos", "lambda_neg", "psi", "mu", "omega", "choice_noise", "lapse")
 
 
-def _gng(S=5, per_cue=12, seed=0, model=None):
-    model = model or ZLModel("zl")
+def _gng(S=5, per_cue=12, seed=0):
+    model = ZLModel("zl")
     g = torch.Generator().manual_seed(seed)
     vals = model.sample_values(S, g)
     return model.simulate(vals, GngDesign(trials_per_cue=per_cue), generator=g), vals
@@ -126,7 +126,7 @@ def test_softmax_rule_refuses_go_no_go():
         zl_trial_logprobs(params, s, data)
 
 
-def test_zl_is_fitted_and_recovered_on_go_no_go():
+def test_zl_fit_reaches_the_true_values_likelihood_on_go_no_go():
     from zltorch.fit.ml import fit_ml
     model = ZLModel("zl")
     data, true = _gng(S=8, per_cue=30, seed=5)

@@ -122,4 +122,8 @@ def test_zl_model_fits_by_bhhh_and_its_em_laplace_step_is_defined():
     assert (torch.linalg.eigvalsh(-H) >= -1e-9).all()          # -BHHH: negative semi-definite
     em = fit_em(model, data, n_starts=2, max_iter=6, n_samples=0)
     assert em.flags == []                                        # every MAP Hessian is PD
-    assert em.n_iter >= 3 and em.stopped
+    assert em.n_iter >= 3
+    # why it stopped, one of fit_em's three reasons, and "converged" exactly when it converged
+    assert em.stopped.startswith(("converged", "not converged in 6 iterations",
+                                  "stopped: the Laplace evidence fell"))
+    assert (em.stopped == "converged") == em.converged
