@@ -73,7 +73,7 @@ def fused_unsupported(params: ZLParams, data: ChoiceData, mapping, relax: Option
                 f"{kernels.MAX_R})")
     if relax is None or not relax.mean_field_pick:
         return "the exact pick of Eq. 9 (the kernel computes the mean-field pick)"
-    if rule == "zl" and n_r != 2 and data.task != "gng":
+    if rule == "zl" and n_r != 2:
         return (f"ZL's choice rule with {n_r} responses (the kernel computes two; the torch "
                 f"reference any number)")
     if rule == "zl" and params.cs_steps > 128:
@@ -258,10 +258,11 @@ def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: Choic
 
 def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                  agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor], mapping,
-                 relax: Relaxation, names: tuple, rule: str = "softmax") -> FusedPass:
+                 relax: Relaxation, names: tuple, rule: str = "softmax",
+                 firing_steps: Optional[torch.Tensor] = None) -> FusedPass:
     """One pass that returns each trial's log-probability and its score, d log p_t /
     d(names..., the rule's parameter, lapse) on the natural scale of each parameter (``names``:
-    kernel parameters; no autograd involved)."""
+    kernel parameters; no autograd involved).  firing_steps: as in fused_trial_logprobs."""
     B = agent_subject.shape[0]
     for n in names:
         if n not in _ROW:
@@ -271,6 +272,7 @@ def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
     return _run(params, tuple(names), rule_param, lapse, cs, us_if,
                 mask=data.mask[agent_subject], n_cs=mapping.n_cs(data.n_cues),
                 aversive=mapping.aversive, relax=relax, scores=True, rule=rule,
+                fire_step=None if firing_steps is None else firing_steps[agent_subject],
                 **_choices(data, agent_subject))
 
 

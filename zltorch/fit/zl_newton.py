@@ -1,7 +1,7 @@
 """Damped Gauss-Newton (BHHH) fitting of ZL on the per-trial scores of the compiled kernel.
 
 One kernel pass returns every trial's log-probability and its score s_t = d log p_t / dθ
-(forward-mode tangents, :func:`zltorch.fit.fused.fused_trial_logprobs`). The outer product of
+(forward-mode tangents, :func:`zltorch.fit.fused.fused_scores`). The outer product of
 the scores, H = Σ_t s_t s_tᵀ (Berndt, Hall, Hall & Hausman 1974), estimates the information
 matrix of a subject's likelihood from that same pass, so a Levenberg-Marquardt step
 θ ← θ + (H + shift·I)⁻¹ Σ_t s_t costs one pass, where Adam needs one pass for a much smaller
@@ -22,7 +22,7 @@ from typing import Optional, Sequence
 import torch
 
 from .choices import ChoiceData
-from .fused import fused_trial_logprobs
+from .fused import fused_scores
 from .zl_space import CHOICE_RULES, theta_to_values, zl_params_from_values
 
 __all__ = ["score_fgh"]
@@ -36,25 +36,26 @@ def score_fgh(data: ChoiceData, names: Sequence[str], agent_subject: torch.Tenso
     trials of ``agent_mask[b]``), its gradient g (n, k) in θ and the BHHH matrix H (n, k, k),
     all from one kernel pass."""
     names = tuple(names)
+    # the network's parameters carry kernel tangents; the rule's parameter and the lapse are the
+    # score's columns K and K + 1
+    net = tuple(n for n in names if n not in CHOICE_RULES.values() and n != "lapse")
+    K = len(net)
+    cols = [K if n in CHOICE_RULES.values() else K + 1 if n == "lapse" else net.index(n)
+            for n in names]
 
     def fgh(theta: torch.Tensor, rows: torch.Tensor):
         th = theta.detach().to(torch.float64).requires_grad_(True)
         values = theta_to_values(th, names)
         # every value is a function of its own θ only: one backward gives the diagonal Jacobian
         (dv,) = torch.autograd.grad(sum(v.sum() for v in values.values()), th)
-        leaves = {n: v.detach().clone().requires_grad_(True) for n, v in values.items()}
-        params, rule_param, lapse = zl_params_from_values(leaves, base, choice_rule)
-        with torch.enable_grad():
-            logp, res = fused_trial_logprobs(params, rule_param, data, agent_subject[rows],
-                                             lapse=lapse, mapping=mapping, relax=relax,
-                                             dtype=torch.float64, rule=choice_rule,
-                                             firing_steps=firing_steps, return_pass=True)
-        K = len(res.names)
-        cols = [K if n in CHOICE_RULES.values() else K + 1 if n == "lapse"
-                else res.names.index(n) for n in names]
+        params, rule_param, lapse = zl_params_from_values(
+            {n: v.detach() for n, v in values.items()}, base, choice_rule)
+        res = fused_scores(params, rule_param, data, agent_subject[rows], lapse=lapse,
+                           mapping=mapping, relax=relax, names=net, rule=choice_rule,
+                           firing_steps=firing_steps)
         mask = agent_mask[rows].to(torch.float64)
         score = res.score[:, :, cols] * dv[:, None, :] * mask[:, :, None]     # (n, T, k)
-        f = -(logp.detach() * mask).sum(dim=1)
+        f = -(res.logp * mask).sum(dim=1)
         g = -score.sum(dim=1)
         H = torch.einsum("ntk,ntl->nkl", score, score)
         return f, g, H
