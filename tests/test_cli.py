@@ -96,21 +96,71 @@ def test_every_script_uses_the_convention(script):
     assert any(isinstance(n, ast.FunctionDef) and n.name == "parse_args" for n in tree.body)
 
 
-def test_staged_replaces_out_whole_or_leaves_nothing(tmp_path):
+def test_staged_replaces_its_own_out_whole_or_leaves_nothing(tmp_path):
     out = tmp_path / "r"
     out.mkdir()
     (out / "old.txt").write_text("old")
-    with cli.staged(out) as tmp:
+    with pytest.raises(cli.OutputRefused, match="old.txt"):     # a file it did not write
+        cli.staged(out, "x.py")
+    assert (out / "old.txt").read_text() == "old"
+    (out / "old.txt").unlink()
+    with cli.staged(out, "x.py") as tmp:
+        (tmp / "first.txt").write_text("first")
+        (tmp / "sub").mkdir()
+        (tmp / "sub" / "deep.txt").write_text("deep")
+    assert cli.read_manifest(out)["files"] == ["first.txt", "sub/deep.txt"]
+    with cli.staged(out, "x.py") as tmp:                        # its own result: replaced whole
         (tmp / "new.txt").write_text("new")
-    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]      # replaced whole
+    assert sorted(p.name for p in out.iterdir()) == [cli.MANIFEST, "new.txt"]
     with pytest.raises(KeyboardInterrupt):
-        with cli.staged(out) as tmp:
+        with cli.staged(out, "x.py") as tmp:
             (tmp / "half.txt").write_text("half")
             raise KeyboardInterrupt
-    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]      # the last result stays
+    assert sorted(p.name for p in out.iterdir()) == [cli.MANIFEST, "new.txt"]  # the last stays
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]        # and no partial folder
-    with pytest.raises(OSError):
-        cli.staged("/proc/zltorch-cannot-create-this/x")              # before any run starts
+    with pytest.raises(cli.OutputRefused, match="y.py"):        # another command's result
+        cli.staged(out, "y.py")
+    (out / "mine.txt").write_text("a user's note")              # a file the manifest lacks
+    with pytest.raises(cli.OutputRefused, match="mine.txt"):
+        cli.staged(out, "x.py")
+    with pytest.raises(cli.OutputRefused, match="cannot write"):
+        cli.staged("/proc/zltorch-cannot-create-this/x", "x.py")   # before any run starts
+
+
+def test_staged_refuses_the_current_folder_its_parents_and_an_input_s_folder(tmp_path,
+                                                                             monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "data.txt").write_text("x")
+    for out in (".", "..", str(tmp_path), str(tmp_path.parent)):
+        with pytest.raises(cli.OutputRefused):
+            cli.check_out(out, "x.py")
+    with pytest.raises(cli.OutputRefused, match="holds the input"):
+        cli.check_out(tmp_path / "d", "x.py", inputs=[tmp_path / "d" / "data.txt"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]  # the probe left nothing
+
+
+def test_staged_carries_a_file_the_command_keeps_in_out(tmp_path):
+    out = tmp_path / "t"
+    with pytest.raises(RuntimeError):
+        with cli.staged(out, "t.py", carry=("study.db",)):
+            (out / "study.db").write_text("trials")          # written in place while running
+            raise RuntimeError
+    assert (out / "study.db").read_text() == "trials"           # kept for the next run
+    with cli.staged(out, "t.py", carry=("study.db",)) as tmp:
+        (tmp / "best.json").write_text("{}")
+    assert sorted(p.name for p in out.iterdir()) == [cli.MANIFEST, "best.json", "study.db"]
+
+
+def test_owned_file_reads_the_provenance_line(tmp_path):
+    mine, theirs = tmp_path / "a.csv", tmp_path / "b.csv"
+    mine.write_text("# command: python fitting/make_reference.py --reps 2\ntrial\n")
+    theirs.write_text("trial,proportion\n")
+    assert cli.owned_file(mine, "fitting/make_reference.py")
+    assert not cli.owned_file(theirs, "fitting/make_reference.py")
+    with pytest.raises(cli.OutputRefused, match="b.csv"):
+        cli.check_file_out(theirs, "fitting/make_reference.py")
+    assert cli.check_file_out(mine, "fitting/make_reference.py") == mine
 
 
 def test_fail_and_interrupted_are_one_line_with_their_status(capsys):
