@@ -33,8 +33,10 @@ from zltorch.cli import arg
 @dataclass
 class Args:
     zl_params: str = arg("",
-                         "the tuned ZL parameter file (fitting/search.py --export-top); required")
-    q_params: str = arg("", "the tuned Q-4 parameter file to beat ('' = the paper's Q-4)")
+                         "the tuned ZL parameter file (fitting/search.py --export-top); required",
+                         input="text")
+    q_params: str = arg("", "the tuned Q-4 parameter file to beat ('' = the paper's Q-4)",
+                        input="text")
     layout: str = arg("paper", "raycast layout name or JSON path, or grid")
     reps: int = arg(30, "repetitions per variant")
     trials: int = arg(150, "trials per repetition (§4.3: 150)")
@@ -46,7 +48,8 @@ class Args:
     alpha: float = arg(0.05, "per-repetition Mann-Whitney level for 'beats the tuned Q-4'")
     seed: int = arg(30011,
                     "seed of run 1 (run 2 uses seed + 1); choose one no search or validation used")
-    out: str = arg("results/ablation", "output folder (written whole at the end)")
+    out: str = arg("results/ablation", "output folder (written whole at the end)",
+                   output="folder")
     threads: int = arg(1, "torch CPU threads")
 
 
@@ -56,6 +59,7 @@ def _check(args: Args) -> None:
     for name in ("reps", "trials", "moves", "last", "threads"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer")
+    cli.check_last(args)
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
 
@@ -99,14 +103,16 @@ def main(argv=None) -> int:
     except ValueError as e:
         return cli.fail("ablate.py", e)
     try:
-        run1 = run_single_changes(tuned_pf.params, q_pf, arena, args, seeds[0])
-        run2 = run_top_k(tuned_pf.params, run1["ranked"], q_pf, arena, args, seeds[1])
+        with cli.staged(args.out, "ablate.py", inputs=[args.zl_params, args.q_params]) as tmp:
+            run1 = run_single_changes(tuned_pf.params, q_pf, arena, args, seeds[0])
+            run2 = run_top_k(tuned_pf.params, run1["ranked"], q_pf, arena, args, seeds[1])
+            steps, first = verdicts(run2, args.alpha)
+            result = make_result(args, tuned_pf, q_pf, run1, steps, first)
+            write_outputs(tmp, args, tuned_pf, run1, steps, first, result)
+    except (cli.OutputRefused, OSError) as e:
+        return cli.fail("ablate.py", e)
     except KeyboardInterrupt:
         return cli.interrupted("ablate.py")
-    steps, first = verdicts(run2, args.alpha)
-    result = make_result(args, tuned_pf, q_pf, run1, steps, first)
-    with cli.staged(args.out) as tmp:
-        write_outputs(tmp, args, tuned_pf, run1, steps, first, result)
     print_summary(run1, steps, first)
     print(f"wrote {args.out}")
     return 0

@@ -36,8 +36,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import sys
 from dataclasses import dataclass, fields
 from datetime import datetime
@@ -85,8 +83,9 @@ class Args:
                       " q4_tuned, q32_tuned with --q-params)")
     zl_params: str = arg("",
                          "ZL parameter file (JSON/TOML, zltorch.paramfile) run as zl_tuned / "
-                         "zl_raw_tuned")
-    q_params: str = arg("", "Q-learning parameter file (JSON/TOML) run as q4_tuned / q32_tuned")
+                         "zl_raw_tuned", input="text")
+    q_params: str = arg("", "Q-learning parameter file (JSON/TOML) run as q4_tuned / q32_tuned",
+                        input="text")
     allow_other_arena: bool = arg(False,
                                   "accept a parameter file tuned in another arena (a transfer "
                                   "test)")
@@ -94,8 +93,9 @@ class Args:
     trials: int = arg(150, "trials per repetition (§4.3: 150)")
     moves: int = arg(400, "moves per trial, unless a collision ends it first (§4.3: 400)")
     seed: int = arg(0, "one seed fixes every random number of the run")
-    out: str = arg("", "output folder (\"\" = a new folder under results/)")
-    quick: bool = arg(False, "a small run (3 reps x 12 trials x 40 moves) that writes every file")
+    out: str = arg("", "output folder (\"\" = a new folder under results/)", output="folder")
+    quick: bool = arg(False, "a small run (3 reps x 12 trials x 40 moves) that writes every file; "
+                      "sizes given explicitly win")
     trace_reset: str = arg("move",
                            "ZL reading of the trace reset for"
                            " zl/zl_raw: move, trial or never", choices=("move", "trial", "never"))
@@ -147,7 +147,8 @@ def _check(args: Args) -> None:
             raise ValueError(f"--{opt.replace('_', '-')} {getattr(args, opt)} is given but "
                              f"--agents names none of its agents ({agents})")
     if args.quick:
-        args.reps, args.trials, args.moves = 3, 12, 40
+        cli.quick_sizes(args, {"reps": 3, "trials": 12, "moves": 40})
+    cli.check_last(args)
     args.agents = ",".join(names)
     if not args.out:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -175,34 +176,12 @@ def prepare(args: Args) -> tuple:
         args._paramfiles = load_paramfiles(args, args.agents.split(","))
     except paramfile.ParamFileError as err:
         raise ValueError(str(err)) from None
-    try:
-        staging = make_staging(Path(args.out))
+    try:                              # cli.staged: a folder of an earlier avoid.py run is
+        staging = cli.staged(args.out, "avoid.py",    # replaced whole, anything else refused
+                             inputs=[args.zl_params, args.q_params])
     except OSError as err:
         raise ValueError(f"cannot write to --out {args.out!r}: {err.strerror or err}") from None
     return arena, args._paramfiles, staging
-
-
-def make_staging(out: Path) -> Path:
-    """A new empty folder where the run writes its files until it has finished: beside ``out``
-    (renamed to ``out`` at the end) or, if ``out`` exists already, inside it (its files moved up
-    at the end). Its name says that it holds an unfinished run."""
-    if out.is_dir():
-        staging = out / f".unfinished-avoid-{os.getpid()}"
-    else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        staging = out.parent / f".{out.name}.unfinished-{os.getpid()}"
-    staging.mkdir()
-    return staging
-
-
-def publish(staging: Path, out: Path) -> None:
-    """Move the finished run's files from ``staging`` to ``out`` (see :func:`make_staging`)."""
-    if staging.parent == out:
-        for f in sorted(staging.iterdir(), key=lambda f: f.name == "summary.json"):  # it last
-            os.replace(f, out / f.name)
-        staging.rmdir()
-    else:
-        os.rename(staging, out)
 
 
 def arena_id(args: Args) -> str:
@@ -449,22 +428,19 @@ def main(argv=None) -> int:
     except ValueError as err:
         _parser().error(str(err))
     out = Path(args.out)
-    finished = False
-    try:                                  # from here on, an unfinished run removes its staging
-        torch.set_num_threads(args.threads)
-        config = make_config(args, arena)     # --seed: every random number of the run, from there
-        print_header(args, arena, out)
-        result = run_experiment(config, progress=args.progress)
-        summary = write_outputs(result, args, staging)
-        publish(staging, out)
-        finished = True
+    try:                                  # an unfinished run removes its staging folder
+        with staging as tmp:
+            torch.set_num_threads(args.threads)
+            config = make_config(args, arena)  # --seed: every random number of the run
+            print_header(args, arena, out)
+            result = run_experiment(config, progress=args.progress)
+            summary = write_outputs(result, args, tmp)
     except KeyboardInterrupt:
         if args.progress:
             print(file=sys.stderr)        # end the progress bar's line first
         return cli.interrupted("avoid.py", f"nothing written to {out}")
-    finally:
-        if not finished:
-            shutil.rmtree(staging, ignore_errors=True)
+    except cli.OutputRefused as err:
+        return cli.fail("avoid.py", err)
     print_table(summary, result.names)
     print(f"\nwrote {', '.join(summary['files'])} to {out}")
     return 0

@@ -33,7 +33,8 @@ class Args:
     p_forward: str = arg("0.3333,0.9,1.0",
                          "comma-separated probabilities of 'forward' with no signal")
     seed: int = arg(0, "random seed")
-    out: str = arg("results/ceiling", "output folder")
+    out: str = arg("results/ceiling", "output folder (written whole at the end)",
+                   output="folder")
 
 
 def _probs(args: Args) -> list[float]:
@@ -79,14 +80,16 @@ def main(argv=None) -> int:
     a = parse_args(argv)
     seed = a.seed            # every condition runs from this seed: common random numbers
     torch.set_num_threads(1)
-    arenas = make_arenas()
-    rows = run_conditions(arenas, _probs(a), a.agents, a.moves, seed)
     out = Path(a.out)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "ceiling.json").write_text(json.dumps({"args": asdict(a), "rows": rows}, indent=1))
-    except OSError as e:
-        return cli.fail("ceiling.py", f"cannot write to --out {out}: {e}")
+        with cli.staged(out, "ceiling.py") as tmp:
+            rows = run_conditions(make_arenas(), _probs(a), a.agents, a.moves, seed)
+            (tmp / "ceiling.json").write_text(json.dumps({"args": asdict(a), "rows": rows},
+                                                         indent=1))
+    except (cli.OutputRefused, OSError) as e:
+        return cli.fail("ceiling.py", e)
+    except KeyboardInterrupt:
+        return cli.interrupted("ceiling.py")
     print(f"wrote {out / 'ceiling.json'}")
     return 0
 

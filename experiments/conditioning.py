@@ -33,7 +33,8 @@ from zltorch.paradigms import (
 
 @dataclass
 class Args:
-    out: str = arg("results/conditioning", "output folder (created)")
+    out: str = arg("results/conditioning", "output folder (written whole at the end)",
+                   output="folder")
     agents: int = arg(50, "agents per condition")
     moves: int = arg(1500, "moves of the avoidance toy task")
     trials: int = arg(30, "classical trials per phase")
@@ -95,12 +96,14 @@ def main(argv=None) -> int:
     g = torch.Generator().manual_seed(args.seed)     # the one random stream of every paradigm
     out = Path(args.out)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return cli.fail("conditioning.py", f"cannot create --out {out}: {e}")
-    res = run_paradigms(args, g)
-    (out / "conditioning.json").write_text(json.dumps(res, indent=1))
-    plot(res, out / "conditioning.png")
+        with cli.staged(out, "conditioning.py") as tmp:
+            res = run_paradigms(args, g)
+            (tmp / "conditioning.json").write_text(json.dumps(res, indent=1))
+            plot(res, tmp / "conditioning.png")
+    except (cli.OutputRefused, OSError) as e:
+        return cli.fail("conditioning.py", e)
+    except KeyboardInterrupt:
+        return cli.interrupted("conditioning.py")
     summary(res)
     print(f"\nwrote {out / 'conditioning.json'} and {out / 'conditioning.png'} "
           f"in {res['wall_seconds']:.0f} s")

@@ -58,8 +58,9 @@ class Args:
     episodes: int = arg(150, "training trials per repetition (§4.3: 150)")
     moves: int = arg(400, "moves per trial unless a collision ends it first (§4.3: 400)")
     seed: int = arg(0, "repetition r uses seed + r (SB3 seed=, env, torch, numpy)")
-    out: str = arg("", "output folder (\"\" = a new folder under results/)")
-    overwrite: bool = arg(False, "replace an existing non-empty --out")
+    out: str = arg("", "output folder (\"\" = a new folder under results/)", output="folder")
+    overwrite: bool = arg(False, "replace an --out that holds an earlier result of this script "
+                          "(a folder with any other file is always refused)")
     last: int = arg(30, "trials at the end summarised (§4.4: 30)")
     travel_cells: int = arg(10,
                             "a collision-free trial travels when it visits >= this many 10 cm "
@@ -106,11 +107,13 @@ def _check(args: Args) -> None:
     except ValueError:
         raise ValueError(f"--net-arch must be comma-separated positive layer sizes like 32,32, "
                          f"got {args.net_arch!r}") from None
-    if args.out:
+    if args.last > args.episodes:
+        raise ValueError(f"--last {args.last} exceeds --episodes {args.episodes}")
+    if args.out and not args.overwrite:
         out = Path(args.out)
-        if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not args.overwrite)):
-            raise ValueError(f"--out {args.out!r} exists and is not an empty folder; remove it, "
-                             f"choose another or pass --overwrite")
+        if out.is_dir() and any(out.iterdir()) and cli.read_manifest(out) is not None:
+            raise ValueError(f"--out {args.out!r} holds an earlier result; choose another folder "
+                             f"or pass --overwrite to replace it")
 
 
 def _help_text() -> tuple[str, str]:
@@ -287,7 +290,9 @@ def main(argv=None) -> int:
     out = Path(args.out or Path("results") / f"dqn-{args.arena}-{Path(args.layout).stem}-"
                                               f"{datetime.now():%Y%m%d-%H%M%S}")
     try:
-        stage = cli.staged(out)                # an unwritable --out fails before training
+        stage = cli.staged(out, "dqn_baseline.py")   # a bad --out fails before training
+    except cli.OutputRefused as err:
+        return cli.fail("dqn_baseline.py", err)
     except OSError as err:
         return cli.fail("dqn_baseline.py",
                         f"cannot write to --out {str(out)!r}: {err.strerror or err}")

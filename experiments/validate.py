@@ -34,7 +34,8 @@ LAYOUTS = ("paper", "open", "field", "grid")
 
 @dataclass
 class Args:
-    params: tuple = arg((), "parameter files of tuned agents (fitting/search.py --export-top)")
+    params: tuple = arg((), "parameter files of tuned agents (fitting/search.py --export-top)",
+                        input="text")
     layouts: str = arg(",".join(LAYOUTS),
                        "comma-separated raycast layouts (paper, open, field, or a JSON path) "
                        "and/or grid")
@@ -52,10 +53,11 @@ class Args:
     external: tuple = arg((),
                           "result folders of agents trained elsewhere "
                           "(experiments/dqn_baseline.py --out): their per_episode.csv joins the "
-                          "table and the tests of their layout")
+                          "table and the tests of their layout", input=True)
     n_perm: int = arg(10000, "permutations of the per-repetition test")
     out: str = arg("results/validation",
-                   "output folder (written whole at the end: an interrupted run leaves none)")
+                   "output folder (written whole at the end: an interrupted run leaves none)",
+                   output="folder")
     threads: int = arg(1, "torch CPU threads")
     progress: bool = arg(True, "progress bar (--no-progress: none)")
 
@@ -283,11 +285,11 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     try:
         cands, files, external = load_inputs(args, layouts)
-        result = {"config": {**{f.name: getattr(args, f.name) for f in fields(Args)},
-                             "params": list(args.params)},
-                  "files": {k: pf.describe() for k, pf in files.items()},
-                  "layouts": run_layouts(cands, args, layouts, seeds, external)}
-        with cli.staged(args.out) as tmp:
+        with cli.staged(args.out, "validate.py", inputs=[*args.params, *args.external]) as tmp:
+            result = {"config": {**{f.name: getattr(args, f.name) for f in fields(Args)},
+                                 "params": list(args.params)},
+                      "files": {k: pf.describe() for k, pf in files.items()},
+                      "layouts": run_layouts(cands, args, layouts, seeds, external)}
             write_outputs(result, files, tmp)
     except (ParamFileError, ValueError, OSError) as e:
         return cli.fail("validate.py", e)

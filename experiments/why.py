@@ -25,14 +25,14 @@ from zltorch.cli import arg
 
 @dataclass
 class Args:
-    zl_params: tuple = arg((), "ZL parameter files to explain beside Table 3")
+    zl_params: tuple = arg((), "ZL parameter files to explain beside Table 3", input="text")
     layout: str = arg("paper", "raycast layout name or JSON path")
     agents: int = arg(20, "naive agents per parameter set")
     trials: int = arg(150, "trials per agent")
     moves: int = arg(400, "moves per trial")
     window: str = arg("120:150", "trials FIRST:LAST whose moves are counted")
     seed: int = arg(40009, "seed (choose one no search or validation used)")
-    out: str = arg("results/why", "output folder (written whole at the end)")
+    out: str = arg("results/why", "output folder (written whole at the end)", output="folder")
     threads: int = arg(1, "torch CPU threads")
 
 
@@ -64,11 +64,13 @@ def main(argv=None) -> int:
     except ValueError as e:
         return cli.fail("why.py", e)
     try:
-        report = explain(sets, arena, args, window, seed)
+        with cli.staged(args.out, "why.py", inputs=args.zl_params) as tmp:
+            report = explain(sets, arena, args, window, seed)
+            write_outputs(tmp, report)
+    except (cli.OutputRefused, OSError) as e:
+        return cli.fail("why.py", e)
     except KeyboardInterrupt:
         return cli.interrupted("why.py")
-    with cli.staged(args.out) as tmp:
-        write_outputs(tmp, report)
     print_report(report, window)
     print(f"\nwrote {Path(args.out)}/why.json, why.png")
     return 0

@@ -68,7 +68,7 @@ class BadInput(Exception):
 @dataclass
 class Args:
     data: str | None = arg(None, "choice-data file (docs/fitting_data.md); required",
-                           positional=True)
+                           positional=True, input="text")
     models: str | None = arg(None, "comma-separated models (zl, zl_softmax, rw, rw2, gng; "
                              "default: zl,zl_softmax,rw,rw2 for bandit / reversal data, rw,gng "
                              "for go/no-go)", show_default=False)
@@ -83,7 +83,7 @@ class Args:
                                   "printed header)", show_default=False)
     out: str = arg(str(REPO / "results" / "fit_choices"),
                    "output directory (default: results/fit_choices in the repository)",
-                   show_default=False)
+                   show_default=False, output="folder")
     starts: int = arg(5, "random starts per subject (Newton fits, i.e. rw/rw2/gng and ZL with "
                       "--optimizer newton, use 2x)")
     optimizer: str = arg("newton", "optimizer of the ZL fits: damped Gauss-Newton on the "
@@ -125,7 +125,7 @@ def check(args: Args) -> None:
         raise ValueError(f"--n-responses {args.n_responses!r}: expected >= 2")
     if not 0.0 < args.holdout < 1.0:
         raise ValueError(f"--holdout {args.holdout!r}: expected a fraction in (0, 1)")
-    for name in ("starts", "ppc_sims", "ppc_window", "em_iters", "reversal_every"):
+    for name in ("starts", "ppc_sims", "ppc_window", "em_iters", "reversal_every", "threads"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)!r}: expected >= 1")
     if args.iters < 0 or args.em_samples < 0:
@@ -141,10 +141,10 @@ def check(args: Args) -> None:
         if len(probs) < 2 or not all(0.0 <= p <= 1.0 for p in probs):
             raise ValueError(f"--design-probs {args.design_probs!r}: expected >= 2 "
                              f"probabilities in [0, 1]")
-    if args.quick:
-        args.subjects = args.subjects or 3
-        args.starts, args.iters, args.ppc_sims = 2, 3, 2
-        args.em_samples, args.em_iters = min(args.em_samples, 50), min(args.em_iters, 3)
+    if args.quick:                     # an explicit size wins over --quick's
+        cli.quick_sizes(args, {"subjects": 3, "starts": 2, "iters": 3, "ppc_sims": 2,
+                               "em_samples": min(args.em_samples, 50),
+                               "em_iters": min(args.em_iters, 3)})
 
 
 def parse_args(argv=None) -> Args:
@@ -338,7 +338,9 @@ def _run(args: Args) -> int:
           f"{', '.join(models)}")
     train, test = split_trials(data, "last", args.holdout)
     try:   # the folder is made now, so an unwritable --out is an error before the fits
-        stage = cli.staged(args.out)
+        stage = cli.staged(args.out, PROG, inputs=[args.data])
+    except cli.OutputRefused as e:
+        raise BadInput(str(e)) from None
     except OSError as e:
         raise BadInput(f"cannot create --out {args.out}: {e.strerror or e}") from None
     t_start = time.time()

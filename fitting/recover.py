@@ -50,7 +50,7 @@ def _fail(msg: str) -> None:
 class Args:
     out: str = arg(str(REPO / "results" / "recovery"),
                    "output directory (default: results/recovery in the repository)",
-                   show_default=False)
+                   show_default=False, output="folder")
     sets: int = arg(50, "number of simulated parameter sets")
     trials: int = arg(100, "bandit trials per set")
     probs: str = arg("0.7,0.3", "reward probability of each arm")
@@ -77,14 +77,28 @@ class Args:
                                      "(confusion by iBIC and BIC)", show_default=False)
     subjects: int = arg(30, "model recovery: subjects per simulated group")
     datasets: int = arg(2, "model recovery: groups per generating model")
-    quick: bool = arg(False, "smoke run: 30 trials, 2 starts, 3 iterations, 2x2 TPE")
+    quick: bool = arg(False, "smoke run: 30 trials, 2 starts, 3 iterations, 2x2 TPE (sizes "
+                      "given explicitly win)")
     threads: int = arg(1, "torch threads")
     progress: bool = arg(True, "progress bars")
 
 
 def parse_args(argv=None) -> Args:
     """The arguments; creates nothing (:func:`main` checks them)."""
-    return cli.parse(Args, argv, __doc__, prog="recover.py")
+    return cli.parse(Args, argv, __doc__, prog="recover.py", check=check)
+
+
+def check(args: Args) -> None:
+    """--quick's sizes (an explicit size wins), then every size >= 1: ValueError otherwise."""
+    if args.quick:
+        cli.quick_sizes(args, {"trials": 30, "starts": 2, "iters": 3, "optuna_rounds": 2,
+                               "optuna_per_round": 2})
+    for name in ("sets", "trials", "starts", "optuna_rounds", "optuna_per_round", "subjects",
+                 "datasets", "reversal_every", "threads"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)!r}: expected >= 1")
+    if args.iters < 0:
+        raise ValueError(f"--iters {args.iters!r}: expected >= 0")
 
 
 def settings(args: Args) -> dict:
@@ -101,12 +115,6 @@ def settings(args: Args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.quick:
-        args.trials, args.starts, args.iters = min(args.trials, 30), 2, 3
-        args.optuna_rounds, args.optuna_per_round = 2, 2
-    for name in ("sets", "trials", "starts", "optuna_rounds", "optuna_per_round"):
-        if getattr(args, name) < 1:
-            _fail(f"--{name.replace('_', '-')} {getattr(args, name)!r}: expected >= 1")
     if args.sets < 3:
         _fail(f"--sets {args.sets}: a correlation needs at least 3 sets")
     try:
@@ -210,7 +218,9 @@ def main(argv=None) -> int:
 def _stage(out: Path):
     """cli.staged(out): the files appear in --out whole, or not at all (Ctrl-C, an error)."""
     try:
-        return cli.staged(out)
+        return cli.staged(out, "recover.py")
+    except cli.OutputRefused as e:
+        _fail(str(e))
     except OSError as e:
         _fail(f"cannot create --out {out}: {e.strerror or e}")
 

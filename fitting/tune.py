@@ -83,6 +83,9 @@ def _space_table() -> str:
     return "\n".join(rows)
 
 
+#: The default storage's sqlite files, kept in --out between runs (a rerun resumes the study).
+STUDY_FILES = ("study.db", "study.db-journal", "study.db-wal", "study.db-shm")
+
 @dataclass
 class Args:
     objective: str = arg("fit", "fit a reference curve, or maximise task performance",
@@ -94,7 +97,7 @@ class Args:
     reference: str | None = arg(None, "reference curve CSV for --objective fit (default: "
                                 f"{DEFAULT_REFERENCE.relative_to(ROOT)}; --task "
                                 "bandit|reversal|gng: the shipped simulated one)",
-                                show_default=False)
+                                show_default=False, input="text")
     reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
                                       "only one)", show_default=False)
     rounds: int | None = arg(None, "rounds run by this invocation (default: 4; --quick: 2)",
@@ -123,7 +126,7 @@ class Args:
     study_name: str | None = arg(None, "study name (default: zl-fit-<reference stem> or "
                                  "zl-performance-<arena>)", show_default=False)
     space: str | None = arg(None, "search-space JSON/TOML file (see "
-                            "zltorch/fit/search_space.py)", show_default=False)
+                            "zltorch/fit/search_space.py)", show_default=False, input="text")
     params: tuple = arg((), "override/add dimensions (NAME=drop removes one)", nargs="+",
                         metavar="NAME=LOW:HIGH[:log]")
     only: bool = arg(False, "the --params alone make the search space")
@@ -133,8 +136,9 @@ class Args:
                             "re-enqueued (default: 4 x heartbeat)", show_default=False)
     enqueue_table3: bool = arg(False, "a new study's first trial is Table 3 itself (how well do "
                                "the paper's values score?)")
-    out: str | None = arg(None, "output folder (default: results/tune-<timestamp>)",
-                          show_default=False)
+    out: str | None = arg(None, "output folder (default: results/tune-<timestamp>; a folder of "
+                          "an earlier tune.py run resumes its study.db)", show_default=False,
+                          output="folder")
     quick: bool = arg(False, "tiny run (K=8, R=2, 2 rounds; arena: first 6 trials): under a "
                       "minute, every file written")
     progress: bool = arg(True, "progress bar")
@@ -148,6 +152,11 @@ def _defaults(args: Args) -> None:
     for name, value in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
+    for name in ("batch", "reps", "trials", "moves", "seed_blocks", "last"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: expected >= 1")
+    if args.objective == "performance" and args.trials is not None:
+        cli.check_last(args)
 
 
 def parse_args(argv=None) -> Args:
@@ -204,12 +213,14 @@ def main(argv=None) -> int:
             study_name=args.study_name, out=Path(out), heartbeat=args.heartbeat, grace=args.grace,
             progress=args.progress, enqueue_base=args.enqueue_table3)
         cfg.validate()
-        try:
-            Path(out).mkdir(parents=True, exist_ok=True)
+        try:   # the study's own sqlite file lives in --out while it runs (resumable)
+            stage = cli.staged(out, "tune.py", inputs=[reference, args.space],
+                               carry=() if args.storage else STUDY_FILES)
         except OSError as e:
             raise ValueError(f"cannot create --out {out}: {e.strerror or e}") from None
-        study, cfg, ref, st = run_study(cfg, log=lambda m: print(m, flush=True))
-        summary = write_outputs(study, cfg, ref, Path(out))
+        with stage as tmp:
+            study, cfg, ref, st = run_study(cfg, log=lambda m: print(m, flush=True))
+            summary = write_outputs(study, cfg, ref, tmp)
     except (StorageError, CurveFormatError, ValueError) as e:
         print(f"tune.py: error: {e}", file=sys.stderr)
         return 2

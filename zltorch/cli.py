@@ -49,7 +49,8 @@ from zltorch.inputs import check_text_file
 T = TypeVar("T")
 
 __all__ = ["arg", "parser", "parse", "describe", "staged", "check_out", "check_file_out",
-           "owned_file", "read_manifest", "OutputRefused", "MANIFEST", "fail", "interrupted"]
+           "owned_file", "read_manifest", "OutputRefused", "MANIFEST", "given", "quick_sizes",
+           "check_last", "check_paths", "fail", "interrupted"]
 
 
 def arg(default: Any = dataclasses.MISSING, help: str = "", **meta) -> Any:
@@ -146,13 +147,43 @@ def parse(cls: type[T], argv=None, description: str | None = None, epilog: str |
         if container is tuple and isinstance(ns[f.name], list):
             ns[f.name] = tuple(ns[f.name])
     args = cls(**ns)
+    explicit = parser(cls, description, epilog, prog=prog)
+    for action in explicit._actions:       # an option left out is then absent, not a default
+        action.default = argparse.SUPPRESS
+    args.__dict__["_cli_given"] = frozenset(vars(explicit.parse_args(argv)))
     try:
+        threads = getattr(args, "threads", None)     # every script's --threads, one rule
+        if isinstance(threads, int) and threads < 1:
+            raise ValueError(f"--threads {threads}: expected a number of threads >= 1")
         if check is not None:
             check(args)
         check_paths(args, p.prog)
     except ValueError as err:
         p.error(str(err))
     return args
+
+
+def given(args) -> frozenset:
+    """The names of the fields of ``args`` (parsed by :func:`parse`) that the command line set
+    explicitly: an explicit size wins over --quick's."""
+    return args.__dict__.get("_cli_given", frozenset())
+
+
+def quick_sizes(args, sizes: dict) -> None:
+    """--quick: set each field of ``sizes`` (name: small value) the command line did not set."""
+    for name, value in sizes.items():
+        if name not in given(args):
+            setattr(args, name, value)
+
+
+def check_last(args) -> None:
+    """``--last`` within ``--trials``: an explicit --last larger is an error; the default one
+    is cut to the trials (a --quick run, a short --trials)."""
+    if args.trials is None or args.last <= args.trials:
+        return
+    if "last" in given(args):
+        raise ValueError(f"--last {args.last} exceeds --trials {args.trials}")
+    args.last = args.trials
 
 
 def check_paths(args, command: str) -> None:
@@ -168,7 +199,7 @@ def check_paths(args, command: str) -> None:
         values = [v for v in (value if isinstance(value, (tuple, list)) else (value,))
                   if v not in (None, "")]
         if kind:
-            inputs += values
+            inputs += [v for v in values if Path(v).exists()]   # a layout name is no path
         if kind == "text":
             for v in values:
                 check_text_file(v, flag)
