@@ -33,7 +33,7 @@ import json
 import platform
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -88,7 +88,9 @@ class Args:
     set: tuple = arg((), "change a ZLParams field from its Table 3 / default value (repeatable)",
                      action="append", metavar="NAME=VALUE")
     out: str | None = arg(None, "output CSV (default: fitting/references/<name from the "
-                          "settings>.csv)", show_default=False)
+                          "settings>.csv); an existing file is replaced only if this script "
+                          "wrote it (its '# command:' line)", show_default=False,
+                          output="file")
     task: str = arg("arena", "arena: the arena engine (run_agents); bandit or reversal: simulate "
                     "relaxed-ZL subjects on a two-armed task (--set then takes the choice-model "
                     "values, e.g. temperature=0.1, psi=0.9999); gng: ZL on go/no-go (ZL's own "
@@ -96,7 +98,7 @@ class Args:
     from_choices: str | None = arg(None, "write the success curve of this choice-data file "
                                    "(docs/fitting_data.md; --task: bandit unless reversal; "
                                    "go/no-go files are detected)",
-                                   show_default=False, metavar="DATA")
+                                   show_default=False, metavar="DATA", input="text")
     best_arm_from: str = arg("auto", "choice data: the best arm from the file's 'best' column "
                              "(column), the subject's empirical win rates (empirical), or the "
                              "column if there is one (auto)", choices=BEST_ARM_FROM)
@@ -110,8 +112,35 @@ class Args:
 
 
 def parse_args(argv=None) -> Args:
-    """The arguments; creates nothing (:func:`main` checks the --set values)."""
-    return cli.parse(Args, argv, __doc__)
+    """The checked arguments; creates nothing (:func:`main` checks the --set values' ranges)."""
+    return cli.parse(Args, argv, __doc__, prog=COMMAND, check=check)
+
+
+COMMAND = "fitting/make_reference.py"     # the '# command:' line of every file it writes
+
+
+def check(args: Args) -> None:
+    """Sizes >= 1 and --set names the simulation knows: ValueError, one line, otherwise."""
+    from zltorch.params import ZLParams
+    for name in ("reps", "trials", "moves", "subjects", "reversal_every"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {value}: expected >= 1")
+    if args.from_choices is not None:
+        return
+    own = {"arena": (), "gng": ("choice_noise", "lapse")}.get(args.task, ("temperature", "lapse"))
+    known = [*own, *(f.name for f in fields(ZLParams))]
+    for name, _ in _split_set(args.set):
+        if name not in known:
+            raise ValueError(f"--set {name}: not a field of the {args.task} simulation; known: "
+                             f"{', '.join(known)}")
+
+
+def check_targets(*paths: Path) -> None:
+    """Each file this run will write: new, or one this script wrote (its '# command:' line or
+    JSON "command"); OutputRefused (a ValueError) otherwise, before the simulation."""
+    for path in paths:
+        cli.check_file_out(path, COMMAND)
 
 
 def main(argv=None) -> int:
@@ -135,11 +164,12 @@ def main(argv=None) -> int:
         changes = _parse_set(args.set)
         params = ZLParams().replace(**changes)
         arena = make_arena(args.arena)
+        out = Path(args.out) if args.out else ROOT / "fitting" / "references" / default_name(
+            args.arena, args.reps, args.trials, args.moves, args.seed, changes)
+        check_targets(out)
     except (ValueError, TypeError) as e:
         print(f"make_reference.py: error: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / default_name(
-        args.arena, args.reps, args.trials, args.moves, args.seed, changes)
     t0 = time.perf_counter()
     rec = run_agents("zl", arena, args.reps, args.trials, args.moves, zl_params=params,
                      seed=args.seed, progress=True)
@@ -252,6 +282,10 @@ def from_choices(args: Args) -> int:
     if args.reversal_every:
         lines.append(f"reversal every: {args.reversal_every}")
     lines.append(_stamp())
+    try:
+        check_targets(out)
+    except ValueError as e:
+        return cli.fail(PROG, e)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
     print(f"wrote {out}: {len(curve)} rows, {data.n_subjects} subjects, {_summary(curve)}")
@@ -281,6 +315,7 @@ def _from_gng_choices(args: Args, data, data_path: Path, probs) -> int:
     if probs:
         lines.append(f"probs: {probs[0]:g}")
     lines.append(_stamp())
+    check_targets(out)                      # a ValueError: from_choices's exit status 2
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
     print(f"wrote {out}: {len(curve)} rows (4 cues x {N}), {data.n_subjects} subjects, "
@@ -329,8 +364,6 @@ def simulate_choices(args: Args) -> int:
         probs = parse_probs(args.probs or default_probs, n_min=1 if gng else 2)
         design = ChoiceDesign(args.task, probs, trials, args.reversal_every)
         changes = _choice_set(args.set)
-        if args.subjects < 1:
-            raise ValueError(f"--subjects {args.subjects}: expected >= 1")
         own = space.extra                          # the choice rule's parameters
         if gng and "temperature" in changes:
             raise ValueError("--set temperature: go/no-go uses ZL's own rule (choice_noise)")
@@ -341,6 +374,7 @@ def simulate_choices(args: Args) -> int:
                 lo, hi = FIT_SPACE[k].bounds
                 if not lo <= changes[k] <= hi:
                     raise ValueError(f"--set {k}={changes[k]:g} is outside {lo:g}..{hi:g}")
+        check_targets(*_simulated_paths(_simulated_curve(args, design, changes)))
     except (ValueError, TypeError) as e:
         return cli.fail(PROG, e)
     gen = {d.field: (changes.get(d.field, d.default) if d.field in space.extra
@@ -356,13 +390,7 @@ def simulate_choices(args: Args) -> int:
         return _write_gng_simulated(args, data, curve, design, gen, changes, wall)
     best = design.best_arm()[None, :].expand(S, trials)
     curve = success_curve(data, best)
-    tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
-    p_tag = "-".join(f"{p:g}" for p in probs)
-    rev = f"_rev{args.reversal_every}" if args.reversal_every else ""
-    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / (
-        f"zl_{args.task}_p{p_tag}{rev}{tag}_s{S}_t{trials}_seed{args.seed}.csv")
-    choices_path = out.with_name(out.stem + "_choices.txt")
-    json_path = out.with_suffix(".json")
+    out, choices_path, json_path = _simulated_paths(_simulated_curve(args, design, changes))
     cmd = " ".join([f"python fitting/make_reference.py --task {args.task}",
                     f"--probs {args.probs or '0.8,0.2'}"]
                    + ([f"--reversal-every {args.reversal_every}"] if args.reversal_every else [])
@@ -402,6 +430,26 @@ def simulate_choices(args: Args) -> int:
     return 0
 
 
+def _simulated_curve(args: Args, design, changes: dict) -> Path:
+    """The curve file of a simulated choice task: --out, or its name from the settings."""
+    if args.out:
+        return Path(args.out)
+    tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
+    S, T = args.subjects, design.trials
+    if args.task == "gng":
+        name = f"zl_gng_p{design.probs[0]:g}{tag}_s{S}_t{T}_seed{args.seed}.csv"
+    else:
+        p_tag = "-".join(f"{p:g}" for p in design.probs)
+        rev = f"_rev{args.reversal_every}" if args.reversal_every else ""
+        name = f"zl_{args.task}_p{p_tag}{rev}{tag}_s{S}_t{T}_seed{args.seed}.csv"
+    return ROOT / "fitting" / "references" / name
+
+
+def _simulated_paths(curve: Path) -> tuple[Path, Path, Path]:
+    """(curve CSV, choices TXT, generating JSON) of a simulated choice task."""
+    return curve, curve.with_name(curve.stem + "_choices.txt"), curve.with_suffix(".json")
+
+
 def _write_generating(path: Path, args: Args, design: dict, cmd: str, gen: dict, changes: dict,
                       curve: Path, choices: Path) -> None:
     """The JSON of a simulated reference's generating parameters (tune.py reads its values)."""
@@ -419,11 +467,7 @@ def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: di
     from zltorch.fit.tasks import GngDesign, write_choices
 
     S, T, N = data.n_subjects, design.trials, design.trials // 4
-    tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
-    out = Path(args.out) if args.out else ROOT / "fitting" / "references" / (
-        f"zl_gng_p{design.probs[0]:g}{tag}_s{S}_t{T}_seed{args.seed}.csv")
-    choices_path = out.with_name(out.stem + "_choices.txt")
-    json_path = out.with_suffix(".json")
+    out, choices_path, json_path = _simulated_paths(_simulated_curve(args, design, changes))
     cmd = " ".join([f"python fitting/make_reference.py --task gng --probs {design.probs[0]:g}",
                     f"--subjects {S}", f"--trials {T}", f"--seed {args.seed}"]
                    + [f"--set {x}" for x in args.set])

@@ -56,8 +56,42 @@ class Args:
 def _check(args: Args) -> None:
     if not args.storage:
         raise ValueError("--storage is required (e.g. sqlite:///results/search.db)")
-    if args.export_top < 0 or args.threads < 1:
-        raise ValueError("--export-top must be >= 0 and --threads >= 1")
+    if args.export_top < 0:
+        raise ValueError(f"--export-top {args.export_top}: expected >= 0")
+    for name in ("rounds",):
+        if getattr(args, name) < 0:
+            raise ValueError(f"--{name} {getattr(args, name)}: expected >= 0")
+    for name in ("batch", "reps", "seed_blocks", "trials", "moves", "last"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: expected >= 1")
+    cli.check_last(args)
+    for path in export_paths(args):          # before the search: no overwrite after hours
+        cli.check_file_out(path, PROG, owned=_exported)
+
+
+PROG = "fitting/search.py"
+
+
+def export_paths(args) -> list[Path]:
+    """The files --export-top N writes into --out (the top N sets, then the importances)."""
+    if not args.export_top:
+        return []
+    out, stem = Path(args.out or f"results/search-{args.kind}"), Path(args.arena).stem
+    return ([out / f"{args.kind}_tuned_{stem}_{rank}.json"
+             for rank in range(1, args.export_top + 1)]
+            + [out / f"importance_{args.kind}_{stem}.json"])
+
+
+def _exported(path: Path) -> bool:
+    """An importance file of an earlier export (before they named their command: its study is a
+    search study and its evaluator Optuna's)."""
+    import json
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return (isinstance(doc, dict) and str(doc.get("study", "")).startswith("search-")
+            and str(doc.get("evaluator", "")).startswith("optuna.importance."))
 
 
 def parse_args(argv=None) -> Args:
@@ -86,11 +120,12 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
                 "search": cfg.summary(), "note": "tuned set: not the paper's values"}
         paths.append(paramfile.save(out / f"{label}.json", cfg.family, params, label, arena, prov))
     paths.append(write_importance(study,
-                                  out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json"))
+                                  out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json",
+                                  command))
     return paths
 
 
-def write_importance(study, path: Path) -> Path:
+def write_importance(study, path: Path, command: str = "") -> Path:
     """Optuna's PED-ANOVA importances of the searched dimensions (how much each dimension's
     distribution among the top trials differs from all trials; deterministic, no extra package),
     with the study's size; a study too small for them says why."""
@@ -100,7 +135,8 @@ def write_importance(study, path: Path) -> Path:
     from optuna.trial import TrialState
     done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     doc = {"study": study.study_name, "complete": len(done),
-           "evaluator": "optuna.importance.PedAnovaImportanceEvaluator (defaults)"}
+           "evaluator": "optuna.importance.PedAnovaImportanceEvaluator (defaults)",
+           "command": command}
     try:
         imp = optuna.importance.get_param_importances(
             study, evaluator=optuna.importance.PedAnovaImportanceEvaluator())
@@ -126,8 +162,10 @@ def main(argv=None) -> int:
         if args.rounds:      # the shipped parameter files name every command that searched
             record_command(study, command)
         out = Path(args.out or f"results/search-{args.kind}")
+        for path in export_paths(args):      # again: nothing foreign arrived meanwhile
+            cli.check_file_out(path, PROG, owned=_exported)
         written = export_top(study, cfg, args.export_top, out, command) if args.export_top else []
-    except (StorageError, ValueError) as e:
+    except (StorageError, ValueError, OSError) as e:
         return cli.fail("search.py", e)
     except KeyboardInterrupt:
         return cli.interrupted("search.py", "completed sets are kept in the storage, rerun the "

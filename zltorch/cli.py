@@ -308,16 +308,17 @@ def owned_file(path, command: str) -> bool:
                      re.MULTILINE) is not None
 
 
-def check_file_out(path, command: str, inputs=()) -> Path:
+def check_file_out(path, command: str, inputs=(), owned: Callable | None = None) -> Path:
     """``path`` if ``command`` may write that single file, else OutputRefused: an existing file
-    it did not write (:func:`owned_file`), an input of the run, a folder, an unwritable place."""
+    it did not write (:func:`owned_file`, or ``owned(path)`` where a command's older files carry
+    another mark), an input of the run, a folder, an unwritable place."""
     path = Path(path)
     for item in inputs:
         if item not in (None, "") and Path(item).resolve() == path.resolve():
             raise OutputRefused(f"--out {path} is the input {item}")
     if path.is_dir():
         raise OutputRefused(f"--out {path} is a folder; give a file name")
-    if path.exists() and not owned_file(path, command):
+    if path.exists() and not (owned_file(path, command) or (owned and owned(path))):
         raise OutputRefused(f"{path} exists and was not written by {command} (no '# command: "
                             f"python {command}' provenance line); remove it or give another name")
     _probe(path.parent, path)

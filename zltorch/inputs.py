@@ -10,36 +10,46 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["read_text", "check_text_file"]
+__all__ = ["NotText", "read_text", "decode", "check_text_file"]
+
+
+class NotText(ValueError):
+    """A file that is not UTF-8 text: ``"PATH, line N: PROBLEM"`` (the loaders' own error
+    classes take ``line`` and ``problem`` to say it their way)."""
+
+    def __init__(self, path, line: int | None, problem: str):
+        where = f"{path}" + (f", line {line}" if line is not None else "")
+        super().__init__(f"{where}: {problem}")
+        self.path, self.line, self.problem = path, line, problem
 
 
 def read_text(path, what: str = "the file") -> str:
-    """The contents of ``path`` as text; ValueError (one line, naming ``path``) for a file that
-    is not UTF-8 text (undecodable bytes, or a NUL byte: a binary file). ``what`` names the
-    input in the message (``"DATA"``, ``"--reference"``)."""
+    """The contents of ``path`` as text (a UTF-8 byte-order mark dropped); :class:`NotText`
+    (a ValueError naming ``path`` and the line) for a file that is not UTF-8 text: undecodable
+    bytes, or a NUL byte (a binary file). ``what`` names the input in the message (``"DATA"``,
+    ``"--reference"``). OSError as ``Path.read_bytes`` raises it."""
     path = Path(path)
-    raw = path.read_bytes()
-    return decode(raw, path, what)
+    return decode(path.read_bytes(), path, what)
 
 
 def decode(raw: bytes, path, what: str = "the file") -> str:
-    """``raw`` (the bytes of ``path``) as text, or the ValueError of :func:`read_text`."""
+    """``raw`` (the bytes of ``path``) as text, or the :class:`NotText` of :func:`read_text`."""
     nul = raw.find(b"\0")
     if nul >= 0:
-        raise ValueError(f"{path}: a binary file (a NUL byte at offset {nul}); {what} must be "
-                         f"UTF-8 text")
+        raise NotText(path, raw[:nul].count(b"\n") + 1,
+                      f"a binary file (a NUL byte at offset {nul}); {what} must be UTF-8 text")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
-        line = raw[:e.start].count(b"\n") + 1
-        raise ValueError(f"{path}: line {line} is not UTF-8 (byte 0x{raw[e.start]:02x}; a "
-                         f"Latin-1 or binary file?); {what} must be UTF-8 text") from None
-    return text[1:] if text.startswith("\ufeff") else text      # a UTF-8 byte-order mark
+        raise NotText(path, raw[:e.start].count(b"\n") + 1,
+                      f"not UTF-8 (byte 0x{raw[e.start]:02x} at offset {e.start}: a Latin-1 or "
+                      f"binary file?); {what} must be UTF-8 text") from None
+    return text[1:] if text.startswith("\ufeff") else text
 
 
 def check_text_file(path, what: str = "the file") -> None:
-    """ValueError unless ``path`` is an existing UTF-8 text file (see :func:`read_text`); a
-    missing file is left to the loader, which says what it looked for."""
+    """:class:`NotText` unless ``path`` is UTF-8 text; a path that is not an existing file is
+    left to the loader, which says what it looked for."""
     path = Path(path)
     if path.is_file():
         read_text(path, what)

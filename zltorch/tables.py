@@ -8,6 +8,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from zltorch.inputs import read_text
+
 
 def read_table(path, what: str) -> Any:
     """The parsed content of ``path`` (TOML if it ends in ``.toml``, else JSON; a UTF-8 byte-order
@@ -15,7 +17,7 @@ def read_table(path, what: str) -> Any:
     "PATH: cannot read WHAT file (reason)" or "PATH: not valid JSON|TOML: reason"."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_text(path, f"a {what} file")        # NotText: a ValueError naming the file
     except OSError as e:
         raise ValueError(f"{path}: cannot read {what} file ({e.strerror or e})") from None
     toml = path.suffix.lower() == ".toml"

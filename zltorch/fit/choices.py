@@ -41,6 +41,8 @@ from pathlib import Path
 
 import torch
 
+from zltorch.inputs import NotText, read_text
+
 __all__ = ["ChoiceFormatError", "ChoiceData", "load_choices", "choice_data_from_tensors", "TASKS",
            "MIN_TRIALS", "OUTCOME_SETS", "GNG_CUES"]
 
@@ -158,9 +160,11 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
     """
     path = Path(path)
     try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark is dropped
+        lines = read_text(path, "a choice-data file").splitlines()  # UTF-8, a BOM dropped
     except OSError as e:
         raise ChoiceFormatError(path, None, f"cannot read file ({e.strerror})") from None
+    except NotText as e:
+        raise ChoiceFormatError(path, e.line, e.problem) from None
     numbered = [(i, ln) for i, ln in enumerate(lines, start=1)
                 if ln.strip() and not ln.lstrip().startswith("#")]
     if not numbered:

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from zltorch.inputs import NotText, read_text
+
 __all__ = ["CurveFormatError", "LearningCurve", "load_curve", "save_curve", "binomial_loglik"]
 
 
@@ -117,9 +119,11 @@ def load_curve(path) -> LearningCurve:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is dropped
+        text = read_text(path, "a reference curve")  # UTF-8, a byte-order mark dropped
     except OSError as e:
         raise CurveFormatError(path, None, f"cannot read file ({e.strerror})") from None
+    except NotText as e:
+        raise CurveFormatError(path, e.line, e.problem) from None
     # Keep the physical line numbers: blank and '#' lines are skipped but still counted.
     rows: list[tuple[int, list[str]]] = []
     for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
