@@ -13,7 +13,15 @@ import torch
 from torch import nn
 
 from .move import run_move
-from .network import StepRandom, ZLOutput, ZLState, draw_step_random, initial_state, zl_step
+from .network import (
+    StepRandom,
+    ZLOutput,
+    ZLState,
+    check_finite,
+    draw_step_random,
+    initial_state,
+    zl_step,
+)
 from .params import TensorParams, ZLParams
 
 US_MODES = ("aversive", "appetitive")
@@ -80,6 +88,8 @@ class ZLNetwork(nn.Module):
         if cs.dim() != 2 or cs.shape[1] != self.n_cs:
             raise ValueError(f"cs has shape {tuple(cs.shape)}; expected (B, {self.n_cs})")
         B = cs.shape[0]
+        check_finite("cs", cs, "CS intensities")
+        check_finite("us", torch.as_tensor(us), "US intensities")
         if state is None:
             state = self.initial_state(B)
         else:

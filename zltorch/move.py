@@ -37,7 +37,14 @@ from typing import Optional
 import torch
 
 from . import kernels
-from .network import Relaxation, StepRandom, ZLState, draw_step_random, zl_step
+from .network import (
+    Relaxation,
+    StepRandom,
+    ZLState,
+    check_finite,
+    draw_step_random,
+    zl_step,
+)
 from .params import KERNEL_PARAMS, ZLParams
 
 kernels.require_param_rows(KERNEL_PARAMS)
@@ -88,13 +95,20 @@ def draw_move_random(params: ZLParams, batch: int, n_r: int, random_prob=0.0,
 
 def _check_inputs(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
                   rand: MoveRandom) -> None:
-    B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
+    n_cs, n_r = state.n_cs, state.n_responses
+    # The batch is the inputs' when cs and us_if agree on it, so that a state of another batch
+    # is named as such (state.check), not reported as a cs of the wrong shape.
+    same = cs.dim() == 2 and us_if.dim() == 2 and cs.shape[0] == us_if.shape[0]
+    B = cs.shape[0] if same else state.batch_size
     S = params.move_steps
     if cs.shape != (B, n_cs):
         raise ValueError(f"cs has shape {tuple(cs.shape)}; expected ({B}, {n_cs})")
     if us_if.shape != (B, n_r):
         raise ValueError(f"us_if has shape {tuple(us_if.shape)}; expected ({B}, {n_r}): the US "
                          f"intensity that each response would bring")
+    state.check(B, n_cs, n_r)
+    check_finite("cs", cs, "CS intensities")
+    check_finite("us_if", us_if, "US intensities")
     if rand.noise.shape != (S, B, n_r):
         raise ValueError(f"rand.noise has shape {tuple(rand.noise.shape)}; expected "
                          f"({S}, {B}, {n_r})")

@@ -51,6 +51,16 @@ import torch
 from .params import TensorParams, ZLParams
 
 
+def check_finite(name: str, x: torch.Tensor, what: str) -> None:
+    """ValueError naming the first NaN or infinite entry of ``x`` (an input, never a silent
+    'no stimulus': NaN compares false with every threshold)."""
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        index = tuple(int(i) for i in bad.nonzero()[0])
+        raise ValueError(f"{name}[{', '.join(map(str, index))}] is {float(x[index])}; expected "
+                         f"finite {what}")
+
+
 @dataclass
 class ZLState:
     """What changes in B agents. Every field has the agent dimension first.

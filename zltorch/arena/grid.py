@@ -64,7 +64,18 @@ def parse_grid(text: str, source: str = "map") -> tuple[np.ndarray, tuple[int, i
     rows = len(lines)
     blocked = np.array([[ch == "#" for ch in ln] for ln in reversed(lines)], dtype=bool)
     r, c = starts[0]
-    return blocked, (c, rows - 1 - r, _START[lines[r][c]])
+    x, y = c, rows - 1 - r
+
+    def free(cx: int, cy: int) -> bool:
+        return 0 <= cy < blocked.shape[0] and 0 <= cx < blocked.shape[1] and not blocked[cy, cx]
+
+    # A move is possible if its cell is free and a diagonal does not squeeze between two walls
+    # (GridArena.outcomes); with none, the agent could only turn on the spot.
+    if not any(free(x + dx, y + dy) and (dx == 0 or dy == 0 or free(x + dx, y) or free(x, y + dy))
+               for dx, dy in zip(_DX, _DY)):
+        raise ValueError(f"{source}: the start cell (row {r}, col {c}) is walled in: no move "
+                         f"leaves it; expected a free neighbouring cell")
+    return blocked, (x, y, _START[lines[r][c]])
 
 
 class GridArena:

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from zltorch.inputs import read_text
+
 
 @dataclass(frozen=True)
 class Layout:
@@ -114,6 +116,7 @@ def parse_layout(data: dict, source: str = "layout") -> Layout:
         if x1 == x2 and y1 == y2:
             raise ValueError(f"{where}: zero-length segment {seg!r}")
         labyrinth.append((x1, y1, x2, y2))
+    _check_start(start, size, obstacles, names, source)
     return Layout(
         name=str(data.get("name", source)),
         size=size,
@@ -123,6 +126,28 @@ def parse_layout(data: dict, source: str = "layout") -> Layout:
         labyrinth=tuple(labyrinth),
         description=str(data.get("description", "")),
     )
+
+
+def _inside(x: float, y: float, poly) -> bool:
+    """Whether (x, y) lies inside the polygon ``poly`` (even-odd rule, a ray to +x)."""
+    inside = False
+    for (x1, y1), (x2, y2) in zip(poly, (*poly[1:], poly[0])):
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+def _check_start(start, size: float, obstacles, names, source: str) -> None:
+    """ValueError for a start outside the square or inside an obstacle (a start whose robot
+    touches a wall is refused by the arena, which knows the robot's size)."""
+    x, y, _ = start
+    if not (0.0 < x < size and 0.0 < y < size):
+        raise ValueError(f"{source}: start ({x:g}, {y:g}) lies outside the {size:g} cm square; "
+                         f"expected 0 < x, y < {size:g}")
+    for poly, name in zip(obstacles, names):
+        if _inside(x, y, poly):
+            raise ValueError(f"{source}: start ({x:g}, {y:g}) lies inside obstacle {name!r}; "
+                             f"expected a free point")
 
 
 def packaged_layouts(suffix: str) -> list[str]:
@@ -138,7 +163,7 @@ def read_layout_text(layout: str | Path, suffix: str) -> tuple[str, str]:
     if path.suffix == suffix or path.exists():
         if not path.exists():
             raise ValueError(f"layout file {str(path)!r} does not exist")
-        return path.read_text(), str(path)
+        return read_text(path, "a layout file"), str(path)
     names = packaged_layouts(suffix)
     if str(layout) not in names:
         raise ValueError(f"unknown layout {layout!r}: expected one of {names} or a path to a "
