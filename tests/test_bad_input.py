@@ -15,10 +15,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, run_script
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
+from conftest import ROOT, run_script
 from zltorch import cli
 
 CHOICES = "subjID\ttrial\tchoice\toutcome\n" + "".join(
