@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from zltorch import cli
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "avoid.py"
 FILES = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png", "fig6_route_q32.png",
@@ -248,17 +250,17 @@ def test_ctrl_c_exits_130_with_one_line_and_no_finished_looking_folder(tmp_path,
     """Issue 10: Ctrl-C is exit status 130 and a one-line message, no traceback; the output folder
     does not hold a per_trial.csv (nor anything else) that could be taken for a finished run."""
     out = tmp_path / "run"
-    if existed:
-        out.mkdir()
-        (out / "notes.txt").write_text("mine")
+    if existed:                                  # an earlier result of avoid.py (its manifest)
+        with cli.staged(out, "avoid.py") as tmp:
+            (tmp / "summary.json").write_text("{}")
     code, stderr = _interrupt(out)
     assert code == 130, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     assert lines == [f"avoid.py: interrupted; nothing written to {out}"], stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if existed else [])
-    if existed:
-        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    if existed:                                  # the earlier result stays
+        assert sorted(p.name for p in out.iterdir()) == [cli.MANIFEST, "summary.json"]
 
 
 @pytest.mark.parametrize("existed", [False, True])

@@ -123,7 +123,7 @@ def test_staged_replaces_its_own_out_whole_or_leaves_nothing(tmp_path):
     (out / "mine.txt").write_text("a user's note")              # a file the manifest lacks
     with pytest.raises(cli.OutputRefused, match="mine.txt"):
         cli.staged(out, "x.py")
-    with pytest.raises(cli.OutputRefused, match="cannot write"):
+    with pytest.raises(cli.OutputRefused, match="cannot write to"):
         cli.staged("/proc/zltorch-cannot-create-this/x", "x.py")   # before any run starts
 
 

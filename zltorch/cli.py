@@ -249,7 +249,7 @@ def _probe(folder: Path, out: Path) -> None:
         os.close(fd)
         os.unlink(name)
     except OSError as e:
-        raise OutputRefused(f"cannot write --out {out}: {e.strerror or e} ({folder})") from None
+        raise OutputRefused(f"cannot write to --out {out}: {e.strerror or e} ({folder})") from None
 
 
 def check_out(out, command: str, inputs=()) -> Path:

@@ -104,6 +104,10 @@ def model_recovery(models: Sequence, design=None, n_subjects: int = 30, n_datase
     "by_subject_bic" (counts, rows = generating model, columns = winning model), "ibic",
     "bic" (G x D x M totals), "seconds"}."""
     t0 = time.time()
+    for name, value in (("n_subjects", n_subjects), ("n_datasets", n_datasets),
+                        ("n_starts", n_starts)):
+        if not isinstance(value, int) or value < 1:    # 0 would give an all-zero confusion
+            raise ValueError(f"{name}={value!r}: expected an int >= 1")
     models = [get_model(m) for m in models]
     names = [m.name for m in models]
     design = design if design is not None else default_design(models[0].tasks[0])
