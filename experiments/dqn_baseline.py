@@ -107,7 +107,7 @@ def _check(args: Args) -> None:
     except ValueError:
         raise ValueError(f"--net-arch must be comma-separated positive layer sizes like 32,32, "
                          f"got {args.net_arch!r}") from None
-    if args.last > args.episodes:
+    if args.last > args.episodes and "last" in cli.given(args):   # the default one is cut
         raise ValueError(f"--last {args.last} exceeds --episodes {args.episodes}")
     if args.out and not args.overwrite:
         out = Path(args.out)

@@ -12,6 +12,7 @@ loads into data that satisfy the format's own invariants (never a silent wrong s
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -28,6 +29,10 @@ REFERENCE = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0
 
 @pytest.fixture
 def folders(tmp_path):
+    return make_folders(tmp_path)
+
+
+def make_folders(tmp_path):
     """``{t}``: tmp_path; ``{d}``: tmp_path/data with choices.txt, zl.json, ref.csv and a
     foreign notes.txt; latin1.txt, binary.bin and three bad layouts beside it."""
     d = tmp_path / "data"
@@ -73,7 +78,7 @@ OUT_HOLDS_DATA = [
     ("experiments/ceiling.py", "--agents 2 --moves 2 --out {d}", "did not write"),
     ("experiments/conditioning.py", "--agents 2 --out {d}", "did not write"),
     ("experiments/dqn_baseline.py", "--reps 1 --episodes 2 --out {d}", "did not write"),
-    (FIT, "{d}/choices.txt --quick --out {t}/data/..", "current folder"),  # an ancestor
+    (FIT, "{d}/choices.txt --quick --out {t}/data/..", "not '.' or '..'"),
     (FIT, "{d}/choices.txt --quick --out .", "not '.' or '..'"),
     (REC, "--quick --out ..", "not '.' or '..'"),
     (REC, "--quick --out {t}", "current folder"),
@@ -172,8 +177,10 @@ def test_quick_yields_to_explicit_sizes():
     import importlib.util
 
     def load(rel):
-        spec = importlib.util.spec_from_file_location(Path(rel).stem, ROOT / rel)
+        name = "script_" + Path(rel).stem
+        spec = importlib.util.spec_from_file_location(name, ROOT / rel)
         mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod              # dataclasses look their module up there
         spec.loader.exec_module(mod)
         return mod
     rec = load("fitting/recover.py").parse_args(["--quick", "--trials", "50"])
