@@ -260,14 +260,17 @@ def _fit_individual(name, model, data, train, test, args):
         held = tr.heldout_loglik(test)
         res = dict(loglik=full.loglik, aic=full.aic, bic=full.bic, heldout=held,
                    values=full.values, se=None, at_bound=full.at_bound, flags=[],
-                   theta=model.values_to_theta(full.values))
+                   theta=model.values_to_theta(full.values), heldout_lp=tr.trial_logp,
+                   heldout_bound=tr.bound)
     else:
         full = fit_ml(model, data, n_starts=2 * args.starts, seed=args.seed)
         tr = fit_ml(model, data, n_starts=2 * args.starts, seed=args.seed, train_mask=train)
         held = tr.heldout_loglik(data, test)
+        with torch.no_grad():
+            lp = model.trial_logp(tr.values, data)
         res = dict(loglik=full.loglik, aic=full.aic, bic=full.bic, heldout=held,
                    values=full.values, se=full.se, at_bound=full.at_bound.any(dim=1),
-                   flags=full.flags, theta=full.theta)
+                   flags=full.flags, theta=full.theta, heldout_lp=lp, heldout_bound=tr.at_bound)
     res["seconds"] = time.time() - t0
     res = {k: (v.detach() if isinstance(v, torch.Tensor) else v) for k, v in res.items()}
     return res
@@ -290,8 +293,10 @@ def _fit_group(name, model, data, train, test, ind, args):
         kw["ml"] = SimpleNamespace(theta=em.theta, flags=[])
     em_tr = fit_em(model, data, n_starts=2 * args.starts, train_mask=train, **kw)
     with torch.no_grad():   # the model itself (EMResult.heldout_loglik knows rw/rw2/gng only)
-        held = model.loglik(em_tr.values, data, trial_mask=test)
-    return dict(em=em, heldout=held.detach(), seconds=time.time() - t0)
+        lp = model.trial_logp(em_tr.values, data)
+    held = (lp * test.to(lp.dtype)).sum(dim=1)
+    return dict(em=em, heldout=held.detach(), heldout_lp=lp.detach(),
+                seconds=time.time() - t0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -353,6 +358,7 @@ def _run(args: Args) -> int:
                 em = grp[name]["em"]
                 print(f"  EM: {em.summary()}")
                 _warn(f"{name} (EM MAP)", format_hessian_flags(em.flags))
+            _heldout_caveats(name, model, data, test, ind[name], grp.get(name))
         values = {n: (grp[n]["em"].values if args.hierarchical else ind[n]["values"])
                   for n in models}
         ppc, data_curves = posterior_predictive(models, values, data, design,
@@ -373,6 +379,51 @@ def _warn(what, lines):
         print(f"warning: {what}: {line}", flush=True)
 
 
+def _heldout_caveats(name, model, data, test, ind, grp):
+    """The held-out caveats of one model (zltorch.fit.caveats.heldout), printed as warnings and
+    kept in ``ind`` / ``grp`` for the files: training fits at a bound, subjects whose held-out
+    LL one trial decides."""
+    from zltorch.fit.caveats.heldout import bound_names, subject_caveats
+
+    ind["heldout_bound_names"] = bound_names(ind["heldout_bound"], model.names)
+    for subject, names in zip(data.subjects, ind["heldout_bound_names"]):
+        if names:
+            print(f"warning: {name} (held-out): subject {subject!r}: the training fit has "
+                  f"{names} at a bound of its range", flush=True)
+    for fit, what in ((ind, "held-out"), (grp, "EM held-out")):
+        if fit is None:
+            continue
+        fit["caveats"] = subject_caveats(fit["heldout_lp"], test, data.mask, data.subjects,
+                                         data.n_responses)
+        for c in fit["caveats"]:
+            if c.dominated:
+                print(f"warning: {c.message(f'{name} ({what})')}", flush=True)
+
+
+def _caveat_columns(prefix, caveat):
+    """The CSV columns of one subject's held-out caveat (zltorch.fit.caveats.heldout)."""
+    return {f"{prefix}_worst_trial": caveat.trial, f"{prefix}_worst_logp": caveat.logp,
+            f"{prefix}_worst_share": caveat.share, f"{prefix}_dominated": caveat.dominated}
+
+
+def _verdict_warnings(names, ind, grp, data, test, hierarchical):
+    """{criterion: warning} where a verdict may mislead: one held-out trial decides it, or a
+    group fit has fewer subjects than a model's parameters + 1."""
+    from zltorch.fit.caveats.heldout import decisive_trial, too_few_subjects
+
+    out = {}
+    pairs = [("heldout_loglik", ind)] + ([("em_heldout_loglik", grp)] if hierarchical else [])
+    for key, fits in pairs:
+        d = decisive_trial({n: fits[n]["heldout_lp"] for n in names}, test, data.mask,
+                           data.subjects)
+        if d is not None:
+            out[key] = d.message("held-out LL")
+    few = too_few_subjects(data.n_subjects, {n: len(ind[n]["values"]) for n in names})
+    if hierarchical and few is not None:
+        out["ibic"] = few
+    return out
+
+
 def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
     import torch
 
@@ -385,7 +436,10 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                  "n_heldout": int(test[s].sum()), "loglik": float(r_ind["loglik"][s]),
                  "aic": float(r_ind["aic"][s]), "bic": float(r_ind["bic"][s]),
                  "heldout_loglik": float(r_ind["heldout"][s]),
-                 "at_bound": bool(r_ind["at_bound"][s])}
+                 "at_bound": bool(r_ind["at_bound"][s]),
+                 "heldout_at_bound": bool(r_ind["heldout_bound_names"][s]),
+                 "heldout_bound_params": r_ind["heldout_bound_names"][s],
+                 **_caveat_columns("heldout", r_ind["caveats"][s])}
             for p in model.names:
                 r[p] = float(r_ind["values"][p][s])
                 r[f"{p}_se"] = float(r_ind["se"][p][s]) if r_ind["se"] is not None else math.nan
@@ -394,6 +448,7 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                 r["em_loglik"] = float(em.loglik[s])
                 r["em_log_evidence"] = float(em.log_evidence[s])
                 r["em_heldout_loglik"] = float(grp[name]["heldout"][s])
+                r.update(_caveat_columns("em_heldout", grp[name]["caveats"][s]))
                 for p in model.names:
                     r[f"em_{p}"] = float(em.values[p][s])
                     r[f"em_{p}_se"] = float(em.se[p][s])
@@ -423,6 +478,9 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                  "bic": float(r_ind["bic"].sum()), "heldout_loglik": float(r_ind["heldout"].sum()),
                  "seconds": r_ind["seconds"],
                  "subjects_at_bound": int(r_ind["at_bound"].sum()),
+                 "heldout_subjects_at_bound": [sub for sub, b in zip(
+                     data.subjects, r_ind["heldout_bound_names"]) if b],
+                 "heldout_dominated": [c.to_dict() for c in r_ind["caveats"] if c.dominated],
                  "hessian_flags": [f.message() for f in r_ind["flags"]],
                  "n_subjects_best_bic": int((best == i).sum())}
         if args.hierarchical:
@@ -435,6 +493,7 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                 "group_values": {p: float(v) for p, v in em.group_values.items()},
                 "loglik": float(em.loglik.sum()), "log_evidence": float(em.log_evidence.sum()),
                 "heldout_loglik": float(grp[name]["heldout"].sum()),
+                "heldout_dominated": [c.to_dict() for c in grp[name]["caveats"] if c.dominated],
                 "n_iter": em.n_iter, "converged": em.converged, "stopped": em.stopped,
                 "history": em.history,
                 "seconds": grp[name]["seconds"],
@@ -454,6 +513,8 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
     summary["chance"] = {"loglik": n_trials * math.log(1.0 / data.n_responses),
                          "heldout_loglik": n_held * math.log(1.0 / data.n_responses)}
     summary["verdict"] = _verdict(summary, names, args.hierarchical)
+    summary["verdict"]["warnings"] = _verdict_warnings(names, ind, grp, data, test,
+                                                       args.hierarchical)
     summary["settings"] = {
         "models": names, "hierarchical": args.hierarchical, "starts": args.starts,
         "optimizer": args.optimizer, "iters": args.iters, "lr": args.lr, "seed": args.seed,
@@ -510,10 +571,12 @@ def _print_table(summary, models, args):
     c = summary["chance"]
     print(f"{'chance':<11} {0:>2} {c['loglik']:9.1f} {'':>9} {'':>9} {c['heldout_loglik']:11.1f}")
     v = summary["verdict"]
-    line = f"verdict: BIC prefers {v['bic']}; held-out LL prefers {v['heldout_loglik']}"
+    warn = {k: f" (warning: {w})" for k, w in v["warnings"].items()}
+    line = (f"verdict: BIC prefers {v['bic']}; held-out LL prefers {v['heldout_loglik']}"
+            f"{warn.get('heldout_loglik', '')}")
     if "ibic" in v:
-        line += (f"; iBIC prefers {v['ibic']}; held-out LL of the EM (MAP) fits prefers "
-                 f"{v['em_heldout_loglik']}")
+        line += (f"; iBIC prefers {v['ibic']}{warn.get('ibic', '')}; held-out LL of the EM (MAP) "
+                 f"fits prefers {v['em_heldout_loglik']}{warn.get('em_heldout_loglik', '')}")
     print(line + ".")
 
 

@@ -213,7 +213,8 @@ class ZLFit:
     values {name: (S,)}, loglik (S,) on the fitted trials, aic, bic (S,), n_trials (S,),
     trial_logp (S, T) log choice probabilities of every trial at the fitted values (held-out
     scores: sum over a test mask), all_loglik (K, S) best log-likelihood of every start,
-    at_bound (S,) bool some fitted value within 1% of a bound (on the fitting scale)."""
+    at_bound (S,) bool some fitted value within 1% of a bound (on the fitting scale), bound
+    (S, k) bool which."""
 
     names: tuple[str, ...]
     subjects: list[str]
@@ -229,6 +230,7 @@ class ZLFit:
     seconds: float
     iters: int
     history: list = field(default_factory=list)
+    bound: Optional[torch.Tensor] = None
 
     def heldout_loglik(self, test_mask: torch.Tensor) -> torch.Tensor:
         return (self.trial_logp * test_mask.to(self.trial_logp.dtype)).sum(dim=1)
@@ -319,13 +321,13 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
         th = best_theta[idx]
         vals = {n: v.detach() for n, v in theta_to_values(th, names).items()}
         unit = torch.sigmoid(th)
-        at_bound = ((unit < 0.01) | (unit > 0.99)).any(dim=1)
+        bound = (unit < 0.01) | (unit > 0.99)
         n = masks[m].sum(dim=1).to(dtype)
         ll_s = best_ll[idx]
         fits.append(ZLFit(names=names, subjects=list(data.subjects), values=vals, loglik=ll_s,
                           aic=2 * k - 2 * ll_s, bic=k * torch.log(n) - 2 * ll_s, n_trials=n.long(),
-                          trial_logp=best_lp[idx], all_loglik=ll_ks, at_bound=at_bound, k=k,
-                          seconds=seconds, iters=iters_done, history=history))
+                          trial_logp=best_lp[idx], all_loglik=ll_ks, at_bound=bound.any(dim=1),
+                          k=k, seconds=seconds, iters=iters_done, history=history, bound=bound))
     return fits
 
 
