@@ -72,8 +72,9 @@ def _parse_set(items):
     return out
 
 
-def default_name(arena: str, reps: int, trials: int, moves: int, seed: int, changes: dict) -> str:
-    tag = "table3" if not changes else "custom"
+def default_name(arena: str, reps: int, trials: int, moves: int, seed: int, changes: dict,
+                 label: str = "table3") -> str:
+    tag = label if not changes else "custom"
     return f"zl_{tag}_{Path(arena).stem}_r{reps}_t{trials}_m{moves}_seed{seed}.csv"
 
 
@@ -87,6 +88,10 @@ class Args:
     seed: int = arg(0, "simulation seed")
     set: tuple = arg((), "change a ZLParams field from its Table 3 / default value (repeatable)",
                      action="append", metavar="NAME=VALUE")
+    zl_params: str | None = arg(None, "arena: start from this ZL parameter file "
+                                "(zltorch.paramfile, e.g. experiments/params/"
+                                "zl_minimal_paper.json) instead of Table 3; --set changes it "
+                                "further", show_default=False, metavar="FILE")
     out: str | None = arg(None, "output CSV (default: fitting/references/<name from the "
                           "settings>.csv)", show_default=False)
     task: str = arg("arena", "arena: the arena engine (run_agents); bandit or reversal: simulate "
@@ -126,6 +131,7 @@ def main(argv=None) -> int:
     import torch
 
     import zltorch
+    from zltorch import paramfile
     from zltorch.arena import make_arena
     from zltorch.experiment import run_agents
     from zltorch.fit.curves import LearningCurve, save_curve
@@ -133,13 +139,15 @@ def main(argv=None) -> int:
 
     try:
         changes = _parse_set(args.set)
-        params = ZLParams().replace(**changes)
+        start = paramfile.load(args.zl_params, "zl") if args.zl_params else None
+        params = (start.params if start else ZLParams()).replace(**changes)
         arena = make_arena(args.arena)
     except (ValueError, TypeError) as e:
         print(f"make_reference.py: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else ROOT / "fitting" / "references" / default_name(
-        args.arena, args.reps, args.trials, args.moves, args.seed, changes)
+        args.arena, args.reps, args.trials, args.moves, args.seed, changes,
+        start.label if start else "table3")
     t0 = time.perf_counter()
     rec = run_agents("zl", arena, args.reps, args.trials, args.moves, zl_params=params,
                      seed=args.seed, progress=True)
@@ -151,7 +159,12 @@ def main(argv=None) -> int:
     ff = float(rec.forward_fraction.mean())
     cmd = "python fitting/make_reference.py " + " ".join(
         [f"--reps {args.reps}", f"--trials {args.trials}", f"--moves {args.moves}",
-         f"--arena {args.arena}", f"--seed {args.seed}"] + [f"--set {s}" for s in args.set])
+         f"--arena {args.arena}", f"--seed {args.seed}"]
+        + ([f"--zl-params {args.zl_params}"] if args.zl_params else [])
+        + [f"--set {s}" for s in args.set])
+    origin = (f"the file {args.zl_params} ({start.label}; its own provenance: "
+              f"{json.dumps(start.provenance.get('note', start.provenance.get('command', '')))})"
+              if start else "ZLParams() = Table 3 + §4.3 exploration + default readings")
     comment = "\n".join([
         "source: SIMULATED by zltorch (this project's own experiment engine), NOT data from "
         "Gutnisky & Zanutto (2004)",
@@ -165,8 +178,9 @@ def main(argv=None) -> int:
         f"trials: {args.trials}",
         f"moves: {args.moves}",
         f"seed: {args.seed}",
-        "params: ZLParams() = Table 3 + §4.3 exploration + default readings"
-        + (f", changed: {json.dumps(changes)}" if changes else " (trace_reset=move), unchanged"),
+        f"params: {origin}"
+        + (f", changed: {json.dumps(changes)}" if changes else
+           (", unchanged" if start else " (trace_reset=move), unchanged")),
         f"zl_params: {json.dumps(params.to_dict(), sort_keys=True)}",
         f"mean forward fraction: {ff:.3f}; last-10-trial no-collision proportion: "
         f"{float(rec.success[:, -10:].float().mean()):.3f}",
@@ -213,10 +227,9 @@ def from_choices(args: Args) -> int:
     data_path = Path(args.from_choices)
     try:
         data = load_choices(data_path)
-        gng = data.task == "gng" or task == "gng"
-        probs = parse_probs(args.probs, n_min=1 if gng else 2) if args.probs else None
-        if gng:
-            return _from_gng_choices(args, data, data_path, probs)
+        if data.task == "gng" or task == "gng":
+            _check_design_given(args, data_path, "gng")
+            return _from_gng_choices(args, data, data_path, parse_probs(args.probs, n_min=1))
         best = None if args.best_arm_from == "empirical" else read_best_column(data_path, data)
         if best is None and args.best_arm_from == "column":
             raise ValueError(f"{data_path}: no column 'best' (--best-arm-from column)")
@@ -229,6 +242,8 @@ def from_choices(args: Args) -> int:
             best = empirical_best_arm(data)
             how = ("each subject's arm of highest empirical win rate (wins + 1) / (chosen + 2) "
                    "over all its trials (the file has no 'best' column)")
+        _check_design_given(args, data_path, task)
+        probs = parse_probs(args.probs, n_min=2)
     except ValueError as e:
         return cli.fail(PROG, e)
     curve = success_curve(data, best)
@@ -256,6 +271,20 @@ def from_choices(args: Args) -> int:
     save_curve(curve, out, comment="\n".join(lines))
     print(f"wrote {out}: {len(curve)} rows, {data.n_subjects} subjects, {_summary(curve)}")
     return 0
+
+
+def _check_design_given(args: Args, data_path: Path, task: str) -> None:
+    """ValueError unless the options that tune.py needs to simulate the curve's task are given:
+    it reads them back from the curve's '# probs:' (and '# reversal every:') lines."""
+    what = ("--probs P, the probability of the better outcome after the cue's correct action "
+            "(e.g. 0.8)" if task == "gng" else
+            "--probs P1,P2, the reward probability of each arm (e.g. 0.7,0.3)")
+    if args.probs is None:
+        raise ValueError(f"{data_path}: give {what}: tune.py simulates the task from the curve's "
+                         f"'# probs:' line, and a choice file does not record it")
+    if task == "reversal" and args.reversal_every is None:
+        raise ValueError(f"{data_path}: reversal data need --reversal-every N (the arms swap "
+                         f"every N trials): tune.py simulates the schedule from it")
 
 
 def _from_gng_choices(args: Args, data, data_path: Path, probs) -> int:

@@ -66,6 +66,25 @@ pruning: the R repetitions run as --seed-blocks blocks with different seeds; aft
 """
 
 
+def reference_base(reference: Path, args: "Args"):
+    """The fixed part of an arena fit: the reference's generating set (its '# zl_params:' line,
+    written by make_reference.py), so that the search varies the space's dimensions of the set
+    that made the curve and holds its other fields (options such as w_bound); Table 3 for a
+    curve without that line."""
+    import json
+
+    from zltorch.fit.optuna_study import load_reference
+    from zltorch.params import ZLParams
+
+    line = load_reference(reference, args.reference_agent).meta.get("zl_params")
+    if line is None:
+        return ZLParams()
+    try:
+        return ZLParams.from_dict(json.loads(line))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{reference}: '# zl_params:' line: {e}") from None
+
+
 def _choice_space_table() -> str:
     from zltorch.fit.zl_space import CHOICE_TASK_SPACE
     return "\n".join(f"  {d.name:<11} {d.low:<8g} {d.high:<8g} {'log' if d.log else 'lin'}"
@@ -196,7 +215,9 @@ def main(argv=None) -> int:
                      if args.objective == "fit" and not choice_task else "paper")
         cfg = TuneConfig(
             objective=args.objective, task=task, reference=reference,
-            base_params=FITTING_BASE if choice_task else ZLParams(),
+            base_params=(FITTING_BASE if choice_task else
+                         reference_base(reference, args) if args.objective == "fit"
+                         else ZLParams()),
             reference_agent=args.reference_agent,
             space=space, arena=arena, trials=args.trials, moves=args.moves, reps=args.reps,
             batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
@@ -237,13 +258,18 @@ def main(argv=None) -> int:
                 print(f"  {name:<11} best {d['best']:<10.4g} generating {d['generating']:<10.4g} "
                       f"difference {d['difference']:+.3f} ({d['scale']}; "
                       f"{d['fraction_of_range']:+.1%} of the range)")
+        if gen and "nll_generating_rescored" in gen:
             print(f"NLL: best in study {gen['nll_best_in_study']:.4g}; rescored on one fresh seed, "
                   f"R={gen['rescore_reps']}: best {gen['nll_best_rescored']:.4g}, generating "
                   f"{gen['nll_generating_rescored']:.4g}; R={gen['rescore_reps_many']}: best "
                   f"{gen['nll_best_rescored_many']:.4g}, generating "
                   f"{gen['nll_generating_rescored_many']:.4g}")
-    print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png, optuna_history.png, "
-          f"optuna_importance.png, trials.csv}} in {wall:.1f} s")
+        if summary.get("r2_best_vs_reference") is not None:
+            print(f"R² of the best curve against the reference on its {cfg.trials} trials: "
+                  f"{summary['r2_best_vs_reference']:.3f} (fit_vs_reference.csv)")
+    fit_csv = " fit_vs_reference.csv," if "r2_best_vs_reference" in summary else ""
+    print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png,{fit_csv} "
+          f"optuna_history.png, optuna_importance.png, trials.csv}} in {wall:.1f} s")
     return 0
 
 

@@ -83,8 +83,8 @@ def test_from_choices_gives_the_simulated_counts(tmp_path):
     # by hand: the best arm is arm 0 (choice 1) on every trial
     k = (data.responses == 0).sum(0).numpy()
     out = tmp_path / "fc.csv"
-    assert _main("make_reference.py").main(["--from-choices", str(choices), "--out",
-                                            str(out)]) == 0
+    assert _main("make_reference.py").main(["--from-choices", str(choices), "--probs",
+                                            "0.8,0.2", "--out", str(out)]) == 0
     got, sim = load_curve(out), load_curve(ref)
     assert np.array_equal(got.successes, k) and np.array_equal(got.n, np.full(30, 6))
     assert np.array_equal(got.successes, sim.successes)
@@ -95,8 +95,8 @@ def test_from_choices_gives_the_simulated_counts(tmp_path):
     plain.write_text("\n".join(ln.rsplit("\t", 1)[0] for ln in choices.read_text().splitlines()
                                if not ln.startswith("#")) + "\n")
     out2 = tmp_path / "fc2.csv"
-    assert _main("make_reference.py").main(["--from-choices", str(plain), "--out",
-                                            str(out2)]) == 0
+    assert _main("make_reference.py").main(["--from-choices", str(plain), "--probs",
+                                            "0.8,0.2", "--out", str(out2)]) == 0
     assert "empirical win rate" in out2.read_text()
 
 
@@ -280,3 +280,26 @@ def test_gng_reference_tune_and_from_choices(tmp_path, capsys):
     assert mr.main(["--task", "gng", "--trials", "30", "--out", str(tmp_path / "b.csv")]) == 2
     assert mr.main(["--task", "gng", "--set", "temperature=0.1",
                     "--out", str(tmp_path / "c.csv")]) == 2
+
+
+def test_from_choices_gng_needs_probs_then_feeds_tune(tmp_path, capsys):
+    """make_reference.py --from-choices on go/no-go data refuses a curve tune.py could not run
+    (no '# probs:'), naming --probs; with --probs, tune.py --reference OUT runs on it."""
+    from zltorch.fit.models import GNG
+    from zltorch.fit.tasks import GngDesign, write_choices
+
+    g = torch.Generator().manual_seed(4)
+    sim = GNG().simulate(GNG().sample_values(3, g), GngDesign(trials_per_cue=8), generator=g)
+    data = write_choices(sim, tmp_path / "gng.txt")
+    mr, out = _main("make_reference.py"), tmp_path / "gng_curve.csv"
+    assert mr.main(["--from-choices", str(data), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--probs P" in err and str(data) in err
+    assert not out.exists()
+    assert mr.main(["--from-choices", str(data), "--probs", "0.8", "--out", str(out)]) == 0
+    assert "# probs: 0.8" in out.read_text()
+    rc = _main("tune.py").main(["--reference", str(out), "--quick", "--no-progress",
+                                "--rounds", "1", "--out", str(tmp_path / "t")])
+    assert rc == 0
+    best = json.loads((tmp_path / "t" / "best_params.json").read_text())
+    assert best["task"] == "gng" and best["trials"] == 32

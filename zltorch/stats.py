@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-from scipy import stats as _st
 
 __all__ = [
     "proportion_ci",
@@ -29,6 +28,14 @@ __all__ = [
     "pairwise_tests",
     "bin_curve",
 ]
+
+
+def _scipy_stats():
+    """scipy.stats, imported on first use: it takes about as long to import as torch, and a
+    script that imports this module for a figure or a CI (or before a long simulation) should
+    not wait for it at start-up."""
+    from scipy import stats
+    return stats
 
 
 def _check_level(level: float) -> float:
@@ -56,7 +63,7 @@ def proportion_ci(successes, n, level: float = 0.95, method: str = "wilson"):
     alpha = 1.0 - level
     with np.errstate(divide="ignore", invalid="ignore"):
         if method == "wilson":
-            z = _st.norm.ppf(1.0 - alpha / 2.0)
+            z = _scipy_stats().norm.ppf(1.0 - alpha / 2.0)
             p = k / n
             denom = 1.0 + z**2 / n
             centre = (p + z**2 / (2 * n)) / denom
@@ -66,8 +73,8 @@ def proportion_ci(successes, n, level: float = 0.95, method: str = "wilson"):
             high = np.where(k == n, 1.0, centre + half)
         elif method in ("clopper-pearson", "clopper_pearson", "exact"):
             # Beta quantiles; the endpoint at k = 0 (k = n) is exactly 0 (1).
-            low = np.where(k > 0, _st.beta.ppf(alpha / 2, k, n - k + 1), 0.0)
-            high = np.where(k < n, _st.beta.ppf(1 - alpha / 2, k + 1, n - k), 1.0)
+            low = np.where(k > 0, _scipy_stats().beta.ppf(alpha / 2, k, n - k + 1), 0.0)
+            high = np.where(k < n, _scipy_stats().beta.ppf(1 - alpha / 2, k + 1, n - k), 1.0)
         else:
             raise ValueError(f"method={method!r} is unknown; expected 'wilson' or "
                              "'clopper-pearson'")
@@ -100,7 +107,7 @@ def pooled_chi2(succ_a, n_a, succ_b, n_b) -> dict:
         if degenerate:
             out[key] = {"statistic": 0.0, "p": 1.0, "dof": 1}
             continue
-        res = _st.chi2_contingency(table, correction=corr)
+        res = _scipy_stats().chi2_contingency(table, correction=corr)
         out[key] = {"statistic": float(res.statistic), "p": float(res.pvalue), "dof": int(res.dof)}
     return out
 
@@ -146,7 +153,7 @@ def per_repetition_test(
     if np.all(np.concatenate([pa, pb]) == pa[0]):
         mw_stat, mw_p = float(pa.size * pb.size / 2), 1.0
     else:
-        mw = _st.mannwhitneyu(pa, pb, alternative="two-sided")
+        mw = _scipy_stats().mannwhitneyu(pa, pb, alternative="two-sided")
         mw_stat, mw_p = float(mw.statistic), float(mw.pvalue)
 
     # Permutation test: random relabellings as argsort of uniform keys, all at once.

@@ -45,8 +45,8 @@ from .objectives import Reference, fit_nll
 
 __all__ = ["TASKS", "CHOICE_TASKS", "ChoiceDesign", "read_best_column", "empirical_best_arm",
            "success_curve", "gng_success", "gng_success_curve", "simulate_successes",
-           "ChoiceTaskScorer", "BEST_ARM_FROM",
-           "reference_design", "compare_to_generating", "base_value", "parse_probs"]
+           "ChoiceTaskScorer", "BEST_ARM_FROM", "reference_design", "compare_to_generating",
+           "generating_distance", "base_value", "parse_probs"]
 
 TASKS = ("arena", "bandit", "reversal", "gng")
 CHOICE_TASKS = ("bandit", "reversal", "gng")
@@ -322,7 +322,6 @@ def reference_design(ref: Reference) -> ChoiceDesign:
     return ChoiceDesign.from_meta(ref.meta, ref.path, int(ref.trials.max()) + 1)
 
 
-
 # ----------------------------------------------------------------------------------------------
 # a simulated reference: distance of the best set from its generating parameters
 def generating_file(ref: Reference) -> Optional[Path]:
@@ -358,23 +357,8 @@ def compare_to_generating(cfg, ref: Reference, best: dict, best_value: float,
     if path is None:
         return None
     gen_all = load_generating(path)
-    gen = {d.field: gen_all.get(d.field, base_value(cfg, d)) for d in cfg.space}
-    dist = {}
-    for d in cfg.space:
-        g, b = gen[d.field], float(best[d.field])
-        # on the searched quantity's scale (1-psi: log(1 - psi)), as a fraction of its range
-        xb, xg = d.from_value(b), d.from_value(g)
-        if d.log:
-            diff, width = math.log(xb) - math.log(xg), math.log(d.high) - math.log(d.low)
-        else:
-            diff, width = xb - xg, d.high - d.low
-        dist[d.name] = {"generating": d.from_value(g), "best": d.from_value(b),
-                        "field": d.field, "generating_value": g, "best_value": b,
-                        "scale": "log" if d.log else "linear",
-                        "difference": round(diff, 6), "fraction_of_range": round(diff / width, 6)}
-    out = {"file": str(path), "values": gen,
-           "not_searched": sorted(k for k in gen_all if k not in gen),
-           "distance": dist, "nll_best_in_study": float(best_value)}
+    out = generating_distance(cfg, gen_all, best, best_value, str(path))
+    gen = out["values"]
     for tag, R in (("", cfg.reps), ("_many", many_reps)):
         values = {k: torch.tensor([gen[k]] * R + [float(best[k])] * R, dtype=torch.float64)
                   for k in gen}
@@ -390,6 +374,28 @@ def compare_to_generating(cfg, ref: Reference, best: dict, best_value: float,
                    "repetitions (comparable to the study's values) and with many repetitions "
                    "(close to the NLL of the sets' own success probabilities)")
     return out
+
+
+def generating_distance(cfg, gen_all: dict, best: dict, best_value: float, source: str) -> dict:
+    """Per searched parameter of ``cfg`` (a TuneConfig), the generating value (from ``gen_all``,
+    else the base's) beside the best one and their difference on the search scale."""
+    gen = {d.field: gen_all.get(d.field, base_value(cfg, d)) for d in cfg.space}
+    dist = {}
+    for d in cfg.space:
+        g, b = gen[d.field], float(best[d.field])
+        # on the searched quantity's scale (1-psi: log(1 - psi)), as a fraction of its range
+        xb, xg = d.from_value(b), d.from_value(g)
+        if d.log:
+            diff, width = math.log(xb) - math.log(xg), math.log(d.high) - math.log(d.low)
+        else:
+            diff, width = xb - xg, d.high - d.low
+        dist[d.name] = {"generating": d.from_value(g), "best": d.from_value(b),
+                        "field": d.field, "generating_value": g, "best_value": b,
+                        "scale": "log" if d.log else "linear",
+                        "difference": round(diff, 6), "fraction_of_range": round(diff / width, 6)}
+    return {"file": source, "values": gen,
+            "not_searched": sorted(k for k in gen_all if k not in gen),
+            "distance": dist, "nll_best_in_study": float(best_value)}
 
 
 def base_value(cfg, d) -> float:

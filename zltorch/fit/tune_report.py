@@ -3,7 +3,8 @@
 :func:`write_outputs` writes into one folder ``best_params.json`` (the summary), ``trials.csv``
 (:func:`write_trials_csv`), ``fit_vs_reference.png`` (the best set's curve against the reference),
 ``optuna_history.png`` and ``optuna_importance.png`` (a placeholder figure saying why when Optuna
-cannot draw one).
+cannot draw one), and for a fit ``fit_vs_reference.csv`` (the two curves; :func:`write_fit_csv`,
+whose R² the summary records).
 """
 
 from __future__ import annotations
@@ -84,6 +85,11 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
             gen = compare_to_generating(cfg, ref, values, best.value)
             if gen is not None:
                 summary["generating"] = gen
+        elif cfg.objective == "fit" and "zl_params" in ref.meta:   # make_reference.py's set
+            from .choice_task import generating_distance
+            summary["generating"] = generating_distance(
+                cfg, json.loads(ref.meta["zl_params"]), values, best.value,
+                f"{ref.path} ('# zl_params:' line)")
     else:
         summary.update({"best_value": None, "params": None,
                         "note": "no completed trial yet: nothing to report as best"})
@@ -93,6 +99,9 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
     write_trials_csv(study, out / "trials.csv")
 
     # fitted vs reference
+    if best is not None and "curve" in best.user_attrs and ref is not None:
+        summary["r2_best_vs_reference"] = write_fit_csv(
+            ref, np.asarray(best.user_attrs["curve"]), out / "fit_vs_reference.csv")
     fig, ax = plt.subplots(figsize=(7, 4))
     if best is not None and "curve" in best.user_attrs:
         curve = np.asarray(best.user_attrs["curve"])
@@ -149,6 +158,20 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
                 summary["importance_note"] = f"importance failed: {e}"
     (out / "best_params.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     return summary
+
+
+def write_fit_csv(ref: Reference, curve: np.ndarray, path: Path) -> float:
+    """fit_vs_reference.csv (trial, reference, best_fit: the reference's proportions and the best
+    set's simulated curve on the reference's trials); returns R² of the best curve against the
+    reference on those trials, 1 - Σ(ref - fit)² / Σ(ref - mean ref)² (NaN for a flat
+    reference)."""
+    ref_p, fit = np.asarray(ref.proportion, dtype=float), curve[ref.trials].astype(float)
+    ss_tot = float(((ref_p - ref_p.mean()) ** 2).sum())
+    r2 = 1.0 - float(((ref_p - fit) ** 2).sum()) / ss_tot if ss_tot > 0 else float("nan")
+    with open(path, "w") as f:
+        f.write("trial,reference,best_fit\n")
+        f.writelines(f"{int(t)},{float(p)!r},{float(b)!r}\n" for t, p, b in zip(ref.trials, ref_p, fit))
+    return r2
 
 
 def write_trials_csv(study, path: Path) -> None:
