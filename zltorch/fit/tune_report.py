@@ -170,7 +170,8 @@ def write_fit_csv(ref: Reference, curve: np.ndarray, path: Path) -> float:
     r2 = 1.0 - float(((ref_p - fit) ** 2).sum()) / ss_tot if ss_tot > 0 else float("nan")
     with open(path, "w") as f:
         f.write("trial,reference,best_fit\n")
-        f.writelines(f"{int(t)},{float(p)!r},{float(b)!r}\n" for t, p, b in zip(ref.trials, ref_p, fit))
+        f.writelines(f"{int(t)},{float(p)!r},{float(b)!r}\n"
+                     for t, p, b in zip(ref.trials, ref_p, fit))
     return r2
 
 
