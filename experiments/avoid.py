@@ -36,9 +36,11 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import shutil
 import sys
+import threading
 from dataclasses import dataclass, fields
 from datetime import datetime
 from pathlib import Path
@@ -381,12 +383,17 @@ def plot_fig10(result, summary: dict, args: Args, path: Path) -> None:
     plt.close(fig)
 
 
+def route_file(name: str) -> str:
+    """The route figure of agent ``name`` (Figs. 6-8 for q32, q4, zl)."""
+    return ROUTE_FIGS.get(name, f"route_{name}.png")
+
+
 def plot_routes(result, args: Args, out: Path) -> list[str]:
     from zltorch.arena.draw import draw_arena
     written = []
     for n in result.names:
         route = result.routes.get(n)
-        fname = ROUTE_FIGS.get(n, f"route_{n}.png")
+        fname = route_file(n)
         if route is None:
             draw_arena(result.config.arena, [], out / fname,
                        title=f"{_label(args, n)}: no route recorded")
@@ -454,7 +461,9 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
         config = make_config(args, arena)     # --seed: every random number of the run, from there
         print_header(args, arena, out)
+        report_imports = import_report_modules()
         result = run_experiment(config, progress=args.progress)
+        report_imports.join()
         summary = write_outputs(result, args, staging)
         publish(staging, out)
         finished = True
@@ -468,6 +477,46 @@ def main(argv=None) -> int:
     print_table(summary, result.names)
     print(f"\nwrote {', '.join(summary['files'])} to {out}")
     return 0
+
+
+def start_route_figures(result, args: Args, staging: Path):
+    """Draw the route figures (Figs. 6-8; a third to a half of the report's time) in a forked
+    child while this process computes the statistics and draws Figs. 9-10: the same files, on a
+    second core. Serially (returns None) where fork is not available or there is one CPU."""
+    if "fork" not in multiprocessing.get_all_start_methods() or (os.cpu_count() or 1) < 2:
+        plot_routes(result, args, staging)
+        return None
+    child = multiprocessing.get_context("fork").Process(
+        target=plot_routes, args=(result, args, staging), name="avoid-route-figures")
+    child.start()
+    return child
+
+
+def finish_route_figures(child) -> None:
+    """Wait for :func:`start_route_figures`' child; RuntimeError if it failed (its traceback is
+    on stderr), so that no run without its figures counts as finished."""
+    if child is None:
+        return
+    child.join()
+    if child.exitcode != 0:
+        raise RuntimeError(f"drawing the route figures failed (exit status {child.exitcode})")
+
+
+def import_report_modules() -> threading.Thread:
+    """Import what the statistics and the figures need (scipy.stats, matplotlib on Agg) in a
+    thread that runs while the simulation does: the simulation spends its time in the compiled
+    loop, which releases the GIL, so on a second core these imports (a third of the
+    non-simulation time) cost no wall time. Join it before the report."""
+    def work():
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.patches  # noqa: F401
+        import matplotlib.pyplot  # noqa: F401
+        import scipy.stats  # noqa: F401
+
+    thread = threading.Thread(target=work, name="avoid-report-imports", daemon=True)
+    thread.start()
+    return thread
 
 
 def make_config(args: Args, arena) -> ExperimentConfig:
@@ -490,12 +539,14 @@ def print_header(args: Args, arena, out: Path) -> None:
 def write_outputs(result, args: Args, staging: Path) -> dict:
     """Every file into ``staging`` (summary.json last); returns the summary, whose "files" names
     them."""
+    routes = start_route_figures(result, args, staging)
     write_rows_csv(staging / "per_trial.csv", per_trial_rows(result, args.travel_cells))
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
-                        *plot_routes(result, args, staging), "summary.json"]
+                        *(route_file(n) for n in result.names), "summary.json"]
     plot_fig9(result, args, staging / "fig9_proportion.png")
     plot_fig10(result, summary, args, staging / "fig10_last30.png")
+    finish_route_figures(routes)
     with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     return summary

@@ -41,6 +41,8 @@ DEFAULT_REFERENCES = {
     / "zl_gng_p0.9_lambda_pos0.01_lambda_neg1_choice_noise0.3_s20_t240_seed0.csv",
 }
 TASKS = tuple(DEFAULT_REFERENCES)
+#: repetitions of the best arena set's curve simulated again for fit_vs_reference and its R²
+RESCORE_REPS = 100
 
 EPILOG = """\
 search space (default; override with --space FILE and/or --params):
@@ -64,6 +66,24 @@ storage: default sqlite:///OUT/study.db; any Optuna URL (sqlite:///f.db,
 pruning: the R repetitions run as --seed-blocks blocks with different seeds; after each block the
   MedianPruner stops the sets worse than the median of completed trials (--pruner none: off).
 """
+
+
+def rescore_best(study, cfg, reps: int = RESCORE_REPS):
+    """(curve, reps): the best arena set's curve simulated again with ``reps`` repetitions on a
+    seed the study did not use (None before a completed trial): what R² judges the fit by."""
+    from zltorch.arena import make_arena
+    from zltorch.fit.ask_tell import block_seed
+    from zltorch.fit.objectives import rescored_curve
+    from zltorch.fit.optuna_study import default_engine
+
+    try:
+        best = study.best_trial
+    except ValueError:
+        return None
+    values = cfg.space.values_from_trial_params(best.params)
+    curve = rescored_curve(cfg, values, default_engine(), make_arena(cfg.arena), reps,
+                           block_seed(cfg.seed, -977, 0))
+    return curve, reps
 
 
 def reference_base(reference: Path, args: "Args"):
@@ -230,7 +250,8 @@ def main(argv=None) -> int:
         except OSError as e:
             raise ValueError(f"cannot create --out {out}: {e.strerror or e}") from None
         study, cfg, ref, st = run_study(cfg, log=lambda m: print(m, flush=True))
-        summary = write_outputs(study, cfg, ref, Path(out))
+        rescored = rescore_best(study, cfg) if cfg.objective == "fit" and not choice_task else None
+        summary = write_outputs(study, cfg, ref, Path(out), rescored)
     except (StorageError, CurveFormatError, ValueError) as e:
         print(f"tune.py: error: {e}", file=sys.stderr)
         return 2

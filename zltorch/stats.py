@@ -156,12 +156,14 @@ def per_repetition_test(
         mw = _scipy_stats().mannwhitneyu(pa, pb, alternative="two-sided")
         mw_stat, mw_p = float(mw.statistic), float(mw.pvalue)
 
-    # Permutation test: random relabellings as argsort of uniform keys, all at once.
-    # (n_perm, R_a + R_b)
+    # Permutation test: random relabellings as argsort of uniform keys, all at once: group a of
+    # a relabelling is the pa.size smallest keys of its row, which argpartition finds without
+    # the full sort (the same sets; only the order of their sums differs, by rounding far below
+    # the tolerance below). (n_perm, R_a + R_b)
     pooled = np.concatenate([pa, pb])
-    perm = np.argsort(rng.random((n_perm, pooled.size)), axis=1)
-    shuffled = pooled[perm]
-    d_perm = shuffled[:, : pa.size].mean(axis=1) - shuffled[:, pa.size :].mean(axis=1)  # (n_perm,)
+    keys = rng.random((n_perm, pooled.size))
+    sum_a = pooled[np.argpartition(keys, pa.size - 1, axis=1)[:, : pa.size]].sum(axis=1)
+    d_perm = sum_a / pa.size - (pooled.sum() - sum_a) / pb.size  # (n_perm,)
     # A small tolerance so that permutations tying the observed difference count as "as extreme".
     tol = 1e-12 * max(1.0, abs(effect))
     perm_p = float((1 + np.count_nonzero(np.abs(d_perm) >= abs(effect) - tol)) / (1 + n_perm))

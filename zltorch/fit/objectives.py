@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Mapping, Optional
 
 import numpy as np
 import torch
@@ -116,6 +116,16 @@ def performance_value(p_last: torch.Tensor, fwd: torch.Tensor, min_forward: floa
 
 # ----------------------------------------------------------------------------------------------
 # one round's seed blocks
+def rescored_curve(cfg, values: Mapping[str, float], engine: Callable, arena, reps: int,
+                   seed: int) -> np.ndarray:
+    """(T,) success proportion per trial of ONE arena parameter set (``values``: {field: value})
+    over ``reps`` repetitions on ``seed``, one ``engine`` call: the set's curve with little
+    simulation noise, to judge a fit by (a study's own curve of a set has only ``cfg.reps``)."""
+    params = cfg.space.batch_params([values], reps, base=cfg.base_params)
+    rec = engine("zl", arena, reps, cfg.trials, cfg.moves, zl_params=params, seed=seed)
+    return rec.success.double().mean(0).numpy()
+
+
 class CurveScorer:
     """The ``score`` / ``record`` pair of one tune.py round of ``K`` sets: block ``b`` simulates
     ``len(alive) * sizes[b]`` agents in ONE ``engine`` call (``run_agents``'s signature) and the

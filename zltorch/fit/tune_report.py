@@ -29,9 +29,13 @@ def _completed(study):
     return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
 
 
-def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
+def write_outputs(study, cfg, ref: Optional[Reference], out: Path,
+                  rescored: Optional[tuple[np.ndarray, int]] = None) -> dict:
     """Write best_params.json, fit_vs_reference.png, optuna_history.png, optuna_importance.png and
-    trials.csv into ``out``; return the summary dict (also the JSON's content)."""
+    trials.csv into ``out``; return the summary dict (also the JSON's content). ``rescored``:
+    (the best set's curve, its repetitions) simulated again on a fresh seed
+    (:func:`~zltorch.fit.objectives.rescored_curve`): the curve that fit_vs_reference.csv, the
+    figure and the R² judge the fit by."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -100,13 +104,23 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
 
     # fitted vs reference
     if best is not None and "curve" in best.user_attrs and ref is not None:
+        in_study = np.asarray(best.user_attrs["curve"])
         summary["r2_best_vs_reference"] = write_fit_csv(
-            ref, np.asarray(best.user_attrs["curve"]), out / "fit_vs_reference.csv")
+            ref, in_study if rescored is None else rescored[0], in_study,
+            out / "fit_vs_reference.csv")
+        summary["r2_curve"] = (f"the best set simulated again, {rescored[1]} repetitions on a "
+                               f"fresh seed" if rescored is not None else
+                               f"the best set's curve in the study ({best.user_attrs.get('reps')} "
+                               f"repetitions)")
     fig, ax = plt.subplots(figsize=(7, 4))
     if best is not None and "curve" in best.user_attrs:
         curve = np.asarray(best.user_attrs["curve"])
-        ax.plot(np.arange(curve.size), curve, "-o", ms=3, label=f"best (trial {best.number}, "
-                f"{best.user_attrs.get('reps')} reps)")
+        ax.plot(np.arange(curve.size), curve, "-o", ms=3, alpha=0.5 if rescored else 1.0,
+                label=f"best (trial {best.number}, {best.user_attrs.get('reps')} reps)")
+        if rescored is not None:
+            ax.plot(np.arange(rescored[0].size), rescored[0], "-", lw=2, color="tab:red",
+                    label=f"best, simulated again ({rescored[1]} reps; R² "
+                          f"{summary['r2_best_vs_reference']:.2f})")
     if ref is not None:
         p, n, z = ref.proportion, ref.n, 1.96
         centre = (p + z * z / (2 * n)) / (1 + z * z / n)            # Wilson score interval
@@ -160,18 +174,18 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
     return summary
 
 
-def write_fit_csv(ref: Reference, curve: np.ndarray, path: Path) -> float:
-    """fit_vs_reference.csv (trial, reference, best_fit: the reference's proportions and the best
-    set's simulated curve on the reference's trials); returns R² of the best curve against the
-    reference on those trials, 1 - Σ(ref - fit)² / Σ(ref - mean ref)² (NaN for a flat
-    reference)."""
+def write_fit_csv(ref: Reference, curve: np.ndarray, in_study: np.ndarray, path: Path) -> float:
+    """fit_vs_reference.csv (trial, reference, best_fit, best_in_study: the reference's
+    proportions, the best set's curve ``curve`` and its curve in the study, on the reference's
+    trials); returns R² of ``curve`` against the reference on those trials,
+    1 - Σ(ref - fit)² / Σ(ref - mean ref)² (NaN for a flat reference)."""
     ref_p, fit = np.asarray(ref.proportion, dtype=float), curve[ref.trials].astype(float)
     ss_tot = float(((ref_p - ref_p.mean()) ** 2).sum())
     r2 = 1.0 - float(((ref_p - fit) ** 2).sum()) / ss_tot if ss_tot > 0 else float("nan")
     with open(path, "w") as f:
-        f.write("trial,reference,best_fit\n")
-        f.writelines(f"{int(t)},{float(p)!r},{float(b)!r}\n"
-                     for t, p, b in zip(ref.trials, ref_p, fit))
+        f.write("trial,reference,best_fit,best_in_study\n")
+        f.writelines(f"{int(t)},{float(p)!r},{float(b)!r},{float(s)!r}\n"
+                     for t, p, b, s in zip(ref.trials, ref_p, fit, in_study[ref.trials]))
     return r2
 
 
