@@ -21,7 +21,8 @@ Sections:
    as the search does) x 8 repetitions x 150 trials x 400 moves (target <= 60 s); with
    --round-trials < 150 the time is also extrapolated to 150 trials (stated as such).
 3. the wall time of ``python experiments/avoid.py --no-progress`` (default run; target <= 10 s),
-   with the loop's own wall time from its summary.json.
+   with the loop's own wall time from its summary.json, and the share of the wall time spent
+   outside the simulation (start-up, statistics, figures; target <= 25 %, issue 18 item 6).
 
 Timings are wall-clock with torch and the kernel on --threads threads (default 1); the kernel
 rate is the best of --repeat runs.  Other load changes absolute times: compare the ratios
@@ -221,8 +222,11 @@ def section_avoid() -> None:
     """3. The default avoid.py run, end to end."""
     print("\n== 3. python experiments/avoid.py --no-progress (default run) ==")
     wall, loop_wall = avoid_wall()
+    rest = (wall - loop_wall) / wall
     print(f"wall {wall:.1f} s (the loop: {loop_wall:.1f} s; the rest: statistics, figures, "
           f"start-up); target <= 10 s: {'MET' if wall <= 10 else 'not met'}")
+    print(f"everything but the simulation: {wall - loop_wall:.1f} s = {rest:.0%} of the wall "
+          f"time; target <= 25 %: {'MET' if rest <= 0.25 else 'not met'}")
 
 
 if __name__ == "__main__":

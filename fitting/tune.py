@@ -29,7 +29,11 @@ from zltorch import cli
 from zltorch.cli import arg
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0.csv"
+DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_minimal_paper_r100_t50_m60_seed0.csv"
+#: the default demo (no --reference, --space, --params or --only): the two Hebbian constants of
+#: Eq. 9 that make zl_minimal_paper learn, searched on their full range (the generating values,
+#: 0.16 and 9.05, lie inside); the set's other fields are held at the reference's own
+DEMO_PARAMS = ("lambda_pos=0.001:10:log", "lambda_neg=0.001:10:log")
 #: the default reference of each --task (the choice tasks': simulated by make_reference.py)
 DEFAULT_REFERENCES = {
     "arena": DEFAULT_REFERENCE,
@@ -136,11 +140,13 @@ class Args:
                                 show_default=False)
     reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
                                       "only one)", show_default=False)
-    rounds: int | None = arg(None, "rounds run by this invocation (default: 4; --quick: 2)",
+    rounds: int | None = arg(None, "rounds run by this invocation (default: 4, the default "
+                             "demo 6; --quick: 2)",
                              show_default=False)
     batch: int | None = arg(None, "K parameter sets per round (default: 8)", aliases=("-K",),
                             show_default=False)
-    reps: int | None = arg(None, "R repetitions per set (default: 4; --quick: 2)",
+    reps: int | None = arg(None, "R repetitions per set (default: 4, the default demo 8; "
+                           "--quick: 2)",
                            aliases=("-R",), show_default=False)
     trials: int | None = arg(None, "trials per repetition (default: fit: the reference's; "
                              "performance: 60); with fit, fewer trials fit the first TRIALS "
@@ -179,9 +185,18 @@ class Args:
     progress: bool = arg(True, "progress bar")
 
 
+def is_demo(args: Args) -> bool:
+    """The default demo: an arena fit of the default reference with the default space."""
+    return (args.objective == "fit" and args.reference is None and args.task in (None, "arena")
+            and args.space is None and not args.params and not args.only)
+
+
 def _defaults(args: Args) -> None:
-    """The defaults that depend on --quick: --rounds, --batch, --reps (and --trials)."""
-    defaults = {"rounds": 4, "batch": 8, "reps": 4}
+    """The defaults that depend on --quick: --rounds, --batch, --reps (and --trials); the
+    default demo's (:func:`is_demo`) are 6 rounds x 8 sets x 8 repetitions (about a minute on
+    two idle cores)."""
+    defaults = {"rounds": 6, "batch": 8, "reps": 8} if is_demo(args) else {
+        "rounds": 4, "batch": 8, "reps": 4}
     if args.quick:
         defaults = {"rounds": 2, "batch": 8, "reps": 2}   # and, for the arena, trials 6 (main)
     for name, value in defaults.items():
@@ -207,6 +222,12 @@ def main(argv=None) -> int:
     from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
     from zltorch.params import ZLParams
 
+    if is_demo(args):
+        args.params, args.only = DEMO_PARAMS, True
+        print(f"default demo: fitting lambda_pos and lambda_neg (Eq. 9) to "
+              f"{DEFAULT_REFERENCE.name}, a curve of experiments/params/zl_minimal_paper.json; "
+              f"its other fields are held at that set's (--params, --space or --reference to "
+              f"change)", flush=True)
     out = (Path(args.out) if args.out
            else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}")
     reference = Path(args.reference) if args.reference else None
