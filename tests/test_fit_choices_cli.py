@@ -79,6 +79,11 @@ def test_bandit_every_model_every_file(bandit_file, tmp_path, capsys):
     assert len(rows) == 3 * len(names) and {r["model"] for r in rows} == set(names)
     assert {"subject", "loglik", "aic", "bic", "heldout_loglik", "alpha", "alpha_se"} <= set(
         rows[0])
+    # the held-out caveats (issue 18 item 3): the training fit's bounds, the worst trial
+    assert {"heldout_at_bound", "heldout_bound_params", "heldout_worst_trial",
+            "heldout_worst_logp", "heldout_worst_share", "heldout_dominated"} <= set(rows[0])
+    assert all(float(r["heldout_worst_logp"]) <= 0 for r in rows)
+    assert "heldout_dominated" in summary["rw"] and "warnings" in summary["verdict"]
     assert [r["model"] for r in models] == list(names)
     assert sum(int(r["n_subjects_best_bic"]) for r in models) == 3
     assert {r["model"] for r in ppc} == {"data", *names}
@@ -99,7 +104,13 @@ def test_gng_hierarchical_adds_ibic(gng_file, tmp_path, capsys):
     assert {"em_loglik", "em_heldout_loglik", "em_xi", "em_xi_se"} <= set(rows[-1])
     assert all(r["ibic"] not in ("", "nan") for r in models)
     assert len({r["curve"] for r in ppc}) == 4                      # P(go) per cue
-    assert "iBIC prefers" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "iBIC prefers" in text
+    # 3 subjects, fewer than k + 1 for zl (k=4): a warning on the verdict line, and in the JSON
+    verdict = next(ln for ln in text.splitlines() if ln.startswith("verdict:"))
+    assert "fewer than parameters + 1 for zl (k=4" in verdict
+    assert "zl (k=4)" in summary["verdict"]["warnings"]["ibic"]
+    assert {"em_heldout_worst_logp", "em_heldout_dominated"} <= set(rows[-1])
 
 
 def test_bandit_hierarchical_zl(bandit_file, tmp_path):
