@@ -22,6 +22,11 @@ of each subject's trials held out; the state still runs through them), whose fit
 held-out trials. --hierarchical adds the empirical-Bayes EM fit (fit_em: group mean and
 covariance, per-subject MAP values and Laplace SEs, iBIC) of every model, also on both masks.
 
+Held-out caveats (docs/fitting.md): a subject whose TRAINING fit has a parameter at a bound, or
+whose held-out LL one trial decides (p < 1e-6, or most of a below-chance score), is a warning
+line and a flag in the files; the verdict line says when one held-out trial decides a verdict,
+or when --hierarchical has fewer subjects than a model's parameters + 1.
+
 Outputs in --out (written whole or not at all): fit_choices.csv (one row per subject x model),
 models.csv (one row per model), fit_choices.json (totals per model, settings, chance),
 comparison.png (total BIC / held-out LL per model, per-subject BIC difference to rw), ppc.png and
