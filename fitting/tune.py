@@ -29,7 +29,11 @@ from zltorch import cli
 from zltorch.cli import arg
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0.csv"
+DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_minimal_paper_r100_t50_m60_seed0.csv"
+#: the default demo (no --reference, --space, --params or --only): the two Hebbian constants of
+#: Eq. 9 that make zl_minimal_paper learn, searched on their full range (the generating values,
+#: 0.16 and 9.05, lie inside); the set's other fields are held at the reference's own
+DEMO_PARAMS = ("lambda_pos=0.001:10:log", "lambda_neg=0.001:10:log")
 #: the default reference of each --task (the choice tasks': simulated by make_reference.py)
 DEFAULT_REFERENCES = {
     "arena": DEFAULT_REFERENCE,
@@ -41,6 +45,8 @@ DEFAULT_REFERENCES = {
     / "zl_gng_p0.9_lambda_pos0.01_lambda_neg1_choice_noise0.3_s20_t240_seed0.csv",
 }
 TASKS = tuple(DEFAULT_REFERENCES)
+#: repetitions of the best arena set's curve simulated again for fit_vs_reference and its R²
+RESCORE_REPS = 100
 
 EPILOG = """\
 search space (default; override with --space FILE and/or --params):
@@ -64,6 +70,43 @@ storage: default sqlite:///OUT/study.db; any Optuna URL (sqlite:///f.db,
 pruning: the R repetitions run as --seed-blocks blocks with different seeds; after each block the
   MedianPruner stops the sets worse than the median of completed trials (--pruner none: off).
 """
+
+
+def rescore_best(study, cfg, reps: int = RESCORE_REPS):
+    """(curve, reps): the best arena set's curve simulated again with ``reps`` repetitions on a
+    seed the study did not use (None before a completed trial): what R² judges the fit by."""
+    from zltorch.arena import make_arena
+    from zltorch.fit.ask_tell import block_seed
+    from zltorch.fit.objectives import rescored_curve
+    from zltorch.fit.optuna_study import default_engine
+
+    try:
+        best = study.best_trial
+    except ValueError:
+        return None
+    values = cfg.space.values_from_trial_params(best.params)
+    curve = rescored_curve(cfg, values, default_engine(), make_arena(cfg.arena), reps,
+                           block_seed(cfg.seed, -977, 0))
+    return curve, reps
+
+
+def reference_base(reference: Path, args: "Args"):
+    """The fixed part of an arena fit: the reference's generating set (its '# zl_params:' line,
+    written by make_reference.py), so that the search varies the space's dimensions of the set
+    that made the curve and holds its other fields (options such as w_bound); Table 3 for a
+    curve without that line."""
+    import json
+
+    from zltorch.fit.optuna_study import load_reference
+    from zltorch.params import ZLParams
+
+    line = load_reference(reference, args.reference_agent).meta.get("zl_params")
+    if line is None:
+        return ZLParams()
+    try:
+        return ZLParams.from_dict(json.loads(line))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{reference}: '# zl_params:' line: {e}") from None
 
 
 def _choice_space_table() -> str:
@@ -100,11 +143,13 @@ class Args:
                                 show_default=False, input="text")
     reference_agent: str | None = arg(None, "curve (agent column) to fit (default: zl, or the "
                                       "only one)", show_default=False)
-    rounds: int | None = arg(None, "rounds run by this invocation (default: 4; --quick: 2)",
+    rounds: int | None = arg(None, "rounds run by this invocation (default: 4, the default "
+                             "demo 6; --quick: 2)",
                              show_default=False)
     batch: int | None = arg(None, "K parameter sets per round (default: 8)", aliases=("-K",),
                             show_default=False)
-    reps: int | None = arg(None, "R repetitions per set (default: 4; --quick: 2)",
+    reps: int | None = arg(None, "R repetitions per set (default: 4, the default demo 8; "
+                           "--quick: 2)",
                            aliases=("-R",), show_default=False)
     trials: int | None = arg(None, "trials per repetition (default: fit: the reference's; "
                              "performance: 60); with fit, fewer trials fit the first TRIALS "
@@ -144,9 +189,18 @@ class Args:
     progress: bool = arg(True, "progress bar")
 
 
+def is_demo(args: Args) -> bool:
+    """The default demo: an arena fit of the default reference with the default space."""
+    return (args.objective == "fit" and args.reference is None and args.task in (None, "arena")
+            and args.space is None and not args.params and not args.only)
+
+
 def _defaults(args: Args) -> None:
-    """The defaults that depend on --quick: --rounds, --batch, --reps (and --trials)."""
-    defaults = {"rounds": 4, "batch": 8, "reps": 4}
+    """The defaults that depend on --quick: --rounds, --batch, --reps (and --trials); the
+    default demo's (:func:`is_demo`) are 6 rounds x 8 sets x 8 repetitions (about a minute on
+    two idle cores)."""
+    defaults = {"rounds": 6, "batch": 8, "reps": 8} if is_demo(args) else {
+        "rounds": 4, "batch": 8, "reps": 4}
     if args.quick:
         defaults = {"rounds": 2, "batch": 8, "reps": 2}   # and, for the arena, trials 6 (main)
     for name, value in defaults.items():
@@ -177,6 +231,12 @@ def main(argv=None) -> int:
     from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
     from zltorch.params import ZLParams
 
+    if is_demo(args):
+        args.params, args.only = DEMO_PARAMS, True
+        print(f"default demo: fitting lambda_pos and lambda_neg (Eq. 9) to "
+              f"{DEFAULT_REFERENCE.name}, a curve of experiments/params/zl_minimal_paper.json; "
+              f"its other fields are held at that set's (--params, --space or --reference to "
+              f"change)", flush=True)
     out = (Path(args.out) if args.out
            else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}")
     reference = Path(args.reference) if args.reference else None
@@ -205,7 +265,9 @@ def main(argv=None) -> int:
                      if args.objective == "fit" and not choice_task else "paper")
         cfg = TuneConfig(
             objective=args.objective, task=task, reference=reference,
-            base_params=FITTING_BASE if choice_task else ZLParams(),
+            base_params=(FITTING_BASE if choice_task else
+                         reference_base(reference, args) if args.objective == "fit"
+                         else ZLParams()),
             reference_agent=args.reference_agent,
             space=space, arena=arena, trials=args.trials, moves=args.moves, reps=args.reps,
             batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
@@ -220,7 +282,9 @@ def main(argv=None) -> int:
             raise ValueError(f"cannot create --out {out}: {e.strerror or e}") from None
         with stage as tmp:
             study, cfg, ref, st = run_study(cfg, log=lambda m: print(m, flush=True))
-            summary = write_outputs(study, cfg, ref, tmp)
+            rescored = (rescore_best(study, cfg) if cfg.objective == "fit" and not choice_task
+                        else None)
+            summary = write_outputs(study, cfg, ref, tmp, rescored)
     except (StorageError, CurveFormatError, ValueError) as e:
         print(f"tune.py: error: {e}", file=sys.stderr)
         return 2
@@ -248,13 +312,18 @@ def main(argv=None) -> int:
                 print(f"  {name:<11} best {d['best']:<10.4g} generating {d['generating']:<10.4g} "
                       f"difference {d['difference']:+.3f} ({d['scale']}; "
                       f"{d['fraction_of_range']:+.1%} of the range)")
+        if gen and "nll_generating_rescored" in gen:
             print(f"NLL: best in study {gen['nll_best_in_study']:.4g}; rescored on one fresh seed, "
                   f"R={gen['rescore_reps']}: best {gen['nll_best_rescored']:.4g}, generating "
                   f"{gen['nll_generating_rescored']:.4g}; R={gen['rescore_reps_many']}: best "
                   f"{gen['nll_best_rescored_many']:.4g}, generating "
                   f"{gen['nll_generating_rescored_many']:.4g}")
-    print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png, optuna_history.png, "
-          f"optuna_importance.png, trials.csv}} in {wall:.1f} s")
+        if summary.get("r2_best_vs_reference") is not None:
+            print(f"R² of the best curve against the reference on its {cfg.trials} trials: "
+                  f"{summary['r2_best_vs_reference']:.3f} (fit_vs_reference.csv)")
+    fit_csv = " fit_vs_reference.csv," if "r2_best_vs_reference" in summary else ""
+    print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png,{fit_csv} "
+          f"optuna_history.png, optuna_importance.png, trials.csv}} in {wall:.1f} s")
     return 0
 
 
