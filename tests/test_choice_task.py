@@ -192,8 +192,9 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert "need a column 'best'" in capsys.readouterr().err
     assert mr.main(["--task", "reversal", "--out", str(tmp_path / "y.csv")]) == 2
     assert "--reversal-every" in capsys.readouterr().err
-    assert mr.main(["--task", "bandit", "--set", "nope=1", "--out", str(tmp_path / "z.csv")]) == 2
-    assert "nope" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:     # checked while parsing, before anything runs
+        mr.main(["--task", "bandit", "--set", "nope=1", "--out", str(tmp_path / "z.csv")])
+    assert e.value.code == 2 and "nope" in capsys.readouterr().err
     # a choice-task reference with no '# probs:' line
     fc = tmp_path / "noprobs.csv"
     fc.write_text("# task: bandit\ntrial,successes,n\n0,1,2\n1,2,2\n")
