@@ -8,11 +8,13 @@ two processes building at once never see a half-written file (atomic rename).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -20,6 +22,9 @@ from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 HERE = Path(__file__).resolve().parent
+#: Seconds a compile may take (the fused kernels take about 25 s on an idle 2-core machine, many
+#: times that on a loaded one); past it the build is given up and the torch path runs.
+COMPILE_TIMEOUT_S = 900
 
 
 def cache_dir() -> Path:
@@ -59,14 +64,26 @@ def compile_library(cc: str, flags: Sequence[str], source: Path, out: Path) -> t
     fd, tmp = tempfile.mkstemp(prefix=out.stem + ".", suffix=".so.tmp", dir=out.parent)
     os.close(fd)
     cmd = [cc, *flags, "-I", str(source.parent), str(source), "-o", tmp, "-lm"]
+    # The compiler runs in a process group of its own: on a timeout the whole group is killed,
+    # since killing the driver alone leaves its cc1 running on as an orphan (seen on a loaded
+    # machine, where every later build then competed with the orphans).
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.SubprocessError) as exc:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+    except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
         return False, f"{' '.join(cmd)}: {exc}"
+    try:
+        _, stderr = proc.communicate(timeout=COMPILE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(OSError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        Path(tmp).unlink(missing_ok=True)
+        return False, f"{' '.join(cmd)}: timed out after {COMPILE_TIMEOUT_S} s"
     if proc.returncode != 0:
         Path(tmp).unlink(missing_ok=True)
-        return False, f"{' '.join(cmd)} failed:\n{proc.stderr.strip()[-2000:]}"
+        return False, f"{' '.join(cmd)} failed:\n{stderr.strip()[-2000:]}"
     os.replace(tmp, out)   # atomic: concurrent builders do not see half-written files
     return True, ""
 
