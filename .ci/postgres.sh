@@ -63,7 +63,7 @@ start() {
     mkdir -p "$PGDIR"
     [ "$(id -u)" = 0 ] && chown postgres "$PGDIR"
     port="$(python -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
-    # SQL_ASCII, as initdb makes it in the C locale: the storage must cope (zltorch/fit/storage.py)
+    # SQL_ASCII, as initdb makes it in the C locale: the storage must cope (zltorch/studies/storage.py)
     as_pg "$bin/initdb" -D "$PGDIR/data" -A trust -U tuner -E SQL_ASCII --locale=C \
         >"$PGDIR/../zltorch-ci-pg-initdb.log" 2>&1 \
         || { log "initdb failed: $(tail -3 "$PGDIR/../zltorch-ci-pg-initdb.log")"; return 1; }

@@ -47,15 +47,15 @@ sys.path.insert(0, str(ROOT))
 
 from zltorch import cli  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
-from zltorch.fit.choices import load_choices  # noqa: E402
-from zltorch.fit.likelihood import (  # noqa: E402
+from zltorch.fit.data.choices import load_choices  # noqa: E402
+from zltorch.fit.inference.rw import fit_rw  # noqa: E402
+from zltorch.fit.inference.zl_fit import fit_zl  # noqa: E402
+from zltorch.fit.models.zl.likelihood import (  # noqa: E402
     DEFAULT_FIT,
-    fit_zl,
     theta_to_values,
     zl_params_from_values,
     zl_trial_logprobs,
-)
-from zltorch.fit.rw import fit_rw  # noqa: E402
+)  # noqa: E402
 from zltorch.kernels import set_kernel_options  # noqa: E402
 from zltorch.kernels.fit import fit_available  # noqa: E402
 

@@ -58,9 +58,9 @@ from zltorch.agents.controllers import make_controller  # noqa: E402
 from zltorch.arena.raycast import RaycastArena  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
-from zltorch.fit.controller_search import ZL_SPACE, Candidate, evaluate, params_from_values  # noqa: E402
 from zltorch.kernels import set_kernel_options  # noqa: E402
 from zltorch.move import _fused_move as run_move_fused  # noqa: E402
+from zltorch.search.evaluate import ZL_SPACE, Candidate, evaluate, params_from_values  # noqa: E402
 
 
 def kernel_rate(B: int, repeat: int) -> float:
@@ -121,7 +121,7 @@ def search_round(n_sets: int, reps: int, trials: int, moves: int, seed: int) -> 
     rng = random.Random(seed)
     cands = [Candidate(f"c{i}", "zl", params_from_values("zl", sample(ZL_SPACE, rng)))
              for i in range(n_sets)]
-    from zltorch.fit.controller_search import _option_key, _run_options
+    from zltorch.search.evaluate import _option_key, _run_options
     n_groups = len({_option_key(_run_options(c.params)) for c in cands})
     t0 = time.perf_counter()
     rec, _, n_loop, _, _ = evaluate(cands, reps, trials, moves, RaycastArena(), seed=seed)
@@ -206,7 +206,7 @@ def section_round(args: Args) -> None:
     else:
         print("target <= 60 s: " + ("MET" if res["wall_s"] <= 60 else "not met"))
     if args.torch_loop:
-        import zltorch.fit.controller_search as cs_mod
+        import zltorch.search.evaluate as cs_mod
         orig = cs_mod.simulate
         cs_mod.simulate = lambda *a, **kw: orig(*a, compiled=False, **kw)
         try:

@@ -80,7 +80,7 @@ def changes_from_paper(tuned) -> list[str]:
 
 
 def _score(recs, args: Args) -> dict:
-    from zltorch.fit.controller_search import travel_per_rep
+    from zltorch.search.evaluate import travel_per_rep
     return {n: travel_per_rep(r, args.last, args.travel_cells).numpy() for n, r in recs.items()}
 
 
@@ -133,8 +133,8 @@ def run_single_changes(tuned, q_pf, arena, args: Args, seed: int) -> dict:
     """Run 1 (one batch): one change at a time, both directions, beside Q-4 and the tuned Q-4;
     ``{"changes", "scores", "loss", "ranked"}`` (the changes ranked by the loss without each)."""
     from zltorch.agents.qlearning import QParams
-    from zltorch.fit.controller_search import Candidate, evaluate
     from zltorch.params import ZLParams
+    from zltorch.search.evaluate import Candidate, evaluate
     paper = ZLParams()
     changes = changes_from_paper(tuned)
     cands = [Candidate("tuned", "zl", tuned), Candidate("table3", "zl", paper),
@@ -153,8 +153,8 @@ def run_single_changes(tuned, q_pf, arena, args: Args, seed: int) -> dict:
 def run_top_k(tuned, ranked: list[str], q_pf, arena, args: Args, seed: int) -> dict:
     """Run 2 (one batch): Table 3 plus the top k changes of the ranking, k = 1, 2, ..., beside
     the tuned Q-4; ``{"prefix": candidates, "scores", "ranked"}``."""
-    from zltorch.fit.controller_search import Candidate, evaluate
     from zltorch.params import ZLParams
+    from zltorch.search.evaluate import Candidate, evaluate
     paper = ZLParams()
     prefix = [Candidate(f"top{k}", "zl",
                         paper.replace(**{f: getattr(tuned, f) for f in ranked[:k]}))

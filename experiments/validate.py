@@ -80,8 +80,8 @@ def load_candidates(args: Args):
     """The agents: the paper's baselines, then one per parameter file (kind from its search)."""
     from zltorch import paramfile
     from zltorch.agents.qlearning import QParams
-    from zltorch.fit.controller_search import Candidate
     from zltorch.params import ZLParams
+    from zltorch.search.evaluate import Candidate
     cands, files = [], {}
     for name in [b.strip() for b in args.baselines.split(",") if b.strip()]:
         if name not in ("zl", "zl_raw", "q4", "q32"):
@@ -138,7 +138,7 @@ def validate_layout(cands, args: Args, layout: str, seed: int, external: dict) -
     """One layout: every candidate x reps in one batch, plus the ``external`` agents' recorded
     runs ({name: arrays of load_external}); summaries and pairwise tests."""
     from zltorch.experiment import travelled
-    from zltorch.fit.controller_search import evaluate, forward_fraction_last
+    from zltorch.search.evaluate import evaluate, forward_fraction_last
     from zltorch.stats import pairwise_tests
     t0 = time.perf_counter()
     recs, _, n_loop, *_ = evaluate(cands, args.reps, args.trials, args.moves, make_arena(layout),

@@ -3,7 +3,7 @@
 choice data, per subject and optionally at the group level, compare them, and check them by
 posterior predictive simulation.
 
-Models (zltorch.fit.zl_model.ALL_MODELS; --models, comma-separated):
+Models (zltorch.fit.models.zl.model.ALL_MODELS; --models, comma-separated):
 
 * ``zl``: the ZL network with its own choice rule (Eq. 8's threshold crossing with Gaussian noise
   of sd ``choice_noise``; on go/no-go data one response neuron, whose not firing is the no-go);
@@ -166,7 +166,7 @@ def main(argv=None) -> int:
 # Set-up: data, models, masks
 # ------------------------------------------------------------------------------------------------
 def _load(args: Args):
-    from zltorch.fit.choices import ChoiceFormatError, load_choices
+    from zltorch.fit.data.choices import ChoiceFormatError, load_choices
 
     if not Path(args.data).is_file():
         raise BadInput(f"{args.data}: cannot read file (no such file; DATA is a choice-data "
@@ -187,8 +187,8 @@ def _load(args: Args):
 def _models(args: Args, data):
     """{name: ChoiceModel} in the order given; BadInput for an unknown model or one not for
     the data."""
-    from zltorch.fit.likelihood import TaskMapping
-    from zltorch.fit.zl_model import ALL_MODELS, ZLModel
+    from zltorch.fit.models.zl.likelihood import TaskMapping
+    from zltorch.fit.models.zl.model import ALL_MODELS, ZLModel
 
     explicit = args.models is not None
     spec = args.models if explicit else DEFAULT_MODELS[data.task]
@@ -227,7 +227,7 @@ def _models(args: Args, data):
 
 
 def _zl_names(spec, rule):
-    from zltorch.fit.likelihood import FIT_SPACE, default_fit, rule_param_name
+    from zltorch.fit.models.zl.likelihood import FIT_SPACE, default_fit, rule_param_name
 
     own = rule_param_name(rule)
     if spec is None:
@@ -247,8 +247,8 @@ def _fit_individual(name, model, data, train, test, args):
     """{loglik, aic, bic, heldout, values, se (or None), seconds, at_bound} per subject."""
     import torch
 
-    from zltorch.fit.likelihood import fit_zl
-    from zltorch.fit.ml import fit_ml
+    from zltorch.fit.inference.ml import fit_ml
+    from zltorch.fit.inference.zl_fit import fit_zl
 
     t0 = time.time()
     if name in ZL_MODELS:
@@ -277,7 +277,7 @@ def _fit_group(name, model, data, train, test, ind, args):
     """The EM fit on all trials (iBIC, MAP, SE) and on the training trials (held-out LL)."""
     import torch
 
-    from zltorch.fit.group import fit_em
+    from zltorch.fit.inference.em import fit_em
 
     t0 = time.time()
     kw = dict(cov=args.cov, seed=args.seed, max_iter=args.em_iters, n_samples=args.em_samples,
@@ -298,7 +298,7 @@ def _fit_group(name, model, data, train, test, ind, args):
 # Posterior predictive check
 # ------------------------------------------------------------------------------------------------
 def _design(data, args):
-    from zltorch.fit.tasks import BanditDesign, GngDesign, ReversalDesign
+    from zltorch.fit.data.designs import BanditDesign, GngDesign, ReversalDesign
 
     T = int(data.n_trials.max())
     if data.task == "gng":
@@ -322,9 +322,9 @@ def _design(data, args):
 def _run(args: Args) -> int:
     import torch
 
-    from zltorch.fit.ml import format_hessian_flags
-    from zltorch.fit.ppc import posterior_predictive
-    from zltorch.fit.rw import split_trials
+    from zltorch.fit.inference.ml import format_hessian_flags
+    from zltorch.fit.inference.ppc import posterior_predictive
+    from zltorch.fit.inference.rw import split_trials
 
     torch.set_num_threads(args.threads)
     data = _load(args)

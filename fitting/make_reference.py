@@ -15,7 +15,7 @@ The file (format: docs/fitting_data.md) starts with '#' provenance lines; tune.p
 '# moves:' and '# arena:' lines to simulate at the reference's own conditions.
 
 Two more modes make the reference of a choice task (tune.py --task bandit|reversal; the success
-of a choice is defined in zltorch/fit/choice_task.py and docs/fitting_data.md):
+of a choice is defined in zltorch/fit/data/success.py and docs/fitting_data.md):
 
     python fitting/make_reference.py --from-choices DATA --out CURVE   # curve of choice data
     python fitting/make_reference.py --task bandit --set lambda_pos=0.005 --set temperature=0.1 \
@@ -23,8 +23,8 @@ of a choice is defined in zltorch/fit/choice_task.py and docs/fitting_data.md):
     python fitting/make_reference.py --task reversal --reversal-every 50 --set lambda_pos=0.01 \
         --set temperature=0.1                                         # the shipped reversal default
 
-The second SIMULATES a relaxed-ZL population (zltorch.fit.likelihood.simulate_zl_bandit, one
-compiled call) and writes the curve CURVE.csv, the choices CURVE_choices.txt (hBayesDM format:
+The second SIMULATES a relaxed-ZL population (zltorch.fit.models.zl.likelihood.simulate_zl_bandit,
+one compiled call) and writes the curve CURVE.csv, the choices CURVE_choices.txt (hBayesDM format:
 subjID, trial, choice (1-based), outcome, and best, the best arm) and the generating parameters
 CURVE.json, named in the curve's '# generating:' line (tune.py reports the distance to them).
 """
@@ -40,7 +40,7 @@ import numpy as np
 
 from zltorch import cli
 from zltorch.cli import arg
-from zltorch.fit.choice_task import BEST_ARM_FROM, TASKS
+from zltorch.fit.data.success import BEST_ARM_FROM, TASKS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     import zltorch
     from zltorch.arena import make_arena
     from zltorch.experiment import run_agents
-    from zltorch.fit.curves import LearningCurve, save_curve
+    from zltorch.fit.data.curves import LearningCurve, save_curve
     from zltorch.params import ZLParams
 
     try:
@@ -200,14 +200,14 @@ def _summary(curve) -> str:
 
 def from_choices(args: Args) -> int:
     """--from-choices DATA: the success curve of a choice-data file."""
-    from zltorch.fit.choice_task import (
+    from zltorch.fit.data.choices import load_choices
+    from zltorch.fit.data.curves import save_curve
+    from zltorch.fit.data.success import (
         empirical_best_arm,
         parse_probs,
         read_best_column,
         success_curve,
     )
-    from zltorch.fit.choices import load_choices
-    from zltorch.fit.curves import save_curve
 
     task = "bandit" if args.task == "arena" else args.task
     data_path = Path(args.from_choices)
@@ -259,9 +259,9 @@ def from_choices(args: Args) -> int:
 
 
 def _from_gng_choices(args: Args, data, data_path: Path, probs) -> int:
-    """--from-choices on go/no-go data: the cue-major success curve (zltorch.fit.choice_task)."""
-    from zltorch.fit.choice_task import gng_success_curve
-    from zltorch.fit.curves import save_curve
+    """--from-choices on go/no-go data: the cue-major success curve (zltorch.fit.data.success)."""
+    from zltorch.fit.data.curves import save_curve
+    from zltorch.fit.data.success import gng_success_curve
 
     if data.task != "gng":
         raise ValueError(f"{data_path}: --task gng, but the file is {data.task} data (no "
@@ -311,15 +311,15 @@ def simulate_choices(args: Args) -> int:
     """--task bandit|reversal: simulate relaxed-ZL subjects, write choices, curve and JSON."""
     import torch
 
-    from zltorch.fit.choice_task import (
-        ChoiceDesign,
-        gng_success_curve,
-        parse_probs,
-        simulate_successes,
-        success_curve,
+    from zltorch.fit.data.curves import save_curve
+    from zltorch.fit.data.success import ChoiceDesign, gng_success_curve, parse_probs, success_curve
+    from zltorch.fit.models.zl.spec import (
+        CHOICE_TASK_SPACE,
+        FIT_SPACE,
+        FITTING_BASE,
+        GNG_TASK_SPACE,
     )
-    from zltorch.fit.curves import save_curve
-    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FIT_SPACE, FITTING_BASE, GNG_TASK_SPACE
+    from zltorch.fit.tuning.choice_scoring import simulate_successes
 
     gng = args.task == "gng"
     space = GNG_TASK_SPACE if gng else CHOICE_TASK_SPACE
@@ -369,7 +369,7 @@ def simulate_choices(args: Args) -> int:
                    + [f"--subjects {S}", f"--trials {trials}", f"--seed {args.seed}"]
                    + [f"--set {x}" for x in args.set])
     lines = [
-        "source: SIMULATED by zltorch (relaxed-ZL subjects, zltorch.fit.likelihood."
+        "source: SIMULATED by zltorch (relaxed-ZL subjects, zltorch.fit.models.zl.likelihood."
         "simulate_zl_bandit), not anyone's data",
         "metric: successes = subjects that chose the best arm (highest reward probability) on "
         "the trial, n = subjects",
@@ -377,7 +377,7 @@ def simulate_choices(args: Args) -> int:
         *design.meta_lines(),
         f"subjects: {S}",
         f"seed: {args.seed}",
-        "base: zltorch.fit.likelihood.FITTING_BASE (Table 3, no exploration noise), relaxation "
+        "base: zltorch.fit.models.zl.FITTING_BASE (Table 3, no exploration noise), relaxation "
         "DEFAULT_RELAX",
         f"generating values: {json.dumps(gen, sort_keys=True)}",
         f"generating: {json_path.name}",
@@ -415,8 +415,8 @@ def _write_generating(path: Path, args: Args, design: dict, cmd: str, gen: dict,
 def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: dict,
                          wall: float) -> int:
     """--task gng: the curve, the choices in hBayesDM's gng format, the generating JSON."""
-    from zltorch.fit.curves import save_curve
-    from zltorch.fit.tasks import GngDesign, write_choices
+    from zltorch.fit.data.curves import save_curve
+    from zltorch.fit.data.designs import GngDesign, write_choices
 
     S, T, N = data.n_subjects, design.trials, design.trials // 4
     tag = "".join(f"_{k}{v:g}" for k, v in changes.items())
@@ -429,7 +429,7 @@ def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: di
                    + [f"--set {x}" for x in args.set])
     lines = [
         "source: SIMULATED by zltorch (ZL on go/no-go, the extension of docs/model.md; "
-        "zltorch.fit.zl_model.simulate_zl_gng), not anyone's data",
+        "zltorch.fit.models.zl.model.simulate_zl_gng), not anyone's data",
         "metric: successes = subjects whose k-th presentation of cue c got the cue's correct "
         f"action, n = subjects; row c * {N} + k (cue-major, hBayesDM's cue order "
         + ", ".join(f"{c}: {'go' if GngDesign.CORRECT[c] else 'no-go'}" for c in range(4)) + ")",
@@ -438,7 +438,7 @@ def _write_gng_simulated(args: Args, data, curve, design, gen: dict, changes: di
         f"trials per cue: {N}",
         f"subjects: {S}",
         f"seed: {args.seed}",
-        "base: zltorch.fit.likelihood.FITTING_BASE (Table 3, no exploration noise), relaxation "
+        "base: zltorch.fit.models.zl.FITTING_BASE (Table 3, no exploration noise), relaxation "
         "DEFAULT_RELAX, ZL's own choice rule",
         f"generating values: {json.dumps(gen, sort_keys=True)}",
         f"generating: {json_path.name}",

@@ -2,7 +2,7 @@
 """Parameter and model recovery for every choice model: simulate, fit, correlate.
 
 --model zl_softmax (default) or zl (ZL with its own choice rule): the ZL network, as below.
---model rw, rw2 or gng: the baselines (zltorch.fit.model_recovery): --sets simulated subjects
+--model rw, rw2 or gng: the baselines (zltorch.fit.inference.recovery): --sets simulated subjects
 on --task, fitted individually (ML) and, with --group, by empirical-Bayes EM; r per parameter.
 --model zl --task gng (ZL on go/no-go, the extension of docs/model.md), and --model zl|zl_softmax
 with --group, take the same path: the Newton fits on the kernel's scores (ZLModel) and the EM.
@@ -11,8 +11,8 @@ matrices by integrated BIC and by summed BIC (model_confusion.json).
 
 For ZL:
 
-Draws --sets parameter sets from the declared space (zltorch/fit/likelihood.py, FIT_SPACE; the
-sample boxes), simulates each on a two-armed bandit (reward probabilities --probs, 100 trials,
+Draws --sets parameter sets from the declared space (zltorch/fit/models/zl/likelihood.py, FIT_SPACE;
+the sample boxes), simulates each on a two-armed bandit (reward probabilities --probs, 100 trials,
 outcome +1 / -1), fits each by Adam through the relaxed network (all sets in one batch) and by a
 small Optuna TPE study per set (asked and told in lockstep, one batched evaluation per round), and
 reports per-parameter Pearson r (on the fitting scale: log, log(1 - psi), linear).
@@ -118,10 +118,10 @@ def main(argv=None) -> int:
 
     import torch
 
-    from zltorch.fit.likelihood import FIT_SPACE, parse_fit_names
-    from zltorch.fit.recovery import identification, run_recovery
-    from zltorch.fit.tasks import BanditDesign, ReversalDesign, default_design
-    from zltorch.fit.zl_model import get_any_model, reward_table
+    from zltorch.fit.data.designs import BanditDesign, ReversalDesign, default_design
+    from zltorch.fit.inference.zl_recovery import identification, run_recovery
+    from zltorch.fit.models.zl.likelihood import FIT_SPACE, parse_fit_names
+    from zltorch.fit.models.zl.model import get_any_model, reward_table
 
     torch.set_num_threads(args.threads)
     if args.task == "bandit":
@@ -229,9 +229,9 @@ def _write_json(path: Path, obj) -> None:
 
 
 def _baseline_recovery(args, model, design, out: Path) -> int:
-    """rw, rw2, gng (and ZL on go/no-go): zltorch.fit.model_recovery.parameter_recovery,
+    """rw, rw2, gng (and ZL on go/no-go): zltorch.fit.inference.recovery.parameter_recovery,
     written and printed."""
-    from zltorch.fit.model_recovery import format_recovery, parameter_recovery
+    from zltorch.fit.inference.recovery import format_recovery, parameter_recovery
 
     rec = parameter_recovery(model, design, n_sets=args.sets, seed=args.seed,
                              n_starts=args.starts, em=args.group)
@@ -257,8 +257,8 @@ def _baseline_recovery(args, model, design, out: Path) -> int:
 
 def _model_recovery(args, design, out: Path) -> int:
     """--model-recovery: confusion matrices by iBIC and by summed BIC."""
-    from zltorch.fit.model_recovery import format_confusion, model_recovery
-    from zltorch.fit.zl_model import get_any_model
+    from zltorch.fit.inference.recovery import format_confusion, model_recovery
+    from zltorch.fit.models.zl.model import get_any_model
 
     try:
         models = [get_any_model(m.strip()) for m in args.model_recovery.split(",") if m.strip()]
@@ -288,7 +288,7 @@ def _plot(res, names, path, skip_optuna=False):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from zltorch.fit.likelihood import FIT_SPACE
+    from zltorch.fit.models.zl.likelihood import FIT_SPACE
 
     methods = [("gradient", res.gradient, res.r_gradient)]
     if not skip_optuna:

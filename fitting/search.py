@@ -70,7 +70,7 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
     from optuna.trial import TrialState
 
     from zltorch import paramfile
-    from zltorch.fit.search_study import best_params
+    from zltorch.search.study import best_params
     n_complete = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
     arena = paramfile.arena_id(cfg.arena)
     paths = []
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     import optuna
     import torch
 
-    from zltorch.fit.search_study import StorageError, run_search
+    from zltorch.search.study import StorageError, run_search
     torch.set_num_threads(args.threads)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     cfg = make_config(args)               # --seed: the sampler's and every simulation's, there
@@ -140,7 +140,7 @@ def main(argv=None) -> int:
 
 def make_config(args: Args):
     """The study's SearchConfig: every field of it that Args has."""
-    from zltorch.fit.search_study import SearchConfig
+    from zltorch.search.study import SearchConfig
     return SearchConfig(**{f.name: getattr(args, f.name) for f in fields(SearchConfig)
                            if hasattr(args, f.name)})
 
@@ -153,7 +153,7 @@ def record_command(study, command: str) -> None:
 
 
 def print_summary(study, rounds) -> None:
-    from zltorch.fit.search_study import top_trials
+    from zltorch.search.study import top_trials
     done = sum(r.completed for r in rounds)
     pruned = sum(r.pruned for r in rounds)
     secs = sum(r.seconds for r in rounds)

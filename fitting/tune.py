@@ -47,8 +47,8 @@ search space (default; override with --space FILE and/or --params):
 {space}
   '1-psi' searches 1 - psi on a log scale (Table 3: psi = 0.99977, i.e. 1 - psi = 2.3e-4).
   --params mu=0.2:0.5 lambda_neg=0.5:5:log 1-psi=drop; --only: the --params alone are the space.
-  --task bandit|reversal searches CHOICE_TASK_SPACE instead (zltorch/fit/zl_space.py; --task gng:
-  GNG_TASK_SPACE, choice_noise in place of temperature):
+  --task bandit|reversal searches CHOICE_TASK_SPACE instead (zltorch/fit/models/zl/spec.py; --task
+  gng: GNG_TASK_SPACE, choice_noise in place of temperature):
 {choice_space}
 
 objectives:
@@ -67,14 +67,14 @@ pruning: the R repetitions run as --seed-blocks blocks with different seeds; aft
 
 
 def _choice_space_table() -> str:
-    from zltorch.fit.zl_space import CHOICE_TASK_SPACE
+    from zltorch.fit.models.zl.spec import CHOICE_TASK_SPACE
     return "\n".join(f"  {d.name:<11} {d.low:<8g} {d.high:<8g} {'log' if d.log else 'lin'}"
                      for d in CHOICE_TASK_SPACE)
 
 
 def _space_table() -> str:
-    from zltorch.fit.search_space import DEFAULT_SPACE
     from zltorch.params import ZLParams
+    from zltorch.studies.search_space import DEFAULT_SPACE
     rows = []
     for d in DEFAULT_SPACE:
         t3 = getattr(ZLParams(), d.field)
@@ -123,7 +123,7 @@ class Args:
     study_name: str | None = arg(None, "study name (default: zl-fit-<reference stem> or "
                                  "zl-performance-<arena>)", show_default=False)
     space: str | None = arg(None, "search-space JSON/TOML file (see "
-                            "zltorch/fit/search_space.py)", show_default=False)
+                            "zltorch/studies/search_space.py)", show_default=False)
     params: tuple = arg((), "override/add dimensions (NAME=drop removes one)", nargs="+",
                         metavar="NAME=LOW:HIGH[:log]")
     only: bool = arg(False, "the --params alone make the search space")
@@ -152,7 +152,7 @@ def _defaults(args: Args) -> None:
 
 def parse_args(argv=None) -> Args:
     """The arguments, with --quick's defaults; creates nothing. The search-space table of the
-    epilog is read from zltorch.fit.search_space."""
+    epilog is read from zltorch.studies.search_space."""
     description, rest = cli.describe(__doc__)
     epilog = EPILOG.format(space=_space_table(), choice_space=_choice_space_table())
     return cli.parse(Args, argv, description, f"{rest}\n\n{epilog}",
@@ -162,11 +162,11 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> int:
     args = parse_args(argv)
     # imports after parsing, so that --help is fast
-    from zltorch.fit.curves import CurveFormatError
-    from zltorch.fit.optuna_study import StorageError, TuneConfig, run_study, write_outputs
-    from zltorch.fit.search_space import DEFAULT_SPACE, build_space
-    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
+    from zltorch.fit.data.curves import CurveFormatError
+    from zltorch.fit.models.zl.spec import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
+    from zltorch.fit.tuning.study import StorageError, TuneConfig, run_study, write_outputs
     from zltorch.params import ZLParams
+    from zltorch.studies.search_space import DEFAULT_SPACE, build_space
 
     out = (Path(args.out) if args.out
            else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     optuna.logging.set_verbosity(optuna.logging.WARNING)   # tune.py prints its own summary
     t0 = time.perf_counter()
     try:
-        from zltorch.fit.optuna_study import load_reference
+        from zltorch.fit.tuning.study import load_reference
         task = args.task
         if task is None:
             task = (load_reference(reference, args.reference_agent).meta.get("task", "arena")

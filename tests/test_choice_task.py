@@ -14,16 +14,16 @@ import torch
 
 pytest.importorskip("optuna")
 
-from zltorch.fit.choice_task import (  # noqa: E402
+from zltorch.fit.data.choices import choice_data_from_tensors, load_choices  # noqa: E402
+from zltorch.fit.data.curves import load_curve  # noqa: E402
+from zltorch.fit.data.success import (  # noqa: E402
     BEST_ARM_FROM,
     TASKS,
     ChoiceDesign,
     empirical_best_arm,
     success_curve,
 )
-from zltorch.fit.choices import choice_data_from_tensors, load_choices  # noqa: E402
-from zltorch.fit.curves import load_curve  # noqa: E402
-from zltorch.fit.objectives import load_reference  # noqa: E402
+from zltorch.fit.tuning.objectives import load_reference  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 ARENA_REF = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0.csv"
@@ -104,7 +104,7 @@ def test_reversal_reference_records_its_design(tmp_path):
     ref = _simulate(tmp_path, "--reversal-every", "10", "--task", "reversal")
     r = load_reference(ref)
     assert r.meta["task"] == "reversal" and r.meta["reversal every"] == "10"
-    from zltorch.fit.choice_task import reference_design
+    from zltorch.fit.tuning.choice_scoring import reference_design
     d = reference_design(r)
     assert d.trials == 30 and d.reversal_every == 10 and d.probs == (0.8, 0.2)
 
@@ -219,8 +219,8 @@ def test_from_choices_reversal_feeds_tune(tmp_path, capsys):
 
 
 def test_choice_space_overrides_keep_the_temperature(tmp_path):
-    from zltorch.fit.search_space import build_space
-    from zltorch.fit.zl_space import CHOICE_TASK_SPACE, FITTING_BASE
+    from zltorch.fit.models.zl.spec import CHOICE_TASK_SPACE, FITTING_BASE
+    from zltorch.studies.search_space import build_space
     sp = build_space(None, ["temperature=0.02:1:log", "mu=0.2:0.6", "omega=drop"],
                      base=CHOICE_TASK_SPACE)
     assert sp["temperature"].high == 1 and "omega" not in sp.names and sp.extra
@@ -243,8 +243,8 @@ def test_gng_reference_tune_and_from_choices(tmp_path, capsys):
     """Go/no-go end to end: the shipped simulated reference (cue-major presentations) carries
     signal and regenerates; --from-choices of its choices file gives the same counts; tune.py
     --task gng fits it on ZL's own rule (choice_noise in the space, not the temperature)."""
-    from zltorch.fit.choice_task import gng_success_curve
-    from zltorch.fit.choices import load_choices
+    from zltorch.fit.data.choices import load_choices
+    from zltorch.fit.data.success import gng_success_curve
 
     tune, mr = _main("tune.py"), _main("make_reference.py")
     path = tune.DEFAULT_REFERENCES["gng"]

@@ -1,5 +1,6 @@
 """fitting/fit_choices.py: every model, --hierarchical, the posterior predictive check, bad inputs
-(issue 12 items 6 and 8). Small simulated data written with zltorch.fit.tasks.write_choices."""
+(issue 12 items 6 and 8). Small simulated data written with
+zltorch.fit.data.designs.write_choices."""
 
 import csv
 import importlib.util
@@ -9,8 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from zltorch.fit.data.designs import BanditDesign, GngDesign, write_choices
 from zltorch.fit.models import GNG, RW
-from zltorch.fit.tasks import BanditDesign, GngDesign, write_choices
 
 FILES = ("fit_choices.csv", "models.csv", "fit_choices.json", "comparison.png", "ppc.png",
          "ppc.csv")
@@ -150,8 +151,8 @@ def test_interrupt_exits_130_and_writes_nothing(bandit_file, tmp_path, capsys, m
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    import zltorch.fit.ppc
-    monkeypatch.setattr(zltorch.fit.ppc, "posterior_predictive", boom)   # after the fits
+    import zltorch.fit.inference.ppc
+    monkeypatch.setattr(zltorch.fit.inference.ppc, "posterior_predictive", boom)   # after the fits
     out = tmp_path / "o"
     assert mod.main([str(bandit_file), "--quick", "--no-progress", "--models", "rw",
                      "--out", str(out)]) == 130

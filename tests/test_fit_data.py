@@ -8,8 +8,8 @@ import torch
 from scipy import stats
 
 from example_data import BANDIT, needs_bandit
-from zltorch.fit.choices import ChoiceFormatError, load_choices
-from zltorch.fit.curves import (
+from zltorch.fit.data.choices import ChoiceFormatError, load_choices
+from zltorch.fit.data.curves import (
     CurveFormatError,
     LearningCurve,
     binomial_loglik,
@@ -189,7 +189,7 @@ def test_byte_order_mark_is_accepted(tmp_path):
     p = tmp_path / "curve_comment.csv"                # a '#' provenance line first
     p.write_text(bom + "# source: test\ntrial,proportion\n0,0.5\n", encoding="utf-8")
     np.testing.assert_allclose(load_curve(p).proportion, [0.5])
-    from zltorch.fit.search_space import load_space_file
+    from zltorch.studies.search_space import load_space_file
     p = tmp_path / "space.json"
     p.write_text(bom + '{"params": {"mu": [0.2, 0.6]}}', encoding="utf-8")
     assert "mu" in load_space_file(p)[0]

@@ -1,6 +1,6 @@
-"""The fused choice likelihood (zltorch/fit/fused.py, kernels/zl_fit_body.h) against the torch
-reference (zl_trial_logprobs(backend="torch"): autograd through zl_step): log-probabilities and
-gradients for every fittable parameter, both outcome mappings, with cues and without, over 100
+"""The fused choice likelihood (zltorch/fit/models/zl/fused.py, kernels/zl_fit_body.h) against the
+torch reference (zl_trial_logprobs(backend="torch"): autograd through zl_step): log-probabilities
+and gradients for every fittable parameter, both outcome mappings, with cues and without, over 100
 trials of Table 2's move; per-trial scores; float32; gradcheck; what the kernel cannot run.
 
 A gradient that differs is accepted only where the decision step t* of some trial sat within
@@ -13,9 +13,10 @@ import warnings
 import pytest
 import torch
 
-from zltorch.fit import fused
-from zltorch.fit.choices import choice_data_from_tensors
-from zltorch.fit.likelihood import (
+from zltorch.fit.data.choices import choice_data_from_tensors
+from zltorch.fit.inference.zl_recovery import sample_true_values
+from zltorch.fit.models.zl import fused
+from zltorch.fit.models.zl.likelihood import (
     DEFAULT_RELAX,
     FIT_SPACE,
     FITTING_BASE,
@@ -23,7 +24,6 @@ from zltorch.fit.likelihood import (
     zl_params_from_values,
     zl_trial_logprobs,
 )
-from zltorch.fit.recovery import sample_true_values
 from zltorch.kernels.fit import fit_available
 
 pytestmark = pytest.mark.skipif(not fit_available(), reason="the compiled kernel is not available")

@@ -1,4 +1,5 @@
-"""Empirical-Bayes EM (zltorch.fit.group), Hessian flags, standard errors, recovery drivers."""
+"""Empirical-Bayes EM (zltorch.fit.inference.em), Hessian flags, standard errors, recovery
+drivers."""
 
 import math
 
@@ -6,19 +7,19 @@ import pytest
 import torch
 
 from example_data import BANDIT, needs_bandit
-from zltorch.fit.choices import choice_data_from_tensors, load_choices
-from zltorch.fit.group import fit_em, laplace_log_evidence, sampled_log_evidence
-from zltorch.fit.ml import fit_ml, format_hessian_flags
-from zltorch.fit.model_recovery import (
+from zltorch.fit.data.choices import choice_data_from_tensors, load_choices
+from zltorch.fit.data.designs import ReversalDesign
+from zltorch.fit.inference.em import fit_em, laplace_log_evidence, sampled_log_evidence
+from zltorch.fit.inference.ml import fit_ml, format_hessian_flags
+from zltorch.fit.inference.recovery import (
     format_confusion,
     format_recovery,
     model_recovery,
     parameter_recovery,
     verdict,
 )
+from zltorch.fit.inference.rw import fit_rw
 from zltorch.fit.models import RW, RW2
-from zltorch.fit.rw import fit_rw
-from zltorch.fit.tasks import ReversalDesign
 
 
 @pytest.fixture(scope="module")

@@ -15,16 +15,20 @@ ROOT = Path(__file__).resolve().parents[1] / "zltorch"
 #: units of a LOWER layer.  "kernels" is a leaf: it imports nothing of zltorch outside kernels/.
 LAYERS = {
     "params": 0, "kernels": 0, "stats": 0, "cli": 0, "tables": 0,
-    "network": 1, "arena": 1,
+    "network": 1, "arena": 1, "studies": 1,
     "move": 2,
     "module": 3, "agents": 3,
     "paradigms": 4, "loop": 4, "paramfile": 4, "reference": 4,
     "experiment": 5,
-    "diagnostics": 6, "envs": 6,
+    "diagnostics": 6, "envs": 6, "search": 6,
     "fit": 7,
     "__init__": 8,
 }
 LEAVES = {"kernels"}
+
+#: Inside fit/ the same rule, one level down: data below models below inference below tuning.
+#: ``_compat`` (the aliases of the 0.1 paths) names its targets as strings and imports nothing.
+FIT_LAYERS = {"_compat": 0, "data": 1, "models": 2, "inference": 3, "tuning": 4, "__init__": 5}
 
 
 def _module_name(path: Path) -> str:
@@ -37,6 +41,12 @@ def _module_name(path: Path) -> str:
 def _unit(module: str) -> str:
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else "__init__"
+
+
+def _fit_unit(module: str) -> str:
+    """The sub-package of zltorch.fit that a module of fit/ belongs to."""
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 else "__init__"
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -89,6 +99,29 @@ def test_imports_point_down(path):
         elif LAYERS[them] >= LAYERS[me]:
             bad.append(f"line {line}: {target} (layer {LAYERS[them]} >= {me}'s {LAYERS[me]})")
     assert not bad, f"{path.relative_to(ROOT.parent)} imports up or across: " + "; ".join(bad)
+
+
+FIT_FILES = [p for p in FILES if _unit(_module_name(p)) == "fit"]
+
+
+def test_every_fit_unit_has_a_layer():
+    units = {_fit_unit(_module_name(p)) for p in FIT_FILES}
+    missing = sorted(units - set(FIT_LAYERS))
+    assert not missing, f"give these parts of fit/ a layer in FIT_LAYERS: {missing}"
+
+
+@pytest.mark.parametrize("path", FIT_FILES, ids=lambda p: str(p.relative_to(ROOT.parent)))
+def test_fit_imports_point_down(path):
+    me = _fit_unit(_module_name(path))
+    bad = []
+    for line, target in _imports(path):
+        if _unit(target) != "fit":
+            continue
+        them = _fit_unit(target)
+        if them != me and FIT_LAYERS[them] >= FIT_LAYERS[me]:
+            bad.append(f"line {line}: {target} ({them} is not below {me})")
+    assert not bad, f"{path.relative_to(ROOT.parent)} imports up or across in fit/: " + \
+        "; ".join(bad)
 
 
 def test_no_import_circle_between_modules():

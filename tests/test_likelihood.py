@@ -1,18 +1,19 @@
-"""The relaxed ZL choice likelihood (zltorch/fit/likelihood.py): hand-computed cases, gradients
-against finite differences, transforms, the batched fit, and the command's handling of bad input."""
+"""The relaxed ZL choice likelihood (zltorch/fit/models/zl/likelihood.py): hand-computed cases,
+gradients against finite differences, transforms, the batched fit, and the command's handling of bad
+input."""
 
 import math
 
 import pytest
 import torch
 
-from zltorch.fit.choices import choice_data_from_tensors
-from zltorch.fit.likelihood import (
+from zltorch.fit.data.choices import choice_data_from_tensors
+from zltorch.fit.inference.zl_fit import fit_zl
+from zltorch.fit.models.zl.likelihood import (
     DEFAULT_FIT,
     FIT_SPACE,
     FITTING_BASE,
     TaskMapping,
-    fit_zl,
     simulate_zl_bandit,
     theta_to_values,
     values_to_theta,

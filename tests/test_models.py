@@ -6,12 +6,12 @@ import math
 import pytest
 import torch
 
-from zltorch.fit.choices import choice_data_from_tensors
-from zltorch.fit.closed_form import fast_grad_factory, gng_grad_factory
-from zltorch.fit.ml import autograd_grad_fn, fit_ml, hessian_from_grad
+from zltorch.fit.data.choices import choice_data_from_tensors
+from zltorch.fit.data.designs import GngDesign, ReversalDesign
+from zltorch.fit.inference.ml import autograd_grad_fn, fit_ml, hessian_from_grad
+from zltorch.fit.inference.rw import rw_loglik
 from zltorch.fit.models import GNG, MODELS, RW, get_model
-from zltorch.fit.rw import rw_loglik
-from zltorch.fit.tasks import GngDesign, ReversalDesign
+from zltorch.fit.models.closed_form import fast_grad_factory, gng_grad_factory
 
 
 # ------------------------------------------------------------------ scalar transcriptions

@@ -7,9 +7,7 @@ from pathlib import Path
 
 import torch
 
-from zltorch.fit.controller_search import ZL_SPACE
-from zltorch.fit.likelihood import FIT_SPACE
-from zltorch.fit.search_space import DEFAULT_SPACE
+from zltorch.fit.models.zl.likelihood import FIT_SPACE
 from zltorch.params import (
     KERNEL_PARAMS,
     NUMERIC_FIELDS,
@@ -21,6 +19,8 @@ from zltorch.params import (
     ZLParams,
     kernel_header,
 )
+from zltorch.search.evaluate import ZL_SPACE
+from zltorch.studies.search_space import DEFAULT_SPACE
 
 HEADER = Path(__file__).resolve().parents[1] / "zltorch" / "kernels" / "zl_params.h"
 

@@ -1,5 +1,5 @@
-"""Parameter recovery (zltorch/fit/recovery.py, fitting/recover.py): sampling, correlation,
-a tiny end-to-end run, the command's errors."""
+"""Parameter recovery (zltorch/fit/inference/zl_recovery.py, fitting/recover.py): sampling,
+correlation, a tiny end-to-end run, the command's errors."""
 
 import importlib.util
 import math
@@ -8,8 +8,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from zltorch.fit.likelihood import FIT_SPACE
-from zltorch.fit.recovery import identification, pearson_r, run_recovery, sample_true_values
+from zltorch.fit.inference.zl_recovery import (
+    identification,
+    pearson_r,
+    run_recovery,
+    sample_true_values,
+)
+from zltorch.fit.models.zl.likelihood import FIT_SPACE
 
 
 def test_sample_inside_boxes_and_reproducible():

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from example_data import BANDIT, needs_bandit
-from zltorch.fit.choices import choice_data_from_tensors, load_choices
-from zltorch.fit.rw import fit_rw, heldout_loglik, rw_loglik, simulate_rw, split_trials
+from zltorch.fit.data.choices import choice_data_from_tensors, load_choices
+from zltorch.fit.inference.rw import fit_rw, heldout_loglik, rw_loglik, simulate_rw, split_trials
 
 
 def test_loglik_two_trials_by_hand():

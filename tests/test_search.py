@@ -17,7 +17,8 @@ from zltorch.agents import qlearning as ql
 from zltorch.agents.controllers import ZLController
 from zltorch.arena.raycast import RaycastArena
 from zltorch.experiment import run_agents, simulate
-from zltorch.fit.controller_search import (
+from zltorch.params import ZLParams
+from zltorch.search.evaluate import (
     Q_SPACE,
     SPACES,
     ZL_SPACE,
@@ -27,8 +28,7 @@ from zltorch.fit.controller_search import (
     travel_per_rep,
     trial_values,
 )
-from zltorch.fit.search_study import SearchConfig, run_search, top_trials
-from zltorch.params import ZLParams
+from zltorch.search.study import SearchConfig, run_search, top_trials
 
 ROOT = Path(__file__).resolve().parent.parent
 

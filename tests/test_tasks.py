@@ -3,9 +3,9 @@
 import pytest
 import torch
 
-from zltorch.fit.choices import GNG_CUES, ChoiceFormatError, load_choices
+from zltorch.fit.data.choices import GNG_CUES, ChoiceFormatError, load_choices
+from zltorch.fit.data.designs import BanditDesign, GngDesign, ReversalDesign, write_choices
 from zltorch.fit.models import GNG, RW
-from zltorch.fit.tasks import BanditDesign, GngDesign, ReversalDesign, write_choices
 
 # hBayesDM's gng_exampleData.txt layout: quoted header, subjID last (first rows of subject 1)
 GNG_HEADER = '"trialNum"\t"cue"\t"keyPressed"\t"success"\t"congruentOutcome"\t"outcome"\t"subjID"\n'

@@ -29,8 +29,8 @@ import torch
 optuna = pytest.importorskip("optuna")
 from optuna.trial import TrialState  # noqa: E402
 
-from zltorch.fit import optuna_study as os_mod, storage as storage_mod  # noqa: E402
-from zltorch.fit.optuna_study import (  # noqa: E402
+from zltorch.fit.tuning import study as os_mod  # noqa: E402
+from zltorch.fit.tuning.study import (  # noqa: E402
     Reference,
     StorageError,
     TuneConfig,
@@ -40,7 +40,9 @@ from zltorch.fit.optuna_study import (  # noqa: E402
     run_study,
     write_outputs,
 )
-from zltorch.fit.search_space import (  # noqa: E402
+from zltorch.params import ZLParams  # noqa: E402
+from zltorch.studies import storage as storage_mod  # noqa: E402
+from zltorch.studies.search_space import (  # noqa: E402
     DEFAULT_SPACE,
     Dimension,
     SearchSpace,
@@ -48,7 +50,6 @@ from zltorch.fit.search_space import (  # noqa: E402
     load_space_file,
     parse_param_override,
 )
-from zltorch.params import ZLParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TUNE = ROOT / "fitting" / "tune.py"
@@ -306,7 +307,7 @@ def test_worker_beat_writes_a_liveness_record(tmp_path):
 
 
 def test_ask_score_tell_tells_every_trial_even_on_ctrl_c():
-    from zltorch.fit.ask_tell import ask_score_tell
+    from zltorch.studies.ask_tell import ask_score_tell
     studies = [optuna.create_study(), optuna.create_study()]
     seen = []
 

@@ -1,6 +1,6 @@
-"""ZL on go/no-go (zltorch/fit/zl_gng.py; the extension of docs/model.md): one response neuron,
-not firing is the no-go, Eq. 9's US mode per cue. The kernel (rule 1 with go_nogo) against the
-torch reference (log-probabilities and gradients), the simulator against the likelihood, the
+"""ZL on go/no-go (zltorch/fit/models/zl/gng.py; the extension of docs/model.md): one response
+neuron, not firing is the no-go, Eq. 9's US mode per cue. The kernel (rule 1 with go_nogo) against
+the torch reference (log-probabilities and gradients), the simulator against the likelihood, the
 reading's consequences, and the fit reaching the likelihood of the true values."""
 
 import math
@@ -8,11 +8,11 @@ import math
 import pytest
 import torch
 
-from zltorch.fit.choices import choice_data_from_tensors
-from zltorch.fit.likelihood import FITTING_BASE, zl_params_from_values, zl_trial_logprobs
-from zltorch.fit.tasks import GngDesign
-from zltorch.fit.zl_gng import AVERSIVE_CUES, network_choices, trial_aversive
-from zltorch.fit.zl_model import ZLModel
+from zltorch.fit.data.choices import choice_data_from_tensors
+from zltorch.fit.data.designs import GngDesign
+from zltorch.fit.models.zl.gng import AVERSIVE_CUES, network_choices, trial_aversive
+from zltorch.fit.models.zl.likelihood import FITTING_BASE, zl_params_from_values, zl_trial_logprobs
+from zltorch.fit.models.zl.model import ZLModel
 from zltorch.kernels.fit import fit_available
 
 pytestmark = pytest.mark.skipif(not fit_available(), reason="the compiled kernel is not available")
@@ -45,7 +45,7 @@ def test_the_reading_declared_once():
 def test_kernel_matches_the_torch_reference():
     data, _ = _gng(S=4, per_cue=10, seed=3)
     g = torch.Generator().manual_seed(4)
-    from zltorch.fit.recovery import sample_true_values
+    from zltorch.fit.inference.zl_recovery import sample_true_values
     values = {n: v.double() for n, v in sample_true_values(4, NAMES, g).items()}
     lp_f, g_f = _grads(values, data, "fused")
     lp_t, g_t = _grads(values, data, "torch")
@@ -127,7 +127,7 @@ def test_softmax_rule_refuses_go_no_go():
 
 
 def test_zl_fit_reaches_the_true_values_likelihood_on_go_no_go():
-    from zltorch.fit.ml import fit_ml
+    from zltorch.fit.inference.ml import fit_ml
     model = ZLModel("zl")
     data, true = _gng(S=8, per_cue=30, seed=5)
     fit = fit_ml(model, data, n_starts=4, seed=0)

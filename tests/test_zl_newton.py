@@ -8,17 +8,17 @@ passes."""
 import pytest
 import torch
 
-from zltorch.fit.likelihood import (
+from zltorch.fit.inference.zl_fit import fit_zl
+from zltorch.fit.models.zl.likelihood import (
     DEFAULT_RELAX,
     FITTING_BASE,
     TaskMapping,
-    fit_zl,
     simulate_zl_bandit,
     theta_to_values,
     zl_params_from_values,
     zl_trial_logprobs,
 )
-from zltorch.fit.zl_newton import score_fgh
+from zltorch.fit.models.zl.scores import score_fgh
 from zltorch.kernels.fit import fit_available
 
 pytestmark = pytest.mark.skipif(not fit_available(), reason="the compiled kernel is not available")
@@ -105,9 +105,9 @@ def test_zl_model_fits_by_bhhh_and_its_em_laplace_step_is_defined():
     Hessian of the group EM (BHHH + the prior's precision) is positive definite on the
     piecewise-smooth likelihood, where central differences of the gradient were not (14 of 20
     subjects of the bandit data)."""
-    from zltorch.fit.group import fit_em
-    from zltorch.fit.ml import autograd_grad_fn
-    from zltorch.fit.zl_model import ZLModel
+    from zltorch.fit.inference.em import fit_em
+    from zltorch.fit.inference.ml import autograd_grad_fn
+    from zltorch.fit.models.zl.model import ZLModel
 
     model = ZLModel("softmax")
     data = _sim(S=5, T=60, seed=11)

@@ -1,6 +1,6 @@
-"""ZL's own choice rule (zltorch/fit/zl_rule.py; kernel rule 1 in zl_fit_body.h): the bivariate
-normal orthant against SciPy, the kernel against the torch reference (log-probabilities and
-gradients, mu and the noise sd included), the simulator against the likelihood's probabilities,
+"""ZL's own choice rule (zltorch/fit/models/zl/rule.py; kernel rule 1 in zl_fit_body.h): the
+bivariate normal orthant against SciPy, the kernel against the torch reference (log-probabilities
+and gradients, mu and the noise sd included), the simulator against the likelihood's probabilities,
 and the rule's bad input."""
 
 import math
@@ -9,18 +9,18 @@ import warnings
 import pytest
 import torch
 
-from zltorch.fit.choices import choice_data_from_tensors
-from zltorch.fit.fused import fused_trial_logprobs
-from zltorch.fit.likelihood import (
+from zltorch.fit.data.choices import choice_data_from_tensors
+from zltorch.fit.inference.zl_fit import fit_zl
+from zltorch.fit.inference.zl_recovery import sample_true_values
+from zltorch.fit.models.zl.fused import fused_trial_logprobs
+from zltorch.fit.models.zl.likelihood import (
     DEFAULT_RELAX,
     TaskMapping,
-    fit_zl,
     simulate_zl_bandit,
     zl_params_from_values,
     zl_trial_logprobs,
 )
-from zltorch.fit.recovery import sample_true_values
-from zltorch.fit.zl_rule import bvn_upper
+from zltorch.fit.models.zl.rule import bvn_upper
 from zltorch.kernels.fit import fit_available
 
 needs_kernel = pytest.mark.skipif(not fit_available(),
@@ -159,7 +159,7 @@ def test_bad_input_of_the_rule():
 def test_the_group_fit_takes_the_kernel_only_where_it_runs():
     # ZLModel's BHHH grad_fn (fit_ml, fit_em) comes from the kernel's scores; ZL's own rule on
     # three responses is torch-only, so fit_ml must get None (autograd), not a kernel error
-    from zltorch.fit.zl_model import ZLModel
+    from zltorch.fit.models.zl.model import ZLModel
 
     three = choice_data_from_tensors(torch.tensor([[2, 0, 1]]), torch.tensor([[1.0, -1.0, 1.0]]),
                                      3)
@@ -172,7 +172,7 @@ def test_the_group_fit_takes_the_kernel_only_where_it_runs():
 def test_the_k_response_integral_is_the_orthant_for_two_and_sums_to_one():
     """q_c for any number of responses (zl_rule_terms_k, one Gauss-Legendre integral) against
     the bivariate orthant for two, and P(each response) + P(none) = 1 for three and five."""
-    from zltorch.fit.zl_rule import zl_rule_terms_k
+    from zltorch.fit.models.zl.rule import zl_rule_terms_k
     g = torch.Generator().manual_seed(0)
     B = 300
     mu = torch.full((B,), 0.35, dtype=torch.float64)

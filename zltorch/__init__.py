@@ -21,4 +21,4 @@ __all__ = [
     "RaycastArena", "GridArena", "free_path", "free_path_cs", "raw_code", "QParams",
     "AgentSpec", "ExperimentConfig", "run_agents", "run_experiment",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

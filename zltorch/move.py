@@ -186,7 +186,7 @@ def _torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch
     """The reference move: a Python loop over the 60 steps of :func:`zl_step`, batched over
     agents, differentiable through its continuous parts.  ``fire_at`` (B,) long: the response
     is triggered exactly at that step of the CS window and at no other (the likelihood of ZL's
-    own choice rule, zltorch.fit.zl_rule, sets the firing step itself; -1: never).
+    own choice rule, zltorch.fit.models.zl.rule, sets the firing step itself; -1: never).
     ``us_no_response`` (B,): the US of an agent that has not responded by the last CS step
     (go/no-go: a no-go's outcome), from when a response at that step would have had its US."""
     B = state.batch_size

@@ -1,6 +1,6 @@
 """Reading a JSON or TOML table from disk, with errors that name the file (one reader for the
 parameter files of :mod:`zltorch.paramfile` and the search-space files of
-:mod:`zltorch.fit.search_space`)."""
+:mod:`zltorch.studies.search_space`)."""
 
 from __future__ import annotations
 

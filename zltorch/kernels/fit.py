@@ -2,8 +2,10 @@
 forward-mode sensitivities (``zl_fit_body.h``, compiled into the move kernel's library).
 
 A leaf like the rest of ``kernels/``: it takes contiguous CPU tensors and fills the outputs;
-:mod:`zltorch.fit.fused` builds the inputs from a ZLParams and a ChoiceData, wraps the call in a
-``torch.autograd.Function`` and keeps the torch path (zltorch.fit.likelihood) as the reference.
+:mod:`zltorch.fit.models.zl.fused` builds the inputs from a ZLParams and a ChoiceData, wraps the
+call in a
+``torch.autograd.Function`` and keeps the torch path (zltorch.fit.models.zl.likelihood) as the
+reference.
 """
 
 from __future__ import annotations
@@ -67,7 +69,7 @@ def fit_pass(ints: Mapping[str, int], omega_temperature: float,
     """One call of ``zl_fit_f64``.  ``ints``: the integer fields but ``ftz`` and ``nthreads``
     (added here from the kernel options); ``tensors``: every pointer field, a contiguous CPU
     tensor of the documented dtype and shape, or None (NULL) where the field is optional.  The
-    caller checks shapes and dtypes (zltorch.fit.fused does)."""
+    caller checks shapes and dtypes (zltorch.fit.models.zl.fused does)."""
     args = _FitArgs(**{n: int(ints[n]) for n in _INT_FIELDS if n not in ("ftz", "nthreads")},
                     ftz=int(_options["flush_denormals"]),
                     nthreads=_threads_for(int(ints["B"]), _PARALLEL_FROM),

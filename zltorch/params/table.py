@@ -42,7 +42,7 @@ class Fit:
 
 @dataclass(frozen=True)
 class Search:
-    """The parameter's dimension in the controller search (zltorch.fit.controller_search).
+    """The parameter's dimension in the controller search (zltorch.search.evaluate).
     Numbers: ``low .. high`` of the searched quantity (``1 - value`` where ``complement``),
     log-uniform with ``log``; reading options: ``choices``.  ``rank`` orders the dimensions
     (the order in which stored studies asked for them)."""
@@ -83,7 +83,7 @@ _P = Param
 #: THE parameter table (name, default, unit, source, meaning, kind, valid range, kernel row,
 #: fitting scale and bounds, controller-search dimension).  Everything else is derived from it:
 #: the ZLParams fields and checks, RANGES, TensorParams, the kernel's row order (KERNEL_PARAMS and
-#: the generated zl_params.h), the fitting space (zltorch.fit.search_space.FIT_SPACE and
+#: the generated zl_params.h), the fitting space (zltorch.studies.search_space.FIT_SPACE and
 #: DEFAULT_SPACE) and the controller search's ZL_SPACE.
 PARAMS: tuple[Param, ...] = (
     # --- Table 3 -----------------------------------------------------------------------------

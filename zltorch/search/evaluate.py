@@ -32,7 +32,7 @@ from ..agents.controllers import FAMILY, QController, ZLController
 from ..agents.qlearning import Q_RANGES, QParams
 from ..experiment import Records, simulate, travelled
 from ..params import NUMERIC_FIELDS, OPTION_FIELDS, PARAMS, ZLParams
-from .dimension import Dimension, search_dimension
+from ..studies.dimension import Dimension, search_dimension
 
 ParamsType = Union[ZLParams, QParams]
 UNBOUNDED_W = 1e30      # |W| <= 1e30 clips no finite weight: "none" as a clip (module docstring)

@@ -1,7 +1,7 @@
 """The controller search as an Optuna study: ask K sets, score all K in one batch, tell K.
 
 One *round* of :func:`run_search` asks Optuna for ``K`` trials (parameter sets of one agent kind,
-from :data:`~zltorch.fit.controller_search.SPACES`), evaluates them with ONE batched simulation per
+from :data:`~zltorch.search.evaluate.SPACES`), evaluates them with ONE batched simulation per
 *seed block* (``R`` repetitions split into blocks with their own seeds), reports each set's score
 after every block, lets the MedianPruner stop the sets below the median of completed trials, and
 tells Optuna the survivors' scores pooled over all their repetitions.
@@ -11,8 +11,8 @@ collision *and* visit at least ``travel_cells`` coverage cells (a robot that spi
 0). Each trial also keeps, as user attributes, the per-repetition scores, the paper's metric and
 the forward fraction, so that the selection bias (tuning score vs validation) can be shown later.
 
-The round is :func:`zltorch.fit.ask_tell.ask_score_tell`, the loop ``fitting/tune.py`` uses too.
-Storage, resume and workers are those of :mod:`zltorch.fit.storage`: any Optuna URL, a study
+The round is :func:`zltorch.studies.ask_tell.ask_score_tell`, the loop ``fitting/tune.py`` uses too.
+Storage, resume and workers are those of :mod:`zltorch.studies.storage`: any Optuna URL, a study
 resumes by name, several workers share one study, a killed worker's trials are failed and
 re-enqueued.
 """
@@ -26,8 +26,16 @@ from dataclasses import dataclass
 from typing import Optional
 
 from ..arena import make_arena
-from .ask_tell import RoundStats, ask_score_tell, block_seed, block_sizes
-from .controller_search import (
+from ..studies.ask_tell import RoundStats, ask_score_tell, block_seed, block_sizes
+from ..studies.storage import (
+    StorageError,
+    WorkerBeat,
+    open_storage,
+    recover_dead_trials,
+    redact,
+    worker_id,
+)
+from .evaluate import (
     SPACES,
     Candidate,
     evaluate,
@@ -36,7 +44,6 @@ from .controller_search import (
     params_from_values,
     travel_per_rep,
 )
-from .storage import StorageError, WorkerBeat, open_storage, recover_dead_trials, redact, worker_id
 
 KIND_FAMILY = {"zl": "zl", "zl_raw": "zl", "q4": "q", "q32": "q"}
 
@@ -224,7 +231,7 @@ def top_trials(study, n: int) -> list:
 
 def best_params(study, family: str, n: int = 1) -> list[tuple[object, Optional[object]]]:
     """``[(trial, params)]`` of the top ``n`` trials (params: scalar ZLParams / QParams)."""
-    from .controller_search import trial_values
+    from .evaluate import trial_values
     return [(t, params_from_values(family, trial_values(family, t.params)))
             for t in top_trials(study, n)]
 

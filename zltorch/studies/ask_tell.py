@@ -1,8 +1,8 @@
 """The one batched Optuna loop: ask K trials, score all K in one batch, tell K.
 
-:func:`ask_score_tell` is used by ``fitting/tune.py`` (:mod:`zltorch.fit.optuna_study`), the
-controller search ``fitting/search.py`` (:mod:`zltorch.fit.search_study`) and parameter recovery
-(:func:`zltorch.fit.recovery.fit_optuna`, several in-memory studies at once).
+:func:`ask_score_tell` is used by ``fitting/tune.py`` (:mod:`zltorch.fit.tuning.study`), the
+controller search ``fitting/search.py`` (:mod:`zltorch.search.study`) and parameter recovery
+(:func:`zltorch.fit.inference.zl_recovery.fit_optuna`, several in-memory studies at once).
 
 Pruning is *across seed blocks* (a simulation cannot be resumed from a saved state): the caller's
 ``score`` runs block ``b`` for the sets still alive and returns each one's value pooled over blocks
@@ -11,7 +11,7 @@ the losers (``study.tell(trial, state=PRUNED)``) and the next block runs for the
 After the last block the survivors are told their values (FAIL when a value is not finite).  On
 any exception, Ctrl-C included, every trial not yet told is told FAIL before the exception goes on,
 so this worker leaves no trial RUNNING (a SIGKILL cannot be caught: see
-:func:`zltorch.fit.storage.recover_dead_trials`).  Only Optuna's public API is used.
+:func:`zltorch.studies.storage.recover_dead_trials`).  Only Optuna's public API is used.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def ask_score_tell(study, n: int, suggest: Callable[[Any], Any],
       ``0..block``;
     * ``record(i, pruned)``: user attributes of trial ``i``, set just before it is told;
     * ``worker``: set as each trial's ``worker`` user attribute at once after its ask, so that a
-      killed worker's trials can be found (:func:`zltorch.fit.storage.recover_dead_trials`).
+      killed worker's trials can be found (:func:`zltorch.studies.storage.recover_dead_trials`).
 
     Returns this round's :class:`RoundStats` (a value: nothing is stored on the study)."""
     from optuna.trial import TrialState
@@ -102,7 +102,7 @@ def ask_score_tell(study, n: int, suggest: Callable[[Any], Any],
 
     try:
         with warnings.catch_warnings():
-            # Optuna warns that storage heartbeats need Study.optimize: see zltorch.fit.storage
+            # Optuna warns that storage heartbeats need Study.optimize: see zltorch.studies.storage
             warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
             for s in _studies(study):
                 for _ in range(n):

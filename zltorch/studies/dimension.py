@@ -3,7 +3,7 @@ fit, Optuna tuning, parameter recovery and the controller search, and its deriva
 parameter table (:func:`fit_dimension`, :func:`search_dimension`).
 
 A name written ``1-<field>`` searches the *complement* ``1 - value`` (Ψ is searched as ``1-psi``
-on a log scale, the "log1m" fitting scale).  :mod:`zltorch.fit.search_space` builds spaces of
+on a log scale, the "log1m" fitting scale).  :mod:`zltorch.studies.search_space` builds spaces of
 them and exports this module's names too.
 """
 
@@ -31,8 +31,8 @@ __all__ = ["Dimension", "fit_dimension", "search_dimension"]
 @dataclass(frozen=True)
 class Dimension:
     """One searched or fitted parameter: THE search-space type of the gradient fit
-    (``zltorch.fit.likelihood.FIT_SPACE``), Optuna tuning (:class:`SearchSpace`), parameter
-    recovery and the controller search.
+    (``zltorch.fit.models.zl.likelihood.FIT_SPACE``), Optuna tuning (:class:`SearchSpace`),
+    parameter recovery and the controller search.
 
     ``name`` is a parameter field, or ``1-<field>`` to search ``1 - value`` (the "log1m" scale of
     the fit: Ψ is searched as ``1-psi`` on a log scale); values are drawn in ``[low, high]`` (of

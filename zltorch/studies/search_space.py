@@ -253,7 +253,7 @@ def load_space_file(path, extra: Sequence[str] = ()) -> tuple[dict[str, Dimensio
     if (not isinstance(data, Mapping) or "params" not in data
             or not isinstance(data["params"], Mapping)):
         raise ValueError(f"{path}: expected a table/object with a 'params' mapping "
-                         f"(see zltorch/fit/search_space.py)")
+                         f"(see zltorch/studies/search_space.py)")
     unknown = set(data) - {"params", "replace"}
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {sorted(unknown)}; expected 'params' and "

@@ -3,7 +3,7 @@
 A design says, for S simulated agents, which cue is shown on each trial and which outcome an
 action earns; a model (:mod:`zltorch.fit.models`) supplies the actions. ``design.start(S, g)``
 returns a :class:`DesignRun` with ``cues`` (S, T) and ``outcome(t, action) -> (S,)``; the run may
-keep state (the reversal criterion). Three designs, one per task of :mod:`zltorch.fit.choices`:
+keep state (the reversal criterion). Three designs, one per task of :mod:`zltorch.fit.data.choices`:
 
 * :class:`BanditDesign` (task "bandit"): k arms, arm j pays ``win`` with probability
   ``reward_probs[j]`` and ``loss`` otherwise (hBayesDM's bandit2arm: 0.7 / 0.3, +1 / -1).
@@ -21,7 +21,7 @@ keep state (the reversal criterion). Three designs, one per task of :mod:`zltorc
 
 :func:`write_choices` writes ChoiceData in the hBayesDM format of its task (tab-separated, 1-based
 ``choice`` and gng ``cue``), so that simulated data round-trip through
-:func:`~zltorch.fit.choices.load_choices`.
+:func:`~zltorch.fit.data.choices.load_choices`.
 """
 
 from __future__ import annotations

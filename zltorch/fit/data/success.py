@@ -1,6 +1,6 @@
 """Learning curves of a choice task (a two-armed bandit, with or without reversals; go/no-go):
-the success of a choice, the curve of a choice-data file, the task design a reference records,
-and the scorer of a tune.py round on that task (``fitting/tune.py --task bandit|reversal|gng``).
+the success of a choice, the curve of a choice-data file and the task design a reference records
+(the scorer of a tune.py round on that task is zltorch.fit.tuning.choice_scoring).
 
 **Go/no-go** (``task="gng"``): a choice succeeds when it is the cue's correct action (go for
 go-to-win and go-to-avoid, no-go for the two no-go cues; GngDesign.CORRECT). The curve is indexed
@@ -38,15 +38,11 @@ from typing import Optional
 import numpy as np
 import torch
 
-from .ask_tell import block_seed
 from .choices import ChoiceData, ChoiceFormatError
 from .curves import LearningCurve
-from .objectives import Reference, fit_nll
 
 __all__ = ["TASKS", "CHOICE_TASKS", "ChoiceDesign", "read_best_column", "empirical_best_arm",
-           "success_curve", "gng_success", "gng_success_curve", "simulate_successes",
-           "ChoiceTaskScorer", "BEST_ARM_FROM",
-           "reference_design", "compare_to_generating", "base_value", "parse_probs"]
+           "success_curve", "gng_success", "gng_success_curve", "BEST_ARM_FROM", "parse_probs"]
 
 TASKS = ("arena", "bandit", "reversal", "gng")
 CHOICE_TASKS = ("bandit", "reversal", "gng")
@@ -94,8 +90,8 @@ class ChoiceDesign:
         return len(self.probs)
 
     def gng_design(self):
-        """The go/no-go design (zltorch.fit.tasks.GngDesign) of a gng ChoiceDesign."""
-        from .tasks import GngDesign
+        """The go/no-go design (zltorch.fit.data.designs.GngDesign) of a gng ChoiceDesign."""
+        from .designs import GngDesign
         return GngDesign(trials_per_cue=self.trials // 4, p_correct=self.probs[0])
 
     def schedule(self) -> torch.Tensor:
@@ -151,7 +147,7 @@ def parse_probs(text: str, what: str = "--probs", n_min: int = 2) -> tuple[float
 # choice data -> success curve
 def read_best_column(path, data: ChoiceData) -> Optional[torch.Tensor]:
     """(S, T) long best arm (0-based; -1 on padding) from the file's ``best`` column, or None when
-    it has none. Call after :func:`~zltorch.fit.choices.load_choices` accepted the file (the
+    it has none. Call after :func:`~zltorch.fit.data.choices.load_choices` accepted the file (the
     same rows, in the same order)."""
     path = Path(path)
     lines = path.read_text(encoding="utf-8-sig").splitlines()
@@ -227,7 +223,7 @@ def success_curve(data: ChoiceData, best: torch.Tensor) -> LearningCurve:
 def gng_success(data: ChoiceData) -> tuple[torch.Tensor, torch.Tensor]:
     """Go/no-go data -> (success (S, 4 N) float, seen (S, 4 N) bool) in the cue-major
     presentation layout (module doc; N: the most presentations of a cue to one subject)."""
-    from .tasks import GngDesign
+    from .designs import GngDesign
     S, T = data.responses.shape
     correct = GngDesign.tables()[0][data.cues]
     ok = (data.responses == correct) & data.mask
@@ -258,143 +254,3 @@ def gng_success_curve(data: ChoiceData) -> LearningCurve:
                          agent=np.asarray(["gng"] * len(trials), dtype=object))
 
 
-# ----------------------------------------------------------------------------------------------
-# simulation
-def simulate_successes(values: dict, design: ChoiceDesign, seed: int, base=None):
-    """Simulate B relaxed-ZL agents (values {field: (B,)}, the choice rule's parameter included)
-    on ``design`` in ONE kernel call (:func:`~zltorch.fit.likelihood.simulate_zl_bandit`; go/no-go:
-    :func:`~zltorch.fit.zl_model.simulate_zl_gng`, ZL's own rule); return ``(ChoiceData,
-    success (B, T))`` (go/no-go: in the cue-major presentation layout)."""
-    from .likelihood import DEFAULT_RELAX, FITTING_BASE, TaskMapping, simulate_zl_bandit
-    B = next(iter(values.values())).shape[0]
-    if design.task == "gng":
-        from .zl_model import simulate_zl_gng
-        data = simulate_zl_gng(values, design.gng_design(), torch.Generator().manual_seed(
-            int(seed)), base=FITTING_BASE if base is None else base, mapping=TaskMapping(),
-            relax=DEFAULT_RELAX)
-        return data, gng_success(data)[0]
-    table = design.schedule()[:, None, :].expand(design.trials, B, design.n_arms).contiguous()
-    g = torch.Generator().manual_seed(int(seed))
-    data = simulate_zl_bandit(values, table, design.trials, generator=g,
-                              base=FITTING_BASE if base is None else base)
-    return data, data.responses == design.best_arm()[None, :]
-
-
-class ChoiceTaskScorer:
-    """The ``score`` / ``record`` pair of one tune.py round on a choice task, as
-    :class:`~zltorch.fit.objectives.CurveScorer` for the arena: block ``b`` simulates the
-    ``len(alive) * sizes[b]`` agents of the alive sets in ONE ``simulate_zl_bandit`` call; a set's
-    value is the fit NLL of the reference under its success counts pooled over its blocks."""
-
-    def __init__(self, cfg, ref: Reference, design: ChoiceDesign, K: int, sizes: list[int]):
-        self.cfg, self.ref, self.design, self.sizes = cfg, ref, design, sizes
-        T = design.trials
-        self.L = min(cfg.last, T)
-        self.succ = torch.zeros(K, T, dtype=torch.float64)
-        self.reps = torch.zeros(K, dtype=torch.float64)
-        self.blocks_done = [0] * K
-
-    def score(self, b: int, alive: list[int], trials, sets) -> list[float]:
-        rb, T = self.sizes[b], self.design.trials
-        values = {k: torch.repeat_interleave(
-            torch.tensor([float(sets[i][k]) for i in alive], dtype=torch.float64), rb)
-            for k in sets[alive[0]]}
-        _, s = simulate_successes(values, self.design, block_seed(self.cfg.seed,
-                                                                  trials[0].number, b),
-                                  self.cfg.base_params)
-        idx = torch.as_tensor(alive)
-        self.succ[idx] += s.double().reshape(len(alive), rb, T).sum(1)
-        self.reps[idx] += rb
-        for i in alive:
-            self.blocks_done[i] = b + 1
-        return [float(fit_nll(self.ref, self.succ[i:i + 1], int(self.reps[i]))[0]) for i in alive]
-
-    def record(self, i: int, pruned: bool) -> dict:
-        n = max(float(self.reps[i]), 1.0)
-        curve = (self.succ[i] / n).tolist()
-        return {"reps": int(self.reps[i]), "blocks": int(self.blocks_done[i]),
-                "p_last": round(float(np.mean(curve[-self.L:])), 6),
-                "curve": [round(float(x), 6) for x in curve]}
-
-
-def reference_design(ref: Reference) -> ChoiceDesign:
-    """The design of a choice-task reference (its provenance lines; trials: its last + 1)."""
-    return ChoiceDesign.from_meta(ref.meta, ref.path, int(ref.trials.max()) + 1)
-
-
-
-# ----------------------------------------------------------------------------------------------
-# a simulated reference: distance of the best set from its generating parameters
-def generating_file(ref: Reference) -> Optional[Path]:
-    """The JSON of generating parameters beside a simulated reference: its ``# generating:``
-    line (relative to the reference's folder), else ``<stem>.json`` if it exists."""
-    name = ref.meta.get("generating")
-    path = Path(ref.path).parent / name if name else Path(ref.path).with_suffix(".json")
-    return path if path.is_file() else None
-
-
-def load_generating(path) -> dict:
-    """``{field: value}`` of a make_reference.py generating-parameter JSON (its ``values``)."""
-    import json
-    try:
-        data = json.loads(Path(path).read_text())
-        values = {str(k): float(v) for k, v in data["values"].items()}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise ValueError(f"{path}: not a generating-parameter file ({type(e).__name__}: {e})") \
-            from None
-    return values
-
-
-def compare_to_generating(cfg, ref: Reference, best: dict, best_value: float,
-                          seed_offset: int = 977, many_reps: int = 200) -> Optional[dict]:
-    """When ``ref`` is a simulated reference with generating parameters: per searched parameter,
-    the generating and best values and their difference on the search scale (log or linear, of
-    the searched quantity: log(1 - psi) for 1-psi; also as a fraction of the dimension's range),
-    and the fit NLL of the generating set beside the best one's, both scored again on the same
-    fresh seed (``cfg.reps`` repetitions each, then ``many_reps``; one simulation call each), so
-    that the two are compared on equal terms (the study's best value is the minimum of many noisy
-    values, biased low)."""
-    path = generating_file(ref)
-    if path is None:
-        return None
-    gen_all = load_generating(path)
-    gen = {d.field: gen_all.get(d.field, base_value(cfg, d)) for d in cfg.space}
-    dist = {}
-    for d in cfg.space:
-        g, b = gen[d.field], float(best[d.field])
-        # on the searched quantity's scale (1-psi: log(1 - psi)), as a fraction of its range
-        xb, xg = d.from_value(b), d.from_value(g)
-        if d.log:
-            diff, width = math.log(xb) - math.log(xg), math.log(d.high) - math.log(d.low)
-        else:
-            diff, width = xb - xg, d.high - d.low
-        dist[d.name] = {"generating": d.from_value(g), "best": d.from_value(b),
-                        "field": d.field, "generating_value": g, "best_value": b,
-                        "scale": "log" if d.log else "linear",
-                        "difference": round(diff, 6), "fraction_of_range": round(diff / width, 6)}
-    out = {"file": str(path), "values": gen,
-           "not_searched": sorted(k for k in gen_all if k not in gen),
-           "distance": dist, "nll_best_in_study": float(best_value)}
-    for tag, R in (("", cfg.reps), ("_many", many_reps)):
-        values = {k: torch.tensor([gen[k]] * R + [float(best[k])] * R, dtype=torch.float64)
-                  for k in gen}
-        _, s = simulate_successes(values, cfg.design, block_seed(cfg.seed, -seed_offset, len(tag)),
-                                  cfg.base_params)
-        nll = fit_nll(ref, s.double().reshape(2, R, -1).sum(1), R)
-        out.update({f"nll_generating_rescored{tag}": round(float(nll[0]), 4),
-                    f"nll_best_rescored{tag}": round(float(nll[1]), 4),
-                    f"rescore_reps{tag}": R})
-    out["note"] = ("distance: best - generating of each searched quantity (as named: 1-psi is "
-                   "1 - psi) on its search scale (log or linear) and as a fraction of its range; "
-                   "rescored NLLs: both sets simulated on the same fresh seed with R = --reps "
-                   "repetitions (comparable to the study's values) and with many repetitions "
-                   "(close to the NLL of the sets' own success probabilities)")
-    return out
-
-
-def base_value(cfg, d) -> float:
-    """The base value of a dimension of ``cfg`` (a TuneConfig): ``cfg.base_params``' field, or
-    (the temperature of a choice task, not a ZLParams field) the dimension's own default."""
-    if d.field in cfg.space.extra:
-        return float(d.default)
-    return float(getattr(cfg.base_params, d.field))

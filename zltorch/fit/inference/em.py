@@ -5,8 +5,8 @@ Prior: θ_s ~ N(m, Σ) on the unconstrained fitting coordinate θ of the model's
 diagonal (``cov="diag"``) or full (``cov="full"``). Each iteration:
 
 * E-step: the MAP θ̂_s of every subject under the current prior (all subjects x starts in one
-  batch, :func:`zltorch.fit.ml.fit_ml` with ``prior=``; starts: the previous MAP and the prior
-  mean), and the Laplace approximation with H_s = -∇² log p(D_s, θ | m, Σ) at θ̂_s:
+  batch, :func:`zltorch.fit.inference.ml.fit_ml` with ``prior=``; starts: the previous MAP and the
+  prior mean), and the Laplace approximation with H_s = -∇² log p(D_s, θ | m, Σ) at θ̂_s:
   ``log p(D_s | m, Σ) ≈ log p(D_s | θ̂_s) + log N(θ̂_s; m, Σ) + k/2 log 2π - 1/2 log det H_s``;
 * M-step: ``m = mean_s θ̂_s``, ``Σ = mean_s (θ̂_s θ̂_sᵀ + H_s⁻¹) - m mᵀ`` (its diagonal for
   "diag"; variances floored at ``var_floor``);
@@ -32,10 +32,10 @@ from typing import Optional
 
 import torch
 
-from .choices import ChoiceData
+from ..data.choices import ChoiceData
+from ..models.delta_rule import ChoiceModel
+from ..models.zl.model import get_any_model as get_model  # every model by name, ZL's too
 from .ml import FitResult, fit_ml, hessian_flags, loglik_fn, natural_se
-from .models import ChoiceModel
-from .zl_model import get_any_model as get_model  # every model by name, ZL's too
 
 __all__ = ["EMResult", "fit_em", "sampled_log_evidence", "laplace_log_evidence"]
 

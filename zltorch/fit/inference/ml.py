@@ -1,8 +1,8 @@
 """Batched maximum-likelihood (and MAP) fitting of any :class:`~zltorch.fit.models.ChoiceModel`.
 
 Every (start, subject) pair is one independent term, and all terms are optimised in one batch by
-a damped (Levenberg-Marquardt) Newton method (:mod:`zltorch.fit.newton`) on the unconstrained θ
-of the model's dimensions:
+a damped (Levenberg-Marquardt) Newton method (:mod:`zltorch.fit.inference.newton`) on the
+unconstrained θ of the model's dimensions:
 each term accepts or rejects its own step, adapts its own damping and stops on its own (then it
 leaves the batch, so late iterations only compute the terms still moving). θ is kept in
 [-THETA_BOUND, THETA_BOUND] (a natural value within sigmoid(-10) = 4.5e-5 of its bounds' span);
@@ -32,10 +32,10 @@ from typing import Callable, Optional
 
 import torch
 
-from .choices import ChoiceData
-from .models import ChoiceModel
+from ..data.choices import ChoiceData
+from ..models.delta_rule import ChoiceModel
+from ..models.zl.model import get_any_model as get_model  # every model by name, ZL's too
 from .newton import THETA_BOUND, newton_minimize  # noqa: F401  (re-exported)
-from .zl_model import get_any_model as get_model  # every model by name, ZL's too
 
 __all__ = ["THETA_BOUND", "GradFn", "autograd_grad_fn", "hessian_from_grad", "newton_minimize",
            "FitResult", "HessianFlag", "fit_ml", "hessian_flags", "format_hessian_flags",
@@ -236,7 +236,7 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     starts: (K, S, k) θ (default: :func:`random_starts` with ``n_starts`` from ``generator`` or
     ``seed``). train_mask (S, T): the trials fitted. grad_fn_factory(model, data, agent_subject,
     train_mask) -> grad_fn (default: the model's ``grad_fn_factory`` if it has one, e.g. the
-    closed form of :mod:`zltorch.fit.closed_form` for rw / rw2 or the kernel's scores for ZL,
+    closed form of :mod:`zltorch.fit.models.closed_form` for rw / rw2 or the kernel's scores for ZL,
     else :func:`autograd_grad_fn`; a factory returning None falls back to the latter); a
     grad_fn with a ``hessian(theta) -> (ll, g, H)`` attribute skips the central differences."""
     t0 = time.time()

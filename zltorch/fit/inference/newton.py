@@ -1,5 +1,5 @@
 """Batched damped (Levenberg-Marquardt) Newton minimisation of independent terms, projected on a
-box: the optimiser of :func:`zltorch.fit.ml.fit_ml` (every choice model) and of
+box: the optimiser of :func:`zltorch.fit.inference.ml.fit_ml` (every choice model) and of
 ``fit_zl(optimizer="newton")`` (Gauss-Newton on the kernel's per-trial scores).
 
 θ is kept in [-THETA_BOUND, THETA_BOUND] (a natural value within sigmoid(-10) = 4.5e-5 of its

@@ -15,8 +15,8 @@ from typing import Mapping
 
 import torch
 
-from .choices import GNG_CUES, ChoiceData
-from .tasks import BanditDesign
+from ..data.choices import GNG_CUES, ChoiceData
+from ..data.designs import BanditDesign
 
 __all__ = ["better_arm", "learning_curves", "smooth", "posterior_predictive"]
 

@@ -1,10 +1,10 @@
 """Parameter and model recovery for any :class:`~zltorch.fit.models.ChoiceModel` on a task
-design of :mod:`zltorch.fit.tasks` (docs/group_fitting.md, "Recovery").
+design of :mod:`zltorch.fit.data.designs` (docs/group_fitting.md, "Recovery").
 
 * :func:`parameter_recovery`: ``n_sets`` true parameter sets drawn from the model's sampling box
   (uniform on each parameter's fitting scale in [sample_low, sample_high]), one simulated
-  subject each, fitted individually (ML, :func:`~zltorch.fit.ml.fit_ml`) and by EM
-  (:func:`~zltorch.fit.group.fit_em`, the simulated subjects as one group); per parameter the
+  subject each, fitted individually (ML, :func:`~zltorch.fit.inference.ml.fit_ml`) and by EM
+  (:func:`~zltorch.fit.inference.em.fit_em`, the simulated subjects as one group); per parameter the
   Pearson r between true and fitted values on the fitting scale (log for log-scaled parameters)
   and a verdict: "identified" (r >= 0.7), "weakly identified" (0.4 <= r < 0.7) or
   "not identified" (r < 0.4).
@@ -24,15 +24,16 @@ from typing import Optional, Sequence
 
 import torch
 
-from .group import fit_em
+from ..data.designs import default_design
+from ..models.zl.model import get_any_model as get_model
+from .em import fit_em
 from .ml import fit_ml
-from .tasks import default_design
-from .zl_model import get_any_model as get_model
 
 __all__ = ["pearson", "verdict", "parameter_recovery", "model_recovery", "format_recovery",
            "format_confusion", "IDENTIFIED", "WEAK"]
 
-#: The verdict thresholds on Pearson r (the same for every model, zltorch.fit.recovery too).
+#: The verdict thresholds on Pearson r (the same for every model, zltorch.fit.inference.zl_recovery
+#: too).
 IDENTIFIED = 0.7
 WEAK = 0.4
 
@@ -151,11 +152,11 @@ def format_confusion(rec: dict, key: str = "by_ibic") -> str:
 
 
 def main(argv=None) -> int:
-    """``python -m zltorch.fit.model_recovery``: parameter recovery of each --model on the
+    """``python -m zltorch.fit.inference.recovery``: parameter recovery of each --model on the
     default design of --task, then model recovery among them (docs/group_fitting.md)."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m zltorch.fit.model_recovery",
+    ap = argparse.ArgumentParser(prog="python -m zltorch.fit.inference.recovery",
                                  description=main.__doc__)
     ap.add_argument("--models", default="rw,rw2", help="comma-separated model names")
     ap.add_argument("--task", default="reversal", choices=("bandit", "reversal", "gng"))

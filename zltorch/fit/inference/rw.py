@@ -13,9 +13,9 @@ Everything is vectorised over subjects (and over optimisation starts, as leading
 trials are a Python loop. The log-likelihood is differentiable in alpha and beta.
 
 Fitting (``fit_rw``) is maximum likelihood per subject, all subjects and starts in one batch, by
-the generic :func:`zltorch.fit.ml.fit_ml` on the model ``rw`` of :mod:`zltorch.fit.models` with
-its closed-form gradient and Hessian (:mod:`zltorch.fit.closed_form`): a batched damped Newton
-method in which each (start, subject) accepts or rejects its own steps and stops on its own.
+the generic :func:`zltorch.fit.inference.ml.fit_ml` on the model ``rw`` of :mod:`zltorch.fit.models`
+with its closed-form gradient and Hessian (:mod:`zltorch.fit.models.closed_form`): a batched damped
+Newton method in which each (start, subject) accepts or rejects its own steps and stops on its own.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import math
 
 import torch
 
-from zltorch.fit.choices import ChoiceData, choice_data_from_tensors
+from zltorch.fit.data.choices import ChoiceData, choice_data_from_tensors
 
 __all__ = ["rw_loglik", "fit_rw", "split_trials", "heldout_loglik", "simulate_rw"]
 
@@ -102,10 +102,10 @@ def fit_rw(
     """Maximum-likelihood alpha, beta per subject; all subjects x starts optimised in one batch.
 
     Starts: logit alpha ~ U(-3, 3), log beta ~ U(log 0.2, log 20), drawn from ``generator`` (or
-    ``torch.Generator().manual_seed(seed)``). The fit is :func:`zltorch.fit.ml.fit_ml` with the
-    model ``rw`` (zltorch.fit.models.RW: alpha in (0, 1), beta in (1e-3, 100) on a log scale) and
-    its closed-form gradient and Hessian (zltorch.fit.closed_form): each (start, subject) runs
-    damped Newton on its own and stops on its own; the best start per subject is kept.
+    ``torch.Generator().manual_seed(seed)``). The fit is :func:`zltorch.fit.inference.ml.fit_ml`
+    with the model ``rw`` (zltorch.fit.models.RW: alpha in (0, 1), beta in (1e-3, 100) on a log
+    scale) and its closed-form gradient and Hessian (zltorch.fit.models.closed_form): each (start,
+    subject) runs damped Newton on its own and stops on its own; the best start per subject is kept.
     train_mask (S, T) bool: trials whose likelihood is fitted (see ``split_trials``). ``tol`` is
     kept for compatibility (the stop rules are those of ``newton_minimize``).
 
@@ -119,8 +119,8 @@ def fit_rw(
     >>> fit["alpha"].shape                                         # doctest: +SKIP
     torch.Size([20])
     """
+    from ..models.delta_rule import RW
     from .ml import fit_ml
-    from .models import RW
 
     if n_starts < 1:
         raise ValueError(f"n_starts={n_starts!r} must be >= 1")

@@ -3,11 +3,12 @@ check recovery").
 
 1. Draw N parameter sets uniformly on the fitting scale (log, log(1 - ψ), or linear) inside
    each declared parameter's ``sample_low .. sample_high`` box
-   (:data:`zltorch.fit.likelihood.FIT_SPACE`).
+   (:data:`zltorch.fit.models.zl.likelihood.FIT_SPACE`).
 2. Simulate each on a two-armed bandit (reward probabilities 0.7 / 0.3, outcome +1 / -1, as
    hBayesDM's bandit2arm task) with the same relaxed choice rule the fit uses
-   (:func:`zltorch.fit.likelihood.simulate_zl_bandit`); all N sets in one batch.
-3. Fit each simulated data set (a) by gradient, :func:`zltorch.fit.likelihood.fit_zl`, all N in one
+   (:func:`zltorch.fit.models.zl.likelihood.simulate_zl_bandit`); all N sets in one batch.
+3. Fit each simulated data set (a) by gradient, :func:`zltorch.fit.inference.zl_fit.fit_zl`, all N
+in one
    batch, and (b) by Optuna TPE, one small study per set, asked and told in lockstep so that every
    round is one batched likelihood evaluation (:func:`fit_optuna`).
 4. Per-parameter Pearson r between true and fitted values on the fitting scale.
@@ -21,18 +22,19 @@ from typing import Optional, Sequence
 
 import torch
 
-from .ask_tell import ask_score_tell
-from .choices import ChoiceData
-from .likelihood import (
+from zltorch.studies.ask_tell import ask_score_tell
+
+from ..data.choices import ChoiceData
+from ..models.zl.likelihood import (
     DEFAULT_FIT,
     FIT_SPACE,
     FITTING_BASE,
-    fit_zl,
     simulate_zl_bandit,
     zl_params_from_values,
     zl_trial_logprobs,
 )
-from .model_recovery import pearson, verdict
+from .recovery import pearson, verdict
+from .zl_fit import fit_zl
 
 __all__ = ["sample_true_values", "fit_optuna", "pearson_r", "RecoveryResult", "run_recovery",
            "identification"]
@@ -102,7 +104,7 @@ def fit_optuna(data: ChoiceData, names: Sequence[str] = DEFAULT_FIT, n_rounds: i
             "n_trials": n_rounds * per_round}
 
 
-#: The correlation and the verdict of every recovery (zltorch.fit.model_recovery).
+#: The correlation and the verdict of every recovery (zltorch.fit.inference.recovery).
 pearson_r = pearson
 identification = verdict
 

@@ -1,5 +1,5 @@
 """Closed-form log-likelihood, gradient and Hessian of the delta-rule models (``rw``, ``rw2``,
-``gng``) in one numpy pass: the fast ``grad_fn`` of :mod:`zltorch.fit.ml`.
+``gng``) in one numpy pass: the fast ``grad_fn`` of :mod:`zltorch.fit.inference.ml`.
 
 The cost of a fit is dominated by per-operation overhead of the Python trial loop, not by the
 batch size, so this pass does in numpy (about 1 µs per operation, against about 10 µs for a
@@ -104,7 +104,7 @@ def delta_rule_derivatives(rates: np.ndarray, beta: np.ndarray, rate_index: np.n
 
 def fast_grad_factory(model, data, agent_subject, trial_mask=None):
     """A ``grad_fn`` for ``rw`` / ``rw2`` with a ``hessian`` attribute giving (ll, g, H) on θ in
-    one pass (used by :func:`zltorch.fit.ml.fit_ml` instead of central differences)."""
+    one pass (used by :func:`zltorch.fit.inference.ml.fit_ml` instead of central differences)."""
     agent, resp, cues, outc, valid, count = _prepare(data, agent_subject, trial_mask)
     names = model.names
     rate_names = [nm for nm in names if nm != "beta"]

@@ -13,7 +13,7 @@ trial step as three methods on per-agent state:
   next state (out of place, so autograd sees it; ``valid`` False leaves the state as it is).
 
 From them the base class gives :meth:`ChoiceModel.trial_logp` (B, T), differentiable in the
-values, and :meth:`ChoiceModel.simulate` on a design of :mod:`zltorch.fit.tasks`; both are
+values, and :meth:`ChoiceModel.simulate` on a design of :mod:`zltorch.fit.data.designs`; both are
 vectorised over agents (one agent = one subject x start, or one simulated subject) with only the
 trial loop in Python. Any other model (the ZL network) plugs in by subclassing and overriding
 ``trial_logp`` and ``simulate`` directly.
@@ -21,8 +21,9 @@ trial loop in Python. Any other model (the ZL network) plugs in by subclassing a
 Models (sources and equations in docs/group_fitting.md):
 
 * ``rw`` (:class:`RW`): Rescorla-Wagner + softmax, Q per (cue, response), alpha, beta; the same
-  numbers as :func:`zltorch.fit.rw.rw_loglik` (hBayesDM bandit2arm_delta). Applies to every task:
-  on gng it is a per-cue Q-learner over go / no-go with no bias terms (a baseline for gng).
+  numbers as :func:`zltorch.fit.inference.rw.rw_loglik` (hBayesDM bandit2arm_delta). Applies to
+  every task: on gng it is a per-cue Q-learner over go / no-go with no bias terms (a baseline for
+  gng).
 * ``rw2`` (:class:`RW2`): RW with a learning rate for wins (outcome > 0) and one for the rest
   (alpha_win, alpha_loss, beta), as hBayesDM's prl_rp (Arew / Apun; den Ouden et al. 2013).
 * ``gng`` (:class:`GNG`): Guitart-Masip et al. 2012 as hBayesDM's gng_m4 (Cavanagh et al. 2013):
@@ -36,9 +37,10 @@ from typing import Mapping
 
 import torch
 
-from ..params import from_scale
-from .choices import ChoiceData, choice_data_from_tensors
-from .search_space import Dimension
+from zltorch.params import from_scale
+from zltorch.studies.search_space import Dimension
+
+from ..data.choices import ChoiceData, choice_data_from_tensors
 
 __all__ = ["ChoiceModel", "RW", "RW2", "GNG", "MODELS", "get_model"]
 
@@ -148,8 +150,8 @@ class ChoiceModel:
 
     def simulate(self, values: Mapping, design, generator: torch.Generator | None = None,
                  dtype: torch.dtype = torch.float64) -> ChoiceData:
-        """Simulate S = len(values[...]) agents on ``design`` (zltorch.fit.tasks); ChoiceData of
-        the design's task with trials numbered 0..T-1."""
+        """Simulate S = len(values[...]) agents on ``design`` (zltorch.fit.data.designs); ChoiceData
+        of the design's task with trials numbered 0..T-1."""
         if design.task not in self.tasks:
             raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, "
                              f"not {design.task!r}")
@@ -187,7 +189,7 @@ class RW(ChoiceModel):
     """Rescorla-Wagner + softmax (docs/group_fitting.md, Eqs. RW1-RW2; hBayesDM bandit2arm_delta).
 
     P(a_t = j) = softmax_j(beta Q_t(c_t, .)); Q_{t+1}(c_t, a_t) = Q_t + alpha (o_t - Q_t(c_t, a_t)),
-    Q_0 = 0. The same numbers as zltorch.fit.rw.rw_loglik."""
+    Q_0 = 0. The same numbers as zltorch.fit.inference.rw.rw_loglik."""
 
     name = "rw"
     dims = {
@@ -199,7 +201,7 @@ class RW(ChoiceModel):
 
     @staticmethod
     def grad_fn_factory(model, data, agent_subject, trial_mask=None):
-        """The closed-form derivatives (zltorch.fit.closed_form) used by fit_ml."""
+        """The closed-form derivatives (zltorch.fit.models.closed_form) used by fit_ml."""
         from .closed_form import fast_grad_factory
         return fast_grad_factory(model, data, agent_subject, trial_mask)
 
@@ -269,7 +271,7 @@ class GNG(ChoiceModel):
 
     @staticmethod
     def grad_fn_factory(model, data, agent_subject, trial_mask=None):
-        """The closed-form derivatives (zltorch.fit.closed_form) used by fit_ml."""
+        """The closed-form derivatives (zltorch.fit.models.closed_form) used by fit_ml."""
         from .closed_form import gng_grad_factory
         return gng_grad_factory(model, data, agent_subject, trial_mask)
 

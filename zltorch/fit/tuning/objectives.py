@@ -11,7 +11,7 @@
   without the factor the study finds it (``min_forward = 0`` switches the factor off).
 
 :class:`CurveScorer` runs the seed blocks of one round (one batched ``run_agents`` call per block)
-and pools each set's counts over its blocks, for :func:`zltorch.fit.ask_tell.ask_score_tell`.
+and pools each set's counts over its blocks, for :func:`zltorch.studies.ask_tell.ask_score_tell`.
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .ask_tell import block_seed
-from .curves import LearningCurve, binomial_loglik, load_curve
+from zltorch.studies.ask_tell import block_seed
+
+from ..data.curves import LearningCurve, binomial_loglik, load_curve
 
 __all__ = ["Reference", "load_reference", "simulated_proportion", "fit_nll", "performance_value",
            "CurveScorer", "default_engine"]
@@ -71,7 +72,7 @@ def _read_meta(path: Path) -> dict[str, str]:
 
 
 def load_reference(path, agent: str | None = None) -> Reference:
-    """Load a reference-curve CSV (:func:`zltorch.fit.curves.load_curve`) and pick one agent
+    """Load a reference-curve CSV (:func:`zltorch.fit.data.curves.load_curve`) and pick one agent
     (``agent``; default ``zl`` if present, else the only one).  A curve with proportions only
     (no ``n``) is read as ``n = 1`` per trial, the smooth Bernoulli continuation of the binomial."""
     path = Path(path)
@@ -177,5 +178,5 @@ class CurveScorer:
 # arena and engine
 def default_engine():
     """:func:`zltorch.experiment.run_agents`, imported when first needed."""
-    from ..experiment import run_agents
+    from zltorch.experiment import run_agents
     return run_agents

@@ -16,9 +16,10 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..params import ZLParams
+from zltorch.params import ZLParams
+from zltorch.studies.storage import redact
+
 from .objectives import Reference
-from .storage import redact
 
 __all__ = ["write_outputs", "write_trials_csv"]
 
@@ -80,7 +81,7 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
                                           cfg.base_params)
             summary["table3_values"] = {d.field: getattr(table3, d.field) for d in cfg.space}
         if choice_task:
-            from .choice_task import compare_to_generating
+            from .choice_scoring import compare_to_generating
             gen = compare_to_generating(cfg, ref, values, best.value)
             if gen is not None:
                 summary["generating"] = gen
@@ -108,7 +109,7 @@ def write_outputs(study, cfg, ref: Optional[Reference], out: Path) -> dict:
                     label=f"reference {'' if choice_task else Path(ref.path).name + ' '}"
                           f"(n={int(n.max())}, 95% Wilson)")
     gng = choice_task and cfg.design.task == "gng"
-    if gng:   # the cue-major presentation layout of zltorch.fit.choice_task
+    if gng:   # the cue-major presentation layout of zltorch.fit.data.success
         per_cue = cfg.design.trials // 4
         for c in range(1, 4):
             ax.axvline(c * per_cue - 0.5, color="0.7", lw=0.8)

@@ -1,18 +1,19 @@
 """Batched Optuna study of the ZL network's Table 3 parameters (``fitting/tune.py``).
 
-One *round* asks Optuna for ``K`` trials (parameter sets, :mod:`zltorch.fit.search_space`), turns
-them into one :class:`~zltorch.params.ZLParams` whose searched fields are ``(K * R,)`` tensors
+One *round* asks Optuna for ``K`` trials (parameter sets, :mod:`zltorch.studies.search_space`),
+turns them into one :class:`~zltorch.params.ZLParams` whose searched fields are ``(K * R,)`` tensors
 (each set repeated ``R`` times), scores them all with ONE batched simulation per seed block
 ``run_agents("zl", arena, K * R, trials, moves, zl_params=..., seed=...)`` and tells Optuna the K
-values (:func:`zltorch.fit.ask_tell.ask_score_tell`).  The objectives, ``fit`` and
-``performance``, are in :mod:`zltorch.fit.objectives`; the report in :mod:`zltorch.fit.tune_report`.
+values (:func:`zltorch.studies.ask_tell.ask_score_tell`).  The objectives, ``fit`` and
+``performance``, are in :mod:`zltorch.fit.tuning.objectives`; the report in
+:mod:`zltorch.fit.tuning.report`.
 
 Pruning is *across seed blocks*: the R repetitions are split into ``seed_blocks`` blocks; after
 each block but the last the pruner (``MedianPruner`` by default: worse than the median of completed
 trials at the same step) stops the losers and the next block runs only for the survivors; a
 completed trial's value pools all its blocks.
 
-Storage and workers (:mod:`zltorch.fit.storage`): any Optuna storage URL (SQLite, PostgreSQL,
+Storage and workers (:mod:`zltorch.studies.storage`): any Optuna storage URL (SQLite, PostgreSQL,
 MySQL) or ``journal:PATH``.  Studies resume by name (``load_if_exists``).  A trial left RUNNING by
 a killed worker is marked FAIL and its parameters are enqueued again (once), so that the next round
 re-evaluates them: at once when the dead worker was on this host (its pid is recorded in the
@@ -28,27 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
-from ..arena import make_arena
-from ..params import ZLParams
-from .ask_tell import RoundStats, ask_score_tell, block_sizes
-from .choice_task import (
-    CHOICE_TASKS,
-    TASKS,
-    ChoiceDesign,
-    ChoiceTaskScorer,
-    base_value,
-    reference_design,
-)
-from .objectives import (
-    CurveScorer,
-    Reference,
-    default_engine,
-    fit_nll,
-    load_reference,
-    performance_value,
-)
-from .search_space import DEFAULT_SPACE, SearchSpace
-from .storage import (
+from zltorch.arena import make_arena
+from zltorch.params import ZLParams
+from zltorch.studies.ask_tell import RoundStats, ask_score_tell, block_sizes
+from zltorch.studies.search_space import DEFAULT_SPACE, SearchSpace
+from zltorch.studies.storage import (
     HOST,
     StorageError,
     WorkerBeat,
@@ -57,7 +42,18 @@ from .storage import (
     redact,
     worker_id,
 )
-from .tune_report import write_outputs, write_trials_csv
+
+from ..data.success import CHOICE_TASKS, TASKS, ChoiceDesign
+from .choice_scoring import ChoiceTaskScorer, base_value, reference_design
+from .objectives import (
+    CurveScorer,
+    Reference,
+    default_engine,
+    fit_nll,
+    load_reference,
+    performance_value,
+)
+from .report import write_outputs, write_trials_csv
 
 __all__ = ["TuneConfig", "TuneResult", "StorageError", "open_storage", "open_study", "run_study",
            "Reference", "load_reference", "write_outputs", "write_trials_csv", "make_arena",

@@ -1,6 +1,6 @@
 """The two paths of the ZL choice likelihood: the choice between the compiled kernel and the torch
 reference, and the torch reference's move of one trial (teacher forcing, the softmax rule on
-Y(t*)); used by zltorch.fit.likelihood (the likelihood, the fit, the simulation).
+Y(t*)); used by zltorch.fit.models.zl.likelihood (the likelihood, the fit, the simulation).
 """
 
 from __future__ import annotations
@@ -10,13 +10,14 @@ from typing import Optional
 
 import torch
 
-from ..move import MoveRandom, run_move
-from ..network import Relaxation
-from ..params import ZLParams
-from .choices import ChoiceData
+from zltorch.move import MoveRandom, run_move
+from zltorch.network import Relaxation
+from zltorch.params import ZLParams
+
+from ...data.choices import ChoiceData
 from .fused import fused_unsupported
-from .zl_rule import lapse_mix
-from .zl_space import TaskMapping
+from .rule import lapse_mix
+from .spec import TaskMapping
 
 __all__ = ["BACKENDS", "choose_backend", "choice_logprobs", "torch_trial_move"]
 

@@ -1,12 +1,12 @@
 """The relaxed ZL choice likelihood on the compiled kernel, as an ordinary differentiable tensor.
 
-:func:`fused_trial_logprobs` computes exactly what :func:`zltorch.fit.likelihood.zl_trial_logprobs`
-computes on its torch path (the reference: teacher-forced moves of ``zl_step``, the relaxation,
-and either choice rule with the lapse: softmax(Y(t*) / temperature), or ZL's own rule,
-zltorch.fit.zl_rule) in ONE call of ``zl_fit_f64``
-(``zltorch/kernels/zl_fit_body.h``) over every trial, with no Python per time step.  Its gradient
-comes from forward-mode sensitivities carried through the same loop: every state variable carries
-its derivative with respect to each parameter that requires grad (at most
+:func:`fused_trial_logprobs` computes exactly what
+:func:`zltorch.fit.models.zl.likelihood.zl_trial_logprobs` computes on its torch path (the
+reference: teacher-forced moves of ``zl_step``, the relaxation, and either choice rule with the
+lapse: softmax(Y(t*) / temperature), or ZL's own rule, zltorch.fit.models.zl.rule) in ONE call of
+``zl_fit_f64`` (``zltorch/kernels/zl_fit_body.h``) over every trial, with no Python per time step.
+Its gradient comes from forward-mode sensitivities carried through the same loop: every state
+variable carries its derivative with respect to each parameter that requires grad (at most
 ``kernels.fit.MAX_TANGENTS``), so memory does not grow with the number of trials.
 
 :class:`ZLChoiceLogProb` is the ``torch.autograd.Function``: its forward returns the (B, T)
@@ -28,12 +28,13 @@ from typing import Optional
 
 import torch
 
-from .. import kernels
-from ..kernels import fit as fit_kernel
-from ..network import Relaxation, initial_state
-from ..params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
-from .choices import ChoiceData
-from .zl_gng import network_choices, trial_aversive, us_magnitude
+from zltorch import kernels
+from zltorch.kernels import fit as fit_kernel
+from zltorch.network import Relaxation, initial_state
+from zltorch.params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
+
+from ...data.choices import ChoiceData
+from .gng import network_choices, trial_aversive, us_magnitude
 
 __all__ = ["fused_unsupported", "fused_trial_logprobs", "fused_scores", "FusedPass",
            "ZLChoiceLogProb", "fused_simulate", "task_inputs", "trial_cs"]
@@ -103,7 +104,7 @@ def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor,
                 B: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(cs (B, T, n_cs), us_if (B, T, n_r)) float64 of every trial, as the torch path builds them
     per trial (TaskMapping.cs and .us; go/no-go: |outcome| for the go and the no-go column,
-    zltorch.fit.zl_gng)."""
+    zltorch.fit.models.zl.gng)."""
     tp = params.as_tensors(B, torch.float64)
     cues = data.cues[agent_subject]
     T = cues.shape[1]
@@ -286,7 +287,7 @@ def fused_simulate(params: ZLParams, rule_param: torch.Tensor, lapse: Optional[t
     together); the US is us_if[b, t, choice].  cs (B, T, n_cs), us_if (B, T, n_r).  Returns the
     FusedPass (``choice`` the drawn choices, ``response_step`` their firing steps).  go_nogo:
     one response neuron, us_if (B, T, 2) the US of a go and of a no-go, choice -1 a no-go;
-    trial_aversive (B, T) bool: Eq. 9's US mode per trial (zltorch.fit.zl_gng)."""
+    trial_aversive (B, T) bool: Eq. 9's US mode per trial (zltorch.fit.models.zl.gng)."""
     B, T = us_if.shape[:2]
     rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     return _run(params, (), rule_param, lapse, cs, us_if, torch.zeros(B, T, dtype=torch.long),

@@ -4,7 +4,7 @@
 The paper's network has one US type per task (aversive in the obstacle study). Go/no-go has
 rewards and losses, and which one a cue can bring is the point of the task. The reading made here:
 
-* **one response neuron, the go**; ZL's own choice rule (zltorch.fit.zl_rule) with no forced
+* **one response neuron, the go**; ZL's own choice rule (zltorch.fit.models.zl.rule) with no forced
   response, so that *not firing in the CS window is the no-go* (probability S_{L+1});
 * **one CS per cue** (four) and the context CX, as in any task with cues;
 * **the US is |outcome|** (a reward and a loss are each a US of intensity 1; 0 is no US);
@@ -19,15 +19,16 @@ decay Ψ, so the network learns a no-go by weakening the go that was punished or
 its prediction neuron (Eqs. 4-7) learns from every trial.
 
 This module holds the task's view of the data (choices, US, US mode); the likelihood runs in
-zltorch.fit.likelihood / zltorch.fit.fused, the simulator is zltorch.fit.zl_model.simulate_zl_gng.
+zltorch.fit.models.zl.likelihood / zltorch.fit.models.zl.fused, the simulator is
+zltorch.fit.models.zl.model.simulate_zl_gng.
 """
 
 from __future__ import annotations
 
 import torch
 
-from .choices import ChoiceData
-from .tasks import GngDesign
+from ...data.choices import ChoiceData
+from ...data.designs import GngDesign
 
 __all__ = ["AVERSIVE_CUES", "is_gng", "network_choices", "trial_aversive", "us_magnitude"]
 

@@ -1,17 +1,17 @@
 """The ZL network as a :class:`~zltorch.fit.models.ChoiceModel`, beside rw, rw2 and gng, so that
-the same fitters (zltorch.fit.ml, the group EM of zltorch.fit.group) and recovery
-(zltorch.fit.model_recovery) serve it; and the registry of every model by name.
+the same fitters (zltorch.fit.inference.ml, the group EM of zltorch.fit.inference.em) and recovery
+(zltorch.fit.inference.recovery) serve it; and the registry of every model by name.
 
-Two ZL models, one per choice rule (zltorch.fit.likelihood):
+Two ZL models, one per choice rule (zltorch.fit.models.zl.likelihood):
 
 * ``zl``: ZL's own rule, Eq. 8's threshold crossing with Gaussian noise of sd ``choice_noise``
-  (zltorch.fit.zl_rule); any number of responses (more than two on the torch path);
+  (zltorch.fit.models.zl.rule); any number of responses (more than two on the torch path);
 * ``zl_softmax``: the softmax stand-in on Y at the decision step (``temperature``).
 
 Each fits ``default_fit(rule)`` (λ_pos, λ_neg, ψ and the rule's parameter) unless other names
 are given, with the transforms and bounds of FIT_SPACE (the one declaration). The likelihood and
-its gradient run in the compiled kernel (zltorch.fit.fused); simulation too.  Tasks: the bandit
-and the reversal task with a fixed schedule (a choice-dependent reversal criterion needs the
+its gradient run in the compiled kernel (zltorch.fit.models.zl.fused); simulation too.  Tasks: the
+bandit and the reversal task with a fixed schedule (a choice-dependent reversal criterion needs the
 choices trial by trial, which the one-call simulator does not give).
 """
 
@@ -21,8 +21,11 @@ from typing import Mapping, Optional, Sequence
 
 import torch
 
-from .choices import ChoiceData, choice_data_from_tensors
+from ...data.choices import ChoiceData, choice_data_from_tensors
+from ...data.designs import BanditDesign, GngDesign, ReversalDesign
+from ..delta_rule import MODELS, ChoiceModel
 from .fused import fused_simulate, fused_unsupported, trial_cs
+from .gng import trial_aversive, us_magnitude
 from .likelihood import (
     DEFAULT_RELAX,
     FIT_SPACE,
@@ -33,11 +36,8 @@ from .likelihood import (
     zl_params_from_values,
     zl_trial_logprobs,
 )
-from .models import MODELS, ChoiceModel
-from .tasks import BanditDesign, GngDesign, ReversalDesign
-from .zl_gng import trial_aversive, us_magnitude
-from .zl_newton import score_fgh
-from .zl_space import check_names
+from .scores import score_fgh
+from .spec import check_names
 
 __all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table",
            "simulate_zl_gng"]
@@ -58,9 +58,9 @@ class ZLModel(ChoiceModel):
 
     @staticmethod
     def grad_fn_factory(model, data: ChoiceData, agent_subject, trial_mask=None):
-        """The grad_fn of :func:`zltorch.fit.ml.fit_ml` from the kernel's per-trial scores:
-        θ -> (ll, dll/dθ), and ``hessian(θ) -> (ll, g, H)`` with H = -Σ_t s_t s_tᵀ (BHHH; one
-        pass, negative semi-definite everywhere, so a MAP Hessian with the prior's precision
+        """The grad_fn of :func:`zltorch.fit.inference.ml.fit_ml` from the kernel's per-trial
+        scores: θ -> (ll, dll/dθ), and ``hessian(θ) -> (ll, g, H)`` with H = -Σ_t s_t s_tᵀ (BHHH;
+        one pass, negative semi-definite everywhere, so a MAP Hessian with the prior's precision
         added is positive definite: the Laplace step of the group EM stays defined on the
         piecewise-smooth ZL likelihood, where central differences of the gradient are not).
         None where the kernel cannot run (fit_ml then takes autograd through the torch path)."""

@@ -44,9 +44,9 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ..move import MoveRandom, _torch_move
-from ..network import StepRandom, ZLState, zl_step
-from ..params import ZLParams
+from zltorch.move import MoveRandom, _torch_move
+from zltorch.network import StepRandom, ZLState, zl_step
+from zltorch.params import ZLParams
 
 __all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_terms_k", "zl_rule_move", "zl_rule_draw",
            "lapse_mix"]

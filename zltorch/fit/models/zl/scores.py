@@ -1,13 +1,13 @@
 """Damped Gauss-Newton (BHHH) fitting of ZL on the per-trial scores of the compiled kernel.
 
 One kernel pass returns every trial's log-probability and its score s_t = d log p_t / dθ
-(forward-mode tangents, :func:`zltorch.fit.fused.fused_scores`). The outer product of
+(forward-mode tangents, :func:`zltorch.fit.models.zl.fused.fused_scores`). The outer product of
 the scores, H = Σ_t s_t s_tᵀ (Berndt, Hall, Hall & Hausman 1974), estimates the information
 matrix of a subject's likelihood from that same pass, so a Levenberg-Marquardt step
 θ ← θ + (H + shift·I)⁻¹ Σ_t s_t costs one pass, where Adam needs one pass for a much smaller
-step. :func:`zltorch.fit.newton.newton_minimize` runs the steps: each (mask, start, subject) accepts
-or rejects its own step, adapts its own damping and leaves the batch when it has converged, so
-late iterations only run the agents still moving.
+step. :func:`zltorch.fit.inference.newton.newton_minimize` runs the steps: each (mask, start,
+subject) accepts or rejects its own step, adapts its own damping and leaves the batch when it has
+converged, so late iterations only run the agents still moving.
 
 Why not the exact Hessian: central differences of the fused gradient cost 2k more passes per
 iteration (k = 4: nine passes for one step), and the ZL likelihood is only piecewise smooth (the
@@ -21,9 +21,9 @@ from typing import Optional, Sequence
 
 import torch
 
-from .choices import ChoiceData
+from ...data.choices import ChoiceData
 from .fused import fused_scores
-from .zl_space import CHOICE_RULES, theta_to_values, zl_params_from_values
+from .spec import CHOICE_RULES, theta_to_values, zl_params_from_values
 
 __all__ = ["score_fgh"]
 

@@ -1,10 +1,11 @@
 """Simulation of the relaxed ZL network on a bandit (with a reversal schedule or not), with the
-choice rule the fit uses: the softmax stand-in or ZL's own rule (zltorch.fit.likelihood).
+choice rule the fit uses: the softmax stand-in or ZL's own rule (zltorch.fit.models.zl.likelihood).
 
-The moves run in the compiled kernel (one call for every trial, zltorch.fit.fused.fused_simulate)
-or, where it cannot run, in torch: the same numbers for the softmax rule; for ZL's own rule with
-more than two responses (which the kernel does not compute) the torch path draws the firing step
-and the response from the rule's probabilities (zltorch.fit.zl_rule.zl_rule_draw).
+The moves run in the compiled kernel (one call for every trial,
+zltorch.fit.models.zl.fused.fused_simulate) or, where it cannot run, in torch: the same numbers for
+the softmax rule; for ZL's own rule with more than two responses (which the kernel does not compute)
+the torch path draws the firing step and the response from the rule's probabilities
+(zltorch.fit.models.zl.rule.zl_rule_draw).
 """
 
 from __future__ import annotations
@@ -13,12 +14,13 @@ from typing import Optional
 
 import torch
 
-from ..network import Relaxation, initial_state
-from ..params import ZLParams
+from zltorch.network import Relaxation, initial_state
+from zltorch.params import ZLParams
+
+from .backend import choice_logprobs, choose_backend, torch_trial_move
 from .fused import fused_simulate, trial_cs
-from .zl_backend import choice_logprobs, choose_backend, torch_trial_move
-from .zl_rule import zl_rule_draw
-from .zl_space import (
+from .rule import zl_rule_draw
+from .spec import (
     DEFAULT_RELAX,
     FIT_SPACE,
     FITTING_BASE,
@@ -47,12 +49,12 @@ def simulate_zl_bandit(values: dict, reward_probs=(0.7, 0.3), n_trials: int = 10
     temperature) with the lapse, by the inverse CDF of a uniform; the move goes on with that
     choice executed and its outcome's US. The draws are made trial by trial (outcomes, then the
     uniform) from ``generator``; the moves run in the compiled kernel (one call for every trial,
-    zltorch.fit.fused.fused_simulate) or, with backend="torch" or where it cannot run, in torch
-    (the same numbers). With ``choice_rule="zl"`` the firing step is drawn with the response
+    zltorch.fit.models.zl.fused.fused_simulate) or, with backend="torch" or where it cannot run, in
+    torch (the same numbers). With ``choice_rule="zl"`` the firing step is drawn with the response
     (Eq. 8 with Gaussian noise of sd ``choice_noise``; in the kernel for two responses, by
-    :func:`~zltorch.fit.zl_rule.zl_rule_draw` in torch for more). Returns ChoiceData (subjects
-    "sim0"...), with ``return_steps`` also the (B, n_trials) firing steps."""
-    from .choices import choice_data_from_tensors
+    :func:`~zltorch.fit.models.zl.rule.zl_rule_draw` in torch for more). Returns ChoiceData
+    (subjects "sim0"...), with ``return_steps`` also the (B, n_trials) firing steps."""
+    from ...data.choices import choice_data_from_tensors
 
     B = next(iter(values.values())).shape[0]
     vals = {k: torch.as_tensor(v, dtype=dtype).expand(B) for k, v in values.items()}

@@ -1,7 +1,7 @@
 """The relaxed ZL choice model's declarations: the fitted parameters and their transforms, the
 relaxation, the base parameters and the task mapping (docs/fitting.md, "Fitting choice data by
-gradient"); used by the likelihood (zltorch.fit.likelihood, which re-exports every name) and the
-fused kernel's wrapper (zltorch.fit.fused).
+gradient"); used by the likelihood (zltorch.fit.models.zl.likelihood, which re-exports every name)
+and the fused kernel's wrapper (zltorch.fit.models.zl.fused).
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ from typing import Optional, Sequence
 
 import torch
 
-from ..network import Relaxation
-from ..params import RANGES, ZLParams
-from .search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
+from zltorch.network import Relaxation
+from zltorch.params import RANGES, ZLParams
+from zltorch.studies.search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
@@ -27,8 +27,8 @@ __all__ = [
 # The declared parameter space
 # ------------------------------------------------------------------------------------------------
 #: The fittable parameters: every ZL parameter with a ``fit`` row in the table
-#: (zltorch.params.PARAMS, derived in zltorch.fit.search_space.FIT_DIMENSIONS, the same bounds as
-#: Optuna's default space) and the two of the choice rule.  Ψ is fitted as log(1 - ψ).
+#: (zltorch.params.PARAMS, derived in zltorch.studies.search_space.FIT_DIMENSIONS, the same bounds
+#: as Optuna's default space) and the two of the choice rule.  Ψ is fitted as log(1 - ψ).
 FIT_SPACE: dict[str, FitParam] = {
     **FIT_DIMENSIONS,
     "temperature": FitParam("temperature", 0.01, 10.0, True, default=0.3, sample_low=0.05,
@@ -41,8 +41,8 @@ FIT_SPACE: dict[str, FitParam] = {
                       doc="lapse rate: probability of a uniformly random choice"),
 }
 
-#: The choice rules (zltorch.fit.likelihood) and the parameter each one adds: the softmax
-#: stand-in on Y(t*), or ZL's own rule (Eq. 8 with Gaussian noise, zltorch.fit.zl_rule).
+#: The choice rules (zltorch.fit.models.zl.likelihood) and the parameter each one adds: the softmax
+#: stand-in on Y(t*), or ZL's own rule (Eq. 8 with Gaussian noise, zltorch.fit.models.zl.rule).
 CHOICE_RULES: dict[str, str] = {"softmax": "temperature", "zl": "choice_noise"}
 _RULE_PARAMS = set(CHOICE_RULES.values()) | {"lapse"}
 for _p in FIT_SPACE.values():  # legality against the network's declared ranges
@@ -63,7 +63,7 @@ CHOICE_TASK_FIT: tuple[str, ...] = ("lambda_pos", "lambda_neg", "psi", "omega", 
 CHOICE_TASK_SPACE = SearchSpace((FIT_SPACE[n] for n in CHOICE_TASK_FIT),
                                 extra=("temperature", "lapse"))
 #: The same for go/no-go, whose network scores its choices by ZL's own rule (the no-go is not
-#: firing): the noise sd in place of the temperature (zltorch.fit.zl_gng).
+#: firing): the noise sd in place of the temperature (zltorch.fit.models.zl.gng).
 GNG_TASK_SPACE = SearchSpace((FIT_SPACE[n] for n in CHOICE_TASK_FIT[:-1] + ("choice_noise",)),
                              extra=("choice_noise", "lapse"))
 
