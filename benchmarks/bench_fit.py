@@ -16,7 +16,7 @@ Sections:
    transforms) at B = 20 and B = 200 agents (each subject played by B/20 agents with different
    parameters): passes per second of the fused path and of torch autograd, and their ratio
    (target: >= 100x at B = 200).  Both on --threads threads (default 1).
-2. the whole Rescorla-Wagner fit of the data (fit_rw, default starts; target <= 1 s).
+2. the whole Rescorla-Wagner fit of the data (fit_ml of the model rw, 10 starts; target <= 1 s).
 3. the ZL fits (fit_zl, all trials, both choice rules): Adam (5 starts x 150 iterations, the
    fit_choices default before Gauss-Newton) against damped Gauss-Newton on the per-trial scores
    (10 starts, <= 100 iterations, fit_choices' default now): total log-likelihood and seconds
@@ -48,8 +48,9 @@ sys.path.insert(0, str(ROOT))
 from zltorch import cli  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
 from zltorch.fit.data.choices import load_choices  # noqa: E402
-from zltorch.fit.inference.rw import fit_rw  # noqa: E402
+from zltorch.fit.inference.ml import fit_ml  # noqa: E402
 from zltorch.fit.inference.zl_fit import fit_zl  # noqa: E402
+from zltorch.fit.models import RW  # noqa: E402
 from zltorch.fit.models.zl.likelihood import (  # noqa: E402
     DEFAULT_FIT,
     theta_to_values,
@@ -153,8 +154,8 @@ def main(argv=None) -> int:
         print(f"{B:>6} {1 / t_f:>15.1f} {1 / t_t:>15.3f} {t_t / t_f:>7.0f}x "
               f"{float((lp_f - lp_t).abs().max()):>12.1e} {rel:>14.1e}")
 
-    print("\n2. Rescorla-Wagner fit (fit_rw, default starts)")
-    t_rw = _best(lambda: fit_rw(data), args.repeat)
+    print("\n2. Rescorla-Wagner fit (fit_ml of the model rw, 10 starts)")
+    t_rw = _best(lambda: fit_ml(RW(), data, n_starts=10), args.repeat)
     print(f"   {t_rw:.3f} s (target <= 1 s)")
 
     if not args.skip_optimizers:

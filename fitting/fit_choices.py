@@ -322,9 +322,9 @@ def _design(data, args):
 def _run(args: Args) -> int:
     import torch
 
+    from zltorch.fit.data.splits import split_trials
     from zltorch.fit.inference.ml import format_hessian_flags
     from zltorch.fit.inference.ppc import posterior_predictive
-    from zltorch.fit.inference.rw import split_trials
 
     torch.set_num_threads(args.threads)
     data = _load(args)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "avoid.py"
 FILES = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png", "fig6_route_q32.png",
@@ -54,8 +56,7 @@ def test_quick_writes_every_file(tmp_path):
 
 
 def test_same_seed_same_csv(tmp_path):
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
     common = ["--reps", "2", "--trials", "3", "--moves", "12", "--agents", "zl,q4", "--no-progress",
               "--backend", "torch", "--seed", "7", "--n-perm", "200"]
     assert avoid.main(common + ["--out", str(tmp_path / "a")]) == 0
@@ -73,8 +74,7 @@ def test_same_seed_same_csv(tmp_path):
     (["--layout", "no-such-layout"], "cannot build"),
 ])
 def test_bad_input_exits_2(argv, needle, tmp_path, capsys):
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
     with pytest.raises(SystemExit) as err:
         avoid.main(argv + ["--out", str(tmp_path / "x")])
     assert err.value.code == 2
@@ -127,8 +127,7 @@ def test_tuned_agents_are_labelled_and_recorded(tmp_path):
 def test_defaults_file_reproduces_the_untuned_agent(tmp_path):
     """A file holding exactly Table 3, run as the only ZL agent, gives zl's per-trial numbers (the
     same batch, the same random draws; beside other ZL agents the batch, and the draws, differ)."""
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
     f = _paramfile(tmp_path, "zl_defaults.json")
     common = ["--quick", "--no-progress", "--n-perm", "200", "--seed", "5"]
     assert avoid.main(common + ["--agents", "zl_tuned", "--zl-params", str(f),
@@ -141,8 +140,7 @@ def test_defaults_file_reproduces_the_untuned_agent(tmp_path):
 
 
 def test_toml_file_of_two_fields(tmp_path):
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
     f = tmp_path / "mine.toml"
     f.write_text("mu = 0.3\nw_max = 3.0\n")
     out = tmp_path / "t"
@@ -208,8 +206,7 @@ def test_bad_paramfile_exits_2_naming_file_and_field(tmp_path, case, needle):
     (["--agents", "zl", "--zl-params", "x.json"], "names none of its agents"),
 ])
 def test_tuned_agent_without_its_file_exits_2(argv, needle, tmp_path, capsys):
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
     with pytest.raises(SystemExit) as err:
         avoid.main(argv + ["--out", str(tmp_path / "x")])
     assert err.value.code == 2
@@ -265,8 +262,7 @@ def test_ctrl_c_exits_130_with_one_line_and_no_finished_looking_folder(tmp_path,
 def test_interrupt_while_writing_leaves_no_per_trial_csv(tmp_path, monkeypatch, capsys, existed):
     """Interrupted after per_trial.csv is written but before the figures and summary.json: the
     CSV is not left in --out on its own."""
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
@@ -287,8 +283,7 @@ def test_interrupt_while_writing_leaves_no_per_trial_csv(tmp_path, monkeypatch, 
 
 def test_parse_args_creates_nothing(tmp_path, monkeypatch):
     """Issue 10 item 5 (for avoid.py): parse_args checks, main creates the folder and the arena."""
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import avoid
+    avoid = load_script("experiments/avoid.py")
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(avoid, "make_arena", lambda args: pytest.fail("parse_args built the arena"))
     args = avoid.parse_args(["--quick", "--out", str(tmp_path / "a" / "b")])

@@ -4,7 +4,6 @@ bad input."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import torch
 
 pytest.importorskip("optuna")
 
+from conftest import load_script  # noqa: E402
 from zltorch.fit.data.choices import choice_data_from_tensors, load_choices  # noqa: E402
 from zltorch.fit.data.curves import load_curve  # noqa: E402
 from zltorch.fit.data.success import (  # noqa: E402
@@ -30,10 +30,7 @@ ARENA_REF = ROOT / "fitting" / "references" / "zl_table3_paper_r20_t40_m12_seed0
 
 
 def _main(script):
-    spec = importlib.util.spec_from_file_location(f"cli_{script}", ROOT / "fitting" / script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "fitting" / script)
 
 
 def _simulate(tmp_path, *extra, name="ref.csv"):

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "dqn_baseline.py"
 CSV_COLUMNS = ["agent", "trial", "reps", "p_no_collision", "ci_low", "ci_high",
@@ -47,8 +49,8 @@ def test_missing_sb3_names_the_extra(tmp_path):
     (["--net-arch", "32,x"], "--net-arch"),
 ])
 def test_bad_input_exits_2(tmp_path, capsys, bad, message):
-    sys.path.insert(0, str(SCRIPT.parent))
-    import dqn_baseline  # in-process: parse_args is what the script runs first, and creates nothing
+    # in-process: parse_args is what the script runs first, and creates nothing
+    dqn_baseline = load_script(SCRIPT)
     with pytest.raises(SystemExit) as exc:
         dqn_baseline.main([*TINY, "--out", str(tmp_path / "x"), *bad])
     assert exc.value.code == 2

@@ -3,13 +3,12 @@
 zltorch.fit.data.designs.write_choices."""
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
 
+from conftest import load_script
 from zltorch.fit.data.designs import BanditDesign, GngDesign, write_choices
 from zltorch.fit.models import GNG, RW
 
@@ -19,11 +18,7 @@ KEYS = ("loglik", "aic", "bic", "heldout_loglik", "seconds", "k")
 
 
 def _mod():
-    spec = importlib.util.spec_from_file_location(
-        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("fitting/fit_choices.py")
 
 
 def _run(argv):

@@ -18,7 +18,6 @@ from zltorch.fit.inference.recovery import (
     parameter_recovery,
     verdict,
 )
-from zltorch.fit.inference.rw import fit_rw
 from zltorch.fit.models import RW, RW2
 
 
@@ -113,8 +112,8 @@ def test_hessian_not_positive_definite_is_flagged():
     assert ("at a bound" in msg) == flag.at_bound
     assert math.isnan(float(fit.se_theta[1, 0])) and math.isfinite(float(fit.se_theta[0, 0]))
     # a parameter at its bound is reported as such
-    fl = fit_rw(d, n_starts=2)
-    assert [f.subject for f in fl["flags"]] == ["flat"]
+    fl = fit_ml(RW(), d, n_starts=2)
+    assert [f.subject for f in fl.flags] == ["flat"]
 
 
 def test_recovery_drivers_are_generic():
@@ -137,7 +136,7 @@ def test_recovery_drivers_are_generic():
 def test_real_bandit_rw_loglik_as_before():
     """The hBayesDM bandit: total RW log-likelihood -1251.9 (the value before the rewrite)."""
     d = load_choices(BANDIT)
-    fit = fit_rw(d, n_starts=10, seed=0)
-    assert float(fit["loglik"].sum()) >= -1251.9 - 0.1
+    fit = fit_ml(RW(), d, n_starts=10, seed=0)
+    assert float(fit.loglik.sum()) >= -1251.9 - 0.1
     em = fit_em(RW(), d, n_samples=200, max_iter=15)
     assert em.mean.shape == (2,) and math.isfinite(em.ibic)

@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from conftest import load_script
 from zltorch.fit.data.choices import choice_data_from_tensors
 from zltorch.fit.inference.zl_fit import fit_zl
 from zltorch.fit.models.zl.likelihood import (
@@ -224,12 +225,7 @@ def test_loss_aversive_mapping_runs():
 
 # --- the command ---------------------------------------------------------------------------------
 def _run_cli(argv, capsys):
-    import importlib.util
-    from pathlib import Path
-    spec = importlib.util.spec_from_file_location(
-        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("fitting/fit_choices.py")
     try:      # argparse's errors exit; an input found bad later is main's return value
         code = mod.main(argv)
     except SystemExit as e:
@@ -280,13 +276,7 @@ def test_cli_n_responses(tmp_path, capsys):
 
 
 def _run_main(argv):
-    import importlib.util
-    from pathlib import Path
-    spec = importlib.util.spec_from_file_location(
-        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main(argv)
+    return load_script("fitting/fit_choices.py").main(argv)
 
 
 def test_cli_bad_options(tmp_path, capsys):

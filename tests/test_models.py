@@ -9,7 +9,6 @@ import torch
 from zltorch.fit.data.choices import choice_data_from_tensors
 from zltorch.fit.data.designs import GngDesign, ReversalDesign
 from zltorch.fit.inference.ml import autograd_grad_fn, fit_ml, hessian_from_grad
-from zltorch.fit.inference.rw import rw_loglik
 from zltorch.fit.models import GNG, MODELS, RW, get_model
 from zltorch.fit.models.closed_form import fast_grad_factory, gng_grad_factory
 
@@ -73,12 +72,6 @@ def test_rw_family_trial_logp_matches_scalar_loop(name):
                       d.cues[s, :n].tolist(), d.outcomes[s, :n].tolist(), 3, 2)
         assert lp[s, :n].tolist() == pytest.approx(ref, abs=1e-12)
         assert (lp[s, n:] == 0).all()
-
-
-def test_rw_model_is_rw_loglik():
-    d = _data("bandit", S=4, T=40, n_cues=3, seed=3)
-    a, b = torch.rand(4, dtype=torch.float64), 5 * torch.rand(4, dtype=torch.float64)
-    assert torch.allclose(RW().loglik({"alpha": a, "beta": b}, d), rw_loglik(a, b, d), atol=1e-12)
 
 
 def test_gng_trial_logp_matches_scalar_loop():

@@ -1,13 +1,12 @@
 """Parameter recovery (zltorch/fit/inference/zl_recovery.py, fitting/recover.py): sampling,
 correlation, a tiny end-to-end run, the command's errors."""
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 import torch
 
+from conftest import load_script
 from zltorch.fit.inference.zl_recovery import (
     identification,
     pearson_r,
@@ -57,10 +56,7 @@ def test_tiny_recovery_runs_and_is_reproducible():
 
 
 def _cli(argv, capsys):
-    spec = importlib.util.spec_from_file_location(
-        "recover", Path(__file__).parents[1] / "fitting" / "recover.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("fitting/recover.py")
     with pytest.raises(SystemExit) as e:
         mod.main(argv)
     return e.value.code, capsys.readouterr().err

@@ -29,6 +29,7 @@ import torch
 optuna = pytest.importorskip("optuna")
 from optuna.trial import TrialState  # noqa: E402
 
+from conftest import load_script  # noqa: E402
 from zltorch.fit.tuning import study as os_mod  # noqa: E402
 from zltorch.fit.tuning.study import (  # noqa: E402
     Reference,
@@ -349,11 +350,7 @@ def _tune(*args, timeout=240, **kw):
 
 
 def _tune_main():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("tune_cli", TUNE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+    return load_script(TUNE).main
 
 
 def test_help(capsys):
@@ -562,15 +559,11 @@ def test_two_workers_share_one_postgres_server(tmp_path, postgres_url):
 # ------------------------------------------------------------------------------------------------
 # the shipped reference curve: honest provenance, and regenerable by the command in its header
 def test_shipped_reference_is_labelled_simulated_and_regenerates(tmp_path, capsys):
-    import importlib.util
     text = REFERENCE.read_text()
     assert "NOT data from Gutnisky & Zanutto" in text and "# seed: 0" in text
     cmd = next(ln for ln in text.splitlines() if ln.startswith("# command:"))
     argv = cmd.split("make_reference.py", 1)[1].split()
-    spec = importlib.util.spec_from_file_location(
-        "make_reference", ROOT / "fitting" / "make_reference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("fitting/make_reference.py")
     assert mod.main(argv + ["--out", str(tmp_path / "again.csv")]) == 0
     def strip(t):
         return [ln for ln in t.splitlines() if not ln.startswith("#")]

@@ -20,7 +20,9 @@ __all__ = ["MOVED", "AliasFinder", "install", "resolve"]
 
 #: old module (under zltorch.fit) -> its new module(s); a split module lists each part, the
 #: first holding the old docstring.  (``zltorch.fit.models`` is a package now that re-exports
-#: every public name of the old module, so it needs no alias.)
+#: every public name of the old module, so it needs no alias.)  zltorch.fit.rw keeps only
+#: split_trials: its fitting API (rw_loglik, fit_rw, heldout_loglik, simulate_rw) was removed in
+#: 0.2 for the model ``rw`` of the registry (CHANGELOG.md).
 MOVED: dict[str, tuple[str, ...]] = {
     "choices": ("zltorch.fit.data.choices",),
     "tasks": ("zltorch.fit.data.designs",),
@@ -42,7 +44,7 @@ MOVED: dict[str, tuple[str, ...]] = {
     "ppc": ("zltorch.fit.inference.ppc",),
     "model_recovery": ("zltorch.fit.inference.recovery",),
     "recovery": ("zltorch.fit.inference.zl_recovery",),
-    "rw": ("zltorch.fit.inference.rw",),
+    "rw": ("zltorch.fit.data.splits",),   # split_trials; the rest of rw's API is gone
     "objectives": ("zltorch.fit.tuning.objectives",),
     "optuna_study": ("zltorch.fit.tuning.study",),
     "tune_report": ("zltorch.fit.tuning.report",),

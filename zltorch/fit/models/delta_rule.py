@@ -21,7 +21,7 @@ trial loop in Python. Any other model (the ZL network) plugs in by subclassing a
 Models (sources and equations in docs/group_fitting.md):
 
 * ``rw`` (:class:`RW`): Rescorla-Wagner + softmax, Q per (cue, response), alpha, beta; the same
-  numbers as :func:`zltorch.fit.inference.rw.rw_loglik` (hBayesDM bandit2arm_delta). Applies to
+  numbers as zltorch 0.1's ``rw_loglik`` (hBayesDM bandit2arm_delta). Applies to
   every task: on gng it is a per-cue Q-learner over go / no-go with no bias terms (a baseline for
   gng).
 * ``rw2`` (:class:`RW2`): RW with a learning rate for wins (outcome > 0) and one for the rest
@@ -189,7 +189,7 @@ class RW(ChoiceModel):
     """Rescorla-Wagner + softmax (docs/group_fitting.md, Eqs. RW1-RW2; hBayesDM bandit2arm_delta).
 
     P(a_t = j) = softmax_j(beta Q_t(c_t, .)); Q_{t+1}(c_t, a_t) = Q_t + alpha (o_t - Q_t(c_t, a_t)),
-    Q_0 = 0. The same numbers as zltorch.fit.inference.rw.rw_loglik."""
+    Q_0 = 0. The same numbers as zltorch 0.1's rw_loglik."""
 
     name = "rw"
     dims = {
