@@ -50,7 +50,7 @@ from zltorch.kernels import fused_available, kernel_info, set_kernel_options  # 
 from zltorch.move import (  # noqa: E402
     MoveRandom,  # noqa: E402
     _fused_move as run_move_fused,
-    _torch_move as run_move_torch,
+    torch_move as run_move_torch,
 )
 
 N_CS, N_R = 4, 3
@@ -297,7 +297,7 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
         ("experiment/moves.py", "simulate"): "whole loop (simulate)",
         ("controllers.py", "act"): "controller.act (CS coding, us_if, move)",
         ("move.py", "draw_move_random"): "  of which: draw_move_random",
-        ("move.py", "_run_move"): "  of which: ZL move (_run_move)",
+        ("move.py", "run_move_unchecked"): "  of which: ZL move (run_move_unchecked)",
         ("move.py", "_fused_move"): "    of which: C call + glue (_fused_move)",
         ("controllers.py", "learn"): "controller.learn",
         ("controllers.py", "new_trial"): "controller.new_trial",

@@ -121,8 +121,8 @@ def search_round(n_sets: int, reps: int, trials: int, moves: int, seed: int) -> 
     rng = random.Random(seed)
     cands = [Candidate(f"c{i}", "zl", params_from_values("zl", sample(ZL_SPACE, rng)))
              for i in range(n_sets)]
-    from zltorch.search.evaluate import _option_key, _run_options
-    n_groups = len({_option_key(_run_options(c.params)) for c in cands})
+    from zltorch.search.evaluate import option_key, run_options
+    n_groups = len({option_key(run_options(c.params)) for c in cands})
     t0 = time.perf_counter()
     rec, _, n_loop, _, _ = evaluate(cands, reps, trials, moves, RaycastArena(), seed=seed)
     wall = time.perf_counter() - t0

@@ -158,3 +158,35 @@ def test_no_import_circle_between_modules():
         if v not in index:
             visit(v)
     assert not comps, f"import circles: {comps}"
+
+
+def _package(module: str, path: Path | None = None) -> str:
+    """The package a module belongs to (a package's __init__ is its own)."""
+    if path is not None and path.name == "__init__.py":
+        return module
+    if _is_module(module) and (ROOT.parent.joinpath(*module.split(".")) / "__init__.py").is_file():
+        return module
+    return module.rsplit(".", 1)[0]
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(ROOT.parent)))
+def test_no_private_name_crosses_a_package(path):
+    """A name with a leading underscore is its package's own: another package may not import it
+    (it would depend on what the owner may change without notice)."""
+    me = _package(_module_name(path), path)
+    mod = _module_name(path)
+    pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
+    bad = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            base = pkg.split(".")[:len(pkg.split(".")) - (node.level - 1)]
+            target = ".".join(base + ([node.module] if node.module else []))
+        else:
+            target = node.module or ""
+        if not target.startswith("zltorch") or _package(target) == me:
+            continue
+        bad += [f"line {node.lineno}: {a.name} from {target}" for a in node.names
+                if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not bad, f"{path.relative_to(ROOT.parent)} imports private names: " + "; ".join(bad)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from . import kernels
-from .move import _header, _packed_params, _use_fused
+from .move import kernel_int_args, packed_params, use_fused
 
 __all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "GroupRun", "act_groups",
            "LoopCtx", "arena_supported", "QLoopGroup"]
@@ -180,7 +180,7 @@ class ZLLoopGroup:
             raise RuntimeError("ZLLoopGroup: word count mismatch with the kernel")
         self.response = e(B, dtype=torch.long)
         self.outs = (e(B, dtype=torch.long), e(B, dtype=torch.bool))    # response_step, us
-        self.params_table = _packed_params(p, B, f32)
+        self.params_table = packed_params(p, B, f32)
         self.table = ctrl._table.to(f32).contiguous()
         self.row_off = None if ctrl._row_off is None else ctrl._row_off.contiguous()
         self.scale = ctrl._scale.to(f32).contiguous()
@@ -192,7 +192,7 @@ class ZLLoopGroup:
                cs, usif, noise, pick, rm, rr)
         outs = (st.t_cs, st.t_us, st.t_r, st.vx, st.w, st.r_active, st.r_left, self.response,
                 self.outs[0], self.outs[1])
-        self.args = _GroupArray(*_header(p, B, n_cs, n_r, True),
+        self.args = _GroupArray(*kernel_int_args(p, B, n_cs, n_r, True),
                                 *[t.data_ptr() for t in ins], *[t.data_ptr() for t in outs], 0,
                                 self.row0, int(p.noise_dist == "gaussian"),
                                 int(p.random_response_trials), self.table.data_ptr(),
@@ -212,7 +212,7 @@ def _no_grad_ok(ctrl, state) -> bool:
             and state.n_responses == 3 and state.n_cs <= kernels.MAX_CS and ctrl.backend != "torch"
             and not state.w.requires_grad and not state.vx.requires_grad
             and not (torch.is_grad_enabled() and ctrl._params_grad)   # never drop a gradient
-            and _use_fused(ctrl.backend, state, ctrl.params, params_grad=ctrl._params_grad))
+            and use_fused(ctrl.backend, state, ctrl.params, params_grad=ctrl._params_grad))
 
 
 class GroupRun:

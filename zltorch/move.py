@@ -22,8 +22,8 @@ All random numbers of a move are drawn up front (:class:`MoveRandom`), so that t
 and the fused kernel (``zltorch.kernels``) can be fed the same ones and compared exactly.
 
 This module owns the choice of backend and the fallback: :func:`run_move` is the one public,
-checked entry point; :func:`_run_move` the internal one without input checks (for a caller that
-made ``cs``, ``us_if`` and the draws itself with the right shapes: the experiment's ZL
+checked entry point; :func:`run_move_unchecked` the internal one without input checks (for a caller
+that made ``cs``, ``us_if`` and the draws itself with the right shapes: the experiment's ZL
 controller, once per move).  The kernel (``zltorch.kernels``) only takes and returns arrays; the
 packing of the parameters (rows ``zltorch.params.KERNEL_PARAMS``) and the ZLState are made here.
 """
@@ -133,11 +133,11 @@ def run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Te
     if rand is None:
         rand = draw_move_random(params, B, n_r, random_prob, generator, state.t_us.dtype)
     _check_inputs(params, state, cs, us_if, rand)
-    return _run_move(params, state, cs, us_if, rand, aversive, backend, record=record,
+    return run_move_unchecked(params, state, cs, us_if, rand, aversive, backend, record=record,
                      relax=relax)
 
 
-def _run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
+def run_move_unchecked(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
               rand: MoveRandom, aversive: bool, backend: str, params_grad: Optional[bool] = None,
               record: bool = False, relax: Optional[Relaxation] = None) -> MoveResult:
     """:func:`run_move` without its input checks, for a caller that built ``cs``, ``us_if`` and
@@ -147,9 +147,9 @@ def _run_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.T
         raise ValueError(
             "run_move(backend='fused'): parameters or state require grad, and the fused kernel "
             "gives no gradients; use backend='torch' (or 'auto'), or run under torch.no_grad()")
-    if _use_fused(backend, state, params, record, relax, params_grad):
+    if use_fused(backend, state, params, record, relax, params_grad):
         return _fused_move(params, state, cs, us_if, rand, aversive)
-    return _torch_move(params, state, cs, us_if, rand, aversive=aversive, record=record,
+    return torch_move(params, state, cs, us_if, rand, aversive=aversive, record=record,
                        relax=relax)
 
 
@@ -164,7 +164,7 @@ def _needs_grad(state: ZLState, params: ZLParams, params_grad: Optional[bool] = 
         or (params.needs_grad() if params_grad is None else params_grad))
 
 
-def _use_fused(backend: str, state: ZLState, params: ZLParams, record: bool = False,
+def use_fused(backend: str, state: ZLState, params: ZLParams, record: bool = False,
                relax: Optional[Relaxation] = None, params_grad: Optional[bool] = None) -> bool:
     """The choice of path: "fused" always (the kernel falls back to torch where it cannot run),
     "torch" never, "auto" unless gradients, recordings or a Relaxation need the torch loop.
@@ -178,7 +178,7 @@ def _use_fused(backend: str, state: ZLState, params: ZLParams, record: bool = Fa
             and not record and relax is None)
 
 
-def _torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
+def torch_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
                 rand: MoveRandom, aversive: bool = True, record: bool = False,
                 relax: Optional[Relaxation] = None,
                 fire_at: Optional[torch.Tensor] = None,
@@ -261,7 +261,7 @@ def _tensor_versions(params: ZLParams) -> tuple:
                  if isinstance(v := getattr(params, name), torch.Tensor))
 
 
-def _packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor:
+def packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor:
     """(len(KERNEL_PARAMS), B) contiguous table of the per-agent parameters, from
     ``params.as_tensors(B, dtype)``; cached while the (frozen) ZLParams object lives and its
     tensors are not modified in place (their version counters are checked)."""
@@ -274,7 +274,7 @@ def _packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor
     if B != 1 and params.batch_size() is None:
         # Scalar parameters: every column is the same, so a new batch size (the experiment
         # drops finished agents every few hundred moves) only widens the one-agent table.
-        table = _packed_params(params, 1, dtype).expand(-1, B).contiguous()
+        table = packed_params(params, 1, dtype).expand(-1, B).contiguous()
     else:
         tp = params.as_tensors(B, dtype)
         table = torch.stack([getattr(tp, name).detach().to(dtype)
@@ -287,7 +287,7 @@ def _packed_params(params: ZLParams, B: int, dtype: torch.dtype) -> torch.Tensor
     return table
 
 
-def _header(params: ZLParams, B: int, n_cs: int, n_r: int, aversive: bool) -> tuple:
+def kernel_int_args(params: ZLParams, B: int, n_cs: int, n_r: int, aversive: bool) -> tuple:
     """The integer fields of the kernel's arguments, in order."""
     return kernels.int_args(B, n_cs, n_r, params.move_steps, params.cs_steps,
                             params.response_steps, params.us_steps, params.explore_noise_step,
@@ -314,11 +314,11 @@ def _c(t: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
 def _fused_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor,
                 rand: MoveRandom, aversive: bool = True) -> MoveResult:
     """One move for B agents in one call of the compiled kernel, exactly the semantics of
-    :func:`_torch_move` (``record=False``); no gradients flow.  No shape checks (dtypes and
+    :func:`torch_move` (``record=False``); no gradients flow.  No shape checks (dtypes and
     layouts are converted where they differ).  The pure-torch path where the kernel is
     unavailable, for other dtypes or devices, or beyond MAX_CS CSs / MAX_R responses."""
     if not _fused_ok(state):
-        return _torch_move(params, state, cs, us_if, rand, aversive=aversive)
+        return torch_move(params, state, cs, us_if, rand, aversive=aversive)
     dt = state.t_us.dtype
     B, n_cs, n_r = state.batch_size, state.n_cs, state.n_responses
     long, f = torch.long, dt
@@ -329,13 +329,13 @@ def _fused_move(params: ZLParams, state: ZLState, cs: torch.Tensor, us_if: torch
     response, response_step = empty(B, dtype=long), empty(B, dtype=long)
     us = empty(B, dtype=torch.bool)
     # converted inputs (copies only where dtype or layout differ), held until the call returns
-    ins = (_packed_params(params, B, dt), _c(state.t_cs, f), _c(state.t_us, f),
+    ins = (packed_params(params, B, dt), _c(state.t_cs, f), _c(state.t_us, f),
            _c(state.t_r, f), _c(state.vx, f), _c(state.w, f), _c(state.r_active, long),
            _c(state.r_left, long), _c(cs, f), _c(us_if, f), _c(rand.noise, f),
            _c(rand.pick, long), _c(rand.random_move, torch.bool),
            _c(rand.random_response, long))
     outs = (t_cs, t_us, t_r, vx, w, r_active, r_left, response, response_step, us)
-    kernels.move(_header(params, B, n_cs, n_r, aversive), ins, outs, dt == torch.float64)
+    kernels.move(kernel_int_args(params, B, n_cs, n_r, aversive), ins, outs, dt == torch.float64)
     new = ZLState(t_cs=t_cs, t_us=t_us, t_r=t_r, vx=vx, w=w, r_active=r_active, r_left=r_left)
     return MoveResult(response=response, response_step=response_step, us=us, state=new,
                       p=None, y=None)

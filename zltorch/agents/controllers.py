@@ -36,7 +36,7 @@ from typing import Any, Optional
 import torch
 
 from ..arena.freepath import FREE_PATH_TABLE
-from ..move import BACKENDS, _run_move, draw_move_random
+from ..move import BACKENDS, draw_move_random, run_move_unchecked
 from ..network import ZLState, initial_state as zl_initial_state
 from ..params import ZLParams
 from . import qlearning as ql
@@ -172,7 +172,7 @@ class ZLController:
         # cs, us_if and the draws are made here with the right shapes.
         rand = draw_move_random(self.params, cstate.batch_size, cstate.n_responses, p, generator,
                                 cstate.t_us.dtype)
-        res = _run_move(self.params, cstate, self.cs(sensors), us_if, rand, True,
+        res = run_move_unchecked(self.params, cstate, self.cs(sensors), us_if, rand, True,
                         self.backend, self._params_grad)
         return res.response, res.state
 

@@ -18,7 +18,7 @@ import torch
 
 from ..agents.controllers import sensor_codes
 from ..arena import ARENAS
-from ..experiment import COVER_SIDE, _cover_cell, _cover_index
+from ..experiment import COVER_SIDE, cover_cell, cover_index
 
 OBSERVATIONS = ("freepath", "raw", "sensors")
 
@@ -67,12 +67,12 @@ class ArenaEpisodes:
         self.generator = generator
         self.state = arena.reset(self.n, generator=generator)
         self.sensors = arena.sense(self.state)
-        self._cell = _cover_cell(arena, self.state)
+        self._cell = cover_cell(arena, self.state)
         self._visited = torch.zeros(self.n, COVER_SIDE * COVER_SIDE, dtype=torch.bool)
         self._mark()
 
     def _mark(self) -> None:
-        self._visited.scatter_(1, _cover_index(self.state, self._cell)[:, None], True)
+        self._visited.scatter_(1, cover_index(self.state, self._cell)[:, None], True)
 
     def reset(self, where: np.ndarray | None = None) -> None:
         """Every episode (``where`` None) or the masked ones back to the start (§4.3)."""

@@ -48,12 +48,13 @@ from .moves import simulate
 from .protocols import Arena, Controller
 
 # used by zltorch.envs.core (the gymnasium env counts coverage cells as the experiment does)
-from .records import COVER_SIDE, Records, _cover_cell as _cover_cell, _cover_index as _cover_index
+from .records import COVER_SIDE, Records, cover_cell, cover_index
 from .report import per_trial_rows, spin_check, travelled, write_rows_csv
 from .routes import Route, _pick_routes
 
 __all__ = [
-    "COVER_SIDE", "PAPER_AGENTS", "PRESETS", "AgentSpec", "Arena", "Controller",
+    "COVER_SIDE", "PAPER_AGENTS", "PRESETS", "AgentSpec", "Arena", "Controller", "cover_cell",
+    "cover_index",
     "ExperimentConfig", "ExperimentResult", "Records", "Route", "per_trial_rows", "run_agents",
     "run_experiment", "simulate", "spin_check", "travelled", "write_rows_csv",
 ]

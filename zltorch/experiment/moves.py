@@ -29,7 +29,7 @@ from .compiled import (
     zl_plan,
 )
 from .protocols import Arena, Controller, check_collaborators
-from .records import COVER_SIDE, Records, _cover_cell, _cover_index
+from .records import COVER_SIDE, Records, cover_cell, cover_index
 from .routes import RouteRecorder
 
 
@@ -78,8 +78,8 @@ def simulate(arena: Arena, groups: list[tuple[Controller, int]], trials: int, mo
     # Ended trials, written into `rec` once after the loop (Records.write_ended).
     ended: list[torch.Tensor] = []
     ended_cells: list[torch.Tensor] = []
-    cell = _cover_cell(arena)
-    start_cell = _cover_index(astate, cell)                                 # (B,)
+    cell = cover_cell(arena)
+    start_cell = cover_index(astate, cell)                                 # (B,)
     visited = torch.zeros(B, COVER_SIDE * COVER_SIDE, dtype=torch.bool)
     visited[torch.arange(B), start_cell] = True
     start_visited = visited.clone()              # each row's visited cells at a trial start
@@ -228,7 +228,7 @@ def _loop_moves(*, arena, T, M, generator, compact, ctrls, sizes, cstates, gid, 
             k += 1
         else:
             k += active
-        visited.scatter_(1, _cover_index(new_state, cell)[:, None], True)
+        visited.scatter_(1, cover_index(new_state, cell)[:, None], True)
         end = collided | (k >= M)                                           # (Bc,) trial over
         if n_active != Bc:
             end &= active

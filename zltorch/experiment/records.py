@@ -68,13 +68,13 @@ class Records:
 _COVER_STRIDE = torch.tensor([[COVER_SIDE], [1]])    # (cx, cy) -> cx * COVER_SIDE + cy
 
 
-def _cover_index(state, cell: float) -> torch.Tensor:
+def cover_index(state, cell: float) -> torch.Tensor:
     """(B,) coverage cell of each robot centre (``cell`` cm or grid cells per coverage cell)."""
     # x and y in one (2, B) tensor: half the small ops of doing them one at a time (hot loop)
     c = torch.div(torch.stack([state.x, state.y]).double(), cell, rounding_mode="floor")
     return (c.long().clamp_(0, COVER_SIDE - 1) * _COVER_STRIDE).sum(0)
 
 
-def _cover_cell(arena, state=None) -> float:
+def cover_cell(arena, state=None) -> float:
     """The side of one coverage cell in ``arena``'s units (its declared ``cover_cell``)."""
     return float(arena.cover_cell)

@@ -47,8 +47,8 @@ from .table import (
     Fit,
     Param,
     Search,
-    _describe_range,
     _in_range,
+    describe_range,
     from_scale,
     kernel_header,
     to_scale,
@@ -81,11 +81,11 @@ def _check_number(name: str, value: Any, sizes: set[int]) -> None:
             idx = int(torch.nonzero(bad.reshape(-1))[0])
             raise ValueError(
                 f"ZLParams.{name}: value {value.detach().reshape(-1)[idx].item()!r} (agent "
-                f"{idx}) is outside the valid range {_describe_range(name)}")
+                f"{idx}) is outside the valid range {describe_range(name)}")
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
         if not math.isfinite(value) or not bool(_in_range(value, name)):
             raise ValueError(f"ZLParams.{name}: value {value!r} is outside the valid range "
-                             f"{_describe_range(name)}")
+                             f"{describe_range(name)}")
     else:
         raise ValueError(f"ZLParams.{name}: {value!r} of type {type(value).__name__}; "
                          f"expected a number or a tensor of shape (B,)")

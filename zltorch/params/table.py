@@ -238,7 +238,7 @@ def from_scale(scale: str, z):
 COMPLEMENT = "1-"
 
 
-def _describe_range(name: str) -> str:
+def describe_range(name: str) -> str:
     lo, hi, lo_in, hi_in = RANGES[name]
     return f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
 

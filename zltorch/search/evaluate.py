@@ -14,7 +14,7 @@ This module holds the two pieces the search and its validation share:
   ``noise_dist`` as categorical dimensions) and :data:`Q_SPACE` (discount, learning-rate
   schedule, ε and its duration, initial values).
 
-``w_bound = "none"`` runs as ``"clip"`` at ±1e30 (:func:`_run_options`): the clip is then the
+``w_bound = "none"`` runs as ``"clip"`` at ±1e30 (:func:`run_options`): the clip is then the
 identity for every finite weight, so both give the same numbers (tests/test_search.py checks it),
 and a batch needs one controller fewer.
 """
@@ -115,12 +115,12 @@ class Candidate:
                              f"{want.__name__}, got {type(self.params).__name__}")
 
 
-def _run_options(p: ZLParams) -> ZLParams:
+def run_options(p: ZLParams) -> ZLParams:
     """The parameters as run: ``w_bound="none"`` as a clip at ±UNBOUNDED_W (same numbers)."""
     return p.replace(w_bound="clip", w_max=UNBOUNDED_W) if p.w_bound == "none" else p
 
 
-def _option_key(p: ZLParams) -> tuple:
+def option_key(p: ZLParams) -> tuple:
     return tuple((name, getattr(p, name)) for name in OPTION_FIELDS)
 
 
@@ -150,12 +150,12 @@ def evaluate(candidates: Sequence[Candidate], reps: int, trials: int, moves: int
     q_members: list[Candidate] = []
     for c in candidates:
         if FAMILY[c.kind] == "zl":
-            zl_groups.setdefault(_option_key(_run_options(c.params)), []).append(c)
+            zl_groups.setdefault(option_key(run_options(c.params)), []).append(c)
         else:
             q_members.append(c)
     groups, order = [], []
     for members in zl_groups.values():
-        params = _stack_repeated([_run_options(c.params) for c in members], reps, NUMERIC_FIELDS)
+        params = _stack_repeated([run_options(c.params) for c in members], reps, NUMERIC_FIELDS)
         is_raw = torch.tensor([c.kind == "zl_raw" for c in members for _ in range(reps)])
         groups.append((ZLController(params, is_raw, backend=backend), len(members) * reps))
         order += members

@@ -20,7 +20,7 @@ from ..params import (
     NUMERIC_FIELDS,
     RANGES,
     Param,
-    _describe_range,
+    describe_range,
     from_scale,
     to_scale,
 )
@@ -143,7 +143,7 @@ class Dimension:
                 shown = f"{self.name}={b:g} gives {self.field}={v:g}" if self.complement else \
                     f"{self.name}={b:g}"
                 raise ValueError(f"search space: {shown} is outside the valid range of "
-                                 f"{self.field} {_describe_range(self.field)} "
+                                 f"{self.field} {describe_range(self.field)} "
                                  "(zltorch.params.RANGES)")
 
     def describe(self) -> str:

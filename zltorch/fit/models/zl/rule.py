@@ -44,7 +44,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from zltorch.move import MoveRandom, _torch_move
+from zltorch.move import MoveRandom, torch_move
 from zltorch.network import StepRandom, ZLState, zl_step
 from zltorch.params import ZLParams
 
@@ -190,7 +190,7 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
                            pick=torch.zeros(params.move_steps, B, dtype=torch.long),
                            random_move=torch.ones(B, dtype=torch.bool),
                            random_response=choice.clamp(min=0))
-    res = _torch_move(params, state, cs, us_if, rand_move, aversive=aversive, relax=relax,
+    res = torch_move(params, state, cs, us_if, rand_move, aversive=aversive, relax=relax,
                       fire_at=fire_at, us_no_response=us.to(dt) if go_nogo else None)
     return log_p, fire_at, res.state
 
@@ -229,7 +229,7 @@ def zl_rule_draw(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, arm_us:
     rand_move = MoveRandom(noise=torch.zeros(params.move_steps, B, n_r, dtype=dt),
                            pick=torch.zeros(params.move_steps, B, dtype=torch.long),
                            random_move=torch.ones(B, dtype=torch.bool), random_response=choice)
-    res = _torch_move(params, state, cs, arm_us.to(dt), rand_move, aversive=aversive,
+    res = torch_move(params, state, cs, arm_us.to(dt), rand_move, aversive=aversive,
                       relax=relax, fire_at=step)
     return choice, step, res.state
 
