@@ -19,6 +19,7 @@ from zltorch.fit.models.zl.likelihood import (
     zl_trial_logprobs,
 )
 from zltorch.fit.models.zl.scores import score_fgh
+from zltorch.fit.models.zl.spec import ZLChoiceSpec
 from zltorch.kernels.fit import fit_available
 
 pytestmark = pytest.mark.skipif(not fit_available(), reason="the compiled kernel is not available")
@@ -45,8 +46,8 @@ def test_score_fgh_is_the_gradient_and_the_bhhh_matrix(rule):
     mask[:, T // 2:] = False        # a training mask: the state runs on, the terms stop
     theta = torch.randn(S, len(names), generator=torch.Generator().manual_seed(1),
                         dtype=torch.float64)
-    fgh = score_fgh(data, names, agents, mask.to(torch.float64), base=FITTING_BASE,
-                    mapping=TaskMapping(), relax=DEFAULT_RELAX, choice_rule=rule)
+    spec = ZLChoiceSpec(names, FITTING_BASE, TaskMapping(), DEFAULT_RELAX, rule)
+    fgh = score_fgh(data, spec, agents, mask.to(torch.float64))
     rows = torch.tensor([2, 0, 3])
     f, g, H = fgh(theta[rows], rows)
 

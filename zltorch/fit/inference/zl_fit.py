@@ -25,10 +25,10 @@ from ..models.zl.spec import (
     FIT_SPACE,
     FITTING_BASE,
     TaskMapping,
+    ZLChoiceSpec,
     check_names,
     default_fit,
     theta_to_values,
-    zl_params_from_values,
 )
 from .newton import newton_minimize
 
@@ -115,29 +115,24 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     agent_subject = torch.arange(S).repeat(M * K)
     agent_mask = torch.stack(masks)[:, None].expand(M, K, S, T).reshape(B, T).to(dtype)
     t0 = time.time()
-    run = dict(names=names, agent_subject=agent_subject, agent_mask=agent_mask, base=base,
-               mapping=mapping, relax=relax, choice_rule=choice_rule, firing_steps=firing_steps)
+    run = _Run(ZLChoiceSpec(names, base, mapping, relax, choice_rule), agent_subject,
+               agent_mask, firing_steps, dtype, backend, progress)
     if optimizer == "newton":
         if backend == "torch":
             raise ValueError("optimizer='newton' needs the compiled kernel's per-trial scores; "
                              "backend='torch' goes with optimizer='adam'")
-        params0, rp0, lapse0 = zl_params_from_values(theta_to_values(theta0, names), base,
-                                                     choice_rule)
+        params0, rp0, lapse0 = run.spec.network(theta_to_values(theta0, names))
         why = fused_unsupported(params0, data, mapping, relax, (rp0, lapse0), choice_rule)
         if why is not None:
             raise ValueError(f"optimizer='newton' needs the compiled kernel, which cannot run "
                              f"here ({why}); use optimizer='adam'")
-        best_theta, history = _newton(data, theta0, iters, progress, **run)
+        best_theta, history = _newton(data, theta0, run, iters)
         iters_done = len(history)
     else:
-        best_theta, history = _adam(data, theta0, iters, lr, progress, dtype, backend, **run)
+        best_theta, history = _adam(data, theta0, run, iters, lr)
         iters_done = iters
     with torch.no_grad():   # the trial terms at the fitted θ (held-out scores)
-        params, rule_param, lapse = zl_params_from_values(theta_to_values(best_theta, names),
-                                                          base, choice_rule)
-        best_lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
-                                    mapping=mapping, relax=relax, dtype=dtype, backend=backend,
-                                    choice_rule=choice_rule, firing_steps=firing_steps)
+        best_lp = run.trial_logprobs(data, best_theta)
         best_ll = (best_lp * agent_mask).sum(dim=1)
     seconds = time.time() - t0
 
@@ -160,26 +155,43 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     return fits
 
 
-def _adam(data, theta0, iters, lr, progress, dtype, backend, *, names, agent_subject,
-          agent_mask, base, mapping, relax, choice_rule, firing_steps):
+@dataclass(frozen=True)
+class _Run:
+    """What both optimisers of one fit_zl call share: the model, which subject and trials each
+    agent b of the batch plays, and how the likelihood is computed."""
+
+    spec: ZLChoiceSpec
+    agent_subject: torch.Tensor     # (B,) long
+    agent_mask: torch.Tensor        # (B, T) float: the trials whose terms are summed
+    firing_steps: Optional[torch.Tensor]
+    dtype: torch.dtype
+    backend: str
+    progress: bool
+
+    def trial_logprobs(self, data: ChoiceData, theta: torch.Tensor) -> torch.Tensor:
+        """(B, T) log choice probabilities at θ (B, k)."""
+        spec = self.spec
+        params, rule_param, lapse = spec.network(theta_to_values(theta, spec.names))
+        return zl_trial_logprobs(params, rule_param, data, self.agent_subject, lapse=lapse,
+                                 mapping=spec.mapping, relax=spec.relax, dtype=self.dtype,
+                                 backend=self.backend, choice_rule=spec.choice_rule,
+                                 firing_steps=self.firing_steps)
+
+
+def _adam(data, theta0, run: _Run, iters, lr):
     """Adam on the summed negative log-likelihood; the best θ seen per agent (the likelihood
     is piecewise smooth, so the last iterate is not always the best)."""
     B = theta0.shape[0]
     theta = theta0.clone().requires_grad_(True)
     opt = torch.optim.Adam([theta], lr=lr)
-    best_ll = torch.full((B,), -math.inf, dtype=dtype)
+    best_ll = torch.full((B,), -math.inf, dtype=run.dtype)
     best_theta = theta0.clone()
     history = []
-    bar = _bar(progress, iters + 1, B, "Adam")
+    bar = _bar(run.progress, iters + 1, B, "Adam")
     for it in range(iters + 1):
         last = it == iters
         with torch.set_grad_enabled(not last):
-            values = theta_to_values(theta, names)
-            params, rule_param, lapse = zl_params_from_values(values, base, choice_rule)
-            lp = zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
-                                   mapping=mapping, relax=relax, dtype=dtype, backend=backend,
-                                   choice_rule=choice_rule, firing_steps=firing_steps)
-            ll = (lp * agent_mask).sum(dim=1)
+            ll = (run.trial_logprobs(data, theta) * run.agent_mask).sum(dim=1)
         with torch.no_grad():
             better = ll.detach() > best_ll
             best_ll = torch.where(better, ll.detach(), best_ll)
@@ -197,13 +209,11 @@ def _adam(data, theta0, iters, lr, progress, dtype, backend, *, names, agent_sub
     return best_theta, history
 
 
-def _newton(data, theta0, iters, progress, *, names, agent_subject, agent_mask, base, mapping,
-            relax, choice_rule, firing_steps):
+def _newton(data, theta0, run: _Run, iters):
     """Damped Gauss-Newton (BHHH) from the kernel's per-trial scores (zltorch.fit.models.zl.scores);
     history: the summed log-likelihood after each iteration."""
-    fgh = score_fgh(data, names, agent_subject, agent_mask, base=base, mapping=mapping,
-                    relax=relax, choice_rule=choice_rule, firing_steps=firing_steps)
-    bar = _bar(progress, iters, theta0.shape[0], "Gauss-Newton")
+    fgh = score_fgh(data, run.spec, run.agent_subject, run.agent_mask, run.firing_steps)
+    bar = _bar(run.progress, iters, theta0.shape[0], "Gauss-Newton")
     history = []
 
     def on_iter(it, f, n_active):

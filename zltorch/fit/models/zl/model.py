@@ -37,7 +37,7 @@ from .likelihood import (
     zl_trial_logprobs,
 )
 from .scores import score_fgh
-from .spec import check_names
+from .spec import ZLChoiceSpec, check_names
 
 __all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table",
            "simulate_zl_gng"]
@@ -118,9 +118,8 @@ class _ScoreGradFn:
                  trial_mask: Optional[torch.Tensor]):
         mask = data.mask if trial_mask is None else data.mask & trial_mask.bool()
         self.B = agent_subject.shape[0]
-        self.fgh = score_fgh(data, model.names, agent_subject,
-                             mask[agent_subject].to(torch.float64), base=model.base,
-                             mapping=model.mapping, relax=DEFAULT_RELAX, choice_rule=model.rule)
+        spec = ZLChoiceSpec(model.names, model.base, model.mapping, DEFAULT_RELAX, model.rule)
+        self.fgh = score_fgh(data, spec, agent_subject, mask[agent_subject].to(torch.float64))
 
     def hessian(self, theta: torch.Tensor):
         f, g, H = self.fgh(theta, torch.arange(self.B))

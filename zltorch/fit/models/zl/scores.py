@@ -17,25 +17,24 @@ BHHH is positive semi-definite everywhere and LM's damping takes care of the res
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional
 
 import torch
 
 from ...data.choices import ChoiceData
 from .fused import fused_scores
-from .spec import CHOICE_RULES, theta_to_values, zl_params_from_values
+from .spec import CHOICE_RULES, ZLChoiceSpec, theta_to_values
 
 __all__ = ["score_fgh"]
 
 
-def score_fgh(data: ChoiceData, names: Sequence[str], agent_subject: torch.Tensor,
-              agent_mask: torch.Tensor, *, base, mapping, relax, choice_rule: str,
-              firing_steps: Optional[torch.Tensor] = None):
+def score_fgh(data: ChoiceData, spec: ZLChoiceSpec, agent_subject: torch.Tensor,
+              agent_mask: torch.Tensor, firing_steps: Optional[torch.Tensor] = None):
     """``fgh(theta (n, k), rows (n,)) -> (f, g, H)`` for ``newton_minimize``: the negative
     log-likelihood f (n,) of agents ``rows`` (agent b plays subject ``agent_subject[b]`` on the
     trials of ``agent_mask[b]``), its gradient g (n, k) in θ and the BHHH matrix H (n, k, k),
-    all from one kernel pass."""
-    names = tuple(names)
+    all from one kernel pass, for the model ``spec``."""
+    names, choice_rule = spec.names, spec.choice_rule
     # the network's parameters carry kernel tangents; the rule's parameter and the lapse are the
     # score's columns K and K + 1
     net = tuple(n for n in names if n not in CHOICE_RULES.values() and n != "lapse")
@@ -48,10 +47,9 @@ def score_fgh(data: ChoiceData, names: Sequence[str], agent_subject: torch.Tenso
         values = theta_to_values(th, names)
         # every value is a function of its own θ only: one backward gives the diagonal Jacobian
         (dv,) = torch.autograd.grad(sum(v.sum() for v in values.values()), th)
-        params, rule_param, lapse = zl_params_from_values(
-            {n: v.detach() for n, v in values.items()}, base, choice_rule)
+        params, rule_param, lapse = spec.network({n: v.detach() for n, v in values.items()})
         res = fused_scores(params, rule_param, data, agent_subject[rows], lapse=lapse,
-                           mapping=mapping, relax=relax, names=net, rule=choice_rule,
+                           mapping=spec.mapping, relax=spec.relax, names=net, rule=choice_rule,
                            firing_steps=firing_steps)
         mask = agent_mask[rows].to(torch.float64)
         score = res.score[:, :, cols] * dv[:, None, :] * mask[:, :, None]     # (n, T, k)

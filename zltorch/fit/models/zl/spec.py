@@ -20,7 +20,7 @@ __all__ = [
     "OUTCOME_US", "CHOICE_RULES", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "GNG_TASK_SPACE",
     "default_fit",
     "rule_param", "parse_fit_names", "check_names", "theta_to_values", "values_to_theta",
-    "zl_params_from_values",
+    "zl_params_from_values", "ZLChoiceSpec",
 ]
 
 # ------------------------------------------------------------------------------------------------
@@ -181,3 +181,24 @@ def zl_params_from_values(values: dict, base: ZLParams = FITTING_BASE, rule: str
     (B,) (the temperature, or the ZL rule's noise sd), lapse or None)."""
     net = {k: v for k, v in values.items() if k not in _RULE_PARAMS}
     return base.replace(**net), values[rule_param(rule)], values.get("lapse")
+
+
+@dataclass(frozen=True)
+class ZLChoiceSpec:
+    """One ZL choice model, handed down whole instead of its settings one by one: the fitted
+    parameters (``names``, the choice rule's own among them), the base parameters they change,
+    the task mapping, the relaxation of Eq. 9 and the choice rule ("softmax" or "zl")."""
+
+    names: tuple[str, ...]
+    base: ZLParams = FITTING_BASE
+    mapping: TaskMapping = TaskMapping()
+    relax: Optional[Relaxation] = DEFAULT_RELAX
+    choice_rule: str = "softmax"
+
+    def __post_init__(self):
+        object.__setattr__(self, "names", check_names(self.names, self.choice_rule))
+
+    def network(self, values: dict):
+        """(ZLParams, rule parameter, lapse) at ``values`` {name: (B,)} (zl_params_from_values)."""
+        return zl_params_from_values(values, self.base, self.choice_rule)
+
