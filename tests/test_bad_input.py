@@ -233,7 +233,7 @@ SETTINGS = settings(max_examples=150, deadline=None,
 def test_choice_loader_never_tracebacks_nor_loads_nonsense(tmp_path, raw):
     import torch
 
-    from zltorch.fit.choices import ChoiceFormatError, load_choices
+    from zltorch.fit.data.choices import ChoiceFormatError, load_choices
     path = tmp_path / "c.txt"
     path.write_bytes(raw)
     try:
@@ -253,7 +253,7 @@ def test_choice_loader_never_tracebacks_nor_loads_nonsense(tmp_path, raw):
 def test_curve_loader_never_tracebacks_nor_loads_nonsense(tmp_path, raw):
     import numpy as np
 
-    from zltorch.fit.curves import CurveFormatError, load_curve
+    from zltorch.fit.data.curves import CurveFormatError, load_curve
     path = tmp_path / "r.csv"
     path.write_bytes(raw)
     try:

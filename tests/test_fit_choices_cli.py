@@ -1,16 +1,16 @@
 """fitting/fit_choices.py: every model, --hierarchical, the posterior predictive check, bad inputs
-(issue 12 items 6 and 8). Small simulated data written with zltorch.fit.tasks.write_choices."""
+(issue 12 items 6 and 8). Small simulated data written with
+zltorch.fit.data.designs.write_choices."""
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
 
+from conftest import load_script
+from zltorch.fit.data.designs import BanditDesign, GngDesign, write_choices
 from zltorch.fit.models import GNG, RW
-from zltorch.fit.tasks import BanditDesign, GngDesign, write_choices
 
 FILES = ("fit_choices.csv", "models.csv", "fit_choices.json", "comparison.png", "ppc.png",
          "ppc.csv")
@@ -18,11 +18,7 @@ KEYS = ("loglik", "aic", "bic", "heldout_loglik", "seconds", "k")
 
 
 def _mod():
-    spec = importlib.util.spec_from_file_location(
-        "fit_choices", Path(__file__).parents[1] / "fitting" / "fit_choices.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("fitting/fit_choices.py")
 
 
 def _run(argv):
@@ -161,8 +157,8 @@ def test_interrupt_exits_130_and_writes_nothing(bandit_file, tmp_path, capsys, m
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    import zltorch.fit.ppc
-    monkeypatch.setattr(zltorch.fit.ppc, "posterior_predictive", boom)   # after the fits
+    import zltorch.fit.inference.ppc
+    monkeypatch.setattr(zltorch.fit.inference.ppc, "posterior_predictive", boom)   # after the fits
     out = tmp_path / "o"
     assert mod.main([str(bandit_file), "--quick", "--no-progress", "--models", "rw",
                      "--out", str(out)]) == 130

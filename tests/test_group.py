@@ -1,4 +1,5 @@
-"""Empirical-Bayes EM (zltorch.fit.group), Hessian flags, standard errors, recovery drivers."""
+"""Empirical-Bayes EM (zltorch.fit.inference.em), Hessian flags, standard errors, recovery
+drivers."""
 
 import math
 
@@ -6,10 +7,11 @@ import pytest
 import torch
 
 from example_data import BANDIT, needs_bandit
-from zltorch.fit.choices import choice_data_from_tensors, load_choices
-from zltorch.fit.group import fit_em, laplace_log_evidence, sampled_log_evidence
-from zltorch.fit.ml import fit_ml, format_hessian_flags
-from zltorch.fit.model_recovery import (
+from zltorch.fit.data.choices import choice_data_from_tensors, load_choices
+from zltorch.fit.data.designs import ReversalDesign
+from zltorch.fit.inference.em import fit_em, laplace_log_evidence, sampled_log_evidence
+from zltorch.fit.inference.ml import fit_ml, format_hessian_flags
+from zltorch.fit.inference.recovery import (
     format_confusion,
     format_recovery,
     model_recovery,
@@ -17,8 +19,6 @@ from zltorch.fit.model_recovery import (
     verdict,
 )
 from zltorch.fit.models import RW, RW2
-from zltorch.fit.rw import fit_rw
-from zltorch.fit.tasks import ReversalDesign
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +112,8 @@ def test_hessian_not_positive_definite_is_flagged():
     assert ("at a bound" in msg) == flag.at_bound
     assert math.isnan(float(fit.se_theta[1, 0])) and math.isfinite(float(fit.se_theta[0, 0]))
     # a parameter at its bound is reported as such
-    fl = fit_rw(d, n_starts=2)
-    assert [f.subject for f in fl["flags"]] == ["flat"]
+    fl = fit_ml(RW(), d, n_starts=2)
+    assert [f.subject for f in fl.flags] == ["flat"]
 
 
 def test_recovery_drivers_are_generic():
@@ -136,7 +136,7 @@ def test_recovery_drivers_are_generic():
 def test_real_bandit_rw_loglik_as_before():
     """The hBayesDM bandit: total RW log-likelihood -1251.9 (the value before the rewrite)."""
     d = load_choices(BANDIT)
-    fit = fit_rw(d, n_starts=10, seed=0)
-    assert float(fit["loglik"].sum()) >= -1251.9 - 0.1
+    fit = fit_ml(RW(), d, n_starts=10, seed=0)
+    assert float(fit.loglik.sum()) >= -1251.9 - 0.1
     em = fit_em(RW(), d, n_samples=200, max_iter=15)
     assert em.mean.shape == (2,) and math.isfinite(em.ibic)

@@ -5,7 +5,7 @@ import math
 
 import torch
 
-from zltorch.fit.caveats.heldout import (
+from zltorch.fit.inference.caveats import (
     MIN_TRIAL_P,
     bound_names,
     decisive_trial,

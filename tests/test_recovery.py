@@ -1,15 +1,19 @@
-"""Parameter recovery (zltorch/fit/recovery.py, fitting/recover.py): sampling, correlation,
-a tiny end-to-end run, the command's errors."""
+"""Parameter recovery (zltorch/fit/inference/zl_recovery.py, fitting/recover.py): sampling,
+correlation, a tiny end-to-end run, the command's errors."""
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 import torch
 
-from zltorch.fit.likelihood import FIT_SPACE
-from zltorch.fit.recovery import identification, pearson_r, run_recovery, sample_true_values
+from conftest import load_script
+from zltorch.fit.inference.zl_recovery import (
+    identification,
+    pearson_r,
+    run_recovery,
+    sample_true_values,
+)
+from zltorch.fit.models.zl.likelihood import FIT_SPACE
 
 
 def test_sample_inside_boxes_and_reproducible():
@@ -52,10 +56,7 @@ def test_tiny_recovery_runs_and_is_reproducible():
 
 
 def _cli(argv, capsys):
-    spec = importlib.util.spec_from_file_location(
-        "recover", Path(__file__).parents[1] / "fitting" / "recover.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("fitting/recover.py")
     with pytest.raises(SystemExit) as e:
         mod.main(argv)
     return e.value.code, capsys.readouterr().err

@@ -29,8 +29,9 @@ import torch
 optuna = pytest.importorskip("optuna")
 from optuna.trial import TrialState  # noqa: E402
 
-from zltorch.fit import optuna_study as os_mod, storage as storage_mod  # noqa: E402
-from zltorch.fit.optuna_study import (  # noqa: E402
+from conftest import load_script  # noqa: E402
+from zltorch.fit.tuning import study as os_mod  # noqa: E402
+from zltorch.fit.tuning.study import (  # noqa: E402
     Reference,
     StorageError,
     TuneConfig,
@@ -40,7 +41,9 @@ from zltorch.fit.optuna_study import (  # noqa: E402
     run_study,
     write_outputs,
 )
-from zltorch.fit.search_space import (  # noqa: E402
+from zltorch.params import ZLParams  # noqa: E402
+from zltorch.studies import storage as storage_mod  # noqa: E402
+from zltorch.studies.search_space import (  # noqa: E402
     DEFAULT_SPACE,
     Dimension,
     SearchSpace,
@@ -48,7 +51,6 @@ from zltorch.fit.search_space import (  # noqa: E402
     load_space_file,
     parse_param_override,
 )
-from zltorch.params import ZLParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TUNE = ROOT / "fitting" / "tune.py"
@@ -306,7 +308,7 @@ def test_worker_beat_writes_a_liveness_record(tmp_path):
 
 
 def test_ask_score_tell_tells_every_trial_even_on_ctrl_c():
-    from zltorch.fit.ask_tell import ask_score_tell
+    from zltorch.studies.ask_tell import ask_score_tell
     studies = [optuna.create_study(), optuna.create_study()]
     seen = []
 
@@ -348,11 +350,7 @@ def _tune(*args, timeout=240, **kw):
 
 
 def _tune_main():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("tune_cli", TUNE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+    return load_script(TUNE).main
 
 
 def test_help(capsys):
@@ -561,15 +559,11 @@ def test_two_workers_share_one_postgres_server(tmp_path, postgres_url):
 # ------------------------------------------------------------------------------------------------
 # the shipped reference curve: honest provenance, and regenerable by the command in its header
 def test_shipped_reference_is_labelled_simulated_and_regenerates(tmp_path, capsys):
-    import importlib.util
     text = REFERENCE.read_text()
     assert "NOT data from Gutnisky & Zanutto" in text and "# seed: 0" in text
     cmd = next(ln for ln in text.splitlines() if ln.startswith("# command:"))
     argv = cmd.split("make_reference.py", 1)[1].split()
-    spec = importlib.util.spec_from_file_location(
-        "make_reference", ROOT / "fitting" / "make_reference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("fitting/make_reference.py")
     assert mod.main(argv + ["--out", str(tmp_path / "again.csv")]) == 0
     def strip(t):
         return [ln for ln in t.splitlines() if not ln.startswith("#")]

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from zltorch.fit.curves import load_curve
-from zltorch.fit.optuna_study import load_reference
+from zltorch.fit.data.curves import load_curve
+from zltorch.fit.tuning.study import load_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 
