@@ -18,3 +18,13 @@ needs_bandit = pytest.mark.skipif(
     not BANDIT.exists(),
     reason=f"hBayesDM example data not found at {BANDIT} (set ZLTORCH_HBAYESDM_DIR to the folder "
            f"holding bandit2arm_exampleData.txt)")
+
+#: HDDM's example of the probabilistic selection task with response times (``rlddm_data.csv``
+#: from ``hddm/examples`` of the HDDM repository, BSD): from ``ZLTORCH_HDDM_DIR``, else from
+#: ``../shared/data/hddm`` beside the checkout.
+HDDM_DIR = Path(os.environ.get("ZLTORCH_HDDM_DIR")
+                or Path(__file__).resolve().parents[2] / "shared" / "data" / "hddm")
+RLDDM = HDDM_DIR / "rlddm_data.csv"
+needs_rlddm = pytest.mark.skipif(
+    not RLDDM.exists(),
+    reason=f"HDDM's rlddm_data.csv not found at {RLDDM} (set ZLTORCH_HDDM_DIR to its folder)")

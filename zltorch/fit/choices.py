@@ -28,6 +28,12 @@ response (n_responses = 2, n_cues = 4), and ``outcome`` is 1, 0 or -1; ``success
 ``congruentOutcome`` are optional and not used. A subject with fewer than ``min_trials`` trials is
 an error (default :data:`MIN_TRIALS`: 10 for reversal and gng, 1 for bandit, as before).
 
+**Response times** (``ChoiceData.rt``; docs/fitting_data.md, "Response times"): an ``rt``
+column in our format (seconds) is read with any task; the probabilistic selection task
+(``"pst"``) is read from HDDM's ``subj_idx response cond rt ...`` files and hBayesDM's pstRT
+files, and hBayesDM's choiceRT files (``subjID choice RT``) as task ``"choicert"``, by
+:mod:`zltorch.fit.ddm.formats` (detected from the header). RTs in milliseconds are refused.
+
 Example data: hBayesDM's ``bandit2arm_exampleData.txt`` (Ahn, Haines & Zhang 2017; 20 subjects x
 100 trials), from the ``extdata`` folder of the hBayesDM package (GPL-3, not shipped; README).
 A UTF-8 byte-order mark at the start of the file is accepted.
@@ -41,15 +47,18 @@ from pathlib import Path
 
 import torch
 
+from .ddm import formats as rt_formats  # HDDM's and hBayesDM's RT formats
+
 __all__ = ["ChoiceFormatError", "ChoiceData", "load_choices", "choice_data_from_tensors", "TASKS",
            "MIN_TRIALS", "OUTCOME_SETS", "GNG_CUES"]
 
 #: The task formats the loader knows (module docstring).
-TASKS = ("bandit", "reversal", "gng")
+TASKS = ("bandit", "reversal", "gng", "pst", "choicert")
 #: Default minimum number of trials per subject, by task (``load_choices(min_trials=...)``).
-MIN_TRIALS = {"bandit": 1, "reversal": 10, "gng": 10}
+MIN_TRIALS = {"bandit": 1, "reversal": 10, "gng": 10, "pst": 10, "choicert": 1}
 #: The outcomes a task allows (None: any finite number).
-OUTCOME_SETS = {"bandit": None, "reversal": (-1.0, 1.0), "gng": (-1.0, 0.0, 1.0)}
+OUTCOME_SETS = {"bandit": None, "reversal": (-1.0, 1.0), "gng": (-1.0, 0.0, 1.0),
+                "pst": (0.0, 1.0), "choicert": None}
 #: The go/no-go conditions of cues 1..4 (0-based 0..3 here), as in hBayesDM's
 #: ``gng_exampleData.txt`` (inferred from its success and outcome columns: cue 1 is rewarded for a
 #: press, cue 2 for withholding, cue 3 avoids a loss by a press, cue 4 by withholding).
@@ -72,7 +81,11 @@ class ChoiceData:
     responses (S, T) long 0-based; outcomes (S, T) float; cues (S, T) long (0 if none);
     trials (S, T) long, the file's trial numbers; mask (S, T) bool, True on real trials (padding
     holds 0). subjects: S labels in order of first appearance; n_responses, n_cues: code counts.
-    task: "bandit", "reversal" or "gng" (module docstring; for gng responses are 0 no-go, 1 go).
+    task: "bandit", "reversal", "gng", "pst" or "choicert" (module docstring; for gng responses
+    are 0 no-go, 1 go; for pst 1 = the better option of the pair, the upper boundary).
+    rt: (S, T) float64 response times in seconds, NaN on a trial without an RT and on padding;
+    None when the data have no RT column. q_init: the initial value of the file's ``q_init``
+    column (HDDM), None if it has none.
     """
 
     responses: torch.Tensor
@@ -84,6 +97,15 @@ class ChoiceData:
     n_responses: int
     n_cues: int = 1
     task: str = "bandit"
+    rt: torch.Tensor | None = None
+    q_init: float | None = None
+
+    @property
+    def has_rt(self) -> torch.Tensor:
+        """(S, T) bool: real trials with a response time."""
+        if self.rt is None:
+            return torch.zeros_like(self.mask)
+        return self.mask & ~torch.isnan(self.rt)
 
     @property
     def n_subjects(self) -> int:
@@ -104,6 +126,7 @@ class ChoiceData:
             trials=self.trials[idx], mask=self.mask[idx],
             subjects=[self.subjects[i] for i in idx.tolist()],
             n_responses=self.n_responses, n_cues=self.n_cues, task=self.task,
+            rt=None if self.rt is None else self.rt[idx], q_init=self.q_init,
         )
 
 
@@ -113,6 +136,7 @@ _ALIASES = {
     "response": ("response", "choice", "keyPressed"),
     "outcome": ("outcome",),
     "cue": ("cue", "stimulus"),
+    "rt": ("rt",),
 }
 
 
@@ -174,6 +198,17 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
     else:
         split = lambda s: s.split()  # noqa: E731
     header = [h.strip().strip('"') for h in split(header_text)]
+    fail = lambda line, problem: ChoiceFormatError(path, line, problem)  # noqa: E731
+    field_format = rt_formats.detect(header)
+    if field_format is not None:
+        if task not in (None, rt_formats.FORMAT_TASK[field_format]):
+            raise fail(header_line, f"a {field_format} file holds the "
+                                    f"{rt_formats.FORMAT_TASK[field_format]!r} task, not {task!r}")
+        parsed = rt_formats.read_rows(field_format, header, [(i, split(t)) for i, t in
+                                                            numbered[1:]], fail, header_line)
+        min_trials = MIN_TRIALS[parsed.task] if min_trials is None else int(min_trials)
+        rt_formats.check_min_trials(parsed, min_trials, fail)
+        return ChoiceData(**parsed.tensors(dtype))
     gng_cols = {"keyPressed", "trialNum", "congruentOutcome", "success"}
     if task is None:
         task = "gng" if gng_cols & set(header) else "bandit"
@@ -186,6 +221,8 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         raise ChoiceFormatError(path, header_line, f"a 'keyPressed' column (go/no-go) in a "
                                 f"{task} file; load it with task='gng'")
     gng = task == "gng"
+    if task == "pst":   # our columns for the PST: response 1 = the better option, cue = pair
+        n_responses = 2
     if gng:
         if n_responses not in (None, 2):
             raise ValueError(f"n_responses={n_responses}: a go/no-go task has 2 responses")
@@ -197,11 +234,12 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
     i_resp, resp_name = _find_column(header, "response", path, header_line, True)
     i_out, _ = _find_column(header, "outcome", path, header_line, True)
     i_cue, _ = _find_column(header, "cue", path, header_line, gng)
+    i_rt, _ = _find_column(header, "rt", path, header_line, False)
     one_based = resp_name == "choice"  # hBayesDM convention
     if len(numbered) == 1:
         raise ChoiceFormatError(path, header_line, "empty file: a header but no data rows")
 
-    per_subject: dict[str, list[tuple[int, int, int, float, int]]] = {}
+    per_subject: dict[str, list[tuple[int, int, int, float, int, float]]] = {}
     for lineno, text in numbered[1:]:
         row = [c.strip().strip('"') for c in split(text)]
         if len(row) < len(header):
@@ -244,8 +282,10 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
                     raise ChoiceFormatError(path, lineno, f"cue={cue} is outside 1..4 (the four "
                                             f"go/no-go cues, 1-based as in hBayesDM)")
                 cue -= 1
-            elif cue < 0:
-                raise ChoiceFormatError(path, lineno, f"cue={cue} must be a 0-based code >= 0")
+            elif cue < 0 or (task == "pst" and cue > 2):
+                raise ChoiceFormatError(path, lineno, f"cue={cue} must be a 0-based code >= 0"
+                                        + (" and a PST pair 0..2 (AB, CD, EF)"
+                                           if task == "pst" else ""))
         rows = per_subject.setdefault(subj, [])
         if rows and trial <= rows[-1][0]:
             raise ChoiceFormatError(
@@ -253,7 +293,10 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
                 f"trials out of order for subject {subj!r}: trial {trial} after trial "
                 f"{rows[-1][0]} (line {rows[-1][4]}); trials must increase within a subject",
             )
-        rows.append((trial, code, cue, outcome, lineno))
+        rt = math.nan
+        if i_rt is not None:
+            rt = rt_formats.parse_rt(row[i_rt], lineno, subj, fail)
+        rows.append((trial, code, cue, outcome, lineno, rt))
 
     subjects = list(per_subject)
     for subj, rows in per_subject.items():
@@ -275,12 +318,19 @@ def load_choices(path, n_responses: int | None = None, dtype: torch.dtype = torc
         cues[s, :L] = torch.tensor([r[2] for r in rows])
         outcomes[s, :L] = torch.tensor([r[3] for r in rows], dtype=dtype)
         mask[s, :L] = True
+    rt = None
+    if i_rt is not None:
+        rt = torch.full((S, T), math.nan, dtype=torch.float64)
+        for s, subj in enumerate(subjects):
+            rt[s, :len(per_subject[subj])] = torch.tensor([r[5] for r in per_subject[subj]],
+                                                          dtype=torch.float64)
+        rt_formats.check_seconds(rt, lambda problem: fail(None, problem))
     if n_responses is None:
         n_responses = max(2, int(responses.max()) + 1)
     return ChoiceData(
         responses=responses, outcomes=outcomes, cues=cues, trials=trials, mask=mask,
         subjects=subjects, n_responses=int(n_responses),
-        n_cues=4 if gng else int(cues.max()) + 1, task=task,
+        n_cues=4 if gng else 3 if task == "pst" else int(cues.max()) + 1, task=task, rt=rt,
     )
 
 
@@ -293,8 +343,11 @@ def choice_data_from_tensors(
     subjects: list[str] | None = None,
     task: str = "bandit",
     n_cues: int | None = None,
+    rt: torch.Tensor | None = None,
+    q_init: float | None = None,
 ) -> ChoiceData:
-    """Wrap (S, T) tensors (e.g. simulated choices) as ChoiceData; trials numbered 0..T-1."""
+    """Wrap (S, T) tensors (e.g. simulated choices) as ChoiceData; trials numbered 0..T-1.
+    rt: (S, T) response times in seconds (NaN: none), stored as float64; q_init: as the field."""
     S, T = responses.shape
     cues = torch.zeros(S, T, dtype=torch.long) if cues is None else cues.long()
     mask = torch.ones(S, T, dtype=torch.bool) if mask is None else mask.bool()
@@ -304,5 +357,5 @@ def choice_data_from_tensors(
         subjects=subjects if subjects is not None else [f"s{i}" for i in range(S)],
         n_responses=int(n_responses),
         n_cues=n_cues if n_cues is not None else (int(cues.max()) + 1 if cues.numel() else 1),
-        task=task,
+        task=task, rt=None if rt is None else rt.to(torch.float64), q_init=q_init,
     )

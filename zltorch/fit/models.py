@@ -48,7 +48,7 @@ class ChoiceModel:
 
     name: str = ""
     dims: dict[str, Dimension] = {}
-    tasks: tuple[str, ...] = ("bandit", "reversal", "gng")
+    tasks: tuple[str, ...] = ("bandit", "reversal", "gng", "pst")
 
     # -- parameters -----------------------------------------------------------------------------
     @property
