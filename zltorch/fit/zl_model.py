@@ -22,6 +22,7 @@ from typing import Mapping, Optional, Sequence
 import torch
 
 from .choices import ChoiceData, choice_data_from_tensors
+from .ddm.models import RT_MODELS  # the drift-diffusion models (issue 21)
 from .fused import fused_simulate, fused_unsupported, trial_cs
 from .likelihood import (
     DEFAULT_RELAX,
@@ -187,7 +188,7 @@ def reward_table(design, S: int) -> torch.Tensor:
 
 #: Every model by name: the ZL network (two choice rules) and the baselines of models.py.
 ALL_MODELS: dict[str, ChoiceModel] = {"zl": ZLModel("zl"), "zl_softmax": ZLModel("softmax"),
-                                      **MODELS}
+                                      **MODELS, **RT_MODELS}
 
 
 def model_names() -> tuple[str, ...]:

@@ -35,7 +35,7 @@ import math
 import torch
 
 __all__ = ["DEFAULT_ERR", "n_terms", "wfpt_logpdf", "wfpt_logpdf_loop", "prob_upper",
-           "log_prob_upper"]
+           "log_prob_upper", "log_std_derivatives", "wfpt_derivatives"]
 
 #: Default absolute error on the standard density f(u | 0, 1, w).
 DEFAULT_ERR = 1e-10
@@ -108,22 +108,84 @@ def wfpt_logpdf(t, v, a, w=0.5, t0=0.0, upper=True, err: float = DEFAULT_ERR) ->
     ks, kl = _n_terms_tensor(u.detach(), err)
     small = ks < kl
     log_std = torch.zeros_like(u)
-    if bool(small.any()):
-        K = int(math.ceil(float(ks[small].max())))
-        log_std = torch.where(small, _log_small(torch.where(small, u, 0.01 * torch.ones_like(u)),
-                                                w_l, K), log_std)
-    if bool((~small).any()):
-        K = int(math.ceil(float(kl[~small].max())))
-        log_std = torch.where(~small, _log_large(torch.where(small, torch.ones_like(u), u),
-                                                 w_l, K), log_std)
+    for branch, K_all, series in ((small, ks, _log_small), (~small, kl, _log_large)):
+        if bool(branch.any()):   # each series on its own elements only
+            K = int(math.ceil(float(K_all[branch].max())))
+            log_std = log_std.masked_scatter(branch, series(u[branch], w_l[branch], K))
     logp = -v_l * a * w_l - v_l ** 2 * tau_safe / 2 - 2 * torch.log(a) + log_std   # W1
     return torch.where(valid, logp, torch.full_like(logp, -math.inf))
+
+
+def _std_series(u, w, K, small: bool):
+    """(log of the common factor, T (..., K), d (..., K), d' (..., K)) of W3 or W2: the terms
+    relative to the leading one, and each term's d log / du and d² log / du²."""
+    if small:   # W3: T_k ∝ c_k u^-3/2 e^{-c_k² / 2u}
+        k = torch.arange(-((K - 1) // 2), (K - 1) - (K - 1) // 2 + 1, dtype=u.dtype)
+        c = w[..., None] + 2 * k
+        b = c ** 2 / 2
+        T = c * torch.exp(-(b - (w ** 2 / 2)[..., None]) / u[..., None])
+        d = -1.5 / u[..., None] + b / u[..., None] ** 2
+        dd = 1.5 / u[..., None] ** 2 - 2 * b / u[..., None] ** 3
+        head = -0.5 * math.log(2 * math.pi) - 1.5 * torch.log(u) - w ** 2 / (2 * u)
+    else:       # W2: T_k = k sin(k π w) e^{-k² π² u / 2}
+        k = torch.arange(1, K + 1, dtype=u.dtype)
+        T = k * torch.sin(k * math.pi * w[..., None]) * torch.exp(
+            -(k ** 2 - 1) * math.pi ** 2 * u[..., None] / 2)
+        d = (-(k ** 2) * math.pi ** 2 / 2).expand(T.shape)
+        dd = torch.zeros_like(T)
+        head = math.log(math.pi) - math.pi ** 2 * u / 2
+    return head, T, d, dd
+
+
+def log_std_derivatives(u: torch.Tensor, w: torch.Tensor, err: float = DEFAULT_ERR):
+    """(g, g', g'') of g(u) = log f(u | 0, 1, w) (W2 / W3 termwise, no autograd): g' = Σ T d / Σ T
+    and g'' = Σ T ((d - g')² + d') / Σ T, the form without cancellation."""
+    ks, kl = _n_terms_tensor(u, err)
+    small = ks < kl
+    out = [torch.zeros_like(u) for _ in range(3)]
+    for branch, K_all, is_small in ((small, ks, True), (~small, kl, False)):
+        if bool(branch.any()):
+            K = int(math.ceil(float(K_all[branch].max())))
+            head, T, d, dd = _std_series(u[branch], w[branch], K, is_small)
+            f = T.sum(-1).clamp(min=1e-300)
+            g1 = (T * d).sum(-1) / f
+            g2 = (T * ((d - g1[..., None]) ** 2 + dd)).sum(-1) / f
+            for i, val in enumerate((head + torch.log(f), g1, g2)):
+                out[i] = out[i].masked_scatter(branch, val)
+    return tuple(out)
+
+
+def wfpt_derivatives(t, v, a, t0, upper, err: float = DEFAULT_ERR):
+    """log density ℓ (W1, w = 1/2) and its first (3,) and second (3, 3) derivatives in
+    x = (v, a, t0), elementwise, in closed form (t > t0 everywhere): with s = -1 for the upper
+    boundary (+1 lower), v_l = s v, τ = t - t0, u = τ / a²,
+    ℓ = -v_l a/2 - v_l² τ/2 - 2 log a + g(u). Returns (ℓ, [ℓ_v, ℓ_a, ℓ_t0], H) as tensors."""
+    s = torch.where(upper, -1.0, 1.0).to(torch.float64)
+    v_l = s * v
+    tau = t - t0
+    u = tau / a ** 2
+    w = torch.full_like(u, 0.5)
+    g, g1, g2 = log_std_derivatives(u, w, err)
+    ell = -v_l * a / 2 - v_l ** 2 * tau / 2 - 2 * torch.log(a) + g
+    du_a, du_t0 = -2 * u / a, -1 / a ** 2
+    grad = [s * (-a / 2 - v_l * tau),
+            -v_l / 2 - 2 / a + g1 * du_a,
+            v_l ** 2 / 2 + g1 * du_t0]
+    h_vv = -tau
+    h_va = -s / 2
+    h_vt = s * v_l
+    h_aa = 2 / a ** 2 + g2 * du_a ** 2 + g1 * 6 * u / a ** 2
+    h_at = g2 * du_a * du_t0 + g1 * 2 / a ** 3
+    h_tt = g2 * du_t0 ** 2
+    H = [[h_vv, h_va, h_vt], [h_va, h_aa, h_at], [h_vt, h_at, h_tt]]
+    return ell, grad, H
 
 
 def log_prob_upper(v, a, w=0.5) -> torch.Tensor:
     """log P(upper boundary first) = log[(1 - e^{-2vaw}) / (1 - e^{-2va})] (the integral of W1
     over time for the upper boundary, W6; log sigmoid(v a) for w = 1/2): a choice-only trial's
-    likelihood. Stable for either sign of v; the limit w at v = 0."""
+    likelihood. Stable for either sign of v; near v = 0 its first-order expansion
+    log w + v a (1 - w), so that the gradient there is right."""
     v, a, w = (torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x
                for x in (v, a, w))
     v, a, w = torch.broadcast_tensors(v, a, w)
@@ -133,7 +195,7 @@ def log_prob_upper(v, a, w=0.5) -> torch.Tensor:
     x_s = torch.where(tiny, w, x)
     pos = torch.log(-torch.expm1(-x_s.abs())) - torch.log(-torch.expm1(-y_s.abs()))
     val = torch.where(y_s > 0, pos, (y_s - x_s) + pos)   # e^{-x}(e^{x} - 1) form for v < 0
-    return torch.where(tiny, torch.log(w), val)
+    return torch.where(tiny, torch.log(w) + v * a * (1 - w), val)
 
 
 def prob_upper(v, a, w=0.5) -> torch.Tensor:
