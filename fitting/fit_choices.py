@@ -58,7 +58,9 @@ REPO = Path(__file__).resolve().parents[1]
 PROG = "fit_choices.py"
 ZL_MODELS = ("zl", "zl_softmax")
 DEFAULT_MODELS = {"bandit": "zl,zl_softmax,rw,rw2", "reversal": "zl,zl_softmax,rw,rw2",
-                  "gng": "zl,rw,gng"}
+                  "gng": "zl,rw,gng",
+                  # the PST with response times (issue 21; fitting/fit_rt.py compares them)
+                  "pst": "rlddm,rlddm2,ddm,rw"}
 
 
 class BadInput(Exception):
@@ -301,6 +303,9 @@ def _design(data, args):
     from zltorch.fit.tasks import BanditDesign, GngDesign, ReversalDesign
 
     T = int(data.n_trials.max())
+    if data.task == "pst":   # the subjects' own pair sequences and trial counts
+        from zltorch.fit.ddm.pst import PSTDesign
+        return PSTDesign.from_data(data)
     if data.task == "gng":
         return GngDesign(trials_per_cue=max(1, math.ceil(T / 4)))
     if data.task == "reversal":

@@ -23,6 +23,8 @@ __all__ = ["better_arm", "learning_curves", "smooth", "posterior_predictive"]
 
 def better_arm(design, T: int):
     """(T,) the better arm of each trial, or None (no arm is better)."""
+    if design.task == "pst":   # response 1 is the better option of every pair
+        return torch.ones(T, dtype=torch.long)
     if isinstance(design, BanditDesign):
         p = torch.as_tensor(design.reward_probs)
         if (p == p.max()).sum() > 1:

@@ -24,12 +24,12 @@ __all__ = ["PST_PAIRS", "PST_REWARD_PROBS", "PSTDesign"]
 
 @dataclass(frozen=True, eq=False)
 class PSTDesign:
-    """The PST's training phase (module docstring). schedule: (S0, T) cues to replay and
+    """The PST's training phase (module docstring). pairs: (S0, T) cues to replay and
     lengths (S0,) the trials of each, or None for a random order of ``trials_per_pair`` x 3."""
 
     trials_per_pair: int = 40
     reward_probs: tuple = PST_REWARD_PROBS
-    schedule: torch.Tensor | None = None
+    pairs: torch.Tensor | None = None
     lengths: torch.Tensor | None = None
     task = "pst"
     n_responses = 2
@@ -40,16 +40,16 @@ class PSTDesign:
         """The pair sequences and trial counts of PST ChoiceData."""
         if data.task != "pst":
             raise ValueError(f"PSTDesign.from_data needs PST data, not {data.task!r}")
-        return cls(schedule=data.cues.clone(), lengths=data.n_trials.clone())
+        return cls(pairs=data.cues.clone(), lengths=data.n_trials.clone())
 
     @property
     def n_trials(self) -> int:
-        return 3 * self.trials_per_pair if self.schedule is None else self.schedule.shape[1]
+        return 3 * self.trials_per_pair if self.pairs is None else self.pairs.shape[1]
 
     def cues(self, S: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """(S, T) long: the pair of each trial."""
-        if self.schedule is not None:
-            return self.schedule[torch.arange(S) % self.schedule.shape[0]].clone()
+        if self.pairs is not None:
+            return self.pairs[torch.arange(S) % self.pairs.shape[0]].clone()
         base = torch.arange(3).repeat_interleave(self.trials_per_pair)
         order = torch.argsort(torch.rand(S, base.numel(), generator=generator), dim=1)
         return base[order]
