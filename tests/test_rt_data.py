@@ -106,3 +106,19 @@ def test_milliseconds_refused(tmp_path):
                          + "".join(f"s,{t},0,1,{700 + t}\n" for t in range(5)), "own.csv")
     with pytest.raises(ChoiceFormatError, match="milliseconds"):
         load_choices(q)
+
+
+def test_fit_rt_bad_input_exits_2(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "fit_rt", Path(__file__).resolve().parents[1] / "fitting" / "fit_rt.py")
+    fit_rt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fit_rt)
+    p = _write(tmp_path, _hddm_rows(rt="650"))
+    assert fit_rt.main([str(p), "--out", str(tmp_path / "out")]) == 2
+    assert "look like milliseconds" in capsys.readouterr().err
+    q = _write(tmp_path, _hddm_rows().replace(",AB,", ",XY,", 1), "bad.csv")
+    assert fit_rt.main([str(q), "--out", str(tmp_path / "out")]) == 2
+    assert "line 2: subject '7': cond='XY'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
