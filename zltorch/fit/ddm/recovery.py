@@ -29,10 +29,12 @@ __all__ = ["rt_recovery", "main"]
 
 def rt_recovery(data, param_models=("rlddm", "rlddm2"), confusion=("rlddm", "rlddm2", "ddm"),
                 n_sets: int | None = None, n_datasets: int = 1, seed: int = 0,
-                n_samples: int = 300) -> dict:
+                n_samples: int = 300, confusion_subjects: int | None = None,
+                em_max_iter: int = 100) -> dict:
     """Parameter recovery of ``param_models`` (``n_sets`` subjects, default 2 x the data's) and
-    model recovery among ``confusion`` (``n_datasets`` groups of the data's size per generating
-    model) on the data's design."""
+    model recovery among ``confusion`` (``n_datasets`` groups per generating model, each of the
+    first ``confusion_subjects`` subjects' designs (default all); EM of at most ``em_max_iter``
+    iterations, iBIC on ``n_samples`` prior samples) on the data's design."""
     design = PSTDesign.from_data(data)
     n_sets = 2 * data.n_subjects if n_sets is None else n_sets
     out = {"design": f"PSTDesign.from_data: {data.n_subjects} subjects, "
@@ -45,9 +47,11 @@ def rt_recovery(data, param_models=("rlddm", "rlddm2"), confusion=("rlddm", "rld
         out["parameter"][name] = {k: rec[k] for k in ("r_ml", "r_em", "verdict_ml",
                                                      "verdict_em", "seconds")}
     if confusion:
-        rec = model_recovery([RT_MODELS[n] for n in confusion], design,
-                             n_subjects=data.n_subjects, n_datasets=n_datasets, seed=seed,
-                             n_samples=n_samples)
+        n = data.n_subjects if confusion_subjects is None else confusion_subjects
+        rec = model_recovery([RT_MODELS[m] for m in confusion],
+                             PSTDesign.from_data(data.subset(list(range(n)))), n_subjects=n,
+                             n_datasets=n_datasets, seed=seed, n_samples=n_samples,
+                             em_kwargs={"max_iter": em_max_iter})
         for key in ("by_ibic", "by_bic", "by_subject_bic"):
             print(format_confusion(rec, key))
         out["model"] = {k: (v.tolist() if torch.is_tensor(v) else v) for k, v in rec.items()}
@@ -62,6 +66,10 @@ def main(argv=None) -> int:
     p.add_argument("--sets", type=int, default=None, help="parameter sets (default 2 x S)")
     p.add_argument("--datasets", type=int, default=1, help="groups per generating model")
     p.add_argument("--samples", type=int, default=300, help="prior samples of the iBIC")
+    p.add_argument("--subjects", type=int, default=None,
+                   help="model recovery: groups of the first N subjects' designs (default all)")
+    p.add_argument("--em-iter", type=int, default=100, help="model recovery: EM iterations")
+    p.add_argument("--no-parameters", action="store_true", help="model recovery only")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -72,8 +80,10 @@ def main(argv=None) -> int:
     except ValueError as e:
         return cli.fail(p.prog, e)
     try:
-        res = rt_recovery(data, n_sets=args.sets, n_datasets=args.datasets, seed=args.seed,
-                          n_samples=args.samples)
+        res = rt_recovery(data, param_models=() if args.no_parameters else ("rlddm", "rlddm2"),
+                          n_sets=args.sets, n_datasets=args.datasets, seed=args.seed,
+                          n_samples=args.samples, confusion_subjects=args.subjects,
+                          em_max_iter=args.em_iter)
     except KeyboardInterrupt:
         return cli.interrupted(p.prog)
     with cli.staged(args.out) as tmp:
