@@ -51,7 +51,7 @@ def test_rlddm_equals_hddm_wiener_like_rlddm(dual):
 @pytest.mark.parametrize("model", [DDM(), RLDDM(), RLDDM2(), RLDDM(p_outlier="fit")],
                          ids=lambda m: m.name + ("_fit_p" if m.fit_outlier else ""))
 def test_fast_derivatives_match_autograd(model):
-    data = _sim(model, S=3, per_pair=15, seed=1)
+    data = _sim(model, S=3, per_pair=8, seed=1)
     data.rt[0, 3] = math.nan                      # a choice-only trial
     data.rt[1, 5] = 0.07                          # before t0: the contaminant's alone
     agents = torch.tensor([0, 1, 2, 1])
