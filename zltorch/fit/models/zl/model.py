@@ -23,6 +23,7 @@ import torch
 
 from ...data.choices import ChoiceData, choice_data_from_tensors
 from ...data.designs import BanditDesign, GngDesign, ReversalDesign
+from ..ddm.models import RT_MODELS  # the drift-diffusion models (issue 21)
 from ..delta_rule import MODELS, ChoiceModel
 from .fused import fused_simulate, fused_unsupported, trial_cs
 from .gng import trial_aversive, us_magnitude
@@ -186,7 +187,7 @@ def reward_table(design, S: int) -> torch.Tensor:
 
 #: Every model by name: the ZL network (two choice rules) and the baselines of models.py.
 ALL_MODELS: dict[str, ChoiceModel] = {"zl": ZLModel("zl"), "zl_softmax": ZLModel("softmax"),
-                                      **MODELS}
+                                      **MODELS, **RT_MODELS}
 
 
 def model_names() -> tuple[str, ...]:
