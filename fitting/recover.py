@@ -66,7 +66,7 @@ class Args:
     optuna: bool = arg(True, "the Optuna fits beside the gradient fits (--no-optuna: gradient "
                        "fits only)")
     seed: int = arg(0, "seed (true values, simulation, starts, TPE)")
-    model: str = arg("zl_softmax", "the model recovered (zl, zl_softmax, rw, rw2, gng)")
+    model: str = arg("zl_softmax", "the model recovered (zl, zl_softmax, zl_rt, rw, rw2, gng)")
     task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng"))
     reversal_every: int = arg(40, "reversal task: the arms swap every this many trials")
     group: bool = arg(False, "the group-level EM fit beside the individual one (ZL models: "

@@ -146,7 +146,10 @@ class FusedPass:
     (B, T) the firing step; margin (B, T) how close that step came to another (softmax rule: the
     smallest |max_j Y_j - mu| where a response could have been triggered; ZL rule: the log-odds
     of the firing step against the next best); y_star (B, T, n_r) Y at the firing step;
-    choice (B, T)."""
+    choice (B, T); with ``neighbours`` (ZL rule, observed firing steps: zltorch.fit.zl_time)
+    nbr_logp (B, T, 2) the terms log S_t q_c(t) of the steps before and after the observed one
+    (-inf outside the window or where the step is unknown, no lapse) and nbr_score
+    (B, T, 2, K + 2) their scores."""
 
     names: tuple
     logp: torch.Tensor
@@ -155,6 +158,8 @@ class FusedPass:
     margin: torch.Tensor
     y_star: torch.Tensor
     choice: torch.Tensor
+    nbr_logp: Optional[torch.Tensor] = None
+    nbr_score: Optional[torch.Tensor] = None
 
 
 def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Optional[torch.Tensor],
@@ -162,7 +167,7 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
          n_cs: int, aversive: bool, relax: Relaxation, scores: bool,
          u: Optional[torch.Tensor] = None, rule: str = "softmax",
          fire_step: Optional[torch.Tensor] = None, go_nogo: bool = False,
-         trial_aversive: Optional[torch.Tensor] = None) -> FusedPass:
+         trial_aversive: Optional[torch.Tensor] = None, neighbours: bool = False) -> FusedPass:
     B, T, n_u = us_if.shape
     n_r = n_u - int(go_nogo)      # go/no-go: one neuron; us_if's last column is the no-go's
     f64 = torch.float64
@@ -174,6 +179,9 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
                score=torch.empty(B, T, K + 2, dtype=f64) if scores else None,
                response_step=torch.empty(B, T, dtype=torch.long),
                margin=torch.empty(B, T, dtype=f64), y_star=torch.empty(B, T, n_r, dtype=f64))
+    if neighbours:
+        out["nbr_logp"] = torch.empty(B, T, 2, dtype=f64)
+        out["nbr_score"] = torch.empty(B, T, 2, K + 2, dtype=f64) if scores else None
     choice = choice.to(torch.long).contiguous().clone()
     tensors = dict(
         tan_rows=torch.tensor([_ROW[n] for n in names] or [0], dtype=torch.long),
@@ -259,10 +267,12 @@ def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: Choic
 def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                  agent_subject: torch.Tensor, *, lapse: Optional[torch.Tensor], mapping,
                  relax: Relaxation, names: tuple, rule: str = "softmax",
-                 firing_steps: Optional[torch.Tensor] = None) -> FusedPass:
+                 firing_steps: Optional[torch.Tensor] = None,
+                 neighbours: bool = False) -> FusedPass:
     """One pass that returns each trial's log-probability and its score, d log p_t /
     d(names..., the rule's parameter, lapse) on the natural scale of each parameter (``names``:
-    kernel parameters; no autograd involved).  firing_steps: as in fused_trial_logprobs."""
+    kernel parameters; no autograd involved).  firing_steps: as in fused_trial_logprobs;
+    ``neighbours``: also the terms of the steps beside each observed one (FusedPass)."""
     B = agent_subject.shape[0]
     for n in names:
         if n not in _ROW:
@@ -273,7 +283,7 @@ def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                 mask=data.mask[agent_subject], n_cs=mapping.n_cs(data.n_cues),
                 aversive=mapping.aversive, relax=relax, scores=True, rule=rule,
                 fire_step=None if firing_steps is None else firing_steps[agent_subject],
-                **_choices(data, agent_subject))
+                neighbours=neighbours, **_choices(data, agent_subject))
 
 
 @torch.no_grad()

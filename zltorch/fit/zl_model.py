@@ -37,6 +37,7 @@ from .models import MODELS, ChoiceModel
 from .tasks import BanditDesign, GngDesign, ReversalDesign
 from .zl_gng import trial_aversive, us_magnitude
 from .zl_newton import score_fgh
+from .zl_rt_model import ZLTimeModel
 from .zl_space import check_names
 
 __all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table",
@@ -185,9 +186,10 @@ def reward_table(design, S: int) -> torch.Tensor:
     return design.probs(S)
 
 
-#: Every model by name: the ZL network (two choice rules) and the baselines of models.py.
+#: Every model by name: the ZL network (two choice rules; ZL's rule with response times,
+#: zltorch.fit.zl_rt_model) and the baselines of models.py.
 ALL_MODELS: dict[str, ChoiceModel] = {"zl": ZLModel("zl"), "zl_softmax": ZLModel("softmax"),
-                                      **MODELS}
+                                      "zl_rt": ZLTimeModel(), **MODELS}
 
 
 def model_names() -> tuple[str, ...]:

@@ -150,15 +150,16 @@ def _window(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, aversive, re
 
 def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: torch.Tensor,
                  choice: torch.Tensor, aversive, relax, noise_sd: torch.Tensor,
-                 fire_obs: Optional[torch.Tensor] = None, go_nogo: bool = False
-                 ) -> tuple[torch.Tensor, torch.Tensor, ZLState]:
+                 fire_obs: Optional[torch.Tensor] = None, go_nogo: bool = False,
+                 return_terms: bool = False):
     """One trial for B agents: (log P(choice) (B,), the firing step (B,), the state after the
     move). Pass 1 runs the CS window with nothing fired (zl_step with no response allowed);
     pass 2 the move, firing ``choice`` at the most probable step given it, or where
     ``fire_obs`` (B,) long is >= 0 at that observed step (a response time), whose joint
     probability with the choice is then the likelihood. ``go_nogo``: one response neuron,
     ``choice`` 0 (go) or -1 (no-go: nothing fires, firing step -1). aversive: a bool, or (B,)
-    bool tensor of the trial's US mode."""
+    bool tensor of the trial's US mode. ``return_terms``: also the terms log S_t q_c(t) of every
+    step (B, L + 1), the forced response merged into step L (zltorch.fit.zl_time reads them)."""
     B, n_r = state.batch_size, state.n_responses
     if (n_r == 1) != go_nogo:
         raise ValueError(f"the ZL choice rule: one response neuron goes with go_nogo and only "
@@ -192,6 +193,8 @@ def zl_rule_move(params: ZLParams, tp, state: ZLState, cs: torch.Tensor, us: tor
                            random_response=choice.clamp(min=0))
     res = _torch_move(params, state, cs, us_if, rand_move, aversive=aversive, relax=relax,
                       fire_at=fire_at, us_no_response=us.to(dt) if go_nogo else None)
+    if return_terms:
+        return log_p, fire_at, res.state, terms
     return log_p, fire_at, res.state
 
 

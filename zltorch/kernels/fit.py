@@ -27,7 +27,8 @@ _PTR_FIELDS = ("tan_rows", "params", "rule_param", "lapse", "in_t_cs", "in_t_us"
                "in_vx", "in_w", "in_r_active", "in_r_left", "cs", "us_if", "choice", "mask", "u",
                "fire_step", "trial_aversive",
                "logp", "score", "response_step", "margin", "y_star", "out_t_cs", "out_t_us",
-               "out_t_r", "out_vx", "out_w", "out_r_active", "out_r_left")
+               "out_t_r", "out_vx", "out_w", "out_r_active", "out_r_left",
+               "nbr_logp", "nbr_score")
 
 #: Tangents one call carries (ZF_MAX_K in zl_fit_body.h).
 MAX_TANGENTS = 16

@@ -76,6 +76,12 @@ typedef struct {
     double *y_star;                 /* (B, T, n_r) out or NULL: Y(t*) */
     double *out_t_cs, *out_t_us, *out_t_r, *out_vx, *out_w;   /* final state or NULL */
     int64_t *out_r_active, *out_r_left;
+    /* ZL rule with fire_step (response times, zltorch.fit.zl_time): the terms log(S_t q_c(t))
+     * of the steps before and after the observed one, (B, T, 2), -inf outside the window and
+     * where the step is unknown, before the lapse; and their scores (B, T, 2, K + 2) in the
+     * columns of ``score`` (lapse column 0).  Either NULL: not computed. */
+    double *nbr_logp;
+    double *nbr_score;
 } zf_args;
 
 typedef ZV ZFV;
@@ -792,6 +798,9 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
         for (int k = 0; k < KS; k++) sc[k] = zero;
         for (int j = 0; j < NR; j++) ystar[j] = zero;
         ZFM fire_at = iminus1; /* ZL rule: the step the response is executed from */
+        /* the neighbouring steps' terms of an observed firing step (nbr_logp) */
+        ZFV nlw[2] = {zero - INFINITY, zero - INFINITY}, ndlw[2][ZF_MAX_K + 1];
+        for (int k = 0; k <= K; k++) ndlw[0][k] = ndlw[1][k] = zero;
         ZFM choice = chosen;
 
         if (zl_rule) {
@@ -886,6 +895,18 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                         const ZFM at = known & (tobs == t);
                         logpc = FSEL(at, lw[t], logpc);
                         for (int k = 0; k <= K; k++) dl[k] = FSEL(at, dlw[t][k], dl[k]);
+                        if (A->nbr_logp) {
+                            if (t > 0) {
+                                nlw[0] = FSEL(at, lw[t - 1], nlw[0]);
+                                for (int k = 0; k <= K; k++)
+                                    ndlw[0][k] = FSEL(at, dlw[t - 1][k], ndlw[0][k]);
+                            }
+                            if (t + 1 < cs_steps) {
+                                nlw[1] = FSEL(at, lw[t + 1], nlw[1]);
+                                for (int k = 0; k <= K; k++)
+                                    ndlw[1][k] = FSEL(at, dlw[t + 1][k], ndlw[1][k]);
+                            }
+                        }
                     }
                     best = FSELI(known, tobs, best);
                     second = FSEL(known, zero - INFINITY, second);
@@ -1022,6 +1043,25 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 if (A->y_star)
                     for (int j = 0; j < NR; j++) A->y_star[bt * NR + j] = ok ? tys[j][l] : 0.0;
                 if (A->simulate && ok) A->choice[bt] = tch[l];
+            }
+            if (A->nbr_logp) {
+                double tn[2][ZFW], tnd[2][ZF_MAX_K + 1][ZFW];
+                for (int e = 0; e < 2; e++) {
+                    memcpy(tn[e], &nlw[e], sizeof nlw[e]);
+                    for (int k = 0; k <= K; k++) memcpy(tnd[e][k], &ndlw[e][k], sizeof ndlw[e][k]);
+                }
+                for (int l = 0; l < nb; l++) {
+                    const int64_t bt = (b0 + l) * T + tt;
+                    const int ok = tm[l] != 0;
+                    for (int e = 0; e < 2; e++) {
+                        A->nbr_logp[bt * 2 + e] = ok ? tn[e][l] : -INFINITY;
+                        if (A->nbr_score) {
+                            double *dst = A->nbr_score + (bt * 2 + e) * KS;
+                            for (int k = 0; k <= K; k++) dst[k] = ok ? tnd[e][k][l] : 0.0;
+                            dst[K + 1] = 0.0;
+                        }
+                    }
+                }
             }
         }
     }

@@ -1,0 +1,276 @@
+"""ZL with response times as a :class:`~zltorch.fit.models.ChoiceModel`, ``zl_rt``: the joint
+likelihood of choice and RT of zltorch.fit.zl_time, fitted by the same fitters as every model
+(zltorch.fit.ml's Newton on the kernel's per-trial scores with the BHHH matrix, the group EM of
+zltorch.fit.group), and its simulator (choices and RTs, for recovery and predictive checks).
+
+Fitted by default: λ_pos, λ_neg, ψ, the noise sd of ZL's rule, t0 and the step duration Δ;
+``names`` chooses others (FIT_SPACE's network parameters, ``lapse``, ``t0``, ``rt_step``); the
+ones not fitted take :class:`~zltorch.fit.zl_time.TimeSpec`'s stated values (ε = 0.01 unless
+``lapse`` is fitted).
+
+Per-trial scores (Gauss-Newton, standard errors): the kernel gives d(term)/dθ of the observed
+step's term and of its two neighbours; the density of zl_time.time_logp is elementwise in the
+trials, so one backward through it gives each trial's partial derivatives in those terms and in
+t0, Δ, ε, and the chain rule gives d log p_t / dθ (:func:`time_scores`).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Optional, Sequence
+
+import torch
+
+from .choices import ChoiceData
+from .fused import fused_unsupported
+from .models import ChoiceModel
+from .tasks import BanditDesign, ReversalDesign
+from .zl_simulate import simulate_zl_bandit
+from .zl_space import DEFAULT_RELAX, FIT_SPACE, FITTING_BASE, TaskMapping, zl_params_from_values
+from .zl_time import (
+    TIME_SPACE,
+    TimeSpec,
+    check_response_times,
+    draw_rt_in_step,
+    fused_time_terms,
+    rt_positions,
+    time_logp,
+    torch_time_terms,
+    with_response_times,
+)
+
+__all__ = ["ZLTimeModel", "DEFAULT_RT_FIT", "time_scores", "zl_rt_trial_logprobs",
+           "simulate_zl_rt"]
+
+#: The default fitted parameters of ``zl_rt``.
+DEFAULT_RT_FIT = ("lambda_pos", "lambda_neg", "psi", "choice_noise", "t0", "rt_step")
+_TIME_NAMES = ("t0", "rt_step", "lapse")
+
+
+def _split(values: Mapping, spec: TimeSpec, B: int):
+    """(network values incl. the noise sd, t0, Δ, ε (B,) each) from {name: (B,)}."""
+    f64 = torch.float64
+    net = {n: v for n, v in values.items() if n not in _TIME_NAMES}
+    t = {n: torch.as_tensor(values[n], dtype=f64).expand(B) if n in values
+         else torch.full((B,), float(getattr(spec, n)), dtype=f64) for n in _TIME_NAMES}
+    return net, t["t0"], t["rt_step"], t["lapse"]
+
+
+def _rt_max(spec: TimeSpec, rt: torch.Tensor) -> float:
+    if spec.rt_max is not None:
+        top = float(torch.nan_to_num(rt, nan=0.0).max())
+        if top > spec.rt_max:
+            raise ValueError(f"an RT of {top} s is above TimeSpec.rt_max={spec.rt_max} s (the "
+                             f"contaminant's range)")
+        return float(spec.rt_max)
+    return float(torch.nan_to_num(rt, nan=0.0).max().clamp(min=1e-3))
+
+
+def zl_rt_trial_logprobs(values: Mapping, data: ChoiceData, agent_subject: torch.Tensor, *,
+                         spec: TimeSpec = TimeSpec(), mapping: TaskMapping = TaskMapping(),
+                         base=FITTING_BASE, backend: str = "auto") -> torch.Tensor:
+    """(B, T) log p of each trial's choice and RT (0 on padding); values {name: (B,)}.
+    backend "torch": the reference (autograd through the torch loop); "fused" / "auto": the
+    kernel (differentiable through :func:`time_scores`' per-trial scores)."""
+    if backend not in ("auto", "fused", "torch"):
+        raise ValueError(f"backend: {backend!r}; expected 'auto', 'fused' or 'torch'")
+    rt = check_response_times(data)
+    B = agent_subject.shape[0]
+    net, t0, dt, eps = _split(values, spec, B)
+    params, noise_sd, _ = zl_params_from_values(net, base, "zl")
+    why = fused_unsupported(params, data, mapping, DEFAULT_RELAX, (), "zl")
+    if backend == "fused" and why is not None:
+        raise ValueError(f"the fused likelihood cannot run: {why}; use backend='torch'")
+    if backend == "torch" or why is not None:
+        rts = rt[agent_subject]
+        step, x, inside = rt_positions(rts, t0, dt, params.cs_steps)
+        lm, lo, hi, lpc = torch_time_terms(params, noise_sd, data, agent_subject, step,
+                                           mapping=mapping)
+        lp = time_logp(lm, lo, hi, lpc, x, inside, ~torch.isnan(rts), dt, eps,
+                       data.n_responses, _rt_max(spec, rt))
+        return torch.where(data.mask[agent_subject], lp, torch.zeros_like(lp))
+    names = tuple(values)
+    vals = [torch.as_tensor(values[n], dtype=torch.float64).expand(B) for n in names]
+    if not (torch.is_grad_enabled() and any(v.requires_grad for v in vals)):
+        return time_scores(dict(zip(names, vals)), (), data, agent_subject, spec=spec,
+                           mapping=mapping, base=base)[0]     # no tangents to carry
+    return _ScoredLogp.apply((names, data, agent_subject, spec, mapping, base), *vals)
+
+
+class _ScoredLogp(torch.autograd.Function):
+    """(B, T) log p from :func:`time_scores`; the backward contracts its per-trial scores."""
+
+    @staticmethod
+    def forward(ctx, run, *vals):
+        names, data, agent_subject, spec, mapping, base = run
+        values = {n: v.detach() for n, v in zip(names, vals)}
+        logp, score = time_scores(values, names, data, agent_subject, spec=spec,
+                                  mapping=mapping, base=base)
+        ctx.save_for_backward(score)
+        return logp
+
+    @staticmethod
+    def backward(ctx, grad):
+        (score,) = ctx.saved_tensors
+        g = (grad[:, :, None] * score).sum(dim=1)                       # (B, k)
+        return (None,) + tuple(g[:, i] for i in range(g.shape[1]))
+
+
+def time_scores(values: Mapping, names: Sequence[str], data: ChoiceData,
+                agent_subject: torch.Tensor, *, spec: TimeSpec = TimeSpec(),
+                mapping: TaskMapping = TaskMapping(), base=FITTING_BASE
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """One kernel pass: (log p (B, T), score (B, T, k) = d log p_t / d(names) on the natural
+    scale), 0 on padding. values {name: (B,)} holds every name (and any fixed values)."""
+    rt = check_response_times(data)
+    B = agent_subject.shape[0]
+    f64 = torch.float64
+    names = tuple(names)
+    for n in names:
+        if n not in FIT_SPACE and n not in TIME_SPACE:
+            raise ValueError(f"zl_rt: unknown parameter {n!r}")
+    net, t0, dt, eps = _split({n: torch.as_tensor(v, dtype=f64).detach()
+                               for n, v in values.items()}, spec, B)
+    params, noise_sd, _ = zl_params_from_values(net, base, "zl")
+    kernel_names = tuple(n for n in names if n not in _TIME_NAMES and n != "choice_noise")
+    rts = rt[agent_subject]
+    step, _, _ = rt_positions(rts, t0, dt, params.cs_steps)
+    terms, scores = fused_time_terms(params, noise_sd, data, agent_subject, step,
+                                     names=kernel_names, mapping=mapping)
+    # the density's per-trial partial derivatives: elementwise, so one backward of the sum
+    T = rts.shape[1]
+    leaves = [t.detach().clone().requires_grad_(True) for t in terms]
+    t0_t, dt_t, eps_t = (v[:, None].expand(B, T).clone().requires_grad_(True)
+                         for v in (t0, dt, eps))
+    _, _, inside = rt_positions(rts, t0, dt, params.cs_steps)
+    u = (rts - t0_t) / dt_t                       # x as rt_positions, with per-trial leaves
+    x = torch.where(inside, u - torch.floor(u.detach()), torch.full_like(u, 0.5))
+    lp = time_logp(*leaves, x, inside, ~torch.isnan(rts), dt_t, eps_t, data.n_responses,
+                   _rt_max(spec, rt))
+    mask = data.mask[agent_subject]
+    lp = torch.where(mask, lp, torch.zeros_like(lp))
+    grads = torch.autograd.grad(lp.sum(), [*leaves, t0_t, dt_t, eps_t])
+    d_lm, d_lo, d_hi, d_pc, d_t0, d_dt, d_eps = grads
+    net_score = ((d_lm + d_pc)[..., None] * scores[0] + d_lo[..., None] * scores[1]
+                 + d_hi[..., None] * scores[2])                         # (B, T, K + 1)
+    K = len(kernel_names)
+    cols = []
+    for n in names:
+        if n in kernel_names:
+            cols.append(net_score[..., kernel_names.index(n)])
+        elif n == "choice_noise":
+            cols.append(net_score[..., K])
+        else:
+            cols.append({"t0": d_t0, "rt_step": d_dt, "lapse": d_eps}[n])
+    score = torch.stack(cols, dim=2) if cols else torch.zeros(B, T, 0, dtype=f64)
+    return lp.detach(), torch.where(mask[..., None], score, torch.zeros_like(score))
+
+
+class ZLTimeModel(ChoiceModel):
+    """ZL's own rule with response times (zltorch.fit.zl_time) as a ChoiceModel."""
+
+    def __init__(self, names: Optional[Sequence[str]] = None, spec: TimeSpec = TimeSpec(),
+                 mapping: TaskMapping = TaskMapping(), base=FITTING_BASE):
+        names = tuple(names) if names is not None else DEFAULT_RT_FIT
+        space = {**FIT_SPACE, **TIME_SPACE}
+        unknown = [n for n in names if n not in space or n == "temperature"]
+        if unknown:
+            raise ValueError(f"zl_rt: cannot fit {unknown}; known: "
+                             f"{', '.join(n for n in space if n != 'temperature')}")
+        if "choice_noise" not in names:
+            raise ValueError("zl_rt fits ZL's rule's noise sd: put 'choice_noise' in names")
+        self.name, self.spec, self.mapping, self.base = "zl_rt", spec, mapping, base
+        self.tasks = ("bandit", "reversal", "pst")
+        self.dims = {n: space[n] for n in names}
+
+    def check_data(self, data: ChoiceData) -> None:
+        super().check_data(data)
+        check_response_times(data)
+
+    def trial_logp(self, values: Mapping, data: ChoiceData,
+                   agent_subject: Optional[torch.Tensor] = None,
+                   dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        self.check_data(data)
+        if agent_subject is None:
+            agent_subject = torch.arange(data.n_subjects)
+        agent_subject = torch.as_tensor(agent_subject, dtype=torch.long)
+        v = self._values(values, agent_subject.shape[0], torch.float64)
+        return zl_rt_trial_logprobs(v, data, agent_subject, spec=self.spec,
+                                    mapping=self.mapping, base=self.base).to(dtype)
+
+    @staticmethod
+    def grad_fn_factory(model, data: ChoiceData, agent_subject, trial_mask=None):
+        """fit_ml's grad_fn from the kernel's per-trial scores (as ZLModel's): θ -> (ll, g),
+        and ``hessian(θ)`` -> (ll, g, H = -Σ_t s_t s_tᵀ); None where the kernel cannot run."""
+        if fused_unsupported(model.base, data, model.mapping, DEFAULT_RELAX, (),
+                             "zl") is not None:
+            return None
+        return _TimeGradFn(model, data, torch.as_tensor(agent_subject, dtype=torch.long),
+                           trial_mask)
+
+    def simulate(self, values: Mapping, design, generator: Optional[torch.Generator] = None,
+                 dtype: torch.dtype = torch.float64) -> ChoiceData:
+        S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
+        return simulate_zl_rt(self._values(values, S, torch.float64), design, generator,
+                              spec=self.spec, mapping=self.mapping, base=self.base)
+
+
+class _TimeGradFn:
+    """ZLTimeModel.grad_fn_factory's grad_fn: rows of θ (..., B, k) play ``agent_subject``."""
+
+    def __init__(self, model: ZLTimeModel, data: ChoiceData, agent_subject: torch.Tensor,
+                 trial_mask: Optional[torch.Tensor]):
+        mask = data.mask if trial_mask is None else data.mask & trial_mask.bool()
+        self.model, self.data, self.agents = model, data, agent_subject
+        self.mask = mask[agent_subject].to(torch.float64)
+
+    def _fgh(self, theta: torch.Tensor, reps: int):
+        m = self.model
+        th = theta.detach().to(torch.float64).requires_grad_(True)
+        values = m.theta_to_values(th)
+        (dv,) = torch.autograd.grad(sum(v.sum() for v in values.values()), th)
+        lp, score = time_scores({n: v.detach() for n, v in values.items()}, m.names, self.data,
+                                self.agents.repeat(reps), spec=m.spec, mapping=m.mapping,
+                                base=m.base)
+        mask = self.mask.repeat(reps, 1)
+        s = score * dv[:, None, :] * mask[:, :, None]
+        ll = (lp * mask).sum(dim=1)
+        return ll, s.sum(dim=1), -torch.einsum("ntk,ntl->nkl", s, s)
+
+    def hessian(self, theta: torch.Tensor):
+        return self._fgh(theta, 1)
+
+    def __call__(self, theta: torch.Tensor):
+        lead, k = theta.shape[:-2], theta.shape[-1]
+        th = theta.reshape(-1, k)
+        ll, g, _ = self._fgh(th, th.shape[0] // self.agents.shape[0])
+        B = self.agents.shape[0]
+        return ll.reshape(*lead, B), g.reshape(*lead, B, k)
+
+
+@torch.no_grad()
+def simulate_zl_rt(values: Mapping, design, generator: Optional[torch.Generator], *,
+                   spec: TimeSpec = TimeSpec(), mapping: TaskMapping = TaskMapping(),
+                   base=FITTING_BASE) -> ChoiceData:
+    """B simulated subjects of ZL with response times on a bandit or fixed reversal design:
+    the kernel draws each trial's firing step and choice (simulate_zl_bandit, ZL's rule), one
+    teacher-forced pass at those steps gives each step's term and its neighbours', and the RT
+    is drawn within the step from the density's shape (zl_time.draw_rt_in_step): rt =
+    t0 + (k + x) Δ. No contaminants are drawn (ε only enters the likelihood). Draws: the
+    outcomes and choices (as simulate_zl_bandit), then (B, T, 4) uniforms for the RTs."""
+    if not isinstance(design, (BanditDesign, ReversalDesign)) or (
+            isinstance(design, ReversalDesign) and design.criterion is not None):
+        raise ValueError("zl_rt simulates the bandit and fixed-schedule reversal designs")
+    B = int(next(iter(values.values())).shape[0])
+    net, t0, dt, _ = _split(values, spec, B)
+    sim, steps = simulate_zl_bandit(net, design.probs(B), design.n_trials, generator=generator,
+                                    base=base, mapping=mapping, win=design.win, loss=design.loss,
+                                    choice_rule="zl", return_steps=True)
+    sim.task = design.task
+    params, noise_sd, _ = zl_params_from_values(net, base, "zl")
+    (lm, lo, hi, _), _ = fused_time_terms(params, noise_sd, sim, torch.arange(B), steps,
+                                          names=(), mapping=mapping)
+    u = torch.rand(B, design.n_trials, 4, generator=generator, dtype=torch.float64)
+    x = draw_rt_in_step(lm, lo, hi, u)
+    rt = t0[:, None] + (steps.to(torch.float64) + x) * dt[:, None]
+    return with_response_times(sim, rt)
+
