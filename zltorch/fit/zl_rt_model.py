@@ -142,7 +142,7 @@ def time_scores(values: Mapping, names: Sequence[str], data: ChoiceData,
     t0_t, dt_t, eps_t = (v[:, None].expand(B, T).clone().requires_grad_(True)
                          for v in (t0, dt, eps))
     _, _, inside = rt_positions(rts, t0, dt, params.cs_steps)
-    u = (rts - t0_t) / dt_t                       # x as rt_positions, with per-trial leaves
+    u = (rts.nan_to_num(0.0) - t0_t) / dt_t       # x as rt_positions, with per-trial leaves
     x = torch.where(inside, u - torch.floor(u.detach()), torch.full_like(u, 0.5))
     lp = time_logp(*leaves, x, inside, ~torch.isnan(rts), dt_t, eps_t, data.n_responses,
                    _rt_max(spec, rt))
@@ -267,8 +267,12 @@ def simulate_zl_rt(values: Mapping, design, generator: Optional[torch.Generator]
                                     choice_rule="zl", return_steps=True)
     sim.task = design.task
     params, noise_sd, _ = zl_params_from_values(net, base, "zl")
-    (lm, lo, hi, _), _ = fused_time_terms(params, noise_sd, sim, torch.arange(B), steps,
-                                          names=(), mapping=mapping)
+    if fused_unsupported(params, sim, mapping, DEFAULT_RELAX, (), "zl") is None:
+        (lm, lo, hi, _), _ = fused_time_terms(params, noise_sd, sim, torch.arange(B), steps,
+                                              names=(), mapping=mapping)
+    else:
+        lm, lo, hi, _ = torch_time_terms(params, noise_sd, sim, torch.arange(B), steps,
+                                         mapping=mapping)
     u = torch.rand(B, design.n_trials, 4, generator=generator, dtype=torch.float64)
     x = draw_rt_in_step(lm, lo, hi, u)
     rt = t0[:, None] + (steps.to(torch.float64) + x) * dt[:, None]

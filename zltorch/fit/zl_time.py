@@ -120,8 +120,9 @@ def rt_positions(rt: torch.Tensor, t0: torch.Tensor, rt_step: torch.Tensor, n_st
     """Where each RT lies on the network's clock: (step (B, T) long, the firing step of the
     move: floor(u) clamped into 0..n_steps-1, -1 where there is no RT; x (B, T) = u - floor(u),
     differentiable in t0 and rt_step (B,); inside (B, T) bool, 0 <= u < n_steps)."""
-    u = (rt - t0[:, None]) / rt_step[:, None]
     has = ~torch.isnan(rt)
+    # no NaN enters u: it would reach the gradient of rt_step through the unused branch
+    u = (torch.where(has, rt, torch.zeros_like(rt)) - t0[:, None]) / rt_step[:, None]
     fl = torch.floor(u.detach())
     inside = has & (fl >= 0) & (fl < n_steps)
     step = torch.where(has, fl.clamp(0, n_steps - 1), torch.full_like(fl, -1)).long()
