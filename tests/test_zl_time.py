@@ -110,7 +110,7 @@ def test_simulated_rts_follow_the_likelihood():
     likelihood's probabilities of those bins (the density integrated over each bin)."""
     B = 4000
     model = ZLTimeModel(spec=TimeSpec(lapse=1e-12))
-    vals = {"lambda_pos": 0.2, "lambda_neg": 1.0, "psi": 0.999, "choice_noise": 0.08,
+    vals = {"lambda_pos": 0.2, "lambda_neg": 1.0, "psi": 0.999, "choice_noise": 0.25,
             "t0": 0.25, "rt_step": 0.06}
     v = {n: torch.full((B,), x, dtype=torch.float64) for n, x in vals.items()}
     sim = model.simulate(v, BanditDesign(n_trials=2), torch.Generator().manual_seed(1))
@@ -131,7 +131,7 @@ def test_simulated_rts_follow_the_likelihood():
         expected = p_bin * B
         big = expected > 40
         z = (counts[big] - expected[big]) / expected[big].sqrt()
-        assert big.sum() >= 3
+        assert big.sum() >= 8
         assert float(z.abs().max()) < 4.5, (counts, expected)
 
 

@@ -248,6 +248,9 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
             raise ValueError(f"n_starts={n_starts!r} must be >= 1")
         g = generator if generator is not None else torch.Generator().manual_seed(seed)
         starts = random_starts(model, n_starts, S, g, dtype)
+        place = getattr(model, "place_starts", None)   # data-dependent starts (zl_rt's clock)
+        if place is not None:
+            starts = place(starts, data)
     starts = starts.to(dtype)
     K = starts.shape[0]
     agent = torch.arange(S).repeat(K)  # term (j, s) -> row j * S + s

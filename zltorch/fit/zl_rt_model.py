@@ -16,6 +16,7 @@ t0, Δ, ε, and the chain rule gives d log p_t / dθ (:func:`time_scores`).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Mapping, Optional, Sequence
 
 import torch
@@ -44,6 +45,10 @@ __all__ = ["ZLTimeModel", "DEFAULT_RT_FIT", "time_scores", "zl_rt_trial_logprobs
 #: The default fitted parameters of ``zl_rt``.
 DEFAULT_RT_FIT = ("lambda_pos", "lambda_neg", "psi", "choice_noise", "t0", "rt_step")
 _TIME_NAMES = ("t0", "rt_step", "lapse")
+#: The noise sd as FIT_SPACE declares it (bounds, scale, default), with the sampling box of
+#: recovery raised to [0.1, 0.5]: below 0.1 the network rarely crosses μ within the window, so
+#: nearly every simulated RT is the forced response at the window's end and carries no timing.
+RT_NOISE = replace(FIT_SPACE["choice_noise"], sample_low=0.1)
 
 
 def _split(values: Mapping, spec: TimeSpec, B: int):
@@ -138,17 +143,18 @@ def time_scores(values: Mapping, names: Sequence[str], data: ChoiceData,
                                      names=kernel_names, mapping=mapping)
     # the density's per-trial partial derivatives: elementwise, so one backward of the sum
     T = rts.shape[1]
-    leaves = [t.detach().clone().requires_grad_(True) for t in terms]
-    t0_t, dt_t, eps_t = (v[:, None].expand(B, T).clone().requires_grad_(True)
-                         for v in (t0, dt, eps))
-    _, _, inside = rt_positions(rts, t0, dt, params.cs_steps)
-    u = (rts.nan_to_num(0.0) - t0_t) / dt_t       # x as rt_positions, with per-trial leaves
-    x = torch.where(inside, u - torch.floor(u.detach()), torch.full_like(u, 0.5))
-    lp = time_logp(*leaves, x, inside, ~torch.isnan(rts), dt_t, eps_t, data.n_responses,
-                   _rt_max(spec, rt))
-    mask = data.mask[agent_subject]
-    lp = torch.where(mask, lp, torch.zeros_like(lp))
-    grads = torch.autograd.grad(lp.sum(), [*leaves, t0_t, dt_t, eps_t])
+    with torch.enable_grad():   # also inside an autograd Function's forward
+        leaves = [t.detach().clone().requires_grad_(True) for t in terms]
+        t0_t, dt_t, eps_t = (v[:, None].expand(B, T).clone().requires_grad_(True)
+                             for v in (t0, dt, eps))
+        _, _, inside = rt_positions(rts, t0, dt, params.cs_steps)
+        u = (rts.nan_to_num(0.0) - t0_t) / dt_t       # x as rt_positions, with per-trial leaves
+        x = torch.where(inside, u - torch.floor(u.detach()), torch.full_like(u, 0.5))
+        lp = time_logp(*leaves, x, inside, ~torch.isnan(rts), dt_t, eps_t, data.n_responses,
+                       _rt_max(spec, rt))
+        mask = data.mask[agent_subject]
+        lp = torch.where(mask, lp, torch.zeros_like(lp))
+        grads = torch.autograd.grad(lp.sum(), [*leaves, t0_t, dt_t, eps_t])
     d_lm, d_lo, d_hi, d_pc, d_t0, d_dt, d_eps = grads
     net_score = ((d_lm + d_pc)[..., None] * scores[0] + d_lo[..., None] * scores[1]
                  + d_hi[..., None] * scores[2])                         # (B, T, K + 1)
@@ -171,7 +177,7 @@ class ZLTimeModel(ChoiceModel):
     def __init__(self, names: Optional[Sequence[str]] = None, spec: TimeSpec = TimeSpec(),
                  mapping: TaskMapping = TaskMapping(), base=FITTING_BASE):
         names = tuple(names) if names is not None else DEFAULT_RT_FIT
-        space = {**FIT_SPACE, **TIME_SPACE}
+        space = {**FIT_SPACE, **TIME_SPACE, "choice_noise": RT_NOISE}
         unknown = [n for n in names if n not in space or n == "temperature"]
         if unknown:
             raise ValueError(f"zl_rt: cannot fit {unknown}; known: "
@@ -185,6 +191,31 @@ class ZLTimeModel(ChoiceModel):
     def check_data(self, data: ChoiceData) -> None:
         super().check_data(data)
         check_response_times(data)
+
+    def place_starts(self, starts: torch.Tensor, data: ChoiceData) -> torch.Tensor:
+        """fit_ml's starts (K, S, k) θ with the clock set from each subject's RTs: a start
+        whose window misses the RTs sees only contaminants, a plateau with no gradient. t0
+        starts at 0.8 x the subject's 2 % RT quantile (start j > 0: times 1 - 0.5 j / K), Δ so
+        that the window ends at the 95 % quantile (start j > 0: times 0.7 to 1.4)."""
+        rt = check_response_times(data)
+        K = starts.shape[0]
+        qs = torch.stack([torch.nanquantile(r[~torch.isnan(r)], torch.tensor([0.02, 0.95],
+                                                                           dtype=r.dtype))
+                          if bool((~torch.isnan(r)).any()) else torch.tensor([0.4, 1.5],
+                                                                             dtype=r.dtype)
+                          for r in rt])                                   # (S, 2)
+        out = starts.clone()
+        n = self.base.cs_steps
+        for j in range(K):
+            f0 = 1.0 - 0.5 * j / K
+            fd = 0.7 * 2.0 ** (j / max(K - 1, 1)) if j > 0 else 1.0
+            t0 = (0.8 * qs[:, 0] * f0).clamp(0.06, 0.9)
+            dt = ((qs[:, 1] - t0) / n * fd).clamp(0.006, 0.45)
+            if "t0" in self.dims:
+                out[j, :, self.names.index("t0")] = self.dims["t0"].to_theta(t0)
+            if "rt_step" in self.dims:
+                out[j, :, self.names.index("rt_step")] = self.dims["rt_step"].to_theta(dt)
+        return out
 
     def trial_logp(self, values: Mapping, data: ChoiceData,
                    agent_subject: Optional[torch.Tensor] = None,
