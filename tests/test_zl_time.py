@@ -149,14 +149,17 @@ def test_bad_response_times():
 
 
 @kernel
-def test_fit_ml_recovers_a_better_optimum_than_the_start():
+def test_fit_ml_reaches_the_truths_likelihood():
+    """fit_ml (Newton on the kernel's scores, data-dependent starts of the clock) reaches the
+    likelihood of the true parameters on most subjects: the likelihood is multimodal (the firing
+    steps jump with t0 and Δ), so not on all of them with 3 starts."""
     from zltorch.fit.ml import fit_ml
 
     model = ZLTimeModel()
     g = torch.Generator().manual_seed(2)
-    truth = model.sample_values(4, g)
-    sim = model.simulate(truth, BanditDesign(n_trials=60), g)
-    fit = fit_ml(model, sim, n_starts=2, seed=0, max_iter=25)
+    truth = model.sample_values(6, g)
+    sim = model.simulate(truth, BanditDesign(n_trials=100), g)
+    fit = fit_ml(model, sim, n_starts=3, seed=0, max_iter=40)
     ll_true = model.loglik(truth, sim)
-    # a fit at most k/2 per subject short of the truth's likelihood (it can exceed it)
-    assert float((fit.loglik - ll_true).min()) > -model.k, (fit.loglik, ll_true)
+    reached = fit.loglik > ll_true - model.k / 2
+    assert int(reached.sum()) >= 4, (fit.loglik, ll_true)
