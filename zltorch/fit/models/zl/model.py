@@ -37,6 +37,7 @@ from .likelihood import (
     zl_params_from_values,
     zl_trial_logprobs,
 )
+from .rt_model import ZLTimeModel
 from .scores import score_fgh
 from .spec import ZLChoiceSpec, check_names
 
@@ -185,9 +186,10 @@ def reward_table(design, S: int) -> torch.Tensor:
     return design.probs(S)
 
 
-#: Every model by name: the ZL network (two choice rules) and the baselines of models.py.
+#: Every model by name: the ZL network (two choice rules; ZL's rule with response times,
+#: zltorch.fit.models.zl.rt_model) and the baselines of delta_rule.py and ddm/.
 ALL_MODELS: dict[str, ChoiceModel] = {"zl": ZLModel("zl"), "zl_softmax": ZLModel("softmax"),
-                                      **MODELS, **RT_MODELS}
+                                      "zl_rt": ZLTimeModel(), **MODELS, **RT_MODELS}
 
 
 def model_names() -> tuple[str, ...]:
