@@ -84,11 +84,22 @@ class GridArena:
     cover_cell = 1.0
 
     def __init__(self, layout: str | Path = "paper", *, reach: int = 1) -> None:
+        text, source = read_layout_text(layout, ".txt")
+        self._build(text, source, Path(source).stem, reach)
+
+    @classmethod
+    def from_text(cls, text: str, name: str, *, reach: int = 1) -> "GridArena":
+        """A grid arena from the text of a map (e.g. a generated layout's,
+        :func:`zltorch.arena.passable.grid_map_text`), called ``name``."""
+        arena = cls.__new__(cls)
+        arena._build(text, name, name, reach)
+        return arena
+
+    def _build(self, text: str, source: str, name: str, reach: int) -> None:
         if not (isinstance(reach, int) and reach >= 1):
             raise ValueError(f"reach must be a positive int (cells), got {reach!r}")
-        text, source = read_layout_text(layout, ".txt")
         blocked, start = parse_grid(text, source)
-        self.name = Path(source).stem
+        self.name = name
         self.blocked = blocked
         self.rows, self.cols = blocked.shape
         self.size = float(max(self.rows, self.cols))
