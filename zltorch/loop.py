@@ -255,7 +255,8 @@ _CTX_FIELDS = ([(n, ctypes.c_int64) for n in ("Bc", "T", "M", "route_last", "cov
                    "wasted", "sensors", "sensors2", "start_sensors", "outcomes", "collided",
                    "actions", "trial", "k", "gid", "active", "active_prev", "end", "visited",
                    "start_visited", "rec_success", "rec_moves", "rec_forward", "rec_cells",
-                   "rec_distance", "is_route", "route_gid", "route_trial", "route_pose")]
+                   "rec_distance", "is_route", "route_gid", "route_trial", "route_pose",
+                   "layout", "starts")]
                + [(n, ctypes.c_int64) for n in ("n_active", "n_ends", "n_route", "bad",
                                                  "ends_total")])
 
@@ -270,7 +271,7 @@ def arena_supported(arena, state) -> bool:
     float32 (its step takes the outcomes)."""
     from .arena.raycast import RaycastArena
     fast = getattr(arena, "_fast", None)
-    return (type(arena) is RaycastArena and fast is not None and arena.dtype == torch.float32
+    return (isinstance(arena, RaycastArena) and fast is not None and arena.dtype == torch.float32
             and all(t.dtype == torch.float32 for t in (state.x, state.y, state.heading,
                                                       state.distance))
             and state.n_forward.dtype == torch.long and state.n_moves.dtype == torch.long)

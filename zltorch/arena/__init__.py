@@ -5,11 +5,13 @@ from .draw import draw_arena
 from .freepath import FREE_PATH_TABLE, free_path, free_path_cs, raw_code
 from .grid import GridArena
 from .layout import Layout, load_layout
+from .multi import MultiArenaState, MultiRaycastArena
 from .raycast import SENSOR_NAMES, RaycastArena
 from .state import ArenaState
 
 __all__ = [
-    "ARENAS", "ArenaState", "FREE_PATH_TABLE", "GridArena", "Layout", "RaycastArena",
+    "ARENAS", "ArenaState", "FREE_PATH_TABLE", "GridArena", "Layout", "MultiArenaState",
+    "MultiRaycastArena", "RaycastArena",
     "SENSOR_NAMES", "draw_arena", "free_path", "free_path_cs", "load_layout", "make_arena",
     "raw_code",
 ]

@@ -68,11 +68,14 @@ def cell_table(segments: np.ndarray, size: float, cell_size: float, margin: floa
 
 
 def local_segments(cells: torch.Tensor, n_cells: int, cell_size: float, x: torch.Tensor,
-                   y: torch.Tensor) -> torch.Tensor:
-    """(B, K, 5) candidate segments of each robot's cell (:func:`cell_table`)."""
+                   y: torch.Tensor, layout: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, K, 5) candidate segments of each robot's cell (:func:`cell_table`); with ``layout``
+    (B,) long, of its layout's block of ``n_cells**2`` rows (several layouts, multi.py)."""
     n = n_cells
     ix = torch.clamp((x / cell_size).long(), 0, n - 1)
     iy = torch.clamp((y / cell_size).long(), 0, n - 1)
+    if layout is not None:
+        return cells[layout * (n * n) + iy * n + ix]
     return cells[iy * n + ix]  # (B, K, 5): ax, ay, dx, dy, 1/len
 
 

@@ -235,8 +235,13 @@ class RaycastArena:
     def _frame(self, state: ArenaState):
         return geo.frame(state.x, state.y, state.heading, self.dtype)
 
-    def _local_segments(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    def _local_segments(self, x: torch.Tensor, y: torch.Tensor, state: ArenaState) -> torch.Tensor:
+        """(B, K, 5) candidates of each robot's cell (``state``: for the layouts of multi.py)."""
         return geo.local_segments(self._cells, self._n_cells, self._cell_size, x, y)
+
+    def _layout_of(self, state: ArenaState):
+        """Each agent's layout for the C path: None here, one layout (multi.py: (B,) long)."""
+        return None
 
     def robot_corners(self, state: ArenaState) -> torch.Tensor:
         """(B, 4, 2) corners of each robot's square: front-left, front-right, rear-right,
@@ -259,7 +264,7 @@ class RaycastArena:
         check_state(state)
         fast = self._fast_inputs(state)
         if fast is not None:
-            return self._fast.energy(*fast)
+            return self._fast.energy(*fast, self._layout_of(state))
         return self._energy_torch(state)
 
     def sense(self, state: ArenaState) -> torch.Tensor:
@@ -267,7 +272,7 @@ class RaycastArena:
         check_state(state)
         fast = self._fast_inputs(state)
         if fast is not None:
-            return self._fast.sense(*fast)
+            return self._fast.sense(*fast, self._layout_of(state))
         return self._energy_torch(state) > self.threshold
 
     def outcomes(self, state: ArenaState) -> torch.Tensor:
@@ -276,7 +281,7 @@ class RaycastArena:
         check_state(state)
         fast = self._fast_inputs(state)
         if fast is not None:
-            return self._fast.outcomes(*fast)
+            return self._fast.outcomes(*fast, self._layout_of(state))
         return self._outcomes_torch(state)
 
     def step(self, state: ArenaState, actions: torch.Tensor, outcomes: torch.Tensor | None = None):
@@ -302,13 +307,14 @@ class RaycastArena:
         out = None if outcomes is None else self._check_outcomes(outcomes, b).contiguous()
         args = [t if t.is_contiguous() else t.contiguous()
                 for t in (state.distance, state.n_forward, state.n_moves, a)]
-        bad, (x, y, th, dist), (nfwd, nmov), collided, sensors = self._fast.step(*fast, *args, out)
+        bad, (x, y, th, dist), (nfwd, nmov), collided, sensors = self._fast.step(
+            *fast, self._layout_of(state), *args, out)
         if bad >= 0:
             check_actions(actions, b)  # raises: unknown action ...
             raise AssertionError(  # pragma: no cover
                 "arena.c rejected an action check_actions accepts")
-        return sensors, collided, ArenaState(x=x, y=y, heading=th, distance=dist, n_forward=nfwd,
-                                             n_moves=nmov)
+        return sensors, collided, state.replace(x=x, y=y, heading=th, distance=dist,
+                                                n_forward=nfwd, n_moves=nmov)
 
     @staticmethod
     def _check_outcomes(outcomes, b: int) -> torch.Tensor:
@@ -325,20 +331,21 @@ class RaycastArena:
         """Batched tensor version of :meth:`energy`."""
         x, y, c, s = self._frame(state)
         return geo.sensor_energy(x, y, c, s, state.heading.to(self.dtype),
-                                 self._local_segments(x, y), self._sp, self._angles, self.reach,
+                                 self._local_segments(x, y, state), self._sp, self._angles,
+                                 self.reach,
                                  self.ray_width, self.energy_scale)
 
     def _outcomes_torch(self, state: ArenaState) -> torch.Tensor:
         """Batched tensor version of :meth:`outcomes`."""
         x, y, c, s = self._frame(state)
-        return geo.move_outcomes(x, y, c, s, self._local_segments(x, y), self.robot_size / 2,
+        return geo.move_outcomes(x, y, c, s, self._local_segments(x, y, state), self.robot_size / 2,
                                  self.step_length, self.turning_radius, self.turn_angle,
                                  self.dtype)
 
     def _touching(self, state: ArenaState) -> bool:
         x, y, c, s = self._frame(state)
         h = self.robot_size / 2
-        return bool(geo.rect_hits(x, y, c, s, h, h, self._local_segments(x, y)).any())
+        return bool(geo.rect_hits(x, y, c, s, h, h, self._local_segments(x, y, state)).any())
 
     def next_poses(self, state: ArenaState) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Poses after each action if nothing were in the way: x, y, heading, each (B, 3)
@@ -358,8 +365,8 @@ class RaycastArena:
             state.x.to(self.dtype), state.y.to(self.dtype), state.heading.to(self.dtype),
             state.distance, state.n_forward, a, collided, *self.next_poses(state),
             self.step_length, self.turning_radius * self.turn_angle)
-        new = ArenaState(x=x, y=y, heading=th, distance=dist, n_forward=nfwd,
-                         n_moves=state.n_moves + 1)
+        new = state.replace(x=x, y=y, heading=th, distance=dist, n_forward=nfwd,
+                            n_moves=state.n_moves + 1)
         return self._energy_torch(new) > self.threshold, collided, new
 
     def __getstate__(self) -> dict:

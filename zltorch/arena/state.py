@@ -49,15 +49,15 @@ class ArenaState:
     def replace(self, **changes: torch.Tensor) -> "ArenaState":
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values.update(changes)
-        return ArenaState(**values)
+        return type(self)(**values)
 
     def select(self, index: torch.Tensor) -> "ArenaState":
         """The rows ``index`` ((b,) long, or (B,) bool) of every field."""
-        return ArenaState(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+        return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
     def where(self, mask: torch.Tensor, other: "ArenaState") -> "ArenaState":
         """Rows of ``other`` where ``mask`` (B,) is true, rows of ``self`` elsewhere."""
-        return ArenaState(
+        return type(self)(
             **{
                 f.name: torch.where(mask, getattr(other, f.name), getattr(self, f.name))
                 for f in fields(self)

@@ -85,6 +85,11 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
     own = lambda t: t.contiguous().clone()                                  # noqa: E731
     x, y, th, dist = (own(t) for t in (astate.x, astate.y, astate.heading, astate.distance))
     nfwd, nmov = own(astate.n_forward), own(astate.n_moves)
+    # several layouts (zltorch.arena.multi): each agent's layout, and the layouts' start poses
+    layout = getattr(astate, "layout", None)
+    layout = None if layout is None else own(layout.long())
+    starts = (None if layout is None
+              else arena.start_poses.to(torch.float32).double().contiguous())
     sensors, start_sensors = own(sensors), own(start_sensors)
     gid, trial, k, active = own(gid), own(trial), own(k), own(active)
     visited, start_visited = own(visited), own(start_visited)
@@ -98,6 +103,8 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
             keep = active.nonzero().squeeze(1)
             ctrls, cstates, sizes = compact_groups(keep, ctrls, cstates, sizes)
             x, y, th, dist, nfwd, nmov = (t[keep] for t in (x, y, th, dist, nfwd, nmov))
+            if layout is not None:
+                layout = layout[keep]
             sensors, start_sensors = sensors[keep], start_sensors[keep]
             gid, trial, k, active = gid[keep], trial[keep], k[keep], active[keep]
             visited, start_visited = visited[keep], start_visited[keep]
@@ -144,7 +151,7 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
                                    step_actions, wasted, sensors, sensors2, start_sensors,
                                    outcomes, collided, actions, trial, k, gid, active,
                                    active_prev, end, visited, start_visited, *recs, is_route,
-                                   route_gid, route_trial, route_pose)],
+                                   route_gid, route_trial, route_pose, layout, starts)],
                                n_active, 0, 0, -1, 0)
             cptr = ctypes.addressof(ctx)
             compact_at = math.floor(compact * Bc)

@@ -22,6 +22,10 @@
  * exact tests could not pass there and no result changes.  The cell table's padding rows (1e4 cm
  * outside the arena) are dropped.
  *
+ * Several layouts (zltorch.arena.multi): the candidate table holds n_layouts blocks of
+ * n_cells^2 cells, and each call takes layout (B,), agent b's block (NULL: one layout, block 0,
+ * the single-layout path unchanged).
+ *
  * Exported: arena_abi_version(), arena_geom_size(), arena_{sense,outcomes,step}_{f32,f64}.
  */
 #ifndef ARENA_BODY
@@ -30,7 +34,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define ARENA_ABI_VERSION 1
+#define ARENA_ABI_VERSION 2
 #define ARENA_MAX_CAND 256 /* candidate segments of one cell (the loader checks) */
 #define ARENA_MAX_RAYS 248 /* rays per cone (the loader checks; arrays are padded to 8) */
 
@@ -147,13 +151,14 @@ static inline int64_t cell_coord(double q, int64_t n) {
 
 #else /* ARENA_BODY: the dtype-generic part, REAL = float or double */
 
-/* The candidate segments of the cell of (x, y): rows [lo, hi) of g->segs. */
-static inline void SFX(cell_range)(const arena_geom *g, REAL x, REAL y, int64_t *lo, int64_t *hi) {
+/* The candidate segments of the cell of (x, y) in layout block lay: rows [lo, hi) of g->segs. */
+static inline void SFX(cell_range)(const arena_geom *g, int64_t lay, REAL x, REAL y, int64_t *lo,
+                                   int64_t *hi) {
     const int64_t n = g->n_cells;
     const REAL cs = (REAL)g->cell_size;
     int64_t ix = cell_coord((double)(x / cs), n);
     int64_t iy = cell_coord((double)(y / cs), n);
-    int64_t c = iy * n + ix;
+    int64_t c = lay * n * n + iy * n + ix;
     *lo = g->cell_off[c];
     *hi = g->cell_off[c + 1];
 }
@@ -199,14 +204,14 @@ static inline void SFX(ray_dirs)(REAL th, double co, double so, const REAL *ang,
 /* (5,) energies of one agent at (x, y, th), c = cos th, s = sin th: RaycastArena._energy_torch.
  * Loop: cone, candidate segment (in table order), ray; per ray the first nearest hit wins, as
  * torch's min over the segment axis (strict <). */
-static void SFX(energy_one)(const arena_geom *g, REAL x, REAL y, REAL th, REAL c, REAL s,
-                            REAL *energy) {
+static void SFX(energy_one)(const arena_geom *g, int64_t lay, REAL x, REAL y, REAL th, REAL c,
+                            REAL s, REAL *energy) {
     const REAL *seg = (const REAL *)g->segs;
     const REAL *ang = (const REAL *)g->angles;
     const int64_t R = g->n_rays, RP = (R + 7) & ~(int64_t)7;
     const REAL reach = (REAL)g->reach, rw = (REAL)g->ray_width, scale = (REAL)g->energy_scale;
     int64_t lo, hi;
-    SFX(cell_range)(g, x, y, &lo, &hi);
+    SFX(cell_range)(g, lay, x, y, &lo, &hi);
     int idx[ARENA_MAX_CAND];
     REAL ux[ARENA_MAX_RAYS + 8], uy[ARENA_MAX_RAYS + 8], best[ARENA_MAX_RAYS + 8], besth[ARENA_MAX_RAYS + 8];
     double co = 0, so = 0;
@@ -288,11 +293,12 @@ static inline int SFX(arc_hit)(REAL px, REAL py, REAL vx, REAL vy, REAL ex, REAL
 }
 
 /* RaycastArena._outcomes_torch for one agent: out[0..3) forward / left / right */
-static void SFX(outcomes_one)(const arena_geom *g, REAL x, REAL y, REAL c, REAL s, uint8_t *out) {
+static void SFX(outcomes_one)(const arena_geom *g, int64_t lay, REAL x, REAL y, REAL c, REAL s,
+                              uint8_t *out) {
     const REAL *seg = (const REAL *)g->segs;
     const REAL h = (REAL)g->half, hs = (REAL)g->half_step;
     int64_t lo, hi;
-    SFX(cell_range)(g, x, y, &lo, &hi);
+    SFX(cell_range)(g, lay, x, y, &lo, &hi);
     int idx[ARENA_MAX_CAND];
     int n = SFX(near)(seg, lo, hi, x, y, g->cull_rect_start, idx);
     const int start = SFX(rect_hits)(seg, idx, n, x, y, c, s, h, h);
@@ -350,12 +356,12 @@ static inline REAL SFX(remainder)(REAL a, REAL b) {
 }
 
 /* energies (B, 5) and / or bits (B, 5) at the given poses; either output may be NULL */
-int64_t SFX(arena_sense)(const arena_geom *g, int64_t B, const REAL *x, const REAL *y,
-                         const REAL *th, REAL *energy, uint8_t *bits) {
+int64_t SFX(arena_sense)(const arena_geom *g, int64_t B, const int64_t *layout, const REAL *x,
+                         const REAL *y, const REAL *th, REAL *energy, uint8_t *bits) {
     const REAL thr = (REAL)g->threshold;
     for (int64_t b = 0; b < B; b++) {
         REAL e[5];
-        SFX(energy_one)(g, x[b], y[b], th[b], COS(th[b]), SIN(th[b]), e);
+        SFX(energy_one)(g, layout ? layout[b] : 0, x[b], y[b], th[b], COS(th[b]), SIN(th[b]), e);
         for (int k = 0; k < 5; k++) {
             if (energy) energy[5 * b + k] = e[k];
             if (bits) bits[5 * b + k] = e[k] > thr;
@@ -365,17 +371,18 @@ int64_t SFX(arena_sense)(const arena_geom *g, int64_t B, const REAL *x, const RE
 }
 
 /* (B, 3) collision flags of forward / left / right */
-int64_t SFX(arena_outcomes)(const arena_geom *g, int64_t B, const REAL *x, const REAL *y,
-                            const REAL *th, uint8_t *out) {
+int64_t SFX(arena_outcomes)(const arena_geom *g, int64_t B, const int64_t *layout, const REAL *x,
+                            const REAL *y, const REAL *th, uint8_t *out) {
     for (int64_t b = 0; b < B; b++)
-        SFX(outcomes_one)(g, x[b], y[b], COS(th[b]), SIN(th[b]), out + 3 * b);
+        SFX(outcomes_one)(g, layout ? layout[b] : 0, x[b], y[b], COS(th[b]), SIN(th[b]),
+                          out + 3 * b);
     return 0;
 }
 
 /* One move of B agents (RaycastArena._step_torch).  Returns -1, or the index of the first action
  * not in {0, 1, 2} (then nothing is written).  outcomes_in (B, 3) may be NULL (computed here). */
-int64_t SFX(arena_step)(const arena_geom *g, int64_t B, const REAL *x, const REAL *y,
-                        const REAL *th, const REAL *dist, const int64_t *nfwd, const int64_t *nmov,
+int64_t SFX(arena_step)(const arena_geom *g, int64_t B, const int64_t *layout, const REAL *x,
+                        const REAL *y, const REAL *th, const REAL *dist, const int64_t *nfwd, const int64_t *nmov,
                         const int64_t *actions, const uint8_t *outcomes_in, REAL *ox, REAL *oy,
                         REAL *oth, REAL *odist, int64_t *onfwd, int64_t *onmov, uint8_t *collided,
                         uint8_t *bits) {
@@ -386,6 +393,7 @@ int64_t SFX(arena_step)(const arena_geom *g, int64_t B, const REAL *x, const REA
     const REAL trav[3] = {(REAL)g->trav_fwd, (REAL)g->trav_turn, (REAL)g->trav_turn};
     for (int64_t b = 0; b < B; b++) {
         const REAL xb = x[b], yb = y[b], tb = th[b];
+        const int64_t lay = layout ? layout[b] : 0;
         const REAL c = COS(tb), s = SIN(tb);
         const int64_t a = actions[b];
         int col;
@@ -393,7 +401,7 @@ int64_t SFX(arena_step)(const arena_geom *g, int64_t B, const REAL *x, const REA
             col = outcomes_in[3 * b + a] != 0;
         } else {
             uint8_t o[3];
-            SFX(outcomes_one)(g, xb, yb, c, s, o);
+            SFX(outcomes_one)(g, lay, xb, yb, c, s, o);
             col = o[a];
         }
         REAL nx = xb, ny = yb, nt = tb;
@@ -422,7 +430,7 @@ int64_t SFX(arena_step)(const arena_geom *g, int64_t B, const REAL *x, const REA
         collided[b] = (uint8_t)col;
         REAL e[5];
         const REAL c2 = col || a == 0 ? c : COS(nt), s2 = col || a == 0 ? s : SIN(nt);
-        SFX(energy_one)(g, nx, ny, nt, c2, s2, e);
+        SFX(energy_one)(g, lay, nx, ny, nt, c2, s2, e);
         for (int k = 0; k < 5; k++) bits[5 * b + k] = e[k] > thr;
     }
     return -1;

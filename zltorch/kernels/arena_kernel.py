@@ -30,7 +30,7 @@ __all__ = ["arena_kernel_available", "arena_kernel_info", "ArenaKernel"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCE = _HERE / "arena.c"
-_ABI_VERSION = 1
+_ABI_VERSION = 2
 #: No -ffast-math and no fused multiply-add: IEEE arithmetic operation for operation as torch's
 #: element-wise ops (the equivalence tests in tests/test_arena_fast.py rely on it).
 _BASE_FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno",
@@ -70,11 +70,11 @@ def _check(lib: ctypes.CDLL) -> None:
     i64, ptr = ctypes.c_int64, ctypes.c_void_p
     for sfx in ("f32", "f64"):
         fn = getattr(lib, f"arena_sense_{sfx}")
-        fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr, ptr], i64
+        fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr, ptr, ptr], i64
         fn = getattr(lib, f"arena_outcomes_{sfx}")
-        fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr], i64
+        fn.argtypes, fn.restype = [ptr, i64, ptr, ptr, ptr, ptr, ptr], i64
         fn = getattr(lib, f"arena_step_{sfx}")
-        fn.argtypes, fn.restype = [ptr, i64] + [ptr] * 16, i64
+        fn.argtypes, fn.restype = [ptr, i64] + [ptr] * 17, i64
     lib.arena_max_candidates.restype = lib.arena_max_rays.restype = i64
 
 
@@ -105,6 +105,10 @@ def arena_kernel_info() -> dict:
 def unavailable_reason() -> Optional[str]:
     _load()
     return _state["reason"]
+
+
+def _ptr(t) -> Optional[int]:
+    return None if t is None else t.data_ptr()
 
 
 class ArenaKernel:
@@ -175,26 +179,30 @@ class ArenaKernel:
         self._geom = g
         self._gp = ctypes.addressof(g)
 
-    # every tensor argument must be contiguous CPU memory of the right dtype; RaycastArena checks
-    def energy(self, x, y, th) -> torch.Tensor:
+    # every tensor argument must be contiguous CPU memory of the right dtype; RaycastArena checks.
+    # layout: None (one layout) or (B,) long, each agent's block of the candidate table (multi.py)
+    def energy(self, x, y, th, layout=None) -> torch.Tensor:
         B = x.shape[0]
         e = torch.empty((B, 5), dtype=self.dtype)
-        self._sense(self._gp, B, x.data_ptr(), y.data_ptr(), th.data_ptr(), e.data_ptr(), None)
+        self._sense(self._gp, B, _ptr(layout), x.data_ptr(), y.data_ptr(), th.data_ptr(),
+                    e.data_ptr(), None)
         return e
 
-    def sense(self, x, y, th) -> torch.Tensor:
+    def sense(self, x, y, th, layout=None) -> torch.Tensor:
         B = x.shape[0]
         bits = torch.empty((B, 5), dtype=torch.bool)
-        self._sense(self._gp, B, x.data_ptr(), y.data_ptr(), th.data_ptr(), None, bits.data_ptr())
+        self._sense(self._gp, B, _ptr(layout), x.data_ptr(), y.data_ptr(), th.data_ptr(), None,
+                    bits.data_ptr())
         return bits
 
-    def outcomes(self, x, y, th) -> torch.Tensor:
+    def outcomes(self, x, y, th, layout=None) -> torch.Tensor:
         B = x.shape[0]
         out = torch.empty((B, 3), dtype=torch.bool)
-        self._outcomes(self._gp, B, x.data_ptr(), y.data_ptr(), th.data_ptr(), out.data_ptr())
+        self._outcomes(self._gp, B, _ptr(layout), x.data_ptr(), y.data_ptr(), th.data_ptr(),
+                       out.data_ptr())
         return out
 
-    def step(self, x, y, th, dist, nfwd, nmov, actions, outcomes):
+    def step(self, x, y, th, layout, dist, nfwd, nmov, actions, outcomes):
         """Returns ``(bad_index, (x, y, th, dist), (n_forward, n_moves), collided, bits)``;
         bad_index >= 0 is the first action not in {0, 1, 2} (then the outputs are garbage)."""
         B = x.shape[0]
@@ -204,7 +212,8 @@ class ArenaKernel:
         # the output blocks: base pointers, and the byte strides of their rows
         fp, nf = fl.data_ptr(), B * fl.element_size()
         lp, nl, bp = lg.data_ptr(), 8 * B, bo.data_ptr()
-        bad = self._step(self._gp, B, x.data_ptr(), y.data_ptr(), th.data_ptr(), dist.data_ptr(),
+        bad = self._step(self._gp, B, _ptr(layout), x.data_ptr(), y.data_ptr(), th.data_ptr(),
+                         dist.data_ptr(),
                          nfwd.data_ptr(), nmov.data_ptr(), actions.data_ptr(),
                          None if outcomes is None else outcomes.data_ptr(),
                          fp, fp + nf, fp + 2 * nf, fp + 3 * nf, lp, lp + nl, bp, bp + B)

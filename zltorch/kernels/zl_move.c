@@ -271,9 +271,10 @@ int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *s
  * written into the Records tensors at (agent, trial)), the route poses, and the restarts of the
  * ended agents.  Row for row what simulate's torch ops do.
  * ------------------------------------------------------------------------------------------ */
-typedef int64_t (*zl_arena_outcomes_fn)(const void *, int64_t, const float *, const float *,
-                                        const float *, uint8_t *);
-typedef int64_t (*zl_arena_step_fn)(const void *, int64_t, const float *, const float *,
+typedef int64_t (*zl_arena_outcomes_fn)(const void *, int64_t, const int64_t *, const float *,
+                                        const float *, const float *, uint8_t *);
+typedef int64_t (*zl_arena_step_fn)(const void *, int64_t, const int64_t *, const float *,
+                                    const float *,
                                     const float *, const float *, const int64_t *,
                                     const int64_t *, const int64_t *, const uint8_t *, float *,
                                     float *, float *, float *, int64_t *, int64_t *, uint8_t *,
@@ -301,6 +302,8 @@ typedef struct {
     const uint8_t *is_route;                   /* (B,) or NULL */
     int64_t *route_gid, *route_trial;          /* (B,) */
     double *route_pose;                        /* (B, 3) */
+    const int64_t *layout;                     /* (B,) each agent's layout, or NULL: one layout */
+    const double *starts;                      /* (n_layouts, 3) their start poses (float32 values) */
     int64_t n_active, n_ends, n_route, bad;    /* outputs of the last move */
     int64_t ends_total;                        /* output of zl_loop_run: ends over its moves */
 } zl_loop_ctx;
@@ -331,7 +334,7 @@ static inline int64_t zl_cover_coord(float v, double cell, int64_t side)
 
 int zl_loop_outcomes(zl_loop_ctx *C)
 {
-    return (int)C->arena_outcomes(C->geom, C->Bc, C->x, C->y, C->th, C->outcomes);
+    return (int)C->arena_outcomes(C->geom, C->Bc, C->layout, C->x, C->y, C->th, C->outcomes);
 }
 
 int zl_loop_post(zl_loop_ctx *C)
@@ -344,7 +347,7 @@ int zl_loop_post(zl_loop_ctx *C)
         any_wasted |= w;
         C->step_actions[b] = w ? 0 : C->actions[b];
     }
-    C->bad = C->arena_step(C->geom, B, C->x, C->y, C->th, C->dist, C->nfwd, C->nmov,
+    C->bad = C->arena_step(C->geom, B, C->layout, C->x, C->y, C->th, C->dist, C->nfwd, C->nmov,
                            C->step_actions, C->pass_outcomes ? C->outcomes : NULL, C->nx, C->ny,
                            C->nth, C->ndist, C->nnfwd, C->nnmov, C->collided, C->sensors2);
     if (C->bad >= 0) return 1;
@@ -390,7 +393,13 @@ int zl_loop_post(zl_loop_ctx *C)
         if (end) {
             C->trial[b] += 1;
             C->k[b] = 0;
-            C->x[b] = (float)C->start_x, C->y[b] = (float)C->start_y, C->th[b] = (float)C->start_th;
+            if (C->layout) {
+                const double *st = C->starts + 3 * C->layout[b];
+                C->x[b] = (float)st[0], C->y[b] = (float)st[1], C->th[b] = (float)st[2];
+            } else {
+                C->x[b] = (float)C->start_x, C->y[b] = (float)C->start_y;
+                C->th[b] = (float)C->start_th;
+            }
             C->dist[b] = 0.0f, C->nfwd[b] = 0, C->nmov[b] = 0;
             memcpy(C->sensors + 5 * b, C->start_sensors + 5 * b, 5);
             memcpy(vis, C->start_visited + b * C2, (size_t)C2);
