@@ -13,6 +13,12 @@ trials), the paper's metric, forward fraction, cells, and the tuning score from 
 them, so the selection bias shows; and for every pair of agents the pooled chi-square (the paper's
 test) and the per-repetition tests, on both metrics.
 
+--families sparse,dense,corridors,random also validates on --family-layouts fresh generated rooms
+of each family (seeds --family-seed ..., never used by a search: the training rooms are seeds
+0-4), every agent x every room x --reps in one batch per family, with each room's difficulty
+(zltorch.fit.general.validation): families.json, families.csv (one row per family, room and
+agent) and difficulty.png (travelling against difficulty).
+
 Writes into --out: validation.json (everything), validation.csv (one row per layout and agent),
 validation.png (tuning vs validation score per layout), validation.md (the tables of
 docs/results.md), and prints the table.
@@ -53,6 +59,10 @@ class Args:
                           "result folders of agents trained elsewhere "
                           "(experiments/dqn_baseline.py --out): their per_episode.csv joins the "
                           "table and the tests of their layout")
+    families: str = arg("", "generated families to validate on too (e.g. "
+                        "sparse,dense,corridors,random; '' for none)")
+    family_layouts: int = arg(50, "fresh rooms per family")
+    family_seed: int = arg(1000, "first room seed of each family (the searches train on 0-4)")
     n_perm: int = arg(10000, "permutations of the per-repetition test")
     out: str = arg("results/validation",
                    "output folder (written whole at the end: an interrupted run leaves none)")
@@ -67,6 +77,12 @@ def _check(args: Args) -> None:
                              f"got {getattr(args, name)}")
     if args.last > args.trials:
         raise ValueError(f"--last {args.last} exceeds --trials {args.trials}")
+    if args.family_layouts < 1 or args.family_seed < 0:
+        raise ValueError("--family-layouts must be >= 1 and --family-seed >= 0")
+    from zltorch.arena.generate import FAMILIES
+    bad = [f for f in args.families.split(",") if f.strip() and f.strip() not in FAMILIES]
+    if bad:
+        raise ValueError(f"--families: unknown {bad}; expected some of {sorted(FAMILIES)}")
     if not args.params and not args.baselines.strip():
         raise ValueError("nothing to validate: give --params FILE ... and/or --baselines")
 
@@ -287,8 +303,11 @@ def main(argv=None) -> int:
                              "params": list(args.params)},
                   "files": {k: pf.describe() for k, pf in files.items()},
                   "layouts": run_layouts(cands, args, layouts, seeds, external)}
+        fams = run_families(cands, args)
         with cli.staged(args.out) as tmp:
             write_outputs(result, files, tmp)
+            if fams:
+                write_families(fams, tmp)
     except (ParamFileError, ValueError, OSError) as e:
         return cli.fail("validate.py", e)
     except KeyboardInterrupt:
@@ -310,6 +329,38 @@ def load_inputs(args: Args, layouts: list[str]):
     for lay in layouts:
         make_arena(lay)                       # a bad layout fails before any simulation
     return cands, files, external
+
+
+def run_families(cands, args: Args) -> dict:
+    """{family: validate_family result + each room's difficulty} for --families."""
+    from zltorch.arena.generate import family_names
+    from zltorch.fit.general.validation import follower_difficulty, validate_family
+    out = {}
+    for i, fam in enumerate(f.strip() for f in args.families.split(",") if f.strip()):
+        names = family_names(fam, args.family_layouts, args.family_seed)
+        res = validate_family(cands, names, args.reps, args.trials, args.moves,
+                              args.seed + 1000 + i, args.last, args.travel_cells)
+        res["difficulty"] = [round(follower_difficulty(n), 4) for n in names]
+        out[fam] = res
+        print(f"{fam}: " + ", ".join(f"{n} {a['travel']:.3f}" for n, a in res["agents"].items()),
+              flush=True)
+    return out
+
+
+def write_families(fams: dict, out: Path) -> None:
+    import csv
+
+    from zltorch.fit.general.validation import difficulty_figure
+    (out / "families.json").write_text(json.dumps(fams, indent=1) + "\n")
+    with open(out / "families.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["family", "layout", "difficulty", "agent", "travel", "no_collision"])
+        for fam, res in fams.items():
+            for j, lay in enumerate(res["layouts"]):
+                for name, a in res["agents"].items():
+                    w.writerow([fam, lay, res["difficulty"][j], name, a["travel_per_layout"][j],
+                                a["no_collision_per_layout"][j]])
+    difficulty_figure(fams, out / "difficulty.png")
 
 
 def run_layouts(cands, args: Args, layouts: list[str], seeds: list[int], external: dict) -> list:

@@ -31,6 +31,10 @@ class Args:
     kind: str = arg("zl",
                     "agent searched: zl, zl_raw, q4 or q32", choices=("zl", "zl_raw", "q4", "q32"))
     arena: str = arg("paper", "raycast layout name or JSON path, or grid")
+    layouts: str = arg("",
+                       "train on several layouts at once: comma-separated names, FAMILY:A-B for "
+                       "generated rooms A..B (e.g. paper,random:0-15); the score is the mean over "
+                       "them; overrides --arena")
     storage: str = arg("",
                        "Optuna storage URL (sqlite:///F.db, postgresql://user@host/db, "
                        "journal:PATH)")
@@ -72,21 +76,23 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
     from zltorch import paramfile
     from zltorch.fit.search_study import best_params
     n_complete = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-    arena = paramfile.arena_id(cfg.arena)
+    arena = paramfile.arena_id("paper" if cfg.layouts else cfg.arena)
     paths = []
     for rank, (trial, params) in enumerate(best_params(study, cfg.family, n), start=1):
-        label = f"{cfg.kind}_tuned_{Path(cfg.arena).stem}_{rank}"
+        label = f"{cfg.kind}_tuned_{'general' if cfg.layouts else Path(cfg.arena).stem}_{rank}"
         prov = {"command": command, "study": cfg.name, "trial": trial.number,
                 "search_commands": sorted(v for k, v in study.user_attrs.items()
                                           if k.startswith("command:")),
                 "tuning_score_travel": trial.value, "tuning_reps": trial.user_attrs.get("reps"),
                 "tuning_travel_per_rep": trial.user_attrs.get("travel_per_rep"),
                 "tuning_p_no_collision": trial.user_attrs.get("p_no_collision"),
+                "tuning_travel_per_layout": trial.user_attrs.get("travel_per_layout"),
                 "study_trials": len(study.trials), "study_complete": n_complete,
                 "search": cfg.summary(), "note": "tuned set: not the paper's values"}
         paths.append(paramfile.save(out / f"{label}.json", cfg.family, params, label, arena, prov))
     paths.append(write_importance(study,
-                                  out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json"))
+                                  out / f"importance_{cfg.kind}_"
+                                  f"{'general' if cfg.layouts else Path(cfg.arena).stem}.json"))
     return paths
 
 

@@ -36,6 +36,7 @@ from .controller_search import (
     params_from_values,
     travel_per_rep,
 )
+from .general.layouts import TrainingRooms
 from .storage import StorageError, WorkerBeat, open_storage, recover_dead_trials, redact, worker_id
 
 KIND_FAMILY = {"zl": "zl", "zl_raw": "zl", "q4": "q", "q32": "q"}
@@ -49,6 +50,8 @@ class SearchConfig:
 
     kind: str = "zl"                  # agent kind searched: zl, zl_raw, q4, q32
     arena: str = "paper"              # raycast layout name or JSON path, or "grid"
+    layouts: str = ""                 # training layouts (fit/general/layouts.py), e.g.
+                                      # "paper,random:0-15"; "" -> the one arena above
     trials: int = 150                 # §4.3: 150 trials per repetition
     moves: int = 400                  # §4.3: 400 moves per trial
     reps: int = 8                     # repetitions per set (split into seed blocks)
@@ -88,11 +91,14 @@ class SearchConfig:
     @property
     def name(self) -> str:
         stem = os.path.splitext(os.path.basename(self.arena))[0]
+        if self.layouts:
+            stem = self.layouts.replace(",", "+").replace(":", "")
         return self.study_name or f"search-{self.kind}-{stem}"
 
     def summary(self) -> dict:
-        return {k: getattr(self, k) for k in ("kind", "arena", "trials", "moves", "reps",
-                                                "seed_blocks", "batch", "last", "travel_cells")}
+        keys = ("kind", "arena", "trials", "moves", "reps", "seed_blocks", "batch", "last",
+                "travel_cells") + (("layouts",) if self.layouts else ())
+        return {k: getattr(self, k) for k in keys}
 
 
 def open_search_study(cfg: SearchConfig):
@@ -138,6 +144,9 @@ class _SearchScorer:
         self.scores: list[list[float]] = [[] for _ in range(K)]   # per-repetition scores
         self.paper: list[list[float]] = [[] for _ in range(K)]    # per-repetition paper's metric
         self.fwd: list[list[float]] = [[] for _ in range(K)]
+        # several training layouts: a block runs reps x every layout (fit/general/layouts.py)
+        self.rooms = arena if isinstance(arena, TrainingRooms) else None
+        self.layout_scores: list[list[list[float]]] = [[] for _ in range(K)]
 
     def suggest(self, trial) -> dict:
         return {d.field: d.suggest(trial) for d in SPACES[self.cfg.family]}
@@ -146,12 +155,17 @@ class _SearchScorer:
         cfg = self.cfg
         cands = [Candidate(f"set{i}", cfg.kind, params_from_values(cfg.family, sets[i]))
                  for i in alive]
-        recs, *_ = evaluate(cands, self.sizes[b], cfg.trials, cfg.moves, self.arena,
-                            block_seed(cfg.seed, trials[0].number, b))
+        reps, rooms = self.sizes[b], self.rooms
+        arena = rooms.arena(reps) if rooms else self.arena
+        recs, *_ = evaluate(cands, reps * (rooms.n if rooms else 1), cfg.trials, cfg.moves,
+                            arena, block_seed(cfg.seed, trials[0].number, b))
         values = []
         for i in alive:
             r = recs[f"set{i}"]
-            self.scores[i] += travel_per_rep(r, cfg.last, cfg.travel_cells).tolist()
+            per_rep = travel_per_rep(r, cfg.last, cfg.travel_cells)
+            if rooms:
+                self.layout_scores[i].append(rooms.per_layout(per_rep, reps))
+            self.scores[i] += per_rep.tolist()
             self.paper[i] += no_collision_per_rep(r, cfg.last).tolist()
             self.fwd[i].append(forward_fraction_last(r, cfg.last))
             values.append(sum(self.scores[i]) / len(self.scores[i]))
@@ -159,7 +173,14 @@ class _SearchScorer:
 
     def record(self, i: int, pruned: bool) -> dict:
         scores, paper, fwd = self.scores[i], self.paper[i], self.fwd[i]
-        return {"reps": len(scores), "travel_per_rep": [round(x, 6) for x in scores],
+        extra = {}
+        if self.rooms:       # each layout's score, the blocks' means weighted by their reps
+            w = self.sizes[:len(self.layout_scores[i])]
+            per = [sum(wb * blk[j] for wb, blk in zip(w, self.layout_scores[i])) / sum(w)
+                   for j in range(self.rooms.n)]
+            extra = {"travel_per_layout": dict(zip(self.rooms.names,
+                                                   (round(x, 6) for x in per)))}
+        return {**extra, "reps": len(scores), "travel_per_rep": [round(x, 6) for x in scores],
                 "p_no_collision": round(sum(paper) / len(paper), 6),
                 "forward_fraction": round(sum(f for f in fwd if f == f)
                                           / max(1, sum(f == f for f in fwd)), 6)}
@@ -175,7 +196,7 @@ def run_search(cfg: SearchConfig, log=print):
     """Run ``cfg.rounds`` rounds; return ``(study, [RoundResult, ...])``."""
     from optuna.trial import TrialState
     cfg.validate()
-    arena = make_arena(cfg.arena)
+    arena = TrainingRooms(cfg.layouts) if cfg.layouts else make_arena(cfg.arena)
     study = open_search_study(cfg)
     grace = 4 * cfg.heartbeat if cfg.heartbeat else 3600
     failed = recover_dead_trials(study, 1, grace)
@@ -189,7 +210,8 @@ def run_search(cfg: SearchConfig, log=print):
     n_done = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
     log(f"study {cfg.name!r} in {redact(cfg.storage)}: {len(study.trials)} trials "
         f"({n_done} complete); this run: {cfg.rounds} rounds x {cfg.batch} sets x {cfg.reps} reps, "
-        f"{cfg.trials} trials x {cfg.moves} moves, arena {cfg.arena}")
+        f"{cfg.trials} trials x {cfg.moves} moves, "
+        f"{f'layouts {cfg.layouts}' if cfg.layouts else f'arena {cfg.arena}'}")
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
