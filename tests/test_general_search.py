@@ -82,3 +82,18 @@ def test_torch_and_c_multi_arena_score_the_same():
     a, *_ = evaluate(cands, 4, 3, 40, MultiRaycastArena(rooms, al, backend="c"), seed=1)
     b, *_ = evaluate(cands, 4, 3, 40, MultiRaycastArena(rooms, al, backend="torch"), seed=1)
     assert torch.equal(a["a"].success, b["a"].success) and torch.equal(a["a"].moves, b["a"].moves)
+
+
+def test_sb3_search_tiny(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    url = f"sqlite:///{tmp_path / 'sb3.db'}"
+    base = [sys.executable, str(ROOT / "experiments" / "sb3_search.py"), "--layouts", "paper",
+            "--reps", "1", "--episodes", "3", "--moves", "20", "--last", "2", "--storage", url]
+    for algo in ("ppo", "dqn"):
+        r = subprocess.run(base + ["--algo", algo], capture_output=True, text=True, cwd=ROOT,
+                           timeout=600)
+        assert r.returncode == 0, r.stderr
+        assert f"study 'sb3-{algo}-paper': 1 sets" in r.stdout
+    r = subprocess.run(base[:2] + ["--algo", "ppo"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 2 and "--storage" in r.stderr
