@@ -1,0 +1,111 @@
+#!/usr/bin/env python
+"""Why every agent spins where the floor around the start is open (issue 22, item 5), measured.
+
+The only US of §4.2 is the punishment of a collision. A robot that turns on the spot never
+collides where the disc its turns sweep (radius 11.2 cm about a pivot 5 cm to the side) is clear,
+so from such a start the policy "always turn" ends every trial collision-free: the paper's metric
+rewards it fully, and no US ever weakens it; a forward move can only ever be punished. This script
+shows it per room: for --rooms fresh generated rooms of a family (and `paper`, where spinning at
+the start collides), whether spinning is safe at the start, and for the paper's ZL and Q-4
+(--reps repetitions each, all rooms in one batch) the last-30 proportions of trials that are
+collision-free, travelling (>= 10 cells), and spinning (collision-free, < 10 cells).
+
+    python experiments/spin_study.py --family sparse --rooms 8 --reps 5 --out results/spin
+
+Writes spin.json and spin.csv into --out; prints the table and the split by start type.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from zltorch import cli
+from zltorch.cli import arg
+
+
+@dataclass
+class Args:
+    family: str = arg("sparse", "generated family of the rooms")
+    rooms: int = arg(8, "fresh rooms (seeds --first-seed ...)")
+    first_seed: int = arg(2000, "first room seed (no search or validation uses 2000+)")
+    reps: int = arg(5, "repetitions per agent and room")
+    trials: int = arg(150, "trials per repetition")
+    moves: int = arg(400, "moves per trial")
+    seed: int = arg(7, "simulation seed")
+    out: str = arg("results/spin", "output folder")
+
+
+def start_spin_safe(layout: str) -> tuple[bool, bool]:
+    """Whether turning left / right forever from the start never collides (8 turns = a loop)."""
+    import torch
+
+    from zltorch.arena import make_arena
+    arena = make_arena(layout)
+    safe = []
+    for action in (1, 2):
+        s, ok = arena.reset(1), True
+        for _ in range(8):
+            _, col, s = arena.step(s, torch.tensor([action]))
+            ok &= not bool(col[0])
+        safe.append(ok)
+    return safe[0], safe[1]
+
+
+def main(argv=None) -> int:
+    a = cli.parse(Args, argv, __doc__, prog="experiments/spin_study.py")
+    from zltorch.agents.qlearning import QParams
+    from zltorch.arena.generate import family_names
+    from zltorch.experiment import travelled
+    from zltorch.fit.controller_search import Candidate, evaluate
+    from zltorch.fit.general.layouts import TrainingRooms
+    from zltorch.params import ZLParams
+    try:
+        names = ["paper"] + family_names(a.family, a.rooms, a.first_seed)
+        rooms = TrainingRooms(",".join(names))
+    except ValueError as e:
+        return cli.fail("spin_study.py", e)
+    cands = [Candidate("zl", "zl", ZLParams()), Candidate("q4", "q4", QParams())]
+    recs, *_ = evaluate(cands, rooms.n * a.reps, a.trials, a.moves, rooms.arena(a.reps), a.seed)
+    rows = []
+    for j, lay in enumerate(names):
+        left, right = start_spin_safe(lay)
+        for c in cands:
+            r = recs[c.name].select(slice(j * a.reps, (j + 1) * a.reps))
+            ok = r.success[:, -30:]
+            trav = travelled(r, 10)[:, -30:]
+            rows.append({"layout": lay, "spin_left_safe": left, "spin_right_safe": right,
+                         "agent": c.name, "no_collision": round(float(ok.double().mean()), 4),
+                         "travel": round(float(trav.double().mean()), 4),
+                         "spinning": round(float((ok & ~trav).double().mean()), 4),
+                         "forward_fraction": round(float(r.forward[:, -30:].sum())
+                                                   / max(1, int(r.moves[:, -30:].sum())), 4)})
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "spin.json").write_text(json.dumps({"args": asdict(a), "rows": rows}, indent=1))
+    with open(out / "spin.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    for r in rows:
+        safe = f"{int(r['spin_left_safe'])}/{int(r['spin_right_safe'])}"
+        print(f"{r['layout']:>14} spin-safe L/R {safe} {r['agent']:>3}: no collision "
+              f"{r['no_collision']:.3f} travel {r['travel']:.3f} "
+              f"spinning {r['spinning']:.3f} forward {r['forward_fraction']:.2f}")
+    for c in cands:
+        for safe in (True, False):
+            sel = [r for r in rows if r["agent"] == c.name
+                   and (r["spin_left_safe"] or r["spin_right_safe"]) == safe]
+            if sel:
+                m = lambda k: sum(r[k] for r in sel) / len(sel)  # noqa: E731
+                print(f"{c.name}, start {'spin-safe' if safe else 'spin collides'} "
+                      f"({len(sel)} rooms): no collision {m('no_collision'):.3f}, travel "
+                      f"{m('travel'):.3f}, spinning {m('spinning'):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
