@@ -2,9 +2,11 @@
 of a family x R repetitions in ONE batch, per-layout scores, and each layout's difficulty.
 
 Difficulty of a layout (stated, independent of the agents validated): ``1 - survival`` of the
-free-path follower with random turns where no free path is signalled (forward with probability
-1/3, ZL's ceiling under reading R11, experiments/ceiling.py) over 400 moves from the start, in
-``follower_runs`` runs (seeded); 0 = every run survives, 1 = none does.
+free-path follower of experiments/ceiling.py that goes forward with probability 0.9 where no free
+path is signalled (else a random 45° turn) over 400 moves from the start, in 100 seeded runs;
+0 = every run survives, 1 = none does (`paper` 0.43, `field` 0.55: docs/arena.md's ceiling
+table). With probability 1/3 (ZL's ceiling under R11) nearly every room scores 0.8-0.97, which
+separates them less.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from ...arena.freepath import NONE
 
 
 def follower_difficulty(layout: str, runs: int = 100, moves: int = 400, seed: int = 0,
-                        p_forward: float = 1 / 3) -> float:
+                        p_forward: float = 0.9) -> float:
     """``1 - survival`` of the random-turn free-path follower (module docstring)."""
     arena = make_arena(layout)
     g = torch.Generator().manual_seed(seed)
@@ -68,7 +70,7 @@ def difficulty_figure(families: dict, path) -> None:
             ax.plot(diff, a["travel_per_layout"], "o", ms=3, alpha=0.7, color=f"C{i % 10}",
                     label=name)
         ax.set_title(f"{fam} ({len(diff)} fresh layouts)", fontsize=9)
-        ax.set_xlabel("difficulty: 1 - follower survival (p_fwd 1/3)")
+        ax.set_xlabel("difficulty: 1 - follower survival (p_fwd 0.9)")
         ax.set_ylim(-0.03, 1.03)
     axes[0][0].set_ylabel("travelling, last trials")
     axes[0][-1].legend(fontsize=6, loc="upper right")
