@@ -31,6 +31,10 @@ class Args:
     kind: str = arg("zl",
                     "agent searched: zl, zl_raw, q4 or q32", choices=("zl", "zl_raw", "q4", "q32"))
     arena: str = arg("paper", "raycast layout name or JSON path, or grid")
+    layouts: str = arg("",
+                       "train on several layouts at once: comma-separated names, FAMILY:A-B for "
+                       "generated rooms A..B (e.g. paper,random:0-15); the score is the mean over "
+                       "them; overrides --arena")
     storage: str = arg("",
                        "Optuna storage URL (sqlite:///F.db, postgresql://user@host/db, "
                        "journal:PATH)")
@@ -72,11 +76,18 @@ def _check(args: Args) -> None:
 PROG = "fitting/search.py"
 
 
+def export_stem(layouts: str, arena: str) -> str:
+    """What the exported files are named after: "general" for a search over layouts, else the
+    arena's layout stem ("paper")."""
+    return "general" if layouts else Path(arena).stem
+
+
 def export_paths(args) -> list[Path]:
     """The files --export-top N writes into --out (the top N sets, then the importances)."""
     if not args.export_top:
         return []
-    out, stem = Path(args.out or f"results/search-{args.kind}"), Path(args.arena).stem
+    out = Path(args.out or f"results/search-{args.kind}")
+    stem = export_stem(args.layouts, args.arena)
     return ([out / f"{args.kind}_tuned_{stem}_{rank}.json"
              for rank in range(1, args.export_top + 1)]
             + [out / f"importance_{args.kind}_{stem}.json"])
@@ -106,22 +117,23 @@ def export_top(study, cfg, n: int, out: Path, command: str) -> list[Path]:
     from zltorch import paramfile
     from zltorch.search.study import best_params
     n_complete = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-    arena = paramfile.arena_id(cfg.arena)
+    arena = paramfile.arena_id("paper" if cfg.layouts else cfg.arena)
     paths = []
     for rank, (trial, params) in enumerate(best_params(study, cfg.family, n), start=1):
-        label = f"{cfg.kind}_tuned_{Path(cfg.arena).stem}_{rank}"
+        label = f"{cfg.kind}_tuned_{export_stem(cfg.layouts, cfg.arena)}_{rank}"
         prov = {"command": command, "study": cfg.name, "trial": trial.number,
                 "search_commands": sorted(v for k, v in study.user_attrs.items()
                                           if k.startswith("command:")),
                 "tuning_score_travel": trial.value, "tuning_reps": trial.user_attrs.get("reps"),
                 "tuning_travel_per_rep": trial.user_attrs.get("travel_per_rep"),
                 "tuning_p_no_collision": trial.user_attrs.get("p_no_collision"),
+                "tuning_travel_per_layout": trial.user_attrs.get("travel_per_layout"),
                 "study_trials": len(study.trials), "study_complete": n_complete,
                 "search": cfg.summary(), "note": "tuned set: not the paper's values"}
         paths.append(paramfile.save(out / f"{label}.json", cfg.family, params, label, arena, prov))
     paths.append(write_importance(study,
-                                  out / f"importance_{cfg.kind}_{Path(cfg.arena).stem}.json",
-                                  command))
+                                  out / f"importance_{cfg.kind}_"
+                                  f"{export_stem(cfg.layouts, cfg.arena)}.json", command))
     return paths
 
 
