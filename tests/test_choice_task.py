@@ -279,8 +279,9 @@ def test_gng_reference_tune_and_from_choices(tmp_path, capsys):
                       "--out", str(tmp_path / "t2")]) == 2
     assert "cue-major" in capsys.readouterr().err
     assert mr.main(["--task", "gng", "--trials", "30", "--out", str(tmp_path / "b.csv")]) == 2
-    assert mr.main(["--task", "gng", "--set", "temperature=0.1",
-                    "--out", str(tmp_path / "c.csv")]) == 2
+    with pytest.raises(SystemExit) as e:     # checked while parsing, before anything runs
+        mr.main(["--task", "gng", "--set", "temperature=0.1", "--out", str(tmp_path / "c.csv")])
+    assert e.value.code == 2 and "temperature" in capsys.readouterr().err
 
 
 def test_from_choices_gng_needs_probs_then_feeds_tune(tmp_path, capsys):
