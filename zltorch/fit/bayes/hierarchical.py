@@ -1,0 +1,179 @@
+"""The hierarchical model of any ChoiceModel as a Pyro model (docs/bayes.md).
+
+For C stacked copies (chains run in one batched potential; C = 1 otherwise), S subjects, k
+parameters and P covariates (standardised columns of X, (S, P)):
+
+    (H1)  mu_c ~ N(0, diag(mu_sd^2))                       (k,)   group means of x
+    (H2)  sigma_c ~ HalfNormal(sigma_scale) (HalfCauchy for hBayesDM's gng biases)   (k,)
+    (H3)  beta_c ~ N(0, 1)                                 (P, k) covariate effects on x
+    (H4)  z_cs ~ N(0, I),  x_cs = mu_c + X_s beta_c + sigma_c z_cs   (non-centred)
+    (H5)  value_csj = transform_j(x_csj)                   (zltorch.fit.bayes.priors)
+    (H6)  log p(D | values) = sum_{s, t} log p(a_st | values_cs), one batched call
+          (zltorch.fit.bayes.loglik), a ``pyro.factor``.
+
+The natural values of each subject and the group's (transform_j(mu_cj), the value at the group
+mean of x) are ``pyro.deterministic`` sites; :func:`derived` recomputes them, and the per-trial
+log-likelihood, from the samples (the same functions, no second transcription).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+
+from ..choices import ChoiceData
+from ..models import ChoiceModel
+from .loglik import batched_trial_logp
+from .priors import group_priors
+
+__all__ = ["HierSpec", "hierarchical_model", "subject_x", "natural", "derived"]
+
+
+@dataclass(frozen=True)
+class HierSpec:
+    """What a hierarchical fit is of: the model, the data, the prior ("zltorch" or "hbayesdm"),
+    the covariates X (S, P) float64 standardised (None: none) with their names, and the number
+    of stacked chains C of one potential."""
+
+    model: ChoiceModel
+    data: ChoiceData
+    prior: str = "zltorch"
+    covariates: Optional[torch.Tensor] = None
+    covariate_names: tuple = ()
+    stacked: int = 1
+
+    @property
+    def priors(self):
+        return group_priors(self.model, self.prior)
+
+    @property
+    def n_covariates(self) -> int:
+        return 0 if self.covariates is None else self.covariates.shape[1]
+
+
+def subject_x(spec: HierSpec, mu, sigma, z, beta=None) -> torch.Tensor:
+    """Eq. H4: x (..., S, k) from mu, sigma (..., k), z (..., S, k), beta (..., P, k)."""
+    loc = mu[..., None, :]
+    if beta is not None and spec.n_covariates:
+        loc = loc + torch.einsum("sp,...pk->...sk", spec.covariates.to(mu.dtype), beta)
+    return loc + sigma[..., None, :] * z
+
+
+def natural(spec: HierSpec, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Eq. H5: {name: (...)} natural values of x (..., k)."""
+    return {p.name: p.natural(spec.model, x[..., j]) for j, p in enumerate(spec.priors)}
+
+
+def _sigma(spec: HierSpec, C: int, k: int, dtype) -> torch.Tensor:
+    import pyro
+    import pyro.distributions as dist
+
+    pri = spec.priors
+    scale = torch.tensor([p.sigma_scale for p in pri], dtype=dtype)
+    cauchy = torch.tensor([p.sigma_cauchy for p in pri])
+    parts = []
+    if bool((~cauchy).any()):
+        parts.append(pyro.sample("sigma", dist.HalfNormal(scale[~cauchy]).expand(
+            [C, int((~cauchy).sum())]).to_event(2)))
+    if bool(cauchy.any()):
+        parts.append(pyro.sample("sigma_cauchy", dist.HalfCauchy(scale[cauchy]).expand(
+            [C, int(cauchy.sum())]).to_event(2)))
+    return torch.cat(parts, dim=-1)[..., _sigma_order(cauchy)]
+
+
+def _sigma_order(cauchy: torch.Tensor) -> torch.Tensor:
+    """The columns of cat(sigma, sigma_cauchy) in the model's parameter order."""
+    idx = torch.cat([torch.nonzero(~cauchy).flatten(), torch.nonzero(cauchy).flatten()])
+    return torch.argsort(idx)
+
+
+def hierarchical_model(spec: HierSpec) -> None:
+    """The Pyro model of Eqs. H1-H6 (module docstring)."""
+    import pyro
+    import pyro.distributions as dist
+
+    f64 = torch.float64
+    C, S, k, P = spec.stacked, spec.data.n_subjects, spec.model.k, spec.n_covariates
+    pri = spec.priors
+    mu_sd = torch.tensor([p.mu_sd for p in pri], dtype=f64)
+    mu = pyro.sample("mu", dist.Normal(torch.zeros(k, dtype=f64), mu_sd).expand(
+        [C, k]).to_event(2))                                                     # H1
+    sigma = _sigma(spec, C, k, f64)                                              # H2
+    beta = None
+    if P:
+        beta = pyro.sample("beta", dist.Normal(torch.zeros((), dtype=f64), 1.0).expand(
+            [C, P, k]).to_event(3))                                              # H3
+    z = pyro.sample("z", dist.Normal(torch.zeros((), dtype=f64), 1.0).expand(
+        [C, S, k]).to_event(3))
+    values = natural(spec, subject_x(spec, mu, sigma, z, beta))                  # H4, H5
+    for name, v in values.items():
+        pyro.deterministic(name, v)
+    for name, v in natural(spec, mu).items():
+        pyro.deterministic(f"mu_{name}", v)
+    lp = batched_trial_logp(spec.model, values, spec.data)                       # H6
+    pyro.factor("loglik", lp.sum())
+
+
+def sigma_of(spec: HierSpec, samples: dict) -> torch.Tensor:
+    """(..., k) sigma from the samples' "sigma" / "sigma_cauchy" sites (Eq. H2's split)."""
+    pri = spec.priors
+    cauchy = torch.tensor([p.sigma_cauchy for p in pri])
+    parts = [samples[k] for k in ("sigma", "sigma_cauchy") if k in samples]
+    return torch.cat(parts, dim=-1)[..., _sigma_order(cauchy)]
+
+
+@torch.no_grad()
+def derived(spec: HierSpec, samples: dict, max_batch: int = 400) -> dict:
+    """From samples {site: (N, ...)} (N draws, one chain copy each): {"values": {name: (N, S)},
+    "group": {name: (N,)}, "x": (N, S, k), "trial_loglik": (N, S, T)}; the likelihood in batches
+    of ``max_batch`` draws."""
+    sigma = sigma_of(spec, samples)
+    x = subject_x(spec, samples["mu"], sigma, samples["z"], samples.get("beta"))
+    values = natural(spec, x)
+    group = natural(spec, samples["mu"])
+    N = x.shape[0]
+    parts = [batched_trial_logp(spec.model, {n: v[i:i + max_batch] for n, v in values.items()},
+                                spec.data) for i in range(0, N, max_batch)]
+    return {"values": values, "group": group, "x": x, "sigma": sigma,
+            "trial_loglik": torch.cat(parts)}
+
+
+def potential(spec: HierSpec):
+    """The potential energy of Eqs. H1-H6 on Pyro's unconstrained sites (sigma as log sigma, with
+    its log-Jacobian), written directly in torch: the same number as Pyro's potential of
+    :func:`hierarchical_model` (tests/test_bayes.py) without tracing the model at every leapfrog
+    step (the trace costs more than the batched likelihood itself)."""
+    import math
+
+    pri = spec.priors
+    f64 = torch.float64
+    mu_sd = torch.tensor([p.mu_sd for p in pri], dtype=f64)
+    scale = torch.tensor([p.sigma_scale for p in pri], dtype=f64)
+    cauchy = torch.tensor([p.sigma_cauchy for p in pri])
+    order = _sigma_order(cauchy)
+    half_log_2pi = 0.5 * math.log(2 * math.pi)
+
+    def std_normal(x):
+        return (-0.5 * x ** 2 - half_log_2pi).sum()
+
+    def fn(params: dict) -> torch.Tensor:
+        mu = params["mu"]
+        logs = [params[k] for k in ("sigma", "sigma_cauchy") if k in params]
+        log_sigma = torch.cat(logs, dim=-1)[..., order]
+        sigma = torch.exp(log_sigma)
+        lp = std_normal(mu / mu_sd) - torch.log(mu_sd).sum() * mu.shape[0]               # H1
+        s = sigma / scale
+        half_normal = math.log(2) + (-0.5 * s ** 2 - half_log_2pi) - torch.log(scale)
+        half_cauchy = math.log(2 / math.pi) - torch.log(scale) - torch.log1p(s ** 2)
+        lp = lp + torch.where(cauchy, half_cauchy, half_normal).sum() + log_sigma.sum()  # H2
+        beta = params.get("beta")
+        if beta is not None:
+            lp = lp + std_normal(beta)                                                   # H3
+        z = params["z"]
+        lp = lp + std_normal(z)
+        values = natural(spec, subject_x(spec, mu, sigma, z, beta))                      # H4-5
+        return -(lp + batched_trial_logp(spec.model, values, spec.data).sum())           # H6
+
+    return fn
