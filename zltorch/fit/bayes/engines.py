@@ -134,7 +134,7 @@ def _one_nuts(spec: HierSpec, nuts: NutsSpec, seed: int):
                 num_chains=1, disable_progbar=not nuts.progress)
     mcmc.run()
     raw = mcmc.get_samples()
-    samples = {k: transforms[k](v) if k in transforms else v for k, v in raw.items()}
+    samples = {k: transforms[k].inv(v) if k in transforms else v for k, v in raw.items()}
     rec = kernel.records
     stats = {"energy": torch.tensor([r[0] for r in rec], dtype=torch.float64),
              "n_steps": torch.tensor([r[1] for r in rec]),
@@ -208,7 +208,7 @@ def run_svi(spec: HierSpec, svi: SviSpec = SviSpec()) -> Posterior:
     with torch.no_grad():
         pred = infer.Predictive(guide, num_samples=svi.draws, return_sites=None)(spec)
     latent = {k: v[:, 0][None] for k, v in pred.items() if k in ("mu", "sigma", "sigma_cauchy",
-                                                                  "beta", "z")}
+                                                                  "coef", "z")}
     settings = {"guide": _GUIDES[svi.guide], "steps": svi.steps, "lr": svi.lr,
                 "draws": svi.draws, "seed": svi.seed, "prior": spec.prior,
                 "final_elbo": -sum(losses[-100:]) / max(1, len(losses[-100:]))}

@@ -6,6 +6,7 @@ parameters and P covariates (standardised columns of X, (S, P)):
     (H1)  mu_c ~ N(0, diag(mu_sd^2))                       (k,)   group means of x
     (H2)  sigma_c ~ HalfNormal(sigma_scale) (HalfCauchy for hBayesDM's gng biases)   (k,)
     (H3)  beta_c ~ N(0, 1)                                 (P, k) covariate effects on x
+                                                           (the site "coef")
     (H4)  z_cs ~ N(0, I),  x_cs = mu_c + X_s beta_c + sigma_c z_cs   (non-centred)
     (H5)  value_csj = transform_j(x_csj)                   (zltorch.fit.bayes.priors)
     (H6)  log p(D | values) = sum_{s, t} log p(a_st | values_cs), one batched call
@@ -35,7 +36,8 @@ __all__ = ["HierSpec", "hierarchical_model", "subject_x", "natural", "derived"]
 class HierSpec:
     """What a hierarchical fit is of: the model, the data, the prior ("zltorch" or "hbayesdm"),
     the covariates X (S, P) float64 standardised (None: none) with their names, and the number
-    of stacked chains C of one potential."""
+    of stacked chains C of one potential; fit_mask: the trials whose likelihood is fitted
+    (:meth:`counted`)."""
 
     model: ChoiceModel
     data: ChoiceData
@@ -43,6 +45,15 @@ class HierSpec:
     covariates: Optional[torch.Tensor] = None
     covariate_names: tuple = ()
     stacked: int = 1
+    fit_mask: Optional[torch.Tensor] = None
+
+    def counted(self, lp: torch.Tensor) -> torch.Tensor:
+        """The summed log-likelihood of lp (C, S, T) over the trials it counts: every real trial,
+        or those of ``fit_mask`` ((S, T), or (C, S, T): one held-out set per stacked copy, the
+        batched refits of K-fold cross-validation)."""
+        if self.fit_mask is None:
+            return lp.sum()
+        return (lp * self.fit_mask.to(lp.dtype)).sum()
 
     @property
     def priors(self):
@@ -103,7 +114,7 @@ def hierarchical_model(spec: HierSpec) -> None:
     sigma = _sigma(spec, C, k, f64)                                              # H2
     beta = None
     if P:
-        beta = pyro.sample("beta", dist.Normal(torch.zeros((), dtype=f64), 1.0).expand(
+        beta = pyro.sample("coef", dist.Normal(torch.zeros((), dtype=f64), 1.0).expand(
             [C, P, k]).to_event(3))                                              # H3
     z = pyro.sample("z", dist.Normal(torch.zeros((), dtype=f64), 1.0).expand(
         [C, S, k]).to_event(3))
@@ -113,7 +124,7 @@ def hierarchical_model(spec: HierSpec) -> None:
     for name, v in natural(spec, mu).items():
         pyro.deterministic(f"mu_{name}", v)
     lp = batched_trial_logp(spec.model, values, spec.data)                       # H6
-    pyro.factor("loglik", lp.sum())
+    pyro.factor("loglik", spec.counted(lp))
 
 
 def sigma_of(spec: HierSpec, samples: dict) -> torch.Tensor:
@@ -130,7 +141,7 @@ def derived(spec: HierSpec, samples: dict, max_batch: int = 400) -> dict:
     "group": {name: (N,)}, "x": (N, S, k), "trial_loglik": (N, S, T)}; the likelihood in batches
     of ``max_batch`` draws."""
     sigma = sigma_of(spec, samples)
-    x = subject_x(spec, samples["mu"], sigma, samples["z"], samples.get("beta"))
+    x = subject_x(spec, samples["mu"], sigma, samples["z"], samples.get("coef"))
     values = natural(spec, x)
     group = natural(spec, samples["mu"])
     N = x.shape[0]
@@ -168,12 +179,12 @@ def potential(spec: HierSpec):
         half_normal = math.log(2) + (-0.5 * s ** 2 - half_log_2pi) - torch.log(scale)
         half_cauchy = math.log(2 / math.pi) - torch.log(scale) - torch.log1p(s ** 2)
         lp = lp + torch.where(cauchy, half_cauchy, half_normal).sum() + log_sigma.sum()  # H2
-        beta = params.get("beta")
+        beta = params.get("coef")
         if beta is not None:
             lp = lp + std_normal(beta)                                                   # H3
         z = params["z"]
         lp = lp + std_normal(z)
         values = natural(spec, subject_x(spec, mu, sigma, z, beta))                      # H4-5
-        return -(lp + batched_trial_logp(spec.model, values, spec.data).sum())           # H6
+        return -(lp + spec.counted(batched_trial_logp(spec.model, values, spec.data)))   # H6
 
     return fn

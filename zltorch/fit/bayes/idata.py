@@ -4,9 +4,10 @@ index serves for Python 3.11; arviz 1.x needs Python >= 3.12).
 Groups: ``posterior`` (the group value ``mu_<name>`` on the natural scale, i.e. the value at the
 group mean of x, the group sd ``sigma_<name>`` of x, each subject's ``<name>`` (subject), and
 ``beta_<name>`` (covariate) with covariates); ``log_likelihood`` ``choice`` (obs): one entry per
-real trial, with the coordinates ``obs_subject`` and ``obs_trial``; ``posterior_predictive``
-``choice`` (obs): a response drawn from each trial's one-step-ahead predictive distribution (the
-model's probabilities given the subject's observed history, as hBayesDM's ``y_pred``);
+real trial (its subject and trial are ``observed_data``'s ``obs_subject`` and ``obs_trial``);
+``posterior_predictive`` ``choice`` (obs): a response drawn from each trial's one-step-ahead
+predictive distribution (the model's probabilities given the subject's observed history, as
+hBayesDM's ``y_pred``);
 ``observed_data`` ``choice`` and ``outcome`` (obs); ``sample_stats`` (NUTS: ``diverging``,
 ``energy``, ``tree_depth``, ``n_steps``).
 """
@@ -58,15 +59,15 @@ def to_inference_data(spec: HierSpec, post: Posterior, seed: int = 0):
         posterior[n] = shape(der["values"][n])
     dims = {n: ["subject"] for n in names}
     if spec.n_covariates:
-        beta = post.flat()["beta"]
+        beta = post.flat()["coef"]
         for j, n in enumerate(names):
             posterior[f"beta_{n}"] = shape(beta[..., j])
             dims[f"beta_{n}"] = ["covariate"]
     s, t = observed_index(spec)
     ll = der["trial_loglik"]
-    obs_dims = {"choice": ["obs"], "outcome": ["obs"]}
-    coords = {"subject": subjects, "obs": np.arange(s.shape[0]),
-              "obs_subject": ("obs", np.asarray(subjects)[s]), "obs_trial": ("obs", t)}
+    obs_dims = {"choice": ["obs"], "outcome": ["obs"], "obs_subject": ["obs"],
+                "obs_trial": ["obs"]}
+    coords = {"subject": subjects, "obs": np.arange(s.shape[0])}
     if spec.n_covariates:
         coords["covariate"] = list(spec.covariate_names)
     stats = {k: v.numpy() for k, v in post.stats.items()}
@@ -75,7 +76,8 @@ def to_inference_data(spec: HierSpec, post: Posterior, seed: int = 0):
         log_likelihood={"choice": shape(ll[:, s, t])},
         posterior_predictive={"choice": shape(torch.from_numpy(_predictive(spec, ll, seed)))},
         observed_data={"choice": spec.data.responses[s, t].numpy(),
-                       "outcome": spec.data.outcomes[s, t].to(torch.float64).numpy()},
+                       "outcome": spec.data.outcomes[s, t].to(torch.float64).numpy(),
+                       "obs_subject": np.asarray(subjects)[s], "obs_trial": t},
         sample_stats=stats or None, coords=coords,
         dims={**dims, "choice": ["obs"], **obs_dims},
         attrs={"model": spec.model.name, "prior": spec.prior, "method": post.method,

@@ -1,0 +1,184 @@
+#!/usr/bin/env python
+"""Hierarchical Rescorla-Wagner by NUTS: zltorch (Pyro NUTS on the project's likelihood) against
+hBayesDM's own ``bandit2arm_delta.stan`` through pystan, the same model (prior "hbayesdm") and
+the same data in the same run.
+
+    python benchmarks/bench_bayes.py DATA --stan-file PATH/bandit2arm_delta.stan
+    python benchmarks/bench_bayes.py DATA --stan-python /path/to/venv/bin/python
+
+DATA: hBayesDM's bandit2arm_exampleData.txt (20 subjects x 100 trials). The Stan file is never
+shipped with zltorch: give its path, or install hbayesdm (its stan_files are searched). pystan
+3.9 may live in another environment (it pins numpy < 2): --stan-python runs the Stan half there
+(a subprocess; its build and sampling timed apart). Without pystan or the Stan file the Stan half
+is skipped with the reason.
+
+Reports: wall time of zltorch's NUTS (no compile step) and of Stan's build + sampling, their
+ratio, bulk ESS per second (minimum and median over the subject parameters), divergences, and the
+per-subject posterior means of A (alpha) and tau (beta) of both with their correlation r.
+Writes the JSON report to --out if given (nothing otherwise).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from zltorch import cli  # noqa: E402
+from zltorch.cli import arg  # noqa: E402
+
+
+@dataclass
+class Args:
+    data: str = arg(None, "choice file (hBayesDM bandit2arm format)", positional=True)
+    stan_file: str | None = arg(None, "hBayesDM's bandit2arm_delta.stan (default: an installed "
+                                "hbayesdm's)")
+    stan_python: str = arg(sys.executable, "python with pystan 3.9 for the Stan half")
+    chains: int = arg(4, "chains of both")
+    draws: int = arg(1000, "draws per chain after warm-up")
+    warmup: int = arg(1000, "warm-up iterations per chain")
+    stack: bool = arg(True, "zltorch: every chain in one batched potential")
+    seed: int = arg(0, "seed of both samplers")
+    out: str | None = arg(None, "write the JSON report here")
+
+
+_STAN_RUN = r"""
+import json, sys, time
+import stan
+spec = json.load(open(sys.argv[1]))
+t0 = time.time()
+# hBayesDM's files open with an #include of its licence header, which is not shipped with them
+code = "".join(l for l in open(spec["stan_file"]) if not l.startswith("#include"))
+post = stan.build(code, data=spec["data"], random_seed=spec["seed"])
+t1 = time.time()
+fit = post.sample(num_chains=spec["chains"], num_samples=spec["draws"],
+                  num_warmup=spec["warmup"])
+t2 = time.time()
+out = {"build_s": t1 - t0, "sample_s": t2 - t1}
+for name in ("A", "tau", "mu_A", "mu_tau"):
+    out[name] = fit[name].tolist()
+out["divergent"] = int(sum(fit["divergent__"].ravel()))
+json.dump(out, open(sys.argv[2], "w"))
+"""
+
+
+def find_stan_file(given):
+    if given:
+        p = Path(given)
+        if not p.is_file():
+            raise ValueError(f"--stan-file {given}: no such file")
+        return p
+    try:
+        import hbayesdm
+    except ImportError:
+        return None
+    hits = list(Path(hbayesdm.__file__).parent.rglob("bandit2arm_delta.stan"))
+    return hits[0] if hits else None
+
+
+def run_stan(args, data, stan_file):
+    """The Stan half in --stan-python: {build_s, sample_s, A, tau (draws, S) ...} or a reason."""
+    check = subprocess.run([args.stan_python, "-c", "import stan"], capture_output=True,
+                           text=True)
+    if check.returncode:
+        return None, f"pystan is not importable by {args.stan_python}: " \
+                     f"{check.stderr.strip().splitlines()[-1]}"
+    S, T = data.responses.shape
+    choice = (data.responses + 1).tolist()            # Stan's categorical is 1-based
+    stan_data = {"N": S, "T": T, "Tsubj": data.n_trials.tolist(), "choice": choice,
+                 "outcome": data.outcomes.double().tolist()}
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "spec.json"
+        res = Path(tmp) / "res.json"
+        spec.write_text(json.dumps({"stan_file": str(stan_file), "data": stan_data,
+                                    "seed": args.seed + 1, "chains": args.chains,
+                                    "draws": args.draws, "warmup": args.warmup}))
+        script = Path(tmp) / "run.py"
+        script.write_text(_STAN_RUN)
+        r = subprocess.run([args.stan_python, str(script), str(spec), str(res)],
+                           capture_output=True, text=True)
+        if r.returncode:
+            return None, f"the Stan run failed: {r.stderr.strip().splitlines()[-1]}"
+        return json.loads(res.read_text()), None
+
+
+def _ess(draws_by_chain):
+    import arviz as az
+    return float(az.ess(np.asarray(draws_by_chain), method="bulk"))
+
+
+def main(argv=None) -> int:
+    def check(a: Args) -> None:
+        find_stan_file(a.stan_file)
+
+    args = cli.parse(Args, argv, __doc__, prog="bench_bayes.py", check=check)
+    import torch
+
+    from zltorch.fit.bayes.engines import NutsSpec, run_nuts
+    from zltorch.fit.bayes.hierarchical import HierSpec
+    from zltorch.fit.bayes.idata import to_inference_data
+    from zltorch.fit.choices import load_choices
+    from zltorch.fit.models import RW
+
+    torch.set_num_threads(1)
+    data = load_choices(args.data)
+    spec = HierSpec(RW(), data, prior="hbayesdm")
+    t0 = time.time()
+    post = run_nuts(spec, NutsSpec(chains=args.chains, draws=args.draws, warmup=args.warmup,
+                                   seed=args.seed, stack=args.stack, progress=True))
+    zl_s = time.time() - t0
+    idata, der = to_inference_data(spec, post)
+    C, D = post.shape
+    report = {"settings": vars(args), "zltorch": {"seconds": zl_s,
+                                                  "divergences": int(post.stats["diverging"].sum()),
+                                                  "rejected": post.rejected}}
+    means = {}
+    for ours, theirs in (("alpha", "A"), ("beta", "tau")):
+        v = der["values"][ours].reshape(C, D, -1).numpy()
+        ess = [_ess(v[:, :, s]) for s in range(v.shape[2])]
+        report["zltorch"][f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
+        report["zltorch"][f"ess_per_s_{ours}"] = float(np.median(ess)) / zl_s
+        means[ours] = v.mean((0, 1))
+    report["zltorch"]["means"] = {k: v.tolist() for k, v in means.items()}
+    stan_file = find_stan_file(args.stan_file)
+    reason = None
+    if stan_file is None:
+        reason = "no Stan file (give --stan-file or install hbayesdm)"
+        stan = None
+    else:
+        stan, reason = run_stan(args, data, stan_file)
+    if stan is not None:
+        total = stan["build_s"] + stan["sample_s"]
+        st = {"build_s": stan["build_s"], "sample_s": stan["sample_s"], "total_s": total,
+              "divergences": stan["divergent"]}
+        for ours, theirs in (("alpha", "A"), ("beta", "tau")):
+            # pystan: (S, chains * draws), chain-major
+            x = np.asarray(stan[theirs]).reshape(data.n_subjects, args.chains, args.draws)
+            ess = [_ess(x[s]) for s in range(x.shape[0])]
+            st[f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
+            st[f"ess_per_s_{ours}"] = float(np.median(ess)) / total
+            m = x.mean((1, 2))
+            st[f"r_{ours}"] = float(np.corrcoef(m, means[ours])[0, 1])
+            st[f"max_abs_diff_{ours}"] = float(np.abs(m - means[ours]).max())
+            st.setdefault("means", {})[ours] = m.tolist()
+        report["stan"] = st
+        report["ratio_stan_over_zltorch"] = total / zl_s
+    else:
+        report["stan"] = {"skipped": reason}
+    print(json.dumps({k: v for k, v in report.items() if k != "settings"}, indent=1,
+                     default=float)[:4000])
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
