@@ -14,7 +14,9 @@ E-BFMI, tree depth, LOO and WAIC by trial and by subject, Pareto-k counts, poste
 <model>_loo_pointwise.csv, <model>_trace.png, <model>_rank.png (several chains),
 <model>_ppc.png / .csv (posterior predictive learning curves); with several models
 compare.csv (az.compare) and model_selection.json (groupBMC: frequencies, XP, PXP, BOR from the
-per-subject elpd and from the group EM's Laplace evidence); summary.json. Prints each failed
+per-subject elpd and from the group EM's Laplace evidence); summary.json. With --covariates the
+posterior has beta_<parameter> (covariate): the shift of the group mean of x per sd of the
+covariate (NUTS and SVI; the EM does not take covariates yet). Prints each failed
 diagnostic as a warning line and the verdict.
 """
 
@@ -48,6 +50,8 @@ class Args:
     max_tree_depth: int = arg(10, "NUTS maximum tree depth")
     guide: str = arg("lowrank", "SVI guide", choices=("normal", "lowrank", "mvn"))
     steps: int = arg(2000, "SVI steps")
+    covariates: str | None = arg(None, "covariate file (subject, name, value): group means "
+                                 "regressed on them (docs/bayes.md)")
     em: bool = arg(True, "also fit the group EM for its Laplace evidence (model selection)")
     ppc_sims: int = arg(20, "posterior draws simulated for the predictive learning curves")
     seed: int = arg(0, "seed of everything")
@@ -107,11 +111,17 @@ def _run(args: Args) -> int:
     data = load_choices(args.data, dtype=torch.float64)
     design = _design(data)
     names = [m.strip() for m in args.models.split(",") if m.strip()]
+    cov = None
+    if args.covariates:
+        from zltorch.fit.bayes.covariates import load_covariates
+        cov = load_covariates(args.covariates, data.subjects)
     fits, laplace = {}, {}
     with cli.staged(args.out) as tmp:
         for i, name in enumerate(names):
             model = get_any_model(name)
-            spec = HierSpec(model, data, prior=args.prior)
+            spec = HierSpec(model, data, prior=args.prior,
+                            covariates=None if cov is None else cov.X,
+                            covariate_names=() if cov is None else cov.names)
             if args.method == "nuts":
                 post = run_nuts(spec, NutsSpec(args.chains, args.draws, args.warmup,
                                                args.seed + 100 * i, args.target_accept,

@@ -125,3 +125,54 @@ def test_model_selection_prefers_the_model_with_the_evidence():
     assert res["pxp"][0] > 0.95 and res["frequency"][0] > 0.8 and 0 <= res["bor"] < 0.05
     with pytest.raises(ValueError, match="non-finite"):
         model_selection({"a": [0.0, math.nan], "b": [0.0, 0.0]})
+
+
+def _write(tmp_path, text, name="cov.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_covariates_load_standardised(tmp_path):
+    from zltorch.fit.bayes.covariates import load_covariates
+
+    p = _write(tmp_path, "subject,name,value\na,age,20\nb,age,30\nc,age,40\n"
+                         "a,dx,0\nb,dx,1\nc,dx,1\n")
+    cov = load_covariates(p, ["a", "b", "c"])
+    assert cov.names == ("age", "dx") and cov.X.shape == (3, 2)
+    assert torch.allclose(cov.X.mean(0), torch.zeros(2, dtype=torch.float64), atol=1e-12)
+    assert float(cov.mean[0]) == 30.0
+
+
+@pytest.mark.parametrize("text,match", [
+    ("subject,name,value\na,age,20\nb,age,30\n", "no value for subject 'c'"),
+    ("subject,name,value\na,age,20\nb,age,old\nc,age,3\n", "line 3: .*'old' is not a finite"),
+    ("subject,name,value\na,age,2\nb,age,2\nc,age,2\n", "'age' is constant"),
+    ("subject,name,value\na,x,1\nb,x,2\nc,x,3\na,y,2\nb,y,4\nc,y,6\n", "collinear"),
+    ("subj,what,v\na,x,1\n", "expected the columns subject, name, value"),
+])
+def test_bad_covariate_files_name_the_problem(tmp_path, text, match):
+    from zltorch.fit.bayes.covariates import load_covariates
+
+    with pytest.raises(ValueError, match=match):
+        load_covariates(_write(tmp_path, text), ["a", "b", "c"])
+
+
+@pytest.mark.slow
+def test_svi_recovers_a_covariate_effect():
+    """40 simulated RW subjects whose logit-alpha coordinate rises by 0.8 per sd of a covariate:
+    the posterior of beta covers it and excludes 0 (SVI, full-rank guide)."""
+    m = RW()
+    g = torch.Generator().manual_seed(11)
+    S = 40
+    X = torch.randn(S, 1, generator=g, dtype=torch.float64)
+    X = (X - X.mean()) / X.std()
+    theta = torch.stack([-0.5 + 0.8 * X[:, 0] + 0.2 * torch.randn(S, generator=g,
+                                                                  dtype=torch.float64),
+                         torch.full((S,), 0.6, dtype=torch.float64)], 1)
+    d = m.simulate(m.theta_to_values(theta), ReversalDesign(n_trials=150), g)
+    spec = HierSpec(m, d, covariates=X, covariate_names=("c",))
+    post = run_svi(spec, SviSpec("mvn", steps=1500, draws=1000, seed=0))
+    b = post.samples["coef"][0, :, 0, 0]               # (draws,) effect on alpha's θ
+    lo, hi = torch.quantile(b, torch.tensor([0.05, 0.95], dtype=b.dtype))
+    assert lo < 0.8 < hi and lo > 0
