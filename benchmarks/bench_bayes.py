@@ -45,6 +45,7 @@ class Args:
     chains: int = arg(4, "chains of both")
     draws: int = arg(1000, "draws per chain after warm-up")
     warmup: int = arg(1000, "warm-up iterations per chain")
+    max_tree_depth: int = arg(10, "maximum tree depth of both (Stan's max_depth)")
     stack: bool = arg(True, "zltorch: every chain in one batched potential")
     seed: int = arg(0, "seed of both samplers")
     out: str | None = arg(None, "write the JSON report here")
@@ -60,7 +61,7 @@ code = "".join(l for l in open(spec["stan_file"]) if not l.startswith("#include"
 post = stan.build(code, data=spec["data"], random_seed=spec["seed"])
 t1 = time.time()
 fit = post.sample(num_chains=spec["chains"], num_samples=spec["draws"],
-                  num_warmup=spec["warmup"])
+                  num_warmup=spec["warmup"], max_depth=spec["max_depth"])
 t2 = time.time()
 out = {"build_s": t1 - t0, "sample_s": t2 - t1}
 for name in ("A", "tau", "mu_A", "mu_tau"):
@@ -100,7 +101,8 @@ def run_stan(args, data, stan_file):
         res = Path(tmp) / "res.json"
         spec.write_text(json.dumps({"stan_file": str(stan_file), "data": stan_data,
                                     "seed": args.seed + 1, "chains": args.chains,
-                                    "draws": args.draws, "warmup": args.warmup}))
+                                    "draws": args.draws, "warmup": args.warmup,
+                                    "max_depth": args.max_tree_depth}))
         script = Path(tmp) / "run.py"
         script.write_text(_STAN_RUN)
         r = subprocess.run([args.stan_python, str(script), str(spec), str(res)],
@@ -133,7 +135,8 @@ def main(argv=None) -> int:
     spec = HierSpec(RW(), data, prior="hbayesdm")
     t0 = time.time()
     post = run_nuts(spec, NutsSpec(chains=args.chains, draws=args.draws, warmup=args.warmup,
-                                   seed=args.seed, stack=args.stack, progress=True))
+                                   seed=args.seed, max_tree_depth=args.max_tree_depth,
+                                   stack=args.stack, progress=True))
     zl_s = time.time() - t0
     idata, der = to_inference_data(spec, post)
     C, D = post.shape
