@@ -12,7 +12,8 @@ per-trial log_likelihood, posterior_predictive, observed_data, sample_stats),
 <model>_summary.csv (az.summary), <model>_diagnostics.json (R-hat, bulk/tail ESS, divergences,
 E-BFMI, tree depth, LOO and WAIC by trial and by subject, Pareto-k counts, posterior means),
 <model>_loo_pointwise.csv, <model>_trace.png, <model>_rank.png (several chains),
-<model>_ppc.png / .csv (posterior predictive learning curves); with several models
+<model>_ppc.png / .csv (posterior predictive learning curves), with --latents
+<model>_latents.csv (docs/bayes.md); with several models
 compare.csv (az.compare) and model_selection.json (groupBMC: frequencies, XP, PXP, BOR from the
 per-subject elpd and from the group EM's Laplace evidence); summary.json. With --covariates the
 posterior has beta_<parameter> (covariate): the shift of the group mean of x per sd of the
@@ -52,6 +53,8 @@ class Args:
     steps: int = arg(2000, "SVI steps")
     covariates: str | None = arg(None, "covariate file (subject, name, value): group means "
                                  "regressed on them (docs/bayes.md)")
+    latents: bool = arg(False, "write <model>_latents.csv: values, prediction errors (ZL: Y at "
+                             "the firing step) per trial at the EM MAP and the posterior mean")
     em: bool = arg(True, "also fit the group EM for its Laplace evidence (model selection)")
     ppc_sims: int = arg(20, "posterior draws simulated for the predictive learning curves")
     seed: int = arg(0, "seed of everything")
@@ -96,6 +99,28 @@ def _design(data):
     return BanditDesign(reward_probs=probs, n_trials=T)
 
 
+def _write_latents(path, model, data, map_values, draws) -> None:
+    """<model>_latents.csv: per subject and trial each latent at the MAP and its posterior mean."""
+    import csv
+
+    import torch
+
+    from zltorch.fit.bayes.latents import latents, posterior_mean_latents
+
+    at_map = latents(model, {n: v.to(torch.float64)[None] for n, v in map_values.items()}, data)
+    post = posterior_mean_latents(model, draws, data)
+    names = list(at_map)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["subject", "trial", "cue", "response", "outcome"]
+                   + [f"{n}_{kind}" for n in names for kind in ("map", "posterior_mean")])
+        for s, t in torch.nonzero(data.mask).tolist():
+            w.writerow([data.subjects[s], t, int(data.cues[s, t]), int(data.responses[s, t]),
+                        f"{float(data.outcomes[s, t]):g}"]
+                       + [f"{float(x):.6g}" for n in names
+                          for x in (at_map[n][0, s, t], post[n][s, t])])
+
+
 def _run(args: Args) -> int:
     import torch
 
@@ -133,8 +158,12 @@ def _run(args: Args) -> int:
                                      max_tree_depth=(args.max_tree_depth
                                                      if args.method == "nuts" else None),
                                      n_sims=args.ppc_sims, seed=args.seed)
-            if args.em:
-                laplace[name] = fit_em(model, data, seed=args.seed, n_samples=0).log_evidence
+            if args.em or args.latents:
+                em = fit_em(model, data, seed=args.seed, n_samples=0)
+                laplace[name] = em.log_evidence
+            if args.latents:
+                _write_latents(tmp / f"{name}_latents.csv", model, data, em.values,
+                               fits[name]["der"]["values"])
             s = fits[name]["summary"]
             loo = s["loo"]["trial"]
             print(f"{name}: {post.method} {s['seconds']:.1f} s; elpd_loo {loo['elpd_loo']:.1f} "

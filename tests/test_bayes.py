@@ -176,3 +176,22 @@ def test_svi_recovers_a_covariate_effect():
     b = post.samples["coef"][0, :, 0, 0]               # (draws,) effect on alpha's θ
     lo, hi = torch.quantile(b, torch.tensor([0.05, 0.95], dtype=b.dtype))
     assert lo < 0.8 < hi and lo > 0
+
+
+def test_delta_rule_latents_equal_a_trial_by_trial_transcription():
+    from zltorch.fit.bayes.latents import latents
+
+    m = RW2()
+    d = _sim(m, ReversalDesign(n_trials=40, every=15), 3, seed=4)
+    vals = {"alpha_win": torch.tensor([0.3, 0.6, 0.1]),
+            "alpha_loss": torch.tensor([0.2, 0.05, 0.7]), "beta": torch.tensor([2.0, 5.0, 1.0])}
+    lat = latents(m, {n: v.double()[None] for n, v in vals.items()}, d)
+    for s in range(3):
+        Q = [0.0, 0.0]
+        for t in range(40):
+            a, o = int(d.responses[s, t]), float(d.outcomes[s, t])
+            pe = o - Q[a]
+            assert float(lat["Q_0"][0, s, t]) == pytest.approx(Q[0], abs=1e-10)
+            assert float(lat["PE"][0, s, t]) == pytest.approx(pe, abs=1e-10)
+            rate = vals["alpha_win"][s] if o > 0 else vals["alpha_loss"][s]
+            Q[a] += float(rate) * pe

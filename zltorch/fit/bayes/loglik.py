@@ -36,7 +36,7 @@ import torch
 from ..choices import ChoiceData
 from ..models import RW, RW2, ChoiceModel
 
-__all__ = ["delta_rule_trial_logp", "batched_trial_logp", "loop_free"]
+__all__ = ["delta_rule_values", "delta_rule_trial_logp", "batched_trial_logp", "loop_free"]
 
 #: rates above this are clamped (B1 needs log(1 - r) finite; the model's θ keeps r <= 1 - 4.5e-5)
 MAX_RATE = 1.0 - 1e-12
@@ -74,9 +74,9 @@ def _signed_prefix(gain: torch.Tensor, L_next: torch.Tensor, L: torch.Tensor) ->
     return out
 
 
-def delta_rule_trial_logp(model: ChoiceModel, values: Mapping, data: ChoiceData) -> torch.Tensor:
-    """(C, S, T) log p of each observed response under rw / rw2 (Eqs. B1, RW1; 0 on padding);
-    values {name: (C, S)} float64."""
+def delta_rule_values(model: ChoiceModel, values: Mapping, data: ChoiceData) -> torch.Tensor:
+    """(C, S, T, A) Q(c_t, .) of the cue shown on each trial, before its update (Eq. B1), under
+    rw / rw2; values {name: (C, S)} float64."""
     A, C_cues = data.n_responses, data.n_cues
     f64 = torch.float64
     outc = data.outcomes.to(f64)                                      # (S, T)
@@ -90,10 +90,16 @@ def delta_rule_trial_logp(model: ChoiceModel, values: Mapping, data: ChoiceData)
     gain = (r * outc)[..., None] * on                                 # g_{u, j}
     Q = _signed_prefix(gain, L_next, L)                               # (C, S, t, J)
     Q = Q.reshape(*Q.shape[:-1], C_cues, A)
-    q_cue = (Q * torch.nn.functional.one_hot(data.cues, C_cues).to(f64)[..., None]).sum(-2)
+    return (Q * torch.nn.functional.one_hot(data.cues, C_cues).to(f64)[..., None]).sum(-2)
+
+
+def delta_rule_trial_logp(model: ChoiceModel, values: Mapping, data: ChoiceData) -> torch.Tensor:
+    """(C, S, T) log p of each observed response under rw / rw2 (Eqs. B1, RW1; 0 on padding);
+    values {name: (C, S)} float64."""
+    q_cue = delta_rule_values(model, values, data)
     logp = torch.log_softmax(values["beta"][..., None, None] * q_cue, dim=-1)   # (C, S, T, A)
-    chosen = torch.nn.functional.one_hot(data.responses, A).to(f64)
-    return (logp * chosen).sum(-1) * valid
+    chosen = torch.nn.functional.one_hot(data.responses, data.n_responses).to(torch.float64)
+    return (logp * chosen).sum(-1) * data.mask.to(torch.float64)
 
 
 def batched_trial_logp(model: ChoiceModel, values: Mapping, data: ChoiceData) -> torch.Tensor:
