@@ -12,9 +12,12 @@ shipped with zltorch: give its path, or install hbayesdm (its stan_files are sea
 (a subprocess; its build and sampling timed apart). Without pystan or the Stan file the Stan half
 is skipped with the reason.
 
-Reports: wall time of zltorch's NUTS (no compile step) and of Stan's build + sampling, their
-ratio, bulk ESS per second (minimum and median over the subject parameters), divergences, and the
-per-subject posterior means of A (alpha) and tau (beta) of both with their correlation r.
+Reports: the cost of one potential + gradient evaluation of zltorch's NUTS (one chain, and the
+chains stacked) against Stan's (its sampling time over its leapfrog steps); wall time of
+zltorch's NUTS (no compile step; --no-nuts: projected from Stan's leapfrog steps), of its SVI
+(low-rank guide) and its group EM, against Stan's build + sampling; bulk ESS per second
+(minimum and median over the subject parameters), divergences, and the per-subject posterior
+means of A (alpha) and tau (beta) of Stan against zltorch's NUTS, SVI and EM MAP, with r.
 Writes the JSON report to --out if given (nothing otherwise).
 """
 
@@ -47,6 +50,10 @@ class Args:
     warmup: int = arg(1000, "warm-up iterations per chain")
     max_tree_depth: int = arg(10, "maximum tree depth of both (Stan's max_depth)")
     stack: bool = arg(True, "zltorch: every chain in one batched potential")
+    nuts: bool = arg(True, "run zltorch's NUTS with these settings (else only its gradient "
+                     "cost, SVI and EM, and the NUTS time projected from Stan's leapfrog steps)")
+    svi_steps: int = arg(2000, "zltorch SVI steps (low-rank guide)")
+    grad_repeat: int = arg(50, "gradient evaluations timed")
     seed: int = arg(0, "seed of both samplers")
     out: str | None = arg(None, "write the JSON report here")
 
@@ -67,6 +74,7 @@ out = {"build_s": t1 - t0, "sample_s": t2 - t1}
 for name in ("A", "tau", "mu_A", "mu_tau"):
     out[name] = fit[name].tolist()
 out["divergent"] = int(sum(fit["divergent__"].ravel()))
+out["n_leapfrog"] = int(sum(fit["n_leapfrog__"].ravel()))
 json.dump(out, open(sys.argv[2], "w"))
 """
 
@@ -117,6 +125,33 @@ def _ess(draws_by_chain):
     return float(az.ess(np.asarray(draws_by_chain), method="bulk"))
 
 
+def gradient_seconds(spec, chains: int, repeat: int) -> float:
+    """Seconds per potential + gradient evaluation of zltorch's NUTS (``chains`` stacked)."""
+    from dataclasses import replace
+
+    import torch
+    from pyro.infer.mcmc.util import initialize_model
+
+    from zltorch.fit.bayes.hierarchical import hierarchical_model, potential
+
+    spec = replace(spec, stacked=chains)
+    init, _, _, _ = initialize_model(hierarchical_model, model_args=(spec,))
+    pot = potential(spec)
+    z = {k: v.detach().clone().requires_grad_(True) for k, v in init.items()}
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            pe = pot(z)
+            torch.autograd.grad(pe, list(z.values()))
+        best = min(best, (time.perf_counter() - t0) / repeat)
+    return best
+
+
+def _subject_means(values, C, D):
+    return {n: v.reshape(C, D, -1).numpy() for n, v in values.items()}
+
+
 def main(argv=None) -> int:
     def check(a: Args) -> None:
         find_stan_file(a.stan_file)
@@ -124,60 +159,80 @@ def main(argv=None) -> int:
     args = cli.parse(Args, argv, __doc__, prog="bench_bayes.py", check=check)
     import torch
 
-    from zltorch.fit.bayes.engines import NutsSpec, run_nuts
-    from zltorch.fit.bayes.hierarchical import HierSpec
-    from zltorch.fit.bayes.idata import to_inference_data
+    from zltorch.fit.bayes.engines import NutsSpec, SviSpec, run_nuts, run_svi
+    from zltorch.fit.bayes.hierarchical import HierSpec, derived
     from zltorch.fit.choices import load_choices
+    from zltorch.fit.group import fit_em
     from zltorch.fit.models import RW
 
     torch.set_num_threads(1)
-    data = load_choices(args.data)
+    data = load_choices(args.data, dtype=torch.float64)
     spec = HierSpec(RW(), data, prior="hbayesdm")
-    t0 = time.time()
-    post = run_nuts(spec, NutsSpec(chains=args.chains, draws=args.draws, warmup=args.warmup,
-                                   seed=args.seed, max_tree_depth=args.max_tree_depth,
-                                   stack=args.stack, progress=True))
-    zl_s = time.time() - t0
-    idata, der = to_inference_data(spec, post)
-    C, D = post.shape
-    report = {"settings": vars(args), "zltorch": {"seconds": zl_s,
-                                                  "divergences": int(post.stats["diverging"].sum()),
-                                                  "rejected": post.rejected}}
+    report = {"settings": vars(args), "zltorch": {}}
+    z = report["zltorch"]
+    z["gradient_s_1_chain"] = gradient_seconds(spec, 1, args.grad_repeat)
+    z["gradient_s_stacked"] = gradient_seconds(spec, args.chains, args.grad_repeat)
     means = {}
-    for ours, theirs in (("alpha", "A"), ("beta", "tau")):
-        v = der["values"][ours].reshape(C, D, -1).numpy()
-        ess = [_ess(v[:, :, s]) for s in range(v.shape[2])]
-        report["zltorch"][f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
-        report["zltorch"][f"ess_per_s_{ours}"] = float(np.median(ess)) / zl_s
-        means[ours] = v.mean((0, 1))
-    report["zltorch"]["means"] = {k: v.tolist() for k, v in means.items()}
+    if args.nuts:
+        t0 = time.time()
+        post = run_nuts(spec, NutsSpec(chains=args.chains, draws=args.draws, warmup=args.warmup,
+                                       seed=args.seed, max_tree_depth=args.max_tree_depth,
+                                       stack=args.stack, progress=True))
+        z["nuts_seconds"] = time.time() - t0
+        z["nuts_divergences"] = int(post.stats["diverging"].sum())
+        C, D = post.shape
+        vals = _subject_means(derived(spec, post.flat())["values"], C, D)
+        for ours in ("alpha", "beta"):
+            ess = [_ess(vals[ours][:, :, s]) for s in range(vals[ours].shape[2])]
+            z[f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
+            z[f"ess_per_s_{ours}"] = float(np.median(ess)) / z["nuts_seconds"]
+            means[f"nuts_{ours}"] = vals[ours].mean((0, 1))
+    t0 = time.time()
+    svi = run_svi(spec, SviSpec("lowrank", steps=args.svi_steps, draws=1000, seed=args.seed))
+    z["svi_seconds"] = time.time() - t0
+    sv = derived(spec, svi.flat())["values"]
+    t0 = time.time()
+    em = fit_em(RW(), data, seed=args.seed, n_samples=0)
+    z["em_seconds"] = time.time() - t0
+    for ours in ("alpha", "beta"):
+        means[f"svi_{ours}"] = sv[ours].mean(0).numpy()
+        means[f"em_{ours}"] = em.values[ours].numpy()
+    z["means"] = {k: v.tolist() for k, v in means.items()}
     stan_file = find_stan_file(args.stan_file)
-    reason = None
     if stan_file is None:
-        reason = "no Stan file (give --stan-file or install hbayesdm)"
-        stan = None
+        stan, reason = None, "no Stan file (give --stan-file or install hbayesdm)"
     else:
         stan, reason = run_stan(args, data, stan_file)
     if stan is not None:
         total = stan["build_s"] + stan["sample_s"]
         st = {"build_s": stan["build_s"], "sample_s": stan["sample_s"], "total_s": total,
-              "divergences": stan["divergent"]}
+              "divergences": stan["divergent"], "n_leapfrog": stan["n_leapfrog"],
+              "gradient_s": stan["sample_s"] / stan["n_leapfrog"]}
+        st["zltorch_gradient_over_stan"] = z["gradient_s_1_chain"] / st["gradient_s"]
+        # zltorch's NUTS time for Stan's leapfrog steps: one chain at a time, or stacked chains
+        # (each stacked step serves every chain)
+        z["nuts_projected_s_sequential"] = stan["n_leapfrog"] * z["gradient_s_1_chain"]
+        z["nuts_projected_s_stacked"] = stan["n_leapfrog"] / args.chains * z["gradient_s_stacked"]
         for ours, theirs in (("alpha", "A"), ("beta", "tau")):
-            # pystan: (S, chains * draws), chain-major
             x = np.asarray(stan[theirs]).reshape(data.n_subjects, args.chains, args.draws)
             ess = [_ess(x[s]) for s in range(x.shape[0])]
             st[f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
             st[f"ess_per_s_{ours}"] = float(np.median(ess)) / total
             m = x.mean((1, 2))
-            st[f"r_{ours}"] = float(np.corrcoef(m, means[ours])[0, 1])
-            st[f"max_abs_diff_{ours}"] = float(np.abs(m - means[ours]).max())
             st.setdefault("means", {})[ours] = m.tolist()
+            for who in ("nuts", "svi", "em"):
+                if f"{who}_{ours}" in means:
+                    st[f"r_{who}_{ours}"] = float(np.corrcoef(m, means[f"{who}_{ours}"])[0, 1])
+                    st[f"max_abs_diff_{who}_{ours}"] = float(
+                        np.abs(m - means[f"{who}_{ours}"]).max())
         report["stan"] = st
-        report["ratio_stan_over_zltorch"] = total / zl_s
+        if "nuts_seconds" in z:
+            report["ratio_stan_over_zltorch_nuts"] = total / z["nuts_seconds"]
+        report["ratio_stan_over_zltorch_svi"] = total / z["svi_seconds"]
     else:
         report["stan"] = {"skipped": reason}
-    print(json.dumps({k: v for k, v in report.items() if k != "settings"}, indent=1,
-                     default=float)[:4000])
+    short = {k: v for k, v in report.items() if k != "settings"}
+    print(json.dumps(short, indent=1, default=float))
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1, default=float))
     return 0
