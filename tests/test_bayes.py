@@ -195,3 +195,32 @@ def test_delta_rule_latents_equal_a_trial_by_trial_transcription():
             assert float(lat["PE"][0, s, t]) == pytest.approx(pe, abs=1e-10)
             rate = vals["alpha_win"][s] if o > 0 else vals["alpha_loss"][s]
             Q[a] += float(rate) * pe
+
+
+def _fit_bayes(argv):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "fit_bayes", Path(__file__).parents[1] / "fitting" / "fit_bayes.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["fit_bayes"] = mod          # dataclasses resolve the Args annotations there
+    spec.loader.exec_module(mod)
+    try:
+        return mod.main([str(a) for a in argv])
+    except SystemExit as e:
+        return e.code
+
+
+def test_fit_bayes_bad_input_exits_2_naming_it(tmp_path, small_bandit, capsys):
+    from zltorch.fit.tasks import write_choices
+
+    data = write_choices(small_bandit, tmp_path / "d.txt")
+    cov = _write(tmp_path, "subject,name,value\nsim0,age,3\n")
+    out = tmp_path / "out"
+    assert _fit_bayes([data, "--covariates", cov, "--out", out]) == 2
+    assert "no value for subject 'sim1'" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "out.partial").exists()
+    assert _fit_bayes([data, "--models", "rw,nope", "--out", out]) == 2
+    assert "unknown ['nope']" in capsys.readouterr().err
