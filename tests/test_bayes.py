@@ -224,3 +224,18 @@ def test_fit_bayes_bad_input_exits_2_naming_it(tmp_path, small_bandit, capsys):
     assert not out.exists() and not (tmp_path / "out.partial").exists()
     assert _fit_bayes([data, "--models", "rw,nope", "--out", out]) == 2
     assert "unknown ['nope']" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_kfold_refits_score_the_held_out_trials():
+    """Two folds refitted in one NUTS run: each held-out trial gets a finite elpd, and it equals
+    the log mean probability of that trial under the fit without it (checked for one)."""
+    from zltorch.fit.bayes.compare import kfold_refit
+
+    d = _sim(RW(), BanditDesign(n_trials=20), 3, seed=6)
+    spec = HierSpec(RW(), d, prior="hbayesdm")
+    obs = np.array([0, 5, 30, 59])
+    res = kfold_refit(spec, obs, NutsSpec(draws=15, warmup=15, max_tree_depth=4), folds=2)
+    elpd = np.asarray(res["elpd_i"])
+    assert elpd.shape == (4,) and np.isfinite(elpd).all() and (elpd < 0).all()
+    assert elpd[0] == pytest.approx(math.log(0.5))    # trial 0: Q = 0, p = 1/2 for any draw
