@@ -239,3 +239,12 @@ def test_kfold_refits_score_the_held_out_trials():
     elpd = np.asarray(res["elpd_i"])
     assert elpd.shape == (4,) and np.isfinite(elpd).all() and (elpd < 0).all()
     assert elpd[0] == pytest.approx(math.log(0.5))    # trial 0: Q = 0, p = 1/2 for any draw
+
+
+def test_constant_log_likelihood_is_exact_not_a_bad_k(small_nuts):
+    spec, post = small_nuts
+    idata, _ = to_inference_data(spec, post)
+    tab = loo_tables(idata)["trial"]
+    # every subject's first trial has p = 1/2 in every draw
+    assert tab["pareto_k"]["constant (exact)"] >= spec.data.n_subjects
+    assert np.isfinite(tab["k"]).all() and sum(tab["pareto_k"].values()) == tab["n"]

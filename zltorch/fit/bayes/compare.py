@@ -3,6 +3,7 @@
 * :func:`loo_tables`: PSIS-LOO and WAIC (Vehtari, Gelman & Gabry 2017) pointwise by trial, and by
   subject (each subject's trials summed into one observation: leave one subject's data out),
   with the counts of Pareto k in arviz's bins (good <= 0.5 < ok <= 0.7 < bad <= 1 < very bad);
+  an observation with the same log-likelihood in every draw is counted as exact (k = 0);
 * :func:`kfold_refit`: exact K-fold elpd of the observations whose k is bad: the folds are
   refitted in ONE NUTS run, each fold a stacked copy of the model with its own fitted-trial mask;
   elpd_i = log mean_n p(y_i | draw n of the fit without fold(i));
@@ -30,9 +31,11 @@ __all__ = ["K_BINS", "loo_tables", "subject_idata", "kfold_refit", "compare_tabl
 K_BINS = (0.5, 0.7, 1.0)
 
 
-def _k_counts(k: np.ndarray) -> dict:
+def _k_counts(k: np.ndarray, constant: np.ndarray) -> dict:
     lo, mid, hi = K_BINS
-    return {"good (k<=0.5)": int((k <= lo).sum()),
+    k = np.where(constant, 0.0, k)
+    return {"constant (exact)": int(constant.sum()),
+            "good (k<=0.5)": int((k <= lo).sum() - constant.sum()),
             "ok (0.5<k<=0.7)": int(((k > lo) & (k <= mid)).sum()),
             "bad (0.7<k<=1)": int(((k > mid) & (k <= hi)).sum()),
             "very bad (k>1)": int((k > hi).sum())}
@@ -62,10 +65,16 @@ def loo_tables(idata) -> dict:
             loo = az.loo(data, pointwise=True)
             waic = az.waic(data, pointwise=True)
         k = np.asarray(loo.pareto_k)
+        # an observation whose log-likelihood is the same in every draw (a first trial, equal
+        # values: p = 1/2) has uniform importance weights, so its LOO term is exact; arviz's
+        # Pareto fit of a constant returns k = inf
+        ll = data.log_likelihood["choice"].values
+        constant = np.ptp(ll.reshape(-1, ll.shape[-1]), axis=0) < 1e-12
         out[level] = {"elpd_loo": float(loo.elpd_loo), "se": float(loo.se),
                       "p_loo": float(loo.p_loo), "elpd_waic": float(waic.elpd_waic),
                       "se_waic": float(waic.se), "p_waic": float(waic.p_waic),
-                      "pareto_k": _k_counts(k), "k": k, "pointwise_elpd": np.asarray(loo.loo_i),
+                      "pareto_k": _k_counts(k, constant), "k": np.where(constant, 0.0, k),
+                      "pointwise_elpd": np.asarray(loo.loo_i),
                       "n": int(k.shape[0])}
     return out
 
