@@ -63,8 +63,12 @@ import json, sys, time
 import stan
 spec = json.load(open(sys.argv[1]))
 t0 = time.time()
-# hBayesDM's files open with an #include of its licence header, which is not shipped with them
-code = "".join(l for l in open(spec["stan_file"]) if not l.startswith("#include"))
+import re
+# hBayesDM's files open with an #include of its licence header, which is not shipped with them,
+# and declare arrays in the syntax Stan 2.33 removed: "int x[N, T];" -> "array[N, T] int x;"
+old = re.compile(r"^(\s*)((?:int|real)(?:<[^>]*>)?)\s+(\w+)\[([^\]]+)\];")
+code = "".join(old.sub(r"\1array[\4] \2 \3;", l) for l in open(spec["stan_file"])
+               if not l.startswith("#include"))
 post = stan.build(code, data=spec["data"], random_seed=spec["seed"])
 t1 = time.time()
 fit = post.sample(num_chains=spec["chains"], num_samples=spec["draws"],
@@ -169,6 +173,12 @@ def main(argv=None) -> int:
     data = load_choices(args.data, dtype=torch.float64)
     spec = HierSpec(RW(), data, prior="hbayesdm")
     report = {"settings": vars(args), "zltorch": {}}
+    # Stan first: a failure to build shows before zltorch's half has run
+    stan_file = find_stan_file(args.stan_file)
+    if stan_file is None:
+        stan, reason = None, "no Stan file (give --stan-file or install hbayesdm)"
+    else:
+        stan, reason = run_stan(args, data, stan_file)
     z = report["zltorch"]
     z["gradient_s_1_chain"] = gradient_seconds(spec, 1, args.grad_repeat)
     z["gradient_s_stacked"] = gradient_seconds(spec, args.chains, args.grad_repeat)
@@ -198,11 +208,6 @@ def main(argv=None) -> int:
         means[f"svi_{ours}"] = sv[ours].mean(0).numpy()
         means[f"em_{ours}"] = em.values[ours].numpy()
     z["means"] = {k: v.tolist() for k, v in means.items()}
-    stan_file = find_stan_file(args.stan_file)
-    if stan_file is None:
-        stan, reason = None, "no Stan file (give --stan-file or install hbayesdm)"
-    else:
-        stan, reason = run_stan(args, data, stan_file)
     if stan is not None:
         total = stan["build_s"] + stan["sample_s"]
         st = {"build_s": stan["build_s"], "sample_s": stan["sample_s"], "total_s": total,
