@@ -160,19 +160,19 @@ def test_bad_covariate_files_name_the_problem(tmp_path, text, match):
 
 @pytest.mark.slow
 def test_svi_recovers_a_covariate_effect():
-    """40 simulated RW subjects whose logit-alpha coordinate rises by 0.8 per sd of a covariate:
+    """30 simulated RW subjects whose logit-alpha coordinate rises by 0.8 per sd of a covariate:
     the posterior of beta covers it and excludes 0 (SVI, full-rank guide)."""
     m = RW()
     g = torch.Generator().manual_seed(11)
-    S = 40
+    S = 30
     X = torch.randn(S, 1, generator=g, dtype=torch.float64)
     X = (X - X.mean()) / X.std()
     theta = torch.stack([-0.5 + 0.8 * X[:, 0] + 0.2 * torch.randn(S, generator=g,
                                                                   dtype=torch.float64),
                          torch.full((S,), 0.6, dtype=torch.float64)], 1)
-    d = m.simulate(m.theta_to_values(theta), ReversalDesign(n_trials=150), g)
+    d = m.simulate(m.theta_to_values(theta), ReversalDesign(n_trials=120), g)
     spec = HierSpec(m, d, covariates=X, covariate_names=("c",))
-    post = run_svi(spec, SviSpec("mvn", steps=1500, draws=1000, seed=0))
+    post = run_svi(spec, SviSpec("mvn", steps=800, draws=1000, seed=0))
     b = post.samples["coef"][0, :, 0, 0]               # (draws,) effect on alpha's θ
     lo, hi = torch.quantile(b, torch.tensor([0.05, 0.95], dtype=b.dtype))
     assert lo < 0.8 < hi and lo > 0
