@@ -58,8 +58,8 @@ class Args:
     em: bool = arg(True, "also fit the group EM for its Laplace evidence (model selection)")
     ppc_sims: int = arg(20, "posterior draws simulated for the predictive learning curves")
     seed: int = arg(0, "seed of everything")
-    out: str = arg("results/fit_bayes", "output folder (a new one, or an earlier fit_bayes.py result, "
-                   "replaced whole)", output="folder")
+    out: str = arg("results/fit_bayes", "output folder (a new one, or an earlier fit_bayes.py "
+                   "result, replaced whole)", output="folder")
 
 
 def check(a: Args) -> None:
