@@ -33,7 +33,6 @@ from ..kernels import fit as fit_kernel
 from ..network import Relaxation, initial_state
 from ..params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
 from .choices import ChoiceData
-from .zl_gng import network_choices, trial_aversive, us_magnitude
 
 __all__ = ["fused_unsupported", "fused_trial_logprobs", "fused_scores", "FusedPass",
            "ZLChoiceLogProb", "fused_simulate", "task_inputs", "trial_cs"]
@@ -102,26 +101,28 @@ def trial_cs(params: ZLParams, cues: torch.Tensor, n_cues: int, mapping) -> torc
 def task_inputs(params: ZLParams, data: ChoiceData, agent_subject: torch.Tensor, mapping,
                 B: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(cs (B, T, n_cs), us_if (B, T, n_r)) float64 of every trial, as the torch path builds them
-    per trial (TaskMapping.cs and .us; go/no-go: |outcome| for the go and the no-go column,
-    zltorch.fit.zl_gng)."""
+    per trial (TaskMapping.cs and .us; go/no-go: the US of the subject's outcome under the
+    mapping's reading in both columns, zltorch.fit.gonogo.readings)."""
     tp = params.as_tensors(B, torch.float64)
     cues = data.cues[agent_subject]
     T = cues.shape[1]
     cs = trial_cs(params, cues, data.n_cues, mapping)
     outc = data.outcomes[agent_subject].to(torch.float64)
     us_int = tp.us_intensity.detach()[:, None].expand(B, T)
-    if data.task == "gng":
-        return cs, us_magnitude(outc, us_int)[:, :, None].expand(B, T, 2).contiguous()
+    if data.task == "gng":   # the observed outcome's US in both columns (teacher forcing)
+        us = mapping.gng.trial_us(cues, outc, data.responses[agent_subject], us_int)
+        return cs, us[:, :, None].expand(B, T, 2).contiguous()
     us = mapping.us(outc.reshape(-1), us_int.reshape(-1)).reshape(B, T)
     return cs, us[:, :, None].expand(B, T, data.n_responses).contiguous()
 
 
-def _choices(data: ChoiceData, agent_subject: torch.Tensor) -> dict:
+def _choices(data: ChoiceData, agent_subject: torch.Tensor, mapping) -> dict:
     """The kernel's choice, go/no-go flag and per-trial US mode for the data's task."""
     resp = data.responses[agent_subject]
     if data.task == "gng":
-        return dict(choice=network_choices(resp), go_nogo=True,
-                    trial_aversive=trial_aversive(data.cues[agent_subject]))
+        reading = mapping.gng
+        return dict(choice=reading.choices(resp), go_nogo=reading.silent_nogo,
+                    trial_aversive=reading.aversive(data.cues[agent_subject]))
     return dict(choice=resp)
 
 
@@ -236,7 +237,7 @@ def fused_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: Choic
                       n_cs=mapping.n_cs(data.n_cues), aversive=mapping.aversive, relax=relax,
                       rule=rule,
                       fire_step=None if firing_steps is None else firing_steps[agent_subject],
-                      **_choices(data, agent_subject))
+                      **_choices(data, agent_subject, mapping))
     rule_param, lapse = _per_agent(rule_param, B), _per_agent(lapse, B)
     grad_inputs = [getattr(tp, n) for n in names]
     needs = torch.is_grad_enabled() and (rule_param.requires_grad
@@ -273,7 +274,7 @@ def fused_scores(params: ZLParams, rule_param: torch.Tensor, data: ChoiceData,
                 mask=data.mask[agent_subject], n_cs=mapping.n_cs(data.n_cues),
                 aversive=mapping.aversive, relax=relax, scores=True, rule=rule,
                 fire_step=None if firing_steps is None else firing_steps[agent_subject],
-                **_choices(data, agent_subject))
+                **_choices(data, agent_subject, mapping))
 
 
 @torch.no_grad()

@@ -48,7 +48,7 @@ from ..params import ZLParams
 from .choices import ChoiceData
 from .fused import fused_trial_logprobs, fused_unsupported
 from .zl_backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
-from .zl_gng import is_gng, network_choices, trial_aversive, us_magnitude
+from .zl_gng import is_gng
 from .zl_rule import lapse_mix, zl_rule_move
 from .zl_simulate import simulate_zl_bandit  # noqa: F401  (re-exported)
 from .zl_space import (  # noqa: F401  (re-exported: the public names of the choice model)
@@ -130,7 +130,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         if int(firing_steps.max()) >= params.cs_steps:
             raise ValueError(f"firing_steps must be < cs_steps={params.cs_steps} (the CS "
                              f"window) or -1 (unknown)")
-    gng = is_gng(data)   # one response neuron; its not firing is the no-go (zltorch.fit.zl_gng)
+    gng = is_gng(data)   # the go/no-go reading (zltorch.fit.gonogo.readings): by default one
+    reading = mapping.gng   # response neuron whose not firing is the no-go (zltorch.fit.zl_gng)
     if gng and choice_rule != "zl":
         raise ValueError("go/no-go data need choice_rule='zl': the network's no-go is not "
                          "firing, which the softmax stand-in does not score")
@@ -142,7 +143,7 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
                                     firing_steps=firing_steps)
     tp = params.as_tensors(B, dtype)
     n_cs = mapping.n_cs(data.n_cues)
-    state = initial_state(B, n_cs, 1 if gng else n_r, params, dtype=dtype)
+    state = initial_state(B, n_cs, reading.n_neurons if gng else n_r, params, dtype=dtype)
     resp = data.responses[agent_subject]
     outc = data.outcomes[agent_subject].to(dtype)
     cues = data.cues[agent_subject]
@@ -154,12 +155,13 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         us = None if gng else mapping.us(outc[:, t], tp.us_intensity)
         if gng:
             log_p, _, new_state = zl_rule_move(params, tp, state, cs,
-                                               us_magnitude(outc[:, t], tp.us_intensity),
-                                               network_choices(choice),
-                                               trial_aversive(cues[:, t]), relax, rule_param,
+                                               reading.trial_us(cues[:, t], outc[:, t], choice,
+                                                                tp.us_intensity),
+                                               reading.choices(choice),
+                                               reading.aversive(cues[:, t]), relax, rule_param,
                                                None if firing_steps is None
                                                else firing_steps[agent_subject][:, t],
-                                               go_nogo=True)
+                                               go_nogo=reading.silent_nogo)
             chosen = lapse_mix(log_p, lapse, 2)
         elif choice_rule == "zl":
             obs = None if firing_steps is None else firing_steps[agent_subject][:, t]

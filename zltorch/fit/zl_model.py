@@ -35,7 +35,6 @@ from .likelihood import (
 )
 from .models import MODELS, ChoiceModel
 from .tasks import BanditDesign, GngDesign, ReversalDesign
-from .zl_gng import trial_aversive, us_magnitude
 from .zl_newton import score_fgh
 from .zl_space import check_names
 
@@ -168,11 +167,15 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     u = torch.rand(B, T, generator=generator, dtype=torch.float64)
     tp = params.as_tensors(B, torch.float64)
     us_int = tp.us_intensity.detach()[:, None]
-    us_if = torch.stack([us_magnitude(out_go, us_int), us_magnitude(out_nogo, us_int)], dim=2)
+    reading = mapping.gng
+    go_all = torch.ones(B, T, dtype=torch.bool)
+    us_if = reading.us_columns(reading.outcome_us(cues, out_go, go_all, us_int),
+                               reading.outcome_us(cues, out_nogo, ~go_all, us_int))
     cs = trial_cs(params, cues, design.n_cues, mapping)
-    res = fused_simulate(params, noise_sd, lapse, cs, us_if, u, aversive=False, relax=relax,
-                         rule="zl", go_nogo=True, trial_aversive=trial_aversive(cues))
-    go = res.choice >= 0
+    res = fused_simulate(params, noise_sd, lapse, cs, us_if.contiguous(), u, aversive=False,
+                         relax=relax, rule="zl", go_nogo=reading.silent_nogo,
+                         trial_aversive=reading.aversive(cues))
+    go = reading.is_go(res.choice)
     outcome = torch.where(go, out_go, out_nogo)
     return choice_data_from_tensors(go.long(), outcome, 2, cues=cues,
                                     subjects=[f"sim{i}" for i in range(B)], task="gng",

@@ -13,6 +13,7 @@ import torch
 
 from ..network import Relaxation
 from ..params import RANGES, ZLParams
+from .gonogo.readings import GngReading
 from .search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
 __all__ = [
@@ -107,10 +108,13 @@ class TaskMapping:
     """How a choice task becomes ZL moves (module docstring).
 
     outcome_us: "win_appetitive" or "loss_aversive". use_cues: one CS per cue (True), a single
-    task CS (False), or decided by the data (None: cues if the data have more than one)."""
+    task CS (False), or decided by the data (None: cues if the data have more than one).
+    gng: how go/no-go trials become moves (zltorch.fit.gonogo.readings; outcome_us does not
+    apply to them)."""
 
     outcome_us: str = "win_appetitive"
     use_cues: Optional[bool] = None
+    gng: GngReading = GngReading()
 
     def __post_init__(self):
         if self.outcome_us not in OUTCOME_US:

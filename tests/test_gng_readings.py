@@ -1,0 +1,124 @@
+"""The readings of ZL on go/no-go (zltorch/fit/gonogo/; issue 23): what each option gives the
+network, the kernel against the torch reference under every option (log p 1e-12, gradients
+1e-8), the simulator against the likelihood, and the variants' declarations."""
+
+import math
+
+import pytest
+import torch
+
+from zltorch.fit.choices import choice_data_from_tensors
+from zltorch.fit.gonogo.readings import GngReading
+from zltorch.fit.gonogo.variants import DEFAULT_GNG_VARIANT, GNG_VARIANTS, gng_variant
+from zltorch.fit.likelihood import zl_params_from_values, zl_trial_logprobs
+from zltorch.fit.tasks import GngDesign
+from zltorch.fit.zl_model import ZLModel
+from zltorch.fit.zl_space import TaskMapping
+from zltorch.kernels.fit import fit_available
+
+needs_kernel = pytest.mark.skipif(not fit_available(),
+                                  reason="the compiled kernel is not available")
+
+NAMES = ("lambda_pos", "lambda_neg", "psi", "mu", "choice_noise", "lapse")
+CUES = torch.tensor([0, 1, 2, 3, 2, 3])
+OUT = torch.tensor([1.0, 0.0, 0.0, -1.0, -1.0, 0.0])
+RESP = torch.tensor([1, 1, 1, 1, 0, 0])
+
+
+def test_the_default_reading_is_the_first_extension():
+    r = GngReading()
+    assert r.silent_nogo and r.n_neurons == 1
+    assert r.choices(RESP).tolist() == [0, 0, 0, 0, -1, -1]
+    assert r.aversive(CUES).tolist() == [False, False, True, True, True, True]
+    assert r.trial_us(CUES, OUT, RESP, torch.tensor(6.0)).tolist() == [6, 0, 0, 6, 6, 0]
+
+
+def test_each_option_changes_what_it_says():
+    six = torch.tensor(6.0)
+    relief = GngReading(us="relief")   # the avoided loss is the US; every trial appetitive
+    assert relief.trial_us(CUES, OUT, RESP, six).tolist() == [6, 0, 6, 0, 0, 6]
+    assert not bool(relief.aversive(CUES).any())
+    quiet = GngReading(nogo_outcome="none")   # a no-go's outcome is no US
+    assert quiet.trial_us(CUES, OUT, RESP, six).tolist() == [6, 0, 0, 6, 0, 0]
+    neuron = GngReading(nogo="neuron")   # two neurons: 0 the no-go, 1 the go
+    assert neuron.n_neurons == 2 and neuron.choices(RESP).tolist() == RESP.tolist()
+    assert neuron.is_go(torch.tensor([0, 1])).tolist() == [False, True]
+    go, nogo = torch.tensor([1.0]), torch.tensor([2.0])
+    assert neuron.us_columns(go, nogo).tolist() == [[2.0, 1.0]]
+    assert GngReading().us_columns(go, nogo).tolist() == [[1.0, 2.0]]
+    with pytest.raises(ValueError, match="GngReading.us"):
+        GngReading(us="signed")
+
+
+def _data(reading, S=2, per_cue=4, seed=0):
+    model = ZLModel("zl", mapping=TaskMapping(gng=reading))
+    g = torch.Generator().manual_seed(seed)
+    vals = model.sample_values(S, g)
+    return model.simulate(vals, GngDesign(trials_per_cue=per_cue), generator=g)
+
+
+def _grads(values, data, reading, backend):
+    leaves = {n: v.clone().requires_grad_(True) for n, v in values.items()}
+    params, s, lapse = zl_params_from_values(leaves, rule="zl")
+    lp = zl_trial_logprobs(params, s, data, lapse=lapse, backend=backend, choice_rule="zl",
+                           mapping=TaskMapping(gng=reading))
+    gs = torch.autograd.grad(lp.sum(), list(leaves.values()))
+    return lp.detach(), dict(zip(leaves, gs))
+
+
+@needs_kernel
+@pytest.mark.parametrize("reading", [GngReading(us="relief"), GngReading(nogo_outcome="none"),
+                                     GngReading(nogo="neuron"),
+                                     GngReading(nogo="neuron", us="relief",
+                                                nogo_outcome="none")],
+                         ids=lambda r: f"{r.nogo}-{r.us}-{r.nogo_outcome}")
+def test_kernel_matches_the_torch_reference(reading):
+    data = _data(reading, seed=hash(reading) % 1000)
+    from zltorch.fit.recovery import sample_true_values
+    g = torch.Generator().manual_seed(4)
+    values = {n: v.double() for n, v in sample_true_values(2, NAMES, g).items()}
+    values["lambda_pos"] = values["lambda_pos"] * 5   # learning that changes the go rate
+    lp_f, g_f = _grads(values, data, reading, "fused")
+    lp_t, g_t = _grads(values, data, reading, "torch")
+    assert torch.allclose(lp_f, lp_t, rtol=1e-12, atol=1e-12)
+    for n in NAMES:
+        a, b = g_f[n], g_t[n]
+        tol = 1e-8 * b.abs() + 1e-12 * (float(b.abs().max()) + 1.0)
+        assert bool(((a - b).abs() <= tol).all()), (n, float((a - b).abs().max()))
+    # P(go) + P(no-go) = 1 on the first trial (the state before it is the same)
+    flipped = choice_data_from_tensors(1 - data.responses, data.outcomes, 2, cues=data.cues,
+                                       task="gng", n_cues=4)
+    lp_flip, _ = _grads(values, flipped, reading, "fused")
+    total = lp_f[:, 0].exp() + lp_flip[:, 0].exp()
+    assert torch.allclose(total, torch.ones_like(total), atol=1e-12)
+
+
+@needs_kernel
+@pytest.mark.parametrize("name", ["neuron", "relief"])
+def test_the_simulator_draws_what_the_likelihood_scores(name):
+    # one trial per agent: the simulated go rate of each cue is the likelihood's P(go)
+    model = gng_variant(name).model()
+    B = 4000
+    vals = {n: torch.full((B,), model.dims[n].default, dtype=torch.float64)
+            for n in model.names if n != "lapse"}
+    vals["mu"] = torch.full((B,), 0.15, dtype=torch.float64)
+    model_nl = ZLModel("zl", names=tuple(vals), mapping=model.mapping)
+    sim = model_nl.simulate(vals, GngDesign(trials_per_cue=1), torch.Generator().manual_seed(1))
+    first = sim.subset(list(range(B)))
+    go_data = choice_data_from_tensors(torch.ones(1, 1, dtype=torch.long), torch.zeros(1, 1), 2,
+                                       cues=torch.zeros(1, 1, dtype=torch.long), task="gng",
+                                       n_cues=4)
+    one = {n: v[:1] for n, v in vals.items()}
+    p_go = float(model_nl.trial_logp(one, go_data)[0, 0].exp())
+    rate = float(first.responses[:, 0].double().mean())
+    se = math.sqrt(p_go * (1 - p_go) / B)
+    assert abs(rate - p_go) < 4 * se + 1e-9, (rate, p_go)
+
+
+def test_the_variants_declare_the_rule_noise_last_and_the_default_exists():
+    assert DEFAULT_GNG_VARIANT in GNG_VARIANTS
+    for v in GNG_VARIANTS.values():
+        assert v.names[-1] == "choice_noise" and len(set(v.names)) == len(v.names)
+        assert v.why
+    with pytest.raises(ValueError, match="unknown go/no-go ZL variant"):
+        gng_variant("nope")
