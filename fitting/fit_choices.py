@@ -187,6 +187,7 @@ def _load(args: Args):
 def _models(args: Args, data):
     """{name: ChoiceModel} in the order given; BadInput for an unknown model or one not for
     the data."""
+    from zltorch.fit.gonogo.variants import gng_model
     from zltorch.fit.likelihood import TaskMapping
     from zltorch.fit.zl_model import ALL_MODELS, ZLModel
 
@@ -214,6 +215,8 @@ def _models(args: Args, data):
             rule = "zl" if n == "zl" else "softmax"
             try:
                 m = ZLModel(rule, names=_zl_names(args.params, rule), mapping=mapping)
+                if n == "zl" and data.task == "gng":   # ZL's default reading of go/no-go
+                    m = gng_model(names=None if args.params is None else m.names)
             except ValueError as e:
                 raise BadInput(f"--params: {e}") from None
         else:
@@ -254,7 +257,8 @@ def _fit_individual(name, model, data, train, test, args):
     if name in ZL_MODELS:
         starts = 2 * args.starts if args.optimizer == "newton" else args.starts
         full, tr = fit_zl(data, [data.mask, train], names=model.names, n_starts=starts,
-                          iters=args.iters, lr=args.lr, seed=args.seed, mapping=model.mapping,
+                          iters=args.iters, lr=args.lr, seed=args.seed, base=model.base,
+                          mapping=model.mapping,
                           choice_rule=model.rule, progress=args.progress,
                           optimizer=args.optimizer)
         held = tr.heldout_loglik(test)

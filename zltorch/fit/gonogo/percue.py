@@ -1,7 +1,9 @@
 """The per-cue posterior predictive check of go/no-go (issue 23): P(go) per cue and per block of
 presentations, of the data and of each model simulated at its fitted values on the task's design
 (GngDesign: each subject's values ``n_sims`` times, a fresh cue order and fresh outcomes), with
-the 2.5-97.5 % band over the simulated groups (one group = every subject once).
+the 2.5-97.5 % band over the simulated groups (one group = every subject once). ZL's lapse is not
+simulated (the kernel's draw of its rule has none): a ZL variant's curves are those of its
+network at the fitted values with the lapse set to 0.
 
 :func:`percue_table` gives the rows, :func:`write_percue` the CSV and the figure (one panel per
 cue, every model beside the data).
@@ -57,14 +59,29 @@ def percue_table(models: Mapping, values: Mapping, data: ChoiceData, *, n_sims: 
     emit("data", d, d, d)
     g = torch.Generator().manual_seed(seed)
     for name, model in models.items():
-        v = {n: torch.as_tensor(x, dtype=torch.float64).repeat(n_sims)
-             for n, x in values[name].items()}
+        # the kernel's draw of ZL's rule has no lapse (zl_model.simulate_zl_gng): ZL's lapse is
+        # left out of the simulation, which makes its curves slightly more extreme
+        if _is_zl(model) and "lapse" in model.names:
+            model = _without_lapse(model)
+        v = {n: torch.as_tensor(values[name][n], dtype=torch.float64).repeat(n_sims)
+             for n in model.names}
         sim = model.simulate(v, design, generator=g)
         per = torch.stack([block_pgo(sim.subset(list(range(r * S, (r + 1) * S))), block)
                            for r in range(n_sims)])
         q = torch.quantile(per, torch.tensor([0.025, 0.975]), dim=0)
         emit(name, per.mean(0), q[0], q[1])
     return rows
+
+
+def _is_zl(model) -> bool:
+    from ..zl_model import ZLModel
+    return isinstance(model, ZLModel)
+
+
+def _without_lapse(model):
+    from ..zl_model import ZLModel
+    return ZLModel(model.rule, names=tuple(n for n in model.names if n != "lapse"),
+                   mapping=model.mapping, base=model.base)
 
 
 def write_percue(rows: list[dict], out_dir, title: str = "") -> tuple[Path, Path]:

@@ -73,6 +73,9 @@ def gng_variant(name: str) -> GngVariant:
     return GNG_VARIANTS[name]
 
 
-def gng_model(name: str = DEFAULT_GNG_VARIANT) -> ZLModel:
-    """The ZLModel of a named variant."""
-    return gng_variant(name).model()
+def gng_model(name: str = DEFAULT_GNG_VARIANT, names=None) -> ZLModel:
+    """The ZLModel of a named variant (``names``: other fitted parameters, same reading)."""
+    v = gng_variant(name)
+    if names is not None:
+        v = GngVariant(v.name, v.reading, tuple(names), v.base, v.why)
+    return v.model()
