@@ -52,6 +52,9 @@ class Args:
     holdout: float = arg(0.2, "fraction of each subject's last trials held out")
     ppc_sims: int = arg(20, "simulations per subject of the per-cue PPC")
     block: int = arg(10, "presentations of a cue per block of the per-cue PPC")
+    recover_sets: int = arg(0, "parameter recovery of the first ZL variant (its lapse left out: "
+                            "the simulator has none) on the go/no-go design with this many "
+                            "simulated subjects (0: none); writes recovery.json")
     seed: int = arg(0, "seed of the starts, the iBIC samples and the simulations")
     quick: bool = arg(False, "smoke run: 2 subjects, 1 start, 3 iterations, 2 simulations")
     threads: int = arg(2, "threads")
@@ -137,8 +140,35 @@ def _run(args: Args) -> int:
                      f"{'EM (MAP)' if args.em else 'ML'} values, {args.ppc_sims} simulations "
                      f"per subject (band: 95% of simulated groups)")
         _write(tmp, args, data, test, scores, models)
-    print(f"wrote {args.out}/: readings.csv, readings.json, percue.csv, percue.png")
+        if args.recover_sets:
+            _recover(tmp, args, data, models)
+    print(f"wrote {args.out}/: readings.csv, readings.json, percue.csv, percue.png"
+          + (", recovery.json" if args.recover_sets else ""))
     return 0
+
+
+def _recover(tmp, args, data, models):
+    """Parameter recovery (zltorch.fit.model_recovery) of the first ZL variant, no lapse, on a
+    go/no-go design as long as the data's."""
+    from zltorch.fit.gonogo.percue import without_lapse
+    from zltorch.fit.model_recovery import format_recovery, parameter_recovery
+    from zltorch.fit.tasks import GngDesign
+    from zltorch.fit.zl_model import ZLModel
+
+    name = next(n for n, m in models.items() if isinstance(m, ZLModel))
+    model = without_lapse(models[name])
+    design = GngDesign(trials_per_cue=int(data.n_trials.max()) // 4)
+    rec = parameter_recovery(model, design, n_sets=args.recover_sets, seed=args.seed,
+                             n_starts=args.starts, em=False)
+    print(f"parameter recovery of {name} (no lapse), {args.recover_sets} sets, "
+          f"{design.n_trials} trials:\n{format_recovery(rec)}")
+    out = {"model": name, "params": list(model.names), "n_sets": rec["n_sets"],
+           "n_trials": rec["n_trials"], "r_ml": rec["r_ml"], "verdict_ml": rec["verdict_ml"],
+           "seconds": rec["seconds"],
+           "true": {n: v.tolist() for n, v in rec["true"].items()},
+           "ml": {n: v.tolist() for n, v in rec["ml"].items()}}
+    with open(tmp / "recovery.json", "w") as f:
+        json.dump(out, f, indent=2)
 
 
 def _write(tmp, args, data, test, scores, models):

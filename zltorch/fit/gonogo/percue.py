@@ -20,7 +20,7 @@ import torch
 from ..choices import GNG_CUES, ChoiceData
 from ..tasks import GngDesign
 
-__all__ = ["block_pgo", "percue_table", "write_percue"]
+__all__ = ["block_pgo", "percue_table", "write_percue", "without_lapse"]
 
 
 def block_pgo(d: ChoiceData, block: int) -> torch.Tensor:
@@ -62,7 +62,7 @@ def percue_table(models: Mapping, values: Mapping, data: ChoiceData, *, n_sims: 
         # the kernel's draw of ZL's rule has no lapse (zl_model.simulate_zl_gng): ZL's lapse is
         # left out of the simulation, which makes its curves slightly more extreme
         if _is_zl(model) and "lapse" in model.names:
-            model = _without_lapse(model)
+            model = without_lapse(model)
         v = {n: torch.as_tensor(values[name][n], dtype=torch.float64).repeat(n_sims)
              for n in model.names}
         sim = model.simulate(v, design, generator=g)
@@ -78,7 +78,8 @@ def _is_zl(model) -> bool:
     return isinstance(model, ZLModel)
 
 
-def _without_lapse(model):
+def without_lapse(model):
+    """A ZL model's copy that fits (and simulates) everything but the lapse."""
     from ..zl_model import ZLModel
     return ZLModel(model.rule, names=tuple(n for n in model.names if n != "lapse"),
                    mapping=model.mapping, base=model.base)

@@ -61,6 +61,13 @@ GNG_VARIANTS: dict[str, GngVariant] = {v.name: v for v in (
        why="relief and quiet together"),
     _v("relief_neuron", GngReading(nogo="neuron", us="relief"),
        why="relief with the explicit no-go neuron"),
+    _v("neuron_cx0", GngReading(nogo="neuron"), base={"cx_intensity": 0.0},
+       why="the explicit no-go neuron with no context CS"),
+    _v("neuron_learn", GngReading(nogo="neuron"), extra=_BIAS + ("omega", "eta_i", "eta_d"),
+       why="the explicit no-go neuron, + Eq. 9's threshold Omega and the prediction's rates "
+       "eta_i, eta_d (Eq. 6) fitted: the ZL papers fitted them per paradigm"),
+    _v("neuron_omega", GngReading(nogo="neuron"), extra=_BIAS + ("omega",),
+       why="the explicit no-go neuron, + Eq. 9's threshold Omega fitted"),
 )}
 
 #: fit_choices.py's ``zl`` on go/no-go data (chosen by the comparison of docs/fitting.md).
