@@ -26,8 +26,9 @@ covariance, per-subject MAP values and Laplace SEs, iBIC) of every model, also o
 Outputs in --out (written whole or not at all): fit_choices.csv (one row per subject x model),
 models.csv (one row per model), fit_choices.json (totals per model, settings, chance),
 comparison.png (total BIC / held-out LL per model, per-subject BIC difference to rw), ppc.png and
-ppc.csv (posterior predictive check: every subject's fitted values simulated --ppc-sims times on
-the task's design; learning curves of the data and of the simulations, one panel per model).
+ppc.csv (posterior predictive check: every subject's fitted values, ZL's without its lapse,
+simulated --ppc-sims times on the task's design; learning curves of the data and of the
+simulations, one panel per model).
 
 DATA is required: a choice-data file (docs/fitting_data.md). hBayesDM's example files (e.g.
 bandit2arm_exampleData.txt, in hBayesDM's inst/extdata, GPL-3) are not shipped; see the README.

@@ -150,13 +150,13 @@ def _run(args: Args) -> int:
 def _recover(tmp, args, data, models):
     """Parameter recovery (zltorch.fit.model_recovery) of the first ZL variant, no lapse, on a
     go/no-go design as long as the data's."""
-    from zltorch.fit.gonogo.percue import without_lapse
     from zltorch.fit.model_recovery import format_recovery, parameter_recovery
+    from zltorch.fit.ppc import simulable
     from zltorch.fit.tasks import GngDesign
     from zltorch.fit.zl_model import ZLModel
 
     name = next(n for n, m in models.items() if isinstance(m, ZLModel))
-    model = without_lapse(models[name])
+    model = simulable(models[name])
     design = GngDesign(trials_per_cue=int(data.n_trials.max()) // 4)
     rec = parameter_recovery(model, design, n_sets=args.recover_sets, seed=args.seed,
                              n_starts=args.starts, em=False)

@@ -18,7 +18,7 @@ import torch
 from .choices import GNG_CUES, ChoiceData
 from .tasks import BanditDesign
 
-__all__ = ["better_arm", "learning_curves", "smooth", "posterior_predictive"]
+__all__ = ["better_arm", "learning_curves", "smooth", "posterior_predictive", "simulable"]
 
 
 def better_arm(design, T: int):
@@ -61,6 +61,18 @@ def learning_curves(d: ChoiceData, design, window: int) -> dict:
     return out
 
 
+def simulable(model):
+    """``model``, or for a ZL model with a lapse its copy without one: the kernel's draw of ZL's
+    rule has no lapse (zl_model.simulate_zl_gng), so ZL is simulated with the lapse set to 0,
+    which makes its curves slightly more extreme than its likelihood's."""
+    from .zl_model import ZLModel
+
+    if not isinstance(model, ZLModel) or "lapse" not in model.names:
+        return model
+    return ZLModel(model.rule, names=tuple(n for n in model.names if n != "lapse"),
+                   mapping=model.mapping, base=model.base)
+
+
 def smooth(x: torch.Tensor, window: int) -> torch.Tensor:
     """Moving average of ``window`` trials (the ends replicated)."""
     if window <= 1 or x.numel() == 0:
@@ -84,8 +96,10 @@ def posterior_predictive(models: Mapping, values: Mapping, data: ChoiceData, des
     data_curves = learning_curves(data, design, window)
     out = {}
     for name in tqdm(list(models), desc="PPC", disable=not progress):
-        v = {n: torch.as_tensor(x, dtype=torch.float64).repeat(R) for n, x in values[name].items()}
-        sim = models[name].simulate(v, design, generator=g)
+        model = simulable(models[name])
+        v = {n: torch.as_tensor(values[name][n], dtype=torch.float64).repeat(R)
+             for n in model.names}
+        sim = model.simulate(v, design, generator=g)
         per = []
         for r in range(R):
             part = sim.subset(list(range(r * S, (r + 1) * S)))

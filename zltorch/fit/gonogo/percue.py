@@ -18,9 +18,10 @@ from typing import Mapping
 import torch
 
 from ..choices import GNG_CUES, ChoiceData
+from ..ppc import simulable
 from ..tasks import GngDesign
 
-__all__ = ["block_pgo", "percue_table", "write_percue", "without_lapse"]
+__all__ = ["block_pgo", "percue_table", "write_percue"]
 
 
 def block_pgo(d: ChoiceData, block: int) -> torch.Tensor:
@@ -61,8 +62,7 @@ def percue_table(models: Mapping, values: Mapping, data: ChoiceData, *, n_sims: 
     for name, model in models.items():
         # the kernel's draw of ZL's rule has no lapse (zl_model.simulate_zl_gng): ZL's lapse is
         # left out of the simulation, which makes its curves slightly more extreme
-        if _is_zl(model) and "lapse" in model.names:
-            model = without_lapse(model)
+        model = simulable(model)
         v = {n: torch.as_tensor(values[name][n], dtype=torch.float64).repeat(n_sims)
              for n in model.names}
         sim = model.simulate(v, design, generator=g)
@@ -71,18 +71,6 @@ def percue_table(models: Mapping, values: Mapping, data: ChoiceData, *, n_sims: 
         q = torch.quantile(per, torch.tensor([0.025, 0.975]), dim=0)
         emit(name, per.mean(0), q[0], q[1])
     return rows
-
-
-def _is_zl(model) -> bool:
-    from ..zl_model import ZLModel
-    return isinstance(model, ZLModel)
-
-
-def without_lapse(model):
-    """A ZL model's copy that fits (and simulates) everything but the lapse."""
-    from ..zl_model import ZLModel
-    return ZLModel(model.rule, names=tuple(n for n in model.names if n != "lapse"),
-                   mapping=model.mapping, base=model.base)
 
 
 def write_percue(rows: list[dict], out_dir, title: str = "") -> tuple[Path, Path]:
