@@ -18,3 +18,12 @@ needs_bandit = pytest.mark.skipif(
     not BANDIT.exists(),
     reason=f"hBayesDM example data not found at {BANDIT} (set ZLTORCH_HBAYESDM_DIR to the folder "
            f"holding bandit2arm_exampleData.txt)")
+
+#: hBayesDM's go/no-go example (gng_exampleData.txt, in the hbayesdm 1.1.1 source distribution:
+#: `pip download --no-deps hbayesdm==1.1.1`, then hbayesdm/common/extdata/), looked for in the same
+#: folder.
+GNG = HBAYESDM_DIR / "gng_exampleData.txt"
+needs_gng = pytest.mark.skipif(
+    not GNG.exists(),
+    reason=f"hBayesDM's go/no-go example not found at {GNG} (set ZLTORCH_HBAYESDM_DIR to the "
+           f"folder holding gng_exampleData.txt)")

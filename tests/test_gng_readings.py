@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from example_data import GNG, needs_gng
 from zltorch.fit.choices import choice_data_from_tensors
 from zltorch.fit.gonogo.readings import GngReading
 from zltorch.fit.gonogo.variants import DEFAULT_GNG_VARIANT, GNG_VARIANTS, gng_variant
@@ -122,3 +123,20 @@ def test_the_variants_declare_the_rule_noise_last_and_the_default_exists():
         assert v.why
     with pytest.raises(ValueError, match="unknown go/no-go ZL variant"):
         gng_variant("nope")
+
+
+@needs_kernel
+@needs_gng
+def test_the_default_on_the_real_data_kernel_matches_torch():
+    # the first 24 trials of hBayesDM's first subject, scored by the default go/no-go ZL
+    from zltorch.fit.choices import load_choices
+    d = load_choices(GNG, task="gng")
+    part = choice_data_from_tensors(d.responses[:1, :24], d.outcomes[:1, :24], 2,
+                                    cues=d.cues[:1, :24], task="gng", n_cues=4)
+    model = gng_variant(DEFAULT_GNG_VARIANT).model()
+    values = {n: torch.tensor([model.dims[n].default], dtype=torch.float64) for n in model.names}
+    params, s, lapse = zl_params_from_values(values, model.base, "zl")
+    lp = {b: zl_trial_logprobs(params, s, part, lapse=lapse, backend=b, choice_rule="zl",
+                               mapping=model.mapping) for b in ("fused", "torch")}
+    assert torch.allclose(lp["fused"], lp["torch"], rtol=1e-12, atol=1e-12)
+    assert bool((lp["fused"] < 0).all()) and math.isfinite(float(lp["fused"].sum()))
