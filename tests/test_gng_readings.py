@@ -140,3 +140,20 @@ def test_the_default_on_the_real_data_kernel_matches_torch():
                                mapping=model.mapping) for b in ("fused", "torch")}
     assert torch.allclose(lp["fused"], lp["torch"], rtol=1e-12, atol=1e-12)
     assert bool((lp["fused"] < 0).all()) and math.isfinite(float(lp["fused"].sum()))
+
+
+def test_the_script_says_what_it_writes_and_names_bad_input(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "gng_readings", Path(__file__).resolve().parents[1] / "fitting" / "gng_readings.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit) as e:
+        script.main(["--help"])
+    assert e.value.code == 0 and "percue.png" in capsys.readouterr().out
+    missing = tmp_path / "nope.txt"
+    assert script.main([str(missing), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "nope.txt" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
