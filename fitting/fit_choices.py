@@ -6,7 +6,8 @@ posterior predictive simulation.
 Models (zltorch.fit.models.zl.model.ALL_MODELS; --models, comma-separated):
 
 * ``zl``: the ZL network with its own choice rule (Eq. 8's threshold crossing with Gaussian noise
-  of sd ``choice_noise``; on go/no-go data one response neuron, whose not firing is the no-go);
+  of sd ``choice_noise``; on go/no-go data the reading DEFAULT_GNG_VARIANT of
+  zltorch.fit.models.zl.gng_variants: a no-go neuron and a go neuron, μ and a lapse fitted);
 * ``zl_softmax``: the ZL network with the softmax stand-in on Y at the decision step
   (``temperature``);
 * ``rw``: Rescorla-Wagner + softmax; ``rw2``: RW with a learning rate for wins and one for losses;
@@ -30,8 +31,9 @@ or when --hierarchical has fewer subjects than a model's parameters + 1.
 Outputs in --out (written whole or not at all): fit_choices.csv (one row per subject x model),
 models.csv (one row per model), fit_choices.json (totals per model, settings, chance),
 comparison.png (total BIC / held-out LL per model, per-subject BIC difference to rw), ppc.png and
-ppc.csv (posterior predictive check: every subject's fitted values simulated --ppc-sims times on
-the task's design; learning curves of the data and of the simulations, one panel per model).
+ppc.csv (posterior predictive check: every subject's fitted values, ZL's without its lapse,
+simulated --ppc-sims times on the task's design; learning curves of the data and of the
+simulations, one panel per model).
 
 DATA is required: a choice-data file (docs/fitting_data.md). hBayesDM's example files (e.g.
 bandit2arm_exampleData.txt, in hBayesDM's inst/extdata, GPL-3) are not shipped; see the README.
@@ -194,6 +196,7 @@ def _load(args: Args):
 def _models(args: Args, data):
     """{name: ChoiceModel} in the order given; BadInput for an unknown model or one not for
     the data."""
+    from zltorch.fit.models.zl.gng_variants import gng_model
     from zltorch.fit.models.zl.likelihood import TaskMapping
     from zltorch.fit.models.zl.model import ALL_MODELS, ZLModel
 
@@ -221,6 +224,8 @@ def _models(args: Args, data):
             rule = "zl" if n == "zl" else "softmax"
             try:
                 m = ZLModel(rule, names=_zl_names(args.params, rule), mapping=mapping)
+                if n == "zl" and data.task == "gng":   # ZL's default reading of go/no-go
+                    m = gng_model(names=None if args.params is None else m.names)
             except ValueError as e:
                 raise BadInput(f"--params: {e}") from None
         else:
@@ -261,7 +266,8 @@ def _fit_individual(name, model, data, train, test, args):
     if name in ZL_MODELS:
         starts = 2 * args.starts if args.optimizer == "newton" else args.starts
         full, tr = fit_zl(data, [data.mask, train], names=model.names, n_starts=starts,
-                          iters=args.iters, lr=args.lr, seed=args.seed, mapping=model.mapping,
+                          iters=args.iters, lr=args.lr, seed=args.seed, base=model.base,
+                          mapping=model.mapping,
                           choice_rule=model.rule, progress=args.progress,
                           optimizer=args.optimizer)
         held = tr.heldout_loglik(test)

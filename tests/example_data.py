@@ -28,3 +28,12 @@ RLDDM = HDDM_DIR / "rlddm_data.csv"
 needs_rlddm = pytest.mark.skipif(
     not RLDDM.exists(),
     reason=f"HDDM's rlddm_data.csv not found at {RLDDM} (set ZLTORCH_HDDM_DIR to its folder)")
+
+#: hBayesDM's go/no-go example (gng_exampleData.txt, in the hbayesdm 1.1.1 source distribution:
+#: `pip download --no-deps hbayesdm==1.1.1`, then hbayesdm/common/extdata/), looked for in the same
+#: folder.
+GNG = HBAYESDM_DIR / "gng_exampleData.txt"
+needs_gng = pytest.mark.skipif(
+    not GNG.exists(),
+    reason=f"hBayesDM's go/no-go example not found at {GNG} (set ZLTORCH_HBAYESDM_DIR to the "
+           f"folder holding gng_exampleData.txt)")

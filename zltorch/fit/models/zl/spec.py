@@ -15,6 +15,8 @@ from zltorch.network import Relaxation
 from zltorch.params import RANGES, ZLParams
 from zltorch.studies.search_space import FIT_DIMENSIONS, Dimension as FitParam, SearchSpace
 
+from .gng_readings import GngReading
+
 __all__ = [
     "FitParam", "FIT_SPACE", "DEFAULT_FIT", "DEFAULT_RELAX", "TaskMapping", "FITTING_BASE",
     "OUTCOME_US", "CHOICE_RULES", "CHOICE_TASK_FIT", "CHOICE_TASK_SPACE", "GNG_TASK_SPACE",
@@ -107,10 +109,13 @@ class TaskMapping:
     """How a choice task becomes ZL moves (module docstring).
 
     outcome_us: "win_appetitive" or "loss_aversive". use_cues: one CS per cue (True), a single
-    task CS (False), or decided by the data (None: cues if the data have more than one)."""
+    task CS (False), or decided by the data (None: cues if the data have more than one).
+    gng: how go/no-go trials become moves (zltorch.fit.models.zl.gng_readings; outcome_us does not
+    apply to them)."""
 
     outcome_us: str = "win_appetitive"
     use_cues: Optional[bool] = None
+    gng: GngReading = GngReading()
 
     def __post_init__(self):
         if self.outcome_us not in OUTCOME_US:
