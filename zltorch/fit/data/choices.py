@@ -347,11 +347,10 @@ def choice_data_from_tensors(
     subjects: list[str] | None = None,
     task: str = "bandit",
     n_cues: int | None = None,
-    rt: torch.Tensor | None = None,
-    q_init: float | None = None,
 ) -> ChoiceData:
     """Wrap (S, T) tensors (e.g. simulated choices) as ChoiceData; trials numbered 0..T-1.
-    rt: (S, T) response times in seconds (NaN: none), stored as float64; q_init: as the field."""
+    Response times: ``dataclasses.replace(data, rt=..., q_init=...)`` (rt (S, T) float64
+    seconds, NaN for none)."""
     S, T = responses.shape
     cues = torch.zeros(S, T, dtype=torch.long) if cues is None else cues.long()
     mask = torch.ones(S, T, dtype=torch.bool) if mask is None else mask.bool()
@@ -361,5 +360,5 @@ def choice_data_from_tensors(
         subjects=subjects if subjects is not None else [f"s{i}" for i in range(S)],
         n_responses=int(n_responses),
         n_cues=n_cues if n_cues is not None else (int(cues.max()) + 1 if cues.numel() else 1),
-        task=task, rt=None if rt is None else rt.to(torch.float64), q_init=q_init,
+        task=task,
     )

@@ -25,6 +25,7 @@ loop), :mod:`zltorch.fit.models.ddm.fast` gives the fitters the same numbers fas
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Mapping
 
@@ -195,9 +196,10 @@ class DiffusionModel(ChoiceModel):
                                 mask[:, t].to(dtype))
             resp[:, t], outc[:, t], rts[:, t] = a, o, torch.where(junk, j_rt, rt)
         rts[~mask] = math.nan
-        return choice_data_from_tensors(resp * mask, outc * mask, A, cues=run.cues * mask,
+        data = choice_data_from_tensors(resp * mask, outc * mask, A, cues=run.cues * mask,
                                         mask=mask, subjects=[f"sim{i}" for i in range(S)],
-                                        task=design.task, n_cues=C, rt=rts, q_init=0.5)
+                                        task=design.task, n_cues=C)
+        return dataclasses.replace(data, rt=rts.to(torch.float64), q_init=0.5)
 
 
 class DDM(DiffusionModel):
