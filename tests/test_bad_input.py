@@ -12,13 +12,11 @@ loads into data that satisfy the format's own invariants (never a silent wrong s
 
 import json
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from conftest import ROOT, run_script
+from conftest import ROOT, load_script, run_script
 from zltorch import cli
 
 CHOICES = "subjID\ttrial\tchoice\toutcome\n" + "".join(
@@ -174,15 +172,7 @@ def test_a_folder_the_same_command_wrote_is_replaced_whole(tmp_path):
 
 
 def test_quick_yields_to_explicit_sizes():
-    import importlib.util
-
-    def load(rel):
-        name = "script_" + Path(rel).stem
-        spec = importlib.util.spec_from_file_location(name, ROOT / rel)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod              # dataclasses look their module up there
-        spec.loader.exec_module(mod)
-        return mod
+    load = load_script
     rec = load("fitting/recover.py").parse_args(["--quick", "--trials", "50"])
     assert (rec.trials, rec.starts, rec.iters) == (50, 2, 3)
     av = load("experiments/avoid.py").parse_args(["--quick", "--reps", "4", "--out", "x"])
