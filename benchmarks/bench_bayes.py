@@ -156,11 +156,18 @@ def _subject_means(values, C, D):
     return {n: v.reshape(C, D, -1).numpy() for n, v in values.items()}
 
 
-def main(argv=None) -> int:
-    def check(a: Args) -> None:
-        find_stan_file(a.stan_file)
 
-    args = cli.parse(Args, argv, __doc__, prog="bench_bayes.py", check=check)
+def check(a: Args) -> None:
+    find_stan_file(a.stan_file)
+
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments (exit 2 with a one-line message for bad input)."""
+    return cli.parse(Args, argv, __doc__, prog="bench_bayes.py", check=check)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     import torch
 
     from zltorch.fit.data.choices import load_choices

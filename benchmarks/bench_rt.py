@@ -49,8 +49,13 @@ def _best(fn, repeat):
     return best, out
 
 
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments (exit 2 with a one-line message for bad input)."""
+    return cli.parse(Args, argv, __doc__, prog="bench_rt.py")
+
 def main(argv=None) -> int:
-    args = cli.parse(Args, argv, __doc__, prog="bench_rt.py")
+    args = parse_args(argv)
     if args.data is None:
         return cli.fail("bench_rt.py", "give the data file")
     import torch

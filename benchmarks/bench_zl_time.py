@@ -73,8 +73,13 @@ def pst_shaped(counts: list[int], seed: int) -> tuple[ZLTimeModel, ChoiceData, d
     return model, with_response_times(data, response_times(sim)), truth
 
 
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments (exit 2 with a one-line message for bad input)."""
+    return cli.parse(Args, argv, description=__doc__)
+
 def main(argv=None) -> int:
-    args = cli.parse(Args, argv, description=__doc__)
+    args = parse_args(argv)
     torch.set_num_threads(args.threads)
     if not fit_available():
         return cli.fail("bench_zl_time.py", "the compiled kernel is not available")

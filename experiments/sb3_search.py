@@ -134,8 +134,13 @@ def objective_for(a: Args, layouts: list[str]):
     return objective
 
 
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments (exit 2 with a one-line message for bad input)."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/sb3_search.py", check=_check)
+
 def main(argv=None) -> int:
-    a = cli.parse(Args, argv, __doc__, prog="experiments/sb3_search.py", check=_check)
+    a = parse_args(argv)
     try:
         import optuna
         import stable_baselines3  # noqa: F401

@@ -75,8 +75,13 @@ def spin_rows(a: Args, names: list, cands: list, recs: dict) -> list[dict]:
     return rows
 
 
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments (exit 2 with a one-line message for bad input)."""
+    return cli.parse(Args, argv, __doc__, prog="experiments/spin_study.py")
+
 def main(argv=None) -> int:
-    a = cli.parse(Args, argv, __doc__, prog="experiments/spin_study.py")
+    a = parse_args(argv)
     from zltorch.agents.qlearning import QParams
     from zltorch.arena.generate import family_names
     from zltorch.params import ZLParams

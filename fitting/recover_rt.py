@@ -49,8 +49,13 @@ def _check(args: Args) -> None:
             raise ValueError(f"--{name} {getattr(args, name)}: expected >= 1")
 
 
+
+def parse_args(argv=None) -> Args:
+    """The checked arguments (exit 2 with a one-line message for bad input)."""
+    return cli.parse(Args, argv, __doc__, prog=PROG, check=_check)
+
 def main(argv=None) -> int:
-    args = cli.parse(Args, argv, __doc__, prog=PROG, check=_check)
+    args = parse_args(argv)
     import torch
 
     from zltorch.fit.data.choices import load_choices

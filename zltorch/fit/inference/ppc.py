@@ -65,9 +65,9 @@ def learning_curves(d: ChoiceData, design, window: int) -> dict:
 
 def simulable(model):
     """``model``, or for a ZL model with a lapse its copy without one: the kernel's draw of ZL's
-    rule has no lapse (zl_model.simulate_zl_gng), so ZL is simulated with the lapse set to 0,
+    rule has no lapse (models.zl.model.simulate_zl_gng), so ZL is simulated with the lapse set to 0,
     which makes its curves slightly more extreme than its likelihood's."""
-    from .zl_model import ZLModel
+    from ..models.zl.model import ZLModel
 
     if not isinstance(model, ZLModel) or "lapse" not in model.names:
         return model
