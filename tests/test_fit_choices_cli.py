@@ -102,10 +102,11 @@ def test_gng_hierarchical_adds_ibic(gng_file, tmp_path, capsys):
     assert len({r["curve"] for r in ppc}) == 4                      # P(go) per cue
     text = capsys.readouterr().out
     assert "iBIC prefers" in text
-    # 3 subjects, fewer than k + 1 for zl (k=4): a warning on the verdict line, and in the JSON
+    # 3 subjects, fewer than k + 1 for zl (go/no-go's default ZL, the no-go neuron with mu and a
+    # lapse fitted: k=6): a warning on the verdict line, and in the JSON
     verdict = next(ln for ln in text.splitlines() if ln.startswith("verdict:"))
-    assert "fewer than parameters + 1 for zl (k=4" in verdict
-    assert "zl (k=4)" in summary["verdict"]["warnings"]["ibic"]
+    assert "the group prior is not identified" in verdict
+    assert "zl (k=6)" in summary["verdict"]["warnings"]["ibic"]
     assert {"em_heldout_worst_logp", "em_heldout_dominated"} <= set(rows[-1])
 
 
