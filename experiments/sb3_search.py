@@ -17,9 +17,9 @@ after a layout where it is below the median of completed sets. A killed worker l
 set: run the same command again (the study resumes by name). Writes only into --storage; prints the
 best sets at the end.
 
-Cost: one DQN repetition of 150 x 400 took ~48 s here (docs/arena.md: 10 in 8 min, loaded
-2-core machine), PPO is of the same order; a set on 16 layouts x 4 repetitions is 64 of them,
-~50 min on one core, so the issue's 1,024 sets are ~850 core-hours: not run on this machine.
+Cost: one DQN repetition of 150 x 400 is about 48 s of one core (docs/arena.md), PPO of the
+same order; a set on 16 layouts x 4 repetitions is 64 of them, about 50 core-minutes, so 1,024
+sets are about 850 core-hours.
 """
 
 from __future__ import annotations

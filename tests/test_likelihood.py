@@ -235,7 +235,7 @@ def _run_cli(argv, capsys):
 
 
 def test_cli_missing_file(tmp_path, capsys):
-    code, err = _run_cli([str(tmp_path / "nope.txt"), "--out", str(tmp_path)], capsys)
+    code, err = _run_cli([str(tmp_path / "nope.txt"), "--out", str(tmp_path / "out")], capsys)
     assert code == 2 and "nope.txt" in err and "cannot read" in err and "Traceback" not in err
 
 
@@ -249,13 +249,13 @@ def test_cli_missing_file(tmp_path, capsys):
 def test_cli_malformed_file(tmp_path, capsys, text, needle):
     f = tmp_path / "bad.txt"
     f.write_text(text)
-    code, err = _run_cli([str(f), "--out", str(tmp_path)], capsys)
+    code, err = _run_cli([str(f), "--out", str(tmp_path / "out")], capsys)
     assert code == 2 and needle in err and "Traceback" not in err, err
 
 
 def test_cli_data_is_required(tmp_path, capsys):
     """Issue 10 item 7: no default data file beside the checkout; DATA missing is exit 2."""
-    code, err = _run_cli(["--quick", "--out", str(tmp_path)], capsys)
+    code, err = _run_cli(["--quick", "--out", str(tmp_path / "out")], capsys)
     assert code == 2 and "no DATA given" in err and "Traceback" not in err, err
     assert "shared" not in err
 
@@ -265,10 +265,10 @@ def test_cli_n_responses(tmp_path, capsys):
     default (the number seen) is stated in the printed header."""
     f = tmp_path / "two_armed.txt"
     f.write_text("subjID\ttrial\tchoice\toutcome\n1\t1\t1\t1\n1\t2\t2\t-1\n1\t3\t3\t1\n")
-    code, err = _run_cli([str(f), "--n-responses", "2", "--out", str(tmp_path)], capsys)
+    code, err = _run_cli([str(f), "--n-responses", "2", "--out", str(tmp_path / "out")], capsys)
     assert code == 2 and "Traceback" not in err, err
     assert f"{f}, line 4" in err and "choice=3" in err and "1..2" in err, err
-    code, err = _run_cli([str(f), "--n-responses", "1", "--out", str(tmp_path)], capsys)
+    code, err = _run_cli([str(f), "--n-responses", "1", "--out", str(tmp_path / "out")], capsys)
     assert code == 2 and "--n-responses" in err
     code = _run_main([str(f), "--quick", "--no-progress", "--out", str(tmp_path / "o")])
     out = capsys.readouterr().out

@@ -1,6 +1,7 @@
 """Response times in ChoiceData: HDDM's, hBayesDM's pstRT / choiceRT and our own rt column
 (zltorch.fit.data.rt_formats, docs/fitting_data.md "Response times"), and their bad input."""
 
+import dataclasses
 import math
 
 import pytest
@@ -50,7 +51,8 @@ def test_round_trip_and_missing_rt(tmp_path):
                                  torch.tensor([[1.0, 0, 1, 0], [0, 1, 1, 0]]), 2,
                                  cues=torch.tensor([[0, 1, 2, 0], [2, 2, 1, 0]]),
                                  mask=torch.tensor([[1, 1, 1, 1], [1, 1, 1, 0]]).bool(),
-                                 task="pst", n_cues=3, rt=rt)
+                                 task="pst", n_cues=3)
+    d = dataclasses.replace(d, rt=rt)
     p = tmp_path / "sim.csv"
     write_pst(d, p)
     e = load_choices(p, min_trials=1)
