@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1] / "zltorch"
 #: The layer of each top-level unit of zltorch (a module or a subpackage); a unit may import only
 #: units of a LOWER layer.  "kernels" is a leaf: it imports nothing of zltorch outside kernels/.
 LAYERS = {
-    "params": 0, "kernels": 0, "stats": 0, "inputs": 0, "cli": 1, "tables": 1,
+    "params": 0, "kernels": 0, "stats": 0, "inputs": 0, "outputs": 0, "cli": 1, "tables": 1,
     "network": 1, "arena": 1, "studies": 2,
     "move": 2,
     "module": 3, "agents": 3,
