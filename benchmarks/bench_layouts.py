@@ -54,10 +54,10 @@ def run(cands, reps, arena, a: Args) -> tuple[float, int, int]:
     return time.perf_counter() - t0, n_loop, sum(int(r.moves.sum()) for r in rec.values())
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog="benchmarks/bench_layouts.py")
+
 
 def main(argv=None) -> None:
     a = parse_args(argv)

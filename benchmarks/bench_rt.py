@@ -49,10 +49,10 @@ def _best(fn, repeat):
     return best, out
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog="bench_rt.py")
+
 
 def main(argv=None) -> int:
     args = parse_args(argv)

@@ -73,10 +73,10 @@ def pst_shaped(counts: list[int], seed: int) -> tuple[ZLTimeModel, ChoiceData, d
     return model, with_response_times(data, response_times(sim)), truth
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, description=__doc__)
+
 
 def main(argv=None) -> int:
     args = parse_args(argv)

@@ -134,10 +134,10 @@ def objective_for(a: Args, layouts: list[str]):
     return objective
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog="experiments/sb3_search.py", check=_check)
+
 
 def main(argv=None) -> int:
     a = parse_args(argv)

@@ -75,10 +75,10 @@ def spin_rows(a: Args, names: list, cands: list, recs: dict) -> list[dict]:
     return rows
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog="experiments/spin_study.py")
+
 
 def main(argv=None) -> int:
     a = parse_args(argv)

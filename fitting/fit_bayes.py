@@ -77,10 +77,10 @@ def check(a: Args) -> None:
         raise ValueError("--warmup must be >= 0 and --target-accept in (0, 1)")
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog=PROG, check=check)
+
 
 def main(argv=None) -> int:
     args = parse_args(argv)

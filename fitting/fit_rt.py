@@ -101,10 +101,10 @@ def _plots(out: Path, data_sum: dict, ppc: dict) -> None:
     plt.close(fig)
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog=PROG, check=_check)
+
 
 def main(argv=None) -> int:
     args = parse_args(argv)

@@ -76,10 +76,10 @@ def check(args: Args) -> None:
         args.em_iters, args.em_samples = min(args.em_iters, 2), min(args.em_samples, 50)
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog=PROG, check=check)
+
 
 def main(argv=None) -> int:
     args = parse_args(argv)

@@ -49,10 +49,10 @@ def _check(args: Args) -> None:
             raise ValueError(f"--{name} {getattr(args, name)}: expected >= 1")
 
 
-
 def parse_args(argv=None) -> Args:
     """The checked arguments (exit 2 with a one-line message for bad input)."""
     return cli.parse(Args, argv, __doc__, prog=PROG, check=_check)
+
 
 def main(argv=None) -> int:
     args = parse_args(argv)

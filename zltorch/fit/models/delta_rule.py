@@ -148,17 +148,21 @@ class ChoiceModel:
             lp = lp * trial_mask[agent_subject].to(dtype)
         return lp.sum(dim=1)
 
-    def simulate(self, values: Mapping, design, generator: torch.Generator | None = None,
-                 dtype: torch.dtype = torch.float64) -> ChoiceData:
-        """Simulate S = len(values[...]) agents on ``design`` (zltorch.fit.data.designs); ChoiceData
-        of the design's task with trials numbered 0..T-1."""
+    def _start_simulation(self, values: Mapping, design, generator, dtype) -> tuple:
+        """(S, values as (S,) tensors, the design's run) of a simulation of ``design``; ValueError
+        for a design of a task the model does not apply to."""
         if design.task not in self.tasks:
             raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, "
                              f"not {design.task!r}")
         S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
-        v = self._values(values, S, dtype)
+        return S, self._values(values, S, dtype), design.start(S, generator)
+
+    def simulate(self, values: Mapping, design, generator: torch.Generator | None = None,
+                 dtype: torch.dtype = torch.float64) -> ChoiceData:
+        """Simulate S = len(values[...]) agents on ``design`` (zltorch.fit.data.designs); ChoiceData
+        of the design's task with trials numbered 0..T-1."""
+        S, v, run = self._start_simulation(values, design, generator, dtype)
         A, C, T = design.n_responses, design.n_cues, design.n_trials
-        run = design.start(S, generator)
         state = self.init_state(v, S, C, A, dtype)
         resp = torch.zeros(S, T, dtype=torch.long)
         outc = torch.zeros(S, T, dtype=dtype)

@@ -170,13 +170,8 @@ class DiffusionModel(ChoiceModel):
         """S agents on a PST design: choices, feedback and RTs (seconds); a trial is a
         contaminant with probability p_outlier (response 1/2 each, RT uniform on [RT_FLOOR,
         rt_window or SIM_RT_MAX])."""
-        if design.task not in self.tasks:
-            raise ValueError(f"model {self.name!r} applies to tasks {self.tasks}, "
-                             f"not {design.task!r}")
-        S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
-        v = self._values(values, S, dtype)
+        S, v, run = self._start_simulation(values, design, generator, dtype)
         A, C, T = design.n_responses, design.n_cues, design.n_trials
-        run = design.start(S, generator)
         mask = design.mask(S) if hasattr(design, "mask") else torch.ones(S, T, dtype=torch.bool)
         state = self.init_state(v, S, C, A, dtype, 0.5)
         resp = torch.zeros(S, T, dtype=torch.long)
