@@ -263,18 +263,25 @@ def _wrap(model, agent, order, natural_fn, natural_ll=None):
         return (torch.from_numpy(ll), torch.from_numpy(Gt[:, inv]),
                 torch.from_numpy(Ht[:, inv][:, :, inv]))
 
+    grad_fn = stacked_grad_fn(hessian, agent.shape[0])
+    if natural_ll is not None:
+        grad_fn.loglik = loglik
+    return grad_fn
+
+
+def stacked_grad_fn(hessian, n_agents: int):
+    """The ``grad_fn`` of the fitters from a per-batch ``hessian(theta (n_agents, k)) -> (ll,
+    G, H)``: theta (..., n_agents, k) of any leading shape (starts x agents) is scored block by
+    block; returns (ll (...), G (..., k)), with ``grad_fn.hessian`` the per-batch function."""
     def grad_fn(theta: torch.Tensor):
-        lead = theta.shape[:-2]
-        k = theta.shape[-1]
+        lead, k = theta.shape[:-2], theta.shape[-1]
         th = theta.reshape(-1, k)
-        n = agent.shape[0]
+        n = n_agents
         outs = [hessian(th[i * n:(i + 1) * n]) for i in range(th.shape[0] // n)]
         return (torch.cat([o[0] for o in outs]).reshape(*lead, -1),
                 torch.cat([o[1] for o in outs]).reshape(*lead, -1, k))
 
     grad_fn.hessian = hessian
-    if natural_ll is not None:
-        grad_fn.loglik = loglik
     return grad_fn
 
 

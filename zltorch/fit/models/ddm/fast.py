@@ -25,7 +25,7 @@ import math
 import numpy as np
 import torch
 
-from ..closed_form import transform_derivatives
+from ..closed_form import stacked_grad_fn, transform_derivatives
 from .wfpt import log_prob_upper, wfpt_derivatives, wfpt_logpdf
 
 __all__ = ["rl_drift_derivatives", "trial_terms", "rt_grad_factory"]
@@ -268,14 +268,6 @@ def rt_grad_factory(model, data, agent_subject, trial_mask=None, chunk: int = 40
             out.append(L.sum(1))
         return torch.cat(out).reshape(*lead, -1)
 
-    def grad_fn(theta: torch.Tensor):
-        lead = theta.shape[:-2]
-        th = theta.reshape(-1, k)
-        n = agent.shape[0]
-        outs = [hessian(th[i * n:(i + 1) * n]) for i in range(th.shape[0] // n)]
-        return (torch.cat([o[0] for o in outs]).reshape(*lead, -1),
-                torch.cat([o[1] for o in outs]).reshape(*lead, -1, k))
-
-    grad_fn.hessian = hessian
+    grad_fn = stacked_grad_fn(hessian, agent.shape[0])
     grad_fn.loglik = loglik
     return grad_fn
