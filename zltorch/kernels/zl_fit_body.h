@@ -3,7 +3,7 @@
  * Included once by zl_move.c, on its own inclusion of zl_vec.h, whose vector helpers it uses
  * (ZV, ZLF(zld), ZLF(zldb), ZLF(zsel), ...; its exp is zf_exp, its select zf_sel on AVX-512).
  * One call runs every trial of a choice data set for B agents (subjects x starts x parameter
- * sets): each trial is one teacher-forced move of Table 2 (zltorch.fit.likelihood: the
+ * sets): each trial is one teacher-forced move of Table 2 (zltorch.fit.models.zl.likelihood: the
  * subject's choice is executed, no exploration noise, the relaxed Eq. 9 of
  * zltorch.network.Relaxation with the mean-field pick), scored by one of two choice rules
  * (``rule``):
