@@ -144,7 +144,7 @@ def _run(args: Args) -> int:
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     cov = None
     if args.covariates:
-        from zltorch.fit.inference.bayes.covariates import load_covariates
+        from zltorch.fit.data.covariates import load_covariates
         cov = load_covariates(args.covariates, data.subjects)
     fits, laplace = {}, {}
     with cli.staged(args.out, PROG, inputs=[args.data, args.covariates]) as tmp:

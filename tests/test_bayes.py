@@ -51,6 +51,48 @@ def test_loop_free_delta_rule_equals_the_trial_loop(model, design):
     assert torch.allclose(fast, ref, atol=1e-10, rtol=0)
 
 
+@pytest.mark.parametrize("model,design", [(RW(), BanditDesign(n_trials=50)),
+                                          (RW2(), ReversalDesign(n_trials=60, every=20)),
+                                          (RW(), GngDesign(trials_per_cue=10))])
+def test_delta_rule_kernel_equals_the_torch_likelihood_and_its_gradient(model, design):
+    """The compiled rw / rw2 likelihood (zltorch.fit.models.delta_fused) against the trial loop's
+    log-likelihood, and its gradient against autograd through the loop; with padding and a
+    K-fold weight per stacked copy (counted trials), which must still update the values."""
+    from zltorch.fit.models.delta_fused import DeltaLikelihood, fused_delta_available
+
+    d = _sim(model, design, 5)
+    if not fused_delta_available(model, d):
+        pytest.skip("the delta-rule kernel cannot be built here")
+    d.mask[0, 30:] = False
+    g = torch.Generator().manual_seed(4)
+    theta = (2 * torch.randn(3, 5, model.k, generator=g, dtype=torch.float64)).requires_grad_()
+    weight = torch.rand(3, 5, d.mask.shape[1], generator=g) > 0.3
+    values = model.theta_to_values(theta)
+    fast = DeltaLikelihood(model, d, weight)(values)
+    ref_trials = model.trial_logp({n: v.reshape(-1) for n, v in values.items()}, d,
+                                  torch.arange(5).repeat(3)).reshape(3, 5, -1)
+    ref = (ref_trials * (weight & d.mask)).sum(-1)
+    assert torch.allclose(fast, ref, atol=1e-10, rtol=0)
+    (g_fast,) = torch.autograd.grad(fast.sum(), theta, retain_graph=True)
+    (g_ref,) = torch.autograd.grad(ref.sum(), theta)
+    assert torch.allclose(g_fast, g_ref, atol=1e-8, rtol=1e-8)
+
+
+def test_fused_potential_equals_the_torch_one_with_its_gradient():
+    d = _sim(RW2(), ReversalDesign(n_trials=40, every=20), 4)
+    spec = HierSpec(RW2(), d, prior="hbayesdm", stacked=2)
+    init, _, _, _ = initialize_model(hierarchical_model, model_args=(spec,))
+    z = {k: v.detach().clone().requires_grad_(True) for k, v in init.items()}
+    out = []
+    for fused in (True, False):
+        from dataclasses import replace
+        pe = potential(replace(spec, fused=fused))(z)
+        out.append((float(pe), torch.autograd.grad(pe, list(z.values()))))
+    assert out[0][0] == pytest.approx(out[1][0], rel=1e-12)
+    for a, b in zip(out[0][1], out[1][1]):
+        assert torch.allclose(a, b, atol=1e-8, rtol=1e-8)
+
+
 @pytest.mark.parametrize("model,prior,cov", [(RW(), "hbayesdm", False), (RW(), "zltorch", True),
                                              (GNG(), "hbayesdm", False)])
 def test_direct_potential_equals_pyros(model, prior, cov):
@@ -134,7 +176,7 @@ def _write(tmp_path, text, name="cov.csv"):
 
 
 def test_covariates_load_standardised(tmp_path):
-    from zltorch.fit.inference.bayes.covariates import load_covariates
+    from zltorch.fit.data.covariates import load_covariates
 
     p = _write(tmp_path, "subject,name,value\na,age,20\nb,age,30\nc,age,40\n"
                          "a,dx,0\nb,dx,1\nc,dx,1\n")
@@ -152,7 +194,7 @@ def test_covariates_load_standardised(tmp_path):
     ("subj,what,v\na,x,1\n", "expected the columns subject, name, value"),
 ])
 def test_bad_covariate_files_name_the_problem(tmp_path, text, match):
-    from zltorch.fit.inference.bayes.covariates import load_covariates
+    from zltorch.fit.data.covariates import load_covariates
 
     with pytest.raises(ValueError, match=match):
         load_covariates(_write(tmp_path, text), ["a", "b", "c"])

@@ -2,21 +2,41 @@
 Biol 7:e1002028; the emfit / pyEM procedure), for any :class:`~zltorch.fit.models.ChoiceModel`.
 
 Prior: θ_s ~ N(m, Σ) on the unconstrained fitting coordinate θ of the model's dimensions, Σ
-diagonal (``cov="diag"``) or full (``cov="full"``). Each iteration:
+diagonal (``cov="diag"``) or full (``cov="full"``); with subject covariates (``covariates`` X,
+(S, P), standardised columns) the group mean is regressed on them (emfit's REG):
+
+    (E1)  θ_s ~ N(m_s, Σ),  m_s = D_s B,  D = [1, X] (S, Q = P + 1),  B (Q, k)
+
+(B's first row is the intercept, the group mean at the covariates' means; the others, beta, the
+change of θ per standard deviation of each covariate). Each iteration:
 
 * E-step: the MAP θ̂_s of every subject under the current prior (all subjects x starts in one
   batch, :func:`zltorch.fit.inference.ml.fit_ml` with ``prior=``; starts: the previous MAP and the
   prior mean), and the Laplace approximation with H_s = -∇² log p(D_s, θ | m, Σ) at θ̂_s:
   ``log p(D_s | m, Σ) ≈ log p(D_s | θ̂_s) + log N(θ̂_s; m, Σ) + k/2 log 2π - 1/2 log det H_s``;
-* M-step: ``m = mean_s θ̂_s``, ``Σ = mean_s (θ̂_s θ̂_sᵀ + H_s⁻¹) - m mᵀ`` (its diagonal for
-  "diag"; variances floored at ``var_floor``);
+* M-step, closed form (the complete-data maximum of Eq. E1 given the posteriors' means θ̂_s and
+  covariances H_s⁻¹; one regression for every parameter, so generalised least squares is
+  ordinary least squares):
+
+    (E2)  B = (DᵀD)⁻¹ Dᵀ Θ̂,   Σ = mean_s ((θ̂_s - m_s)(θ̂_s - m_s)ᵀ + H_s⁻¹)
+
+  (its diagonal for "diag"; variances floored at ``var_floor``). Without covariates D = 1, and
+  E2 is ``m = mean_s θ̂_s``, ``Σ = mean_s (θ̂_s θ̂_sᵀ + H_s⁻¹) - m mᵀ``;
 
 until the summed Laplace evidence improves by less than ``tol`` (the reported prior is the one of
 the last E-step). Then the integrated BIC (Huys et al. 2011):
 ``iBIC = -2 Σ_s log p(D_s | m, Σ) + k_group ln(n_trials)``, with log p(D_s | m, Σ) estimated by
 sampling ``n_samples`` θ from the prior (the same samples for every subject, one batch), k_group
-the number of prior parameters (2k for "diag", k + k(k+1)/2 for "full") and n_trials the total
-number of fitted trials. ``ibic_laplace`` is the same with the Laplace evidence.
+the number of prior parameters (2k for "diag", k + k(k+1)/2 for "full", plus P k coefficients) and
+n_trials the total number of fitted trials. ``ibic_laplace`` is the same with the Laplace
+evidence.
+
+Standard errors of B (covariates only): the inverse of the information of B in the marginal
+model of the subjects' estimates, θ̃_s ~ N(D_s B, V_s), V_s = Σ + R_s, with R_s = (H_s - Σ⁻¹)⁻¹
+the likelihood's own covariance at the MAP (eigenvalues floored, so a flat likelihood gives its
+subject no weight):
+
+    (E3)  Cov(vec B) = (sum_s (D_s D_sᵀ) ⊗ V_s⁻¹)⁻¹   (vec B row-major: index q k + j)
 
 Per subject: the MAP values, standard errors from H_s⁻¹ (on θ, and on the natural scale by the
 delta method), the ML fit beside (``ml``: per-subject BIC; its Hessian flags), and
@@ -61,19 +81,19 @@ def sampled_log_evidence(model: ChoiceModel, data: ChoiceData, mean: torch.Tenso
                          generator: Optional[torch.Generator] = None,
                          train_mask: Optional[torch.Tensor] = None,
                          max_batch: int = 40000) -> torch.Tensor:
-    """(S,) log p(D_s | m, Σ) = log mean_n p(D_s | θ_n), θ_n ~ N(m, Σ) (the same n_samples for
-    every subject; batches of at most ``max_batch`` agents, no gradient)."""
-    S, k = data.n_subjects, mean.shape[0]
+    """(S,) log p(D_s | m_s, Σ) = log mean_n p(D_s | θ_n), θ_n ~ N(m_s, Σ) (the same n_samples
+    standard draws for every subject; mean (k,) or, with covariates, (S, k); batches of at most
+    ``max_batch`` agents, no gradient)."""
+    S, k = data.n_subjects, mean.shape[-1]
     L = torch.linalg.cholesky(cov + 1e-12 * torch.eye(k, dtype=cov.dtype))
     z = torch.randn(n_samples, k, generator=generator, dtype=mean.dtype)
-    theta = mean + z @ L.T  # (N, k)
+    theta = mean.expand(S, k)[None] + (z @ L.T)[:, None, :]  # (N, S, k)
     per = max(1, max_batch // S)
     lls = []
     for i in range(0, n_samples, per):
-        th = theta[i:i + per]  # (n, k)
-        n = th.shape[0]
+        th = theta[i:i + per]  # (n, S, k)
         f = loglik_fn(model, data, torch.arange(S), train_mask)
-        lls.append(f(th[:, None, :].expand(n, S, k)))  # (n, S)
+        lls.append(f(th))  # (n, S)
     ll = torch.cat(lls)
     return torch.logsumexp(ll, dim=0) - math.log(n_samples)
 
@@ -87,7 +107,10 @@ class EMResult:
     -log posterior; se_theta (S, k), se {name: (S,)}; log_evidence (S,) Laplace;
     log_evidence_sampled (S,); ibic, ibic_laplace, k_group, n_trials_total; history: summed
     Laplace evidence per iteration; flags: subjects whose posterior Hessian is not PD (the ML
-    fit's own flags are in ``ml.flags``); ml: the per-subject ML fit (BIC per subject)."""
+    fit's own flags are in ``ml.flags``); ml: the per-subject ML fit (BIC per subject).
+    With covariates (Eq. E1): mean is B's intercept row, prior_mean (S, k) every subject's m_s,
+    coef (P, k) and coef_se (P, k) the covariates' rows of B and their standard errors (Eq. E3),
+    covariate_names (P,); without, prior_mean is mean for every subject and coef is None."""
 
     model: str
     names: tuple
@@ -115,6 +138,10 @@ class EMResult:
     ml: FitResult
     stopped: str
     seconds: float
+    prior_mean: Optional[torch.Tensor] = None
+    covariate_names: tuple = ()
+    coef: Optional[torch.Tensor] = None
+    coef_se: Optional[torch.Tensor] = None
     extra: dict = field(default_factory=dict)
 
     def heldout_loglik(self, data: ChoiceData, test_mask: torch.Tensor) -> torch.Tensor:
@@ -126,35 +153,76 @@ class EMResult:
         g = ", ".join(f"{n}={float(v):.4g}" for n, v in self.group_values.items())
         sd = ", ".join(f"{n}={float(s):.3g}" for n, s in
                        zip(self.names, self.cov.diagonal().sqrt()))
-        return (f"{self.model}: group mean {g}; prior sd on θ {sd}; iBIC {self.ibic:.1f} "
+        cov = "".join(f"; {c} on θ: " + ", ".join(
+            f"{n} {float(b):+.3g} ± {float(e):.2g}" for n, b, e in zip(self.names, row, se))
+            for c, row, se in zip(self.covariate_names, self.coef, self.coef_se)) \
+            if self.coef is not None else ""
+        return (f"{self.model}: group mean {g}; prior sd on θ {sd}{cov}; iBIC {self.ibic:.1f} "
                 f"(Laplace {self.ibic_laplace:.1f}); {self.n_iter} EM iterations "
                 f"({self.stopped})")
+
+
+def _design(covariates: Optional[torch.Tensor], S: int) -> torch.Tensor:
+    """D = [1, X] (S, Q) of Eq. E1, checked."""
+    ones = torch.ones(S, 1, dtype=torch.float64)
+    if covariates is None:
+        return ones
+    X = torch.as_tensor(covariates, dtype=torch.float64)
+    if X.dim() != 2 or X.shape[0] != S:
+        raise ValueError(f"covariates: expected a (subjects={S}, P) matrix, got shape "
+                         f"{tuple(X.shape)}")
+    if not bool(torch.isfinite(X).all()):
+        raise ValueError("covariates: not every value is a finite number")
+    D = torch.cat([ones, X], dim=1)
+    if int(torch.linalg.matrix_rank(D)) < D.shape[1]:
+        raise ValueError("covariates: the columns are collinear with each other or the "
+                         "intercept (constant or linearly dependent)")
+    return D
+
+
+def coefficient_se(D: torch.Tensor, Sigma: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
+    """(Q, k) standard errors of B by Eq. E3; H (S, k, k) the posterior Hessians at the MAP."""
+    Q, k = D.shape[1], Sigma.shape[0]
+    _, R = _psd_logdet_inv(H - torch.linalg.inv(Sigma), floor=1e-8)    # R_s
+    _, Vinv = _psd_logdet_inv(Sigma + R)                                # V_s⁻¹
+    info = torch.einsum("sq,sr,sjl->qjrl", D, D, Vinv).reshape(Q * k, Q * k)
+    _, cov = _psd_logdet_inv(info, floor=1e-12)
+    return cov.diagonal().clamp(min=0).sqrt().reshape(Q, k)
 
 
 def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: int = 0,
            max_iter: int = 100, tol: float = 1e-2, train_mask: Optional[torch.Tensor] = None,
            n_samples: int = 2000, var_floor: float = 1e-4, ml: Optional[FitResult] = None,
-           dtype: torch.dtype = torch.float64, progress: bool = False) -> EMResult:
-    """Empirical-Bayes EM with a Gaussian prior on θ (module docstring).
+           covariates: Optional[torch.Tensor] = None, progress: bool = False) -> EMResult:
+    """Empirical-Bayes EM with a Gaussian prior on θ (module docstring), in float64.
 
     n_starts, seed: the ML fit that starts it (``ml`` to reuse one); it also initialises the prior
-    (m = mean of the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior samples
-    of the iBIC (0: skip). train_mask (S, T): the fitted trials.
+    (B by Eq. E2 from the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior
+    samples of the iBIC (0: skip). train_mask (S, T): the fitted trials. covariates: X of Eq. E1
+    in the data's subject order, a :class:`~zltorch.fit.data.covariates.Covariates` (read from a
+    file, standardised, named) or an (S, P) tensor; None: one group mean. Collinear columns
+    are a ValueError.
 
     Stops when the summed Laplace evidence changes by less than ``tol`` (converged), when it
     falls by more (the Laplace approximation makes EM non-monotone: the best iteration is kept and
     ``converged`` is False) or after ``max_iter`` iterations; ``stopped`` says which.
     progress: a progress bar over the EM iterations."""
     t0 = time.time()
+    dtype = torch.float64
     model = get_model(model)
     if cov not in ("diag", "full"):
         raise ValueError(f"cov={cov!r}; expected 'diag' or 'full'")
     S, k = data.n_subjects, model.k
+    D = _design(getattr(covariates, "X", covariates), S)
+    if D.shape[1] >= S:
+        raise ValueError(f"covariates: {D.shape[1] - 1} covariates and an intercept need more "
+                         f"than {D.shape[1]} subjects, the data have {S}")
     if ml is None:
         ml = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train_mask, dtype=dtype)
     theta = ml.theta.clone()
-    m = theta.mean(0)
-    Sigma = (torch.diag(theta.var(0, unbiased=False).clamp(min=1.0)) if S > 1
+    B = torch.linalg.lstsq(D, theta).solution                     # Eq. E2 on the ML θ
+    m = D @ B                                                      # (S, k)
+    Sigma = (torch.diag((theta - m).var(0, unbiased=False).clamp(min=1.0)) if S > 1
              else torch.eye(k, dtype=dtype))
     history: list[float] = []
     best = None
@@ -167,14 +235,14 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
         bar = tqdm(total=max_iter, desc=f"EM {model.name}", unit="it", leave=False)
     for it in range(1, max_iter + 1):
         P = torch.linalg.inv(Sigma)
-        starts = torch.stack([theta, m.expand(S, k)])
+        starts = torch.stack([theta, m])
         fit = fit_ml(model, data, starts=starts, prior=(m, P), train_mask=train_mask, dtype=dtype)
         lp = fit.extra["log_prior"]
         ev = laplace_log_evidence(fit.loglik, lp, fit.hessian)
         total = float(ev.sum())
         history.append(total)
         if best is None or total > best[0]:
-            best = (total, fit, ev, m.clone(), Sigma.clone())
+            best = (total, fit, ev, B.clone(), Sigma.clone())
         if bar is not None:
             bar.update(1)
             bar.set_postfix(evidence=f"{total:.1f}")
@@ -185,11 +253,13 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
             stopped = (f"stopped: the Laplace evidence fell from {history[-2]:.1f} to "
                        f"{total:.1f}; the best iteration is kept")
             break
-        # M-step
+        # M-step (Eq. E2)
         theta = fit.theta
         _, Hinv = _psd_logdet_inv(fit.hessian)
-        m = theta.mean(0)
-        second = (theta[:, :, None] * theta[:, None, :] + Hinv).mean(0) - m[:, None] * m[None, :]
+        B = torch.linalg.lstsq(D, theta).solution
+        m = D @ B
+        resid = theta - m
+        second = (resid[:, :, None] * resid[:, None, :] + Hinv).mean(0)
         second = 0.5 * (second + second.T)
         if cov == "diag":
             Sigma = torch.diag(second.diagonal().clamp(min=var_floor))
@@ -198,25 +268,33 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
             Sigma = vec @ torch.diag(ev_.clamp(min=var_floor)) @ vec.T
     if bar is not None:
         bar.close()
-    total, fit, ev, m, Sigma = best
+    total, fit, ev, B, Sigma = best
+    m = D @ B
     _, Hinv = _psd_logdet_inv(fit.hessian)
     count = data.mask if train_mask is None else (data.mask & train_mask.bool())
     n_total = int(count.sum())
-    k_group = 2 * k if cov == "diag" else k + k * (k + 1) // 2
+    k_group = (2 * k if cov == "diag" else k + k * (k + 1) // 2) + (D.shape[1] - 1) * k
     g = torch.Generator().manual_seed(seed + 1)
     if n_samples:
         ev_s = sampled_log_evidence(model, data, m, Sigma, n_samples, g, train_mask)
         ibic = float(-2 * ev_s.sum() + k_group * math.log(n_total))
     else:
         ev_s, ibic = torch.full((S,), math.nan, dtype=dtype), math.nan
+    coef = coef_se = None
+    if covariates is not None:
+        coef, coef_se = B[1:], coefficient_se(D, Sigma, fit.hessian)[1:]
     return EMResult(
         model=model.name, names=model.names, subjects=list(data.subjects), cov_type=cov,
-        mean=m, cov=Sigma, group_values={n: v for n, v in model.theta_to_values(m).items()},
+        mean=B[0], cov=Sigma,
+        group_values={n: v for n, v in model.theta_to_values(B[0]).items()},
         theta=fit.theta, values=fit.values, loglik=fit.loglik, hessian=fit.hessian,
         se_theta=Hinv.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt(),
         se=natural_se(model, fit.theta, Hinv), log_evidence=ev, log_evidence_sampled=ev_s,
         ibic=ibic, ibic_laplace=float(-2 * ev.sum() + k_group * math.log(n_total)),
         k_group=k_group, n_trials_total=n_total, history=history, n_iter=it,
         converged=converged, flags=hessian_flags(model, fit.hessian, fit.theta, data.subjects),
-        ml=ml, stopped=stopped, seconds=time.time() - t0,
+        ml=ml, stopped=stopped, seconds=time.time() - t0, prior_mean=m,
+        covariate_names=tuple(getattr(covariates, "names", None)
+                              or (f"x{j + 1}" for j in range(D.shape[1] - 1))),
+        coef=coef, coef_se=coef_se,
     )

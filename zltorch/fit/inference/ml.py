@@ -230,8 +230,9 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
            prior: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
            grad_fn_factory=None, max_iter: int = 60, h: float = 1e-4,
            dtype: torch.dtype = torch.float64) -> FitResult:
-    """Maximum likelihood (or, with ``prior = (m (k,), precision (k, k))`` on θ, MAP) per subject;
-    every subject x start in one batch (module docstring).
+    """Maximum likelihood (or, with ``prior = (m, precision (k, k))`` on θ, MAP) per subject;
+    every subject x start in one batch (module docstring). m: (k,), or (S, k) a prior mean per
+    subject (the covariate regression of the group EM).
 
     starts: (K, S, k) θ (default: :func:`random_starts` with ``n_starts`` from ``generator`` or
     ``seed``). train_mask (S, T): the trials fitted. grad_fn_factory(model, data, agent_subject,
@@ -261,10 +262,12 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     else:
         m = P = None
 
-    def prior_terms(th):
+    def prior_terms(th, rows=None):
+        """log N(th; m, P⁻¹), its gradient and -Hessian; th (..., S, k), or the terms ``rows``
+        (n, k) of the batch (whose subjects are agent[rows])."""
         if P is None:
             return 0.0, 0.0, 0.0
-        d = th - m
+        d = th - (m[agent[rows]] if rows is not None and m.dim() == 2 else m)
         lp = -0.5 * (d @ P * d).sum(-1) + 0.5 * logdetP - 0.5 * k * math.log(2 * math.pi)
         return lp, -(d @ P), P
 
@@ -278,7 +281,7 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
 
     def fgh(th, rows):
         ll, gr, H = derivs(th, agent[rows])
-        lp, glp, Hlp = prior_terms(th)
+        lp, glp, Hlp = prior_terms(th, rows)
         return -(ll + lp), -(gr + glp), -H + Hlp
 
     theta, f, n_iter, _ = newton_minimize(fgh, starts.reshape(K * S, k), max_iter=max_iter)

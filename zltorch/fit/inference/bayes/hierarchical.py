@@ -10,7 +10,9 @@ parameters and P covariates (standardised columns of X, (S, P)):
     (H4)  z_cs ~ N(0, I),  x_cs = mu_c + X_s beta_c + sigma_c z_cs   (non-centred)
     (H5)  value_csj = transform_j(x_csj)                   (zltorch.fit.inference.bayes.priors)
     (H6)  log p(D | values) = sum_{s, t} log p(a_st | values_cs), one batched call
-          (zltorch.fit.inference.bayes.loglik), a ``pyro.factor``.
+          (zltorch.fit.inference.bayes.loglik: rw / rw2 on the compiled kernel of
+          zltorch.fit.models.delta_fused where it is available and ``fused``), a
+          ``pyro.factor``.
 
 The natural values of each subject and the group's (transform_j(mu_cj), the value at the group
 mean of x) are ``pyro.deterministic`` sites; :func:`derived` recomputes them, and the per-trial
@@ -26,7 +28,7 @@ import torch
 
 from ...data.choices import ChoiceData
 from ...models.delta_rule import ChoiceModel
-from .loglik import batched_trial_logp
+from .loglik import batched_trial_logp, summed_loglik_fn
 from .priors import group_priors
 
 __all__ = ["HierSpec", "hierarchical_model", "subject_x", "natural", "derived"]
@@ -37,7 +39,8 @@ class HierSpec:
     """What a hierarchical fit is of: the model, the data, the prior ("zltorch" or "hbayesdm"),
     the covariates X (S, P) float64 standardised (None: none) with their names, and the number
     of stacked chains C of one potential; fit_mask: the trials whose likelihood is fitted
-    (:meth:`counted`)."""
+    (:meth:`loglik_fn`); fused: rw / rw2's likelihood on the compiled kernel where it is
+    available (False: the torch likelihood, the reference)."""
 
     model: ChoiceModel
     data: ChoiceData
@@ -46,14 +49,13 @@ class HierSpec:
     covariate_names: tuple = ()
     stacked: int = 1
     fit_mask: Optional[torch.Tensor] = None
+    fused: bool = True
 
-    def counted(self, lp: torch.Tensor) -> torch.Tensor:
-        """The summed log-likelihood of lp (C, S, T) over the trials it counts: every real trial,
-        or those of ``fit_mask`` ((S, T), or (C, S, T): one held-out set per stacked copy, the
-        batched refits of K-fold cross-validation)."""
-        if self.fit_mask is None:
-            return lp.sum()
-        return (lp * self.fit_mask.to(lp.dtype)).sum()
+    def loglik_fn(self):
+        """values {name: (C, S)} -> the log-likelihood (Eq. H6) summed over the trials it counts:
+        every real trial, or those of ``fit_mask`` ((S, T), or (C, S, T): one held-out set per
+        stacked copy, the batched refits of K-fold cross-validation)."""
+        return summed_loglik_fn(self.model, self.data, self.fit_mask, self.fused)
 
     @property
     def priors(self):
@@ -123,8 +125,7 @@ def hierarchical_model(spec: HierSpec) -> None:
         pyro.deterministic(name, v)
     for name, v in natural(spec, mu).items():
         pyro.deterministic(f"mu_{name}", v)
-    lp = batched_trial_logp(spec.model, values, spec.data)                       # H6
-    pyro.factor("loglik", spec.counted(lp))
+    pyro.factor("loglik", spec.loglik_fn()(values))                              # H6
 
 
 def sigma_of(spec: HierSpec, samples: dict) -> torch.Tensor:
@@ -165,6 +166,7 @@ def potential(spec: HierSpec):
     cauchy = torch.tensor([p.sigma_cauchy for p in pri])
     order = _sigma_order(cauchy)
     half_log_2pi = 0.5 * math.log(2 * math.pi)
+    loglik = spec.loglik_fn()
 
     def std_normal(x):
         return (-0.5 * x ** 2 - half_log_2pi).sum()
@@ -185,6 +187,6 @@ def potential(spec: HierSpec):
         z = params["z"]
         lp = lp + std_normal(z)
         values = natural(spec, subject_x(spec, mu, sigma, z, beta))                      # H4-5
-        return -(lp + spec.counted(batched_trial_logp(spec.model, values, spec.data)))   # H6
+        return -(lp + loglik(values))                                                    # H6
 
     return fn

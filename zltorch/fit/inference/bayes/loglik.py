@@ -12,6 +12,11 @@ values {name: (C, S)} (C chains or draws, S subjects):
   the C x S agents in one batch (ZL's runs on the compiled kernel with its forward-mode gradient,
   the ``torch.autograd.Function`` of :mod:`zltorch.fit.models.zl.fused`).
 
+:func:`summed_loglik_fn` is what the potentials use: the summed log-likelihood of the counted
+trials, for rw / rw2 on the compiled kernel of :mod:`zltorch.fit.models.delta_fused` (its
+forward-mode gradient, about 20 times faster than autograd through B1) where it is available,
+else the sum of :func:`batched_trial_logp`.
+
 The delta rule without a trial loop (Eqs. RW1-RW2 of docs/group_fitting.md). Number the
 (cue, response) entries of Q as slots j = c A + a; trial u updates slot j_u with rate r_u
 (alpha, or rw2's alpha_win / alpha_loss by the sign of o_u; 0 on padding):
@@ -34,9 +39,11 @@ from typing import Mapping
 import torch
 
 from ...data.choices import ChoiceData
+from ...models.delta_fused import DeltaLikelihood, fused_delta_available
 from ...models.delta_rule import RW, RW2, ChoiceModel
 
-__all__ = ["delta_rule_values", "delta_rule_trial_logp", "batched_trial_logp", "loop_free"]
+__all__ = ["delta_rule_values", "delta_rule_trial_logp", "batched_trial_logp", "loop_free",
+           "summed_loglik_fn"]
 
 #: rates above this are clamped (B1 needs log(1 - r) finite; the model's θ keeps r <= 1 - 4.5e-5)
 MAX_RATE = 1.0 - 1e-12
@@ -111,3 +118,17 @@ def batched_trial_logp(model: ChoiceModel, values: Mapping, data: ChoiceData) ->
     flat = {n: v.reshape(C * S) for n, v in values.items()}
     lp = model.trial_logp(flat, data, torch.arange(S).repeat(C))
     return lp.reshape(C, S, -1)
+
+
+def summed_loglik_fn(model: ChoiceModel, data: ChoiceData, fit_mask=None, fused: bool = True):
+    """values {name: (C, S)} -> the log-likelihood summed over the counted trials (every real
+    trial, or those of fit_mask (S, T) or (C, S, T)); differentiable (module docstring)."""
+    if fused and fused_delta_available(model, data):
+        like = DeltaLikelihood(model, data, fit_mask)
+        return lambda values: like(values).sum()
+
+    def summed(values):
+        lp = batched_trial_logp(model, values, data)
+        return lp.sum() if fit_mask is None else (lp * fit_mask.to(lp.dtype)).sum()
+
+    return summed

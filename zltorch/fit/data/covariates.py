@@ -1,5 +1,6 @@
-"""Subject covariates of the group means (docs/bayes.md): θ_s ~ N(mu + X_s beta, diag(sigma^2))
-(Eqs. H3-H4 of zltorch.fit.inference.bayes.hierarchical).
+"""Subject covariates of the group means (docs/bayes.md): θ_s ~ N(mu + X_s beta, Σ), in the group
+EM (Eq. E1 of zltorch.fit.inference.em) and the hierarchical Bayesian models (Eqs. H3-H4 of
+zltorch.fit.inference.bayes.hierarchical).
 
 The file is long format, one row per subject and covariate, with a header naming the columns
 ``subject``, ``name``, ``value`` (comma- or tab-separated). Each covariate column of X is
