@@ -3,27 +3,40 @@
 hBayesDM's own ``bandit2arm_delta.stan`` through pystan, the same model (prior "hbayesdm") and
 the same data in the same run.
 
-    python benchmarks/bench_bayes.py DATA --stan-file PATH/bandit2arm_delta.stan
-    python benchmarks/bench_bayes.py DATA --stan-python /path/to/venv/bin/python
+    python benchmarks/bench_bayes.py DATA --stan-file PATH/bandit2arm_delta.stan \\
+        --stan-python /path/to/pystan-venv/bin/python --fresh-build --rounds 2 --out bench.json
 
 DATA: hBayesDM's bandit2arm_exampleData.txt (20 subjects x 100 trials). The Stan file is never
 shipped with zltorch: give its path, or install hbayesdm (its stan_files are searched). pystan
-3.9 may live in another environment (it pins numpy < 2): --stan-python runs the Stan half there
-(a subprocess; its build and sampling timed apart). Without pystan or the Stan file the Stan half
-is skipped with the reason.
+3.9 may live in another environment (it pins numpy < 2): --stan-python runs the Stan half there,
+as a subprocess running benchmarks/stan/run_stan.py, which builds the model by httpstan's own
+build function (pystan's HTTP client gives up after 300 s, which a C++ build exceeds on a loaded
+machine) and then samples through pystan. Without pystan or the Stan file the Stan half is
+skipped with the reason.
 
-Reports: the cost of one potential + gradient evaluation of zltorch's NUTS (one chain, and the
-chains stacked) against Stan's (its sampling time over its leapfrog steps); wall time of
-zltorch's NUTS (no compile step; --no-nuts: projected from Stan's leapfrog steps), of its SVI
-(low-rank guide) and its group EM, against Stan's build + sampling; bulk ESS per second
-(minimum and median over the subject parameters), divergences, and the per-subject posterior
-means of A (alpha) and tau (beta) of Stan against zltorch's NUTS, SVI and EM MAP, with r.
-Writes the JSON report to --out if given (nothing otherwise).
+--fresh-build builds Stan's model in a new, empty httpstan cache (a temporary folder, removed at
+the end), so the build is timed in this run; without it, the default cache decides (a cached
+build is reported as cached, with its 0 s and the cache hit's time beside it). --rounds R runs
+the two samplers in the order Stan, zltorch, zltorch, Stan, ... (R of each; the later Stan rounds
+hit the cache), so that a load that drifts weighs on both; every wall time is reported with the
+CPU seconds it took and the 1-minute load average before and after it.
+
+Reports: the seconds to compile zltorch's rw kernel (delta_fit.c, into an empty cache) and per
+potential + gradient of zltorch's NUTS (the closed-form potential on that kernel, against
+autograd through Pyro's traced model on the torch likelihood, the reference); the leapfrog steps
+per draw of each sampler (after warm-up; zltorch's stacked chains share one trajectory); wall and
+CPU time of each sampler; bulk ESS (minimum and
+median over the subjects' A and tau) and ESS per second of wall time; divergences; the
+per-subject posterior means of A (alpha) and tau (beta) side by side, with r and the largest
+difference (and the SVI and EM MAP means, if run). Writes the JSON report to --out if given.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -38,6 +51,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from zltorch import cli  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
 
+RUN_STAN = Path(__file__).resolve().parent / "stan" / "run_stan.py"
+
 
 @dataclass
 class Args:
@@ -45,42 +60,18 @@ class Args:
     stan_file: str | None = arg(None, "hBayesDM's bandit2arm_delta.stan (default: an installed "
                                 "hbayesdm's)")
     stan_python: str = arg(sys.executable, "python with pystan 3.9 for the Stan half")
+    fresh_build: bool = arg(False, "build Stan's model in a new, empty cache (timed)")
+    rounds: int = arg(1, "runs of each sampler, alternated Stan, zltorch, zltorch, Stan, ...")
     chains: int = arg(4, "chains of both")
     draws: int = arg(1000, "draws per chain after warm-up")
     warmup: int = arg(1000, "warm-up iterations per chain")
     max_tree_depth: int = arg(10, "maximum tree depth of both (Stan's max_depth)")
     stack: bool = arg(True, "zltorch: every chain in one batched potential")
-    nuts: bool = arg(True, "run zltorch's NUTS with these settings (else only its gradient "
-                     "cost, SVI and EM, and the NUTS time projected from Stan's leapfrog steps)")
-    svi_steps: int = arg(2000, "zltorch SVI steps (low-rank guide)")
-    grad_repeat: int = arg(50, "gradient evaluations timed")
+    svi_steps: int = arg(0, "zltorch SVI steps (low-rank guide; 0: no SVI)")
+    em: bool = arg(True, "zltorch's group EM MAP beside")
+    grad_repeat: int = arg(200, "gradient evaluations timed")
     seed: int = arg(0, "seed of both samplers")
     out: str | None = arg(None, "write the JSON report here")
-
-
-_STAN_RUN = r"""
-import json, sys, time
-import stan
-spec = json.load(open(sys.argv[1]))
-t0 = time.time()
-import re
-# hBayesDM's files open with an #include of its licence header, which is not shipped with them,
-# and declare arrays in the syntax Stan 2.33 removed: "int x[N, T];" -> "array[N, T] int x;"
-old = re.compile(r"^(\s*)((?:int|real)(?:<[^>]*>)?)\s+(\w+)\[([^\]]+)\];")
-code = "".join(old.sub(r"\1array[\4] \2 \3;", l) for l in open(spec["stan_file"])
-               if not l.startswith("#include"))
-post = stan.build(code, data=spec["data"], random_seed=spec["seed"])
-t1 = time.time()
-fit = post.sample(num_chains=spec["chains"], num_samples=spec["draws"],
-                  num_warmup=spec["warmup"], max_depth=spec["max_depth"])
-t2 = time.time()
-out = {"build_s": t1 - t0, "sample_s": t2 - t1}
-for name in ("A", "tau", "mu_A", "mu_tau"):
-    out[name] = fit[name].tolist()
-out["divergent"] = int(sum(fit["divergent__"].ravel()))
-out["n_leapfrog"] = int(sum(fit["n_leapfrog__"].ravel()))
-json.dump(out, open(sys.argv[2], "w"))
-"""
 
 
 def find_stan_file(given):
@@ -97,31 +88,55 @@ def find_stan_file(given):
     return hits[0] if hits else None
 
 
-def run_stan(args, data, stan_file):
-    """The Stan half in --stan-python: {build_s, sample_s, A, tau (draws, S) ...} or a reason."""
+def _json(o):
+    """json's default: numpy numbers as floats, sets as sorted lists, anything else as text."""
+    if isinstance(o, (set, frozenset)):
+        return sorted(o)
+    try:
+        return float(o)
+    except (TypeError, ValueError):
+        return str(o)
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_stan(args, data, stan_file, cache: str | None):
+    """One Stan run in --stan-python: ({build_s, cached, cache_hit_s, sample_s, A, tau, ...,
+    wall_s, cpu_s, load}, None) or (None, the reason)."""
     check = subprocess.run([args.stan_python, "-c", "import stan"], capture_output=True,
                            text=True)
     if check.returncode:
         return None, f"pystan is not importable by {args.stan_python}: " \
                      f"{check.stderr.strip().splitlines()[-1]}"
     S, T = data.responses.shape
-    choice = (data.responses + 1).tolist()            # Stan's categorical is 1-based
-    stan_data = {"N": S, "T": T, "Tsubj": data.n_trials.tolist(), "choice": choice,
+    stan_data = {"N": S, "T": T, "Tsubj": data.n_trials.tolist(),
+                 "choice": (data.responses + 1).tolist(),         # Stan's categorical: 1-based
                  "outcome": data.outcomes.double().tolist()}
+    env = dict(os.environ)
+    if cache is not None:
+        env["XDG_CACHE_HOME"] = cache                             # where httpstan caches
     with tempfile.TemporaryDirectory() as tmp:
-        spec = Path(tmp) / "spec.json"
-        res = Path(tmp) / "res.json"
+        spec, res = Path(tmp) / "spec.json", Path(tmp) / "res.json"
         spec.write_text(json.dumps({"stan_file": str(stan_file), "data": stan_data,
                                     "seed": args.seed + 1, "chains": args.chains,
                                     "draws": args.draws, "warmup": args.warmup,
                                     "max_depth": args.max_tree_depth}))
-        script = Path(tmp) / "run.py"
-        script.write_text(_STAN_RUN)
-        r = subprocess.run([args.stan_python, str(script), str(spec), str(res)],
-                           capture_output=True, text=True)
+        load0, cpu0, t0 = _load(), _children_cpu(), time.time()
+        r = subprocess.run([args.stan_python, str(RUN_STAN), str(spec), str(res)],
+                           capture_output=True, text=True, env=env)
+        wall = time.time() - t0
         if r.returncode:
             return None, f"the Stan run failed: {r.stderr.strip().splitlines()[-1]}"
-        return json.loads(res.read_text()), None
+        out = json.loads(res.read_text())
+    out.update(wall_s=wall, cpu_s=_children_cpu() - cpu0, load=[load0, _load()])
+    return out, None
 
 
 def _ess(draws_by_chain):
@@ -129,36 +144,96 @@ def _ess(draws_by_chain):
     return float(az.ess(np.asarray(draws_by_chain), method="bulk"))
 
 
-def gradient_seconds(spec, chains: int, repeat: int) -> float:
-    """Seconds per potential + gradient evaluation of zltorch's NUTS (``chains`` stacked)."""
+def _ess_summary(x):
+    """x (S, chains, draws) -> {min, median} bulk ESS over the subjects."""
+    ess = [_ess(x[s]) for s in range(x.shape[0])]
+    return {"min": min(ess), "median": float(np.median(ess))}
+
+
+def gradient_seconds(spec, chains: int, repeat: int, fused: bool) -> float:
+    """Seconds per potential + gradient of zltorch's NUTS (``chains`` stacked): the closed-form
+    potential on the compiled kernel (fused) or autograd through Pyro's traced model on the torch
+    likelihood (the reference)."""
     from dataclasses import replace
 
     import torch
     from pyro.infer.mcmc.util import initialize_model
 
-    from zltorch.fit.inference.bayes.hierarchical import hierarchical_model, potential
+    from zltorch.fit.inference.bayes.hierarchical import hierarchical_model
+    from zltorch.fit.inference.bayes.potential import potential
 
-    spec = replace(spec, stacked=chains)
-    init, _, _, _ = initialize_model(hierarchical_model, model_args=(spec,))
-    pot = potential(spec)
+    spec = replace(spec, stacked=chains, fused=fused)
+    init, pyro_pe, _, _ = initialize_model(hierarchical_model, model_args=(spec,))
+    pot = potential(spec) if fused else pyro_pe
     z = {k: v.detach().clone().requires_grad_(True) for k, v in init.items()}
     best = float("inf")
     for _ in range(3):
         t0 = time.perf_counter()
         for _ in range(repeat):
-            pe = pot(z)
-            torch.autograd.grad(pe, list(z.values()))
+            torch.autograd.grad(pot(z), list(z.values()))
         best = min(best, (time.perf_counter() - t0) / repeat)
     return best
 
 
-def _subject_means(values, C, D):
-    return {n: v.reshape(C, D, -1).numpy() for n, v in values.items()}
+def run_zltorch_nuts(args, spec):
+    """One zltorch NUTS run: {wall_s, cpu_s, load, divergences, n_leapfrog, ess..., means}."""
+    from zltorch.fit.inference.bayes.engines import NutsSpec, run_nuts
+    from zltorch.fit.inference.bayes.hierarchical import derived
 
+    load0, cpu0, t0 = _load(), time.process_time(), time.time()
+    post = run_nuts(spec, NutsSpec(chains=args.chains, draws=args.draws, warmup=args.warmup,
+                                   seed=args.seed, max_tree_depth=args.max_tree_depth,
+                                   stack=args.stack, progress=True))
+    out = {"wall_s": time.time() - t0, "cpu_s": time.process_time() - cpu0,
+           "load": [load0, _load()],
+           "divergences": int(post.stats["diverging"][0].sum() if args.stack
+                              else post.stats["diverging"].sum()),
+           # stacked: one trajectory of the joint serves every copy
+           "leapfrog_per_draw": float(post.stats["n_steps"].float().mean()),
+           "step_size": post.settings["step_size"]}
+    C, D = post.shape
+    d = derived(spec, post.flat())
+    for ours in ("alpha", "beta"):
+        x = d["values"][ours].reshape(C, D, -1).permute(2, 0, 1).numpy()    # (S, C, D)
+        out[f"ess_bulk_{ours}"] = _ess_summary(x)
+        out[f"ess_per_s_{ours}"] = out[f"ess_bulk_{ours}"]["median"] / out["wall_s"]
+        out[f"mean_{ours}"] = x.mean((1, 2)).tolist()
+    out["mean_mu_alpha"] = float(d["group"]["alpha"].mean())
+    out["mean_mu_beta"] = float(d["group"]["beta"].mean())
+    return out
+
+
+def stan_summary(args, stan, S):
+    st = {k: stan[k] for k in ("model", "build_s", "cached", "cache_hit_s", "sample_s",
+                               "wall_s", "cpu_s", "load")}
+    st["divergences"] = stan["divergent"]
+    st["leapfrog_per_draw"] = stan["n_leapfrog"] / (args.chains * args.draws)   # each chain
+    st["build_plus_sample_s"] = stan["build_s"] + stan["sample_s"]
+    for ours, theirs in (("alpha", "A"), ("beta", "tau")):
+        x = np.asarray(stan[theirs]).reshape(S, args.chains, args.draws)   # chain-major draws
+        st[f"ess_bulk_{ours}"] = _ess_summary(x)
+        st[f"ess_per_s_{ours}"] = st[f"ess_bulk_{ours}"]["median"] / st["build_plus_sample_s"]
+        st[f"mean_{ours}"] = x.mean((1, 2)).tolist()
+    st["mean_mu_alpha"] = float(np.mean(stan["mu_A"]))
+    st["mean_mu_beta"] = float(np.mean(stan["mu_tau"]))
+    return st
+
+
+def compare_means(report, stan_means: dict, others: dict):
+    """r and the largest |difference| of each of ``others`` against Stan's subject means."""
+    for ours in ("alpha", "beta"):
+        m = np.asarray(stan_means[ours])
+        for who, means in others.items():
+            if ours in means:
+                o = np.asarray(means[ours])
+                report["agreement"][f"r_{who}_{ours}"] = float(np.corrcoef(m, o)[0, 1])
+                report["agreement"][f"max_abs_diff_{who}_{ours}"] = float(np.abs(m - o).max())
 
 
 def check(a: Args) -> None:
     find_stan_file(a.stan_file)
+    if a.rounds < 1:
+        raise ValueError(f"--rounds must be a positive integer, got {a.rounds}")
 
 
 def parse_args(argv=None) -> Args:
@@ -171,82 +246,93 @@ def main(argv=None) -> int:
     import torch
 
     from zltorch.fit.data.choices import load_choices
-    from zltorch.fit.inference.bayes.engines import NutsSpec, SviSpec, run_nuts, run_svi
+    from zltorch.fit.inference.bayes.engines import SviSpec, run_svi
     from zltorch.fit.inference.bayes.hierarchical import HierSpec, derived
     from zltorch.fit.inference.em import fit_em
     from zltorch.fit.models.delta_rule import RW
+    from zltorch.kernels.delta_kernel import delta_kernel_available, delta_kernel_info
 
     torch.set_num_threads(1)
     data = load_choices(args.data, dtype=torch.float64)
+    S = data.n_subjects
     spec = HierSpec(RW(), data, prior="hbayesdm")
-    report = {"settings": vars(args), "zltorch": {}}
-    # Stan first: a failure to build shows before zltorch's half has run
-    stan_file = find_stan_file(args.stan_file)
-    if stan_file is None:
-        stan, reason = None, "no Stan file (give --stan-file or install hbayesdm)"
-    else:
-        stan, reason = run_stan(args, data, stan_file)
+    report = {"settings": vars(args), "zltorch": {}, "stan_rounds": [], "zltorch_rounds": [],
+              "agreement": {}}
     z = report["zltorch"]
-    z["gradient_s_1_chain"] = gradient_seconds(spec, 1, args.grad_repeat)
-    z["gradient_s_stacked"] = gradient_seconds(spec, args.chains, args.grad_repeat)
-    means = {}
-    if args.nuts:
+    # zltorch's compile step: delta_fit.c built into an empty kernel cache, timed (the library
+    # stays loaded for the run)
+    with tempfile.TemporaryDirectory() as tmp:
+        before = os.environ.get("ZLTORCH_CACHE")
+        os.environ["ZLTORCH_CACHE"] = tmp
         t0 = time.time()
-        post = run_nuts(spec, NutsSpec(chains=args.chains, draws=args.draws, warmup=args.warmup,
-                                       seed=args.seed, max_tree_depth=args.max_tree_depth,
-                                       stack=args.stack, progress=True))
-        z["nuts_seconds"] = time.time() - t0
-        z["nuts_divergences"] = int(post.stats["diverging"].sum())
-        C, D = post.shape
-        vals = _subject_means(derived(spec, post.flat())["values"], C, D)
-        for ours in ("alpha", "beta"):
-            ess = [_ess(vals[ours][:, :, s]) for s in range(vals[ours].shape[2])]
-            z[f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
-            z[f"ess_per_s_{ours}"] = float(np.median(ess)) / z["nuts_seconds"]
-            means[f"nuts_{ours}"] = vals[ours].mean((0, 1))
-    t0 = time.time()
-    svi = run_svi(spec, SviSpec("lowrank", steps=args.svi_steps, draws=1000, seed=args.seed))
-    z["svi_seconds"] = time.time() - t0
-    sv = derived(spec, svi.flat())["values"]
-    t0 = time.time()
-    em = fit_em(RW(), data, seed=args.seed, n_samples=0)
-    z["em_seconds"] = time.time() - t0
-    for ours in ("alpha", "beta"):
-        means[f"svi_{ours}"] = sv[ours].mean(0).numpy()
-        means[f"em_{ours}"] = em.values[ours].numpy()
-    z["means"] = {k: v.tolist() for k, v in means.items()}
-    if stan is not None:
-        total = stan["build_s"] + stan["sample_s"]
-        st = {"build_s": stan["build_s"], "sample_s": stan["sample_s"], "total_s": total,
-              "divergences": stan["divergent"], "n_leapfrog": stan["n_leapfrog"],
-              "gradient_s": stan["sample_s"] / stan["n_leapfrog"]}
-        st["zltorch_gradient_over_stan"] = z["gradient_s_1_chain"] / st["gradient_s"]
-        # zltorch's NUTS time for Stan's leapfrog steps: one chain at a time, or stacked chains
-        # (each stacked step serves every chain)
-        z["nuts_projected_s_sequential"] = stan["n_leapfrog"] * z["gradient_s_1_chain"]
-        z["nuts_projected_s_stacked"] = stan["n_leapfrog"] / args.chains * z["gradient_s_stacked"]
-        for ours, theirs in (("alpha", "A"), ("beta", "tau")):
-            x = np.asarray(stan[theirs]).reshape(data.n_subjects, args.chains, args.draws)
-            ess = [_ess(x[s]) for s in range(x.shape[0])]
-            st[f"ess_bulk_{ours}"] = {"min": min(ess), "median": float(np.median(ess))}
-            st[f"ess_per_s_{ours}"] = float(np.median(ess)) / total
-            m = x.mean((1, 2))
-            st.setdefault("means", {})[ours] = m.tolist()
-            for who in ("nuts", "svi", "em"):
-                if f"{who}_{ours}" in means:
-                    st[f"r_{who}_{ours}"] = float(np.corrcoef(m, means[f"{who}_{ours}"])[0, 1])
-                    st[f"max_abs_diff_{who}_{ours}"] = float(
-                        np.abs(m - means[f"{who}_{ours}"]).max())
-        report["stan"] = st
-        if "nuts_seconds" in z:
-            report["ratio_stan_over_zltorch_nuts"] = total / z["nuts_seconds"]
-        report["ratio_stan_over_zltorch_svi"] = total / z["svi_seconds"]
+        z["kernel_available"] = delta_kernel_available()
+        z["kernel_compile_s_fresh"] = time.time() - t0
+        if before is None:
+            del os.environ["ZLTORCH_CACHE"]
+        else:
+            os.environ["ZLTORCH_CACHE"] = before
+    z["kernel"] = delta_kernel_info()
+    z["gradient_s_1_chain"] = gradient_seconds(spec, 1, args.grad_repeat, True)
+    z["gradient_s_stacked"] = gradient_seconds(spec, args.chains, args.grad_repeat, True)
+    z["gradient_s_stacked_torch_reference"] = gradient_seconds(
+        spec, args.chains, max(10, args.grad_repeat // 10), False)
+    stan_file = find_stan_file(args.stan_file)
+    cache = tempfile.mkdtemp(prefix="stan-cache-") if args.fresh_build else None
+    reason = None if stan_file else "no Stan file (give --stan-file or install hbayesdm)"
+    try:
+        for i in range(2 * args.rounds):
+            stan_turn = (i % 4) in (0, 3)                 # Stan, zltorch, zltorch, Stan, ...
+            if stan_turn and reason is None:
+                stan, reason = run_stan(args, data, stan_file, cache)
+                if stan is not None:
+                    report["stan_rounds"].append(stan_summary(args, stan, S))
+                    print(f"Stan round: {report['stan_rounds'][-1]['wall_s']:.1f} s wall",
+                          flush=True)
+            elif not stan_turn:
+                report["zltorch_rounds"].append(run_zltorch_nuts(args, spec))
+                print(f"zltorch round: {report['zltorch_rounds'][-1]['wall_s']:.1f} s wall",
+                      flush=True)
+    finally:
+        if cache is not None:
+            shutil.rmtree(cache, ignore_errors=True)      # the temporary cache this run made
+    others = {}
+    if report["zltorch_rounds"]:
+        zr = report["zltorch_rounds"][0]
+        others["nuts"] = {o: zr[f"mean_{o}"] for o in ("alpha", "beta")}
+    if args.svi_steps:
+        t0 = time.time()
+        svi = run_svi(spec, SviSpec("lowrank", steps=args.svi_steps, draws=1000, seed=args.seed))
+        z["svi_seconds"] = time.time() - t0
+        sv = derived(spec, svi.flat())["values"]
+        others["svi"] = {o: sv[o].mean(0).tolist() for o in ("alpha", "beta")}
+    if args.em:
+        t0 = time.time()
+        em = fit_em(RW(), data, seed=args.seed, n_samples=0)
+        z["em_seconds"] = time.time() - t0
+        others["em"] = {o: em.values[o].tolist() for o in ("alpha", "beta")}
+    report["means_other"] = others
+    if report["stan_rounds"]:
+        st = report["stan_rounds"][0]
+        compare_means(report, {o: st[f"mean_{o}"] for o in ("alpha", "beta")}, others)
+        total = st["build_plus_sample_s"]
+        report["ratios"] = {
+            "stan_build_plus_sample_over_zltorch_nuts": [total / r["wall_s"]
+                                                         for r in report["zltorch_rounds"]],
+            "stan_sample_over_zltorch_nuts": [s["sample_s"] / r["wall_s"] for s, r in zip(
+                report["stan_rounds"], report["zltorch_rounds"])],
+            "stan_cpu_over_zltorch_cpu": [s["cpu_s"] / r["cpu_s"] for s, r in zip(
+                report["stan_rounds"], report["zltorch_rounds"])]}
     else:
-        report["stan"] = {"skipped": reason}
-    short = {k: v for k, v in report.items() if k != "settings"}
-    print(json.dumps(short, indent=1, default=float))
+        report["stan_skipped"] = reason
     if args.out:
-        Path(args.out).write_text(json.dumps(report, indent=1, default=float))
+        Path(args.out).write_text(json.dumps(report, indent=1, default=_json))
+    short = json.loads(json.dumps({k: v for k, v in report.items() if k != "settings"},
+                                  default=_json))
+    for rnd in short.get("stan_rounds", []) + short.get("zltorch_rounds", []):
+        for key in [k for k in rnd if k.startswith("mean_") and isinstance(rnd[k], list)]:
+            rnd[key] = "(in --out)"
+    short.pop("means_other", None)
+    print(json.dumps(short, indent=1))
     return 0
 
 

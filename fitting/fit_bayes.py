@@ -17,15 +17,14 @@ E-BFMI, tree depth, LOO and WAIC by trial and by subject, Pareto-k counts, poste
 compare.csv (az.compare) and model_selection.json (groupBMC: frequencies, XP, PXP, BOR from the
 per-subject elpd and from the group EM's Laplace evidence); summary.json. With --covariates the
 posterior has beta_<parameter> (covariate): the shift of the group mean of x per sd of the
-covariate (NUTS and SVI; the EM does not take covariates yet). Prints each failed
-diagnostic as a warning line and the verdict.
+covariate (NUTS and SVI; the group EM regresses its prior mean on them too). Prints each failed
+diagnostic as a warning line and the verdict. The run is
+zltorch.fit.inference.bayes.workflow.run_bayes, which fit_choices.py --method nuts|svi runs too.
 """
 
 from __future__ import annotations
 
-import json
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,107 +83,17 @@ def parse_args(argv=None) -> Args:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    import torch
+
+    from zltorch.fit.inference.bayes.workflow import BayesRun, run_bayes
+
+    torch.set_num_threads(1)
     try:
-        return _run(args)
+        run_bayes(args.data, BayesRun.from_args(args), args.out, PROG)
     except ValueError as e:
         return cli.fail(PROG, e)
     except KeyboardInterrupt:
         return cli.interrupted(PROG, f"nothing written to {args.out}")
-
-
-def _design(data):
-    from zltorch.fit.data.designs import BanditDesign, GngDesign, ReversalDesign
-
-    T = int(data.n_trials.max())
-    if data.task == "gng":
-        return GngDesign(trials_per_cue=max(1, -(-T // 4)))
-    if data.task == "reversal":
-        return ReversalDesign(n_trials=T)
-    A = data.n_responses
-    probs = (0.7, 0.3) if A == 2 else tuple(0.8 - 0.6 * j / (A - 1) for j in range(A))
-    return BanditDesign(reward_probs=probs, n_trials=T)
-
-
-def _write_latents(path, model, data, map_values, draws) -> None:
-    """<model>_latents.csv: per subject and trial each latent at the MAP and its posterior mean."""
-    import csv
-
-    import torch
-
-    from zltorch.fit.inference.bayes.latents import latents, posterior_mean_latents
-
-    at_map = latents(model, {n: v.to(torch.float64)[None] for n, v in map_values.items()}, data)
-    post = posterior_mean_latents(model, draws, data)
-    names = list(at_map)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["subject", "trial", "cue", "response", "outcome"]
-                   + [f"{n}_{kind}" for n in names for kind in ("map", "posterior_mean")])
-        for s, t in torch.nonzero(data.mask).tolist():
-            w.writerow([data.subjects[s], t, int(data.cues[s, t]), int(data.responses[s, t]),
-                        f"{float(data.outcomes[s, t]):g}"]
-                       + [f"{float(x):.6g}" for n in names
-                          for x in (at_map[n][0, s, t], post[n][s, t])])
-
-
-def _run(args: Args) -> int:
-    import torch
-
-    from zltorch.fit.data.choices import load_choices
-    from zltorch.fit.inference.bayes.engines import NutsSpec, SviSpec, run_nuts, run_svi
-    from zltorch.fit.inference.bayes.hierarchical import HierSpec
-    from zltorch.fit.inference.bayes.report import write_comparison, write_model
-    from zltorch.fit.inference.em import fit_em
-    from zltorch.fit.models.zl.model import get_any_model
-
-    t0 = time.time()
-    torch.set_num_threads(1)
-    data = load_choices(args.data, dtype=torch.float64)
-    design = _design(data)
-    names = [m.strip() for m in args.models.split(",") if m.strip()]
-    cov = None
-    if args.covariates:
-        from zltorch.fit.data.covariates import load_covariates
-        cov = load_covariates(args.covariates, data.subjects)
-    fits, laplace = {}, {}
-    with cli.staged(args.out, PROG, inputs=[args.data, args.covariates]) as tmp:
-        for i, name in enumerate(names):
-            model = get_any_model(name)
-            spec = HierSpec(model, data, prior=args.prior,
-                            covariates=None if cov is None else cov.X,
-                            covariate_names=() if cov is None else cov.names)
-            if args.method == "nuts":
-                post = run_nuts(spec, NutsSpec(args.chains, args.draws, args.warmup,
-                                               args.seed + 100 * i, args.target_accept,
-                                               args.max_tree_depth, args.stack, progress=True))
-            else:
-                post = run_svi(spec, SviSpec(args.guide, args.steps, draws=args.draws,
-                                             seed=args.seed + 100 * i, progress=True))
-            fits[name] = write_model(tmp, name, spec, post, design,
-                                     max_tree_depth=(args.max_tree_depth
-                                                     if args.method == "nuts" else None),
-                                     n_sims=args.ppc_sims, seed=args.seed)
-            if args.em or args.latents:
-                em = fit_em(model, data, seed=args.seed, n_samples=0)
-                laplace[name] = em.log_evidence
-            if args.latents:
-                _write_latents(tmp / f"{name}_latents.csv", model, data, em.values,
-                               fits[name]["der"]["values"])
-            s = fits[name]["summary"]
-            loo = s["loo"]["trial"]
-            print(f"{name}: {post.method} {s['seconds']:.1f} s; elpd_loo {loo['elpd_loo']:.1f} "
-                  f"(se {loo['se']:.1f}); Pareto k {loo['pareto_k']}")
-            for w in s["diagnostics"]["warnings"]:
-                print(f"  warning: {name}: {w}")
-        comparison = write_comparison(tmp, fits, {n: v.tolist() for n, v in laplace.items()}
-                                      if args.em else None)
-        summary = {"data": args.data, "settings": vars(args), "seconds": time.time() - t0,
-                   "models": {n: f["summary"] for n, f in fits.items()},
-                   "comparison": comparison}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    if "verdict" in comparison:
-        print(f"verdict: {comparison['verdict']}")
-    print(f"wrote {args.out} ({time.time() - t0:.1f} s)")
     return 0
 
 

@@ -123,6 +123,18 @@ class Args:
                       "writes every file")
     threads: int = arg(2, "threads (torch, and the compiled kernel from 16 agents on)")
     progress: bool = arg(True, "progress bars")
+    # issue 20: the Bayesian run (zltorch.fit.inference.bayes.workflow, docs/bayes.md)
+    method: str = arg("em", "em: the fits above; nuts / svi: the hierarchical Bayesian fit "
+                      "(fit_bayes.py's files in --out)", choices=("em", "nuts", "svi"))
+    chains: int = arg(4, "NUTS chains (--method nuts)")
+    draws: int = arg(1000, "NUTS draws per chain, or SVI draws of the guide")
+    warmup: int = arg(1000, "NUTS warm-up iterations per chain")
+    prior: str = arg("zltorch", "group prior of --method nuts|svi (docs/bayes.md)",
+                     choices=("zltorch", "hbayesdm"))
+    covariates: str | None = arg(None, "covariate file (subject, name, value): the group means "
+                                 "regressed on them (implies --hierarchical with --method em)",
+                                 input="text")
+    latents: bool = arg(False, "--method nuts|svi: write <model>_latents.csv (docs/bayes.md)")
 
 
 def check(args: Args) -> None:
@@ -164,7 +176,15 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        if args.method != "em":
+            from zltorch.fit.inference.bayes.workflow import BayesRun, run_bayes
+            data = _load(args)
+            run_bayes(args.data, BayesRun.from_args(args, args.models or "rw,rw2"), args.out,
+                      PROG, data)
+            return 0
         return _run(args)
+    except ValueError as e:     # the Bayesian run's bad input (e.g. the covariate file)
+        return cli.fail(PROG, e)
     except BadInput as e:
         return cli.fail(PROG, e)
     except KeyboardInterrupt:
@@ -191,6 +211,18 @@ def _load(args: Args):
         raise BadInput(f"{args.data}: every subject needs at least 2 trials to hold some out "
                        f"(subject {data.subjects[s]!r} has {int(data.n_trials[s])})")
     return data
+
+
+def _covariates(args: Args, data):
+    """The covariates of the group EM's mean (Eq. E1 of zltorch.fit.inference.em), or None."""
+    if args.covariates is None:
+        return None
+    from zltorch.fit.data.covariates import load_covariates
+    args.hierarchical = True
+    try:
+        return load_covariates(args.covariates, data.subjects)
+    except ValueError as e:
+        raise BadInput(str(e)) from None
 
 
 def _models(args: Args, data):
@@ -297,7 +329,7 @@ def _fit_group(name, model, data, train, test, ind, args):
 
     t0 = time.time()
     kw = dict(cov=args.cov, seed=args.seed, max_iter=args.em_iters, n_samples=args.em_samples,
-              progress=args.progress)
+              progress=args.progress, covariates=_covariates(args, data))
     if name in ZL_MODELS:   # start from the individual fit (no second ML fit of the network)
         kw["ml"] = SimpleNamespace(theta=ind["theta"].clamp(-10, 10), flags=[])
     em = fit_em(model, data, n_starts=2 * args.starts, **kw)
@@ -351,6 +383,7 @@ def _run(args: Args) -> int:
     data = _load(args)
     models = _models(args, data)
     design = _design(data, args)
+    _covariates(args, data)       # a bad covariate file: exit 2 before any fit
     S = data.n_subjects
     given = ("--n-responses" if args.n_responses is not None
              else "seen in the data; --n-responses N makes a code outside 1..N an error")
@@ -515,7 +548,8 @@ def _write(tmp, args, data, test, models, ind, grp, ppc, data_curves, seconds):
                 "n_iter": em.n_iter, "converged": em.converged, "stopped": em.stopped,
                 "history": em.history,
                 "seconds": grp[name]["seconds"],
-                "hessian_flags": [f.message() for f in em.flags]}
+                "hessian_flags": [f.message() for f in em.flags],
+                "covariates": em.coefficients()}
         summary[name] = entry
         model_rows.append({"model": name, **{k: entry[k] for k in (
             "k", "loglik", "aic", "bic", "heldout_loglik", "seconds")},

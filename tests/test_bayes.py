@@ -17,9 +17,10 @@ from zltorch.fit.data.designs import BanditDesign, GngDesign, ReversalDesign  # 
 from zltorch.fit.inference.bayes.compare import loo_tables, model_selection  # noqa: E402
 from zltorch.fit.inference.bayes.diagnostics import diagnose  # noqa: E402
 from zltorch.fit.inference.bayes.engines import NutsSpec, SviSpec, _Guarded, run_nuts, run_svi  # noqa: E402
-from zltorch.fit.inference.bayes.hierarchical import HierSpec, hierarchical_model, potential  # noqa: E402
+from zltorch.fit.inference.bayes.hierarchical import HierSpec, hierarchical_model  # noqa: E402
 from zltorch.fit.inference.bayes.idata import to_inference_data  # noqa: E402
 from zltorch.fit.inference.bayes.loglik import batched_trial_logp  # noqa: E402
+from zltorch.fit.inference.bayes.potential import potential  # noqa: E402
 from zltorch.fit.inference.bayes.priors import group_priors, phi_approx  # noqa: E402
 from zltorch.fit.models.delta_rule import GNG, RW, RW2  # noqa: E402
 from zltorch.fit.models.zl.model import ZLModel  # noqa: E402
@@ -87,13 +88,14 @@ def test_fused_potential_equals_the_torch_one_with_its_gradient():
     for fused in (True, False):
         from dataclasses import replace
         pe = potential(replace(spec, fused=fused))(z)
-        out.append((float(pe), torch.autograd.grad(pe, list(z.values()))))
+        out.append((float(pe.detach()), torch.autograd.grad(pe, list(z.values()))))
     assert out[0][0] == pytest.approx(out[1][0], rel=1e-12)
     for a, b in zip(out[0][1], out[1][1]):
         assert torch.allclose(a, b, atol=1e-8, rtol=1e-8)
 
 
 @pytest.mark.parametrize("model,prior,cov", [(RW(), "hbayesdm", False), (RW(), "zltorch", True),
+                                             (RW2(), "zltorch", False),
                                              (GNG(), "hbayesdm", False)])
 def test_direct_potential_equals_pyros(model, prior, cov):
     design = GngDesign(trials_per_cue=8) if model.name == "gng" else BanditDesign(n_trials=30)
@@ -103,6 +105,26 @@ def test_direct_potential_equals_pyros(model, prior, cov):
                     covariate_names=("a", "b") if cov else (), stacked=2)
     init, pyro_pe, _, _ = initialize_model(hierarchical_model, model_args=(spec,))
     assert float(potential(spec)(init)) == pytest.approx(float(pyro_pe(init)), rel=1e-12)
+    # the closed-form gradient (Eqs. P1-P4) against autograd through Pyro's traced model
+    z = {k: v.detach().clone().requires_grad_(True) for k, v in init.items()}
+    mine = torch.autograd.grad(potential(spec)(z), list(z.values()))
+    ref = torch.autograd.grad(pyro_pe(z), list(z.values()))
+    for a, b in zip(mine, ref):
+        assert torch.allclose(a, b, atol=1e-8, rtol=1e-8)
+
+
+@pytest.mark.parametrize("model,prior", [(RW(), "zltorch"), (RW2(), "hbayesdm"),
+                                         (GNG(), "hbayesdm"), (ZLModel(), "zltorch")])
+def test_prior_slopes_equal_autograd(model, prior):
+    """ParamPrior.natural_and_slope (the closed-form potential's transform, numpy) against
+    ParamPrior.natural (torch) and its autograd derivative."""
+    x = torch.linspace(-3, 3, 13, dtype=torch.float64, requires_grad=True)
+    for p in group_priors(model, prior):
+        value = p.natural(model, x)
+        (ref,) = torch.autograd.grad(value.sum(), x)
+        v, d = p.natural_and_slope(model, x.detach().numpy())
+        assert np.allclose(v, value.detach().numpy(), rtol=1e-12, atol=1e-14), p.name
+        assert np.allclose(d, ref.numpy(), rtol=1e-10, atol=1e-12), p.name
 
 
 def test_priors_are_stated_and_checked():
@@ -237,6 +259,29 @@ def test_delta_rule_latents_equal_a_trial_by_trial_transcription():
             assert float(lat["PE"][0, s, t]) == pytest.approx(pe, abs=1e-10)
             rate = vals["alpha_win"][s] if o > 0 else vals["alpha_loss"][s]
             Q[a] += float(rate) * pe
+
+
+def test_zl_latents_have_the_weights_entering_each_trial():
+    """ZL's W and V at the MAP (the torch pass's state before each trial): W starts at the
+    network's initial weights, V = 2 / (1 + exp(-kappa VX)) - 1 lies in (-1, 1), and learning
+    changes W; with several draws only the kernel's latents (no weights)."""
+    from zltorch.fit.inference.bayes.latents import latents
+    from zltorch.fit.models.zl.likelihood import FITTING_BASE
+
+    m = ZLModel("softmax")
+    assert "w_init" not in m.names and float(FITTING_BASE.w_init_sd) == 0
+    d = _sim(m, BanditDesign(n_trials=12), 2, seed=3)
+    g = torch.Generator().manual_seed(1)
+    vals = {n: v.double()[None] for n, v in m.sample_values(2, g).items()}
+    lat = latents(m, vals, d)
+    W = torch.stack([v[0] for k, v in lat.items() if k.startswith("W_")])    # (n, S, T)
+    assert W.shape[1:] == (2, 12) and "W_1_US" in lat and "W_0_CS0" in lat
+    assert torch.allclose(W[:, :, 0], torch.full_like(W[:, :, 0], float(FITTING_BASE.w_init)))
+    V = torch.stack([v for k, v in lat.items() if k.startswith("V_")])
+    assert bool((V.abs() < 1).all())
+    assert float((W[..., 1:] - W[..., :-1]).abs().max()) > 0        # the weights learn
+    two = latents(m, {n: v.expand(2, -1) for n, v in vals.items()}, d)
+    assert "Y_0" in two and not any(k.startswith("W_") for k in two)
 
 
 def _fit_bayes(argv):

@@ -27,7 +27,7 @@ def _group(seed: int, S: int = 60, beta=((0.6, 0.0), (0.0, -0.3))):
 def test_without_covariates_the_m_step_is_the_mean():
     m, d, X, *_ = _group(1, S=30)
     res = fit_em(m, d, n_samples=0, max_iter=30)
-    assert res.coef is None and res.covariate_names == ()
+    assert res.coef is None and res.covariate_names == () and res.coefficients() == {}
     assert torch.allclose(res.prior_mean, res.mean.expand(30, 2))
     # Eq. E2 with D = 1 is the mean of the MAPs of the last E-step's prior's posterior: the prior
     # kept is the one of the best E-step, so its mean is the mean of the MAPs before it; check
@@ -67,6 +67,7 @@ def test_beta_is_recovered_on_simulated_groups(seed):
     direct = torch.linalg.lstsq(D, theta).solution[1:]
     assert ((res.coef - direct).abs() < 3.3 * res.coef_se).all()
     assert res.k_group == 4 + 4 and "x1 on θ" in res.summary()
+    assert res.coefficients()["x2"]["beta"]["coef"] == float(res.coef[1, 1])
 
 
 def test_bad_covariate_matrices_are_value_errors():

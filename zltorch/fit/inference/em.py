@@ -149,6 +149,13 @@ class EMResult:
         with torch.no_grad():
             return get_model(self.model).loglik(self.values, data, trial_mask=test_mask)
 
+    def coefficients(self) -> dict:
+        """{covariate: {parameter: {"coef", "se"}}} on θ (Eq. E1's beta; {} without covariates)."""
+        if self.coef is None:
+            return {}
+        return {c: {n: {"coef": float(b), "se": float(e)} for n, b, e in zip(self.names, row, se)}
+                for c, row, se in zip(self.covariate_names, self.coef, self.coef_se)}
+
     def summary(self) -> str:
         g = ", ".join(f"{n}={float(v):.4g}" for n, v in self.group_values.items())
         sd = ", ".join(f"{n}={float(s):.3g}" for n, s in

@@ -98,6 +98,16 @@ class DeltaLikelihood:
                     "ll": ll, "grad": grad, **self.per_subject, **self._agents(B // S)})
         return ll, grad
 
+    def summed_and_grad(self, values: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        """(the log-likelihood summed over every agent, {name: (C, S) its gradient}), no graph."""
+        beta = values["beta"]
+        C, S = beta.shape
+        rates = torch.stack([values[n].reshape(C * S) for n in self.rate_names], dim=1)
+        ll, grad = self.run(rates.detach(), beta.detach().reshape(C * S))
+        grads = {n: grad[:, i].reshape(C, S) for i, n in enumerate(self.rate_names)}
+        grads["beta"] = grad[:, -1].reshape(C, S)
+        return ll.sum(), grads
+
     def __call__(self, values: Mapping[str, torch.Tensor]) -> torch.Tensor:
         beta = values["beta"]
         C, S = beta.shape

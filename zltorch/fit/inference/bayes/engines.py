@@ -21,7 +21,8 @@ from dataclasses import dataclass, field, replace
 
 import torch
 
-from .hierarchical import HierSpec, hierarchical_model, potential
+from .hierarchical import HierSpec, hierarchical_model
+from .potential import Layout, flat_potential
 
 __all__ = ["Posterior", "NutsSpec", "SviSpec", "run_nuts", "run_svi"]
 
@@ -126,14 +127,17 @@ def _one_nuts(spec: HierSpec, nuts: NutsSpec, seed: int):
     pyro.set_rng_seed(seed)
     init, _, transforms, _ = initialize_model(
         hierarchical_model, model_args=(spec,), init_strategy=init_to_uniform(radius=1.0))
-    guarded = _Guarded(potential(spec))
+    # one flat site: Pyro's integrator and tree do their per-site work once per step
+    layout = Layout(spec)
+    guarded = _Guarded(flat_potential(spec))
     kernel = _recording_nuts(NUTS)(potential_fn=guarded, target_accept_prob=nuts.target_accept,
                                    max_tree_depth=nuts.max_tree_depth, full_mass=False)
     kernel.records = []
-    mcmc = MCMC(kernel, num_samples=nuts.draws, warmup_steps=nuts.warmup, initial_params=init,
-                num_chains=1, disable_progbar=not nuts.progress)
+    mcmc = MCMC(kernel, num_samples=nuts.draws, warmup_steps=nuts.warmup,
+                initial_params={"flat": layout.flatten(init)}, num_chains=1,
+                disable_progbar=not nuts.progress)
     mcmc.run()
-    raw = mcmc.get_samples()
+    raw = layout.unflatten(mcmc.get_samples()["flat"])
     samples = {k: transforms[k].inv(v) if k in transforms else v for k, v in raw.items()}
     rec = kernel.records
     stats = {"energy": torch.tensor([r[0] for r in rec], dtype=torch.float64),

@@ -9,7 +9,13 @@ Per subject and trial (before the trial's update, padding 0):
   observed response (Eqs. B1, RW1);
 * zl, zl_softmax: ``Y_<response>`` the response units' output Y at the firing step (Eq. 8's
   input to the choice rule), ``firing_step``, ``p_choice`` (one pass of the compiled kernel);
-  the weights W are not returned by the kernel and are not exported;
+  and, from a forward pass of the torch likelihood (the kernel does not return the weights),
+  the state entering the trial: ``W_<response>_<input>`` the response weights of Eq. 8
+  (inputs P, US, CS<i>) and ``V_<input>`` the prediction neuron's bounded weights of Eq. 7
+  (V = 2 / (1 + exp(-kappa VX)) - 1; inputs CS<i>, R<j>). The torch pass is one Python loop over
+  the trials and moves, so :func:`latents` gives the weights only for a single set of values (the
+  MAP: C = 1), not averaged over posterior draws. The prediction P itself varies within a move
+  and is not exported (its weights V are);
 * other models: ``p_choice``.
 """
 
@@ -43,6 +49,30 @@ def _zl_pass(model, values: Mapping, data: ChoiceData) -> dict:
            "firing_step": res.response_step.to(torch.float64).reshape(C, S, -1)}
     for j in range(res.y_star.shape[-1]):
         out[f"Y_{j}"] = res.y_star[..., j].reshape(C, S, -1)
+    if C == 1:
+        out.update(_zl_weights(model, params, rule_param, lapse, data))
+    return out
+
+
+def _zl_weights(model, params, rule_param, lapse, data: ChoiceData) -> dict:
+    """{W_<r>_<input>, V_<input>: (1, S, T)} the weights entering each trial (module docstring),
+    from the torch likelihood's pass (its callback sees the state before every trial)."""
+    from ...models.zl.likelihood import DEFAULT_RELAX, zl_trial_logprobs
+
+    seen = []
+    zl_trial_logprobs(params, rule_param, data, lapse=lapse, mapping=model.mapping,
+                      relax=DEFAULT_RELAX, dtype=torch.float64, backend="torch",
+                      choice_rule=model.rule,
+                      callback=lambda t, state: seen.append((state.w, state.vx)))
+    w = torch.stack([x[0] for x in seen], dim=1)                   # (S, T, n_r, 2 + n_cs)
+    kappa = torch.as_tensor(params.kappa, dtype=torch.float64).reshape(-1, 1, 1)
+    v = 2.0 / (1.0 + torch.exp(-kappa * torch.stack([x[1] for x in seen], dim=1))) - 1.0  # Eq. 7
+    n_r, n_in = w.shape[2], w.shape[3]
+    inputs = ["P", "US"] + [f"CS{i}" for i in range(n_in - 2)]
+    out = {f"W_{r}_{q}": w[:, :, r, i][None] for r in range(n_r) for i, q in enumerate(inputs)}
+    n_cs = n_in - 2
+    for i in range(v.shape[-1]):
+        out[f"V_{'CS' if i < n_cs else 'R'}{i if i < n_cs else i - n_cs}"] = v[..., i][None]
     return out
 
 

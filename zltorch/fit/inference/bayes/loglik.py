@@ -125,7 +125,12 @@ def summed_loglik_fn(model: ChoiceModel, data: ChoiceData, fit_mask=None, fused:
     trial, or those of fit_mask (S, T) or (C, S, T)); differentiable (module docstring)."""
     if fused and fused_delta_available(model, data):
         like = DeltaLikelihood(model, data, fit_mask)
-        return lambda values: like(values).sum()
+
+        def on_kernel(values):
+            return like(values).sum()
+
+        on_kernel.kernel = like          # its summed_and_grad serves the closed-form potential
+        return on_kernel
 
     def summed(values):
         lp = batched_trial_logp(model, values, data)

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from scipy.special import expit
 
 from ...models.delta_rule import ChoiceModel
 
@@ -54,6 +56,32 @@ class ParamPrior:
         if self.transform == "exp":
             return torch.exp(x)
         return x
+
+    def natural_and_slope(self, model: ChoiceModel, x: np.ndarray) -> tuple[np.ndarray,
+                                                                             np.ndarray]:
+        """(natural value, d natural / d x) of x, elementwise in numpy (the closed-form potential's
+        transform; :meth:`natural` in torch is the reference). "theta": y = a + (b - a) s,
+        s = sigmoid(x), the value y, exp(y) or 1 - exp(y) by the Dimension's fitting scale, so
+        the slope (b - a) s (1 - s) times 1, exp(y) or -exp(y); "phi": u = 0.07056 x^3 + 1.5976 x,
+        value upper sigmoid(u), slope upper sigmoid'(u) (0.21168 x^2 + 1.5976); "exp": exp(x)
+        twice; "linear": x and 1."""
+        if self.transform == "theta":
+            dim = model.dims[self.name]
+            a, b = dim._ends()
+            sg = expit(x)
+            d = (b - a) * sg * (1 - sg)
+            y = a + (b - a) * sg
+            if dim.scale == "linear":
+                return y, d
+            ey = np.exp(y)
+            return (ey, d * ey) if dim.scale == "log" else (1 - ey, -d * ey)
+        if self.transform == "phi":
+            sg = expit(0.07056 * x ** 3 + 1.5976 * x)
+            return self.upper * sg, self.upper * sg * (1 - sg) * (0.21168 * x ** 2 + 1.5976)
+        if self.transform == "exp":
+            e = np.exp(x)
+            return e, e
+        return x, np.ones_like(x)
 
 
 #: hBayesDM's parameterisation (its stan_files: bandit2arm_delta, prl_rp, gng_m4) by model

@@ -102,7 +102,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     backend: "fused" (the compiled kernel with forward-mode gradients, zltorch.fit.models.zl.fused:
     one call for every trial), "torch" (the reference: a Python loop over the moves of zl_step,
     differentiable by autograd), or "auto" (fused wherever it can run). Both give the same
-    numbers (tests/test_fused_likelihood.py). ``callback(t)`` after each trial: torch path only.
+    numbers (tests/test_fused_likelihood.py). ``callback(t, state)`` before each trial, with the
+    ZLState entering it (the weights W its choice is made with): torch path only.
     """
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"dtype {dtype}: the choice likelihood is computed in float32 or float64")
@@ -151,6 +152,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     mask = data.mask[agent_subject]
     out = []
     for t in range(T):
+        if callback is not None:
+            callback(t, state)
         choice = resp[:, t]
         cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
         us = None if gng else mapping.us(outc[:, t], tp.us_intensity)
@@ -177,8 +180,6 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         valid = mask[:, t]
         out.append(torch.where(valid, chosen, torch.zeros((), dtype=dtype)))
         state = state.merge(new_state, valid) if not bool(valid.all()) else new_state
-        if callback is not None:
-            callback(t)
     return torch.stack(out, dim=1)
 
 
