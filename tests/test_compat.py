@@ -42,15 +42,47 @@ def test_split_modules_keep_every_name():
         from zltorch.fit.choice_task import ChoiceDesign, ChoiceTaskScorer
         from zltorch.fit.likelihood import ZLFit, fit_zl, zl_loglik
     from zltorch.fit.data.success import ChoiceDesign as CD
-    from zltorch.fit.inference.zl_fit import ZLFit as ZF, fit_zl as fz
+    from zltorch.fit.inference.result import FitResult
+    from zltorch.fit.inference.zl_fit import fit_zl as fz
     from zltorch.fit.models.zl.likelihood import zl_loglik as zll
     from zltorch.fit.tuning.choice_scoring import ChoiceTaskScorer as CTS
-    assert (ChoiceDesign, ChoiceTaskScorer, ZLFit, fit_zl, zl_loglik) == (CD, CTS, ZF, fz, zll)
+    assert (ChoiceDesign, ChoiceTaskScorer, ZLFit, fit_zl, zl_loglik) == (CD, CTS, FitResult, fz,
+                                                                          zll)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         import zltorch.fit.likelihood as old
     with pytest.raises(AttributeError, match="no attribute 'nothing_here'"):
         old.nothing_here
+
+
+def test_zlfit_is_fitresult_with_its_old_names_warning():
+    """0.2: one result type; ZLFit, its bound / iters / trial_logp and heldout_loglik(mask) stay
+    one release as aliases that warn."""
+    import torch
+
+    from zltorch.fit.data.choices import choice_data_from_tensors
+    from zltorch.fit.inference import zl_fit
+    from zltorch.fit.inference.result import FitResult
+
+    with pytest.warns(DeprecationWarning, match="FitResult"):
+        assert zl_fit.ZLFit is FitResult
+    g = torch.Generator().manual_seed(0)
+    d = choice_data_from_tensors(torch.randint(0, 2, (2, 12), generator=g),
+                                 torch.randint(0, 2, (2, 12), generator=g).double(), 2)
+    fit, = zl_fit.fit_zl(d, names=("temperature",), n_starts=1, iters=0)
+    test = torch.zeros(2, 12, dtype=torch.bool)
+    test[:, 8:] = True
+    with pytest.warns(DeprecationWarning, match="at_bound"):
+        assert fit.bound is fit.at_bound
+    with pytest.warns(DeprecationWarning, match="n_iter"):
+        assert fit.iters == fit.n_iter == 0
+    with pytest.warns(DeprecationWarning, match="trial_logprobs"):
+        assert fit.trial_logp is fit.trial_logprobs(d)
+    with pytest.warns(DeprecationWarning, match="heldout_loglik"):
+        old = fit.heldout_loglik(test)
+    assert torch.equal(old, fit.heldout_loglik(d, test))
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        fit.nothing
 
 
 def test_old_models_module_names_are_the_package_names():

@@ -180,7 +180,13 @@ def test_fit_improves_and_is_reproducible():
     # The stored per-trial log-probabilities are those of the fitted values.
     ll = zl_loglik(fit.values, d, base=base)
     assert torch.allclose(ll, fit.loglik, rtol=1e-10)
-    assert torch.allclose(fit.trial_logp.sum(1), fit.loglik, rtol=1e-10)
+    assert torch.allclose(fit.trial_logprobs(d).sum(1), fit.loglik, rtol=1e-10)
+    # ... and the fitted model itself (FitResult.choice_model: the same names, base, mapping
+    # and relaxation) gives them on a copy of the data, which the fit kept no terms of
+    copy = d.subset(list(range(d.n_subjects)))
+    assert copy is not d
+    torch.testing.assert_close(fit.trial_logprobs(copy), fit.trial_logprobs(d), rtol=1e-12,
+                               atol=1e-12)
 
 
 def test_two_masks_in_one_batch():
@@ -189,7 +195,7 @@ def test_two_masks_in_one_batch():
     train = torch.ones_like(d.mask)
     train[:, -2:] = False
     full, tr = fit_zl(d, [d.mask, train], names=("temperature",), n_starts=1, iters=0, base=base)
-    assert torch.allclose(tr.loglik + tr.heldout_loglik(~train), full.loglik, rtol=1e-12)
+    assert torch.allclose(tr.loglik + tr.heldout_loglik(d, ~train), full.loglik, rtol=1e-12)
     assert torch.equal(tr.n_trials, torch.tensor([3, 3]))
 
 

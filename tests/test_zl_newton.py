@@ -72,10 +72,10 @@ def test_newton_fits_as_well_as_adam_in_fewer_passes():
     data = _sim(S=6, T=120, seed=5)
     adam = fit_zl(data, n_starts=3, iters=150, seed=2, optimizer="adam")[0]
     newton = fit_zl(data, n_starts=6, iters=60, seed=2, optimizer="newton")[0]
-    assert newton.iters <= 60
+    assert newton.n_iter <= 60
     assert float(newton.loglik.sum()) >= float(adam.loglik.sum()), (newton.loglik, adam.loglik)
-    # trial_logp covers every trial (held-out scores) and sums to the fitted loglik
-    torch.testing.assert_close(newton.trial_logp.sum(1), newton.loglik)
+    # the per-trial terms cover every trial (held-out scores) and sums to the fitted loglik
+    torch.testing.assert_close(newton.trial_logprobs(data).sum(1), newton.loglik)
 
 
 def test_newton_is_reproducible_and_scores_held_out_trials():
@@ -88,9 +88,9 @@ def test_newton_is_reproducible_and_scores_held_out_trials():
                        optimizer="newton")
     for n in a_full.values:
         assert torch.equal(a_full.values[n], b_full.values[n])
-    held = a_tr.heldout_loglik(data.mask & ~train)
+    held = a_tr.heldout_loglik(data, data.mask & ~train)
     assert (held < 0).all()
-    torch.testing.assert_close(a_tr.trial_logp[:, :60].sum(1), a_tr.loglik)
+    torch.testing.assert_close(a_tr.trial_logprobs(data)[:, :60].sum(1), a_tr.loglik)
 
 
 def test_newton_needs_the_kernel():

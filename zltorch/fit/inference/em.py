@@ -20,14 +20,14 @@ number of fitted trials. ``ibic_laplace`` is the same with the Laplace evidence.
 
 Per subject: the MAP values, standard errors from H_s⁻¹ (on θ, and on the natural scale by the
 delta method), the ML fit beside (``ml``: per-subject BIC; its Hessian flags), and
-:meth:`EMResult.heldout_loglik`.
+:meth:`FitResult.heldout_loglik` (an EMResult is a FitResult).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import torch
@@ -35,7 +35,8 @@ import torch
 from ..data.choices import ChoiceData
 from ..models.delta_rule import ChoiceModel
 from ..models.zl.model import get_any_model as get_model  # every model by name, ZL's too
-from .ml import FitResult, fit_ml, hessian_flags, loglik_fn, natural_se
+from .ml import THETA_BOUND, fit_ml, hessian_flags, loglik_fn, natural_se
+from .result import FitResult
 
 __all__ = ["EMResult", "fit_em", "sampled_log_evidence", "laplace_log_evidence"]
 
@@ -78,49 +79,31 @@ def sampled_log_evidence(model: ChoiceModel, data: ChoiceData, mean: torch.Tenso
     return torch.logsumexp(ll, dim=0) - math.log(n_samples)
 
 
-@dataclass
-class EMResult:
-    """The empirical-Bayes fit (module docstring).
+@dataclass(kw_only=True)
+class EMResult(FitResult):
+    """The empirical-Bayes fit (module docstring): a :class:`FitResult` of the MAP values under
+    the fitted prior (theta, values, loglik, aic, bic at the MAP; hessian (S, k, k) of -log
+    posterior; se from its inverse; flags: subjects whose posterior Hessian is not PD, the ML
+    fit's own flags are in ``ml.flags``; history: summed Laplace evidence per iteration), with the
+    group beside it.
 
     mean (k,), cov (k, k): the prior on θ; group_values: the natural values at the prior mean;
-    theta (S, k), values {name: (S,)}: the MAP; loglik (S,) at the MAP; hessian (S, k, k) of
-    -log posterior; se_theta (S, k), se {name: (S,)}; log_evidence (S,) Laplace;
-    log_evidence_sampled (S,); ibic, ibic_laplace, k_group, n_trials_total; history: summed
-    Laplace evidence per iteration; flags: subjects whose posterior Hessian is not PD (the ML
-    fit's own flags are in ``ml.flags``); ml: the per-subject ML fit (BIC per subject)."""
+    log_evidence (S,) Laplace; log_evidence_sampled (S,); ibic, ibic_laplace, k_group,
+    n_trials_total; ml: the per-subject ML fit that started it (BIC per subject)."""
 
-    model: str
-    names: tuple
-    subjects: list
     cov_type: str
     mean: torch.Tensor
     cov: torch.Tensor
     group_values: dict
-    theta: torch.Tensor
-    values: dict
-    loglik: torch.Tensor
-    hessian: torch.Tensor
-    se_theta: torch.Tensor
-    se: dict
     log_evidence: torch.Tensor
     log_evidence_sampled: torch.Tensor
     ibic: float
     ibic_laplace: float
     k_group: int
     n_trials_total: int
-    history: list
-    n_iter: int
     converged: bool
-    flags: list
     ml: FitResult
     stopped: str
-    seconds: float
-    extra: dict = field(default_factory=dict)
-
-    def heldout_loglik(self, data: ChoiceData, test_mask: torch.Tensor) -> torch.Tensor:
-        """(S,) log-likelihood of the ``test_mask`` trials at the MAP values."""
-        with torch.no_grad():
-            return get_model(self.model).loglik(self.values, data, trial_mask=test_mask)
 
     def summary(self) -> str:
         g = ", ".join(f"{n}={float(v):.4g}" for n, v in self.group_values.items())
@@ -137,8 +120,9 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
            dtype: torch.dtype = torch.float64, progress: bool = False) -> EMResult:
     """Empirical-Bayes EM with a Gaussian prior on θ (module docstring).
 
-    n_starts, seed: the ML fit that starts it (``ml`` to reuse one); it also initialises the prior
-    (m = mean of the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior samples
+    n_starts, seed: the ML fit that starts it (``ml`` to reuse one: any FitResult of the model,
+    e.g. fit_zl's; its θ is clamped to ±THETA_BOUND); it also initialises the prior (m = mean of
+    the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior samples
     of the iBIC (0: skip). train_mask (S, T): the fitted trials.
 
     Stops when the summed Laplace evidence changes by less than ``tol`` (converged), when it
@@ -152,7 +136,7 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
     S, k = data.n_subjects, model.k
     if ml is None:
         ml = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train_mask, dtype=dtype)
-    theta = ml.theta.clone()
+    theta = ml.theta.clamp(-THETA_BOUND, THETA_BOUND)
     m = theta.mean(0)
     Sigma = (torch.diag(theta.var(0, unbiased=False).clamp(min=1.0)) if S > 1
              else torch.eye(k, dtype=dtype))
@@ -210,7 +194,10 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
     else:
         ev_s, ibic = torch.full((S,), math.nan, dtype=dtype), math.nan
     return EMResult(
-        model=model.name, names=model.names, subjects=list(data.subjects), cov_type=cov,
+        model=model.name, choice_model=model, method="em", names=model.names,
+        subjects=list(data.subjects), n_trials=fit.n_trials, aic=fit.aic, bic=fit.bic,
+        at_bound=fit.at_bound, all_loglik=fit.all_loglik, all_theta=fit.all_theta,
+        train_mask=train_mask, cov_type=cov,
         mean=m, cov=Sigma, group_values={n: v for n, v in model.theta_to_values(m).items()},
         theta=fit.theta, values=fit.values, loglik=fit.loglik, hessian=fit.hessian,
         se_theta=Hinv.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt(),

@@ -7,34 +7,15 @@ posterior predictive table of zltorch.fit.inference.gng_percue.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Optional
 
 import torch
 
 from ..data.choices import ChoiceData
-from ..models.zl.model import ZLModel
-from .em import fit_em
-from .ml import fit_ml
-from .zl_fit import fit_zl
+from .comparison import FitSettings, fit_and_score
 
 __all__ = ["FitSettings", "ModelScores", "score_model"]
-
-
-@dataclass(frozen=True)
-class FitSettings:
-    """The fits' settings (fit_choices.py's defaults: Newton with 2 x starts, 100 iterations,
-    a diagonal prior, 1000 iBIC samples, 30 EM iterations)."""
-
-    starts: int = 5
-    iters: int = 100
-    seed: int = 0
-    em: bool = False
-    em_iters: int = 30
-    em_samples: int = 1000
-    progress: bool = False
 
 
 @dataclass
@@ -62,38 +43,15 @@ class ModelScores:
 def score_model(name: str, model, data: ChoiceData, train: torch.Tensor, test: torch.Tensor,
                 fs: FitSettings = FitSettings()) -> ModelScores:
     """Fit ``model`` (a ZLModel, or a baseline of zltorch.fit.models.delta_rule) as fit_choices.py
-    does."""
-    t0 = time.time()
-    starts = 2 * fs.starts
-    if isinstance(model, ZLModel):
-        full, tr = fit_zl(data, [data.mask, train], names=model.names, n_starts=starts,
-                          iters=fs.iters, seed=fs.seed, base=model.base, mapping=model.mapping,
-                          choice_rule=model.rule, progress=fs.progress, optimizer="newton")
-        held = tr.heldout_loglik(test)
-        values, theta = full.values, model.values_to_theta(full.values)
-        ll, bic = full.loglik, full.bic
-    else:
-        full = fit_ml(model, data, n_starts=starts, seed=fs.seed)
-        tr = fit_ml(model, data, n_starts=starts, seed=fs.seed, train_mask=train)
-        held = tr.heldout_loglik(data, test)
-        values, theta, ll, bic = full.values, full.theta, full.loglik, full.bic
-    out = ModelScores(name, model.k, float(ll.sum()), float(bic.sum()), float(held.sum()),
-                      {n: v.detach() for n, v in values.items()})
-    if fs.em:
-        kw = dict(cov="diag", seed=fs.seed, max_iter=fs.em_iters, n_samples=fs.em_samples,
-                  progress=fs.progress)
-        zl = isinstance(model, ZLModel)
-        if zl:   # start from the individual fit, as fit_choices.py does
-            kw["ml"] = SimpleNamespace(theta=theta.clamp(-10, 10), flags=[])
-        em = fit_em(model, data, n_starts=starts, **kw)
-        if zl:
-            kw["ml"] = SimpleNamespace(theta=em.theta, flags=[])
-        else:
-            kw.pop("ml", None)
-        em_tr = fit_em(model, data, n_starts=starts, train_mask=train, **kw)
-        with torch.no_grad():
-            out.em_heldout = float(model.loglik(em_tr.values, data, trial_mask=test).sum())
+    does (zltorch.fit.inference.comparison.fit_and_score)."""
+    scored = fit_and_score(model, data, train, test, fs)
+    full = scored.individual.full
+    out = ModelScores(name, model.k, float(full.loglik.sum()), float(full.bic.sum()),
+                      float(scored.individual.heldout.sum()),
+                      {n: v.detach() for n, v in full.values.items()}, seconds=scored.seconds)
+    if scored.group is not None:
+        em = scored.group.full
         out.ibic = float(em.ibic)
+        out.em_heldout = float(scored.group.heldout.sum())
         out.em_values = {n: v.detach() for n, v in em.values.items()}
-    out.seconds = time.time() - t0
     return out

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import torch
@@ -36,6 +36,7 @@ from ..data.choices import ChoiceData
 from ..models.delta_rule import ChoiceModel
 from ..models.zl.model import get_any_model as get_model  # every model by name, ZL's too
 from .newton import THETA_BOUND, newton_minimize  # noqa: F401  (re-exported)
+from .result import FitResult
 
 __all__ = ["THETA_BOUND", "GradFn", "autograd_grad_fn", "hessian_from_grad", "newton_minimize",
            "FitResult", "HessianFlag", "fit_ml", "hessian_flags", "format_hessian_flags",
@@ -182,48 +183,6 @@ def _safe_inv(H: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, inv, torch.full_like(inv, math.nan))
 
 
-@dataclass
-class FitResult:
-    """Best start per subject of a batched ML (or MAP) fit.
-
-    theta (S, k) unconstrained; values {name: (S,)}; loglik (S,) on the fitted trials;
-    n_trials (S,); aic, bic (S,); hessian (S, k, k) of -loglik on θ; se_theta (S, k) and
-    se {name: (S,)} (delta method; NaN where the Hessian is not PD); at_bound (S, k) bool;
-    flags: HessianFlag list; all_loglik (K, S) and all_theta (K, S, k) of every start."""
-
-    model: str
-    names: tuple
-    subjects: list
-    theta: torch.Tensor
-    values: dict
-    loglik: torch.Tensor
-    n_trials: torch.Tensor
-    aic: torch.Tensor
-    bic: torch.Tensor
-    hessian: torch.Tensor
-    se_theta: torch.Tensor
-    se: dict
-    at_bound: torch.Tensor
-    flags: list
-    all_loglik: torch.Tensor
-    all_theta: torch.Tensor
-    n_iter: int
-    seconds: float
-    train_mask: Optional[torch.Tensor] = None
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def k(self) -> int:
-        return len(self.names)
-
-    def heldout_loglik(self, data: ChoiceData, test_mask: torch.Tensor) -> torch.Tensor:
-        """(S,) log-likelihood of the ``test_mask`` trials at the fitted values (the state runs
-        through all trials)."""
-        model = get_model(self.model)
-        with torch.no_grad():
-            return model.loglik(self.values, data, trial_mask=test_mask)
-
-
 def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
            generator: Optional[torch.Generator] = None,
            train_mask: Optional[torch.Tensor] = None, starts: Optional[torch.Tensor] = None,
@@ -299,7 +258,8 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     values = {kk: v.detach() for kk, v in model.theta_to_values(theta_best).items()}
     all_ll = -f - prior_terms(theta.reshape(K, S, k))[0] if P is not None else -f
     return FitResult(
-        model=model.name, names=model.names, subjects=list(data.subjects), theta=theta_best,
+        model=model.name, choice_model=model, method="ml" if P is None else "map",
+        names=model.names, subjects=list(data.subjects), theta=theta_best,
         values=values, loglik=ll, n_trials=n, aic=2 * k - 2 * ll, bic=k * torch.log(nf) - 2 * ll,
         hessian=Hobj, se_theta=cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt(),
         se=natural_se(model, theta_best, cov),

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import torch
@@ -18,6 +18,7 @@ from zltorch.params import ZLParams
 from ..data.choices import ChoiceData
 from ..models.zl.fused import fused_unsupported
 from ..models.zl.likelihood import zl_trial_logprobs
+from ..models.zl.model import ZLModel
 from ..models.zl.scores import score_fgh
 from ..models.zl.spec import (
     DEFAULT_FIT,
@@ -31,40 +32,19 @@ from ..models.zl.spec import (
     theta_to_values,
 )
 from .newton import newton_minimize
+from .result import FitResult, no_se
 
-__all__ = ["ZLFit", "fit_zl"]
+__all__ = ["fit_zl"]
 
 
-# Batched fitting
-# ------------------------------------------------------------------------------------------------
-@dataclass
-class ZLFit:
-    """The best start per subject for one trial mask.
-
-    values {name: (S,)}, loglik (S,) on the fitted trials, aic, bic (S,), n_trials (S,),
-    trial_logp (S, T) log choice probabilities of every trial at the fitted values (held-out
-    scores: sum over a test mask), all_loglik (K, S) best log-likelihood of every start,
-    at_bound (S,) bool some fitted value within 1% of a bound (on the fitting scale), bound
-    (S, k) bool which."""
-
-    names: tuple[str, ...]
-    subjects: list[str]
-    values: dict[str, torch.Tensor]
-    loglik: torch.Tensor
-    aic: torch.Tensor
-    bic: torch.Tensor
-    n_trials: torch.Tensor
-    trial_logp: torch.Tensor
-    all_loglik: torch.Tensor
-    at_bound: torch.Tensor
-    k: int
-    seconds: float
-    iters: int
-    history: list = field(default_factory=list)
-    bound: Optional[torch.Tensor] = None
-
-    def heldout_loglik(self, test_mask: torch.Tensor) -> torch.Tensor:
-        return (self.trial_logp * test_mask.to(self.trial_logp.dtype)).sum(dim=1)
+def __getattr__(name):   # ZLFit of zltorch 0.1: one result type, FitResult, since 0.2
+    if name == "ZLFit":
+        import warnings
+        warnings.warn("zltorch.fit.inference.zl_fit.ZLFit is "
+                      "zltorch.fit.inference.result.FitResult since zltorch 0.2",
+                      DeprecationWarning, stacklevel=2)
+        return FitResult
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
@@ -74,7 +54,7 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
            progress: bool = False, init_values: Optional[dict] = None,
            backend: str = "auto", choice_rule: str = "softmax",
            firing_steps: Optional[torch.Tensor] = None, optimizer: str = "adam"
-           ) -> list[ZLFit]:
+           ) -> list[FitResult]:
     """Fit the named parameters per subject by maximum likelihood, for each trial mask.
 
     One batched run holds every (mask, start, subject) as an agent, B = len(masks) x n_starts x S:
@@ -83,7 +63,10 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
     fitting scale between the bounds (the middle 80% of the sigmoid range), from ``seed``. Each
     iteration's forward pass scores the current θ; the best θ seen per agent is kept (the
     likelihood is piecewise smooth, so Adam's last iterate is not always its best). Returns one
-    :class:`ZLFit` per mask (default: one mask, every real trial).
+    :class:`~zltorch.fit.inference.result.FitResult` per mask (default: one mask, every real
+    trial): no Hessian, so its standard errors are NaN; ``at_bound`` (S, k): a fitted value
+    within 1% of a bound (on the fitting scale); the per-trial terms of ``data`` at the fitted
+    values are kept (``heldout_loglik(data, mask)`` on the fitted data costs nothing).
 
     optimizer: "adam" (``iters`` steps of size ``lr``) or "newton": damped Gauss-Newton on the
     per-trial scores of the compiled kernel (:mod:`zltorch.fit.models.zl.scores`; at most ``iters``
@@ -138,6 +121,9 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
         best_ll = (best_lp * agent_mask).sum(dim=1)
     seconds = time.time() - t0
 
+    model = ZLModel(choice_rule, names, mapping=mapping, base=base, relax=relax)
+    se, se_theta = no_se(S, names, dtype)
+    method = "gauss-newton" if optimizer == "newton" else "adam"
     fits = []
     for m in range(M):
         sl = slice(m * K * S, (m + 1) * K * S)
@@ -147,13 +133,15 @@ def fit_zl(data: ChoiceData, masks: Optional[Sequence[torch.Tensor]] = None, *,
         th = best_theta[idx]
         vals = {n: v.detach() for n, v in theta_to_values(th, names).items()}
         unit = torch.sigmoid(th)
-        bound = (unit < 0.01) | (unit > 0.99)
         n = masks[m].sum(dim=1).to(dtype)
         ll_s = best_ll[idx]
-        fits.append(ZLFit(names=names, subjects=list(data.subjects), values=vals, loglik=ll_s,
-                          aic=2 * k - 2 * ll_s, bic=k * torch.log(n) - 2 * ll_s, n_trials=n.long(),
-                          trial_logp=best_lp[idx], all_loglik=ll_ks, at_bound=bound.any(dim=1),
-                          k=k, seconds=seconds, iters=iters_done, history=history, bound=bound))
+        fits.append(FitResult(
+            model=model.name, choice_model=model, method=method, names=names,
+            subjects=list(data.subjects), theta=th.detach(), values=vals, loglik=ll_s,
+            n_trials=n.long(), aic=2 * k - 2 * ll_s, bic=k * torch.log(n) - 2 * ll_s, se=se,
+            se_theta=se_theta, at_bound=(unit < 0.01) | (unit > 0.99), flags=[],
+            n_iter=iters_done, seconds=seconds, all_loglik=ll_ks, history=history,
+            train_mask=masks[m], fitted_trials=(data, best_lp[idx])))
     return fits
 
 

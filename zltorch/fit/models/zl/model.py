@@ -45,13 +45,14 @@ __all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_tabl
 
 
 class ZLModel(ChoiceModel):
-    """The relaxed ZL network with one choice rule ("zl" or "softmax") as a ChoiceModel."""
-
+    """The relaxed ZL network with one choice rule ("zl" or "softmax") as a ChoiceModel: the
+    fitted names, the base parameters, the task mapping and the relaxation of Eq. 9 (the
+    fitting default DEFAULT_RELAX)."""
 
     def __init__(self, rule: str = "zl", names: Optional[Sequence[str]] = None,
-                 mapping: TaskMapping = TaskMapping(), base=FITTING_BASE):
+                 mapping: TaskMapping = TaskMapping(), base=FITTING_BASE, relax=DEFAULT_RELAX):
         names = check_names(names if names is not None else default_fit(rule), rule)
-        self.rule, self.mapping, self.base = rule, mapping, base
+        self.rule, self.mapping, self.base, self.relax = rule, mapping, base, relax
         self.name = "zl" if rule == "zl" else "zl_softmax"
         # go/no-go: the no-go is the network not firing, which only ZL's own rule scores
         self.tasks = ("bandit", "reversal", "gng") if rule == "zl" else ("bandit", "reversal")
@@ -65,7 +66,7 @@ class ZLModel(ChoiceModel):
         added is positive definite: the Laplace step of the group EM stays defined on the
         piecewise-smooth ZL likelihood, where central differences of the gradient are not).
         None where the kernel cannot run (fit_ml then takes autograd through the torch path)."""
-        if fused_unsupported(model.base, data, model.mapping, DEFAULT_RELAX, (),
+        if fused_unsupported(model.base, data, model.mapping, model.relax, (),
                              model.rule) is not None:
             return None
         return _ScoreGradFn(model, data, torch.as_tensor(agent_subject, dtype=torch.long),
@@ -89,7 +90,8 @@ class ZLModel(ChoiceModel):
         v = self._values(values, agent_subject.shape[0], dtype)
         params, rule_param, lapse = zl_params_from_values(v, self.base, self.rule)
         return zl_trial_logprobs(params, rule_param, data, agent_subject, lapse=lapse,
-                                 mapping=self.mapping, dtype=dtype, choice_rule=self.rule)
+                                 mapping=self.mapping, relax=self.relax, dtype=dtype,
+                                 choice_rule=self.rule)
 
     def simulate(self, values: Mapping, design, generator: Optional[torch.Generator] = None,
                  dtype: torch.dtype = torch.float64) -> ChoiceData:
@@ -104,10 +106,11 @@ class ZLModel(ChoiceModel):
             if self.rule != "zl":
                 raise ValueError(f"model {self.name!r} does not simulate go/no-go (use 'zl')")
             return simulate_zl_gng(v, design, generator, base=self.base, mapping=self.mapping,
-                                   relax=DEFAULT_RELAX)
+                                   relax=self.relax)
         sim = simulate_zl_bandit(v, reward_table(design, S), design.n_trials,
                                  generator=generator, base=self.base, mapping=self.mapping,
-                                 win=design.win, loss=design.loss, choice_rule=self.rule)
+                                 relax=self.relax, win=design.win, loss=design.loss,
+                                 choice_rule=self.rule)
         sim.task = design.task
         return sim
 
@@ -119,7 +122,7 @@ class _ScoreGradFn:
                  trial_mask: Optional[torch.Tensor]):
         mask = data.mask if trial_mask is None else data.mask & trial_mask.bool()
         self.B = agent_subject.shape[0]
-        spec = ZLChoiceSpec(model.names, model.base, model.mapping, DEFAULT_RELAX, model.rule)
+        spec = ZLChoiceSpec(model.names, model.base, model.mapping, model.relax, model.rule)
         self.fgh = score_fgh(data, spec, agent_subject, mask[agent_subject].to(torch.float64))
 
     def hessian(self, theta: torch.Tensor):
