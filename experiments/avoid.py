@@ -36,15 +36,12 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
 import sys
 import threading
 from dataclasses import dataclass, fields
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from zltorch import cli, paramfile, stats
@@ -54,6 +51,7 @@ from zltorch.experiment import (
     PRESETS,
     AgentSpec,
     ExperimentConfig,
+    figures,
     per_trial_rows,
     run_experiment,
     spin_check,
@@ -62,7 +60,6 @@ from zltorch.experiment import (
 )
 from zltorch.params import ZLParams
 
-ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}
 LABELS = {"zl": "ZL (free-path CSs)", "zl_raw": "ZL (raw sensors)", "q4": "Q-learning, 4 states",
           "q32": "Q-learning, 32 states", "zl_never": "ZL, traces never reset",
           "zl_trial": "ZL, traces reset per trial", "zl_raw_never": "ZL raw, traces never reset",
@@ -287,148 +284,6 @@ def summarise(result, args: Args) -> dict:
     }
 
 
-def plot_fig9(result, args: Args, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for n in result.names:
-        r = result.records[n]
-        x, p = stats.bin_curve(r.success.double().mean(0).numpy(), args.bin)
-        _, pt = stats.bin_curve(travelled(r, args.travel_cells).double().mean(0).numpy(), args.bin)
-        _, ff = stats.bin_curve(r.forward_fraction.mean(0).numpy(), args.bin)
-        _, cells = stats.bin_curve(r.cells.double().mean(0).numpy(), args.bin)
-        line, = axes[0].plot(x, p, "o-", ms=3, label=_label(args, n))
-        axes[0].plot(x, pt, "--", color=line.get_color(), lw=1)
-        axes[1].plot(x, ff, "o-", ms=3, color=line.get_color())
-        axes[2].plot(x, cells, "o-", ms=3, color=line.get_color())
-    axes[0].set_ylabel("proportion of repetitions with no collision")
-    axes[0].set_title(f"Fig. 9: no collision (solid); and travelling >= {args.travel_cells} cells "
-                      "(dashed)",
-                      fontsize=9)
-    axes[1].set_ylabel("forward-move fraction")
-    axes[1].set_title("forward moves / moves", fontsize=9)
-    axes[2].set_ylabel("coverage cells visited per trial")
-    axes[2].set_title("area covered (10 cm cells)" if args.arena == "raycast" else "cells visited",
-                      fontsize=9)
-    for ax in axes:
-        ax.set_xlabel(f"trial (mean of {args.bin})")
-        ax.axvline(29.5, color="0.7", lw=0.8, ls=":")
-    axes[0].set_ylim(-0.02, 1.02)
-    axes[1].set_ylim(-0.02, 1.02)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"{args.arena} arena, "
-                 f"{result.config.arena.name if hasattr(result.config.arena, 'name') else ''} — "
-                 f"{args.reps} reps x {args.trials} trials x {args.moves} moves", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_fig10(result, summary: dict, args: Args, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    last = summary["last"]
-    names = result.names
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    xs = np.arange(len(names))
-    for j, (key, title) in enumerate((("tests", "no collision"),
-                                      ("tests_travel",
-                                       f"no collision and >= {args.travel_cells} cells"))):
-        ag = summary[key]["agents"]
-        p = np.array([ag[n]["proportion"] for n in names])
-        lo = np.array([ag[n]["wilson_ci"][0] for n in names])
-        hi = np.array([ag[n]["wilson_ci"][1] for n in names])
-        # per-repetition mean with a t-interval over repetitions (the honest unit)
-        per = [result.records[n].success[:, -last:].double().mean(1).numpy() if key == "tests" else
-               travelled(result.records[n], args.travel_cells)[:, -last:].double().mean(1).numpy()
-               for n in names]
-        se = np.array([v.std(ddof=1) / math.sqrt(len(v)) if len(v) > 1 else 0.0 for v in per])
-        axes[j].bar(xs, p, color="0.8", edgecolor="0.3")
-        axes[j].errorbar(xs - 0.1, p, yerr=[p - lo, hi - p], fmt="none", ecolor="k", capsize=4,
-                         label="95 % Wilson (pooled trials, as the paper)")
-        axes[j].errorbar(xs + 0.1, p, yerr=1.96 * se, fmt="none", ecolor="tab:red", capsize=4,
-                         label="95 % over repetitions")
-        for i, n in enumerate(names):
-            ff = summary["agents"][n]["last_forward_fraction"]
-            axes[j].text(xs[i], min(hi[i] + 0.03, 0.97), f"fwd {ff:.2f}", ha="center", fontsize=7)
-        axes[j].set_xticks(xs, [_label(args, n) for n in names], rotation=15, fontsize=8)
-        axes[j].set_ylim(0, 1.05)
-        axes[j].set_ylabel(f"proportion, last {last} trials")
-        axes[j].set_title(f"Fig. 10: {title}", fontsize=9)
-        axes[j].legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def route_file(name: str) -> str:
-    """The route figure of agent ``name`` (Figs. 6-8 for q32, q4, zl)."""
-    return ROUTE_FIGS.get(name, f"route_{name}.png")
-
-
-def plot_routes(result, args: Args, out: Path) -> list[str]:
-    from zltorch.arena.draw import draw_arena
-    written = []
-    for n in result.names:
-        route = result.routes.get(n)
-        fname = route_file(n)
-        if route is None:
-            draw_arena(result.config.arena, [], out / fname,
-                       title=f"{_label(args, n)}: no route recorded")
-        else:
-            tag = ("NO collision-free trial recorded: the longest one, which collided"
-                   if route.collided else "a collision-free route")
-            d = float(result.records[n].distance[route.repetition, route.trial])
-            title = (f"{_label(args, n)}: {tag}\nrepetition {route.repetition}, trial "
-                     f"{route.trial}, {route.moves} moves, "
-                     f"{int(result.records[n].forward[route.repetition, route.trial])} forward, "
-                     f"{int(result.records[n].cells[route.repetition, route.trial])} cells, "
-                     f"distance {d:.0f}")
-            draw_arena(result.config.arena, [route.poses], out / fname, title=title)
-        written.append(fname)
-    return written
-
-
-def print_table(summary: dict, names: list[str]) -> None:
-    last = summary["last"]
-    print(f"\nLast {last} trials, per agent (wall time {summary['wall_time_s']:.1f} s, "
-          f"{summary['loop_moves']} loop moves)")
-    head = f"{'agent':<14}{'P(no coll.)':>12}{'95% CI':>16}{'per-rep sd':>11}{'P(travel)':>10}" \
-           f"{'fwd frac':>9}{'cells':>7}{'moves':>7}"
-    print(head)
-    print("-" * len(head))
-    for n in names:
-        a, t = summary["agents"][n], summary["tests"]["agents"][n]
-        ci = "[%.3f, %.3f]" % tuple(t["wilson_ci"])
-        print(f"{n:<14}{a['last_p_no_collision']:>12.3f}{ci:>16}"
-              f"{t['per_rep_sd']:>11.3f}{a['last_p_travel_no_collision']:>10.3f}"
-              f"{a['last_forward_fraction']:>9.2f}{a['last_mean_cells']:>7.1f}"
-              f"{a['last_mean_moves']:>7.1f}")
-    tuned = [n for n in names if "paramfile" in summary["agents"][n]]
-    for n in tuned:
-        a = summary["agents"][n]
-        where = a["tuned_in"] or "no stated arena"
-        if a["tuned_in"] not in (None, a["run_arena"]):
-            where += f", run here in {a['run_arena']} (--allow-other-arena)"
-        print(f"  {n}: {a['label']}, from {a['paramfile']['file']}, tuned in {where}")
-    w = max([18] + [len(pr["a"] + pr["b"]) + 6 for pr in summary["tests"]["pairs"]])
-    print(f"\nPairwise tests on the last {last} trials (no collision | travelling)")
-    print(f"{'pair':<{w}}{'chi2 p (pooled)':>16}{'MW p (per rep)':>16}{'perm p':>9}   "
-          f"{'chi2 p':>9}{'MW p':>9}")
-    for pr, pt in zip(summary["tests"]["pairs"], summary["tests_travel"]["pairs"]):
-        rep, rep_t = pr["per_repetition"], pt["per_repetition"]
-        print(f"{pr['a'] + ' vs ' + pr['b']:<{w}}{pr['pooled_chi2']['yates']['p']:>16.3g}"
-              f"{rep['mannwhitney_p']:>16.3g}{rep['permutation_p']:>9.3g}   "
-              f"{pt['pooled_chi2']['yates']['p']:>9.3g}{rep_t['mannwhitney_p']:>9.3g}")
-    sp = summary["spin"]
-    print("\nSpinning in place: collision-free at the start pose: left "
-          f"{sp['spin_left_safe_at_start']}, right {sp['spin_right_safe_at_start']}; at "
-          f"{sp['spin_left_safe_fraction']:.0%} (left) / {sp['spin_right_safe_fraction']:.0%} "
-          f"(right) of {sp['poses']} free poses")
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -451,32 +306,9 @@ def main(argv=None) -> int:
         return cli.interrupted("avoid.py", f"nothing written to {out}")
     except cli.OutputRefused as err:
         return cli.fail("avoid.py", err)
-    print_table(summary, result.names)
+    figures.print_table(summary, result.names)
     print(f"\nwrote {', '.join(summary['files'])} to {out}")
     return 0
-
-
-def start_route_figures(result, args: Args, staging: Path):
-    """Draw the route figures (Figs. 6-8; a third to a half of the report's time) in a forked
-    child while this process computes the statistics and draws Figs. 9-10: the same files, on a
-    second core. Serially (returns None) where fork is not available or there is one CPU."""
-    if "fork" not in multiprocessing.get_all_start_methods() or (os.cpu_count() or 1) < 2:
-        plot_routes(result, args, staging)
-        return None
-    child = multiprocessing.get_context("fork").Process(
-        target=plot_routes, args=(result, args, staging), name="avoid-route-figures")
-    child.start()
-    return child
-
-
-def finish_route_figures(child) -> None:
-    """Wait for :func:`start_route_figures`' child; RuntimeError if it failed (its traceback is
-    on stderr), so that no run without its figures counts as finished."""
-    if child is None:
-        return
-    child.join()
-    if child.exitcode != 0:
-        raise RuntimeError(f"drawing the route figures failed (exit status {child.exitcode})")
 
 
 def import_report_modules() -> threading.Thread:
@@ -516,14 +348,15 @@ def print_header(args: Args, arena, out: Path) -> None:
 def write_outputs(result, args: Args, staging: Path) -> dict:
     """Every file into ``staging`` (summary.json last); returns the summary, whose "files" names
     them."""
-    routes = start_route_figures(result, args, staging)
+    spec = figures.FigureSpec(agent_labels(args), args.bin, args.travel_cells, args.arena)
+    routes = figures.start_route_figures(result, spec, staging)
     write_rows_csv(staging / "per_trial.csv", per_trial_rows(result, args.travel_cells))
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
-                        *(route_file(n) for n in result.names), "summary.json"]
-    plot_fig9(result, args, staging / "fig9_proportion.png")
-    plot_fig10(result, summary, args, staging / "fig10_last30.png")
-    finish_route_figures(routes)
+                        *(figures.route_file(n) for n in result.names), "summary.json"]
+    figures.plot_fig9(result, spec, staging / "fig9_proportion.png")
+    figures.plot_fig10(result, summary, spec, staging / "fig10_last30.png")
+    figures.finish_route_figures(routes)
     with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     return summary

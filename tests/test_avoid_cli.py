@@ -267,7 +267,7 @@ def test_interrupt_while_writing_leaves_no_per_trial_csv(tmp_path, monkeypatch, 
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(avoid, "plot_fig9", interrupted)
+    monkeypatch.setattr(avoid, "summarise", interrupted)
     out = tmp_path / "run"
     if existed:
         out.mkdir()
