@@ -115,42 +115,71 @@ def settings(args: Args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.sets < 3:
-        _fail(f"--sets {args.sets}: a correlation needs at least 3 sets")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    design = _design(args)
+    out = Path(args.out)
+    if args.model_recovery is not None:
+        return _model_recovery(args, design, out)
+    model = _model(args, design)
+    if model.name not in ("zl", "zl_softmax") or design.task == "gng" or args.group:
+        # ZL on go/no-go, or with the group fit: the ChoiceModel path (ZLModel.simulate, Newton
+        # on the kernel's scores with the BHHH Hessian, and the EM)
+        return _baseline_recovery(args, model, design, out)
+    names, res = _zl_recovery(args, model, design)
+    rows, summary = _zl_tables(args, model, names, res)
+    with _stage(out) as tmp:
+        _write_csv(tmp / "recovery.csv", rows)
+        _write_json(tmp / "recovery.json", summary)
+        _plot(res, names, tmp / "recovery.png", skip_optuna=not args.optuna)
+    _print_zl(args, names, res, summary)
+    print(f"wrote {out / 'recovery.csv'}, {out / 'recovery.json'}, {out / 'recovery.png'}")
+    return 0
+
+
+def _probs(args: Args) -> list[float]:
     try:
         probs = [float(x) for x in args.probs.split(",")]
     except ValueError:
         _fail(f"--probs {args.probs!r}: expected comma-separated probabilities, e.g. 0.7,0.3")
     if len(probs) < 2 or not all(0.0 <= p <= 1.0 for p in probs):
         _fail(f"--probs {args.probs!r}: expected at least two probabilities in [0, 1]")
+    return probs
 
-    import torch
 
+def _design(args: Args):
+    """--task's design: the bandit of --probs, the reversal every --reversal-every, go/no-go."""
     from zltorch.fit.data.designs import BanditDesign, ReversalDesign, default_design
-    from zltorch.fit.inference.zl_recovery import identification, run_recovery
-    from zltorch.fit.models.zl.likelihood import FIT_SPACE, parse_fit_names
-    from zltorch.fit.models.zl.model import get_any_model, reward_table
 
-    torch.set_num_threads(args.threads)
+    if args.sets < 3:
+        _fail(f"--sets {args.sets}: a correlation needs at least 3 sets")
+    probs = _probs(args)
     if args.task == "bandit":
-        design = BanditDesign(reward_probs=tuple(probs), n_trials=args.trials)
-    elif args.task == "reversal":
-        design = ReversalDesign(n_trials=args.trials, every=args.reversal_every)
-    else:
-        design = default_design("gng", args.trials)
-    out = Path(args.out)
-    if args.model_recovery is not None:
-        return _model_recovery(args, design, out)
+        return BanditDesign(reward_probs=tuple(probs), n_trials=args.trials)
+    if args.task == "reversal":
+        return ReversalDesign(n_trials=args.trials, every=args.reversal_every)
+    return default_design("gng", args.trials)
+
+
+def _model(args: Args, design):
+    from zltorch.fit.models.zl.model import get_any_model
+
     try:
         model = get_any_model(args.model)
     except ValueError as e:
         _fail(f"--model: {e}")
     if design.task not in model.tasks:
         _fail(f"--model {model.name} applies to the tasks {model.tasks}, not --task {args.task}")
-    if model.name not in ("zl", "zl_softmax") or design.task == "gng" or args.group:
-        # ZL on go/no-go, or with the group fit: the ChoiceModel path (ZLModel.simulate, Newton
-        # on the kernel's scores with the BHHH Hessian, and the EM)
-        return _baseline_recovery(args, model, design, out)
+    return model
+
+
+def _zl_recovery(args: Args, model, design):
+    """(fitted names, RecoveryResult) of the ZL network's own recovery (gradient and Optuna)."""
+    from zltorch.fit.inference.zl_recovery import run_recovery
+    from zltorch.fit.models.zl.likelihood import parse_fit_names
+    from zltorch.fit.models.zl.model import reward_table
+
     rule = "zl" if model.name == "zl" else "softmax"
     if args.response_times and rule != "zl":
         _fail("--response-times: only --model zl has a likelihood of the firing step")
@@ -160,13 +189,19 @@ def main(argv=None) -> int:
         names = parse_fit_names(args.params, rule)
     except ValueError as e:
         _fail(f"--params: {e}")
+    reward = _probs(args) if args.task == "bandit" else reward_table(design, args.sets)
+    return names, run_recovery(
+        n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=reward,
+        seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
+        optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
+        progress=args.progress, skip_optuna=not args.optuna, choice_rule=rule,
+        response_times=args.response_times, optimizer=args.optimizer)
 
-    reward = probs if args.task == "bandit" else reward_table(design, args.sets)
-    res = run_recovery(n_sets=args.sets, names=names, n_trials=args.trials, reward_probs=reward,
-                       seed=args.seed, starts=args.starts, iters=args.iters, lr=args.lr,
-                       optuna_rounds=args.optuna_rounds, optuna_per_round=args.optuna_per_round,
-                       progress=args.progress, skip_optuna=not args.optuna, choice_rule=rule,
-                       response_times=args.response_times, optimizer=args.optimizer)
+
+def _zl_tables(args: Args, model, names, res) -> tuple[list, dict]:
+    """(recovery.csv's rows, recovery.json) of the ZL recovery."""
+    from zltorch.fit.inference.zl_recovery import identification
+    from zltorch.fit.models.zl.likelihood import FIT_SPACE
 
     rows = []
     for i in range(args.sets):
@@ -194,10 +229,12 @@ def main(argv=None) -> int:
         "seconds": res.seconds,
         "mean_p_best_arm": float((res.data.responses == 0).double().mean()),
     }
-    with _stage(out) as tmp:
-        _write_csv(tmp / "recovery.csv", rows)
-        _write_json(tmp / "recovery.json", summary)
-        _plot(res, names, tmp / "recovery.png", skip_optuna=not args.optuna)
+    return rows, summary
+
+
+def _print_zl(args: Args, names, res, summary: dict) -> None:
+    from zltorch.fit.inference.zl_recovery import identification
+    from zltorch.fit.models.zl.likelihood import FIT_SPACE
 
     print(f"\n{'parameter':>12} {'scale':>6} {'r gradient':>11} {'r optuna':>9}  "
           f"verdict (gradient)")
@@ -211,8 +248,6 @@ def main(argv=None) -> int:
     s = res.seconds
     print(f"seconds: simulate {s['simulate']:.0f}, gradient {s['gradient']:.0f}, "
           f"Optuna {s['optuna']:.0f}")
-    print(f"wrote {out / 'recovery.csv'}, {out / 'recovery.json'}, {out / 'recovery.png'}")
-    return 0
 
 
 def _stage(out: Path):

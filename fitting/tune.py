@@ -226,10 +226,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     # imports after parsing, so that --help is fast
     from zltorch.fit.data.curves import CurveFormatError
-    from zltorch.fit.models.zl.spec import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
-    from zltorch.fit.tuning.study import StorageError, TuneConfig, run_study, write_outputs
-    from zltorch.params import ZLParams
-    from zltorch.studies.search_space import DEFAULT_SPACE, build_space
+    from zltorch.fit.tuning.study import StorageError, run_study, write_outputs
 
     if is_demo(args):
         args.params, args.only = DEMO_PARAMS, True
@@ -237,52 +234,19 @@ def main(argv=None) -> int:
               f"{DEFAULT_REFERENCE.name}, a curve of experiments/params/zl_minimal_paper.json; "
               f"its other fields are held at that set's (--params, --space or --reference to "
               f"change)", flush=True)
-    out = (Path(args.out) if args.out
-           else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}")
-    reference = Path(args.reference) if args.reference else None
-    if args.objective == "fit" and reference is None:
-        reference = DEFAULT_REFERENCES[args.task or "arena"]
     import optuna
     optuna.logging.set_verbosity(optuna.logging.WARNING)   # tune.py prints its own summary
     t0 = time.perf_counter()
     try:
-        from zltorch.fit.tuning.study import load_reference
-        task = args.task
-        if task is None:
-            task = (load_reference(reference, args.reference_agent).meta.get("task", "arena")
-                    if reference is not None else "arena")
-            if task not in TASKS:
-                raise ValueError(f"{reference}: '# task: {task}' is not one of {TASKS}")
-        choice_task = task != "arena"
-        if args.quick and args.trials is None and not choice_task:
-            args.trials = 6
-        space = build_space(Path(args.space) if args.space else None, list(args.params),
-                            args.only, base=(GNG_TASK_SPACE if task == "gng" else
-                                             CHOICE_TASK_SPACE if choice_task else DEFAULT_SPACE))
-        arena = args.arena
-        if arena is None:
-            arena = (load_reference(reference, args.reference_agent).meta.get("arena", "paper")
-                     if args.objective == "fit" and not choice_task else "paper")
-        cfg = TuneConfig(
-            objective=args.objective, task=task, reference=reference,
-            base_params=(FITTING_BASE if choice_task else
-                         reference_base(reference, args) if args.objective == "fit"
-                         else ZLParams()),
-            reference_agent=args.reference_agent,
-            space=space, arena=arena, trials=args.trials, moves=args.moves, reps=args.reps,
-            batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
-            pruner=args.pruner, last=args.last, min_forward=args.min_forward, storage=args.storage,
-            study_name=args.study_name, out=Path(out), heartbeat=args.heartbeat, grace=args.grace,
-            progress=args.progress, enqueue_base=args.enqueue_table3)
-        cfg.validate()
+        cfg = build_config(args)
         try:   # the study's own sqlite file lives in --out while it runs (resumable)
-            stage = cli.staged(out, "tune.py", inputs=[reference, args.space],
+            stage = cli.staged(cfg.out, "tune.py", inputs=[cfg.reference, args.space],
                                carry=() if args.storage else STUDY_FILES)
         except OSError as e:
-            raise ValueError(f"cannot create --out {out}: {e.strerror or e}") from None
+            raise ValueError(f"cannot create --out {cfg.out}: {e.strerror or e}") from None
         with stage as tmp:
             study, cfg, ref, st = run_study(cfg, log=lambda m: print(m, flush=True))
-            rescored = (rescore_best(study, cfg) if cfg.objective == "fit" and not choice_task
+            rescored = (rescore_best(study, cfg) if cfg.objective == "fit" and cfg.task == "arena"
                         else None)
             summary = write_outputs(study, cfg, ref, tmp, rescored)
     except (StorageError, CurveFormatError, ValueError) as e:
@@ -292,7 +256,57 @@ def main(argv=None) -> int:
         print("tune.py: interrupted; completed trials are kept in the storage, rerun the same "
               "command to resume", file=sys.stderr)
         return 130
-    wall = time.perf_counter() - t0
+    print_summary(summary, cfg, st, time.perf_counter() - t0)
+    return 0
+
+
+def build_config(args: Args):
+    """The study's TuneConfig from the arguments: the task (from the reference's '# task:' line
+    unless --task), the search space, the arena, the base parameters; validated."""
+    from zltorch.fit.models.zl.spec import CHOICE_TASK_SPACE, FITTING_BASE, GNG_TASK_SPACE
+    from zltorch.fit.tuning.study import TuneConfig, load_reference
+    from zltorch.params import ZLParams
+    from zltorch.studies.search_space import DEFAULT_SPACE, build_space
+
+    out = (Path(args.out) if args.out
+           else ROOT / "results" / f"tune-{time.strftime('%Y%m%d-%H%M%S')}")
+    reference = Path(args.reference) if args.reference else None
+    if args.objective == "fit" and reference is None:
+        reference = DEFAULT_REFERENCES[args.task or "arena"]
+    task = args.task
+    if task is None:
+        task = (load_reference(reference, args.reference_agent).meta.get("task", "arena")
+                if reference is not None else "arena")
+        if task not in TASKS:
+            raise ValueError(f"{reference}: '# task: {task}' is not one of {TASKS}")
+    choice_task = task != "arena"
+    if args.quick and args.trials is None and not choice_task:
+        args.trials = 6
+    space = build_space(Path(args.space) if args.space else None, list(args.params),
+                        args.only, base=(GNG_TASK_SPACE if task == "gng" else
+                                         CHOICE_TASK_SPACE if choice_task else DEFAULT_SPACE))
+    arena = args.arena
+    if arena is None:
+        arena = (load_reference(reference, args.reference_agent).meta.get("arena", "paper")
+                 if args.objective == "fit" and not choice_task else "paper")
+    cfg = TuneConfig(
+        objective=args.objective, task=task, reference=reference,
+        base_params=(FITTING_BASE if choice_task else
+                     reference_base(reference, args) if args.objective == "fit"
+                     else ZLParams()),
+        reference_agent=args.reference_agent,
+        space=space, arena=arena, trials=args.trials, moves=args.moves, reps=args.reps,
+        batch=args.batch, rounds=args.rounds, seed=args.seed, seed_blocks=args.seed_blocks,
+        pruner=args.pruner, last=args.last, min_forward=args.min_forward, storage=args.storage,
+        study_name=args.study_name, out=Path(out), heartbeat=args.heartbeat, grace=args.grace,
+        progress=args.progress, enqueue_base=args.enqueue_table3)
+    cfg.validate()
+    return cfg
+
+
+def print_summary(summary: dict, cfg, st, wall: float) -> None:
+    """This run's trials, the best value and parameters, their distance to the generating ones
+    (a simulated reference) and the files written."""
     print(f"this run: {st.completed} completed, {st.pruned} pruned, {st.failed} failed in "
           f"{st.wall:.1f} s; study: {summary['n_complete']} complete of {summary['n_trials']}")
     if summary.get("best_value") is not None:
@@ -304,27 +318,31 @@ def main(argv=None) -> int:
                      f"{summary['best_forward_fraction']:.3f}")
         print(f"best value {summary['best_value']:.5g} (trial {summary['best_trial']}){extra}")
         print(f"best params: {vals}")
-        gen = summary.get("generating")
-        if gen:
-            print(f"generating parameters ({Path(gen['file']).name}); best - generating on the "
-                  f"search scale:")
-            for name, d in gen["distance"].items():
-                print(f"  {name:<11} best {d['best']:<10.4g} generating {d['generating']:<10.4g} "
-                      f"difference {d['difference']:+.3f} ({d['scale']}; "
-                      f"{d['fraction_of_range']:+.1%} of the range)")
-        if gen and "nll_generating_rescored" in gen:
-            print(f"NLL: best in study {gen['nll_best_in_study']:.4g}; rescored on one fresh seed, "
-                  f"R={gen['rescore_reps']}: best {gen['nll_best_rescored']:.4g}, generating "
-                  f"{gen['nll_generating_rescored']:.4g}; R={gen['rescore_reps_many']}: best "
-                  f"{gen['nll_best_rescored_many']:.4g}, generating "
-                  f"{gen['nll_generating_rescored_many']:.4g}")
+        _print_generating(summary.get("generating"))
         if summary.get("r2_best_vs_reference") is not None:
             print(f"R² of the best curve against the reference on its {cfg.trials} trials: "
                   f"{summary['r2_best_vs_reference']:.3f} (fit_vs_reference.csv)")
     fit_csv = " fit_vs_reference.csv," if "r2_best_vs_reference" in summary else ""
-    print(f"wrote {Path(out)}/{{best_params.json, fit_vs_reference.png,{fit_csv} "
+    print(f"wrote {cfg.out}/{{best_params.json, fit_vs_reference.png,{fit_csv} "
           f"optuna_history.png, optuna_importance.png, trials.csv}} in {wall:.1f} s")
-    return 0
+
+
+def _print_generating(gen) -> None:
+    """The best values' distance to the generating ones, and both rescored."""
+    if not gen:
+        return
+    print(f"generating parameters ({Path(gen['file']).name}); best - generating on the "
+          f"search scale:")
+    for name, d in gen["distance"].items():
+        print(f"  {name:<11} best {d['best']:<10.4g} generating {d['generating']:<10.4g} "
+              f"difference {d['difference']:+.3f} ({d['scale']}; "
+              f"{d['fraction_of_range']:+.1%} of the range)")
+    if "nll_generating_rescored" in gen:
+        print(f"NLL: best in study {gen['nll_best_in_study']:.4g}; rescored on one fresh seed, "
+              f"R={gen['rescore_reps']}: best {gen['nll_best_rescored']:.4g}, generating "
+              f"{gen['nll_generating_rescored']:.4g}; R={gen['rescore_reps_many']}: best "
+              f"{gen['nll_best_rescored_many']:.4g}, generating "
+              f"{gen['nll_generating_rescored_many']:.4g}")
 
 
 if __name__ == "__main__":
