@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from zltorch import cli  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 
 
 @dataclass
@@ -54,7 +54,7 @@ class Args:
                      "cost, SVI and EM, and the NUTS time projected from Stan's leapfrog steps)")
     svi_steps: int = arg(2000, "zltorch SVI steps (low-rank guide)")
     grad_repeat: int = arg(50, "gradient evaluations timed")
-    seed: int = arg(0, "seed of both samplers")
+    seed: int = size("seed", 0, "both samplers")
     out: str | None = arg(None, "write the JSON report here")
 
 

@@ -31,7 +31,7 @@ from bench_loop import sample  # noqa: E402
 
 from zltorch import cli  # noqa: E402
 from zltorch.arena import RaycastArena  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 from zltorch.search.evaluate import ZL_SPACE, Candidate, evaluate, params_from_values  # noqa: E402,E501
 from zltorch.search.layouts import TrainingRooms  # noqa: E402
 
@@ -39,11 +39,11 @@ from zltorch.search.layouts import TrainingRooms  # noqa: E402
 @dataclass
 class Args:
     sets: int = arg(64, "parameter sets")
-    reps: int = arg(4, "repetitions per set and layout")
+    reps: int = size("reps", 4, "per set and layout")
     layouts: str = arg("paper,sparse:0-4,dense:0-4,corridors:0-4", "training layouts")
-    trials: int = arg(150, "trials per repetition (150: paper scale)")
-    moves: int = arg(400, "moves per trial")
-    seed: int = arg(0, "seed of the sets and the simulation")
+    trials: int = size("trials", 150, "150: paper scale")
+    moves: int = size("moves", 400)
+    seed: int = size("seed", 0, "the sets and the simulation")
     threads: int = arg(1, "torch threads")
     single: bool = arg(True, "also the same agents in paper alone (--no-single: skip)")
 

@@ -57,7 +57,7 @@ from zltorch import (  # noqa: E402
 )
 from zltorch.agents.controllers import make_controller  # noqa: E402
 from zltorch.arena.raycast import RaycastArena  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
 from zltorch.kernels import set_kernel_options  # noqa: E402
 from zltorch.move import _fused_move as run_move_fused  # noqa: E402
@@ -146,8 +146,8 @@ def avoid_wall() -> tuple[float, float]:
 @dataclass
 class Args:
     agents: int = arg(200, "B of section 1")
-    trials: int = arg(150, "trials of the section-1 loop")
-    moves: int = arg(400, "moves per trial")
+    trials: int = size("trials", 150, "of the section-1 loop")
+    moves: int = size("moves", 400)
     round_trials: int = arg(150, "trials of the search round")
     repeat: int = arg(5, "best of REPEAT kernel timings")
     threads: int = arg(1, "torch and kernel threads")

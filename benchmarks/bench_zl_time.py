@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from zltorch import cli  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 from zltorch.fit.data.choices import ChoiceData  # noqa: E402
 from zltorch.fit.data.designs import BanditDesign  # noqa: E402
 from zltorch.fit.inference.em import fit_em  # noqa: E402
@@ -43,7 +43,7 @@ from zltorch.kernels.fit import fit_available  # noqa: E402
 class Args:
     csv: str = arg("/work/shared/data/hddm/rlddm_data.csv",
                    "HDDM's rlddm_data.csv: the trial counts per subject (optional)")
-    seed: int = arg(0, "seed of the simulated data and the fits")
+    seed: int = size("seed", 0, "the simulated data and the fits")
     starts: int = arg(5, "ML starts per subject")
     torch_trials: int = arg(60, "trials of the torch reference pass (it is slow)")
     threads: int = arg(1, "torch and kernel threads")

@@ -27,7 +27,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 
 @dataclass
@@ -38,16 +38,14 @@ class Args:
     q_params: str = arg("", "the tuned Q-4 parameter file to beat ('' = the paper's Q-4)",
                         input="text")
     layout: str = arg("paper", "raycast layout name or JSON path, or grid")
-    reps: int = arg(30, "repetitions per variant")
-    trials: int = arg(150, "trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial (§4.3: 400)")
-    last: int = arg(30, "trials at the end that are scored (Fig. 10: 30)")
-    travel_cells: int = arg(10,
-                            "a collision-free trial travels when it visits >= this many coverage "
-                            "cells")
+    reps: int = size("reps", 30, "per variant")
+    trials: int = size("trials", 150, "§4.3: 150")
+    moves: int = size("moves", 400, "§4.3: 400")
+    last: int = size("last", 30, "Fig. 10: 30")
+    travel_cells: int = size("travel_cells", 10)
     alpha: float = arg(0.05, "per-repetition Mann-Whitney level for 'beats the tuned Q-4'")
-    seed: int = arg(30011,
-                    "seed of run 1 (run 2 uses seed + 1); choose one no search or validation used")
+    seed: int = size("seed", 30011,
+                     "of run 1; run 2 uses seed + 1; choose one no search or validation used")
     out: str = arg("results/ablation", "output folder (written whole at the end)",
                    output="folder")
     threads: int = arg(1, "torch CPU threads")
@@ -56,7 +54,7 @@ class Args:
 def _check(args: Args) -> None:
     if not args.zl_params:
         raise ValueError("--zl-params FILE is required")
-    for name in ("reps", "trials", "moves", "last", "threads"):
+    for name in ("threads",):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer")
     cli.check_last(args)

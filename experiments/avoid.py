@@ -45,7 +45,7 @@ from pathlib import Path
 import torch
 
 from zltorch import cli, paramfile, stats
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 from zltorch.experiment import (
     PAPER_AGENTS,
     PRESETS,
@@ -89,10 +89,10 @@ class Args:
     allow_other_arena: bool = arg(False,
                                   "accept a parameter file tuned in another arena (a transfer "
                                   "test)")
-    reps: int = arg(50, "repetitions, each from a naive agent (§4.3: 50)")
-    trials: int = arg(150, "trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial, unless a collision ends it first (§4.3: 400)")
-    seed: int = arg(0, "one seed fixes every random number of the run")
+    reps: int = size("reps", 50, "§4.3: 50")
+    trials: int = size("trials", 150, "§4.3: 150")
+    moves: int = size("moves", 400, "§4.3: 400")
+    seed: int = size("seed", 0)
     out: str = arg("", "output folder (\"\" = a new folder under results/)", output="folder")
     quick: bool = arg(False, "a small run (3 reps x 12 trials x 40 moves) that writes every file; "
                       "sizes given explicitly win")
@@ -102,11 +102,9 @@ class Args:
     step_length: float = arg(0.0,
                              "raycast arena: forward step in cm (not in the paper; 0 = the "
                              "arena's default)")
-    last: int = arg(30, "trials at the end compared in Fig. 10 and the tests (§4.4: 30)")
+    last: int = size("last", 30, "compared in Fig. 10 and the tests; §4.4: 30")
     bin: int = arg(5, "trials per mark in Fig. 9 (§4.4: 5)")
-    travel_cells: int = arg(10,
-                            "a collision-free trial \"travels\" when it visits >= this many "
-                            "coverage cells")
+    travel_cells: int = size("travel_cells", 10)
     route_reps: int = arg(10, "repetitions per agent whose routes are recorded for Figs. 6-8")
     backend: str = arg("auto",
                        "ZL move backend: auto, torch or fused", choices=("auto", "torch", "fused"))
@@ -118,12 +116,10 @@ class Args:
 def _check(args: Args) -> None:
     """Bad input: ValueError with a one-line message (exit status 2, argparse's convention).
     Then --quick's sizes, the agents' list without blanks and the default --out folder's name."""
-    for name in ("reps", "trials", "moves", "last", "bin", "route_reps", "threads", "n_perm"):
+    for name in ("bin", "route_reps", "threads", "n_perm"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
                              f"got {getattr(args, name)}")
-    if args.travel_cells < 0:
-        raise ValueError(f"--travel-cells must be >= 0, got {args.travel_cells}")
     if not (math.isfinite(args.step_length) and args.step_length >= 0):
         raise ValueError(f"--step-length must be a positive number (or 0 for the arena's "
                          f"default), got {args.step_length}")

@@ -21,7 +21,7 @@ import torch
 
 from zltorch import cli
 from zltorch.arena import GridArena, RaycastArena, free_path
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 NONE = 3   # free-path code "no signal"
 
@@ -32,7 +32,7 @@ class Args:
     moves: int = arg(400, "moves per run (§4.3: 400)")
     p_forward: str = arg("0.3333,0.9,1.0",
                          "comma-separated probabilities of 'forward' with no signal")
-    seed: int = arg(0, "random seed")
+    seed: int = size("seed", 0)
     out: str = arg("results/ceiling", "output folder (written whole at the end)",
                    output="folder")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from zltorch import ZLNetwork, ZLParams, cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 from zltorch.paradigms import (
     CLASSICAL_PARAMS,
     TABLE3,
@@ -38,7 +38,7 @@ class Args:
     agents: int = arg(50, "agents per condition")
     moves: int = arg(1500, "moves of the avoidance toy task")
     trials: int = arg(30, "classical trials per phase")
-    seed: int = arg(0, "one seed fixes every random number of the run")
+    seed: int = size("seed", 0)
 
 
 def _check(args: Args) -> None:

@@ -32,7 +32,7 @@ from pathlib import Path
 import torch
 
 from zltorch import cli, stats
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 from zltorch.experiment import (
     ExperimentResult,
     Records,
@@ -54,17 +54,15 @@ class Args:
                            "DQN input: freepath (Q-4 "
                            "state), raw (Q-32 state) or "
                            "sensors (5 bits)", choices=("freepath", "raw", "sensors"))
-    reps: int = arg(10, "repetitions, each a fresh agent")
+    reps: int = size("reps", 10)
     episodes: int = arg(150, "training trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial unless a collision ends it first (§4.3: 400)")
-    seed: int = arg(0, "repetition r uses seed + r (SB3 seed=, env, torch, numpy)")
+    moves: int = size("moves", 400, "§4.3: 400")
+    seed: int = size("seed", 0, "repetition r uses seed + r: SB3 seed=, env, torch, numpy")
     out: str = arg("", "output folder (\"\" = a new folder under results/)", output="folder")
     overwrite: bool = arg(False, "replace an --out that holds an earlier result of this script "
                           "(a folder with any other file is always refused)")
-    last: int = arg(30, "trials at the end summarised (§4.4: 30)")
-    travel_cells: int = arg(10,
-                            "a collision-free trial travels when it visits >= this many 10 cm "
-                            "cells")
+    last: int = size("last", 30, "summarised; §4.4: 30")
+    travel_cells: int = size("travel_cells", 10)
     bin: int = arg(5, "trials per point of the learning curve (Fig. 9: 5)")
     threads: int = arg(1, "torch CPU threads")
     progress: bool = arg(True, "progress bar over repetitions (--no-progress to hide it)")
@@ -87,12 +85,12 @@ class Args:
 
 def _check(args: Args) -> None:
     """Bad input: ValueError with a one-line message (exit status 2)."""
-    for name in ("reps", "episodes", "moves", "last", "bin", "threads", "buffer_size", "batch_size",
-                 "train_freq", "gradient_steps", "target_update_interval", "eps_trials"):
+    for name in ("episodes", "bin", "threads", "buffer_size", "batch_size", "train_freq",
+                 "gradient_steps", "target_update_interval", "eps_trials"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
                              f"got {getattr(args, name)}")
-    for name in ("learning_starts", "travel_cells"):
+    for name in ("learning_starts",):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     for name in ("eps_start", "eps_final", "gamma"):

@@ -29,7 +29,7 @@ import sys
 from dataclasses import dataclass
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 ALGOS = ("dqn", "ppo")
 
@@ -40,22 +40,23 @@ class Args:
     layouts: str = arg("paper", "training layouts, as fitting/search.py --layouts")
     observation: str = arg("freepath", "env observation: freepath, raw or sensors",
                            choices=("freepath", "raw", "sensors"))
-    reps: int = arg(4, "repetitions per set and layout, each a fresh agent")
+    reps: int = size("reps", 4, "per set and layout")
     episodes: int = arg(150, "training trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial (§4.3: 400)")
-    last: int = arg(30, "the score counts the last LAST trials")
-    travel_cells: int = arg(10, "a collision-free trial travels when it visits >= this many cells")
+    moves: int = size("moves", 400, "§4.3: 400")
+    last: int = size("last", 30)
+    travel_cells: int = size("travel_cells", 10)
     storage: str = arg("", "Optuna storage URL (sqlite:///F.db, postgresql://...)")
     study_name: str = arg("", "study name (default: sb3-<algo>-<layouts>)")
     n_trials: int = arg(1, "sets this invocation evaluates")
-    seed: int = arg(0, "sampler seed; repetition r of set n uses seed*1000003 + n*1000 + r")
+    seed: int = size("seed", 0,
+                     "the sampler's; repetition r of set n uses seed*1000003 + n*1000 + r")
     threads: int = arg(1, "torch CPU threads")
 
 
 def _check(a: Args) -> None:
     if not a.storage:
         raise ValueError("--storage is required (e.g. sqlite:///results/sb3.db)")
-    for name in ("reps", "episodes", "moves", "last", "n_trials", "threads"):
+    for name in ("episodes", "n_trials", "threads"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer")
     if a.last > a.episodes:

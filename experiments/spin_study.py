@@ -23,7 +23,7 @@ import sys
 from dataclasses import asdict, dataclass
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 
 @dataclass
@@ -31,10 +31,10 @@ class Args:
     family: str = arg("sparse", "generated family of the rooms")
     rooms: int = arg(8, "fresh rooms (seeds --first-seed ...)")
     first_seed: int = arg(2000, "first room seed (no search or validation uses 2000+)")
-    reps: int = arg(5, "repetitions per agent and room")
-    trials: int = arg(150, "trials per repetition")
-    moves: int = arg(400, "moves per trial")
-    seed: int = arg(7, "simulation seed")
+    reps: int = size("reps", 5, "per agent and room")
+    trials: int = size("trials", 150)
+    moves: int = size("moves", 400)
+    seed: int = size("seed", 7)
     out: str = arg("results/spin", "output folder (a new one, or an earlier spin_study.py result, "
                    "replaced whole)", output="folder")
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 LAYOUTS = ("paper", "open", "field", "grid")
 
@@ -48,14 +48,12 @@ class Args:
     baselines: str = arg("zl,q4,q32",
                          "the paper's agents run beside the tuned ones (zl, zl_raw, q4, q32; '' "
                          "for none)")
-    reps: int = arg(50, "repetitions per agent (§4.3: 50)")
-    trials: int = arg(150, "trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial (§4.3: 400)")
-    last: int = arg(30, "trials at the end that are scored (Fig. 10: 30)")
-    travel_cells: int = arg(10,
-                            "a collision-free trial travels when it visits >= this many coverage "
-                            "cells")
-    seed: int = arg(20041, "base seed of the validation runs (layout i uses seed + i)")
+    reps: int = size("reps", 50, "per agent; §4.3: 50")
+    trials: int = size("trials", 150, "§4.3: 150")
+    moves: int = size("moves", 400, "§4.3: 400")
+    last: int = size("last", 30, "Fig. 10: 30")
+    travel_cells: int = size("travel_cells", 10)
+    seed: int = size("seed", 20041, "of validation layout 0; layout i uses seed + i")
     external: tuple = arg((),
                           "result folders of agents trained elsewhere "
                           "(experiments/dqn_baseline.py --out): their per_episode.csv joins the "
@@ -73,7 +71,7 @@ class Args:
 
 
 def _check(args: Args) -> None:
-    for name in ("reps", "trials", "moves", "last", "n_perm", "threads"):
+    for name in ("n_perm", "threads"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
                              f"got {getattr(args, name)}")

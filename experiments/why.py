@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 
 @dataclass
@@ -28,10 +28,10 @@ class Args:
     zl_params: tuple = arg((), "ZL parameter files to explain beside Table 3", input="text")
     layout: str = arg("paper", "raycast layout name or JSON path")
     agents: int = arg(20, "naive agents per parameter set")
-    trials: int = arg(150, "trials per agent")
-    moves: int = arg(400, "moves per trial")
+    trials: int = size("trials", 150, "one repetition per agent")
+    moves: int = size("moves", 400)
     window: str = arg("120:150", "trials FIRST:LAST whose moves are counted")
-    seed: int = arg(40009, "seed (choose one no search or validation used)")
+    seed: int = size("seed", 40009, "choose one no search or validation used")
     out: str = arg("results/why", "output folder (written whole at the end)", output="folder")
     threads: int = arg(1, "torch CPU threads")
 

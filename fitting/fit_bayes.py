@@ -32,7 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from zltorch import cli  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 
 PROG = "fit_bayes.py"
 
@@ -57,7 +57,7 @@ class Args:
                              "the firing step) per trial at the EM MAP and the posterior mean")
     em: bool = arg(True, "also fit the group EM for its Laplace evidence (model selection)")
     ppc_sims: int = arg(20, "posterior draws simulated for the predictive learning curves")
-    seed: int = arg(0, "seed of everything")
+    seed: int = size("seed", 0)
     out: str = arg("results/fit_bayes", "output folder (a new one, or an earlier fit_bayes.py "
                    "result, replaced whole)", output="folder")
 

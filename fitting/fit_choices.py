@@ -56,7 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 REPO = Path(__file__).resolve().parents[1]
 PROG = "fit_choices.py"
@@ -96,7 +96,7 @@ class Args:
                          "kernel's per-trial scores, or Adam", choices=("newton", "adam"))
     iters: int = arg(100, "iterations of the ZL fits (Adam: exactly; Newton: at most)")
     lr: float = arg(0.1, "Adam learning rate of the ZL fits (on the unconstrained scale)")
-    seed: int = arg(0, "seed of the random starts, the iBIC samples and the simulations")
+    seed: int = size("seed", 0, "the random starts, the iBIC samples and the simulations")
     holdout: float = arg(0.2, "fraction of each subject's last trials held out (0 < f < 1)")
     params: str | None = arg(None, "comma-separated ZL network parameters fitted besides the "
                              "choice rule's own (temperature / choice_noise; default: "

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 REPO = Path(__file__).resolve().parents[1]
 PROG = "fit_rt.py"
@@ -42,7 +42,7 @@ class Args:
     starts: int = arg(3, "ML starts per subject")
     samples: int = arg(500, "prior samples of the iBIC")
     ppc_reps: int = arg(20, "simulations per subject for the posterior predictive checks")
-    seed: int = arg(0, "seed (starts, iBIC samples, simulations)")
+    seed: int = size("seed", 0, "starts, iBIC samples, simulations")
     threads: int = arg(1, "torch threads")
 
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 PROG = "gng_readings.py"
 
@@ -56,7 +56,7 @@ class Args:
     recover_sets: int = arg(0, "parameter recovery of the first ZL variant (its lapse left out: "
                             "the simulator has none) on the go/no-go design with this many "
                             "simulated subjects (0: none); writes recovery.json")
-    seed: int = arg(0, "seed of the starts, the iBIC samples and the simulations")
+    seed: int = size("seed", 0, "the starts, the iBIC samples and the simulations")
     quick: bool = arg(False, "smoke run: 2 subjects, 1 start, 3 iterations, 2 simulations")
     threads: int = arg(2, "threads")
     progress: bool = arg(True, "progress bars")

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 from zltorch.fit.data.success import BEST_ARM_FROM, TASKS
 from zltorch.fit.tuning.reference_curves import COMMAND, check_targets, split_set
 
@@ -71,12 +71,13 @@ def default_name(arena: str, reps: int, trials: int, moves: int, seed: int, chan
 
 @dataclass
 class Args:
-    reps: int = arg(20, "repetitions = n of the curve")
-    trials: int | None = arg(None, "trials (default: 40; bandit/reversal: 100)",
-                             show_default=False)
-    moves: int = arg(12, "moves per trial (the paper's 400 is far too slow to fit here)")
+    reps: int = size("reps", 20, "= n of the curve")
+    trials: int | None = size("trials", None,
+                              "default: 40; bandit/reversal: 100",
+                              show_default=False)
+    moves: int = size("moves", 12, "the paper's 400 is far too slow to fit here")
     arena: str = arg("paper", "raycast layout name/path or 'grid'")
-    seed: int = arg(0, "simulation seed")
+    seed: int = size("seed", 0)
     set: tuple = arg((), "change a ZLParams field from its Table 3 / default value (repeatable)",
                      action="append", metavar="NAME=VALUE")
     zl_params: str | None = arg(None, "arena: start from this ZL parameter file "
@@ -115,7 +116,7 @@ def parse_args(argv=None) -> Args:
 def check(args: Args) -> None:
     """Sizes >= 1 and --set names the simulation knows: ValueError, one line, otherwise."""
     from zltorch.params import ZLParams
-    for name in ("reps", "trials", "moves", "subjects", "reversal_every"):
+    for name in ("subjects", "reversal_every"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name.replace('_', '-')} {value}: expected >= 1")

@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -65,7 +65,7 @@ class Args:
     optuna_per_round: int = arg(4, "trials asked per study per round")
     optuna: bool = arg(True, "the Optuna fits beside the gradient fits (--no-optuna: gradient "
                        "fits only)")
-    seed: int = arg(0, "seed (true values, simulation, starts, TPE)")
+    seed: int = size("seed", 0, "true values, simulation, starts, TPE")
     model: str = arg("zl_softmax", "the model recovered (zl, zl_softmax, zl_rt, rw, rw2, gng)")
     task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng"))
     reversal_every: int = arg(40, "reversal task: the arms swap every this many trials")

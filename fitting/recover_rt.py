@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 PROG = "recover_rt.py"
 
@@ -34,7 +34,7 @@ class Args:
                                "(default: all)", show_default=False)
     em_iter: int = arg(100, "model recovery: EM iterations")
     parameters: bool = arg(True, "parameter recovery too (--no-parameters: model recovery only)")
-    seed: int = arg(0, "seed of the simulations and fits")
+    seed: int = size("seed", 0, "the simulations and fits")
     threads: int = arg(1, "torch threads")
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 
 @dataclass
@@ -41,16 +41,14 @@ class Args:
     study_name: str = arg("", "study name (default: search-<kind>-<arena>)")
     rounds: int = arg(1, "rounds run by this invocation (0: only export)")
     batch: int = arg(64, "parameter sets per round, simulated in one batch")
-    reps: int = arg(8, "repetitions per set")
+    reps: int = size("reps", 8, "per set")
     seed_blocks: int = arg(2,
                            "blocks of repetitions; the median pruner acts after each but the last")
-    trials: int = arg(150, "trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial (§4.3: 400)")
-    last: int = arg(30, "the score counts the last LAST trials (Fig. 10: 30)")
-    travel_cells: int = arg(10,
-                            "a collision-free trial travels when it visits >= this many coverage "
-                            "cells")
-    seed: int = arg(0, "seed of the sampler and the simulations (give each worker its own)")
+    trials: int = size("trials", 150, "§4.3: 150")
+    moves: int = size("moves", 400, "§4.3: 400")
+    last: int = size("last", 30, "Fig. 10: 30")
+    travel_cells: int = size("travel_cells", 10)
+    seed: int = size("seed", 0, "the sampler's and the simulations'; give each worker its own")
     export_top: int = arg(0, "write the top N sets as parameter files into --out")
     out: str = arg("", "folder for --export-top (default: results/search-<kind>)")
     threads: int = arg(1, "torch CPU threads")
@@ -65,7 +63,7 @@ def _check(args: Args) -> None:
     for name in ("rounds",):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name} {getattr(args, name)}: expected >= 0")
-    for name in ("batch", "reps", "seed_blocks", "trials", "moves", "last"):
+    for name in ("batch", "seed_blocks"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: expected >= 1")
     cli.check_last(args)

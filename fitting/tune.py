@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = ROOT / "fitting" / "references" / "zl_minimal_paper_r100_t50_m60_seed0.csv"
@@ -148,22 +148,25 @@ class Args:
                              show_default=False)
     batch: int | None = arg(None, "K parameter sets per round (default: 8)", aliases=("-K",),
                             show_default=False)
-    reps: int | None = arg(None, "R repetitions per set (default: 4, the default demo 8; "
-                           "--quick: 2)",
-                           aliases=("-R",), show_default=False)
-    trials: int | None = arg(None, "trials per repetition (default: fit: the reference's; "
-                             "performance: 60); with fit, fewer trials fit the first TRIALS "
-                             "trials of the reference", show_default=False)
-    moves: int | None = arg(None, "moves per trial (default: fit: the reference's '# moves:' "
-                            "line; performance: 20)", show_default=False)
+    reps: int | None = size("reps", None,
+                            "R per set; default: 4, the default demo 8; --quick: 2",
+                            aliases=("-R",),
+                            show_default=False)
+    trials: int | None = size("trials", None,
+                              "default: fit: the reference's; performance: 60; with fit, fewer "
+                              "trials fit the first TRIALS trials of the reference",
+                              show_default=False)
+    moves: int | None = size("moves", None,
+                             "default: fit: the reference's '# moves:' line; performance: 20",
+                             show_default=False)
     arena: str | None = arg(None, "raycast layout name or JSON path, or 'grid' (default: the "
                             "reference's '# arena:', or paper)", show_default=False)
-    seed: int = arg(0, "seed of the sampler and the simulations")
+    seed: int = size("seed", 0, "the sampler's and the simulations'")
     seed_blocks: int = arg(2, "split the R repetitions into this many seed blocks, pruning "
                            "after each")
     pruner: str = arg("median", "MedianPruner after each seed block, or none",
                       choices=("median", "none"))
-    last: int = arg(30, "performance: score the last LAST trials")
+    last: int = size("last", 30, "performance: the score's")
     min_forward: float = arg(0.3, "performance: forward-move fraction below which the score is "
                              "scaled down (0: off)")
     storage: str | None = arg(None, "Optuna storage URL (default: sqlite:///OUT/study.db)",
@@ -206,7 +209,7 @@ def _defaults(args: Args) -> None:
     for name, value in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
-    for name in ("batch", "reps", "trials", "moves", "seed_blocks", "last"):
+    for name in ("batch", "seed_blocks"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: expected >= 1")
     if args.objective == "performance" and args.trials is not None:

@@ -69,9 +69,9 @@ def test_same_seed_same_csv(tmp_path):
 @pytest.mark.parametrize("argv, needle", [
     (["--agents", "zl,dqn"], "unknown agent"),
     (["--arena", "maze"], "invalid choice"),
-    (["--reps", "0"], "--reps must be a positive integer"),
-    (["--trials", "-3"], "--trials must be a positive integer"),
-    (["--moves", "0"], "--moves must be a positive integer"),
+    (["--reps", "0"], "--reps 0: expected >= 1"),
+    (["--trials", "-3"], "--trials -3: expected >= 1"),
+    (["--moves", "0"], "--moves 0: expected >= 1"),
     (["--layout", "no-such-layout"], "cannot build"),
 ])
 def test_bad_input_exits_2(argv, needle, tmp_path, capsys):

@@ -91,9 +91,47 @@ def test_every_script_uses_the_convention(script):
     cls = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
     assert cls, "no Args dataclass"
     fields = [s for s in cls[0].body if isinstance(s, ast.AnnAssign)]
-    assert fields and all(isinstance(f.value, ast.Call) and getattr(f.value.func, "id", "") == "arg"
-                          for f in fields)
+    assert fields and all(isinstance(f.value, ast.Call)
+                          and getattr(f.value.func, "id", "") in ("arg", "size") for f in fields)
     assert any(isinstance(n, ast.FunctionDef) and n.name == "parse_args" for n in tree.body)
+
+
+def test_run_sizes_are_declared_once(capsys):
+    """cli.size: the run-size fields' one help and one check (issue 19 item 4); a script's note
+    is added in parentheses."""
+    @dataclass
+    class Sized:
+        reps: int = cli.size("reps", 50, "§4.3: 50")
+        travel_cells: int = cli.size("travel_cells", 10)
+        trials: int | None = cli.size("trials", None, show_default=False)
+        seed: int = cli.size("seed", -3)
+
+    text = cli.parser(Sized, "Title.").format_help()
+    assert f"{cli.SIZES['reps'][0]} (§4.3: 50) (default: 50)" in " ".join(text.split())
+    assert cli.parse(Sized, ["--travel-cells", "0"]).travel_cells == 0     # >= 0 for cells
+    assert cli.parse(Sized, []).seed == -3                                 # any seed
+    for argv, message in ((["--reps", "0"], "--reps 0: expected >= 1"),
+                          (["--trials", "-2"], "--trials -2: expected >= 1"),
+                          (["--travel-cells", "-1"], "--travel-cells -1: expected >= 0")):
+        with pytest.raises(SystemExit) as e:
+            cli.parse(Sized, argv, "Title.", prog="t.py")
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    with pytest.raises(KeyError):
+        cli.size("nonsense", 1)
+
+
+def test_every_run_size_field_is_a_size():
+    """No script declares reps, trials, moves, last, travel_cells or seed with its own arg()
+    where the field is the run's size (the exceptions mean something else there)."""
+    others = {("experiments/ceiling.py", "moves"), ("experiments/conditioning.py", "moves"),
+              ("experiments/conditioning.py", "trials"), ("fitting/recover.py", "trials")}
+    for path in SCRIPTS:
+        tree = ast.parse(path.read_text())
+        for cls in (n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"):
+            for f in (s for s in cls.body if isinstance(s, ast.AnnAssign)):
+                name, rel = f.target.id, str(path.relative_to(ROOT))
+                if name in cli.SIZES and (rel, name) not in others:
+                    assert f.value.func.id == "size", f"{rel}: {name} is not a cli.size field"
 
 
 def test_staged_replaces_its_own_out_whole_or_leaves_nothing(tmp_path):

@@ -41,7 +41,7 @@ def test_missing_sb3_names_the_extra(tmp_path):
 
 
 @pytest.mark.parametrize("bad, message", [
-    (["--reps", "0"], "--reps must be a positive integer"),
+    (["--reps", "0"], "--reps 0: expected >= 1"),
     (["--episodes", "-1"], "--episodes must be a positive integer"),
     (["--layout", "nowhere"], "'nowhere'"),
     (["--observation", "pixels"], "invalid choice: 'pixels'"),

@@ -50,9 +50,9 @@ from zltorch.outputs import (
 
 T = TypeVar("T")
 
-__all__ = ["arg", "parser", "parse", "describe", "staged", "check_out", "check_file_out",
-           "owned_file", "read_manifest", "OutputRefused", "MANIFEST", "given", "quick_sizes",
-           "check_last", "check_paths", "fail", "interrupted"]
+__all__ = ["arg", "size", "SIZES", "parser", "parse", "describe", "staged", "check_out",
+           "check_file_out", "owned_file", "read_manifest", "OutputRefused", "MANIFEST", "given",
+           "check_sizes", "quick_sizes", "check_last", "check_paths", "fail", "interrupted"]
 
 
 def arg(default: Any = dataclasses.MISSING, help: str = "", **meta) -> Any:
@@ -68,6 +68,26 @@ def arg(default: Any = dataclasses.MISSING, help: str = "", **meta) -> Any:
         value = default
         return dataclasses.field(default_factory=lambda: type(value)(value), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+#: The run-size fields, each declared once for every script that takes it: its --help text and
+#: the least value :func:`parse` accepts (None: any).
+SIZES: dict[str, tuple[str, int | None]] = {
+    "reps": ("repetitions, each from a naive agent", 1),
+    "trials": ("trials per repetition", 1),
+    "moves": ("moves per trial, unless a collision ends it first", 1),
+    "last": ("trials at the end that are scored", 1),
+    "travel_cells": ("a collision-free trial travels when it visits >= this many coverage cells",
+                     0),
+    "seed": ("one seed fixes every random number of the run", None),
+}
+
+
+def size(name: str, default: Any, note: str = "", **meta) -> Any:
+    """The run-size field ``name`` of :data:`SIZES` (its help and its least value, checked by
+    :func:`parse`); ``note`` adds the script's own words in parentheses, e.g. "§4.3: 50"."""
+    text, least = SIZES[name]
+    return arg(default, f"{text} ({note})" if note else text, size=least, **meta)
 
 
 def describe(doc: str | None) -> tuple[str, str | None]:
@@ -109,6 +129,7 @@ def parser(cls, description: str | None = None, epilog: str | None = None, *,
         text = meta.pop("help")
         show_default = meta.pop("show_default", True)
         meta.pop("output", None), meta.pop("input", None)    # read by parse, not argparse
+        meta.pop("size", None)
         positional = meta.pop("positional", False)
         flag = f.name if positional else "--" + f.name.replace("_", "-")
         default = (f.default if f.default is not dataclasses.MISSING
@@ -157,12 +178,21 @@ def parse(cls: type[T], argv=None, description: str | None = None, epilog: str |
         threads = getattr(args, "threads", None)     # every script's --threads, one rule
         if isinstance(threads, int) and threads < 1:
             raise ValueError(f"--threads {threads}: expected a number of threads >= 1")
+        check_sizes(args)
         if check is not None:
             check(args)
         check_paths(args, p.prog)
     except ValueError as err:
         p.error(str(err))
     return args
+
+
+def check_sizes(args) -> None:
+    """Every run-size field (:func:`size`) at least its least value: ValueError, one line."""
+    for f in dataclasses.fields(args):
+        least, value = f.metadata.get("size"), getattr(args, f.name)
+        if least is not None and isinstance(value, int) and value < least:
+            raise ValueError(f"--{f.name.replace('_', '-')} {value}: expected >= {least}")
 
 
 def given(args) -> frozenset:
