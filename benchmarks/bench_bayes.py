@@ -49,7 +49,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from zltorch import cli  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 
 RUN_STAN = Path(__file__).resolve().parent / "stan" / "run_stan.py"
 
@@ -70,7 +70,7 @@ class Args:
     svi_steps: int = arg(0, "zltorch SVI steps (low-rank guide; 0: no SVI)")
     em: bool = arg(True, "zltorch's group EM MAP beside")
     grad_repeat: int = arg(200, "gradient evaluations timed")
-    seed: int = arg(0, "seed of both samplers")
+    seed: int = size("seed", 0, "both samplers")
     out: str | None = arg(None, "write the JSON report here")
 
 

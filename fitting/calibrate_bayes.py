@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from zltorch import cli  # noqa: E402
-from zltorch.cli import arg  # noqa: E402
+from zltorch.cli import arg, size  # noqa: E402
 
 PROG = "calibrate_bayes.py"
 
@@ -35,12 +35,12 @@ class Args:
                      choices=("zltorch", "hbayesdm"))
     replications: int = arg(40, "replications of each model")
     subjects: int = arg(5, "subjects of each simulated group")
-    trials: int = arg(60, "trials of each subject")
+    trials: int = size("trials", 60, "here: of each simulated subject")
     warmup: int = arg(200, "NUTS warm-up iterations")
     draws: int = arg(200, "NUTS draws before thinning")
     thin: int = arg(2, "keep every n-th draw")
     bins: int = arg(5, "bins of the uniformity test")
-    seed: int = arg(0, "seed of everything")
+    seed: int = size("seed", 0)
     out: str = arg("results/calibrate_bayes", "output folder (a new one, or an earlier "
                    "calibrate_bayes.py result, replaced whole)", output="folder")
 

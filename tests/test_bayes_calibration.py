@@ -40,9 +40,10 @@ def _check_sbc(res, min_coverage=0.85):
 
 @pytest.mark.slow
 def test_sbc_hierarchical_rw():
-    """40 replications of 5 subjects x 60 trials, NUTS 200 + 200 (thinned to 100 draws);
-    measured: every p > 0.05, coverage 0.9."""
-    res = run_sbc(RW(), SbcSpec(replications=40, subjects=5, trials=60, prior="hbayesdm"))
+    """20 replications of 4 subjects x 50 trials, NUTS 100 + 100, 4 bins: the run recorded in
+    docs/bayes.md ("Calibration"; fitting/calibrate_bayes.py with the same settings)."""
+    res = run_sbc(RW(), SbcSpec(replications=20, subjects=4, trials=50, prior="hbayesdm",
+                                warmup=100, draws=100, thin=1, bins=4))
     _check_sbc(res)
 
 

@@ -40,14 +40,14 @@ subject no weight):
 
 Per subject: the MAP values, standard errors from H_s⁻¹ (on θ, and on the natural scale by the
 delta method), the ML fit beside (``ml``: per-subject BIC; its Hessian flags), and
-:meth:`EMResult.heldout_loglik`.
+:meth:`FitResult.heldout_loglik` (an EMResult is a FitResult).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import torch
@@ -55,7 +55,8 @@ import torch
 from ..data.choices import ChoiceData
 from ..models.delta_rule import ChoiceModel
 from ..models.zl.model import get_any_model as get_model  # every model by name, ZL's too
-from .ml import FitResult, fit_ml, hessian_flags, loglik_fn, natural_se
+from .ml import THETA_BOUND, fit_ml, hessian_flags, loglik_fn, natural_se
+from .result import FitResult
 
 __all__ = ["EMResult", "fit_em", "sampled_log_evidence", "laplace_log_evidence"]
 
@@ -98,56 +99,38 @@ def sampled_log_evidence(model: ChoiceModel, data: ChoiceData, mean: torch.Tenso
     return torch.logsumexp(ll, dim=0) - math.log(n_samples)
 
 
-@dataclass
-class EMResult:
-    """The empirical-Bayes fit (module docstring).
+@dataclass(kw_only=True)
+class EMResult(FitResult):
+    """The empirical-Bayes fit (module docstring): a :class:`FitResult` of the MAP values under
+    the fitted prior (theta, values, loglik, aic, bic at the MAP; hessian (S, k, k) of -log
+    posterior; se from its inverse; flags: subjects whose posterior Hessian is not PD, the ML
+    fit's own flags are in ``ml.flags``; history: summed Laplace evidence per iteration), with the
+    group beside it.
 
     mean (k,), cov (k, k): the prior on θ; group_values: the natural values at the prior mean;
-    theta (S, k), values {name: (S,)}: the MAP; loglik (S,) at the MAP; hessian (S, k, k) of
-    -log posterior; se_theta (S, k), se {name: (S,)}; log_evidence (S,) Laplace;
-    log_evidence_sampled (S,); ibic, ibic_laplace, k_group, n_trials_total; history: summed
-    Laplace evidence per iteration; flags: subjects whose posterior Hessian is not PD (the ML
-    fit's own flags are in ``ml.flags``); ml: the per-subject ML fit (BIC per subject).
+    log_evidence (S,) Laplace; log_evidence_sampled (S,); ibic, ibic_laplace, k_group,
+    n_trials_total; ml: the per-subject ML fit that started it (BIC per subject).
     With covariates (Eq. E1): mean is B's intercept row, prior_mean (S, k) every subject's m_s,
     coef (P, k) and coef_se (P, k) the covariates' rows of B and their standard errors (Eq. E3),
     covariate_names (P,); without, prior_mean is mean for every subject and coef is None."""
 
-    model: str
-    names: tuple
-    subjects: list
     cov_type: str
     mean: torch.Tensor
     cov: torch.Tensor
     group_values: dict
-    theta: torch.Tensor
-    values: dict
-    loglik: torch.Tensor
-    hessian: torch.Tensor
-    se_theta: torch.Tensor
-    se: dict
     log_evidence: torch.Tensor
     log_evidence_sampled: torch.Tensor
     ibic: float
     ibic_laplace: float
     k_group: int
     n_trials_total: int
-    history: list
-    n_iter: int
     converged: bool
-    flags: list
     ml: FitResult
     stopped: str
-    seconds: float
     prior_mean: Optional[torch.Tensor] = None
     covariate_names: tuple = ()
     coef: Optional[torch.Tensor] = None
     coef_se: Optional[torch.Tensor] = None
-    extra: dict = field(default_factory=dict)
-
-    def heldout_loglik(self, data: ChoiceData, test_mask: torch.Tensor) -> torch.Tensor:
-        """(S,) log-likelihood of the ``test_mask`` trials at the MAP values."""
-        with torch.no_grad():
-            return get_model(self.model).loglik(self.values, data, trial_mask=test_mask)
 
     def coefficients(self) -> dict:
         """{covariate: {parameter: {"coef", "se"}}} on θ (Eq. E1's beta; {} without covariates)."""
@@ -203,12 +186,13 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
            covariates: Optional[torch.Tensor] = None, progress: bool = False) -> EMResult:
     """Empirical-Bayes EM with a Gaussian prior on θ (module docstring), in float64.
 
-    n_starts, seed: the ML fit that starts it (``ml`` to reuse one); it also initialises the prior
-    (B by Eq. E2 from the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior
-    samples of the iBIC (0: skip). train_mask (S, T): the fitted trials. covariates: X of Eq. E1
-    in the data's subject order, a :class:`~zltorch.fit.data.covariates.Covariates` (read from a
-    file, standardised, named) or an (S, P) tensor; None: one group mean. Collinear columns
-    are a ValueError.
+    n_starts, seed: the ML fit that starts it (``ml`` to reuse one: any FitResult of the model,
+    e.g. fit_zl's; its θ is clamped to ±THETA_BOUND); it also initialises the prior (B by Eq. E2
+    from the ML θ, Σ = diag(max(var, 1))). cov: "diag" or "full". n_samples: prior samples of
+    the iBIC (0: skip). train_mask (S, T): the fitted trials. covariates: X of Eq. E1 in the
+    data's subject order, a :class:`~zltorch.fit.data.covariates.Covariates` (read from a file,
+    standardised, named) or an (S, P) tensor; None: one group mean. Collinear columns are a
+    ValueError.
 
     Stops when the summed Laplace evidence changes by less than ``tol`` (converged), when it
     falls by more (the Laplace approximation makes EM non-monotone: the best iteration is kept and
@@ -226,7 +210,7 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
                          f"than {D.shape[1]} subjects, the data have {S}")
     if ml is None:
         ml = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train_mask, dtype=dtype)
-    theta = ml.theta.clone()
+    theta = ml.theta.clamp(-THETA_BOUND, THETA_BOUND)
     B = torch.linalg.lstsq(D, theta).solution                     # Eq. E2 on the ML θ
     m = D @ B                                                      # (S, k)
     Sigma = (torch.diag((theta - m).var(0, unbiased=False).clamp(min=1.0)) if S > 1
@@ -291,8 +275,10 @@ def fit_em(model, data: ChoiceData, cov: str = "diag", n_starts: int = 5, seed: 
     if covariates is not None:
         coef, coef_se = B[1:], coefficient_se(D, Sigma, fit.hessian)[1:]
     return EMResult(
-        model=model.name, names=model.names, subjects=list(data.subjects), cov_type=cov,
-        mean=B[0], cov=Sigma,
+        model=model.name, choice_model=model, method="em", names=model.names,
+        subjects=list(data.subjects), n_trials=fit.n_trials, aic=fit.aic, bic=fit.bic,
+        at_bound=fit.at_bound, all_loglik=fit.all_loglik, all_theta=fit.all_theta,
+        train_mask=train_mask, cov_type=cov, mean=B[0], cov=Sigma,
         group_values={n: v for n, v in model.theta_to_values(B[0]).items()},
         theta=fit.theta, values=fit.values, loglik=fit.loglik, hessian=fit.hessian,
         se_theta=Hinv.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt(),
