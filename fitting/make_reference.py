@@ -229,13 +229,14 @@ def _write(out: Path, args: Args, succ, comment: str) -> None:
 def _choice_reference(args: Args) -> int:
     """A choice task's reference (zltorch.fit.tuning.reference_curves): the curve of a choice
     file (--from-choices), or of simulated relaxed-ZL subjects (--task bandit|reversal|gng)."""
+    import zltorch
     from zltorch.fit.tuning import reference_curves
 
     spec = reference_curves.ReferenceSpec(
         task=args.task, references=ROOT / "fitting" / "references", out=args.out,
         from_choices=args.from_choices, best_arm_from=args.best_arm_from, probs=args.probs,
         reversal_every=args.reversal_every, subjects=args.subjects, trials=args.trials,
-        seed=args.seed, set=args.set)
+        seed=args.seed, set=args.set, version=zltorch.__version__)
     try:
         print(reference_curves.curve_of_choices(spec) if args.from_choices is not None
               else reference_curves.simulated_reference(spec))

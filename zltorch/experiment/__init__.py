@@ -12,6 +12,7 @@ package, one concern a module:
 * :mod:`.moves`       :func:`simulate` and its torch loop;
 * :mod:`.compiled`    the compiled loop (:mod:`zltorch.loop`);
 * :mod:`.compaction`  finished agents leaving the batch;
+* :mod:`.batches`     many controllers in one batch, each member a slice (run_groups);
 * :mod:`.records`     :class:`Records` per agent and trial, the coverage cells;
 * :mod:`.routes`      the route poses of Figs. 6-8;
 * :mod:`.report`      the per-trial table, the travel metric, :func:`spin_check`;
@@ -36,6 +37,7 @@ import torch
 from ..agents.controllers import FAMILY, KINDS, make_controller
 from ..agents.qlearning import QParams
 from ..params import ZLParams
+from .batches import BatchSpec, run_groups
 from .config import (
     PAPER_AGENTS,
     PRESETS,
@@ -55,7 +57,8 @@ from .routes import Route, _pick_routes
 __all__ = [
     "COVER_SIDE", "PAPER_AGENTS", "PRESETS", "AgentSpec", "Arena", "Controller", "cover_cell",
     "cover_index",
-    "ExperimentConfig", "ExperimentResult", "Records", "Route", "per_trial_rows", "run_agents",
+    "BatchSpec", "ExperimentConfig", "ExperimentResult", "Records", "Route", "per_trial_rows",
+    "run_agents", "run_groups",
     "run_experiment", "simulate", "spin_check", "travelled", "write_rows_csv",
 ]
 
@@ -112,34 +115,25 @@ def run_experiment(config: ExperimentConfig, progress: bool = True) -> Experimen
     if arena is None:
         from ..arena.raycast import RaycastArena
         arena = RaycastArena()
-    # Group the agents: one controller per family and option/parameter set, each a contiguous slice.
+    # Group the agents: one controller per family and option/parameter set (batches.py slices)
     keyed: dict[tuple, list[AgentSpec]] = {}
     for s in specs:
         key = (FAMILY[s.kind], tuple(sorted((k, repr(v)) for k, v in s.zl_changes.items())),
                tuple(sorted((k, repr(v)) for k, v in s.q_changes.items())))
         keyed.setdefault(key, []).append(s)
-    groups, names_of, rep_of, slices = [], [], [], {}
-    start = 0
-    for key, members in keyed.items():
-        kinds = []
-        for s in members:
-            slices[s.name] = slice(start + len(kinds), start + len(kinds) + reps)
-            kinds += [s.kind] * reps
-            names_of += [s.name] * reps
-            rep_of += list(range(reps))
+    groups = []
+    for members in keyed.values():
+        kinds = [s.kind for s in members for _ in range(reps)]
         zp = config.zl_params.replace(**members[0].zl_changes)
         qp = config.q_params.replace(**members[0].q_changes)
-        ctrl = make_controller(kinds, zp, qp, config.backend)
-        groups.append((ctrl, len(kinds)))
-        start += len(kinds)
-    route_agents = [slices[n].start + r for n in names for r in range(min(config.route_reps, reps))]
-    g = torch.Generator().manual_seed(int(config.seed))
+        groups.append((make_controller(kinds, zp, qp, config.backend), [s.name for s in members]))
+    spec = BatchSpec(reps, trials, moves, config.seed, config.route_reps,
+                     config.route_last, progress)
     t0 = time.perf_counter()
-    rec, route, n_loop = simulate(arena, groups, trials, moves, g, route_agents,
-                                  min(config.route_last, trials), progress)
+    run = run_groups(arena, groups, spec, route_members=names)
     wall = time.perf_counter() - t0
-    records = {n: rec.select(slices[n]) for n in names}
-    routes = _pick_routes(names_of, rep_of, rec, route)
+    records = {n: run.records[n] for n in names}
+    routes = _pick_routes(run.names_of, run.rep_of, run.batch, run.route)
     return ExperimentResult(config=config, names=names, records=records,
                             routes={n: routes.get(n) for n in names}, wall_time=wall,
-                            loop_moves=n_loop)
+                            loop_moves=run.loop_moves)

@@ -6,7 +6,8 @@ The controller search (``fitting/search.py``, issue 9) asks whether *any* ZL par
 This module holds the two pieces the search and its validation share:
 
 * :func:`evaluate`: candidates (a name, an agent kind and a scalar parameter set each) x R
-  repetitions in ONE batched :func:`~zltorch.experiment.simulate` call. ZL candidates that share
+  repetitions in ONE batch, through the experiment's own slicing
+  (:func:`zltorch.experiment.run_groups`). ZL candidates that share
   their reading options run as one controller whose numeric parameters are per-agent tensors (the
   options cannot differ inside one fused-kernel call); every Q candidate runs in one controller.
 * the search spaces :data:`ZL_SPACE` (every Table 3 number, the bound of W, the §4.3
@@ -30,7 +31,7 @@ import torch
 
 from ..agents.controllers import FAMILY, QController, ZLController
 from ..agents.qlearning import Q_RANGES, QParams
-from ..experiment import Records, simulate, travelled
+from ..experiment import BatchSpec, Records, run_groups, travelled
 from ..params import NUMERIC_FIELDS, OPTION_FIELDS, PARAMS, ZLParams
 from ..studies.dimension import Dimension, search_dimension
 
@@ -153,25 +154,19 @@ def evaluate(candidates: Sequence[Candidate], reps: int, trials: int, moves: int
             zl_groups.setdefault(option_key(run_options(c.params)), []).append(c)
         else:
             q_members.append(c)
-    groups, order = [], []
+    groups = []
     for members in zl_groups.values():
         params = _stack_repeated([run_options(c.params) for c in members], reps, NUMERIC_FIELDS)
         is_raw = torch.tensor([c.kind == "zl_raw" for c in members for _ in range(reps)])
-        groups.append((ZLController(params, is_raw, backend=backend), len(members) * reps))
-        order += members
+        groups.append((ZLController(params, is_raw, backend=backend), [c.name for c in members]))
     if q_members:
         params = _stack_repeated([c.params for c in q_members], reps, tuple(Q_RANGES))
         is_raw = torch.tensor([c.kind == "q32" for c in q_members for _ in range(reps)])
-        groups.append((QController(params, is_raw), len(q_members) * reps))
-        order += q_members
-    names_of = [c.name for c in order for _ in range(reps)]
-    rep_of = [r for _ in order for r in range(reps)]
-    route_agents = [i * reps + r for i in range(len(order)) for r in range(min(route_reps, reps))]
-    g = torch.Generator().manual_seed(int(seed))
-    rec, route, n_loop = simulate(arena, groups, trials, moves, g, route_agents,
-                                  min(route_last, trials), progress)
-    out = {c.name: rec.select(slice(i * reps, (i + 1) * reps)) for i, c in enumerate(order)}
-    return {n: out[n] for n in names}, route, n_loop, names_of, rep_of
+        groups.append((QController(params, is_raw), [c.name for c in q_members]))
+    run = run_groups(arena, groups, BatchSpec(reps, trials, moves, seed, route_reps, route_last,
+                                              progress))
+    return ({n: run.records[n] for n in names}, run.route, run.loop_moves, run.names_of,
+            run.rep_of)
 
 
 def travel_per_rep(rec: Records, last: int, min_cells: int) -> torch.Tensor:

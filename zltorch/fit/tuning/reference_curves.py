@@ -31,7 +31,8 @@ COMMAND = "fitting/make_reference.py"     # the '# command:' line of every file 
 @dataclass(frozen=True)
 class ReferenceSpec:
     """make_reference.py's settings of a choice-task reference (its options of the same names);
-    ``references``: the folder of a curve whose --out is not given."""
+    ``references``: the folder of a curve whose --out is not given; ``version``: zltorch's, for
+    the provenance lines."""
 
     task: str
     references: Path
@@ -44,6 +45,7 @@ class ReferenceSpec:
     trials: Optional[int] = None
     seed: int = 0
     set: tuple = ()
+    version: str = ""
 
 
 def split_set(items) -> list[tuple[str, str]]:
@@ -64,11 +66,10 @@ def check_targets(*paths: Path) -> None:
         check_file_out(path, COMMAND)
 
 
-def _stamp() -> str:
+def _stamp(spec: ReferenceSpec) -> str:
     import torch
 
-    import zltorch
-    return (f"date: {time.strftime('%Y-%m-%d')}; zltorch {zltorch.__version__}, "
+    return (f"date: {time.strftime('%Y-%m-%d')}; zltorch {spec.version}, "
             f"torch {torch.__version__}, python {platform.python_version()}")
 
 
@@ -131,7 +132,7 @@ def curve_of_choices(spec: ReferenceSpec) -> str:
         lines.append(f"probs: {','.join(f'{p:g}' for p in probs)}")
     if spec.reversal_every:
         lines.append(f"reversal every: {spec.reversal_every}")
-    lines.append(_stamp())
+    lines.append(_stamp(spec))
     check_targets(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
@@ -174,7 +175,7 @@ def _from_gng_choices(spec: ReferenceSpec, data, data_path: Path, probs) -> str:
              "task: gng", f"trials per cue: {N}"]
     if probs:
         lines.append(f"probs: {probs[0]:g}")
-    lines.append(_stamp())
+    lines.append(_stamp(spec))
     check_targets(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
@@ -271,7 +272,7 @@ def simulated_reference(spec: ReferenceSpec) -> str:
         f"generating: {json_path.name}",
         f"choices: {choices_path.name}",
         f"{_summary(curve)}",
-        f"{_stamp()}; wall time {wall:.1f} s",
+        f"{_stamp(spec)}; wall time {wall:.1f} s",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
@@ -347,7 +348,7 @@ def _write_gng_simulated(spec: ReferenceSpec, data, curve, design, gen: dict, ch
         f"generating: {json_path.name}",
         f"choices: {choices_path.name}",
         _gng_summary(curve, N),
-        f"{_stamp()}; wall time {wall:.1f} s",
+        f"{_stamp(spec)}; wall time {wall:.1f} s",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
