@@ -162,6 +162,15 @@ class TrialEpsilon:
         return self.start + frac * (self.final - self.start)
 
 
+def quiet_logger(model):
+    """``model`` with a logger of no outputs: without one, SB3's learn() configures its default
+    logger, which creates a folder ``$TMPDIR/SB3-<date>`` on every run even at verbose=0 (and
+    writes nothing into it). Nothing is written unless the user asks (this script never does)."""
+    from stable_baselines3.common.logger import Logger
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def make_recorder(n_episodes: int, schedule: TrialEpsilon):
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -193,7 +202,7 @@ def run_repetition(args: Args, seed: int) -> list[dict]:
 
     env = gymnasium.make("zltorch/Avoid-v0", arena=args.arena, layout=args.layout,
                          observation=args.observation, max_moves=args.moves)
-    model = DQN(env=env, seed=seed, device="cpu", verbose=0, **dqn_kwargs(args))
+    model = quiet_logger(DQN(env=env, seed=seed, device="cpu", verbose=0, **dqn_kwargs(args)))
     schedule = TrialEpsilon(args.eps_start, args.eps_final, args.eps_trials)
     model.exploration_schedule = schedule
     recorder = make_recorder(args.episodes, schedule)

@@ -90,7 +90,7 @@ def suggest(algo: str, trial) -> dict:
 def run_repetition(algo: str, kw: dict, layout: str, a: Args, seed: int) -> list[dict]:
     """One fresh agent trained for exactly ``a.episodes`` trials in ``layout``; their records."""
     import gymnasium
-    from dqn_baseline import TrialEpsilon, make_recorder
+    from dqn_baseline import TrialEpsilon, make_recorder, quiet_logger
     from stable_baselines3 import DQN, PPO
 
     import zltorch.envs  # noqa: F401  (registers zltorch/Avoid-v0)
@@ -104,6 +104,7 @@ def run_repetition(algo: str, kw: dict, layout: str, a: Args, seed: int) -> list
     else:
         schedule = TrialEpsilon(0.0, 0.0, 1)        # unused by PPO; the recorder sets .trial
         model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw)
+    quiet_logger(model)
     recorder = make_recorder(a.episodes, schedule)
     model.learn(total_timesteps=a.episodes * a.moves + 1, callback=recorder)
     env.close()

@@ -24,8 +24,10 @@ CSV_COLUMNS = ["agent", "trial", "reps", "p_no_collision", "ci_low", "ci_high",
 TINY = ["--reps", "2", "--episodes", "3", "--moves", "20", "--no-progress"]
 
 
-def run(*args, timeout=120, pre=""):
+def run(*args, timeout=120, pre="", tmpdir=None):
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    if tmpdir is not None:
+        env["TMPDIR"] = str(tmpdir)
     cmd = [sys.executable, str(SCRIPT), *args] if not pre else [
         sys.executable, "-c", f"{pre}\nimport runpy, sys\nsys.argv = {[str(SCRIPT), *args]!r}\n"
                               f"runpy.run_path({str(SCRIPT)!r}, run_name='__main__')"]
@@ -68,13 +70,16 @@ def test_help_says_what_it_writes():
 def test_tiny_run_writes_every_file_and_repeats(tmp_path):
     pytest.importorskip("stable_baselines3",
                         reason="stable-baselines3 not installed: pip install -e '.[rl]'")
-    a, b = tmp_path / "a", tmp_path / "b"
+    a, b, tmp = tmp_path / "a", tmp_path / "b", tmp_path / "tmp"
+    tmp.mkdir()
     for out in (a, b):
-        r = run(*TINY, "--seed", "5", "--out", str(out))
+        r = run(*TINY, "--seed", "5", "--out", str(out), tmpdir=tmp)
         assert r.returncode == 0, r.stderr
+    # SB3's default logger would leave a folder SB3-<date> in $TMPDIR on every run
+    assert [p.name for p in tmp.glob("SB3-*")] == []
     for f in ("per_trial.csv", "per_episode.csv", "summary.json", "learning_curve.png"):
         assert (a / f).is_file() and (a / f).stat().st_size > 0, f
-    assert not any(p.name.endswith(".partial") for p in tmp_path.iterdir())
+    assert not any(p.name.endswith(".partial") for p in tmp_path.iterdir() if p != tmp)
     assert (a / "per_trial.csv").read_text().splitlines()[0].split(",") == CSV_COLUMNS
     rows = (a / "per_episode.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 3  # exactly --episodes trials per repetition

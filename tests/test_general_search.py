@@ -4,6 +4,7 @@ every layout, the score the mean over layouts; validation on fresh rooms of a fa
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -89,11 +90,15 @@ def test_sb3_search_tiny(tmp_path):
     url = f"sqlite:///{tmp_path / 'sb3.db'}"
     base = [sys.executable, str(ROOT / "experiments" / "sb3_search.py"), "--layouts", "paper",
             "--reps", "1", "--episodes", "3", "--moves", "20", "--last", "2", "--storage", url]
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmp))
     for algo in ("ppo", "dqn"):
         r = subprocess.run(base + ["--algo", algo], capture_output=True, text=True, cwd=ROOT,
-                           timeout=600)
+                           timeout=600, env=env)
         assert r.returncode == 0, r.stderr
         assert f"study 'sb3-{algo}-paper': 1 sets" in r.stdout
+    assert [p.name for p in tmp.glob("SB3-*")] == []     # no SB3 logger folder left behind
     r = subprocess.run(base[:2] + ["--algo", "ppo"], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert r.returncode == 2 and "--storage" in r.stderr
