@@ -258,7 +258,7 @@ _CTX_FIELDS = ([(n, ctypes.c_int64) for n in ("Bc", "T", "M", "route_last", "cov
                    "rec_distance", "is_route", "route_gid", "route_trial", "route_pose",
                    "layout", "starts")]
                + [(n, ctypes.c_int64) for n in ("n_active", "n_ends", "n_route", "bad",
-                                                 "ends_total")])
+                                                 "ends_total", "nthreads")])
 
 
 class LoopCtx(ctypes.Structure):

@@ -76,7 +76,7 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
     torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
     and updated in place by C; the records are written into ``rec`` directly. Returns the loop
     count."""
-    from .. import loop
+    from .. import kernels, loop
     lib = loop._typed_post(stream.lib)
     fast = arena._fast
     s0 = arena.reset(1)
@@ -152,7 +152,7 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
                                    outcomes, collided, actions, trial, k, gid, active,
                                    active_prev, end, visited, start_visited, *recs, is_route,
                                    route_gid, route_trial, route_pose, layout, starts)],
-                               n_active, 0, 0, -1, 0)
+                               n_active, 0, 0, -1, 0, kernels.loop_threads(Bc))
             cptr = ctypes.addressof(ctx)
             compact_at = math.floor(compact * Bc)
         if items is not None:

@@ -24,7 +24,8 @@ Environment variables:
 * ``ZLTORCH_CC``         the C compiler (default ``$CC``, else ``cc`` / ``gcc`` / ``clang``);
 * ``ZLTORCH_NO_FUSED=1`` never build or use the kernel (pure-torch path, no warning);
 * ``ZLTORCH_THREADS``    threads for one call (default: 1 below 4096 agents, else
-  ``min(2, torch.get_num_threads())``); results do not depend on it.
+  ``min(2, torch.get_num_threads())``; the experiment loop's moves, :func:`loop_threads`, from
+  256 agents on); results do not depend on it.
 
 Subnormal floats are flushed to zero inside the kernel (x86 MXCSR FTZ+DAZ, set at entry and
 restored at exit); see docs/performance.md, "For docs/model.md".
@@ -45,11 +46,11 @@ import torch
 from ._build import build_and_load, load_once
 
 __all__ = ["fused_available", "kernel_info", "set_kernel_options", "require_param_rows",
-           "int_args", "move", "MAX_CS", "MAX_R"]
+           "int_args", "move", "MAX_CS", "MAX_R", "loop_threads"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h",
-            "zl_fit_body.h", "zl_vec.h", "zl_vec_end.h")
+            "zl_fit_body.h", "zl_vec.h", "zl_vec_end.h", "zl_loop_par.h")
 _ABI_VERSION = 3
 
 #: Rows of the packed parameter table that the caller packs (require_param_rows), checked against
@@ -192,6 +193,13 @@ def _threads_for(B: int, parallel_from: int = 4096) -> int:
     if _ENV_THREADS is not None:
         return _ENV_THREADS
     return 1 if B < parallel_from else max(1, min(2, torch.get_num_threads()))
+
+
+def loop_threads(B: int) -> int:
+    """Threads of the compiled experiment loop's moves for a batch of B agents (zl_loop_par.h):
+    as :func:`_threads_for`, from 256 agents on (one move of the whole batch is a few
+    milliseconds there, far above the cost of its four barriers)."""
+    return _threads_for(B, parallel_from=256)
 
 
 # ------------------------------------------------------------------------------------------------

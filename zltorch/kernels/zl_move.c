@@ -210,6 +210,88 @@ int64_t zl_loop_words_export(int64_t S, int64_t B, int64_t n_r, int64_t gaussian
 
 int zl_loop_group_size(void) { return (int)sizeof(zl_loop_group); }
 
+/* Offsets into a group's move words (zl_loop_words): noise, then pick, u, random_response. */
+static inline int64_t zl_loop_pick_off(const zl_loop_group *lg)
+{
+    const int64_t N = lg->A.S * lg->A.B * lg->A.n_r;
+    return N + (lg->gaussian && N % 16 ? 16 : 0);
+}
+
+/* The move's raw words of one group, from the stream (in the batch's group order). */
+static void zl_loop_draw(zl_mt *rng, zl_loop_group *lg)
+{
+    const zl_args *A = &lg->A;
+    zl_mt_fill_u32(rng, lg->words, zl_loop_words(A->S, A->B, A->n_r, (int)lg->gaussian));
+}
+
+/* Noise values [16 k0, 16 k1) of the move (k: blocks of 16; the last range ends at the partial
+ * block, whose torch redraw (the last 16 values from 16 further words) comes after the last full
+ * block, as in zl_words_randn_f32); torch.randn or torch.rand * 2 - 1 of the words.  Ranges are
+ * independent, so any split gives the numbers of one pass. */
+static void zl_loop_noise(zl_loop_group *lg, int64_t k0, int64_t k1)
+{
+    const zl_args *A = &lg->A;
+    const int64_t N = A->S * A->B * A->n_r, nblk = (N + 15) / 16;
+    const int64_t i0 = 16 * k0, i1 = k1 >= nblk ? N : 16 * k1;
+    const uint32_t *w = lg->words;
+    float *noise = (float *)A->noise;
+    if (!lg->gaussian) {
+        for (int64_t i = i0; i < i1; i++) noise[i] = zl_u32_f32(w[i]) * 2.0f - 1.0f;
+        return;
+    }
+    for (int64_t i = i0; i < i1; i++) noise[i] = zl_u32_f32(w[i]);
+    for (int64_t i = i0; i + 16 <= i1; i += 16) zl_normal_fill_16(noise + i);
+    if (i1 == N && N % 16 != 0) {
+        float *e = noise + N - 16;
+        for (int i = 0; i < 16; i++) e[i] = zl_u32_f32(w[N + i]);
+        zl_normal_fill_16(e);
+    }
+}
+
+/* Agents [b0, b1) of one group (local rows): their picks, random-move flags and random
+ * responses from the words; the CS intensities from the sensor codes and the US each response
+ * would bring (from the outcomes). */
+static void zl_loop_prep(zl_loop_group *lg, int64_t b0, int64_t b1, const uint8_t *sensors,
+                         const uint8_t *outcomes, const int64_t *trial)
+{
+    zl_args *A = &lg->A;
+    const int64_t B = A->B, n_r = A->n_r, n_cs = A->n_cs, S = A->S, r0 = lg->row0;
+    const uint32_t *w = lg->words + zl_loop_pick_off(lg);
+    int64_t *pick = (int64_t *)A->pick;
+    const uint32_t nr = (uint32_t)n_r;
+    for (int64_t t = 0; t < S; t++)
+        for (int64_t b = b0; b < b1; b++) pick[t * B + b] = (int64_t)(w[t * B + b] % nr);
+    w += S * B;
+    uint8_t *rm = (uint8_t *)A->random_move;
+    for (int64_t b = b0; b < b1; b++) {
+        const double u = zl_u32_f64(w[2 * b], w[2 * b + 1]);
+        const double p = trial[r0 + b] < lg->rr_trials ? lg->rrp[b] : 0.0;
+        rm[b] = u < p;
+    }
+    w += 2 * B;
+    int64_t *rr = (int64_t *)A->random_response;
+    for (int64_t b = b0; b < b1; b++) rr[b] = (int64_t)(w[b] % nr);
+    float *cs = (float *)A->cs, *usif = (float *)A->us_if;
+    for (int64_t b = b0; b < b1; b++) {
+        const uint8_t *sb = sensors + (r0 + b) * 5;
+        int64_t code = (int64_t)(sb[0] != 0) + 2 * (int64_t)(sb[1] != 0)
+                       + 4 * (int64_t)(sb[2] != 0) + 8 * (int64_t)(sb[3] != 0)
+                       + 16 * (int64_t)(sb[4] != 0);
+        if (lg->row_off) code += lg->row_off[b];
+        const float *row = lg->table + code * n_cs;
+        for (int64_t k = 0; k < n_cs; k++) cs[b * n_cs + k] = row[k] * lg->scale[b * n_cs + k];
+        const uint8_t *ob = outcomes + (r0 + b) * 3;
+        for (int64_t j = 0; j < 3; j++) usif[b * 3 + j] = lg->us[b] * (float)(ob[j] != 0);
+    }
+}
+
+static int zl_loop_group_ok(const zl_loop_group *lg)
+{
+    const zl_args *A = &lg->A;
+    return A->n_r == 3 && A->B >= 1 && A->S * A->B * A->n_r >= 16 && A->n_cs >= 1
+           && A->n_cs <= ZL_MAX_CS;
+}
+
 int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *sensors,
                 const uint8_t *outcomes, const int64_t *trial, const uint8_t *active,
                 int64_t *actions)
@@ -217,49 +299,15 @@ int zl_loop_act(zl_mt *rng, int64_t n_groups, zl_loop_group *G, const uint8_t *s
     for (int64_t g = 0; g < n_groups; g++) {
         zl_loop_group *lg = &G[g];
         zl_args *A = &lg->A;
-        const int64_t B = A->B, n_r = A->n_r, n_cs = A->n_cs, S = A->S, r0 = lg->row0;
-        if (n_r != 3 || B < 1 || S * B * n_r < 16) return 1;
+        if (!zl_loop_group_ok(lg)) return 1;
         /* draw_move_random: noise, pick, u (float64) < p, random_response; the move's words
          * in bulk, then transformed as torch transforms them */
-        const int64_t N = S * B * n_r;
-        uint32_t *w = lg->words;
-        zl_mt_fill_u32(rng, w, zl_loop_words(S, B, n_r, (int)lg->gaussian));
-        float *noise = (float *)A->noise;
-        if (lg->gaussian) {
-            w += zl_words_randn_f32(w, noise, N);
-        } else {
-            for (int64_t i = 0; i < N; i++) noise[i] = zl_u32_f32(w[i]) * 2.0f - 1.0f;
-            w += N;
-        }
-        int64_t *pick = (int64_t *)A->pick;
-        const uint32_t nr = (uint32_t)n_r;
-        for (int64_t i = 0; i < S * B; i++) pick[i] = (int64_t)(w[i] % nr);
-        w += S * B;
-        uint8_t *rm = (uint8_t *)A->random_move;
-        for (int64_t b = 0; b < B; b++) {
-            const double u = zl_u32_f64(w[2 * b], w[2 * b + 1]);
-            const double p = trial[r0 + b] < lg->rr_trials ? lg->rrp[b] : 0.0;
-            rm[b] = u < p;
-        }
-        w += 2 * B;
-        int64_t *rr = (int64_t *)A->random_response;
-        for (int64_t b = 0; b < B; b++) rr[b] = (int64_t)(w[b] % nr);
-        /* CS intensities and the US each response would bring */
-        float *cs = (float *)A->cs, *usif = (float *)A->us_if;
-        for (int64_t b = 0; b < B; b++) {
-            const uint8_t *sb = sensors + (r0 + b) * 5;
-            int64_t code = (int64_t)(sb[0] != 0) + 2 * (int64_t)(sb[1] != 0)
-                           + 4 * (int64_t)(sb[2] != 0) + 8 * (int64_t)(sb[3] != 0)
-                           + 16 * (int64_t)(sb[4] != 0);
-            if (lg->row_off) code += lg->row_off[b];
-            const float *row = lg->table + code * n_cs;
-            for (int64_t k = 0; k < n_cs; k++) cs[b * n_cs + k] = row[k] * lg->scale[b * n_cs + k];
-            const uint8_t *ob = outcomes + (r0 + b) * 3;
-            for (int64_t j = 0; j < 3; j++) usif[b * 3 + j] = lg->us[b] * (float)(ob[j] != 0);
-        }
-        A->active = active ? active + r0 : NULL;
+        zl_loop_draw(rng, lg);
+        zl_loop_noise(lg, 0, (A->S * A->B * A->n_r + 15) / 16);
+        zl_loop_prep(lg, 0, A->B, sensors, outcomes, trial);
+        A->active = active ? active + lg->row0 : NULL;
         if (zl_dispatch(A, zl_range_f32, zl_group_width_f32()) != 0) return 1;
-        for (int64_t b = 0; b < B; b++) actions[r0 + b] = A->out_response[b];
+        for (int64_t b = 0; b < A->B; b++) actions[lg->row0 + b] = A->out_response[b];
     }
     return 0;
 }
@@ -306,6 +354,7 @@ typedef struct {
     const double *starts;                      /* (n_layouts, 3) their start poses (float32 values) */
     int64_t n_active, n_ends, n_route, bad;    /* outputs of the last move */
     int64_t ends_total;                        /* output of zl_loop_run: ends over its moves */
+    int64_t nthreads;                          /* threads of zl_loop_run (results do not depend on it) */
 } zl_loop_ctx;
 
 int zl_loop_ctx_size(void) { return (int)sizeof(zl_loop_ctx); }
@@ -337,22 +386,30 @@ int zl_loop_outcomes(zl_loop_ctx *C)
     return (int)C->arena_outcomes(C->geom, C->Bc, C->layout, C->x, C->y, C->th, C->outcomes);
 }
 
-int zl_loop_post(zl_loop_ctx *C)
+/* The rest of the move for agents [lo, hi): wasted moves, the arena step (its range), the
+ * counters, coverage cells, trial ends (records) and restarts; the agents' trial ends and
+ * active ones are added to *n_ends and *n_active.  Route poses: zl_loop_routes, after.  Returns
+ * -1, or the row of the first action not in {0, 1, 2} (then nothing of the range is written).
+ * Rows are independent, so any split of [0, Bc) gives the numbers of one pass. */
+static int64_t zl_loop_post_range(zl_loop_ctx *C, int64_t lo, int64_t hi, int64_t *n_ends,
+                                  int64_t *n_active)
 {
-    const int64_t B = C->Bc, T = C->T, M = C->M, side = C->cover_side, C2 = side * side;
+    const int64_t T = C->T, M = C->M, side = C->cover_side, C2 = side * side;
     int any_wasted = 0;
-    for (int64_t b = 0; b < B; b++) {
+    for (int64_t b = lo; b < hi; b++) {
         const int w = C->actions[b] < 0;
         C->wasted[b] = (uint8_t)w;
         any_wasted |= w;
         C->step_actions[b] = w ? 0 : C->actions[b];
     }
-    C->bad = C->arena_step(C->geom, B, C->layout, C->x, C->y, C->th, C->dist, C->nfwd, C->nmov,
-                           C->step_actions, C->pass_outcomes ? C->outcomes : NULL, C->nx, C->ny,
-                           C->nth, C->ndist, C->nnfwd, C->nnmov, C->collided, C->sensors2);
-    if (C->bad >= 0) return 1;
+    const int64_t bad = C->arena_step(
+        C->geom, hi - lo, C->layout ? C->layout + lo : NULL, C->x + lo, C->y + lo, C->th + lo,
+        C->dist + lo, C->nfwd + lo, C->nmov + lo, C->step_actions + lo,
+        C->pass_outcomes ? C->outcomes + 3 * lo : NULL, C->nx + lo, C->ny + lo, C->nth + lo,
+        C->ndist + lo, C->nnfwd + lo, C->nnmov + lo, C->collided + lo, C->sensors2 + 5 * lo);
+    if (bad >= 0) return lo + bad;
     if (any_wasted) {
-        for (int64_t b = 0; b < B; b++) {
+        for (int64_t b = lo; b < hi; b++) {
             if (!C->wasted[b]) continue;
             C->nx[b] = C->x[b], C->ny[b] = C->y[b], C->nth[b] = C->th[b];
             C->ndist[b] = C->dist[b], C->nnfwd[b] = C->nfwd[b], C->nnmov[b] = C->nmov[b];
@@ -360,8 +417,8 @@ int zl_loop_post(zl_loop_ctx *C)
             memcpy(C->sensors2 + 5 * b, C->sensors + 5 * b, 5);
         }
     }
-    int64_t n_ends = 0, n_route = 0, n_active = 0;
-    for (int64_t b = 0; b < B; b++) {
+    int64_t ends = 0, act_n = 0;
+    for (int64_t b = lo; b < hi; b++) {
         const int act = C->active[b] != 0;
         C->active_prev[b] = (uint8_t)act;
         C->k[b] += act;
@@ -380,17 +437,7 @@ int zl_loop_post(zl_loop_ctx *C)
             C->rec_forward[at] = C->nnfwd[b];
             C->rec_distance[at] = (double)C->ndist[b];
             C->rec_cells[at] = cells;
-            n_ends++;
-        }
-        if (C->is_route && C->is_route[b] && act && C->trial[b] >= T - C->route_last) {
-            C->route_gid[n_route] = C->gid[b];
-            C->route_trial[n_route] = C->trial[b];
-            C->route_pose[3 * n_route] = (double)C->nx[b];
-            C->route_pose[3 * n_route + 1] = (double)C->ny[b];
-            C->route_pose[3 * n_route + 2] = (double)C->nth[b];
-            n_route++;
-        }
-        if (end) {
+            ends++;
             C->trial[b] += 1;
             C->k[b] = 0;
             if (C->layout) {
@@ -409,10 +456,40 @@ int zl_loop_post(zl_loop_ctx *C)
             memcpy(C->sensors + 5 * b, C->sensors2 + 5 * b, 5);
         }
         C->active[b] = C->trial[b] < T;
-        n_active += C->active[b];
+        act_n += C->active[b];
     }
+    *n_ends += ends;
+    *n_active += act_n;
+    return -1;
+}
+
+/* The route poses of the move (after every row's zl_loop_post_range), in row order: rows
+ * recorded whose agent was active in one of the last route_last trials (the trial before its
+ * end's increment). */
+static int64_t zl_loop_routes(zl_loop_ctx *C)
+{
+    int64_t n_route = 0;
+    if (!C->is_route) return 0;
+    for (int64_t b = 0; b < C->Bc; b++) {
+        const int64_t tr = C->trial[b] - C->end[b];
+        if (!C->is_route[b] || !C->active_prev[b] || tr < C->T - C->route_last) continue;
+        C->route_gid[n_route] = C->gid[b];
+        C->route_trial[n_route] = tr;
+        C->route_pose[3 * n_route] = (double)C->nx[b];
+        C->route_pose[3 * n_route + 1] = (double)C->ny[b];
+        C->route_pose[3 * n_route + 2] = (double)C->nth[b];
+        n_route++;
+    }
+    return n_route;
+}
+
+int zl_loop_post(zl_loop_ctx *C)
+{
+    int64_t n_ends = 0, n_active = 0;
+    C->bad = zl_loop_post_range(C, 0, C->Bc, &n_ends, &n_active);
+    if (C->bad >= 0) return 1;
     C->n_ends = n_ends;
-    C->n_route = n_route;
+    C->n_route = zl_loop_routes(C);
     C->n_active = n_active;
     return 0;
 }
@@ -448,13 +525,19 @@ static inline int64_t zl_q_obs(const zl_q_group *Q, const uint8_t *sb, int64_t b
     return Q->obs_table[code];
 }
 
-static void zl_q_act(zl_mt *rng, zl_q_group *Q, const uint8_t *sensors, const int64_t *trial,
-                     int64_t *actions)
+/* The move's raw words of one Q group: the tie-break keys, then epsilon's u and action. */
+static void zl_q_draw(zl_mt *rng, zl_q_group *Q)
+{
+    zl_mt_fill_u32(rng, Q->words, 3 * Q->B + (Q->eps_mode ? 2 * Q->B : 0));
+}
+
+/* The actions of agents [b0, b1) of one Q group (local rows) from its drawn words. */
+static void zl_q_act_range(zl_q_group *Q, int64_t b0, int64_t b1, const uint8_t *sensors,
+                           const int64_t *trial, int64_t *actions)
 {
     const int64_t B = Q->B, r0 = Q->row0, S = Q->n_states;
-    uint32_t *w = Q->words;
-    zl_mt_fill_u32(rng, w, 3 * B + (Q->eps_mode ? 2 * B : 0));
-    for (int64_t b = 0; b < B; b++) {
+    const uint32_t *w = Q->words;
+    for (int64_t b = b0; b < b1; b++) {
         const int64_t o = zl_q_obs(Q, sensors + (r0 + b) * 5, b);
         Q->obs[b] = o;
         const float *qs = Q->q + (b * S + o) * 3;
@@ -479,7 +562,7 @@ static void zl_q_act(zl_mt *rng, zl_q_group *Q, const uint8_t *sensors, const in
     }
     if (Q->eps_mode) {
         const uint32_t *wu = w + 3 * B, *wr = w + 4 * B;
-        for (int64_t b = 0; b < B; b++) {
+        for (int64_t b = b0; b < b1; b++) {
             double e = Q->eps[b];
             if (Q->eps_trials) e = (double)trial[r0 + b] < Q->eps_trials[b] ? e : 0.0;
             const float u = zl_u32_f32(wu[b]);
@@ -487,14 +570,22 @@ static void zl_q_act(zl_mt *rng, zl_q_group *Q, const uint8_t *sensors, const in
             if (explore) Q->act[b] = (int64_t)(wr[b] % 3u);
         }
     }
-    for (int64_t b = 0; b < B; b++) actions[r0 + b] = Q->act[b];
+    for (int64_t b = b0; b < b1; b++) actions[r0 + b] = Q->act[b];
 }
 
-static void zl_q_learn(zl_q_group *Q, const uint8_t *sensors2, const uint8_t *collided,
-                       const uint8_t *active)
+static void zl_q_act(zl_mt *rng, zl_q_group *Q, const uint8_t *sensors, const int64_t *trial,
+                     int64_t *actions)
 {
-    const int64_t B = Q->B, r0 = Q->row0, S = Q->n_states;
-    for (int64_t b = 0; b < B; b++) {
+    zl_q_draw(rng, Q);
+    zl_q_act_range(Q, 0, Q->B, sensors, trial, actions);
+}
+
+/* The update of agents [b0, b1) of one Q group (local rows); rows are independent. */
+static void zl_q_learn_range(zl_q_group *Q, int64_t b0, int64_t b1, const uint8_t *sensors2,
+                             const uint8_t *collided, const uint8_t *active)
+{
+    const int64_t r0 = Q->row0, S = Q->n_states;
+    for (int64_t b = b0; b < b1; b++) {
         const int64_t o = Q->obs[b], a = Q->act[b];
         const int m = active[r0 + b] != 0, term = collided[r0 + b] != 0;
         const int64_t o2 = zl_q_obs(Q, sensors2 + (r0 + b) * 5, b);
@@ -519,6 +610,12 @@ static void zl_q_learn(zl_q_group *Q, const uint8_t *sensors2, const uint8_t *co
         *qp = q_sa + eta * (target - q_sa);
         *np = n_new;
     }
+}
+
+static void zl_q_learn(zl_q_group *Q, const uint8_t *sensors2, const uint8_t *collided,
+                       const uint8_t *active)
+{
+    zl_q_learn_range(Q, 0, Q->B, sensors2, collided, active);
 }
 
 /* A whole move: the items in the batch's order (kind 0: a ZL group, 1: a Q group), the rest of
@@ -547,12 +644,13 @@ int zl_loop_move(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_ctx 
 
 /* ZLState.reset_traces(where = end) in place for one group (float32): traces times keep = 0
  * where the trial ended (times 1, i.e. unchanged, elsewhere), no response executing. */
-static void zl_loop_trial_reset(zl_loop_group *lg, const uint8_t *end)
+static void zl_loop_trial_reset_range(zl_loop_group *lg, const uint8_t *end, int64_t b0,
+                                      int64_t b1)
 {
     zl_args *A = &lg->A;
-    const int64_t B = A->B, n_cs = A->n_cs, n_r = A->n_r, r0 = lg->row0;
+    const int64_t n_cs = A->n_cs, n_r = A->n_r, r0 = lg->row0;
     float *tcs = (float *)A->out_t_cs, *tus = (float *)A->out_t_us, *tr = (float *)A->out_t_r;
-    for (int64_t b = 0; b < B; b++) {
+    for (int64_t b = b0; b < b1; b++) {
         if (!end[r0 + b]) continue;
         for (int64_t q = 0; q < n_cs; q++) tcs[b * n_cs + q] *= 0.0f;
         tus[b] *= 0.0f;
@@ -565,8 +663,8 @@ static void zl_loop_trial_reset(zl_loop_group *lg, const uint8_t *end)
 /* Moves until: no agent is active, at most compact_at are (the caller compacts), a move wrote
  * route poses (the caller copies them), or max_moves moves.  Returns the moves made (-1: an
  * error, see C->bad). items as in zl_loop_move. */
-int64_t zl_loop_run(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_ctx *C,
-                    int64_t compact_at, int64_t max_moves)
+static int64_t zl_loop_run_serial(zl_mt *rng, int64_t n_items, const int64_t *items,
+                                  zl_loop_ctx *C, int64_t compact_at, int64_t max_moves)
 {
     int64_t done = 0;
     C->ends_total = 0;
@@ -578,9 +676,20 @@ int64_t zl_loop_run(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_c
             for (int64_t i = 0; i < n_items; i++)
                 if (items[2 * i] == 0) {
                     zl_loop_group *lg = (zl_loop_group *)(intptr_t)items[2 * i + 1];
-                    if (lg->trial_reset) zl_loop_trial_reset(lg, C->end);
+                    if (lg->trial_reset) zl_loop_trial_reset_range(lg, C->end, 0, lg->A.B);
                 }
         if (C->n_route > 0 || C->n_active <= compact_at) break;
     }
     return done;
+}
+
+/* The same moves on C->nthreads threads (zl_loop_par.h); the numbers do not depend on it. */
+#include "zl_loop_par.h"
+
+int64_t zl_loop_run(zl_mt *rng, int64_t n_items, const int64_t *items, zl_loop_ctx *C,
+                    int64_t compact_at, int64_t max_moves)
+{
+    if (C->nthreads > 1 && C->Bc > 1)
+        return zl_loop_run_par(rng, n_items, items, C, compact_at, max_moves);
+    return zl_loop_run_serial(rng, n_items, items, C, compact_at, max_moves);
 }
