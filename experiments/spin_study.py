@@ -12,6 +12,12 @@ collision-free, travelling (>= 10 cells), and spinning (collision-free, < 10 cel
 
     python experiments/spin_study.py --family sparse --rooms 8 --reps 5 --out results/spin
 
+Each agent runs twice in the same batch: as the paper has it, and with extension E1 of
+docs/model.md (NOT the paper), a cost of moves that make no forward progress: ZL gets an aversive
+US of --turn-us (the collision's is 6) on every turn that does not collide, Q-4 a reward of
+-(--turn-punishment) (the collision's is -1). The paper's metric (no collision) and the travelling
+one are printed side by side; --turn-us 0 --turn-punishment 0 runs the paper's agents only.
+
 Writes spin.json and spin.csv into --out; prints the table and the split by start type.
 """
 
@@ -35,6 +41,9 @@ class Args:
     trials: int = arg(150, "trials per repetition")
     moves: int = arg(400, "moves per trial")
     seed: int = arg(7, "simulation seed")
+    turn_us: float = arg(1.0, "extension E1: ZL's aversive US of a safe turn (0: not run)")
+    turn_punishment: float = arg(0.1, "extension E1: Q-4's punishment of a safe turn (0: not "
+                                 "run)")
     out: str = arg("results/spin", "output folder (a new one, or an earlier spin_study.py result, "
                    "replaced whole)", output="folder")
 
@@ -92,7 +101,14 @@ def main(argv=None) -> int:
         rooms = TrainingRooms(",".join(names))
     except ValueError as e:
         return cli.fail("spin_study.py", e)
+    if a.turn_us < 0 or a.turn_punishment < 0:
+        return cli.fail("spin_study.py", f"--turn-us {a.turn_us:g} / --turn-punishment "
+                        f"{a.turn_punishment:g}: expected numbers >= 0")
     cands = [Candidate("zl", "zl", ZLParams()), Candidate("q4", "q4", QParams())]
+    if a.turn_us > 0:
+        cands.append(Candidate("zl+E1", "zl", ZLParams(turn_us=a.turn_us)))
+    if a.turn_punishment > 0:
+        cands.append(Candidate("q4+E1", "q4", QParams(turn_punishment=a.turn_punishment)))
     try:
         with cli.staged(a.out, "spin_study.py") as out:
             recs, *_ = evaluate(cands, rooms.n * a.reps, a.trials, a.moves, rooms.arena(a.reps),
@@ -108,7 +124,7 @@ def main(argv=None) -> int:
         return cli.interrupted("spin_study.py", f"nothing written to {a.out}")
     for r in rows:
         safe = f"{int(r['spin_left_safe'])}/{int(r['spin_right_safe'])}"
-        print(f"{r['layout']:>14} spin-safe L/R {safe} {r['agent']:>3}: no collision "
+        print(f"{r['layout']:>14} spin-safe L/R {safe} {r['agent']:>5}: no collision "
               f"{r['no_collision']:.3f} travel {r['travel']:.3f} "
               f"spinning {r['spinning']:.3f} forward {r['forward_fraction']:.2f}")
     for c in cands:

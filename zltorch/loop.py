@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from . import kernels
+from .agents.qlearning import turns_punished as ql_turns_punished
 from .move import kernel_int_args, packed_params, use_fused
 
 __all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "GroupRun", "act_groups",
@@ -151,7 +152,8 @@ def loop_available() -> bool:
 
 
 # ------------------------------------------------------------------------------------------------
-_GROUP_LEN = 39 + 10  # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 6 pointers, trial_reset
+_GROUP_LEN = 39 + 11  # zl_args (39 x 8 bytes) + row0, gaussian, rr_trials, 6 pointers, trial_reset,
+#                     turn_us
 _GroupArray = ctypes.c_int64 * _GROUP_LEN
 
 
@@ -186,6 +188,7 @@ class ZLLoopGroup:
         self.scale = ctrl._scale.to(f32).contiguous()
         self.us = ctrl._us.to(f32).contiguous()
         self.rrp = ctrl._rrp.contiguous()
+        self.turn_us = None if ctrl._turn_us is None else ctrl._turn_us.to(f32).contiguous()
         st = state
         cs, usif, noise, pick, rm, rr = self.scratch
         ins = (self.params_table, st.t_cs, st.t_us, st.t_r, st.vx, st.w, st.r_active, st.r_left,
@@ -198,7 +201,8 @@ class ZLLoopGroup:
                                 int(p.random_response_trials), self.table.data_ptr(),
                                 0 if self.row_off is None else self.row_off.data_ptr(),
                                 self.scale.data_ptr(), self.us.data_ptr(), self.rrp.data_ptr(),
-                                self.words.data_ptr(), int(p.trace_reset == "trial"))
+                                self.words.data_ptr(), int(p.trace_reset == "trial"),
+                                0 if self.turn_us is None else self.turn_us.data_ptr())
 
     @staticmethod
     def supports(ctrl, state) -> bool:
@@ -301,7 +305,7 @@ def fn_address(fn) -> int:
 
 # ------------------------------------------------------------------------------------------------
 # Q-learning groups (zl_q_group in zl_move.c)
-_Q_LEN = 17
+_Q_LEN = 18
 
 
 def _q_number_ok(v, B: int) -> bool:
@@ -336,6 +340,8 @@ class QLoopGroup:
         self.neg_pun = (-(pun.to(f32))).contiguous() if isinstance(pun, torch.Tensor) else \
             torch.full((B,), float(-pun), dtype=f32)
         self.obs_table = ctrl._obs_table.contiguous()
+        tp = p.turn_punishment        # extension E1, or None (the paper)
+        self.turn_pun = full(tp, f32) if ql_turns_punished(p) else None
         self.row_off = None if ctrl._row_off is None else ctrl._row_off.contiguous()
         self.obs, self.act = torch.empty(B, dtype=torch.long), torch.empty(B, dtype=torch.long)
         self.words = torch.empty(5 * B, dtype=torch.int32)
@@ -344,7 +350,7 @@ class QLoopGroup:
             self.row0, B, state.n_states, eps_mode, int(isinstance(p.lr_numerator, torch.Tensor)),
             *[ptr(t) for t in (state.q, state.n, self.obs_table, self.row_off, self.eps,
                                self.eps_trials, self.lr, self.gamma, self.neg_pun, self.obs,
-                               self.act, self.words)])
+                               self.act, self.words, self.turn_pun)])
         self.ptr = ctypes.addressof(self.args)
 
     @staticmethod
@@ -358,7 +364,8 @@ class QLoopGroup:
         if isinstance(p.lr_power, torch.Tensor) or p.lr_power != 1.0:
             return False
         if not all(_q_number_ok(getattr(p, n), B) for n in
-                   ("lr_numerator", "gamma", "punishment", "epsilon", "epsilon_trials")):
+                   ("lr_numerator", "gamma", "punishment", "epsilon", "epsilon_trials",
+                    "turn_punishment")):
             return False
         return (state.q.dtype == torch.float32 and state.n.dtype == torch.long
                 and state.q.dim() == 3 and state.q.shape[2] == 3 and state.q.shape[0] == B)

@@ -48,6 +48,7 @@ RAW_KINDS = ("zl_raw", "q32")
 
 _FP = torch.tensor(FREE_PATH_TABLE, dtype=torch.long)          # (32,) raw code -> free-path code
 _BITS = torch.tensor([1, 2, 4, 8, 16], dtype=torch.long)
+_TURNS = torch.tensor([False, True, True])      # the responses that turn (left, right)
 
 
 def sensor_codes(sensors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -128,6 +129,10 @@ class ZLController:
         self._table = torch.cat([self._fp, self._raw])                    # (64, n_cs)
         self._row_off = (self.is_raw.long() * 32) if bool(self.is_raw.any()) else None
         self._us_col = self._us[:, None]                                  # (B, 1)
+        # Extension E1 (docs/model.md): the aversive US of a turn that does not collide, or
+        # None where no agent has one (the paper: us_if exactly as before).
+        turn = tp.turn_us
+        self._turn_us = turn.contiguous() if bool((turn != 0).any()) else None   # (B,)
         self._no_rrp = torch.zeros_like(self._rrp)
         self._params_grad = self.params.needs_grad()
 
@@ -168,6 +173,9 @@ class ZLController:
         if outcomes is None:
             outcomes = arena.outcomes(arena_state)                                  # (B, 3) bool
         us_if = self._us_col * outcomes.to(self.dtype)                              # (B, 3)
+        if self._turn_us is not None:      # extension E1: a safe turn brings turn_us
+            safe_turn = ~outcomes & _TURNS
+            us_if = torch.where(safe_turn, self._turn_us[:, None], us_if)
         # run_move(..., random_prob=p, generator=generator) without its per-move input checks:
         # cs, us_if and the draws are made here with the right shapes.
         rand = draw_move_random(self.params, cstate.batch_size, cstate.n_responses, p, generator,
@@ -257,7 +265,8 @@ class QController:
         obs, actions = pending
         # a collision ends the trial (terminal); a trial cut at M moves bootstraps as usual.
         return ql.update_unchecked(self.params, cstate, obs, actions, ql.collision_reward(
-            self.params, collided, self.dtype), self.obs(sensors2), collided, active, self._rows)
+            self.params, collided, self.dtype, actions), self.obs(sensors2), collided, active,
+            self._rows)
 
     def new_trial(self, cstate, where):
         return cstate

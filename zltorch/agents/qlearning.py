@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Union
+from typing import Optional, Union
 
 import torch
 
@@ -40,6 +40,7 @@ __all__ = [
     "act",
     "act_unchecked",
     "collision_reward",
+    "turns_punished",
     "update",
     "update_unchecked",
     "reset",
@@ -61,6 +62,7 @@ Q_RANGES: dict[str, tuple[float, float, bool]] = {
     "epsilon": (0.0, 1.0, False),
     "epsilon_trials": (0.0, math.inf, False),
     "q_init": (-math.inf, math.inf, False),
+    "turn_punishment": (0.0, math.inf, False),
 }
 
 
@@ -93,6 +95,8 @@ class QParams:
     epsilon: Number = 0.0       # probability of a uniformly random action, §4.3: greedy was best
     epsilon_trials: Number = math.inf  # epsilon applies in trials < this (inf: every trial)
     q_init: Number = 0.0        # initial value of every Q(i, a) (0: the paper's naive agent)
+    turn_punishment: Number = 0.0  # extension E1 (docs/model.md, not the paper): r = -this after
+                                # a turn that does not collide, against spinning (0: the paper)
 
     def __post_init__(self) -> None:
         sizes = set()
@@ -293,9 +297,23 @@ def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
 
 
 def collision_reward(params: QParams, collided: torch.Tensor,
-                     dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """Table 4: r = -punishment after a collision, 0 otherwise. collided (B,) bool -> (B,) float."""
-    return -params.per_agent("punishment", collided.shape[0], dtype) * collided.to(dtype)
+                     dtype: torch.dtype = torch.float32,
+                     actions: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Table 4: r = -punishment after a collision, 0 otherwise. collided (B,) bool -> (B,) float.
+
+    With ``actions`` (B,) and a turn_punishment (extension E1, docs/model.md): plus
+    -turn_punishment after a turn (action 1 or 2) that did not collide."""
+    r = -params.per_agent("punishment", collided.shape[0], dtype) * collided.to(dtype)
+    if actions is not None and turns_punished(params):
+        turned = (actions > 0) & ~collided
+        r = r + (-params.per_agent("turn_punishment", collided.shape[0], dtype)) * turned.to(dtype)
+    return r
+
+
+def turns_punished(params: QParams) -> bool:
+    """Whether extension E1 is on for some agent (else the reward is the paper's, bit for bit)."""
+    v = params.turn_punishment
+    return bool((v != 0).any()) if isinstance(v, torch.Tensor) else v != 0
 
 
 def update(

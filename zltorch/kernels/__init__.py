@@ -22,6 +22,8 @@ Environment variables:
 
 * ``ZLTORCH_CACHE``      directory of the compiled library (default ``~/.cache/zltorch``);
 * ``ZLTORCH_CC``         the C compiler (default ``$CC``, else ``cc`` / ``gcc`` / ``clang``);
+* ``ZLTORCH_MARCH``      the ``-march`` of the build (default ``native``; e.g. ``x86-64-v3`` for
+  the AVX2 path, ``x86-64`` for the generic one);
 * ``ZLTORCH_NO_FUSED=1`` never build or use the kernel (pure-torch path, no warning);
 * ``ZLTORCH_THREADS``    threads for one call (default: 1 below 4096 agents, else
   ``min(2, torch.get_num_threads())``; the experiment loop's moves, :func:`loop_threads`, from
@@ -43,7 +45,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from ._build import build_and_load, load_once
+from ._build import build_and_load, load_once, march_flags
 
 __all__ = ["fused_available", "kernel_info", "set_kernel_options", "require_param_rows",
            "int_args", "move", "MAX_CS", "MAX_R", "loop_threads"]
@@ -70,7 +72,7 @@ def require_param_rows(names: Sequence[str]) -> None:
 #: -march=native is in the cache key (with the compiler's version and the CPU flags).
 _BASE_FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-pthread", "-ffp-contract=off",
                "-fno-math-errno", "-fno-strict-aliasing"]
-_NATIVE_FLAGS = ["-march=native"]
+_NATIVE_FLAGS = march_flags()
 
 MAX_CS, MAX_R = 16, 8   # ZL_MAX_CS, ZL_MAX_R in zl_move.c
 

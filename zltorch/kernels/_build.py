@@ -27,6 +27,14 @@ HERE = Path(__file__).resolve().parent
 COMPILE_TIMEOUT_S = 900
 
 
+def march_flags() -> list[str]:
+    """``-march=`` of the kernels' first build attempt: ``$ZLTORCH_MARCH`` (e.g. ``x86-64-v3``,
+    AVX2 without AVX-512, or ``x86-64``, the generic SSE2 code), default ``native``.  The flags
+    are in the cache key, so each target has its own library; the tests build the other paths
+    with it (tests/test_kernel_isa.py)."""
+    return [f"-march={os.environ.get('ZLTORCH_MARCH') or 'native'}"]
+
+
 def cache_dir() -> Path:
     env = os.environ.get("ZLTORCH_CACHE")
     if env:

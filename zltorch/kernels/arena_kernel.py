@@ -24,7 +24,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ._build import build_and_load, load_once
+from ._build import build_and_load, load_once, march_flags
 
 __all__ = ["arena_kernel_available", "arena_kernel_info", "ArenaKernel"]
 
@@ -35,7 +35,7 @@ _ABI_VERSION = 2
 #: element-wise ops (the equivalence tests in tests/test_arena_fast.py rely on it).
 _BASE_FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno",
                "-fno-strict-aliasing"]
-_NATIVE_FLAGS = ["-march=native"]
+_NATIVE_FLAGS = march_flags()
 #: Segments farther than the shape (cone reach, swept rectangle, turning disc) + this margin (cm)
 #: from it are culled before the exact tests: far beyond float rounding, so no result changes.
 CULL_MARGIN = 0.1

@@ -194,6 +194,8 @@ typedef struct {
     uint32_t *words;           /* scratch: the move's raw MT19937 words (zl_loop_words) */
     int64_t trial_reset;       /* trace_reset == "trial": zl_loop_run clears the traces of the
                                 * agents whose trial ended (ZLState.reset_traces(where)) */
+    const float *turn_us;      /* (B,) extension E1: the US of a turn that does not collide, or
+                                * NULL (the paper) */
 } zl_loop_group;
 
 /* raw words one group's move draws: noise (+16 if the randn size is not a multiple of 16, or
@@ -282,6 +284,9 @@ static void zl_loop_prep(zl_loop_group *lg, int64_t b0, int64_t b1, const uint8_
         for (int64_t k = 0; k < n_cs; k++) cs[b * n_cs + k] = row[k] * lg->scale[b * n_cs + k];
         const uint8_t *ob = outcomes + (r0 + b) * 3;
         for (int64_t j = 0; j < 3; j++) usif[b * 3 + j] = lg->us[b] * (float)(ob[j] != 0);
+        if (lg->turn_us)   /* ZLController.act: where(safe turn, turn_us, us_if) */
+            for (int64_t j = 1; j < 3; j++)
+                if (!ob[j]) usif[b * 3 + j] = lg->turn_us[b];
     }
 }
 
@@ -513,6 +518,8 @@ typedef struct {
     const float *lr, *gamma, *neg_punishment;   /* (B,) float32 */
     int64_t *obs, *act;          /* (B,) scratch: this move's observation and action */
     uint32_t *words;             /* (4 B,) scratch */
+    const float *turn_pun;       /* (B,) extension E1: r = -this after a turn that does not
+                                  * collide, or NULL (the paper) */
 } zl_q_group;
 
 int zl_q_group_size(void) { return (int)sizeof(zl_q_group); }
@@ -605,7 +612,9 @@ static void zl_q_learn_range(zl_q_group *Q, int64_t b0, int64_t b1, const uint8_
         }
         if (nan) q_next = NAN;
         const float not_term = term ? 0.0f : 1.0f;
-        const float reward = Q->neg_punishment[b] * (term ? 1.0f : 0.0f);
+        float reward = Q->neg_punishment[b] * (term ? 1.0f : 0.0f);
+        if (Q->turn_pun)   /* qlearning.collision_reward with actions */
+            reward = reward + (-Q->turn_pun[b]) * ((a > 0 && !term) ? 1.0f : 0.0f);
         const float target = reward + Q->gamma[b] * not_term * q_next;
         *qp = q_sa + eta * (target - q_sa);
         *np = n_new;

@@ -177,6 +177,11 @@ PARAMS: tuple[Param, ...] = (
     _P("no_response", "random", "", "reading R18",
        "no response by the end of the CS window: \"random\" or \"wasted\"", kind="choice",
        choices=("random", "wasted"), search=Search(22, choices=("random", "wasted"))),
+    # --- extensions of the paper (docs/model.md, "Extensions"); their defaults are the paper ---
+    _P("turn_us", 0.0, "", "extension E1 (issue 22)",
+       "aversive US a turn brings when it does not collide (in the units of us_intensity; "
+       "0: none, the paper): a cost of moves that make no forward progress, against spinning",
+       range=(0.0, _INF, _CLOSED, _OPEN)),
 )
 del _P
 
