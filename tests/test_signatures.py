@@ -24,8 +24,6 @@ OVER_THE_LIMIT = {
     ("arena/geometry.py", "sensor_energy"): 11,
     ("arena/raycast.py", "__init__"): 15,
     ("experiment/__init__.py", "run_agents"): 11,
-    ("experiment/compiled.py", "_loop_moves_compiled"): 22,
-    ("experiment/moves.py", "_loop_moves"): 25,
     ("experiment/moves.py", "simulate"): 11,
     ("fit/inference/em.py", "fit_em"): 13,
     ("fit/inference/ml.py", "fit_ml"): 12,

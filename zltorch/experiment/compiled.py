@@ -13,6 +13,7 @@ import math
 import torch
 
 from .compaction import compact_groups, group_slices
+from .loop_state import LoopSpec, LoopState
 from .records import COVER_SIDE
 
 
@@ -66,9 +67,7 @@ def _loop_compiled_arena(arena, astate) -> bool:
     return loop.arena_supported(arena, astate)
 
 
-def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, trial, k, rec,
-                         cell, visited, start_visited, routes, bar, active, astate,
-                         start_sensors, sensors, stream, generator):
+def _loop_moves_compiled(spec: LoopSpec, state: LoopState) -> int:
     """:func:`.moves._loop_moves` with the whole move in C (``zl_loop_run`` / ``zl_loop_post`` in
     zl_move.c) for the raycast arena's C kernel. When every group runs in C (ZL groups, and Q
     groups whose arithmetic C reproduces), one C call makes the moves up to the next compaction
@@ -77,6 +76,12 @@ def _loop_moves_compiled(*, arena, T, M, compact, ctrls, sizes, cstates, gid, tr
     and updated in place by C; the records are written into ``rec`` directly. Returns the loop
     count."""
     from .. import kernels, loop
+    arena, T, M, generator, compact = spec.arena, spec.T, spec.M, spec.generator, spec.compact
+    cell, routes, bar, stream = spec.cell, spec.routes, spec.bar, spec.stream
+    ctrls, sizes, cstates, rec = state.ctrls, state.sizes, state.cstates, state.rec
+    gid, trial, k, active = state.gid, state.trial, state.k, state.active
+    astate, sensors, start_sensors = state.astate, state.sensors, state.start_sensors
+    visited, start_visited = state.visited, state.start_visited
     lib = loop._typed_post(stream.lib)
     fast = arena._fast
     s0 = arena.reset(1)

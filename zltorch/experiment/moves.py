@@ -28,6 +28,7 @@ from .compiled import (
     _reset_traces_,
     zl_plan,
 )
+from .loop_state import LoopSpec, LoopState
 from .protocols import Arena, Controller, check_collaborators
 from .records import COVER_SIDE, Records, cover_cell, cover_index
 from .routes import RouteRecorder
@@ -75,9 +76,6 @@ def simulate(arena: Arena, groups: list[tuple[Controller, int]], trials: int, mo
     trial = torch.zeros(B, dtype=torch.long)
     k = torch.zeros(B, dtype=torch.long)                                    # moves in this trial
     rec = Records.zeros(B, T)
-    # Ended trials, written into `rec` once after the loop (Records.write_ended).
-    ended: list[torch.Tensor] = []
-    ended_cells: list[torch.Tensor] = []
     cell = cover_cell(arena)
     start_cell = cover_index(astate, cell)                                 # (B,)
     visited = torch.zeros(B, COVER_SIDE * COVER_SIDE, dtype=torch.bool)
@@ -89,32 +87,35 @@ def simulate(arena: Arena, groups: list[tuple[Controller, int]], trials: int, mo
         from tqdm.auto import tqdm
         bar = tqdm(total=B * T, desc=desc, unit="trial", smoothing=0.05)
     active = torch.ones(B, dtype=torch.bool)
-    run = dict(arena=arena, T=T, M=M, compact=compact, ctrls=ctrls, sizes=sizes,
-               cstates=cstates, gid=gid, trial=trial, k=k, rec=rec, cell=cell, visited=visited,
-               start_visited=start_visited, routes=routes, bar=bar, active=active,
-               astate=astate, start_sensors=start_sensors, sensors=sensors, generator=generator)
     stream = _compiled_stream(arena, ctrls, cstates, start_sensors, generator, compiled)
+    spec = LoopSpec(arena, T, M, compact, generator, routes, bar, cell, stream)
+    state = LoopState(ctrls, sizes, cstates, gid, trial, k, rec, astate, sensors, start_sensors,
+                      visited, start_visited, active, start_cell)
     try:
         if stream is not None and _loop_compiled_arena(arena, astate):
-            n_loop = _loop_moves_compiled(**run, stream=stream)
+            n_loop = _loop_moves_compiled(spec, state)
         else:
-            n_loop = _loop_moves(**run, stream=stream, ended=ended, ended_cells=ended_cells,
-                                 start_cell=start_cell)
+            n_loop = _loop_moves(spec, state)
     finally:
         if stream is not None:
             stream.sync()
     if bar is not None:
         bar.close()
-    rec.write_ended(ended, ended_cells)
+    rec.write_ended(state.ended, state.ended_cells)
     return rec, (routes.buf, arena.reset(1)), n_loop
 
 
-def _loop_moves(*, arena, T, M, generator, compact, ctrls, sizes, cstates, gid, trial, k, rec,
-                ended, ended_cells, cell, start_cell, visited, start_visited, routes, bar, active,
-                astate, start_sensors, sensors, stream):
-    """The move loop of :func:`simulate` in torch (``stream``: the compiled ZL groups' C stream,
-    or None). Returns the loop count; ``ended``, ``ended_cells`` and ``routes`` are filled in
-    place."""
+def _loop_moves(spec: LoopSpec, state: LoopState) -> int:
+    """The move loop of :func:`simulate` in torch (``spec.stream``: the compiled ZL groups' C
+    stream, or None). Returns the loop count; ``state.ended``, ``state.ended_cells`` and
+    ``spec.routes`` are filled in place (the loop's other names are its own, compacted)."""
+    arena, T, M, generator, compact = spec.arena, spec.T, spec.M, spec.generator, spec.compact
+    cell, routes, bar, stream = spec.cell, spec.routes, spec.bar, spec.stream
+    ctrls, sizes, cstates = state.ctrls, state.sizes, state.cstates
+    gid, trial, k, active = state.gid, state.trial, state.k, state.active
+    astate, sensors, start_sensors = state.astate, state.sensors, state.start_sensors
+    visited, start_visited, start_cell = state.visited, state.start_visited, state.start_cell
+    ended, ended_cells = state.ended, state.ended_cells
     if stream is not None:
         from .. import loop
     n_loop = 0
