@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT))
 from zltorch import ZLParams, cli, draw_move_random, initial_state, reference  # noqa: E402
 from zltorch.cli import arg  # noqa: E402
 from zltorch.kernels import fused_available, kernel_info, set_kernel_options  # noqa: E402
-from zltorch.move import (  # noqa: E402
+from zltorch.network_move import (  # noqa: E402
     MoveRandom,  # noqa: E402
     _fused_move as run_move_fused,
     torch_move as run_move_torch,
@@ -294,7 +294,7 @@ def bench_profile(B: int = 200, trials: int = 20, moves: int = 40, kind: str = "
     pr.disable()
     st = pstats.Stats(pr)
     groups = {  # (file suffix, function): label; cumulative times
-        ("experiment/moves.py", "simulate"): "whole loop (simulate)",
+        ("experiment/move_loop.py", "simulate"): "whole loop (simulate)",
         ("controllers.py", "act"): "controller.act (CS coding, us_if, move)",
         ("move.py", "draw_move_random"): "  of which: draw_move_random",
         ("move.py", "run_move_unchecked"): "  of which: ZL move (run_move_unchecked)",

@@ -60,7 +60,7 @@ from zltorch.arena.raycast import RaycastArena  # noqa: E402
 from zltorch.cli import arg, size  # noqa: E402
 from zltorch.experiment import simulate  # noqa: E402
 from zltorch.kernels import set_kernel_options  # noqa: E402
-from zltorch.move import _fused_move as run_move_fused  # noqa: E402
+from zltorch.network_move import _fused_move as run_move_fused  # noqa: E402
 from zltorch.search.evaluate import ZL_SPACE, Candidate, evaluate, params_from_values  # noqa: E402
 
 

@@ -95,3 +95,19 @@ def test_old_models_module_names_are_the_package_names():
 def test_an_unknown_old_name_is_not_an_alias():
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module("zltorch.fit.no_such_module")
+
+
+@pytest.mark.parametrize("old, new", [
+    ("zltorch.move", "zltorch.network_move"), ("zltorch.loop", "zltorch.loop_kernel"),
+    ("zltorch.experiment.moves", "zltorch.experiment.move_loop"),
+    ("zltorch.experiment.compiled", "zltorch.experiment.compiled_loop")])
+def test_renamed_modules_warn_and_are_the_new_ones(old, new):
+    """0.2's renames outside fit/ (zltorch.moved): the old path is the new module, with a
+    DeprecationWarning naming it."""
+    import importlib
+    import sys
+
+    sys.modules.pop(old, None)
+    with pytest.warns(DeprecationWarning, match=new):
+        mod = importlib.import_module(old)
+    assert mod is importlib.import_module(new)

@@ -14,11 +14,12 @@ ROOT = Path(__file__).resolve().parents[1] / "zltorch"
 #: The layer of each top-level unit of zltorch (a module or a subpackage); a unit may import only
 #: units of a LOWER layer.  "kernels" is a leaf: it imports nothing of zltorch outside kernels/.
 LAYERS = {
-    "params": 0, "kernels": 0, "stats": 0, "inputs": 0, "outputs": 0, "cli": 1, "tables": 1,
+    "params": 0, "kernels": 0, "stats": 0, "inputs": 0, "outputs": 0, "moved": 0, "cli": 1,
+    "tables": 1,
     "network": 1, "arena": 1, "studies": 2,
-    "move": 2,
+    "network_move": 2,
     "module": 3, "agents": 3,
-    "paradigms": 4, "loop": 4, "paramfile": 4, "reference": 4,
+    "paradigms": 4, "loop_kernel": 4, "paramfile": 4, "reference": 4,
     "experiment": 5,
     "diagnostics": 6, "envs": 6, "search": 6,
     "fit": 7,

@@ -1,11 +1,11 @@
-"""The compiled experiment loop (zltorch.loop) against the torch loop: same numbers."""
+"""The compiled experiment loop (zltorch.loop_kernel) against the torch loop: same numbers."""
 
 import math
 
 import pytest
 import torch
 
-from zltorch import loop
+from zltorch import loop_kernel as loop
 from zltorch.agents.controllers import QController, ZLController
 from zltorch.agents.qlearning import QParams
 from zltorch.arena.raycast import RaycastArena

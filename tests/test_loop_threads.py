@@ -11,7 +11,7 @@ import random
 import pytest
 import torch
 
-from zltorch import kernels, loop
+from zltorch import kernels, loop_kernel as loop
 from zltorch.arena import MultiRaycastArena, RaycastArena
 from zltorch.search.evaluate import Q_SPACE, ZL_SPACE, Candidate, evaluate, params_from_values
 

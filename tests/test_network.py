@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from zltorch import ZLNetwork, ZLParams
-from zltorch.move import MoveRandom, draw_move_random, run_move
 from zltorch.network import Relaxation, StepRandom
+from zltorch.network_move import MoveRandom, draw_move_random, run_move
 from zltorch.reference import ScalarZL, agent_dict, options
 
 B = 10

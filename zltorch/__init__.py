@@ -7,13 +7,17 @@ parameter sets, with the obstacle-avoidance study of Gutnisky & Zanutto (2004).
 docs/model.md gives the equations and every reading of the paper; docs/results.md what the
 faithful model reproduces."""
 
-from .params import ZLParams
-from .network import Relaxation, StepRandom, ZLOutput, ZLState, initial_state, zl_step
-from .module import ZLNetwork
-from .move import MoveRandom, MoveResult, draw_move_random, run_move
-from .arena import GridArena, RaycastArena, free_path, free_path_cs, raw_code
-from .agents.qlearning import QParams
-from .experiment import AgentSpec, ExperimentConfig, run_agents, run_experiment
+from .moved import install as _install_renamed
+
+_install_renamed()     # zltorch 0.1's zltorch.move, zltorch.loop, ... as aliases that warn
+
+from .params import ZLParams  # noqa: E402
+from .network import Relaxation, StepRandom, ZLOutput, ZLState, initial_state, zl_step  # noqa: E402
+from .module import ZLNetwork  # noqa: E402
+from .network_move import MoveRandom, MoveResult, draw_move_random, run_move  # noqa: E402
+from .arena import GridArena, RaycastArena, free_path, free_path_cs, raw_code  # noqa: E402
+from .agents.qlearning import QParams  # noqa: E402
+from .experiment import AgentSpec, ExperimentConfig, run_agents, run_experiment  # noqa: E402
 
 __all__ = [
     "ZLParams", "ZLNetwork", "Relaxation", "ZLOutput", "ZLState", "StepRandom", "zl_step",

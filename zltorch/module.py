@@ -2,7 +2,7 @@
 
 It holds the parameters and the US mode and passes an explicit :class:`~zltorch.network.ZLState`
 in and out: one time step is :func:`zltorch.network.zl_step`, one move
-:func:`zltorch.move.run_move`.
+:func:`zltorch.network_move.run_move`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from typing import Optional
 import torch
 from torch import nn
 
-from .move import run_move
 from .network import (
     StepRandom,
     ZLOutput,
@@ -22,6 +21,7 @@ from .network import (
     initial_state,
     zl_step,
 )
+from .network_move import run_move
 from .params import TensorParams, ZLParams
 
 US_MODES = ("aversive", "appetitive")
@@ -104,5 +104,5 @@ class ZLNetwork(nn.Module):
     forward = step
 
     def run_move(self, state: ZLState, cs: torch.Tensor, us_if: torch.Tensor, **kwargs):
-        """One 60-step move of Table 2 for B agents; see :func:`zltorch.move.run_move`."""
+        """One 60-step move of Table 2 for B agents; see :func:`zltorch.network_move.run_move`."""
         return run_move(self.params, state, cs, us_if, aversive=self.aversive, **kwargs)

@@ -1,8 +1,8 @@
 """The Zanutto-Lew network: one time step of Eqs. 1-9 for B agents (Gutnisky & Zanutto 2004, §3).
 
 The maths is the pure function :func:`zl_step`; :class:`zltorch.module.ZLNetwork` is a thin
-``nn.Module`` shell (above :mod:`zltorch.move`) that holds the parameters and the US mode and
-passes an explicit :class:`ZLState` in and out.
+``nn.Module`` shell (above :mod:`zltorch.network_move`) that holds the parameters and the US mode
+and passes an explicit :class:`ZLState` in and out.
 Everything an agent learns (the prediction weights VX and the response weights W) lives in the
 state, one row per agent, because it changes online inside every move.
 

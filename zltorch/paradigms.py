@@ -17,8 +17,8 @@ from typing import Optional, Sequence
 import torch
 
 from .module import ZLNetwork
-from .move import run_move
 from .network import ZLState
+from .network_move import run_move
 from .params import ZLParams
 
 #: Table 3 as printed.

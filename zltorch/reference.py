@@ -154,8 +154,8 @@ def options(params) -> dict:
 def scalar_move_batch(params, state, cs, us_if, rand, n: int, aversive: bool = True) -> list:
     """One move of the first ``n`` agents of a batched state (``zltorch.network.ZLState``), each
     by its own :class:`ScalarZL` started from that agent's state, with the same random numbers
-    (``zltorch.move.MoveRandom``); returns [(response, us_delivered)] per agent. Lists of floats,
-    as a naive port would run it."""
+    (``zltorch.network_move.MoveRandom``); returns [(response, us_delivered)] per agent. Lists of
+    floats, as a naive port would run it."""
     n_cs, n_r = cs.shape[1], us_if.shape[1]
     opt = options(params)
     noise = rand.noise[:, :n].double().permute(1, 0, 2).tolist()     # (n, S, n_r)

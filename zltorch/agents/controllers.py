@@ -36,8 +36,8 @@ from typing import Any, Optional
 import torch
 
 from ..arena.freepath import FREE_PATH_TABLE
-from ..move import BACKENDS, draw_move_random, run_move_unchecked
 from ..network import ZLState, initial_state as zl_initial_state
+from ..network_move import BACKENDS, draw_move_random, run_move_unchecked
 from ..params import ZLParams
 from . import qlearning as ql
 from .qlearning import QParams
@@ -93,7 +93,8 @@ def _cx_mask(n_cs: int, is_raw: torch.Tensor) -> torch.Tensor:
 class ZLController:
     """ZL agents on free-path CSs (``is_raw`` False) or raw sensor CSs (True), one network batch.
 
-    ``params`` may hold per-agent (B,) tensors. ``backend`` goes to :func:`zltorch.move.run_move`.
+    ``params`` may hold per-agent (B,) tensors. ``backend`` goes to
+    :func:`zltorch.network_move.run_move`.
     Trace reset (``params.trace_reset``): "move" is done by run_move itself, "trial" here at each
     trial start (:meth:`new_trial`), "never" nowhere.
 

@@ -272,7 +272,8 @@ def act_unchecked(params: QParams, qstate: QState, obs: torch.Tensor,
     """:func:`act` without the checks of ``obs`` (long, (B,), states in range), for a caller that
     made it so (the experiment's controller, every move); ``rows`` may pass ``arange(B)``;
     ``epsilon`` (a number or (B,)) replaces ``params.epsilon`` (the controller's schedule);
-    ``stream`` (a :class:`zltorch.loop.Stream` of ``generator``) makes the same draws in C."""
+    ``stream`` (a :class:`zltorch.loop_kernel.Stream` of ``generator``) makes the same draws in
+    C."""
     b = torch.arange(qstate.n_agents, device=obs.device) if rows is None else rows
     q_s = qstate.q[b, obs]  # (B, A)
     is_max = q_s == q_s.max(dim=-1, keepdim=True).values  # (B, A)

@@ -9,8 +9,8 @@ package, one concern a module:
 
 * :mod:`.protocols`   the declared interfaces: :class:`Controller`, :class:`Arena`;
 * :mod:`.config`      the named agents, :class:`AgentSpec`, :class:`ExperimentConfig`, the result;
-* :mod:`.moves`       :func:`simulate` and its torch loop;
-* :mod:`.compiled`    the compiled loop (:mod:`zltorch.loop`);
+* :mod:`.move_loop`       :func:`simulate` and its torch loop;
+* :mod:`.compiled_loop`    the compiled loop (:mod:`zltorch.loop_kernel`);
 * :mod:`.compaction`  finished agents leaving the batch;
 * :mod:`.batches`     many controllers in one batch, each member a slice (run_groups);
 * :mod:`.records`     :class:`Records` per agent and trial, the coverage cells;
@@ -46,7 +46,7 @@ from .config import (
     ExperimentResult,
     _check_positive,
 )
-from .moves import simulate
+from .move_loop import simulate
 from .protocols import Arena, Controller
 
 # used by zltorch.envs.core (the gymnasium env counts coverage cells as the experiment does)

@@ -17,7 +17,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from .moves import simulate
+from .move_loop import simulate
 from .records import Records
 
 __all__ = ["BatchSpec", "GroupedRun", "run_groups"]

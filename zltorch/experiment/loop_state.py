@@ -1,8 +1,8 @@
 """What the move loop of :func:`~.moves.simulate` is handed: one :class:`LoopSpec` (the run: the
 arena, the sizes, the random stream, the records' recorders) and one :class:`LoopState` (the
 per-agent tensors and groups the loop carries, compacts and updates), instead of their two dozen
-parts one by one.  The torch loop (:func:`.moves._loop_moves`) and the compiled loop
-(:func:`.compiled._loop_moves_compiled`) take the same two objects."""
+parts one by one.  The torch loop (:func:`.move_loop._loop_moves`) and the compiled loop
+(:func:`.compiled_loop._loop_moves_compiled`) take the same two objects."""
 
 from __future__ import annotations
 

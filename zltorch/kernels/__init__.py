@@ -1,22 +1,22 @@
 """Fused move kernel: the whole move of Table 2 (60 steps of Eqs. 1-9) for B agents in one call.
 
 A leaf of the package: it takes arrays and returns arrays and imports nothing of zltorch outside
-``kernels/``.  :mod:`zltorch.move` owns the choice of backend and the fallback, packs the
+``kernels/``.  :mod:`zltorch.network_move` owns the choice of backend and the fallback, packs the
 parameters (rows in the order of ``zltorch.params.KERNEL_PARAMS``, declared to this module with
 :func:`require_param_rows`) and wraps the outputs in a ZLState.
 
 The kernel is a small C library (``zl_move.c`` + ``zl_move_body.h``, explicitly vectorised over
 agents with GCC vector extensions, float32 and float64 variants) compiled on first use with the
 system C compiler and cached, loaded with :mod:`ctypes` and called on the tensors' memory.  It
-reproduces the pure-torch move of :mod:`zltorch.move` operation by operation; the pure-torch loop
-stays the reference and the path for autograd and recordings.
+reproduces the pure-torch move of :mod:`zltorch.network_move` operation by operation; the
+pure-torch loop stays the reference and the path for autograd and recordings.
 
 >>> from zltorch.kernels import fused_available
 >>> fused_available()     # builds once per machine / compiler / source   # doctest: +SKIP
 True
 
 Where no compiler is found or the build fails, :func:`fused_available` is False, ONE warning says
-why, and ``zltorch.move.run_move`` runs the pure-torch path (same results, slower).
+why, and ``zltorch.network_move.run_move`` runs the pure-torch path (same results, slower).
 
 Environment variables:
 

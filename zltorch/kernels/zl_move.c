@@ -1,7 +1,7 @@
 /* Fused move kernel of the Zanutto-Lew network (zltorch.kernels).
  *
  * One call runs the whole move (params.move_steps time steps of Eqs. 1-9 plus the move timeline
- * of zltorch/move.py) for B agents with per-agent parameters.  Compiled on first use by
+ * of zltorch/network_move.py) for B agents with per-agent parameters.  Compiled on first use by
  * zltorch/kernels/__init__.py, loaded with ctypes, called on the tensors' memory.
  *
  * Exported: zl_move_f32(const zl_args *), zl_move_f64(const zl_args *), zl_abi_version().

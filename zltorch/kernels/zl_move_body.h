@@ -1,6 +1,6 @@
 /* Body of the fused ZL move kernel, included twice by zl_move.c: once with ZT = float / ZI =
  * int32_t (suffix f32) and once with ZT = double / ZI = int64_t (suffix f64).  See zl_move.c for
- * the argument layout, and zltorch/move.py (run_move_torch) with zltorch/network.py (zl_step) for
+ * the argument layout, and zltorch/network_move.py (run_move_torch) with zltorch/network.py (zl_step) for
  * the reference semantics that this file reproduces operation by operation (same order of the
  * floating-point operations, no fused multiply-add).
  *

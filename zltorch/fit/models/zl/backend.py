@@ -10,8 +10,8 @@ from typing import Optional
 
 import torch
 
-from zltorch.move import MoveRandom, run_move
 from zltorch.network import Relaxation
+from zltorch.network_move import MoveRandom, run_move
 from zltorch.params import ZLParams
 
 from ...data.choices import ChoiceData

@@ -1,9 +1,9 @@
 """The likelihood of the ZL network on trial-by-trial choice data, differentiable by autograd
 (the fit itself: zltorch.fit.inference.zl_fit).
 
-The network is the same :func:`zltorch.network.zl_step` driven by :func:`zltorch.move.run_move`
-(backend "torch"), not a copy of it. docs/fitting.md ("Fitting choice data by gradient") states
-every choice made here; in short:
+The network is the same :func:`zltorch.network.zl_step` driven by
+:func:`zltorch.network_move.run_move` (backend "torch"), not a copy of it. docs/fitting.md
+("Fitting choice data by gradient") states every choice made here; in short:
 
 **Task mapping.** Each trial of a subject is one ZL move (Table 2 timing: 60 steps, CS window
 25, response 5, US 10). The CSs shown during the CS window are the cue one-hot (intensity

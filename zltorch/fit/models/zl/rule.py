@@ -44,8 +44,8 @@ from typing import Optional
 import numpy as np
 import torch
 
-from zltorch.move import MoveRandom, torch_move
 from zltorch.network import StepRandom, ZLState, zl_step
+from zltorch.network_move import MoveRandom, torch_move
 from zltorch.params import ZLParams
 
 __all__ = ["bvn_upper", "zl_rule_terms", "zl_rule_terms_k", "zl_rule_move", "zl_rule_draw",

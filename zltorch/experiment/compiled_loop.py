@@ -1,8 +1,8 @@
-"""The compiled move loop (:mod:`zltorch.loop`, docs/performance.md, "The compiled
+"""The compiled move loop (:mod:`zltorch.loop_kernel`, docs/performance.md, "The compiled
 experiment loop"): when it can run, and the whole move in C for the raycast arena's C kernel.
 
-Same numbers as the torch loop (:func:`.moves._loop_moves`): every draw of the loop comes from the
-generator's MT19937 stream reproduced in C, which leaves the generator in the same state.
+Same numbers as the torch loop (:func:`.move_loop._loop_moves`): every draw of the loop comes from
+the generator's MT19937 stream reproduced in C, which leaves the generator in the same state.
 """
 
 from __future__ import annotations
@@ -21,68 +21,68 @@ def _compiled_stream(arena, ctrls, cstates, sensors, generator, compiled):
     """The C copy of ``generator``'s stream if the loop runs compiled (see :func:`.simulate`)."""
     if compiled is False:
         return None
-    from .. import loop
+    from .. import loop_kernel
     from ..agents.controllers import QController, ZLController
     ok = (sensors.dtype == torch.bool and generator is not None
           and torch.get_default_dtype() == torch.float32           # the Q keys' torch.rand
-          and generator.device.type == "cpu" and loop.loop_available()
-          and all((isinstance(c, ZLController) and loop.ZLLoopGroup.supports(c, cs))
+          and generator.device.type == "cpu" and loop_kernel.loop_available()
+          and all((isinstance(c, ZLController) and loop_kernel.ZLLoopGroup.supports(c, cs))
                   or type(c) is QController for c, cs in zip(ctrls, cstates)))
     if not ok:
         if compiled:
             raise RuntimeError("simulate(compiled=True): the compiled loop cannot run these "
                                "controllers here")
         return None
-    return loop.Stream(generator)
+    return loop_kernel.Stream(generator)
 
 
 def zl_plan(ctrls, cstates, sizes) -> tuple[list, list[bool]]:
     """The groups of a batch in its order (the draws' order): runs of consecutive ZL groups, each
-    run a ``loop.GroupRun`` (one C call per move), and the other groups by index; and per group
-    whether it runs in C. The ZL groups' states in ``cstates`` are replaced (in place) by the
+    run a ``loop_kernel.GroupRun`` (one C call per move), and the other groups by index; and per
+    group whether it runs in C. The ZL groups' states in ``cstates`` are replaced (in place) by the
     loop groups' states, which C updates in place."""
-    from .. import loop
+    from .. import loop_kernel
     from ..agents.controllers import ZLController
     plan, run, fast, lo = [], [], [], 0
     for i, (c, n) in enumerate(zip(ctrls, sizes)):
         if isinstance(c, ZLController):
-            lg = loop.ZLLoopGroup(c, cstates[i], lo)
+            lg = loop_kernel.ZLLoopGroup(c, cstates[i], lo)
             cstates[i] = lg.state
             run.append(lg)
             fast.append(True)
         else:
             if run:
-                plan.append(loop.GroupRun(run))
+                plan.append(loop_kernel.GroupRun(run))
                 run = []
             plan.append(i)
             fast.append(False)
         lo += n
     if run:
-        plan.append(loop.GroupRun(run))
+        plan.append(loop_kernel.GroupRun(run))
     return plan, fast
 
 
 def _loop_compiled_arena(arena, astate) -> bool:
-    from .. import loop
-    return loop.arena_supported(arena, astate)
+    from .. import loop_kernel
+    return loop_kernel.arena_supported(arena, astate)
 
 
 def _loop_moves_compiled(spec: LoopSpec, state: LoopState) -> int:
-    """:func:`.moves._loop_moves` with the whole move in C (``zl_loop_run`` / ``zl_loop_post`` in
-    zl_move.c) for the raycast arena's C kernel. When every group runs in C (ZL groups, and Q
-    groups whose arithmetic C reproduces), one C call makes the moves up to the next compaction
-    (or route record); else each move is the outcomes, the groups in order (ZL in C, Q in
-    torch), the rest of the move in C and the Q updates. The per-agent tensors are owned here
-    and updated in place by C; the records are written into ``rec`` directly. Returns the loop
-    count."""
-    from .. import kernels, loop
+    """:func:`.move_loop._loop_moves` with the whole move in C (``zl_loop_run`` /
+    ``zl_loop_post`` in zl_move.c) for the raycast arena's C kernel. When every group runs in C
+    (ZL groups, and Q groups whose arithmetic C reproduces), one C call makes the moves up to the
+    next compaction (or route record); else each move is the outcomes, the groups in order (ZL in
+    C, Q in torch), the rest of the move in C and the Q updates. The per-agent tensors are owned
+    here and updated in place by C; the records are written into ``rec`` directly. Returns the
+    loop count."""
+    from .. import kernels, loop_kernel
     arena, T, M, generator, compact = spec.arena, spec.T, spec.M, spec.generator, spec.compact
     cell, routes, bar, stream = spec.cell, spec.routes, spec.bar, spec.stream
     ctrls, sizes, cstates, rec = state.ctrls, state.sizes, state.cstates, state.rec
     gid, trial, k, active = state.gid, state.trial, state.k, state.active
     astate, sensors, start_sensors = state.astate, state.sensors, state.start_sensors
     visited, start_visited = state.visited, state.start_visited
-    lib = loop._typed_post(stream.lib)
+    lib = loop_kernel._typed_post(stream.lib)
     fast = arena._fast
     s0 = arena.reset(1)
     start = (float(s0.x[0]), float(s0.y[0]), float(s0.heading[0]))
@@ -122,13 +122,13 @@ def _loop_moves_compiled(spec: LoopSpec, state: LoopState) -> int:
                            if fast_ctrl[i] and c.params.trace_reset == "trial"]
             # Every group in C (ZL groups and Q groups whose arithmetic C reproduces)?
             items = None
-            if all(not isinstance(it, int) or loop.QLoopGroup.supports(ctrls[it], cstates[it])
-                   for it in plan):
+            if all(not isinstance(it, int)
+                   or loop_kernel.QLoopGroup.supports(ctrls[it], cstates[it]) for it in plan):
                 pairs, qgroups = [], []
                 for item in plan:
                     if isinstance(item, int):
                         qsl = slices[item]
-                        qg = loop.QLoopGroup(ctrls[item], cstates[item],
+                        qg = loop_kernel.QLoopGroup(ctrls[item], cstates[item],
                                              qsl.start if qsl is not None else 0)
                         cstates[item] = qg.state
                         qgroups.append(qg)
@@ -148,9 +148,9 @@ def _loop_moves_compiled(spec: LoopSpec, state: LoopState) -> int:
             route_gid, route_trial = e(Bc, dtype=torch.long), e(Bc, dtype=torch.long)
             route_pose = e((Bc, 3), dtype=torch.float64)
             ptr = lambda t: None if t is None else t.data_ptr()                # noqa: E731
-            ctx = loop.LoopCtx(Bc, T, M, route_last, COVER_SIDE, 1, cell, *start,
-                               fast._gp, loop.fn_address(fast._outcomes),
-                               loop.fn_address(fast._step),
+            ctx = loop_kernel.LoopCtx(Bc, T, M, route_last, COVER_SIDE, 1, cell, *start,
+                               fast._gp, loop_kernel.fn_address(fast._outcomes),
+                               loop_kernel.fn_address(fast._step),
                                *[ptr(t) for t in (
                                    x, y, th, dist, nfwd, nmov, nx, ny, nth, ndist, nnfwd, nnmov,
                                    step_actions, wasted, sensors, sensors2, start_sensors,
@@ -189,7 +189,7 @@ def _loop_moves_compiled(spec: LoopSpec, state: LoopState) -> int:
                                           generator, stream=stream)
                 actions[sl if sl is not None else slice(None)] = a
             else:
-                loop.act_groups(item, stream, sensors, outcomes, trial,
+                loop_kernel.act_groups(item, stream, sensors, outcomes, trial,
                                 None if all_active else active, actions)
         if lib.zl_loop_post(cptr) != 0:
             _loop_failed(ctx)

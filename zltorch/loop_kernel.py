@@ -30,7 +30,7 @@ import torch
 
 from . import kernels
 from .agents.qlearning import turns_punished as ql_turns_punished
-from .move import kernel_int_args, packed_params, use_fused
+from .network_move import kernel_int_args, packed_params, use_fused
 
 __all__ = ["Stream", "rng_exact", "loop_available", "ZLLoopGroup", "GroupRun", "act_groups",
            "LoopCtx", "arena_supported", "QLoopGroup"]

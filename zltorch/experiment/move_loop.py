@@ -1,4 +1,4 @@
-"""The batched move loop: :func:`simulate`, and its torch loop.
+"""The batched move loop: :func:`simulate`, and its torch loop_kernel.
 
 Every agent of every group is one row of one batch; the loop runs over moves and everything per
 agent is a tensor op:
@@ -11,7 +11,7 @@ agent is a tensor op:
 * the run ends when every agent has done ``trials`` trials.
 
 The controllers and the arena are called only through :mod:`.protocols`. The compiled loop is in
-:mod:`.compiled`, the records in :mod:`.records`, the route poses in :mod:`.routes`.
+:mod:`.compiled_loop`, the records in :mod:`.records`, the route poses in :mod:`.routes`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Optional, Sequence
 import torch
 
 from .compaction import _slice_state, compact_groups, group_slices
-from .compiled import (
+from .compiled_loop import (
     _compiled_stream,
     _loop_compiled_arena,
     _loop_moves_compiled,
@@ -47,7 +47,7 @@ def simulate(arena: Arena, groups: list[tuple[Controller, int]], trials: int, mo
     tail of the run costs only what the agents still running need. Returns (Records of the whole
     batch, (route buffers, the start state), loop moves).
 
-    ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.loop`,
+    ``compiled`` (None: where available) runs the loop compiled (:mod:`zltorch.loop_kernel`,
     docs/performance.md, "The compiled experiment loop"): every draw of the loop from the
     generator's MT19937 stream reproduced in C (the generator ends in the same state), each ZL
     group's draws, CS coding, us_if and fused move, with the state updated in place; with the
@@ -117,7 +117,7 @@ def _loop_moves(spec: LoopSpec, state: LoopState) -> int:
     visited, start_visited, start_cell = state.visited, state.start_visited, state.start_cell
     ended, ended_cells = state.ended, state.ended_cells
     if stream is not None:
-        from .. import loop
+        from .. import loop_kernel
     n_loop = 0
     n_active = active.shape[0]
     # An arena's step() takes precomputed outcomes: computed once for the whole batch when a
@@ -181,7 +181,7 @@ def _loop_moves(spec: LoopSpec, state: LoopState) -> int:
                     else:
                         actions[sl] = a
                 else:
-                    loop.act_groups(x, stream, sensors, out_all, trial,
+                    loop_kernel.act_groups(x, stream, sensors, out_all, trial,
                                     None if n_active == Bc else active, actions)
             groups_act = ()
             if not share_outcomes:
