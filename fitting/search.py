@@ -53,7 +53,8 @@ class Args:
     seed: int = arg(0, "seed of the sampler and the simulations (give each worker its own)")
     export_top: int = arg(0, "write the top N sets as parameter files into --out")
     out: str = arg("", "folder for --export-top (default: results/search-<kind>)")
-    threads: int = arg(1, "torch CPU threads")
+    threads: int = arg(1, "threads of torch and of the compiled loop's moves (2: both cores "
+                       "for one worker)")
     progress: bool = arg(True, "progress bar over rounds (--no-progress: none)")
 
 

@@ -112,15 +112,38 @@ static void zl_par_prep(zl_par *P, const zl_unit *u)
     }
 }
 
+/* whether some agent of rows [b0, b1) of a group is active (A->active NULL: all are) */
+static int zl_any_active(const zl_args *A, int64_t b0, int64_t b1)
+{
+    if (!A->active) return 1;
+    for (int64_t b = b0; b < b1; b++)
+        if (A->active[b]) return 1;
+    return 0;
+}
+
+/* The network for chunks [lo, hi) of a group; a chunk whose agents have all finished their
+ * trials is not run (its state would not be stored; its agents' actions become -1, no move). */
 static void zl_par_net(zl_par *P, const zl_unit *u)
 {
     zl_loop_group *lg = (zl_loop_group *)zl_item_ptr(P, u->item);
     const zl_args *A = &lg->A;
-    const zl_job job = {A, zl_range_f32, u->lo, u->hi};
-    zl_run_job(&job);
     const int64_t zw = zl_group_width_f32();
-    const int64_t b1 = u->hi * zw < A->B ? u->hi * zw : A->B;
-    for (int64_t b = u->lo * zw; b < b1; b++) P->C->actions[lg->row0 + b] = A->out_response[b];
+    for (int64_t c = u->lo; c < u->hi;) {
+        const int64_t b0 = c * zw, b1 = (c + 1) * zw < A->B ? (c + 1) * zw : A->B;
+        if (!zl_any_active(A, b0, b1)) {
+            for (int64_t b = b0; b < b1; b++) P->C->actions[lg->row0 + b] = -1;
+            c++;
+            continue;
+        }
+        int64_t e = c + 1;
+        while (e < u->hi && zl_any_active(A, e * zw, (e + 1) * zw < A->B ? (e + 1) * zw : A->B))
+            e++;
+        const zl_job job = {A, zl_range_f32, c, e};
+        zl_run_job(&job);
+        const int64_t be = e * zw < A->B ? e * zw : A->B;
+        for (int64_t b = b0; b < be; b++) P->C->actions[lg->row0 + b] = A->out_response[b];
+        c = e;
+    }
 }
 
 /* Phase D for rows [lo, hi): the rest of the move, then the Q updates and trace resets there. */
@@ -128,7 +151,7 @@ static void zl_par_post(zl_par *P, int64_t lo, int64_t hi)
 {
     zl_loop_ctx *C = P->C;
     int64_t ends = 0, act = 0;
-    const int64_t bad = zl_loop_post_range(C, lo, hi, &ends, &act);
+    const int64_t bad = zl_loop_post_range(C, lo, hi, &ends, &act, 1);
     if (bad >= 0) {
         int64_t cur = __atomic_load_n(&P->bad, __ATOMIC_RELAXED);
         while ((cur < 0 || bad < cur)
@@ -154,6 +177,26 @@ static void zl_par_post(zl_par *P, int64_t lo, int64_t hi)
             zl_loop_group *lg = (zl_loop_group *)zl_item_ptr(P, i);
             if (lg->trial_reset) zl_loop_trial_reset_range(lg, C->end, b0, b1);
         }
+    }
+}
+
+/* Phase A for rows [lo, hi): the outcomes of the active agents' moves (those of agents that
+ * finished their trials are never used for a record: 0). */
+static void zl_par_outcomes(zl_par *P, int64_t lo, int64_t hi)
+{
+    zl_loop_ctx *C = P->C;
+    const int all = C->n_active == C->Bc;
+    for (int64_t b = lo; b < hi;) {
+        if (!all && !C->active[b]) {
+            memset(C->outcomes + 3 * b, 0, 3);
+            b++;
+            continue;
+        }
+        int64_t e = b + 1;
+        while (e < hi && (all || C->active[e])) e++;
+        C->arena_outcomes(C->geom, e - b, C->layout ? C->layout + b : NULL, C->x + b, C->y + b,
+                          C->th + b, C->outcomes + 3 * b);
+        b = e;
     }
 }
 
@@ -206,11 +249,8 @@ static void zl_par_body(zl_par *P, int64_t tid)
         pthread_barrier_wait(&P->bar);          /* the stop flag and the counters are set */
         if (P->stop) break;
         if (tid == 0) zl_par_start_move(P);
-        for (int64_t u; (u = zl_par_take(&P->next[0])) < P->n_rows;) {
-            const int64_t lo = u * ZL_PAR_ROWS, n = zl_row_hi(P, u) - lo;
-            C->arena_outcomes(C->geom, n, C->layout ? C->layout + lo : NULL, C->x + lo,
-                              C->y + lo, C->th + lo, C->outcomes + 3 * lo);
-        }
+        for (int64_t u; (u = zl_par_take(&P->next[0])) < P->n_rows;)
+            zl_par_outcomes(P, u * ZL_PAR_ROWS, zl_row_hi(P, u));
         pthread_barrier_wait(&P->bar);
         for (int64_t u; (u = zl_par_take(&P->next[1])) < P->n_prep;) zl_par_prep(P, &P->prep[u]);
         pthread_barrier_wait(&P->bar);

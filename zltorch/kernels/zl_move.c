@@ -396,23 +396,43 @@ int zl_loop_outcomes(zl_loop_ctx *C)
  * active ones are added to *n_ends and *n_active.  Route poses: zl_loop_routes, after.  Returns
  * -1, or the row of the first action not in {0, 1, 2} (then nothing of the range is written).
  * Rows are independent, so any split of [0, Bc) gives the numbers of one pass. */
-static int64_t zl_loop_post_range(zl_loop_ctx *C, int64_t lo, int64_t hi, int64_t *n_ends,
-                                  int64_t *n_active)
+static int64_t zl_loop_step_rows(zl_loop_ctx *C, int64_t lo, int64_t hi)
 {
-    const int64_t T = C->T, M = C->M, side = C->cover_side, C2 = side * side;
-    int any_wasted = 0;
-    for (int64_t b = lo; b < hi; b++) {
-        const int w = C->actions[b] < 0;
-        C->wasted[b] = (uint8_t)w;
-        any_wasted |= w;
-        C->step_actions[b] = w ? 0 : C->actions[b];
-    }
     const int64_t bad = C->arena_step(
         C->geom, hi - lo, C->layout ? C->layout + lo : NULL, C->x + lo, C->y + lo, C->th + lo,
         C->dist + lo, C->nfwd + lo, C->nmov + lo, C->step_actions + lo,
         C->pass_outcomes ? C->outcomes + 3 * lo : NULL, C->nx + lo, C->ny + lo, C->nth + lo,
         C->ndist + lo, C->nnfwd + lo, C->nnmov + lo, C->collided + lo, C->sensors2 + 5 * lo);
-    if (bad >= 0) return lo + bad;
+    return bad >= 0 ? lo + bad : -1;
+}
+
+/* skip_idle (the parallel loop): rows whose move is undone anyway (a wasted move) or whose agent
+ * has finished its trials (nothing of it is recorded any more, and compaction drops it) are not
+ * stepped; they keep their pose, as a wasted move does.  No record, route or active agent's
+ * state changes (tests/test_loop_threads.py); the serial loop steps every row, as it always
+ * did. */
+static int64_t zl_loop_post_range(zl_loop_ctx *C, int64_t lo, int64_t hi, int64_t *n_ends,
+                                  int64_t *n_active, int skip_idle)
+{
+    const int64_t T = C->T, M = C->M, side = C->cover_side, C2 = side * side;
+    int any_wasted = 0;
+    for (int64_t b = lo; b < hi; b++) {
+        const int w = C->actions[b] < 0 || (skip_idle && !C->active[b]);
+        C->wasted[b] = (uint8_t)w;
+        any_wasted |= w;
+        C->step_actions[b] = C->actions[b] < 0 ? 0 : C->actions[b];
+    }
+    for (int64_t b = lo; b < hi;) {      /* skip_idle: the runs of rows that move; else all */
+        if (skip_idle && C->wasted[b]) {
+            b++;
+            continue;
+        }
+        int64_t e = skip_idle ? b : hi;
+        while (e < hi && !C->wasted[e]) e++;
+        const int64_t bad = zl_loop_step_rows(C, b, e);
+        if (bad >= 0) return bad;
+        b = e;
+    }
     if (any_wasted) {
         for (int64_t b = lo; b < hi; b++) {
             if (!C->wasted[b]) continue;
@@ -491,7 +511,7 @@ static int64_t zl_loop_routes(zl_loop_ctx *C)
 int zl_loop_post(zl_loop_ctx *C)
 {
     int64_t n_ends = 0, n_active = 0;
-    C->bad = zl_loop_post_range(C, 0, C->Bc, &n_ends, &n_active);
+    C->bad = zl_loop_post_range(C, 0, C->Bc, &n_ends, &n_active, 0);
     if (C->bad >= 0) return 1;
     C->n_ends = n_ends;
     C->n_route = zl_loop_routes(C);
