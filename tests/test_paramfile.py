@@ -85,6 +85,19 @@ def test_other_field_list(tmp_path):
         paramfile.load(path, "q")
 
 
+@pytest.mark.parametrize("family", ["zl", "q"])
+def test_shipped_files_predate_the_extension_fields(family):
+    """Files written before the extensions' fields existed (every shipped one) load, with the
+    paper's value there."""
+    from pathlib import Path
+    files = sorted((Path(__file__).resolve().parents[1] / "experiments" / "params").glob(
+        "zl_*.json" if family == "zl" else "q*_tuned_*.json"))
+    assert files
+    for f in files:
+        pf = paramfile.load(f, family)
+        assert (pf.params.turn_us if family == "zl" else pf.params.turn_punishment) == 0.0
+
+
 def test_check_arena(tmp_path):
     path = paramfile.save(tmp_path / "f.json", "zl", ZLParams(), "zl_tuned_field_1",
                           "raycast:field")

@@ -36,6 +36,12 @@ FAMILIES = {"zl": ZLParams, "q": QParams}
 ParamsType = Union[ZLParams, QParams]
 
 
+#: Fields added after files of the format were written: extensions of the paper whose default is
+#: the paper (docs/model.md, "Extensions"). A file without them was written before they existed
+#: and means the paper there; the field keeps its default. Any other missing field is an error.
+ADDED_FIELDS = {"zl": frozenset({"turn_us"}), "q": frozenset({"turn_punishment"})}
+
+
 class ParamFileError(ValueError):
     """A parameter file that cannot be used: the message names the file and what is wrong."""
 
@@ -120,7 +126,7 @@ def load(path, family: str) -> ParamFile:
                                  f"{data.get('family')!r} parameter file, where a {family!r} one "
                                  f"is expected")
         written = list(data.get("fields") or [])
-        if written != known:
+        if written != known and written != [k for k in known if k not in ADDED_FIELDS[family]]:
             missing = sorted(set(known) - set(written))
             extra = sorted(set(written) - set(known))
             raise ParamFileError(
