@@ -41,6 +41,9 @@ class Args:
     trials: int = arg(150, "trials per repetition")
     moves: int = arg(400, "moves per trial")
     seed: int = arg(7, "simulation seed")
+    zl_params: str = arg("", "a ZL parameter file instead of Table 3 (e.g. "
+                         "experiments/params/zl_minimal_paper.json)", input="text")
+    q_params: str = arg("", "a Q parameter file instead of Table 4", input="text")
     turn_us: float = arg(1.0, "extension E1: ZL's aversive US of a safe turn (0: not run)")
     turn_punishment: float = arg(0.1, "extension E1: Q-4's punishment of a safe turn (0: not "
                                  "run)")
@@ -104,11 +107,17 @@ def main(argv=None) -> int:
     if a.turn_us < 0 or a.turn_punishment < 0:
         return cli.fail("spin_study.py", f"--turn-us {a.turn_us:g} / --turn-punishment "
                         f"{a.turn_punishment:g}: expected numbers >= 0")
-    cands = [Candidate("zl", "zl", ZLParams()), Candidate("q4", "q4", QParams())]
+    from zltorch import paramfile
+    try:
+        zp = paramfile.load(a.zl_params, "zl").params if a.zl_params else ZLParams()
+        qp = paramfile.load(a.q_params, "q").params if a.q_params else QParams()
+    except paramfile.ParamFileError as e:
+        return cli.fail("spin_study.py", e)
+    cands = [Candidate("zl", "zl", zp), Candidate("q4", "q4", qp)]
     if a.turn_us > 0:
-        cands.append(Candidate("zl+E1", "zl", ZLParams(turn_us=a.turn_us)))
+        cands.append(Candidate("zl+E1", "zl", zp.replace(turn_us=a.turn_us)))
     if a.turn_punishment > 0:
-        cands.append(Candidate("q4+E1", "q4", QParams(turn_punishment=a.turn_punishment)))
+        cands.append(Candidate("q4+E1", "q4", qp.replace(turn_punishment=a.turn_punishment)))
     try:
         with cli.staged(a.out, "spin_study.py") as out:
             recs, *_ = evaluate(cands, rooms.n * a.reps, a.trials, a.moves, rooms.arena(a.reps),
