@@ -27,7 +27,7 @@ Environment variables:
 * ``ZLTORCH_NO_FUSED=1`` never build or use the kernel (pure-torch path, no warning);
 * ``ZLTORCH_THREADS``    threads for one call (default: 1 below 4096 agents, else
   ``min(2, torch.get_num_threads())``; the experiment loop's moves, :func:`loop_threads`, from
-  256 agents on); results do not depend on it.
+  1,024 agents on); results do not depend on it.
 
 Subnormal floats are flushed to zero inside the kernel (x86 MXCSR FTZ+DAZ, set at entry and
 restored at exit); see docs/performance.md, "For docs/model.md".
@@ -199,9 +199,10 @@ def _threads_for(B: int, parallel_from: int = 4096) -> int:
 
 def loop_threads(B: int) -> int:
     """Threads of the compiled experiment loop's moves for a batch of B agents (zl_loop_par.h):
-    as :func:`_threads_for`, from 256 agents on (one move of the whole batch is a few
-    milliseconds there, far above the cost of its four barriers)."""
-    return _threads_for(B, parallel_from=256)
+    as :func:`_threads_for`, from 1,024 agents on (a move of the batch is then over a
+    millisecond, far above its five barriers; smaller batches, e.g. the tests', stay on one
+    thread, where a shared machine's scheduler cannot stall a barrier)."""
+    return _threads_for(B, parallel_from=1024)
 
 
 # ------------------------------------------------------------------------------------------------
