@@ -3,9 +3,11 @@
 
 DATA: a PST file with response times (HDDM's rlddm_data.csv format, hBayesDM's pstRT, or our
 columns with `rt`; docs/fitting_data.md). Models (--models; default for the PST with RTs:
-rlddm, rlddm2, ddm, rw): each fitted by ML (all subjects x starts in one batch), by
+zl_rt, rlddm, rlddm2, ddm, rw): each fitted by ML (all subjects x starts in one batch), by
 empirical-Bayes EM (iBIC) and by ML on the first four fifths of each subject's trials, scored on
-the last fifth. rw is the softmax on choices only: its RT and joint columns are empty.
+the last fifth. zl_rt is ZL's first passage in seconds (docs/model.md, an extension of the
+paper), with --zl-starts starts on a grid of clocks (t0 x step duration). rw is the softmax on
+choices only: its RT and joint columns are empty.
 
 Outputs in --out: table.csv and table.json (per model: choice, RT and joint log-likelihood,
 summed BIC, iBIC, held-out choice and joint log-likelihood, group values), values.csv (each
@@ -27,19 +29,21 @@ from zltorch.cli import arg
 
 REPO = Path(__file__).resolve().parents[1]
 PROG = "fit_rt.py"
-#: The default models by task (the ZL model with time joins when its likelihood lands).
-DEFAULT_MODELS = {"pst": "rlddm,rlddm2,ddm,rw"}
+#: The default models by task.
+DEFAULT_MODELS = {"pst": "zl_rt,rlddm,rlddm2,ddm,rw"}
 
 
 @dataclass
 class Args:
     data: str | None = arg(None, "PST data file with response times (docs/fitting_data.md); "
                            "required", positional=True, input="text")
-    models: str | None = arg(None, "comma-separated models (default: rlddm,rlddm2,ddm,rw for "
-                             "the PST)", show_default=False)
+    models: str | None = arg(None, "comma-separated models (default: zl_rt,rlddm,rlddm2,ddm,rw "
+                             "for the PST)", show_default=False)
     out: str = arg(str(REPO / "results" / "fit_rt"), "output directory (default: results/fit_rt "
                    "in the repository)", show_default=False, output="folder")
     starts: int = arg(3, "ML starts per subject")
+    zl_starts: int = arg(16, "ML starts per subject of zl_rt (a 4 x 4 grid of t0 and step "
+                         "duration at 16; its likelihood is multimodal in them)")
     samples: int = arg(500, "prior samples of the iBIC")
     ppc_reps: int = arg(20, "simulations per subject for the posterior predictive checks")
     seed: int = arg(0, "seed (starts, iBIC samples, simulations)")
@@ -49,7 +53,7 @@ class Args:
 def _check(args: Args) -> None:
     if args.data is None:
         raise ValueError("give the data file")
-    for name in ("starts", "ppc_reps"):
+    for name in ("starts", "zl_starts", "ppc_reps"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: expected >= 1")
     if args.samples < 10:
@@ -138,8 +142,8 @@ def main(argv=None) -> int:
     reports, ppc = [], {}
     try:
         for m in tqdm(models, desc="models", unit="model"):
-            rep = fit_model(m, data, n_starts=args.starts, seed=args.seed,
-                            n_samples=args.samples)
+            starts = args.zl_starts if m.name == "zl_rt" else args.starts
+            rep = fit_model(m, data, n_starts=starts, seed=args.seed, n_samples=args.samples)
             reports.append(rep)
             ppc[m.name] = ppc_summary(m, rep.values, data, args.ppc_reps, args.seed)
         data_sum = data_summary(data)
@@ -151,6 +155,7 @@ def main(argv=None) -> int:
                 w.writerows(rows)
             (tmp / "table.json").write_text(json.dumps(
                 {"data": str(args.data), "seed": args.seed, "starts": args.starts,
+                 "zl_starts": args.zl_starts,
                  "ibic_samples": args.samples,
                  "models": [dict(r.row(), group_values=r.group_values, n_flags=r.n_flags,
                                  **r.extra) for r in reports]}, indent=1))

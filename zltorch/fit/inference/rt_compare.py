@@ -18,11 +18,10 @@ import torch
 
 from ..data.choices import ChoiceData
 from ..data.pst import PSTDesign
-from ..models.ddm.models import DiffusionModel
 from .em import fit_em
 from .ml import fit_ml
 
-__all__ = ["QUANTILES", "BIN_EDGES", "last_fraction", "ModelReport", "fit_model",
+__all__ = ["QUANTILES", "BIN_EDGES", "last_fraction", "ModelReport", "fit_ml_pooled", "fit_model",
            "ppc_summary", "data_summary"]
 
 #: The RT quantiles of the quantile-probability plot.
@@ -68,23 +67,46 @@ class ModelReport:
 
 
 def _parts(model, values, data, mask):
-    """(choice, rt) log-likelihoods summed over the ``mask`` trials, at ``values`` per subject."""
+    """(choice, rt) log-likelihoods summed over the ``mask`` trials, at ``values`` per subject;
+    rt None for a model on choices only (one without ``trial_parts``: rw)."""
     with torch.no_grad():
-        if isinstance(model, DiffusionModel):
+        if hasattr(model, "trial_parts"):      # the diffusion models and zl_rt
             c, r = model.trial_parts(values, data)
             return float((c * mask).sum()), float((r * mask).sum())
         return float((model.trial_logp(values, data) * mask).sum()), None
 
 
+def fit_ml_pooled(model, data: ChoiceData, n_starts: int = 3, seed: int = 0,
+                  train_mask: torch.Tensor | None = None,
+                  extra: torch.Tensor | None = None):
+    """ML in two rounds: ``n_starts`` starts per subject (random, or the model's
+    ``place_starts``), then every subject restarted from every subject's best θ of the first
+    round (the pooled starts; S of them) and from ``extra`` (S, k) θ where given; the best per
+    subject over both rounds (the second holds the first's best). zl_rt's likelihood is so
+    rugged that its random starts stop far below a fit that other subjects' optima reach
+    (docs/fitting_rt.md); the pool uses no trial outside ``train_mask``."""
+    first = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train_mask)
+    S, k = first.theta.shape
+    starts = first.theta[:, None, :].expand(S, S, k)          # start j: subject j's best
+    if extra is not None:
+        starts = torch.cat([starts, extra.to(starts.dtype)[None]], dim=0)
+    second = fit_ml(model, data, starts=starts.contiguous(), train_mask=train_mask)
+    second.extra["first_round_loglik"] = float(first.loglik.sum())
+    return second
+
+
 def fit_model(model, data: ChoiceData, n_starts: int = 3, seed: int = 0,
               n_samples: int = 500) -> ModelReport:
     """ML on all trials (choice / RT / joint LL, per-subject BIC summed), EM (iBIC with
-    ``n_samples`` prior samples) and ML on the first four fifths scored on the last fifth."""
+    ``n_samples`` prior samples) and ML on the first four fifths scored on the last fifth. The
+    ML fits are :func:`fit_ml_pooled`'s; the one on all trials also restarts from the EM's MAP
+    (a start that sees the same trials)."""
     t0 = time.time()
-    ml = fit_ml(model, data, n_starts=n_starts, seed=seed)
-    em = fit_em(model, data, ml=ml, n_samples=n_samples, seed=seed)
+    first = fit_ml_pooled(model, data, n_starts=n_starts, seed=seed)
+    em = fit_em(model, data, ml=first, n_samples=n_samples, seed=seed)
+    ml = fit_ml(model, data, starts=torch.stack([first.theta, em.theta]))
     train, test = last_fraction(data)
-    held = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train)
+    held = fit_ml_pooled(model, data, n_starts=n_starts, seed=seed, train_mask=train)
     choice, rt = _parts(model, ml.values, data, data.mask)
     h_choice, h_rt = _parts(model, held.values, data, test)
     return ModelReport(
@@ -95,7 +117,13 @@ def fit_model(model, data: ChoiceData, n_starts: int = 3, seed: int = 0,
         values={n: v for n, v in ml.values.items()}, n_flags=len(ml.flags),
         seconds=time.time() - t0,
         extra={"em_stopped": em.stopped, "ibic_laplace": em.ibic_laplace,
-               "ml_loglik": float(ml.loglik.sum())})
+               "ml_loglik": float(ml.loglik.sum()),
+               "ml_loglik_random_starts": first.extra["first_round_loglik"],
+               "ml_loglik_pooled_starts": float(first.loglik.sum()),
+               "em_map_loglik": float(em.loglik.sum()),
+               "heldout_train_loglik_random_starts": held.extra["first_round_loglik"],
+               "heldout_train_loglik": float(held.loglik.sum()),
+               "flags": [f.message() for f in ml.flags]})
 
 
 def _bins(data: ChoiceData) -> torch.Tensor:

@@ -17,6 +17,7 @@ t0, Δ, ε, and the chain rule gives d log p_t / dθ (:func:`time_scores`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Mapping, Optional, Sequence
 
@@ -24,8 +25,11 @@ import torch
 
 from ...data.choices import ChoiceData
 from ...data.designs import BanditDesign, ReversalDesign
+from ...data.pst import PSTDesign
+from ..ddm.models import RT_FLOOR
 from ..delta_rule import ChoiceModel
 from .fused import fused_unsupported
+from .rt_simulate import simulate_zl_rt_design
 from .simulate import simulate_zl_bandit
 from .spec import DEFAULT_RELAX, FIT_SPACE, FITTING_BASE, TaskMapping, zl_params_from_values
 from .timing import (
@@ -36,6 +40,7 @@ from .timing import (
     fused_time_terms,
     rt_positions,
     time_logp,
+    time_parts,
     torch_time_terms,
     with_response_times,
 )
@@ -68,7 +73,7 @@ def _rt_max(spec: TimeSpec, rt: torch.Tensor) -> float:
             raise ValueError(f"an RT of {top} s is above TimeSpec.rt_max={spec.rt_max} s (the "
                              f"contaminant's range)")
         return float(spec.rt_max)
-    return float(torch.nan_to_num(rt, nan=0.0).max().clamp(min=1e-3))
+    return float(torch.nan_to_num(rt, nan=0.0).max().clamp(min=RT_FLOOR + 1e-3))
 
 
 def zl_rt_trial_logprobs(values: Mapping, data: ChoiceData, agent_subject: torch.Tensor, *,
@@ -195,9 +200,12 @@ class ZLTimeModel(ChoiceModel):
 
     def place_starts(self, starts: torch.Tensor, data: ChoiceData) -> torch.Tensor:
         """fit_ml's starts (K, S, k) θ with the clock set from each subject's RTs: a start
-        whose window misses the RTs sees only contaminants, a plateau with no gradient. t0
-        starts at 0.8 x the subject's 2 % RT quantile (start j > 0: times 1 - 0.5 j / K), Δ so
-        that the window ends at the 95 % quantile (start j > 0: times 0.7 to 1.4)."""
+        whose window misses the RTs sees only contaminants, a plateau with no gradient. The
+        likelihood is multimodal in t0 and Δ, so the K starts lie on a grid of n x n clocks
+        (n = ceil(sqrt(K)); start j at t0 factor j mod n, Δ factor (j div n) mod n): t0 =
+        0.8 x the subject's 2 % RT quantile times 1.0 ... 0.4, Δ such that the window ends at
+        the 95 % quantile times 0.6 ... 1.6 (geometric); start 0 is (1.0, the middle factor,
+        1.0 for odd n); K = 1: (1.0, 1.0). The network's parameters stay random per start."""
         rt = check_response_times(data)
         K = starts.shape[0]
         qs = torch.stack([torch.nanquantile(r[~torch.isnan(r)], torch.tensor([0.02, 0.95],
@@ -206,12 +214,17 @@ class ZLTimeModel(ChoiceModel):
                                                                              dtype=r.dtype)
                           for r in rt])                                   # (S, 2)
         out = starts.clone()
+        n_cells = math.ceil(math.sqrt(K))
+        f_t0 = torch.linspace(1.0, 0.4, n_cells) if n_cells > 1 else torch.ones(1)
+        f_dt = (torch.logspace(math.log10(0.6), math.log10(1.6), n_cells) if n_cells > 1
+                else torch.ones(1))
+        if n_cells % 2:            # the middle of an odd grid exactly 1: the first start's clock
+            f_dt[n_cells // 2] = 1.0
         n = self.base.cs_steps
         for j in range(K):
-            f0 = 1.0 - 0.5 * j / K
-            fd = 0.7 * 2.0 ** (j / max(K - 1, 1)) if j > 0 else 1.0
-            t0 = (0.8 * qs[:, 0] * f0).clamp(0.06, 0.9)
-            dt = ((qs[:, 1] - t0) / n * fd).clamp(0.006, 0.45)
+            i0, id_ = j % n_cells, (j // n_cells + n_cells // 2) % n_cells
+            t0 = (0.8 * qs[:, 0] * float(f_t0[i0])).clamp(0.06, 0.9)
+            dt = ((qs[:, 1] - t0) / n * float(f_dt[id_])).clamp(0.006, 0.45)
             if "t0" in self.dims:
                 out[j, :, self.names.index("t0")] = self.dims["t0"].to_theta(t0)
             if "rt_step" in self.dims:
@@ -239,11 +252,42 @@ class ZLTimeModel(ChoiceModel):
         return _TimeGradFn(model, data, torch.as_tensor(agent_subject, dtype=torch.long),
                            trial_mask)
 
+    def trial_parts(self, values: Mapping, data: ChoiceData) -> tuple[torch.Tensor, torch.Tensor]:
+        """(choice, RT) log-likelihood parts (S, T) of each trial at ``values`` (S,) per subject
+        (timing.time_parts; 0 on padding), on the torch path: the marginal P(c) over the steps
+        given the teacher-forced history is a term the kernel does not return."""
+        self.check_data(data)
+        rt = check_response_times(data)
+        S = data.n_subjects
+        v = self._values(values, S, torch.float64)
+        net, t0, dt, eps = _split(v, self.spec, S)
+        params, noise_sd, _ = zl_params_from_values(net, self.base, "zl")
+        agents = torch.arange(S)
+        with torch.no_grad():
+            step, x, inside = rt_positions(rt, t0, dt, params.cs_steps)
+            lm, lo, hi, lpc = torch_time_terms(params, noise_sd, data, agents, step,
+                                               mapping=self.mapping)
+            has = ~torch.isnan(rt)
+            joint = time_logp(lm, lo, hi, lpc, x, inside, has, dt, eps, data.n_responses,
+                              _rt_max(self.spec, rt))
+            choice, rt_part = time_parts(joint, lpc, has, eps, data.n_responses)
+        zero = torch.zeros_like(joint)
+        return (torch.where(data.mask, choice, zero), torch.where(data.mask, rt_part, zero))
+
     def simulate(self, values: Mapping, design, generator: Optional[torch.Generator] = None,
                  dtype: torch.dtype = torch.float64) -> ChoiceData:
+        """Choices and RTs on ``design``: the PST by the torch simulator of the likelihood's
+        generative model, contaminants included (rt_simulate); the bandit and the fixed
+        reversal by the kernel's (:func:`simulate_zl_rt`, no contaminants)."""
         S = int(torch.as_tensor(next(iter(values.values()))).reshape(-1).shape[0])
-        return simulate_zl_rt(self._values(values, S, torch.float64), design, generator,
-                              spec=self.spec, mapping=self.mapping, base=self.base)
+        v = self._values(values, S, torch.float64)
+        if isinstance(design, PSTDesign):
+            net, t0, dt, eps = _split(v, self.spec, S)
+            return simulate_zl_rt_design(net, (t0, dt, eps), design, generator,
+                                         rt_max=self.spec.rt_max, mapping=self.mapping,
+                                         base=self.base)
+        return simulate_zl_rt(v, design, generator, spec=self.spec, mapping=self.mapping,
+                              base=self.base)
 
 
 class _TimeGradFn:

@@ -28,13 +28,19 @@ Uniform spreading (g = 1) would be exact too, but piecewise constant in t0 and �
 so neither could be fitted by gradient. The RT is a draw from this same density given the step
 (:func:`draw_rt_in_step`), so the simulator and the likelihood agree.
 
-**Contaminants** (as HDDM's ``p_outlier``): with probability ε (``lapse``) a trial is a
-contaminant, its choice uniform and its RT uniform on (0, R] (R = ``TimeSpec.rt_max``, default
+**Contaminants** (as HDDM's ``p_outlier``, and the same as the drift-diffusion models' Eq. D1,
+zltorch.fit.models.ddm.models): with probability ε (``lapse``, 0.05 by default as their
+P_OUTLIER) a trial is a contaminant, its choice uniform and its RT uniform on (r_lo, R]
+(r_lo = RT_FLOOR = 0.05 s, the lowest RT the data may hold; R = ``TimeSpec.rt_max``, default
 the data's largest RT):
 
-    RT in the window:       p(r, c) = (1 - ε) p_net(r, c) + ε / (n_r R)
-    RT outside the window:  p(r, c) = ε / (n_r R)   (the network fires at the nearest step: 0, L)
+    RT in the window:       p(r, c) = (1 - ε) p_net(r, c) + ε / (n_r (R - r_lo))
+    RT outside the window:  p(r, c) = ε / (n_r (R - r_lo))   (the network fires at the nearest
+                                                              step: 0, L)
     no RT (NaN):            p(c)    = (1 - ε) P(c) + ε / n_r   (the choice likelihood, as before)
+
+The choice part of a trial with an RT is its marginal over r, (1 - ε) P(c) + ε / n_r (P(c) =
+Σ_k m_c(k)), and its RT part log p(r, c) - log p(c) (:func:`time_parts`).
 
 Both paths: the torch reference (:func:`torch_time_terms`, zl_rule_move's terms of every step,
 autograd) and the compiled kernel (``nbr_logp`` of zl_fit_body.h: the observed step's term and
@@ -53,12 +59,13 @@ import torch
 from ....network import initial_state
 from ....params import ZLParams
 from ...data.choices import ChoiceData
+from ..ddm.models import P_OUTLIER, RT_FLOOR
 from .fused import fused_scores
 from .rule import zl_rule_move
 from .spec import DEFAULT_RELAX, FitParam, TaskMapping
 
 __all__ = ["TIME_SPACE", "TimeSpec", "response_times", "with_response_times", "rt_positions",
-           "time_logp", "torch_time_terms", "fused_time_terms", "draw_rt_in_step",
+           "time_logp", "time_parts", "torch_time_terms", "fused_time_terms", "draw_rt_in_step",
            "check_response_times"]
 
 #: The two parameters of time: the step duration and the non-decision time (seconds).
@@ -78,7 +85,7 @@ class TimeSpec:
 
     rt_step: float = 0.08
     t0: float = 0.2
-    lapse: float = 0.01
+    lapse: float = P_OUTLIER
     rt_max: Optional[float] = None
 
 
@@ -152,13 +159,23 @@ def time_logp(lm: torch.Tensor, lm_prev: torch.Tensor, lm_next: torch.Tensor,
     b_hi = torch.exp(hi_s - torch.logaddexp(hi_s, lm_s))          # β₊
     g = b_lo * (1 - x_s) + b_hi * x_s + (6 - 3 * (b_lo + b_hi)) * x_s * (1 - x_s)
     log_net = lm_s + torch.log(g.clamp(min=1e-300)) - torch.log(dt)
-    log_cont_rt = torch.log(eps) - math.log(n_r * rt_max)        # a contaminant with an RT
+    log_cont_rt = torch.log(eps) - math.log(n_r * (rt_max - RT_FLOOR))   # a contaminant
     log_keep = torch.log1p(-eps)
     with_rt = torch.where(use, torch.logaddexp(log_keep + log_net, log_cont_rt),
                           log_cont_rt.expand_as(lm))
     pc_s = torch.where(has_rt, zero, log_pc)
     choice_only = torch.logaddexp(log_keep + pc_s, torch.log(eps) - math.log(n_r))
     return torch.where(has_rt, with_rt, choice_only)
+
+
+def time_parts(joint: torch.Tensor, log_pc: torch.Tensor, has_rt: torch.Tensor,
+               lapse: torch.Tensor, n_r: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(choice, RT) parts (B, T) of each trial's log p ``joint`` (time_logp's): the choice part
+    log((1 - ε) P(c) + ε / n_r) from log_pc (B, T) log P(c), the marginal over the steps; the
+    RT part joint - choice where the trial has an RT, else 0 (module docstring)."""
+    eps = lapse if lapse.dim() == 2 else lapse[:, None]
+    choice = torch.logaddexp(torch.log1p(-eps) + log_pc, torch.log(eps) - math.log(n_r))
+    return choice, torch.where(has_rt, joint - choice, torch.zeros_like(joint))
 
 
 def _gather_step(terms: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
