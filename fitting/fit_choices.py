@@ -66,8 +66,8 @@ PROG = "fit_choices.py"
 ZL_MODELS = ("zl", "zl_softmax")
 DEFAULT_MODELS = {"bandit": "zl,zl_softmax,rw,rw2", "reversal": "zl,zl_softmax,rw,rw2",
                   "gng": "zl,rw,gng",
-                  # the PST with response times (issue 21; fitting/fit_rt.py compares them)
-                  "pst": "rlddm,rlddm2,ddm,rw"}
+                  # the PST with response times (issue 21): fit_rt.py's comparison (rt_report)
+                  "pst": "zl_rt,rlddm,rlddm2,ddm,rw"}
 
 
 class BadInput(Exception):
@@ -350,6 +350,11 @@ def _run(args: Args) -> int:
     torch.set_num_threads(args.threads)
     data = _load(args)
     models = _models(args, data)
+    if data.task == "pst" and data.rt is not None:   # separate choice / RT / joint LL columns
+        from zltorch.fit.inference.rt_report import RTRun, rt_command
+        return rt_command(PROG, args.data, data, list(models.values()), RTRun(
+            starts=args.starts, samples=args.em_samples, ppc_reps=args.ppc_sims, seed=args.seed),
+            args.out)
     design = _design(data, args)
     S = data.n_subjects
     given = ("--n-responses" if args.n_responses is not None

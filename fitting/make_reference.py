@@ -257,6 +257,8 @@ def from_choices(args: Args) -> int:
     data_path = Path(args.from_choices)
     try:
         data = load_choices(data_path)
+        if data.task == "pst":
+            return _from_pst_choices(data, data_path, args.out)
         if data.task == "gng" or task == "gng":
             _check_design_given(args, data_path, "gng")
             return _from_gng_choices(args, data, data_path, parse_probs(args.probs, n_min=1))
@@ -304,6 +306,20 @@ def from_choices(args: Args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
     print(f"wrote {out}: {len(curve)} rows, {data.n_subjects} subjects, {_summary(curve)}")
+    return 0
+
+
+def _from_pst_choices(data, data_path: Path, out) -> int:
+    """--from-choices on PST data: each pair's accuracy curve (OUT) and its RT quantile curves
+    (OUT's stem + _rt.csv), zltorch.fit.data.pst_curves."""
+    from zltorch.fit.data.pst_curves import write_pst_references
+
+    out = Path(out) if out else ROOT / "fitting" / "references" / f"choices_{data_path.stem}.csv"
+    rt_out = out.with_name(out.stem + "_rt.csv")
+    check_targets(out, rt_out)              # a ValueError: from_choices's exit status 2
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(write_pst_references(data, out, rt_out, [
+        f"command: python fitting/make_reference.py --from-choices {data_path}", _stamp()]))
     return 0
 
 

@@ -8,6 +8,10 @@ on --task, fitted individually (ML) and, with --group, by empirical-Bayes EM; r 
 with --group, take the same path: the Newton fits on the kernel's scores (ZLModel) and the EM.
 --model-recovery M1,M2,...: simulate groups from each model and fit every one; the confusion
 matrices by integrated BIC and by summed BIC (model_confusion.json).
+--task pst --response-times --data DATA: recovery with response times on the PST at DATA's pair
+sequences and trial counts (parameter recovery of zl_rt and rlddm, or --model; model recovery
+among zl_rt, rlddm and ddm, or --model-recovery): fitting/recover_rt.py's command, to which the
+options are handed (docs/fitting_rt.md).
 
 For ZL:
 
@@ -67,7 +71,10 @@ class Args:
                        "fits only)")
     seed: int = arg(0, "seed (true values, simulation, starts, TPE)")
     model: str = arg("zl_softmax", "the model recovered (zl, zl_softmax, zl_rt, rw, rw2, gng)")
-    task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng"))
+    task: str = arg("bandit", "task design simulated", choices=("bandit", "reversal", "gng",
+                                                                 "pst"))
+    data: str | None = arg(None, "--task pst: the PST data whose designs are replayed",
+                           show_default=False, input="text")
     reversal_every: int = arg(40, "reversal task: the arms swap every this many trials")
     group: bool = arg(False, "the group-level EM fit beside the individual one (ZL models: "
                       "then fitted as ChoiceModels, Newton on the kernel's scores)")
@@ -115,6 +122,8 @@ def settings(args: Args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.task == "pst":
+        return _pst_recovery(args)
     if args.sets < 3:
         _fail(f"--sets {args.sets}: a correlation needs at least 3 sets")
     try:
@@ -213,6 +222,27 @@ def main(argv=None) -> int:
           f"Optuna {s['optuna']:.0f}")
     print(f"wrote {out / 'recovery.csv'}, {out / 'recovery.json'}, {out / 'recovery.png'}")
     return 0
+
+
+def _pst_recovery(args: Args) -> int:
+    """--task pst: recover_rt.py's main with this command's options translated."""
+    import importlib.util
+
+    if not args.response_times or args.data is None:
+        _fail("--task pst is the recovery with response times: give --response-times and "
+              "--data (the PST data whose designs are replayed)")
+    spec = importlib.util.spec_from_file_location("recover_rt", Path(__file__).parent /
+                                                  "recover_rt.py")
+    recover_rt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recover_rt)
+    given = cli.given(args)
+    argv = [args.data, "--out", args.out, "--datasets", str(args.datasets), "--seed",
+            str(args.seed), "--threads", str(args.threads)]
+    for name, flag in (("sets", "--sets"), ("subjects", "--subjects"), ("model", "--models"),
+                       ("model_recovery", "--confusion")):
+        if name in given:
+            argv += [flag, str(getattr(args, name))]
+    return recover_rt.main(argv)
 
 
 def _stage(out: Path):

@@ -1,8 +1,9 @@
 #!/usr/bin/env python
 """Recovery with response times on the probabilistic selection task, at a data set's own pair
-sequences and trial counts: parameter recovery of the RL-DDMs (rlddm, rlddm2; individual ML and
-EM) and model recovery among rlddm, rlddm2 and ddm (confusion by iBIC, summed BIC and
-per-subject BIC); docs/fitting_rt.md.
+sequences and trial counts: parameter recovery of --models (default zl_rt and rlddm; individual
+ML and EM) and model recovery among --confusion (default zl_rt, rlddm and ddm; confusion by
+iBIC, summed BIC and per-subject BIC); docs/fitting_rt.md. `recover.py --task pst
+--response-times --data DATA` runs this same command (its options translated).
 
 Writes recovery.json into --out (r per parameter, ML and EM, with verdicts; the confusion
 matrices) and prints the tables.
@@ -34,6 +35,8 @@ class Args:
                                "(default: all)", show_default=False)
     em_iter: int = arg(100, "model recovery: EM iterations")
     parameters: bool = arg(True, "parameter recovery too (--no-parameters: model recovery only)")
+    models: str = arg("zl_rt,rlddm", "parameter recovery of these models")
+    confusion: str = arg("zl_rt,rlddm,ddm", "model recovery among these models ('' for none)")
     seed: int = arg(0, "seed of the simulations and fits")
     threads: int = arg(1, "torch threads")
 
@@ -60,8 +63,20 @@ def main(argv=None) -> int:
 
     from zltorch.fit.data.choices import load_choices
     from zltorch.fit.inference.rt_recovery import rt_recovery
+    from zltorch.fit.models.zl.model import get_any_model
 
     torch.set_num_threads(args.threads)
+    names = [m.strip() for m in args.models.split(",") if m.strip()] if args.parameters else []
+    among = [m.strip() for m in args.confusion.split(",") if m.strip()]
+    try:
+        for flag, group in (("--models", names), ("--confusion", among)):
+            for m in group:
+                if "pst" not in get_any_model(m).tasks:
+                    raise ValueError(f"{flag}: {m} does not apply to the PST")
+        if len(among) == 1:
+            raise ValueError("--confusion: name at least two models, or none")
+    except ValueError as e:
+        return cli.fail(PROG, e)
     try:
         data = load_choices(args.data)
         if data.task != "pst":
@@ -72,7 +87,7 @@ def main(argv=None) -> int:
         return cli.fail(PROG, e)
     try:
         with cli.staged(args.out, PROG, inputs=[args.data]) as tmp:
-            res = rt_recovery(data, param_models=("rlddm", "rlddm2") if args.parameters else (),
+            res = rt_recovery(data, param_models=tuple(names), confusion=tuple(among),
                               n_sets=args.sets, n_datasets=args.datasets, seed=args.seed,
                               n_samples=args.samples, confusion_subjects=args.subjects,
                               em_max_iter=args.em_iter)
