@@ -100,6 +100,9 @@ def _design(data):
         return GngDesign(trials_per_cue=max(1, -(-T // 4)))
     if data.task == "reversal":
         return ReversalDesign(n_trials=T)
+    if data.task == "pst":   # the subjects' own pair sequences and trial counts (issue 21)
+        from zltorch.fit.data.pst import PSTDesign
+        return PSTDesign.from_data(data)
     A = data.n_responses
     probs = (0.7, 0.3) if A == 2 else tuple(0.8 - 0.6 * j / (A - 1) for j in range(A))
     return BanditDesign(reward_probs=probs, n_trials=T)

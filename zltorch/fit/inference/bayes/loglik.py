@@ -35,11 +35,10 @@ import torch
 
 from ...data.choices import ChoiceData
 from ...models.delta_rule import RW, RW2, ChoiceModel
+from .prefix import MAX_RATE, _signed_prefix
+from .rt_loglik import loop_free_rt, rt_trial_logp
 
 __all__ = ["delta_rule_values", "delta_rule_trial_logp", "batched_trial_logp", "loop_free"]
-
-#: rates above this are clamped (B1 needs log(1 - r) finite; the model's θ keeps r <= 1 - 4.5e-5)
-MAX_RATE = 1.0 - 1e-12
 
 
 def loop_free(model: ChoiceModel) -> bool:
@@ -53,25 +52,6 @@ def _rates(model: ChoiceModel, values: Mapping, outcomes: torch.Tensor) -> torch
         return torch.where(outcomes > 0, values["alpha_win"][..., None],
                            values["alpha_loss"][..., None])
     return values["alpha"][..., None].expand(*values["alpha"].shape, outcomes.shape[-1])
-
-
-#: the log of a zero gain: exp underflows to exactly 0 and logcumsumexp's gradient stays finite
-_LOG_ZERO = -1e4
-
-
-def _signed_prefix(gain: torch.Tensor, L_next: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
-    """Eq. B1: sum_{u < t} gain_u exp(L(t) - L_next(u)) along dim -2, in log space."""
-    out = 0.0
-    for sign in (1.0, -1.0):
-        part = sign * gain
-        pos = part > 0
-        log_part = torch.where(pos, torch.log(torch.where(pos, part, torch.ones_like(part))),
-                               torch.full_like(part, _LOG_ZERO))
-        inclusive = torch.logcumsumexp(log_part - L_next, dim=-2)    # u <= t
-        exclusive = torch.cat([torch.full_like(inclusive[..., :1, :], _LOG_ZERO),
-                               inclusive[..., :-1, :]], dim=-2)       # u < t
-        out = out + sign * torch.exp(L + exclusive)
-    return out
 
 
 def delta_rule_values(model: ChoiceModel, values: Mapping, data: ChoiceData) -> torch.Tensor:
@@ -106,6 +86,8 @@ def batched_trial_logp(model: ChoiceModel, values: Mapping, data: ChoiceData) ->
     """(C, S, T) log p of each observed response for values {name: (C, S)} (module docstring)."""
     if loop_free(model):
         return delta_rule_trial_logp(model, values, data)
+    if loop_free_rt(model, data):        # the diffusion models (rt_loglik.py, Eq. B2)
+        return rt_trial_logp(model, values, data)
     first = next(iter(values.values()))
     C, S = first.shape
     flat = {n: v.reshape(C * S) for n, v in values.items()}
