@@ -40,8 +40,8 @@ class Args:
     out: str = arg(str(REPO / "results" / "fit_rt"), "output directory (default: results/fit_rt "
                    "in the repository)", show_default=False, output="folder")
     starts: int = arg(3, "ML starts per subject")
-    zl_starts: int = arg(16, "ML starts per subject of zl_rt (a 4 x 4 grid of t0 and step "
-                         "duration at 16; its likelihood is multimodal in them)")
+    zl_starts: int = arg(9, "ML starts per subject of zl_rt (a 3 x 3 grid of t0 and step "
+                         "duration at 9; its likelihood is multimodal in them)")
     samples: int = arg(500, "prior samples of the iBIC")
     ppc_reps: int = arg(20, "simulations per subject for the posterior predictive checks")
     seed: int = arg(0, "seed (starts, iBIC samples, simulations)")

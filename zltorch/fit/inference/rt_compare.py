@@ -77,19 +77,18 @@ def _parts(model, values, data, mask):
 
 
 def fit_ml_pooled(model, data: ChoiceData, n_starts: int = 3, seed: int = 0,
-                  train_mask: torch.Tensor | None = None,
-                  extra: torch.Tensor | None = None):
+                  train_mask: torch.Tensor | None = None, pool: int = 8):
     """ML in two rounds: ``n_starts`` starts per subject (random, or the model's
-    ``place_starts``), then every subject restarted from every subject's best θ of the first
-    round (the pooled starts; S of them) and from ``extra`` (S, k) θ where given; the best per
-    subject over both rounds (the second holds the first's best). zl_rt's likelihood is so
+    ``place_starts``), then every subject restarted from the best θ of each of the ``pool``
+    subjects whose first-round fit has the highest log-likelihood per fitted trial (the pooled
+    starts) and from its own; the best per subject over both rounds. zl_rt's likelihood is so
     rugged that its random starts stop far below a fit that other subjects' optima reach
     (docs/fitting_rt.md); the pool uses no trial outside ``train_mask``."""
     first = fit_ml(model, data, n_starts=n_starts, seed=seed, train_mask=train_mask)
     S, k = first.theta.shape
-    starts = first.theta[:, None, :].expand(S, S, k)          # start j: subject j's best
-    if extra is not None:
-        starts = torch.cat([starts, extra.to(starts.dtype)[None]], dim=0)
+    per_trial = first.loglik / first.n_trials.to(first.loglik.dtype).clamp(min=1)
+    donors = torch.argsort(per_trial, descending=True)[:min(pool, S)]
+    starts = torch.cat([first.theta[None], first.theta[donors][:, None, :].expand(-1, S, k)])
     second = fit_ml(model, data, starts=starts.contiguous(), train_mask=train_mask)
     second.extra["first_round_loglik"] = float(first.loglik.sum())
     return second

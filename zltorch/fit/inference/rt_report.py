@@ -34,7 +34,7 @@ class RTRun:
     simulations per subject, ``seed``."""
 
     starts: int = 3
-    zl_starts: int = 16
+    zl_starts: int = 9
     samples: int = 500
     ppc_reps: int = 20
     seed: int = 0
