@@ -115,3 +115,25 @@ def test_fit_choices_on_pst_keeps_choice_rt_and_joint_apart(tmp_path, capsys):
     assert math.isclose(ddm["choice_ll"] + ddm["rt_ll"], ddm["joint_ll"], abs_tol=0.02)
     for name in ("table.json", "values.csv", "ppc.json", "accuracy.png", "qp.png"):
         assert (out / name).is_file()
+
+
+def test_pooled_starts_keep_the_first_round_and_see_only_the_training_trials(tmp_path):
+    from zltorch.fit.inference.ml import fit_ml
+    from zltorch.fit.inference.rt_compare import fit_ml_pooled, last_fraction
+
+    d = load_choices(_pst_file(tmp_path / "pst.csv", S=4, per_pair=10))
+    model = RT_MODELS["ddm"]
+    train, _ = last_fraction(d)
+    first = fit_ml(model, d, n_starts=2, seed=3, train_mask=train)
+    pooled = fit_ml_pooled(model, d, n_starts=2, seed=3, train_mask=train, pool=2)
+    assert bool((pooled.loglik >= first.loglik - 1e-8).all())
+    assert pooled.all_theta.shape[0] == 1 + 2            # its own best and two donors
+    # the test trials do not move the pooled fit: other choices and RTs there change nothing
+    # (but the largest RT, which sets the contaminant's range R: docs/fitting_rt.md)
+    d2 = load_choices(_pst_file(tmp_path / "pst.csv", S=4, per_pair=10))
+    test = ~train & d2.mask
+    top = d2.rt == d2.rt[d2.mask].max()
+    d2.rt[test] = torch.where(top[test], d2.rt[test], torch.full_like(d2.rt[test], 0.5))
+    d2.responses[test] = 1 - d2.responses[test]
+    again = fit_ml_pooled(model, d2, n_starts=2, seed=3, train_mask=train, pool=2)
+    assert torch.allclose(again.theta, pooled.theta)
