@@ -42,6 +42,8 @@ class Args:
     starts: int = arg(3, "ML starts per subject")
     zl_starts: int = arg(9, "ML starts per subject of zl_rt (a 3 x 3 grid of t0 and step "
                          "duration at 9; its likelihood is multimodal in them)")
+    pool: int = arg(8, "ML: every subject restarted from the best fits of this many subjects "
+                    "(those best per trial), after the random starts")
     samples: int = arg(500, "prior samples of the iBIC")
     ppc_reps: int = arg(20, "simulations per subject for the posterior predictive checks")
     seed: int = arg(0, "seed (starts, iBIC samples, simulations)")
@@ -51,7 +53,7 @@ class Args:
 def _check(args: Args) -> None:
     if args.data is None:
         raise ValueError("give the data file")
-    for name in ("starts", "zl_starts", "ppc_reps"):
+    for name in ("starts", "zl_starts", "pool", "ppc_reps"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: expected >= 1")
     if args.samples < 10:
@@ -87,8 +89,8 @@ def main(argv=None) -> int:
         return cli.fail(PROG, f"--models: {e}")
     from zltorch.fit.inference.rt_report import RTRun, rt_command
 
-    run = RTRun(starts=args.starts, zl_starts=args.zl_starts, samples=args.samples,
-                ppc_reps=args.ppc_reps, seed=args.seed)
+    run = RTRun(starts=args.starts, zl_starts=args.zl_starts, pool=args.pool,
+                samples=args.samples, ppc_reps=args.ppc_reps, seed=args.seed)
     try:
         return rt_command(PROG, args.data, data, models, run, args.out)
     except KeyboardInterrupt:

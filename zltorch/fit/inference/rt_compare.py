@@ -95,17 +95,18 @@ def fit_ml_pooled(model, data: ChoiceData, n_starts: int = 3, seed: int = 0,
 
 
 def fit_model(model, data: ChoiceData, n_starts: int = 3, seed: int = 0,
-              n_samples: int = 500) -> ModelReport:
+              n_samples: int = 500, pool: int = 8) -> ModelReport:
     """ML on all trials (choice / RT / joint LL, per-subject BIC summed), EM (iBIC with
     ``n_samples`` prior samples) and ML on the first four fifths scored on the last fifth. The
-    ML fits are :func:`fit_ml_pooled`'s; the one on all trials also restarts from the EM's MAP
+    ML fits are :func:`fit_ml_pooled`'s (``pool`` donors); the one on all trials also restarts
+    from the EM's MAP
     (a start that sees the same trials)."""
     t0 = time.time()
-    first = fit_ml_pooled(model, data, n_starts=n_starts, seed=seed)
+    first = fit_ml_pooled(model, data, n_starts=n_starts, seed=seed, pool=pool)
     em = fit_em(model, data, ml=first, n_samples=n_samples, seed=seed)
     ml = fit_ml(model, data, starts=torch.stack([first.theta, em.theta]))
     train, test = last_fraction(data)
-    held = fit_ml_pooled(model, data, n_starts=n_starts, seed=seed, train_mask=train)
+    held = fit_ml_pooled(model, data, n_starts=n_starts, seed=seed, train_mask=train, pool=pool)
     choice, rt = _parts(model, ml.values, data, data.mask)
     h_choice, h_rt = _parts(model, held.values, data, test)
     return ModelReport(

@@ -30,11 +30,12 @@ __all__ = ["RTRun", "compare_rt_models", "write_rt_results", "format_rt_table", 
 @dataclass(frozen=True)
 class RTRun:
     """The settings of a comparison: ML ``starts`` per subject (``zl_starts`` for zl_rt, whose
-    starts are a grid of clocks), ``samples`` prior samples of the iBIC, ``ppc_reps``
-    simulations per subject, ``seed``."""
+    starts are a grid of clocks; ``pool`` donors of the pooled starts, rt_compare.fit_ml_pooled),
+    ``samples`` prior samples of the iBIC, ``ppc_reps`` simulations per subject, ``seed``."""
 
     starts: int = 3
     zl_starts: int = 9
+    pool: int = 8
     samples: int = 500
     ppc_reps: int = 20
     seed: int = 0
@@ -48,7 +49,8 @@ def compare_rt_models(models, data: ChoiceData, run: RTRun = RTRun(), progress: 
     reports, ppc = [], {}
     for m in tqdm(models, desc="models", unit="model", disable=not progress):
         starts = run.zl_starts if m.name == "zl_rt" else run.starts
-        rep = fit_model(m, data, n_starts=starts, seed=run.seed, n_samples=run.samples)
+        rep = fit_model(m, data, n_starts=starts, seed=run.seed, n_samples=run.samples,
+                        pool=run.pool)
         reports.append(rep)
         ppc[m.name] = ppc_summary(m, rep.values, data, run.ppc_reps, run.seed)
     return reports, ppc, data_summary(data)
