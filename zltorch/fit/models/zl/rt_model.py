@@ -204,8 +204,8 @@ class ZLTimeModel(ChoiceModel):
         likelihood is multimodal in t0 and Δ, so the K starts lie on a grid of n x n clocks
         (n = ceil(sqrt(K)); start j at t0 factor j mod n, Δ factor (j div n) mod n): t0 =
         0.8 x the subject's 2 % RT quantile times 1.0 ... 0.4, Δ such that the window ends at
-        the 95 % quantile times 0.6 ... 1.6 (geometric); start 0 is (1.0, the middle factor,
-        1.0 for odd n); K = 1: (1.0, 1.0). The network's parameters stay random per start."""
+        the 95 % quantile times 0.6 ... 1.6 (geometric, its middle factor, index n div 2, set
+        to 1.0); start 0 is (1.0, 1.0). The network's parameters stay random per start."""
         rt = check_response_times(data)
         K = starts.shape[0]
         qs = torch.stack([torch.nanquantile(r[~torch.isnan(r)], torch.tensor([0.02, 0.95],
@@ -218,8 +218,7 @@ class ZLTimeModel(ChoiceModel):
         f_t0 = torch.linspace(1.0, 0.4, n_cells) if n_cells > 1 else torch.ones(1)
         f_dt = (torch.logspace(math.log10(0.6), math.log10(1.6), n_cells) if n_cells > 1
                 else torch.ones(1))
-        if n_cells % 2:            # the middle of an odd grid exactly 1: the first start's clock
-            f_dt[n_cells // 2] = 1.0
+        f_dt[n_cells // 2] = 1.0   # the middle factor exactly 1: the first start's clock
         n = self.base.cs_steps
         for j in range(K):
             i0, id_ = j % n_cells, (j // n_cells + n_cells // 2) % n_cells
