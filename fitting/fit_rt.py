@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 REPO = Path(__file__).resolve().parents[1]
 PROG = "fit_rt.py"
@@ -46,7 +46,7 @@ class Args:
                     "(those best per trial), after the random starts")
     samples: int = arg(500, "prior samples of the iBIC")
     ppc_reps: int = arg(20, "simulations per subject for the posterior predictive checks")
-    seed: int = arg(0, "seed (starts, iBIC samples, simulations)")
+    seed: int = size("seed", 0, "starts, iBIC samples, simulations")
     threads: int = arg(1, "torch threads")
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zltorch import cli
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 
 PROG = "recover_rt.py"
 
@@ -37,7 +37,7 @@ class Args:
     parameters: bool = arg(True, "parameter recovery too (--no-parameters: model recovery only)")
     models: str = arg("zl_rt,rlddm", "parameter recovery of these models")
     confusion: str = arg("zl_rt,rlddm,ddm", "model recovery among these models ('' for none)")
-    seed: int = arg(0, "seed of the simulations and fits")
+    seed: int = size("seed", 0, "the simulations and fits")
     threads: int = arg(1, "torch threads")
 
 
