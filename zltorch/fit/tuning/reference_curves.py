@@ -151,7 +151,7 @@ def _from_pst_choices(spec: ReferenceSpec, data, data_path: Path) -> str:
     check_targets(out, rt_out)
     out.parent.mkdir(parents=True, exist_ok=True)
     return write_pst_references(data, out, rt_out, [
-        f"command: python fitting/make_reference.py --from-choices {data_path}", _stamp()])
+        f"command: python fitting/make_reference.py --from-choices {data_path}", _stamp(spec)])
 
 
 def _check_design_given(spec: ReferenceSpec, data_path: Path, task: str) -> None:
