@@ -95,6 +95,8 @@ def curve_of_choices(spec: ReferenceSpec) -> str:
     task = "bandit" if spec.task == "arena" else spec.task
     data_path = Path(spec.from_choices)
     data = load_choices(data_path)
+    if data.task == "pst":
+        return _from_pst_choices(spec, data, data_path)
     if data.task == "gng" or task == "gng":
         _check_design_given(spec, data_path, "gng")
         return _from_gng_choices(spec, data, data_path, parse_probs(spec.probs, n_min=1))
@@ -137,6 +139,19 @@ def curve_of_choices(spec: ReferenceSpec) -> str:
     out.parent.mkdir(parents=True, exist_ok=True)
     save_curve(curve, out, comment="\n".join(lines))
     return f"wrote {out}: {len(curve)} rows, {data.n_subjects} subjects, {_summary(curve)}"
+
+
+def _from_pst_choices(spec: ReferenceSpec, data, data_path: Path) -> str:
+    """--from-choices on PST data: each pair's accuracy curve (--out) and its RT quantile curves
+    (--out's stem + _rt.csv), zltorch.fit.data.pst_curves; tune.py refuses both."""
+    from zltorch.fit.data.pst_curves import write_pst_references
+
+    out = Path(spec.out) if spec.out else spec.references / f"choices_{data_path.stem}.csv"
+    rt_out = out.with_name(out.stem + "_rt.csv")
+    check_targets(out, rt_out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return write_pst_references(data, out, rt_out, [
+        f"command: python fitting/make_reference.py --from-choices {data_path}", _stamp(spec)])
 
 
 def _check_design_given(spec: ReferenceSpec, data_path: Path, task: str) -> None:

@@ -23,6 +23,7 @@ from ....outputs import staged
 from ...data.choices import ChoiceData, load_choices
 from ...data.covariates import load_covariates
 from ...data.designs import BanditDesign, GngDesign, ReversalDesign
+from ...data.pst import PSTDesign
 from ...models.zl.model import get_any_model
 from ..em import fit_em
 from .engines import NutsSpec, SviSpec, run_nuts, run_svi
@@ -73,6 +74,8 @@ def default_design(data: ChoiceData):
         return GngDesign(trials_per_cue=max(1, -(-T // 4)))
     if data.task == "reversal":
         return ReversalDesign(n_trials=T)
+    if data.task == "pst":   # the subjects' own pair sequences and trial counts (issue 21)
+        return PSTDesign.from_data(data)
     A = data.n_responses
     probs = (0.7, 0.3) if A == 2 else tuple(0.8 - 0.6 * j / (A - 1) for j in range(A))
     return BanditDesign(reward_probs=probs, n_trials=T)
