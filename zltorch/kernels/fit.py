@@ -17,7 +17,7 @@ import torch
 
 from . import _options, _state, _threads_for, fused_available
 
-__all__ = ["fit_available", "fit_pass", "MAX_TANGENTS", "RULES"]
+__all__ = ["fit_available", "fit_pass", "MAX_TANGENTS", "ROW_W0", "RULES"]
 
 #: The choice rules of the kernel, by their ``rule`` code (zl_fit_body.h).
 RULES = {"softmax": 0, "zl": 1}
@@ -30,10 +30,14 @@ _PTR_FIELDS = ("tan_rows", "params", "rule_param", "lapse", "in_t_cs", "in_t_us"
                "fire_step", "trial_aversive",
                "logp", "score", "response_step", "margin", "y_star", "out_t_cs", "out_t_us",
                "out_t_r", "out_vx", "out_w", "out_r_active", "out_r_left",
-               "nbr_logp", "nbr_score")
+               "nbr_logp", "nbr_score", "w_seed")
 
 #: Tangents one call carries (ZF_MAX_K in zl_fit_body.h).
 MAX_TANGENTS = 16
+
+#: ``tan_rows`` of a tangent of the initial weights W(0) only, seeded by ``w_seed``
+#: (ZF_ROW_W0 in zl_fit_body.h).
+ROW_W0 = -1
 
 
 class _FitArgs(ctypes.Structure):

@@ -20,8 +20,9 @@
  *    with nothing fired, pass 2 the move.
  *
  * Forward mode: every state variable carries its K tangents d(state)/d(theta_k), theta_k the
- * kernel parameter row tan_rows[k], through the same loop (no tape: memory does not grow with
- * the trials).  The per-trial score d(log P_t)/d(theta_k), and d/d(temperature), d/d(lapse), are
+ * kernel parameter row tan_rows[k] (or, row ZF_ROW_W0, a parameter of the initial weights W(0)
+ * only, whose tangent starts as ``w_seed``), through the same loop (no tape: memory does not
+ * grow with the trials).  The per-trial score d(log P_t)/d(theta_k), and d/d(temperature), d/d(lapse), are
  * written beside log P_t.  The derivatives are those of the continuous parts, as torch autograd
  * gives them for zltorch.network.zl_step: the trigger step t* and the clips of VX and W are
  * piecewise constant in the parameters (a clipped value's derivative is that of its bound).
@@ -82,7 +83,14 @@ typedef struct {
      * columns of ``score`` (lapse column 0).  Either NULL: not computed. */
     double *nbr_logp;
     double *nbr_score;
+    /* (K, n_r, 2 + n_cs) or NULL (zero): the tangents of the initial weights, d W(0) /
+     * d(theta_k).  A tangent whose row is ZF_ROW_W0 is a parameter of W(0) only (the initial
+     * weights fitted: zltorch.fit.models.zl.fused), and its seed here is its only source. */
+    const double *w_seed;
 } zf_args;
+
+/* tan_rows[k] of a tangent of the initial weights only (no row of the parameter table) */
+#define ZF_ROW_W0 (-1)
 
 typedef ZV ZFV;
 typedef ZM ZFM;
@@ -675,6 +683,41 @@ static inline __attribute__((always_inline)) void zf_lapse(ZFV logp, ZFV p, ZFV 
 
 #define ZF_MAX_CS_STEPS 128
 
+/* The lapse of ZL's rule in a simulation (the likelihood's mixture (1 - lapse) P_rule(c) +
+ * lapse / n_u, n_u = NR + GNG choices): where the uniform u0 < lapse the choice is
+ * floor(n_u u0 / lapse), uniform over the choices (go/no-go: 0 the go, 1 the no-go, choice -1),
+ * and it fires where the likelihood's teacher-forced move fires it, at the most probable step
+ * given the choice, argmax_t S_t q_c(t) (two responses: the forced S_L+1 / n_r added at the
+ * last step L; a no-go fires nowhere, step -1).  qall: the rule's q_j(t) of pass 1. */
+static inline __attribute__((always_inline)) void zf_lapse_draw(ZFV (*qall)[2], int cs_steps,
+                                                                ZFV u0, ZFV lapse, int NR,
+                                                                int GNG, ZFM *choice,
+                                                                ZFM *fire_at)
+{
+    const ZFV zero = (ZFV){0}, one = zero + 1.0;
+    const ZFM izero = (ZFM){0}, iminus1 = izero - 1;
+    const ZFM lapsed = u0 < lapse;
+    if (!zf_any(lapsed)) return;
+    const int NU = NR + GNG;
+    const ZFV ul = u0 / FSEL(lapse > zero, lapse, one) * (double)NU;
+    ZFM idx = izero;
+    for (int j = 1; j < NU; j++) idx = idx + FSELI(ul >= zero + (double)j, izero + 1, izero);
+    const ZFM lc = GNG ? FSELI(idx == 0, izero, iminus1) : idx;
+    ZFV surv = one, bestv = zero - one;
+    ZFM bstep = izero;
+    for (int t = 0; t < cs_steps; t++) {
+        const ZFV qc = FSEL(lc == 1, qall[t][1], qall[t][0]);
+        ZFV v = surv * qc;
+        surv = surv * (one - qall[t][0] - qall[t][1]);
+        if (!GNG && t == cs_steps - 1) v = v + surv * (1.0 / (double)NR);
+        const ZFM better = v > bestv;
+        bstep = FSELI(better, izero + t, bstep);
+        bestv = FSEL(better, v, bestv);
+    }
+    *choice = FSELI(lapsed, lc, *choice);
+    *fire_at = FSELI(lapsed, FSELI(lc < 0, iminus1, bstep), *fire_at);
+}
+
 /* lam_below, lam_above of Eq. 9 (zl_step) in US mode av (-1: aversive, 0: appetitive, lane by
  * lane) and the signs of their derivatives by lambda_pos and lambda_neg */
 static inline __attribute__((always_inline)) void zf_us_mode(zf_par *P, ZFM av)
@@ -752,7 +795,8 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
     for (int j = 0; j < NR; j++)
         for (int q = 0; q < NQ; q++) {
             st.w[j][q] = FLD(A->in_w + (b0 * NR + j) * NQ + q, NR * NQ, nb);
-            for (int k = 0; k < K; k++) st.dw[j][q][k] = zero;
+            for (int k = 0; k < K; k++) /* the same seed in every lane */
+                st.dw[j][q][k] = zero + (A->w_seed ? A->w_seed[(k * NR + j) * NQ + q] : 0.0);
         }
     st.ra = ZLF(zldi)(A->in_r_active + b0, 1, nb);
     st.rl = ZLF(zldi)(A->in_r_left + b0, 1, nb);
@@ -843,7 +887,12 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
             }
             if (A->simulate) {
                 /* draw (step, response) in order from the uniform: at each step j fires with
-                 * S_t q_j(t); past the window the forced response is uniform */
+                 * S_t q_j(t); past the window the forced response is uniform.  With a lapse,
+                 * uniforms below it are the lapse's (zf_lapse_draw), the others rescaled to
+                 * [0, 1) for the rule */
+                const ZFV uu0 = uu;
+                if (A->has_lapse)
+                    uu = FSEL(uu < lapse, zero, (uu - lapse) / (one - lapse));
                 ZFV cum = zero, surv = one;
                 ZFM done = izero, fstep = izero + (cs_steps - 1), fch = izero;
                 for (int t = 0; t < cs_steps; t++) {
@@ -866,6 +915,8 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
                 }
                 choice = fch;
                 fire_at = fstep;
+                if (A->has_lapse) zf_lapse_draw(qall, cs_steps, uu0, lapse, NR, GNG, &choice,
+                                                &fire_at);
                 /* the likelihood of the drawn choice is not needed when simulating */
             } else {
                 /* log P(c) = logsumexp_t lw_t; d log P = sum_t softmax(lw)_t d lw_t; the firing
@@ -1081,13 +1132,14 @@ static inline __attribute__((always_inline)) void zf_group(const zf_args *A, int
 
 /* Whether no tangent is a parameter of Eqs. 1-7: the traces, VX and P then do not depend on
  * the tangents' parameters (the response timing that drives them is piecewise constant), and
- * their tangents are identically zero.  Rows not named here count as Eqs. 1-7's. */
+ * their tangents are identically zero.  Rows not named here count as Eqs. 1-7's.  W(0)
+ * (ZF_ROW_W0) enters Eq. 8 only: Eqs. 1-7 read no weight W. */
 static int zf_critic_free(const zf_args *A)
 {
     for (int64_t k = 0; k < A->K; k++) {
         const int64_t r = A->tan_rows[k];
         if (r != ZP_MU && r != ZP_PSI && r != ZP_OMEGA && r != ZP_LAMBDA_POS &&
-            r != ZP_LAMBDA_NEG && r != ZP_PHI && r != ZP_W_MAX)
+            r != ZP_LAMBDA_NEG && r != ZP_PHI && r != ZP_W_MAX && r != ZF_ROW_W0)
             return 0;
     }
     return 1;
@@ -1154,7 +1206,7 @@ int zl_fit_f64(const zf_args *A)
     if (A->n_cs < 1 || A->n_cs > ZL_MAX_CS || A->n_r < 1 || A->n_r > ZL_MAX_R) return 1;
     if (A->K < 0 || A->K > ZF_MAX_K || A->cs_steps < 1 || A->cs_steps > A->S) return 2;
     for (int64_t k = 0; k < A->K; k++)
-        if (A->tan_rows[k] < 0 || A->tan_rows[k] >= ZP_COUNT) return 3;
+        if (A->tan_rows[k] < ZF_ROW_W0 || A->tan_rows[k] >= ZP_COUNT) return 3;
     if (A->simulate && !A->u) return 4;
     if (A->rule != 0 && A->rule != 1) return 5;
     if (A->rule == 1 && (A->n_r != (A->go_nogo ? 1 : 2) || A->cs_steps > ZF_MAX_CS_STEPS))

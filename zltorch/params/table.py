@@ -165,7 +165,7 @@ PARAMS: tuple[Param, ...] = (
     _P("w_max", 1.0, "", "reading R11", "bound of |W| (same range as V, Eq. 7)", kernel=True,
        search=Search(17, 0.5, 10.0, log=True)),
     _P("w_init", 0.0, "", "reading R12", "initial response weights (VX starts at 0)",
-       range=(-_INF, _INF, _OPEN, _OPEN)),
+       range=(-_INF, _INF, _OPEN, _OPEN), fit=Fit("linear", -1.0, 1.0, -0.5, 0.5)),
     _P("w_init_sd", 0.0, "", "reading R12",
        "sd of Gaussian jitter on the initial W (0: every agent alike)",
        range=(0.0, _INF, _CLOSED, _OPEN)),

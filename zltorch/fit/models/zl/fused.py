@@ -34,11 +34,14 @@ from zltorch.network import Relaxation, initial_state
 from zltorch.params import KERNEL_PARAMS, NUMERIC_FIELDS, ZLParams
 
 from ...data.choices import ChoiceData
+from .gng_readings import w_init_mask
 
 __all__ = ["fused_unsupported", "fused_trial_logprobs", "fused_scores", "FusedPass",
            "ZLChoiceLogProb", "fused_simulate", "task_inputs", "trial_cs"]
 
-_ROW = {name: i for i, name in enumerate(KERNEL_PARAMS)}
+#: the kernel's tangent row of each parameter it differentiates: the table's rows, and w_init,
+#: a parameter of W(0) only (its tangent seeded by the kernel's w_seed)
+_ROW = {**{name: i for i, name in enumerate(KERNEL_PARAMS)}, "w_init": fit_kernel.ROW_W0}
 
 
 def _grad_names(params: ZLParams) -> tuple[str, ...]:
@@ -176,7 +179,14 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
     tp = params.as_tensors(B, f64)
     table = torch.stack([getattr(tp, n).detach().to(f64) for n in KERNEL_PARAMS]).contiguous()
     state = initial_state(B, n_cs, n_r, params, dtype=f64)
+    # where w_init sits in W(0): trial_aversive is given for go/no-go data, and only for them
+    place = w_init_mask(n_r, n_cs, gng=trial_aversive is not None)
+    in_w = (state.w * place).detach().contiguous()
     K = len(names)
+    w_seed = None
+    if "w_init" in names:   # d W(0) / d w_init: the placement, for the tangent of w_init
+        w_seed = torch.zeros(K, n_r, 2 + n_cs, dtype=f64)
+        w_seed[names.index("w_init")] = place
     out = dict(logp=torch.empty(B, T, dtype=f64),
                score=torch.empty(B, T, K + 2, dtype=f64) if scores else None,
                response_step=torch.empty(B, T, dtype=torch.long),
@@ -190,7 +200,7 @@ def _run(params: ZLParams, names: tuple, rule_param: torch.Tensor, lapse: Option
         params=table, rule_param=rule_param.detach().to(f64).contiguous(),
         lapse=None if lapse is None else lapse.detach().to(f64).contiguous(),
         in_t_cs=state.t_cs, in_t_us=state.t_us, in_t_r=state.t_r, in_vx=state.vx,
-        in_w=state.w.contiguous(), in_r_active=state.r_active, in_r_left=state.r_left,
+        in_w=in_w, in_r_active=state.r_active, in_r_left=state.r_left, w_seed=w_seed,
         cs=cs.to(f64).contiguous(), us_if=us_if.to(f64).contiguous(), choice=choice,
         mask=mask.to(torch.bool).contiguous(),
         u=None if u is None else u.to(f64).contiguous(),

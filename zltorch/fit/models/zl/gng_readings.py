@@ -34,7 +34,7 @@ import torch
 from ...data.designs import GngDesign
 from .gng import network_choices, trial_aversive, us_magnitude
 
-__all__ = ["GngReading", "NOGO", "US", "NOGO_OUTCOME", "cue_worst_outcome"]
+__all__ = ["GngReading", "NOGO", "US", "NOGO_OUTCOME", "cue_worst_outcome", "w_init_mask"]
 
 NOGO = ("silence", "neuron")
 US = ("magnitude", "relief")
@@ -46,6 +46,20 @@ def cue_worst_outcome(cues: torch.Tensor) -> torch.Tensor:
     win cue, -1 on an avoid cue."""
     worse = torch.tensor([w for _, w in GngDesign.OUTCOMES], dtype=torch.float64)
     return worse[cues]
+
+
+def w_init_mask(n_r: int, n_cs: int, gng: bool) -> torch.Tensor:
+    """(n_r, 2 + n_cs) float64: where the initial weight ``w_init`` (reading R12) is placed in
+    W(0). Any other task: every weight (zltorch.network.initial_state). Go/no-go (every reading):
+    the go neuron's (the last: the only one, or neuron 1 beside the no-go's 0) weights on its CS
+    inputs, the four cues and CX, and nothing else: a fitted w_init is then a go bias, the
+    network's counterpart of gng's b (Guitart-Masip et al. 2012), which learning changes per
+    cue through Eq. 9 and Ψ decays; the no-go neuron and the P and T_US inputs start at 0."""
+    mask = torch.ones(n_r, 2 + n_cs, dtype=torch.float64)
+    if gng:
+        mask.zero_()
+        mask[-1, 2:] = 1.0
+    return mask
 
 
 @dataclass(frozen=True)

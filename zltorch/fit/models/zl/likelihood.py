@@ -37,6 +37,7 @@ every value is legal for :data:`zltorch.params.RANGES`. Unfitted ones stay at Ta
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable, Optional
 
 import torch
@@ -48,6 +49,7 @@ from ...data.choices import ChoiceData
 from .backend import BACKENDS, choice_logprobs, choose_backend, torch_trial_move  # noqa: F401
 from .fused import fused_trial_logprobs
 from .gng import is_gng
+from .gng_readings import w_init_mask
 from .rule import lapse_mix, zl_rule_move
 from .simulate import simulate_zl_bandit  # noqa: F401  (re-exported)
 from .spec import (  # noqa: F401  (re-exported: the public names of the choice model)
@@ -145,6 +147,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     tp = params.as_tensors(B, dtype)
     n_cs = mapping.n_cs(data.n_cues)
     state = initial_state(B, n_cs, reading.n_neurons if gng else n_r, params, dtype=dtype)
+    if gng:   # w_init is the go neuron's, on its CS inputs (w_init_mask)
+        state = replace(state, w=state.w * w_init_mask(state.n_responses, n_cs, True).to(dtype))
     resp = data.responses[agent_subject]
     outc = data.outcomes[agent_subject].to(dtype)
     cues = data.cues[agent_subject]

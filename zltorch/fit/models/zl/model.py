@@ -141,16 +141,14 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     Draws, in this order: each agent's cue order (``design.start``), then per trial the outcome
     of a go and of a no-go with one uniform (the better outcome if u < p of that action), then
     the uniforms of the choices. The moves run in the compiled kernel (one call), which draws
-    the firing step and the go/no-go from the rule. Returns gng ChoiceData (1 go, 0 no-go; the
+    the firing step and the go/no-go from the rule, with the lapse where ``values`` has one (a
+    uniform choice, fired where the likelihood's teacher-forced move fires it). Returns gng ChoiceData (1 go, 0 no-go; the
     realised outcome)."""
     B = next(iter(values.values())).shape[0]
     values = dict(values)
     values.setdefault("choice_noise", torch.full((B,), FIT_SPACE["choice_noise"].default,
                                                  dtype=torch.float64))
     params, noise_sd, lapse = zl_params_from_values(values, base, "zl")
-    if lapse is not None:
-        raise ValueError("simulating ZL's own rule with a lapse is not implemented (the draw of "
-                         "the firing step has no lapse)")
     run = design.start(B, generator)
     cues = run.cues                                                    # (B, T)
     T = cues.shape[1]
