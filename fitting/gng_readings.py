@@ -4,11 +4,17 @@ real go/no-go data"): each named variant of zltorch.fit.models.zl.gng_variants (
 the task, its fitted parameters) and the baselines (gng, rw), fitted and scored as
 fitting/fit_choices.py does: the individual fit on all trials (LL, BIC) and on the training trials
 (held-out LL of the last --holdout fraction), with --em the empirical-Bayes EM (iBIC, EM held-out
-LL); then the per-cue posterior predictive check (P(go) per cue and block of presentations) of the
---ppc models beside the data's.
+LL); exact K-fold cross-validation by --folds blocks of trials (elpd_kfold and its se;
+zltorch.fit.inference.gng_evaluate); with --em and --recover-sets, parameter recovery of every
+model at its EM group distribution on the go/no-go design at the data's trial count (r per
+parameter); then the per-cue posterior predictive check (P(go) per cue and block of
+presentations) of the --ppc models beside the data's.
 
-Outputs in --out (written whole or not at all): readings.csv (one row per model), readings.json
-(the rows, the values, the settings, chance), percue.csv and percue.png.
+Outputs in --out (written whole or not at all): readings.csv (one row per model: k, LL, BIC,
+held-out LL, iBIC, EM held-out LL, elpd_kfold, its se, r_<parameter> of the recovery),
+readings.md (the same as a Markdown table), readings.json (the rows, the values, the K-fold's
+per-fold and per-subject elpd, the settings, chance), recovery.json (generating and recovered
+values per model), percue.csv and percue.png.
 
 DATA is required: a go/no-go file in hBayesDM's format, e.g. gng_exampleData.txt (hBayesDM's
 extdata, GPL-3, not shipped: `pip download --no-deps hbayesdm==1.1.1` and extract
@@ -16,6 +22,7 @@ hbayesdm/common/extdata/gng_exampleData.txt).
 
 Examples:
     python fitting/gng_readings.py gng_exampleData.txt --out /tmp/readings
+    python fitting/gng_readings.py gng_exampleData.txt --em --recover-sets 40   # every reading
     python fitting/gng_readings.py gng_exampleData.txt --variants bias,relief --em
     python fitting/gng_readings.py gng_exampleData.txt --quick
 
@@ -38,8 +45,8 @@ PROG = "gng_readings.py"
 class Args:
     data: str | None = arg(None, "go/no-go choice-data file (hBayesDM's gng format); required",
                            positional=True, input="text")
-    variants: str = arg("ext,bias,relief,quiet,neuron,cx0,cx1",
-                        "comma-separated ZL variants (zltorch.fit.models.zl.gng_variants)")
+    variants: str = arg("all", "comma-separated ZL variants (zltorch.fit.models.zl."
+                        "gng_variants), or all")
     baselines: str = arg("gng,rw", "comma-separated baseline models")
     ppc: str | None = arg(None, "models of the per-cue PPC (default: every model fitted)",
                           show_default=False)
@@ -53,9 +60,10 @@ class Args:
     holdout: float = arg(0.2, "fraction of each subject's last trials held out")
     ppc_sims: int = arg(20, "simulations per subject of the per-cue PPC")
     block: int = arg(10, "presentations of a cue per block of the per-cue PPC")
-    recover_sets: int = arg(0, "parameter recovery of the first ZL variant (its lapse left out: "
-                            "the simulator has none) on the go/no-go design with this many "
-                            "simulated subjects (0: none); writes recovery.json")
+    folds: int = arg(5, "blocks of trials of the K-fold cross-validation (0: none)")
+    recover_sets: int = arg(0, "parameter recovery of every model at its EM group distribution "
+                            "(needs --em) on the go/no-go design with this many simulated "
+                            "subjects (0: none)")
     seed: int = arg(0, "seed of the starts, the iBIC samples and the simulations")
     quick: bool = arg(False, "smoke run: 2 subjects, 1 start, 3 iterations, 2 simulations")
     threads: int = arg(2, "threads")
@@ -71,6 +79,11 @@ def check(args: Args) -> None:
     for name in ("starts", "ppc_sims", "block", "em_iters"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)!r}: expected >= 1")
+    if args.folds == 1 or args.folds < 0:
+        raise ValueError(f"--folds {args.folds!r}: expected 0 (none) or >= 2")
+    if args.recover_sets < 0 or (args.recover_sets and not args.em):
+        raise ValueError(f"--recover-sets {args.recover_sets!r}: expected >= 0, and --em (the "
+                         f"recovery draws from the EM's group distribution)")
     if args.quick:
         args.starts, args.iters, args.ppc_sims = 1, 3, 2
         args.em_iters, args.em_samples = min(args.em_iters, 2), min(args.em_samples, 50)
@@ -93,10 +106,11 @@ def main(argv=None) -> int:
 
 def _models(args):
     from zltorch.fit.models.delta_rule import get_model
-    from zltorch.fit.models.zl.gng_variants import gng_variant
+    from zltorch.fit.models.zl.gng_variants import GNG_VARIANTS, gng_variant
 
     out = {}
-    for n in (s.strip() for s in args.variants.split(",") if s.strip()):
+    names = list(GNG_VARIANTS) if args.variants.strip() == "all" else args.variants.split(",")
+    for n in (s.strip() for s in names if s.strip()):
         out[f"zl:{n}"] = gng_variant(n).model()
     for n in (s.strip() for s in args.baselines.split(",") if s.strip()):
         out[n] = get_model(n)
@@ -131,60 +145,88 @@ def _run(args: Args) -> int:
     print(f"{args.data}: {data.n_subjects} subjects, {int(data.n_trials.sum())} trials; "
           f"models {', '.join(models)}", flush=True)
     with cli.staged(args.out, PROG, inputs=[args.data]) as tmp:
-        scores = {}
+        scores, extra = {}, {}
         for name, model in models.items():
             scores[name] = score_model(name, model, data, train, test, fs)
-            r = scores[name].row()
+            extra[name] = _evaluate(args, data, model, scores[name])
+            r = {**scores[name].row(), **extra[name]["row"]}
             print(f"  {name:<18} k={r['k']} LL {r['loglik']:.1f} BIC {r['bic']:.1f} held-out "
                   f"{r['heldout_loglik']:.1f}"
                   + (f" iBIC {r['ibic']:.1f} EM held-out {r['em_heldout_loglik']:.1f}"
-                     if args.em else "") + f" ({r['seconds']:.0f} s)", flush=True)
+                     if args.em else "")
+                  + (f" elpd_kfold {r['elpd_kfold']:.1f} (se {r['elpd_kfold_se']:.1f})"
+                     if args.folds else "")
+                  + "".join(f" r[{p}] {v:.2f}" for p, v in extra[name]["r"].items())
+                  + f" ({r['seconds'] + extra[name]['seconds']:.0f} s)", flush=True)
         values = {n: (s.em_values if args.em else s.values) for n, s in scores.items()}
         rows = percue_table({n: models[n] for n in ppc_names}, values, data,
                             n_sims=args.ppc_sims, block=args.block, seed=args.seed + 7)
         write_percue(rows, tmp, title=f"P(go) per cue: data and models at their "
                      f"{'EM (MAP)' if args.em else 'ML'} values, {args.ppc_sims} simulations "
                      f"per subject (band: 95% of simulated groups)")
-        _write(tmp, args, data, test, scores, models)
-        if args.recover_sets:
-            _recover(tmp, args, data, models)
-    print(f"wrote {args.out}/: readings.csv, readings.json, percue.csv, percue.png"
+        table = _write(tmp, args, data, test, scores, models, extra)
+    print(table)
+    print(f"wrote {args.out}/: readings.csv, readings.md, readings.json, percue.csv, percue.png"
           + (", recovery.json" if args.recover_sets else ""))
     return 0
 
 
-def _recover(tmp, args, data, models):
-    """Parameter recovery (zltorch.fit.inference.recovery) of the first ZL variant, no lapse, on a
-    go/no-go design as long as the data's."""
+def _evaluate(args, data, model, score) -> dict:
+    """The K-fold cross-validation and the recovery of one model (gng_evaluate): {"row" (the
+    columns of readings.csv), "r" {name: r}, "kfold", "recovery", "seconds"}."""
+    import time
+
     from zltorch.fit.data.designs import GngDesign
-    from zltorch.fit.inference.ppc import simulable
-    from zltorch.fit.inference.recovery import format_recovery, parameter_recovery
-    from zltorch.fit.models.zl.model import ZLModel
+    from zltorch.fit.inference.gng_evaluate import group_recovery, kfold_elpd
 
-    name = next(n for n, m in models.items() if isinstance(m, ZLModel))
-    model = simulable(models[name])
-    design = GngDesign(trials_per_cue=int(data.n_trials.max()) // 4)
-    rec = parameter_recovery(model, design, n_sets=args.recover_sets, seed=args.seed,
-                             n_starts=args.starts, em=False)
-    print(f"parameter recovery of {name} (no lapse), {args.recover_sets} sets, "
-          f"{design.n_trials} trials:\n{format_recovery(rec)}")
-    out = {"model": name, "params": list(model.names), "n_sets": rec["n_sets"],
-           "n_trials": rec["n_trials"], "r_ml": rec["r_ml"], "verdict_ml": rec["verdict_ml"],
-           "seconds": rec["seconds"],
-           "true": {n: v.tolist() for n, v in rec["true"].items()},
-           "ml": {n: v.tolist() for n, v in rec["ml"].items()}}
-    with open(tmp / "recovery.json", "w") as f:
-        json.dump(out, f, indent=2)
+    t0, out = time.time(), {"row": {}, "r": {}, "kfold": None, "recovery": None}
+    if args.folds:
+        kf = kfold_elpd(model, data, args.folds, starts=2 * args.starts, iters=args.iters,
+                        seed=args.seed, progress=args.progress)
+        out["kfold"] = kf
+        out["row"].update(elpd_kfold=kf["elpd"], elpd_kfold_se=kf["se"])
+    if args.recover_sets:
+        design = GngDesign(trials_per_cue=int(data.n_trials.max()) // 4)
+        rec = group_recovery(model, score.em_mean, score.em_cov, design, args.recover_sets,
+                             seed=args.seed + 11, starts=args.starts)
+        out["recovery"], out["r"] = rec, rec["r"]
+        out["row"].update({f"r_{n}": v for n, v in rec["r"].items()})
+    out["seconds"] = time.time() - t0
+    return out
 
 
-def _write(tmp, args, data, test, scores, models):
+_COLUMNS = (("model", "model"), ("k", "k"), ("loglik", "LL"), ("bic", "BIC"),
+            ("heldout_loglik", "held-out LL"), ("ibic", "iBIC"),
+            ("em_heldout_loglik", "EM held-out LL"), ("elpd_kfold", "elpd (K-fold)"),
+            ("elpd_kfold_se", "se"))
+
+
+def _markdown(rows: list) -> str:
+    """The readings' table in Markdown: the scores, then r of the recovery per parameter."""
+    def cell(v):
+        if v is None or v == "":
+            return ""
+        return f"{v:.1f}" if isinstance(v, float) else str(v)
+
+    head = [h for _, h in _COLUMNS] + ["recovery r"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        rec = ", ".join(f"{k[2:]} {v:.2f}" for k, v in r.items() if k.startswith("r_"))
+        lines.append("| " + " | ".join(cell(r.get(c)) for c, _ in _COLUMNS) + f" | {rec} |")
+    return "\n".join(lines)
+
+
+def _write(tmp, args, data, test, scores, models, extra) -> str:
     import csv
 
-    rows = [s.row() for s in scores.values()]
+    rows = [{**s.row(), **extra[n]["row"]} for n, s in scores.items()]
+    fields = list(dict.fromkeys(k for r in rows for k in r))
     with open(tmp / "readings.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w = csv.DictWriter(f, fieldnames=fields, restval="")
         w.writeheader()
         w.writerows(rows)
+    table = _markdown(rows)
+    (tmp / "readings.md").write_text(table + "\n")
     n_all, n_held = int(data.n_trials.sum()), int(test.sum())
     summary = {"data": str(args.data), "subjects": list(data.subjects), "rows": rows,
                "params": {n: list(models[n].names) for n in models},
@@ -192,11 +234,27 @@ def _write(tmp, args, data, test, scores, models):
                           for n, s in scores.items()},
                "em_values": {n: {p: v.tolist() for p, v in s.em_values.items()}
                              for n, s in scores.items() if s.em_values is not None},
+               "kfold": {n: {"k": e["kfold"]["k"], "elpd": e["kfold"]["elpd"],
+                             "se": e["kfold"]["se"], "per_fold": e["kfold"]["per_fold"],
+                             "per_subject": e["kfold"]["per_subject"].tolist()}
+                         for n, e in extra.items() if e["kfold"] is not None},
                "chance": {"loglik": n_all * math.log(0.5), "heldout_loglik": n_held *
                           math.log(0.5)},
                "settings": {k: getattr(args, k) for k in Args.__dataclass_fields__}}
     with open(tmp / "readings.json", "w") as f:
         json.dump(summary, f, indent=2)
+    if args.recover_sets:
+        rec = {n: {"params": list(models[n].names), "n_sets": e["recovery"]["n_sets"],
+                   "n_trials": e["recovery"]["n_trials"], "r": e["recovery"]["r"],
+                   "verdict": e["recovery"]["verdict"], "seconds": e["recovery"]["seconds"],
+                   "group_mean_theta": scores[n].em_mean.tolist(),
+                   "group_cov_theta": scores[n].em_cov.tolist(),
+                   "true": {p: v.tolist() for p, v in e["recovery"]["true"].items()},
+                   "fitted": {p: v.tolist() for p, v in e["recovery"]["fitted"].items()}}
+               for n, e in extra.items()}
+        with open(tmp / "recovery.json", "w") as f:
+            json.dump(rec, f, indent=2)
+    return table
 
 
 if __name__ == "__main__":

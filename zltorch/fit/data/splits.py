@@ -7,7 +7,7 @@ import torch
 
 from .choices import ChoiceData
 
-__all__ = ["HOLDOUTS", "split_trials"]
+__all__ = ["HOLDOUTS", "split_trials", "block_folds"]
 
 #: The ways of holding trials out (``split_trials``' ``holdout``).
 HOLDOUTS = ("last", "odd")
@@ -35,3 +35,25 @@ def split_trials(data: ChoiceData, holdout: str = "last",
     else:
         raise ValueError(f"holdout={holdout!r} is unknown; expected 'last' or 'odd'")
     return valid & ~test, test
+
+
+def block_folds(data: ChoiceData, k: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """K-fold cross-validation by blocks of trials: each subject's n_s real trials cut into ``k``
+    consecutive blocks (block f: ranks floor(f n_s / k) .. floor((f + 1) n_s / k) - 1), and for
+    each block the (train_mask, test_mask) pair that holds it out, both (S, T) bool. The last
+    block is the last fifth for k = 5 (split_trials' "last" up to rounding). A learning model
+    still runs through the held-out trials (its state is teacher-forced); only their terms are
+    left out of the fit."""
+    if k < 2:
+        raise ValueError(f"k={k!r}: a K-fold split needs k >= 2")
+    valid = data.mask
+    rank = torch.cumsum(valid.long(), dim=1) - 1
+    n = valid.sum(dim=1, keepdim=True)
+    if int(n.min()) < k:
+        raise ValueError(f"k={k}: a subject has only {int(n.min())} trials (one per block at "
+                         f"least)")
+    out = []
+    for f in range(k):
+        test = valid & (rank >= (f * n) // k) & (rank < ((f + 1) * n) // k)
+        out.append((valid & ~test, test))
+    return out

@@ -40,7 +40,7 @@ class FitSettings:
 @dataclass
 class ModelScores:
     """One model's scores on one data set; values are the individual (ML) fit's and, with EM,
-    em_values the MAP values."""
+    em_values the MAP values and em_mean, em_cov the fitted group distribution on θ."""
 
     name: str
     k: int
@@ -51,6 +51,8 @@ class ModelScores:
     ibic: Optional[float] = None
     em_heldout: Optional[float] = None
     em_values: Optional[dict] = None
+    em_mean: Optional[torch.Tensor] = None
+    em_cov: Optional[torch.Tensor] = None
     seconds: float = 0.0
 
     def row(self) -> dict:
@@ -95,5 +97,6 @@ def score_model(name: str, model, data: ChoiceData, train: torch.Tensor, test: t
             out.em_heldout = float(model.loglik(em_tr.values, data, trial_mask=test).sum())
         out.ibic = float(em.ibic)
         out.em_values = {n: v.detach() for n, v in em.values.items()}
+        out.em_mean, out.em_cov = em.mean.detach(), em.cov.detach()   # the group distribution
     out.seconds = time.time() - t0
     return out

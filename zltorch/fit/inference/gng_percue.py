@@ -1,9 +1,9 @@
 """The per-cue posterior predictive check of go/no-go (issue 23): P(go) per cue and per block of
 presentations, of the data and of each model simulated at its fitted values on the task's design
 (GngDesign: each subject's values ``n_sims`` times, a fresh cue order and fresh outcomes), with
-the 2.5-97.5 % band over the simulated groups (one group = every subject once). ZL's lapse is not
-simulated (the kernel's draw of its rule has none): a ZL variant's curves are those of its
-network at the fitted values with the lapse set to 0.
+the 2.5-97.5 % band over the simulated groups (one group = every subject once). ZL's lapse is
+simulated as its likelihood has it (the kernel's draw: a uniform choice, fired where the
+teacher-forced move fires it; zltorch.fit.models.zl.model.simulate_zl_gng).
 
 :func:`percue_table` gives the rows, :func:`write_percue` the CSV and the figure (one panel per
 cue, every model beside the data).
@@ -19,7 +19,6 @@ import torch
 
 from ..data.choices import GNG_CUES, ChoiceData
 from ..data.designs import GngDesign
-from .ppc import simulable
 
 __all__ = ["block_pgo", "percue_table", "write_percue"]
 
@@ -60,9 +59,6 @@ def percue_table(models: Mapping, values: Mapping, data: ChoiceData, *, n_sims: 
     emit("data", d, d, d)
     g = torch.Generator().manual_seed(seed)
     for name, model in models.items():
-        # the kernel's draw of ZL's rule has no lapse (zl_model.simulate_zl_gng): ZL's lapse is
-        # left out of the simulation, which makes its curves slightly more extreme
-        model = simulable(model)
         v = {n: torch.as_tensor(values[name][n], dtype=torch.float64).repeat(n_sims)
              for n in model.names}
         sim = model.simulate(v, design, generator=g)

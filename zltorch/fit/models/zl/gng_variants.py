@@ -68,6 +68,14 @@ GNG_VARIANTS: dict[str, GngVariant] = {v.name: v for v in (
        "eta_i, eta_d (Eq. 6) fitted: the ZL papers fitted them per paradigm"),
     _v("neuron_omega", GngReading(nogo="neuron"), extra=_BIAS + ("omega",),
        why="the explicit no-go neuron, + Eq. 9's threshold Omega fitted"),
+    _v("bias_w0", extra=_BIAS + ("w_init",),
+       why="bias + the initial weights fitted: W(0) = w_init on the go neuron's CS inputs "
+       "(reading R12's w_init; a go bias a naive network carries, gng's b)"),
+    _v("neuron_w0", GngReading(nogo="neuron"), extra=_BIAS + ("w_init",),
+       why="the explicit no-go neuron + the go neuron's initial CS weights w_init fitted (the "
+       "two neurons no longer start alike: a go bias on the first trials)"),
+    _v("relief_neuron_w0", GngReading(nogo="neuron", us="relief"), extra=_BIAS + ("w_init",),
+       why="relief_neuron + the go neuron's initial CS weights w_init fitted"),
 )}
 
 #: fit_choices.py's ``zl`` on go/no-go data (chosen by the comparison of docs/fitting.md).

@@ -142,8 +142,8 @@ def simulate_zl_gng(values: dict, design: GngDesign, generator: Optional[torch.G
     of a go and of a no-go with one uniform (the better outcome if u < p of that action), then
     the uniforms of the choices. The moves run in the compiled kernel (one call), which draws
     the firing step and the go/no-go from the rule, with the lapse where ``values`` has one (a
-    uniform choice, fired where the likelihood's teacher-forced move fires it). Returns gng ChoiceData (1 go, 0 no-go; the
-    realised outcome)."""
+    uniform choice, fired where the likelihood's teacher-forced move fires it). Returns gng
+    ChoiceData (1 go, 0 no-go; the realised outcome)."""
     B = next(iter(values.values())).shape[0]
     values = dict(values)
     values.setdefault("choice_noise", torch.full((B,), FIT_SPACE["choice_noise"].default,
