@@ -157,3 +157,109 @@ def test_the_script_says_what_it_writes_and_names_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nope.txt" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+# --- the initial weights fitted (w_init: a go bias) and the lapse in the simulation -------------
+W0_NAMES = ("lambda_pos", "lambda_neg", "psi", "mu", "w_init", "choice_noise", "lapse")
+
+
+def _w0_case(reading, seed):
+    model = ZLModel("zl", names=W0_NAMES, mapping=TaskMapping(gng=reading))
+    g = torch.Generator().manual_seed(seed)
+    values = model.sample_values(3, g)
+    values["lambda_pos"] = values["lambda_pos"] * 5
+    return values, model.simulate(values, GngDesign(trials_per_cue=5), generator=g)
+
+
+@needs_kernel
+@pytest.mark.parametrize("reading", [GngReading(), GngReading(nogo="neuron")],
+                         ids=["silence", "neuron"])
+def test_the_kernel_differentiates_the_initial_weights_as_torch_does(reading):
+    values, data = _w0_case(reading, 5)
+    lp_f, g_f = _grads(values, data, reading, "fused")
+    lp_t, g_t = _grads(values, data, reading, "torch")
+    assert torch.allclose(lp_f, lp_t, rtol=1e-12, atol=1e-12)
+    assert float(g_t["w_init"].abs().max()) > 1e-3     # W(0) does move the likelihood
+    for n in W0_NAMES:
+        a, b = g_f[n], g_t[n]
+        tol = 1e-8 * b.abs() + 1e-12 * (float(b.abs().max()) + 1.0)
+        assert bool(((a - b).abs() <= tol).all()), (n, float((a - b).abs().max()))
+
+
+@needs_kernel
+def test_the_kernel_differentiates_w_init_on_a_bandit_too():
+    # any other task: w_init is every weight of W(0) (zltorch.network.initial_state)
+    g = torch.Generator().manual_seed(2)
+    data = choice_data_from_tensors(torch.randint(0, 2, (2, 12), generator=g),
+                                    torch.randint(0, 2, (2, 12), generator=g).double(), 2)
+    res = {}
+    for backend in ("fused", "torch"):
+        leaves = {"lambda_pos": torch.tensor([0.3, 0.6], dtype=torch.float64),
+                  "w_init": torch.tensor([0.2, -0.1], dtype=torch.float64),
+                  "choice_noise": torch.tensor([0.1, 0.2], dtype=torch.float64)}
+        leaves = {n: v.requires_grad_(True) for n, v in leaves.items()}
+        params, s, lapse = zl_params_from_values(leaves, rule="zl")
+        lp = zl_trial_logprobs(params, s, data, lapse=lapse, backend=backend, choice_rule="zl")
+        res[backend] = (lp.detach(), torch.autograd.grad(lp.sum(), leaves["w_init"])[0])
+    assert torch.allclose(res["fused"][0], res["torch"][0], rtol=1e-12, atol=1e-12)
+    assert torch.allclose(res["fused"][1], res["torch"][1], rtol=1e-8, atol=1e-12)
+
+
+def test_w_init_is_a_go_bias_of_the_go_neuron_alone():
+    from zltorch.fit.models.zl.gng_readings import w_init_mask
+    mask = w_init_mask(2, 5, gng=True)
+    assert mask[0].sum() == 0 and mask[1, :2].sum() == 0 and bool((mask[1, 2:] == 1).all())
+    assert bool((w_init_mask(3, 2, gng=False) == 1).all())
+    # two neurons that start alike go on half of the first trials; w_init > 0 tips them to go
+    model = ZLModel("zl", names=("w_init", "choice_noise"), mapping=TaskMapping(
+        gng=GngReading(nogo="neuron")))
+    go = choice_data_from_tensors(torch.ones(1, 1, dtype=torch.long), torch.zeros(1, 1), 2,
+                                  cues=torch.zeros(1, 1, dtype=torch.long), task="gng", n_cues=4)
+    p = {w: float(model.trial_logp({"w_init": torch.tensor([w]),
+                                     "choice_noise": torch.tensor([0.1])}, go)[0, 0].exp())
+         for w in (0.0, 0.3, -0.3)}
+    assert p[0.0] == pytest.approx(0.5, abs=1e-12)
+    # a negative one only holds the go neuron below mu: nothing crosses, and R18's forced random
+    # response is a coin flip again (less the few windows where the no-go's noise crosses)
+    assert p[0.3] > 0.9 and 0.45 < p[-0.3] < 0.5
+
+
+@needs_kernel
+@pytest.mark.parametrize("reading", [GngReading(), GngReading(nogo="neuron")],
+                         ids=["silence", "neuron"])
+def test_a_simulated_lapse_fires_where_the_likelihood_fires_it(reading, monkeypatch):
+    # every trial a lapse: the choice is a coin flip, and it fires at the most probable step given
+    # the choice, as the likelihood's teacher-forced move does, so the two runs' states agree
+    # trial after trial and so do their firing steps
+    import zltorch.fit.models.zl.model as zl_model
+    from zltorch.fit.models.zl.fused import fused_trial_logprobs
+    from zltorch.fit.models.zl.spec import DEFAULT_RELAX
+    seen = []
+    real = zl_model.fused_simulate
+    monkeypatch.setattr(zl_model, "fused_simulate",
+                        lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
+    values, _ = _w0_case(reading, 9)
+    values["lapse"] = torch.full((3,), 1.0 - 1e-12, dtype=torch.float64)
+    model = ZLModel("zl", names=W0_NAMES, mapping=TaskMapping(gng=reading))
+    data = model.simulate(values, GngDesign(trials_per_cue=10), torch.Generator().manual_seed(3))
+    params, s, lapse = zl_params_from_values(values, model.base, "zl")
+    _, res = fused_trial_logprobs(params, s, data, torch.arange(3), lapse=lapse,
+                                  mapping=model.mapping, relax=DEFAULT_RELAX,
+                                  dtype=torch.float64, rule="zl", return_pass=True)
+    assert torch.equal(res.response_step, seen[-1].response_step)
+    rate = float(data.responses.double().mean())
+    assert abs(rate - 0.5) < 4 * math.sqrt(0.25 / data.responses.numel())
+
+
+@needs_kernel
+def test_the_simulated_lapse_has_its_rate():
+    # a threshold no naive Y reaches: the rule never goes on a first trial, so its go rate is
+    # lapse / 2 (later trials learn from the lapses' outcomes)
+    model = ZLModel("zl", names=("mu", "choice_noise", "lapse"))
+    B = 8000
+    values = {"mu": torch.full((B,), 1.0, dtype=torch.float64),
+              "choice_noise": torch.full((B,), 0.005, dtype=torch.float64),
+              "lapse": torch.full((B,), 0.3, dtype=torch.float64)}
+    sim = model.simulate(values, GngDesign(trials_per_cue=1), torch.Generator().manual_seed(0))
+    rate = float(sim.responses[:, 0].double().mean())
+    assert abs(rate - 0.15) < 4 * math.sqrt(0.15 * 0.85 / B)
