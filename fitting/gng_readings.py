@@ -5,13 +5,15 @@ the task, its fitted parameters) and the baselines (gng, rw), fitted and scored 
 fitting/fit_choices.py does: the individual fit on all trials (LL, BIC) and on the training trials
 (held-out LL of the last --holdout fraction), with --em the empirical-Bayes EM (iBIC, EM held-out
 LL); exact K-fold cross-validation by --folds blocks of trials (elpd_kfold and its se;
-zltorch.fit.inference.gng_evaluate); with --em and --recover-sets, parameter recovery of every
+zltorch.fit.inference.gng_evaluate); with --loo, PSIS-LOO of a hierarchical SVI fit (elpd_loo,
+p_loo, Pareto k); with --em and --recover-sets, parameter recovery of every
 model at its EM group distribution on the go/no-go design at the data's trial count (r per
 parameter); then the per-cue posterior predictive check (P(go) per cue and block of
 presentations) of the --ppc models beside the data's.
 
 Outputs in --out (written whole or not at all): readings.csv (one row per model: k, LL, BIC,
-held-out LL, iBIC, EM held-out LL, elpd_kfold, its se, r_<parameter> of the recovery),
+held-out LL, iBIC, EM held-out LL, elpd_kfold, its se, elpd_loo, its se, the trials of
+Pareto k > 0.7, r_<parameter> of the recovery),
 readings.md (the same as a Markdown table), readings.json (the rows, the values, the K-fold's
 per-fold and per-subject elpd, the settings, chance), recovery.json (generating and recovered
 values per model), percue.csv and percue.png.
@@ -61,6 +63,10 @@ class Args:
     ppc_sims: int = arg(20, "simulations per subject of the per-cue PPC")
     block: int = arg(10, "presentations of a cue per block of the per-cue PPC")
     folds: int = arg(5, "blocks of trials of the K-fold cross-validation (0: none)")
+    loo: str = arg("", "comma-separated models also scored by PSIS-LOO of a hierarchical SVI fit "
+                   "(the bayes extra; zltorch.fit.inference.gng_evaluate.svi_loo), or all",
+                   show_default=False)
+    loo_steps: int = arg(2000, "SVI steps of --loo")
     recover_sets: int = arg(0, "parameter recovery of every model at its EM group distribution "
                             "(needs --em) on the go/no-go design with this many simulated "
                             "subjects (0: none)")
@@ -139,6 +145,10 @@ def _run(args: Args) -> int:
     for n in ppc_names:
         if n not in models:
             raise ValueError(f"--ppc: {n!r} is not among the fitted models ({', '.join(models)})")
+    loo = set(models) if args.loo.strip() == "all" else {
+        n.strip() for n in args.loo.split(",") if n.strip()}
+    for n in loo - set(models):
+        raise ValueError(f"--loo: {n!r} is not among the fitted models ({', '.join(models)})")
     train, test = split_trials(data, "last", args.holdout)
     fs = FitSettings(starts=args.starts, iters=args.iters, seed=args.seed, em=args.em,
                      em_iters=args.em_iters, em_samples=args.em_samples, progress=args.progress)
@@ -148,7 +158,7 @@ def _run(args: Args) -> int:
         scores, extra = {}, {}
         for name, model in models.items():
             scores[name] = score_model(name, model, data, train, test, fs)
-            extra[name] = _evaluate(args, data, model, scores[name])
+            extra[name] = _evaluate(args, data, model, scores[name], loo=name in loo)
             r = {**scores[name].row(), **extra[name]["row"]}
             print(f"  {name:<18} k={r['k']} LL {r['loglik']:.1f} BIC {r['bic']:.1f} held-out "
                   f"{r['heldout_loglik']:.1f}"
@@ -171,20 +181,29 @@ def _run(args: Args) -> int:
     return 0
 
 
-def _evaluate(args, data, model, score) -> dict:
-    """The K-fold cross-validation and the recovery of one model (gng_evaluate): {"row" (the
-    columns of readings.csv), "r" {name: r}, "kfold", "recovery", "seconds"}."""
+def _evaluate(args, data, model, score, loo: bool) -> dict:
+    """The K-fold cross-validation, the PSIS-LOO (``loo``) and the recovery of one model
+    (gng_evaluate): {"row" (the columns of readings.csv), "r" {name: r}, "kfold", "loo",
+    "recovery", "seconds"}."""
     import time
 
     from zltorch.fit.data.designs import GngDesign
     from zltorch.fit.inference.gng_evaluate import group_recovery, kfold_elpd
 
-    t0, out = time.time(), {"row": {}, "r": {}, "kfold": None, "recovery": None}
+    t0, out = time.time(), {"row": {}, "r": {}, "kfold": None, "recovery": None, "loo": None}
     if args.folds:
         kf = kfold_elpd(model, data, args.folds, starts=2 * args.starts, iters=args.iters,
                         seed=args.seed, progress=args.progress)
         out["kfold"] = kf
         out["row"].update(elpd_kfold=kf["elpd"], elpd_kfold_se=kf["se"])
+    if loo:
+        from zltorch.fit.inference.gng_evaluate import svi_loo
+
+        lo = svi_loo(model, data, steps=args.loo_steps, seed=args.seed, progress=args.progress)
+        out["loo"] = lo
+        k = lo["pareto_k"]
+        out["row"].update(elpd_loo=lo["elpd_loo"], elpd_loo_se=lo["se"],
+                          loo_k_above_07=k["bad (0.7<k<=1)"] + k["very bad (k>1)"])
     if args.recover_sets:
         design = GngDesign(trials_per_cue=int(data.n_trials.max()) // 4)
         rec = group_recovery(model, score.em_mean, score.em_cov, design, args.recover_sets,
@@ -198,7 +217,8 @@ def _evaluate(args, data, model, score) -> dict:
 _COLUMNS = (("model", "model"), ("k", "k"), ("loglik", "LL"), ("bic", "BIC"),
             ("heldout_loglik", "held-out LL"), ("ibic", "iBIC"),
             ("em_heldout_loglik", "EM held-out LL"), ("elpd_kfold", "elpd (K-fold)"),
-            ("elpd_kfold_se", "se"))
+            ("elpd_kfold_se", "se"), ("elpd_loo", "elpd (PSIS-LOO, SVI)"), ("elpd_loo_se", "se"),
+            ("loo_k_above_07", "k > 0.7"))
 
 
 def _markdown(rows: list) -> str:
@@ -238,6 +258,8 @@ def _write(tmp, args, data, test, scores, models, extra) -> str:
                              "se": e["kfold"]["se"], "per_fold": e["kfold"]["per_fold"],
                              "per_subject": e["kfold"]["per_subject"].tolist()}
                          for n, e in extra.items() if e["kfold"] is not None},
+               "loo": {n: {k: v for k, v in e["loo"].items() if k != "pointwise"}
+                       for n, e in extra.items() if e["loo"] is not None},
                "chance": {"loglik": n_all * math.log(0.5), "heldout_loglik": n_held *
                           math.log(0.5)},
                "settings": {k: getattr(args, k) for k in Args.__dataclass_fields__}}

@@ -15,6 +15,13 @@ posterior: an ML plug-in, not a Bayesian predictive density). It is the exact co
 PSIS-LOO approximates, at the coarser grain of blocks, which is the grain a learning model's
 trials are exchangeable at least over.
 
+**PSIS-LOO** (:func:`svi_loo`, the Bayesian module's; needs the ``bayes`` extra): the hierarchical
+model of zltorch.fit.inference.bayes (Eqs. H1-H6, the zltorch prior) fitted by SVI with a
+mean-field guide, its draws scored trial by trial, and arviz's PSIS-LOO of them (elpd_loo, p_loo
+and the Pareto k of every trial). The draws are the guide's, not a posterior's: a Pareto k above
+0.7 says the guide's draws do not stand in for the posterior at that trial, and the K-fold above
+is the check.
+
 **Recovery from the group distribution** (:func:`group_recovery`). Generating values are drawn
 from the group distribution the EM fitted to the real data, theta ~ N(m, Sigma) on the fitting
 scale (not from a box: the recovered spread is the data's), simulated on the go/no-go design at
@@ -35,7 +42,7 @@ from .ml import fit_ml
 from .recovery import pearson, verdict
 from .zl_fit import fit_zl
 
-__all__ = ["kfold_elpd", "group_recovery"]
+__all__ = ["kfold_elpd", "group_recovery", "svi_loo"]
 
 
 def _fold_trial_logp(model, data: ChoiceData, trains: list, starts: int, iters: int, seed: int,
@@ -95,3 +102,25 @@ def group_recovery(model, mean: torch.Tensor, cov: torch.Tensor, design, n_sets:
             "true": {n: v.detach() for n, v in true.items()},
             "fitted": {n: v.detach() for n, v in fit.values.items()},
             "n_sets": n_sets, "n_trials": int(design.n_trials), "seconds": time.time() - t0}
+
+
+def svi_loo(model, data: ChoiceData, steps: int = 2000, draws: int = 1000, seed: int = 0,
+            progress: bool = False) -> dict:
+    """PSIS-LOO of ``model`` from a hierarchical SVI fit (module docstring): {"elpd_loo", "se",
+    "p_loo", "pareto_k" (counts per bin), "pointwise" (obs,), "final_elbo", "rejected",
+    "seconds"}."""
+    from .bayes.compare import loo_tables
+    from .bayes.engines import SviSpec, run_svi
+    from .bayes.hierarchical import HierSpec
+    from .bayes.idata import to_inference_data
+
+    t0 = time.time()
+    spec = HierSpec(model, data)
+    post = run_svi(spec, SviSpec(guide="normal", steps=steps, draws=draws, seed=seed,
+                                 progress=progress))
+    idata, _ = to_inference_data(spec, post, seed=seed)
+    trial = loo_tables(idata)["trial"]
+    return {"elpd_loo": trial["elpd_loo"], "se": trial["se"], "p_loo": trial["p_loo"],
+            "pareto_k": trial["pareto_k"], "pointwise": trial["pointwise_elpd"].tolist(),
+            "final_elbo": post.settings["final_elbo"], "rejected": post.rejected,
+            "seconds": time.time() - t0}

@@ -119,8 +119,8 @@ def hierarchical_model(spec: HierSpec) -> None:
     z = pyro.sample("z", dist.Normal(torch.zeros((), dtype=f64), 1.0).expand(
         [C, S, k]).to_event(3))
     values = natural(spec, subject_x(spec, mu, sigma, z, beta))                  # H4, H5
-    for name, v in values.items():
-        pyro.deterministic(name, v)
+    for name, v in values.items():   # "subject_": a ZL parameter may be called mu or sigma
+        pyro.deterministic(f"subject_{name}", v)
     for name, v in natural(spec, mu).items():
         pyro.deterministic(f"mu_{name}", v)
     lp = batched_trial_logp(spec.model, values, spec.data)                       # H6
