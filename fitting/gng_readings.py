@@ -50,6 +50,9 @@ class Args:
     variants: str = arg("all", "comma-separated ZL variants (zltorch.fit.models.zl."
                         "gng_variants), or all")
     baselines: str = arg("gng,rw", "comma-separated baseline models")
+    ppc_from: str | None = arg(None, "no fitting: the per-cue PPC of the --ppc models at the "
+                               "values of an earlier run's readings.json (EM values where it "
+                               "has them)", input="text", show_default=False)
     ppc: str | None = arg(None, "models of the per-cue PPC (default: every model fitted)",
                           show_default=False)
     em: bool = arg(False, "also fit every model by empirical-Bayes EM (iBIC, EM held-out LL)")
@@ -141,6 +144,8 @@ def _run(args: Args) -> int:
     if args.quick:
         data = data.subset([0, 1])
     models = _models(args)
+    if args.ppc_from:
+        return _ppc_only(args, data, models)
     ppc_names = list(models) if args.ppc is None else [s.strip() for s in args.ppc.split(",")]
     for n in ppc_names:
         if n not in models:
@@ -178,6 +183,35 @@ def _run(args: Args) -> int:
     print(table)
     print(f"wrote {args.out}/: readings.csv, readings.md, readings.json, percue.csv, percue.png"
           + (", recovery.json" if args.recover_sets else ""))
+    return 0
+
+
+def _ppc_only(args, data, models) -> int:
+    """--ppc-from: percue.csv / percue.png of the --ppc models at an earlier run's values."""
+    from zltorch.fit.inference.gng_percue import percue_table, write_percue
+
+    try:
+        saved = json.loads(Path(args.ppc_from).read_text())
+        values = {**saved["values"], **saved.get("em_values", {})}
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"--ppc-from {args.ppc_from}: not a readings.json of this script "
+                         f"({e})") from None
+    if saved.get("subjects") != list(data.subjects):
+        raise ValueError(f"--ppc-from {args.ppc_from}: its subjects are not those of "
+                         f"{args.data} (--quick as in the earlier run?)")
+    names = [s.strip() for s in (args.ppc or ",".join(values)).split(",") if s.strip()]
+    for n in names:
+        if n not in values or n not in models:
+            raise ValueError(f"--ppc: {n!r} is not in {args.ppc_from} and the --variants / "
+                             f"--baselines ({', '.join(values)})")
+    kind = "EM (MAP)" if all(n in saved.get("em_values", {}) for n in names) else "fitted"
+    with cli.staged(args.out, PROG, inputs=[args.data, args.ppc_from]) as tmp:
+        rows = percue_table({n: models[n] for n in names}, values, data, n_sims=args.ppc_sims,
+                            block=args.block, seed=args.seed + 7)
+        write_percue(rows, tmp, title=f"P(go) per cue: data and models at their {kind} values "
+                     f"({args.ppc_from}), {args.ppc_sims} simulations per subject (band: 95% "
+                     f"of simulated groups)")
+    print(f"wrote {args.out}/: percue.csv, percue.png ({', '.join(names)})")
     return 0
 
 

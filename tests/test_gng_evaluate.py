@@ -64,3 +64,27 @@ def test_recovery_draws_from_the_group_distribution_it_is_given():
                           n_sets=30, seed=0, starts=2)
     assert set(wide["r"]) == set(model.names) and wide["n_trials"] == 120
     assert wide["r"]["beta"] > 0.5       # rw's beta is identified at 120 trials
+
+
+def test_the_hierarchical_model_takes_a_zl_reading_fitting_mu():
+    # ZL's threshold mu (and Eq. 5's sigma) share a name with the group-mean site: the
+    # per-subject sites are subject_<name>
+    pyro = pytest.importorskip("pyro")
+    from zltorch.fit.inference.bayes.hierarchical import HierSpec, hierarchical_model
+    from zltorch.fit.models.zl.gng_variants import gng_model
+    model = gng_model("neuron_w0")
+    data = model.simulate(model.sample_values(2, torch.Generator().manual_seed(0)),
+                          GngDesign(trials_per_cue=2), torch.Generator().manual_seed(1))
+    tr = pyro.poutine.trace(hierarchical_model).get_trace(HierSpec(model, data))
+    assert {"mu", "subject_mu", "mu_mu", "subject_w_init", "loglik"} <= set(tr.nodes)
+
+
+@pytest.mark.slow
+def test_svi_loo_scores_every_trial():
+    pytest.importorskip("pyro")
+    from zltorch.fit.inference.gng_evaluate import svi_loo
+    data = _gng_data(S=3, per_cue=8, seed=2)
+    res = svi_loo(get_model("rw"), data, steps=300, draws=200, seed=0)
+    assert len(res["pointwise"]) == int(data.mask.sum())
+    assert math.isfinite(res["elpd_loo"]) and res["elpd_loo"] < 0
+    assert res["elpd_loo"] > int(data.mask.sum()) * math.log(0.5) - 20   # not worse than chance

@@ -263,3 +263,37 @@ def test_the_simulated_lapse_has_its_rate():
     sim = model.simulate(values, GngDesign(trials_per_cue=1), torch.Generator().manual_seed(0))
     rate = float(sim.responses[:, 0].double().mean())
     assert abs(rate - 0.15) < 4 * math.sqrt(0.15 * 0.85 / B)
+
+
+@needs_kernel
+@pytest.mark.slow
+def test_the_script_scores_every_reading_by_kfold_and_recovery(tmp_path, capsys):
+    import csv
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from zltorch.fit.data.designs import write_choices
+    spec = importlib.util.spec_from_file_location(
+        "gng_readings", Path(__file__).resolve().parents[1] / "fitting" / "gng_readings.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    src = write_choices(_data(GngReading(nogo="neuron"), S=2, per_cue=8), tmp_path / "g.txt")
+    out = tmp_path / "o"
+    assert script.main([str(src), "--variants", "neuron_w0", "--baselines", "rw", "--quick",
+                        "--em", "--folds", "2", "--recover-sets", "3", "--out", str(out),
+                        "--no-progress", "--threads", "1"]) == 0
+    rows = list(csv.DictReader(open(out / "readings.csv")))
+    assert [r["model"] for r in rows] == ["zl:neuron_w0", "rw"]
+    assert all(float(r["elpd_kfold"]) < 0 for r in rows) and rows[0]["r_w_init"] != ""
+    assert "| zl:neuron_w0 | 7 |" in (out / "readings.md").read_text()
+    rec = json.loads((out / "recovery.json").read_text())
+    assert rec["zl:neuron_w0"]["n_sets"] == 3 and "w_init" in rec["zl:neuron_w0"]["r"]
+    # the per-cue check again from the saved values, without fitting
+    assert script.main([str(src), "--variants", "neuron_w0", "--baselines", "rw",
+                        "--ppc-from", str(out / "readings.json"), "--ppc", "zl:neuron_w0",
+                        "--ppc-sims", "2", "--out", str(tmp_path / "p"), "--no-progress"]) == 0
+    assert (tmp_path / "p" / "percue.png").exists()
+    capsys.readouterr()
+    assert script.main([str(src), "--recover-sets", "3", "--out", str(tmp_path / "q")]) == 2
+    assert "--em" in capsys.readouterr().err
