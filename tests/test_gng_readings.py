@@ -295,5 +295,6 @@ def test_the_script_scores_every_reading_by_kfold_and_recovery(tmp_path, capsys)
                         "--ppc-sims", "2", "--out", str(tmp_path / "p"), "--no-progress"]) == 0
     assert (tmp_path / "p" / "percue.png").exists()
     capsys.readouterr()
-    assert script.main([str(src), "--recover-sets", "3", "--out", str(tmp_path / "q")]) == 2
-    assert "--em" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        script.main([str(src), "--recover-sets", "3", "--out", str(tmp_path / "q")])
+    assert e.value.code == 2 and "--em" in capsys.readouterr().err
