@@ -51,8 +51,8 @@ class Args:
                         "gng_variants), or all")
     baselines: str = arg("gng,rw", "comma-separated baseline models")
     ppc_from: str | None = arg(None, "no fitting: the per-cue PPC of the --ppc models at the "
-                               "values of an earlier run's readings.json (EM values where it "
-                               "has them)", input="text", show_default=False)
+                               "values of earlier runs' readings.json (comma-separated files; "
+                               "EM values where they have them)", show_default=False)
     ppc: str | None = arg(None, "models of the per-cue PPC (default: every model fitted)",
                           show_default=False)
     em: bool = arg(False, "also fit every model by empirical-Bayes EM (iBIC, EM held-out LL)")
@@ -190,22 +190,26 @@ def _ppc_only(args, data, models) -> int:
     """--ppc-from: percue.csv / percue.png of the --ppc models at an earlier run's values."""
     from zltorch.fit.inference.gng_percue import percue_table, write_percue
 
-    try:
-        saved = json.loads(Path(args.ppc_from).read_text())
-        values = {**saved["values"], **saved.get("em_values", {})}
-    except (OSError, ValueError, KeyError) as e:
-        raise ValueError(f"--ppc-from {args.ppc_from}: not a readings.json of this script "
-                         f"({e})") from None
-    if saved.get("subjects") != list(data.subjects):
-        raise ValueError(f"--ppc-from {args.ppc_from}: its subjects are not those of "
-                         f"{args.data} (--quick as in the earlier run?)")
+    files = [f.strip() for f in args.ppc_from.split(",") if f.strip()]
+    values, em_names = {}, set()
+    for path in files:
+        try:
+            saved = json.loads(Path(path).read_text())
+            values.update({**saved["values"], **saved.get("em_values", {})})
+            em_names |= set(saved.get("em_values", {}))
+        except (OSError, ValueError, KeyError) as e:
+            raise ValueError(f"--ppc-from {path}: not a readings.json of this script ({e})"
+                             ) from None
+        if saved.get("subjects") != list(data.subjects):
+            raise ValueError(f"--ppc-from {path}: its subjects are not those of {args.data} "
+                             f"(--quick as in the earlier run?)")
     names = [s.strip() for s in (args.ppc or ",".join(values)).split(",") if s.strip()]
     for n in names:
         if n not in values or n not in models:
             raise ValueError(f"--ppc: {n!r} is not in {args.ppc_from} and the --variants / "
                              f"--baselines ({', '.join(values)})")
-    kind = "EM (MAP)" if all(n in saved.get("em_values", {}) for n in names) else "fitted"
-    with cli.staged(args.out, PROG, inputs=[args.data, args.ppc_from]) as tmp:
+    kind = "EM (MAP)" if all(n in em_names for n in names) else "fitted"
+    with cli.staged(args.out, PROG, inputs=[args.data, *files]) as tmp:
         rows = percue_table({n: models[n] for n in names}, values, data, n_sims=args.ppc_sims,
                             block=args.block, seed=args.seed + 7)
         write_percue(rows, tmp, title=f"P(go) per cue: data and models at their {kind} values "
