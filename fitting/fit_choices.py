@@ -7,7 +7,8 @@ Models (zltorch.fit.models.zl.model.ALL_MODELS; --models, comma-separated):
 
 * ``zl``: the ZL network with its own choice rule (Eq. 8's threshold crossing with Gaussian noise
   of sd ``choice_noise``; on go/no-go data the reading DEFAULT_GNG_VARIANT of
-  zltorch.fit.models.zl.gng_variants: a no-go neuron and a go neuron, μ and a lapse fitted);
+  zltorch.fit.models.zl.gng_variants: a no-go neuron and a go neuron, no context CS, μ and a
+  lapse fitted);
 * ``zl_softmax``: the ZL network with the softmax stand-in on Y at the decision step
   (``temperature``);
 * ``rw``: Rescorla-Wagner + softmax; ``rw2``: RW with a learning rate for wins and one for losses;

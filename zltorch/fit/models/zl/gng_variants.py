@@ -79,7 +79,7 @@ GNG_VARIANTS: dict[str, GngVariant] = {v.name: v for v in (
 )}
 
 #: fit_choices.py's ``zl`` on go/no-go data (chosen by the comparison of docs/fitting.md).
-DEFAULT_GNG_VARIANT = "neuron"
+DEFAULT_GNG_VARIANT = "neuron_cx0"
 
 
 def gng_variant(name: str) -> GngVariant:
