@@ -64,9 +64,11 @@ def learning_curves(d: ChoiceData, design, window: int) -> dict:
 
 
 def simulable(model):
-    """``model``, or for a ZL model with a lapse its copy without one: the kernel's draw of ZL's
-    rule has no lapse (models.zl.model.simulate_zl_gng), so ZL is simulated with the lapse set to 0,
-    which makes its curves slightly more extreme than its likelihood's."""
+    """``model``, or for a ZL model with a lapse its copy without one: the bandit's simulator of
+    ZL's rule has no lapse (models.zl.simulate.simulate_zl_bandit), so ZL is simulated there with
+    the lapse set to 0, which makes its curves slightly more extreme than its likelihood's. (The
+    go/no-go simulator has it, models.zl.model.simulate_zl_gng; gng_percue passes the model
+    whole.)"""
     from ..models.zl.model import ZLModel
 
     if not isinstance(model, ZLModel) or "lapse" not in model.names:
