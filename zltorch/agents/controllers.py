@@ -36,8 +36,8 @@ from typing import Any, Optional
 import torch
 
 from ..arena.freepath import FREE_PATH_TABLE
-from ..move import BACKENDS, draw_move_random, run_move_unchecked
 from ..network import ZLState, initial_state as zl_initial_state
+from ..network_move import BACKENDS, draw_move_random, run_move_unchecked
 from ..params import ZLParams
 from . import qlearning as ql
 from .qlearning import QParams
@@ -48,6 +48,7 @@ RAW_KINDS = ("zl_raw", "q32")
 
 _FP = torch.tensor(FREE_PATH_TABLE, dtype=torch.long)          # (32,) raw code -> free-path code
 _BITS = torch.tensor([1, 2, 4, 8, 16], dtype=torch.long)
+_TURNS = torch.tensor([False, True, True])      # the responses that turn (left, right)
 
 
 def sensor_codes(sensors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -92,7 +93,8 @@ def _cx_mask(n_cs: int, is_raw: torch.Tensor) -> torch.Tensor:
 class ZLController:
     """ZL agents on free-path CSs (``is_raw`` False) or raw sensor CSs (True), one network batch.
 
-    ``params`` may hold per-agent (B,) tensors. ``backend`` goes to :func:`zltorch.move.run_move`.
+    ``params`` may hold per-agent (B,) tensors. ``backend`` goes to
+    :func:`zltorch.network_move.run_move`.
     Trace reset (``params.trace_reset``): "move" is done by run_move itself, "trial" here at each
     trial start (:meth:`new_trial`), "never" nowhere.
 
@@ -128,6 +130,10 @@ class ZLController:
         self._table = torch.cat([self._fp, self._raw])                    # (64, n_cs)
         self._row_off = (self.is_raw.long() * 32) if bool(self.is_raw.any()) else None
         self._us_col = self._us[:, None]                                  # (B, 1)
+        # Extension E1 (docs/model.md): the aversive US of a turn that does not collide, or
+        # None where no agent has one (the paper: us_if exactly as before).
+        turn = tp.turn_us
+        self._turn_us = turn.contiguous() if bool((turn != 0).any()) else None   # (B,)
         self._no_rrp = torch.zeros_like(self._rrp)
         self._params_grad = self.params.needs_grad()
 
@@ -168,6 +174,9 @@ class ZLController:
         if outcomes is None:
             outcomes = arena.outcomes(arena_state)                                  # (B, 3) bool
         us_if = self._us_col * outcomes.to(self.dtype)                              # (B, 3)
+        if self._turn_us is not None:      # extension E1: a safe turn brings turn_us
+            safe_turn = ~outcomes & _TURNS
+            us_if = torch.where(safe_turn, self._turn_us[:, None], us_if)
         # run_move(..., random_prob=p, generator=generator) without its per-move input checks:
         # cs, us_if and the draws are made here with the right shapes.
         rand = draw_move_random(self.params, cstate.batch_size, cstate.n_responses, p, generator,
@@ -257,7 +266,8 @@ class QController:
         obs, actions = pending
         # a collision ends the trial (terminal); a trial cut at M moves bootstraps as usual.
         return ql.update_unchecked(self.params, cstate, obs, actions, ql.collision_reward(
-            self.params, collided, self.dtype), self.obs(sensors2), collided, active, self._rows)
+            self.params, collided, self.dtype, actions), self.obs(sensors2), collided, active,
+            self._rows)
 
     def new_trial(self, cstate, where):
         return cstate

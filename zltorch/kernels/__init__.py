@@ -1,30 +1,33 @@
 """Fused move kernel: the whole move of Table 2 (60 steps of Eqs. 1-9) for B agents in one call.
 
 A leaf of the package: it takes arrays and returns arrays and imports nothing of zltorch outside
-``kernels/``.  :mod:`zltorch.move` owns the choice of backend and the fallback, packs the
+``kernels/``.  :mod:`zltorch.network_move` owns the choice of backend and the fallback, packs the
 parameters (rows in the order of ``zltorch.params.KERNEL_PARAMS``, declared to this module with
 :func:`require_param_rows`) and wraps the outputs in a ZLState.
 
 The kernel is a small C library (``zl_move.c`` + ``zl_move_body.h``, explicitly vectorised over
 agents with GCC vector extensions, float32 and float64 variants) compiled on first use with the
 system C compiler and cached, loaded with :mod:`ctypes` and called on the tensors' memory.  It
-reproduces the pure-torch move of :mod:`zltorch.move` operation by operation; the pure-torch loop
-stays the reference and the path for autograd and recordings.
+reproduces the pure-torch move of :mod:`zltorch.network_move` operation by operation; the
+pure-torch loop stays the reference and the path for autograd and recordings.
 
 >>> from zltorch.kernels import fused_available
 >>> fused_available()     # builds once per machine / compiler / source   # doctest: +SKIP
 True
 
 Where no compiler is found or the build fails, :func:`fused_available` is False, ONE warning says
-why, and ``zltorch.move.run_move`` runs the pure-torch path (same results, slower).
+why, and ``zltorch.network_move.run_move`` runs the pure-torch path (same results, slower).
 
 Environment variables:
 
 * ``ZLTORCH_CACHE``      directory of the compiled library (default ``~/.cache/zltorch``);
 * ``ZLTORCH_CC``         the C compiler (default ``$CC``, else ``cc`` / ``gcc`` / ``clang``);
+* ``ZLTORCH_MARCH``      the ``-march`` of the build (default ``native``; e.g. ``x86-64-v3`` for
+  the AVX2 path, ``x86-64`` for the generic one);
 * ``ZLTORCH_NO_FUSED=1`` never build or use the kernel (pure-torch path, no warning);
 * ``ZLTORCH_THREADS``    threads for one call (default: 1 below 4096 agents, else
-  ``min(2, torch.get_num_threads())``); results do not depend on it.
+  ``min(2, torch.get_num_threads())``; the experiment loop's moves, :func:`loop_threads`, from
+  256 agents on); results do not depend on it.
 
 Subnormal floats are flushed to zero inside the kernel (x86 MXCSR FTZ+DAZ, set at entry and
 restored at exit); see docs/performance.md, "For docs/model.md".
@@ -42,14 +45,14 @@ from typing import Optional, Sequence
 
 import torch
 
-from ._build import build_and_load, load_once
+from ._build import build_and_load, load_once, march_flags
 
 __all__ = ["fused_available", "kernel_info", "set_kernel_options", "require_param_rows",
-           "int_args", "move", "MAX_CS", "MAX_R"]
+           "int_args", "move", "MAX_CS", "MAX_R", "loop_threads"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("zl_move.c", "zl_params.h", "zl_move_body.h", "zl_rng.h", "avx_mathfun.h",
-            "zl_fit_body.h", "zl_vec.h", "zl_vec_end.h")
+            "zl_fit_body.h", "zl_vec.h", "zl_vec_end.h", "zl_loop_par.h")
 _ABI_VERSION = 3
 
 #: Rows of the packed parameter table that the caller packs (require_param_rows), checked against
@@ -69,7 +72,7 @@ def require_param_rows(names: Sequence[str]) -> None:
 #: -march=native is in the cache key (with the compiler's version and the CPU flags).
 _BASE_FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-pthread", "-ffp-contract=off",
                "-fno-math-errno", "-fno-strict-aliasing"]
-_NATIVE_FLAGS = ["-march=native"]
+_NATIVE_FLAGS = march_flags()
 
 MAX_CS, MAX_R = 16, 8   # ZL_MAX_CS, ZL_MAX_R in zl_move.c
 
@@ -192,6 +195,13 @@ def _threads_for(B: int, parallel_from: int = 4096) -> int:
     if _ENV_THREADS is not None:
         return _ENV_THREADS
     return 1 if B < parallel_from else max(1, min(2, torch.get_num_threads()))
+
+
+def loop_threads(B: int) -> int:
+    """Threads of the compiled experiment loop's moves for a batch of B agents (zl_loop_par.h):
+    as :func:`_threads_for`, from 256 agents on (one move of the whole batch is a few
+    milliseconds there, far above the cost of its four barriers)."""
+    return _threads_for(B, parallel_from=256)
 
 
 # ------------------------------------------------------------------------------------------------

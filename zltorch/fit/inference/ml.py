@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import torch
@@ -36,6 +36,7 @@ from ..data.choices import ChoiceData
 from ..models.delta_rule import ChoiceModel
 from ..models.zl.model import get_any_model as get_model  # every model by name, ZL's too
 from .newton import THETA_BOUND, newton_minimize  # noqa: F401  (re-exported)
+from .result import FitResult
 
 __all__ = ["THETA_BOUND", "GradFn", "autograd_grad_fn", "hessian_from_grad", "newton_minimize",
            "FitResult", "HessianFlag", "fit_ml", "hessian_flags", "format_hessian_flags",
@@ -182,56 +183,15 @@ def _safe_inv(H: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, inv, torch.full_like(inv, math.nan))
 
 
-@dataclass
-class FitResult:
-    """Best start per subject of a batched ML (or MAP) fit.
-
-    theta (S, k) unconstrained; values {name: (S,)}; loglik (S,) on the fitted trials;
-    n_trials (S,); aic, bic (S,); hessian (S, k, k) of -loglik on θ; se_theta (S, k) and
-    se {name: (S,)} (delta method; NaN where the Hessian is not PD); at_bound (S, k) bool;
-    flags: HessianFlag list; all_loglik (K, S) and all_theta (K, S, k) of every start."""
-
-    model: str
-    names: tuple
-    subjects: list
-    theta: torch.Tensor
-    values: dict
-    loglik: torch.Tensor
-    n_trials: torch.Tensor
-    aic: torch.Tensor
-    bic: torch.Tensor
-    hessian: torch.Tensor
-    se_theta: torch.Tensor
-    se: dict
-    at_bound: torch.Tensor
-    flags: list
-    all_loglik: torch.Tensor
-    all_theta: torch.Tensor
-    n_iter: int
-    seconds: float
-    train_mask: Optional[torch.Tensor] = None
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def k(self) -> int:
-        return len(self.names)
-
-    def heldout_loglik(self, data: ChoiceData, test_mask: torch.Tensor) -> torch.Tensor:
-        """(S,) log-likelihood of the ``test_mask`` trials at the fitted values (the state runs
-        through all trials)."""
-        model = get_model(self.model)
-        with torch.no_grad():
-            return model.loglik(self.values, data, trial_mask=test_mask)
-
-
 def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
            generator: Optional[torch.Generator] = None,
            train_mask: Optional[torch.Tensor] = None, starts: Optional[torch.Tensor] = None,
            prior: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
            grad_fn_factory=None, max_iter: int = 60, h: float = 1e-4,
            dtype: torch.dtype = torch.float64) -> FitResult:
-    """Maximum likelihood (or, with ``prior = (m (k,), precision (k, k))`` on θ, MAP) per subject;
-    every subject x start in one batch (module docstring).
+    """Maximum likelihood (or, with ``prior = (m, precision (k, k))`` on θ, MAP) per subject;
+    every subject x start in one batch (module docstring). m: (k,), or (S, k) a prior mean per
+    subject (the covariate regression of the group EM).
 
     starts: (K, S, k) θ (default: :func:`random_starts` with ``n_starts`` from ``generator`` or
     ``seed``). train_mask (S, T): the trials fitted. grad_fn_factory(model, data, agent_subject,
@@ -261,10 +221,12 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     else:
         m = P = None
 
-    def prior_terms(th):
+    def prior_terms(th, rows=None):
+        """log N(th; m, P⁻¹), its gradient and -Hessian; th (..., S, k), or the terms ``rows``
+        (n, k) of the batch (whose subjects are agent[rows])."""
         if P is None:
             return 0.0, 0.0, 0.0
-        d = th - m
+        d = th - (m[agent[rows]] if rows is not None and m.dim() == 2 else m)
         lp = -0.5 * (d @ P * d).sum(-1) + 0.5 * logdetP - 0.5 * k * math.log(2 * math.pi)
         return lp, -(d @ P), P
 
@@ -278,7 +240,7 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
 
     def fgh(th, rows):
         ll, gr, H = derivs(th, agent[rows])
-        lp, glp, Hlp = prior_terms(th)
+        lp, glp, Hlp = prior_terms(th, rows)
         return -(ll + lp), -(gr + glp), -H + Hlp
 
     theta, f, n_iter, _ = newton_minimize(fgh, starts.reshape(K * S, k), max_iter=max_iter)
@@ -299,7 +261,8 @@ def fit_ml(model, data: ChoiceData, n_starts: int = 5, seed: int = 0,
     values = {kk: v.detach() for kk, v in model.theta_to_values(theta_best).items()}
     all_ll = -f - prior_terms(theta.reshape(K, S, k))[0] if P is not None else -f
     return FitResult(
-        model=model.name, names=model.names, subjects=list(data.subjects), theta=theta_best,
+        model=model.name, choice_model=model, method="ml" if P is None else "map",
+        names=model.names, subjects=list(data.subjects), theta=theta_best,
         values=values, loglik=ll, n_trials=n, aic=2 * k - 2 * ll, bic=k * torch.log(nf) - 2 * ll,
         hessian=Hobj, se_theta=cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt(),
         se=natural_se(model, theta_best, cov),

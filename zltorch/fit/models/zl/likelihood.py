@@ -1,9 +1,9 @@
 """The likelihood of the ZL network on trial-by-trial choice data, differentiable by autograd
 (the fit itself: zltorch.fit.inference.zl_fit).
 
-The network is the same :func:`zltorch.network.zl_step` driven by :func:`zltorch.move.run_move`
-(backend "torch"), not a copy of it. docs/fitting.md ("Fitting choice data by gradient") states
-every choice made here; in short:
+The network is the same :func:`zltorch.network.zl_step` driven by
+:func:`zltorch.network_move.run_move` (backend "torch"), not a copy of it. docs/fitting.md
+("Fitting choice data by gradient") states every choice made here; in short:
 
 **Task mapping.** Each trial of a subject is one ZL move (Table 2 timing: 60 steps, CS window
 25, response 5, US 10). The CSs shown during the CS window are the cue one-hot (intensity
@@ -104,7 +104,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     backend: "fused" (the compiled kernel with forward-mode gradients, zltorch.fit.models.zl.fused:
     one call for every trial), "torch" (the reference: a Python loop over the moves of zl_step,
     differentiable by autograd), or "auto" (fused wherever it can run). Both give the same
-    numbers (tests/test_fused_likelihood.py). ``callback(t)`` after each trial: torch path only.
+    numbers (tests/test_fused_likelihood.py). ``callback(t, state)`` before each trial, with the
+    ZLState entering it (the weights W its choice is made with): torch path only.
     """
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"dtype {dtype}: the choice likelihood is computed in float32 or float64")
@@ -155,6 +156,8 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
     mask = data.mask[agent_subject]
     out = []
     for t in range(T):
+        if callback is not None:
+            callback(t, state)
         choice = resp[:, t]
         cs = mapping.cs(cues[:, t], data.n_cues, tp.cs_intensity, tp.cx_intensity)
         us = None if gng else mapping.us(outc[:, t], tp.us_intensity)
@@ -181,8 +184,6 @@ def zl_trial_logprobs(params: ZLParams, rule_param: torch.Tensor, data: ChoiceDa
         valid = mask[:, t]
         out.append(torch.where(valid, chosen, torch.zeros((), dtype=dtype)))
         state = state.merge(new_state, valid) if not bool(valid.all()) else new_state
-        if callback is not None:
-            callback(t)
     return torch.stack(out, dim=1)
 
 
