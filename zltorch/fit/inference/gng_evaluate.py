@@ -52,13 +52,11 @@ def _fold_trial_logp(model, data: ChoiceData, trains: list, starts: int, iters: 
         fits = fit_zl(data, trains, names=model.names, n_starts=starts, iters=iters, seed=seed,
                       base=model.base, mapping=model.mapping, choice_rule=model.rule,
                       progress=progress, optimizer="newton")
-        return [f.trial_logp.detach() for f in fits]
-    out = []
-    for train in trains:
-        fit = fit_ml(model, data, n_starts=starts, seed=seed, train_mask=train)
-        with torch.no_grad():
-            out.append(model.trial_logp(fit.values, data).detach())
-    return out
+    else:
+        fits = [fit_ml(model, data, n_starts=starts, seed=seed, train_mask=train)
+                for train in trains]
+    with torch.no_grad():
+        return [f.trial_logprobs(data).detach() for f in fits]
 
 
 def kfold_elpd(model, data: ChoiceData, k: int = 5, starts: int = 10, iters: int = 100,
