@@ -1,7 +1,7 @@
 """The readings table of docs/fitting.md ("Every reading by every criterion") from the parts in
 this folder: the readings.csv of each finished run, the PSIS-LOO of loo_neuron_cx0/, and the
-printed rows of the runs stopped for time (two_neurons_stopped.log, two_neurons_a_printed.log),
-whose files were never written. Prints the Markdown table and writes all_readings.csv.
+printed rows of the run stopped for time (two_neurons_stopped.log), whose files were never
+written. Prints the Markdown table and writes all_readings.csv.
 
     python docs/results/gng_real/compare/build_table.py
 """
@@ -13,8 +13,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 PARTS = ("one_neuron", "two_neurons_a", "two_neurons_b")
-LOGS = (("two_neurons_stopped.log", "two_neurons_stopped.log"),
-        ("two_neurons_a_printed.log", "two_neurons_a (printed)"))
+LOGS = (("two_neurons_stopped.log", "two_neurons_stopped.log"),)
 ROW = re.compile(r"^\s+(\S+)\s+k=(\d+) LL (\S+) BIC (\S+) held-out (\S+) iBIC (\S+) "
                  r"EM held-out (\S+) elpd_kfold (\S+) \(se (\S+)\)(.*) \(")
 FIELDS = ("model", "k", "loglik", "bic", "heldout_loglik", "ibic", "em_heldout_loglik",
