@@ -21,7 +21,7 @@ __all__ = ["FitSettings", "ModelScores", "score_model"]
 @dataclass
 class ModelScores:
     """One model's scores on one data set; values are the individual (ML) fit's and, with EM,
-    em_values the MAP values."""
+    em_values the MAP values and em_mean, em_cov the fitted group distribution on θ."""
 
     name: str
     k: int
@@ -32,6 +32,8 @@ class ModelScores:
     ibic: Optional[float] = None
     em_heldout: Optional[float] = None
     em_values: Optional[dict] = None
+    em_mean: Optional[torch.Tensor] = None
+    em_cov: Optional[torch.Tensor] = None
     seconds: float = 0.0
 
     def row(self) -> dict:
@@ -54,4 +56,5 @@ def score_model(name: str, model, data: ChoiceData, train: torch.Tensor, test: t
         out.ibic = float(em.ibic)
         out.em_heldout = float(scored.group.heldout.sum())
         out.em_values = {n: v.detach() for n, v in em.values.items()}
+        out.em_mean, out.em_cov = em.mean.detach(), em.cov.detach()   # the group distribution
     return out
