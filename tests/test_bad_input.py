@@ -127,30 +127,64 @@ BAD_INPUT = [
     ("benchmarks/bench_kernel.py", ""), ("benchmarks/bench_loop.py", ""))]
 
 
-def _run_row(folders, script, argv, phrase):
+def _run_row(folders, script, argv, phrase, run):
+    """One row: ``run(script, args)`` gives (exit status, stderr); the status is 2, the message
+    names the value, and the data folder and the test's folder are as they were."""
     d = folders / "data"
     before = {p.name: p.read_bytes() for p in d.iterdir()}
     top = sorted(p.name for p in folders.iterdir())
-    args = [a.format(d=d, t=folders) for a in argv.split()]
-    r = run_script(ROOT / script, *args, cwd=folders)
-    assert r.returncode == 2, (r.returncode, r.stdout[-800:], r.stderr[-1500:])
-    assert "Traceback" not in r.stderr, r.stderr[-1500:]
-    assert phrase in r.stderr, r.stderr[-800:]
+    code, err = run(script, [a.format(d=d, t=folders) for a in argv.split()])
+    assert code == 2, (code, err[-1500:])
+    assert "Traceback" not in err, err[-1500:]
+    assert phrase in err, err[-800:]
     assert {p.name: p.read_bytes() for p in d.iterdir()} == before     # byte for byte
     assert sorted(p.name for p in folders.iterdir()) == top            # nothing left behind
+
+
+def _as_command(folders):
+    """The row as a user types it: a fresh interpreter (start-up and imports included)."""
+    def run(script, args):
+        r = run_script(ROOT / script, *args, cwd=folders)
+        return r.returncode, r.stderr
+    return run
+
+
+def _in_this_process(folders, monkeypatch, capsys):
+    """The row through the script's own ``main(argv)`` in this interpreter, from the test's
+    folder: the same checks at a fraction of a start-up's cost, so that every row runs in the
+    default suite. An exception other than SystemExit fails the test (it would be a traceback)."""
+    monkeypatch.chdir(folders)
+
+    def run(script, args):
+        capsys.readouterr()
+        try:
+            code = load_script(script).main(args)
+        except SystemExit as stop:           # argparse's and parse's exit status
+            code = stop.code
+        return code, capsys.readouterr().err
+    return run
 
 
 @pytest.mark.parametrize("script,argv,phrase", OUT_HOLDS_DATA,
                          ids=[f"{s.split('/')[1]}:{a[:40]}" for s, a, _ in OUT_HOLDS_DATA])
 def test_an_out_holding_data_or_a_foreign_file_is_refused(folders, script, argv, phrase):
-    _run_row(folders, script, argv, phrase)
+    _run_row(folders, script, argv, phrase, _as_command(folders))
+
+
+BAD_INPUT_IDS = [f"{s.split('/')[1]}:{a[:40]}" for s, a, _ in BAD_INPUT]
+
+
+@pytest.mark.parametrize("script,argv,phrase", BAD_INPUT, ids=BAD_INPUT_IDS)
+def test_bad_input_is_one_line_exit_2_and_leaves_nothing(folders, script, argv, phrase,
+                                                         monkeypatch, capsys):
+    _run_row(folders, script, argv, phrase, _in_this_process(folders, monkeypatch, capsys))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script,argv,phrase", BAD_INPUT,
-                         ids=[f"{s.split('/')[1]}:{a[:40]}" for s, a, _ in BAD_INPUT])
-def test_bad_input_is_one_line_exit_2_and_leaves_nothing(folders, script, argv, phrase):
-    _run_row(folders, script, argv, phrase)
+@pytest.mark.parametrize("script,argv,phrase", BAD_INPUT, ids=BAD_INPUT_IDS)
+def test_bad_input_as_a_command(folders, script, argv, phrase):
+    """The same table, each row a fresh interpreter (a start-up each: slow)."""
+    _run_row(folders, script, argv, phrase, _as_command(folders))
 
 
 def test_a_folder_the_same_command_wrote_is_replaced_whole(tmp_path):
