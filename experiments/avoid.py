@@ -456,27 +456,37 @@ def main(argv=None) -> int:
     return 0
 
 
-def start_route_figures(result, args: Args, staging: Path):
-    """Draw the route figures (Figs. 6-8; a third to a half of the report's time) in a forked
-    child while this process computes the statistics and draws Figs. 9-10: the same files, on a
-    second core. Serially (returns None) where fork is not available or there is one CPU."""
+def start_in_child(draw, *args):
+    """Run ``draw(*args)`` (a figure drawn into the staging folder) in a forked child, while
+    this process goes on with the statistics and the other figures: the same files, on a second
+    core. Serially (returns None) where fork is not available or there is one CPU."""
     if "fork" not in multiprocessing.get_all_start_methods() or (os.cpu_count() or 1) < 2:
-        plot_routes(result, args, staging)
+        draw(*args)
         return None
-    child = multiprocessing.get_context("fork").Process(
-        target=plot_routes, args=(result, args, staging), name="avoid-route-figures")
+    child = multiprocessing.get_context("fork").Process(target=_draw_in_child, args=(draw, args),
+                                                        name=f"avoid-{draw.__name__}")
     child.start()
     return child
 
 
-def finish_route_figures(child) -> None:
-    """Wait for :func:`start_route_figures`' child; RuntimeError if it failed (its traceback is
+def _draw_in_child(draw, args) -> None:
+    """A child's body: Ctrl-C (which the terminal sends to the child too) ends it with status
+    130 and no traceback; the parent prints the one line."""
+    try:
+        draw(*args)
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+def finish_children(children) -> None:
+    """Wait for :func:`start_in_child`'s children; RuntimeError if one failed (its traceback is
     on stderr), so that no run without its figures counts as finished."""
-    if child is None:
-        return
-    child.join()
-    if child.exitcode != 0:
-        raise RuntimeError(f"drawing the route figures failed (exit status {child.exitcode})")
+    for child in children:
+        if child is None:
+            continue
+        child.join()
+        if child.exitcode != 0:
+            raise RuntimeError(f"{child.name} failed (exit status {child.exitcode})")
 
 
 def import_report_modules() -> threading.Thread:
@@ -516,14 +526,16 @@ def print_header(args: Args, arena, out: Path) -> None:
 def write_outputs(result, args: Args, staging: Path) -> dict:
     """Every file into ``staging`` (summary.json last); returns the summary, whose "files" names
     them."""
-    routes = start_route_figures(result, args, staging)
+    # The route figures (Figs. 6-8) and Fig. 9 need only the result: each in a child of its
+    # own, beside the statistics and Fig. 10 here (together about half of the report's time).
+    children = [start_in_child(plot_routes, result, args, staging),
+                start_in_child(plot_fig9, result, args, staging / "fig9_proportion.png")]
     write_rows_csv(staging / "per_trial.csv", per_trial_rows(result, args.travel_cells))
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
                         *(route_file(n) for n in result.names), "summary.json"]
-    plot_fig9(result, args, staging / "fig9_proportion.png")
     plot_fig10(result, summary, args, staging / "fig10_last30.png")
-    finish_route_figures(routes)
+    finish_children(children)
     with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     return summary

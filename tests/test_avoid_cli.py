@@ -261,13 +261,13 @@ def test_ctrl_c_exits_130_with_one_line_and_no_finished_looking_folder(tmp_path,
 
 @pytest.mark.parametrize("existed", [False, True])
 def test_interrupt_while_writing_leaves_no_per_trial_csv(tmp_path, monkeypatch, capsys, existed):
-    """Interrupted after per_trial.csv is written but before the figures and summary.json: the
-    CSV is not left in --out on its own."""
+    """Interrupted after per_trial.csv is written but before Fig. 10 and summary.json (while the
+    other figures are drawn in children): the CSV is not left in --out on its own."""
     avoid = load_script("experiments/avoid.py")
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(avoid, "plot_fig9", interrupted)
+    monkeypatch.setattr(avoid, "plot_fig10", interrupted)
     out = tmp_path / "run"
     if existed:
         out.mkdir()

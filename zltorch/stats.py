@@ -17,6 +17,7 @@ JSON-serialisable dict.
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -147,7 +148,7 @@ def per_repetition_test(
                              f"{c.max()}]")
     pa, pb = ca / n_trials, cb / n_trials
     effect = float(pa.mean() - pb.mean())
-    rng = np.random.default_rng(seed)
+    relabelled, boot_a, boot_b = _resampling_draws(seed, n_perm, n_boot, pa.size, pb.size)
 
     # Mann-Whitney: all-equal samples make the statistic uninformative; scipy returns p = 1 or nan.
     if np.all(np.concatenate([pa, pb]) == pa[0]):
@@ -156,23 +157,16 @@ def per_repetition_test(
         mw = _scipy_stats().mannwhitneyu(pa, pb, alternative="two-sided")
         mw_stat, mw_p = float(mw.statistic), float(mw.pvalue)
 
-    # Permutation test: random relabellings as argsort of uniform keys, all at once: group a of
-    # a relabelling is the pa.size smallest keys of its row, which argpartition finds without
-    # the full sort (the same sets; only the order of their sums differs, by rounding far below
-    # the tolerance below). (n_perm, R_a + R_b)
+    # Permutation test: group a of each random relabelling (see _resampling_draws).
     pooled = np.concatenate([pa, pb])
-    keys = rng.random((n_perm, pooled.size))
-    sum_a = pooled[np.argpartition(keys, pa.size - 1, axis=1)[:, : pa.size]].sum(axis=1)
+    sum_a = pooled[relabelled].sum(axis=1)
     d_perm = sum_a / pa.size - (pooled.sum() - sum_a) / pb.size  # (n_perm,)
     # A small tolerance so that permutations tying the observed difference count as "as extreme".
     tol = 1e-12 * max(1.0, abs(effect))
     perm_p = float((1 + np.count_nonzero(np.abs(d_perm) >= abs(effect) - tol)) / (1 + n_perm))
 
     # Bootstrap of the effect, resampling repetitions within each group. (n_boot,)
-    boot = (
-        pa[rng.integers(0, pa.size, (n_boot, pa.size))].mean(axis=1)
-        - pb[rng.integers(0, pb.size, (n_boot, pb.size))].mean(axis=1)
-    )
+    boot = pa[boot_a].mean(axis=1) - pb[boot_b].mean(axis=1)
     alpha = 1.0 - level
     lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
     return {
@@ -189,6 +183,27 @@ def per_repetition_test(
         "n_perm": int(n_perm),
         "seed": int(seed),
     }
+
+
+@functools.lru_cache(maxsize=4)
+def _resampling_draws(seed: int, n_perm: int, n_boot: int, n_a: int, n_b: int):
+    """The random draws of :func:`per_repetition_test`, from ``default_rng(seed)`` in this order:
+    the relabellings (n_perm, n_a): positions in the pooled sample of group a, as the n_a
+    smallest of n_a + n_b uniform keys per row (argpartition finds that set without the full
+    sort; only the order of the sums differs, by rounding far below the test's tolerance); then
+    the bootstrap resamples (n_boot, n_a) and (n_boot, n_b).
+
+    They depend on the seed and the group sizes only, not on the counts, so the tests of every
+    pair of agents with the same sizes (Fig. 10's table: 12 tests of 50 vs 50) draw them once:
+    the same numbers as drawing them per test, at a twelfth of the cost. Read-only arrays."""
+    rng = np.random.default_rng(seed)
+    keys = rng.random((n_perm, n_a + n_b))
+    relabelled = np.argpartition(keys, n_a - 1, axis=1)[:, :n_a]
+    boot_a = rng.integers(0, n_a, (n_boot, n_a))
+    boot_b = rng.integers(0, n_b, (n_boot, n_b))
+    for a in (relabelled, boot_a, boot_b):
+        a.setflags(write=False)
+    return relabelled, boot_a, boot_b
 
 
 def pairwise_tests(per_rep_success: dict, last: int = 30, level: float = 0.95, seed: int = 0,
