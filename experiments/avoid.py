@@ -36,24 +36,22 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
 import sys
 import threading
 from dataclasses import dataclass, fields
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from zltorch import cli, paramfile, stats
-from zltorch.cli import arg
+from zltorch.cli import arg, size
 from zltorch.experiment import (
     PAPER_AGENTS,
     PRESETS,
     AgentSpec,
     ExperimentConfig,
+    figures,
     per_trial_rows,
     run_experiment,
     spin_check,
@@ -62,7 +60,6 @@ from zltorch.experiment import (
 )
 from zltorch.params import ZLParams
 
-ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}
 LABELS = {"zl": "ZL (free-path CSs)", "zl_raw": "ZL (raw sensors)", "q4": "Q-learning, 4 states",
           "q32": "Q-learning, 32 states", "zl_never": "ZL, traces never reset",
           "zl_trial": "ZL, traces reset per trial", "zl_raw_never": "ZL raw, traces never reset",
@@ -92,10 +89,10 @@ class Args:
     allow_other_arena: bool = arg(False,
                                   "accept a parameter file tuned in another arena (a transfer "
                                   "test)")
-    reps: int = arg(50, "repetitions, each from a naive agent (§4.3: 50)")
-    trials: int = arg(150, "trials per repetition (§4.3: 150)")
-    moves: int = arg(400, "moves per trial, unless a collision ends it first (§4.3: 400)")
-    seed: int = arg(0, "one seed fixes every random number of the run")
+    reps: int = size("reps", 50, "§4.3: 50")
+    trials: int = size("trials", 150, "§4.3: 150")
+    moves: int = size("moves", 400, "§4.3: 400")
+    seed: int = size("seed", 0)
     out: str = arg("", "output folder (\"\" = a new folder under results/)", output="folder")
     quick: bool = arg(False, "a small run (3 reps x 12 trials x 40 moves) that writes every file; "
                       "sizes given explicitly win")
@@ -105,11 +102,9 @@ class Args:
     step_length: float = arg(0.0,
                              "raycast arena: forward step in cm (not in the paper; 0 = the "
                              "arena's default)")
-    last: int = arg(30, "trials at the end compared in Fig. 10 and the tests (§4.4: 30)")
+    last: int = size("last", 30, "compared in Fig. 10 and the tests; §4.4: 30")
     bin: int = arg(5, "trials per mark in Fig. 9 (§4.4: 5)")
-    travel_cells: int = arg(10,
-                            "a collision-free trial \"travels\" when it visits >= this many "
-                            "coverage cells")
+    travel_cells: int = size("travel_cells", 10)
     route_reps: int = arg(10, "repetitions per agent whose routes are recorded for Figs. 6-8")
     backend: str = arg("auto",
                        "ZL move backend: auto, torch or fused", choices=("auto", "torch", "fused"))
@@ -121,12 +116,10 @@ class Args:
 def _check(args: Args) -> None:
     """Bad input: ValueError with a one-line message (exit status 2, argparse's convention).
     Then --quick's sizes, the agents' list without blanks and the default --out folder's name."""
-    for name in ("reps", "trials", "moves", "last", "bin", "route_reps", "threads", "n_perm"):
+    for name in ("bin", "route_reps", "threads", "n_perm"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
                              f"got {getattr(args, name)}")
-    if args.travel_cells < 0:
-        raise ValueError(f"--travel-cells must be >= 0, got {args.travel_cells}")
     if not (math.isfinite(args.step_length) and args.step_length >= 0):
         raise ValueError(f"--step-length must be a positive number (or 0 for the arena's "
                          f"default), got {args.step_length}")
@@ -287,148 +280,6 @@ def summarise(result, args: Args) -> dict:
     }
 
 
-def plot_fig9(result, args: Args, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for n in result.names:
-        r = result.records[n]
-        x, p = stats.bin_curve(r.success.double().mean(0).numpy(), args.bin)
-        _, pt = stats.bin_curve(travelled(r, args.travel_cells).double().mean(0).numpy(), args.bin)
-        _, ff = stats.bin_curve(r.forward_fraction.mean(0).numpy(), args.bin)
-        _, cells = stats.bin_curve(r.cells.double().mean(0).numpy(), args.bin)
-        line, = axes[0].plot(x, p, "o-", ms=3, label=_label(args, n))
-        axes[0].plot(x, pt, "--", color=line.get_color(), lw=1)
-        axes[1].plot(x, ff, "o-", ms=3, color=line.get_color())
-        axes[2].plot(x, cells, "o-", ms=3, color=line.get_color())
-    axes[0].set_ylabel("proportion of repetitions with no collision")
-    axes[0].set_title(f"Fig. 9: no collision (solid); and travelling >= {args.travel_cells} cells "
-                      "(dashed)",
-                      fontsize=9)
-    axes[1].set_ylabel("forward-move fraction")
-    axes[1].set_title("forward moves / moves", fontsize=9)
-    axes[2].set_ylabel("coverage cells visited per trial")
-    axes[2].set_title("area covered (10 cm cells)" if args.arena == "raycast" else "cells visited",
-                      fontsize=9)
-    for ax in axes:
-        ax.set_xlabel(f"trial (mean of {args.bin})")
-        ax.axvline(29.5, color="0.7", lw=0.8, ls=":")
-    axes[0].set_ylim(-0.02, 1.02)
-    axes[1].set_ylim(-0.02, 1.02)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"{args.arena} arena, "
-                 f"{result.config.arena.name if hasattr(result.config.arena, 'name') else ''} — "
-                 f"{args.reps} reps x {args.trials} trials x {args.moves} moves", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_fig10(result, summary: dict, args: Args, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    last = summary["last"]
-    names = result.names
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    xs = np.arange(len(names))
-    for j, (key, title) in enumerate((("tests", "no collision"),
-                                      ("tests_travel",
-                                       f"no collision and >= {args.travel_cells} cells"))):
-        ag = summary[key]["agents"]
-        p = np.array([ag[n]["proportion"] for n in names])
-        lo = np.array([ag[n]["wilson_ci"][0] for n in names])
-        hi = np.array([ag[n]["wilson_ci"][1] for n in names])
-        # per-repetition mean with a t-interval over repetitions (the honest unit)
-        per = [result.records[n].success[:, -last:].double().mean(1).numpy() if key == "tests" else
-               travelled(result.records[n], args.travel_cells)[:, -last:].double().mean(1).numpy()
-               for n in names]
-        se = np.array([v.std(ddof=1) / math.sqrt(len(v)) if len(v) > 1 else 0.0 for v in per])
-        axes[j].bar(xs, p, color="0.8", edgecolor="0.3")
-        axes[j].errorbar(xs - 0.1, p, yerr=[p - lo, hi - p], fmt="none", ecolor="k", capsize=4,
-                         label="95 % Wilson (pooled trials, as the paper)")
-        axes[j].errorbar(xs + 0.1, p, yerr=1.96 * se, fmt="none", ecolor="tab:red", capsize=4,
-                         label="95 % over repetitions")
-        for i, n in enumerate(names):
-            ff = summary["agents"][n]["last_forward_fraction"]
-            axes[j].text(xs[i], min(hi[i] + 0.03, 0.97), f"fwd {ff:.2f}", ha="center", fontsize=7)
-        axes[j].set_xticks(xs, [_label(args, n) for n in names], rotation=15, fontsize=8)
-        axes[j].set_ylim(0, 1.05)
-        axes[j].set_ylabel(f"proportion, last {last} trials")
-        axes[j].set_title(f"Fig. 10: {title}", fontsize=9)
-        axes[j].legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def route_file(name: str) -> str:
-    """The route figure of agent ``name`` (Figs. 6-8 for q32, q4, zl)."""
-    return ROUTE_FIGS.get(name, f"route_{name}.png")
-
-
-def plot_routes(result, args: Args, out: Path) -> list[str]:
-    from zltorch.arena.draw import draw_arena
-    written = []
-    for n in result.names:
-        route = result.routes.get(n)
-        fname = route_file(n)
-        if route is None:
-            draw_arena(result.config.arena, [], out / fname,
-                       title=f"{_label(args, n)}: no route recorded")
-        else:
-            tag = ("NO collision-free trial recorded: the longest one, which collided"
-                   if route.collided else "a collision-free route")
-            d = float(result.records[n].distance[route.repetition, route.trial])
-            title = (f"{_label(args, n)}: {tag}\nrepetition {route.repetition}, trial "
-                     f"{route.trial}, {route.moves} moves, "
-                     f"{int(result.records[n].forward[route.repetition, route.trial])} forward, "
-                     f"{int(result.records[n].cells[route.repetition, route.trial])} cells, "
-                     f"distance {d:.0f}")
-            draw_arena(result.config.arena, [route.poses], out / fname, title=title)
-        written.append(fname)
-    return written
-
-
-def print_table(summary: dict, names: list[str]) -> None:
-    last = summary["last"]
-    print(f"\nLast {last} trials, per agent (wall time {summary['wall_time_s']:.1f} s, "
-          f"{summary['loop_moves']} loop moves)")
-    head = f"{'agent':<14}{'P(no coll.)':>12}{'95% CI':>16}{'per-rep sd':>11}{'P(travel)':>10}" \
-           f"{'fwd frac':>9}{'cells':>7}{'moves':>7}"
-    print(head)
-    print("-" * len(head))
-    for n in names:
-        a, t = summary["agents"][n], summary["tests"]["agents"][n]
-        ci = "[%.3f, %.3f]" % tuple(t["wilson_ci"])
-        print(f"{n:<14}{a['last_p_no_collision']:>12.3f}{ci:>16}"
-              f"{t['per_rep_sd']:>11.3f}{a['last_p_travel_no_collision']:>10.3f}"
-              f"{a['last_forward_fraction']:>9.2f}{a['last_mean_cells']:>7.1f}"
-              f"{a['last_mean_moves']:>7.1f}")
-    tuned = [n for n in names if "paramfile" in summary["agents"][n]]
-    for n in tuned:
-        a = summary["agents"][n]
-        where = a["tuned_in"] or "no stated arena"
-        if a["tuned_in"] not in (None, a["run_arena"]):
-            where += f", run here in {a['run_arena']} (--allow-other-arena)"
-        print(f"  {n}: {a['label']}, from {a['paramfile']['file']}, tuned in {where}")
-    w = max([18] + [len(pr["a"] + pr["b"]) + 6 for pr in summary["tests"]["pairs"]])
-    print(f"\nPairwise tests on the last {last} trials (no collision | travelling)")
-    print(f"{'pair':<{w}}{'chi2 p (pooled)':>16}{'MW p (per rep)':>16}{'perm p':>9}   "
-          f"{'chi2 p':>9}{'MW p':>9}")
-    for pr, pt in zip(summary["tests"]["pairs"], summary["tests_travel"]["pairs"]):
-        rep, rep_t = pr["per_repetition"], pt["per_repetition"]
-        print(f"{pr['a'] + ' vs ' + pr['b']:<{w}}{pr['pooled_chi2']['yates']['p']:>16.3g}"
-              f"{rep['mannwhitney_p']:>16.3g}{rep['permutation_p']:>9.3g}   "
-              f"{pt['pooled_chi2']['yates']['p']:>9.3g}{rep_t['mannwhitney_p']:>9.3g}")
-    sp = summary["spin"]
-    print("\nSpinning in place: collision-free at the start pose: left "
-          f"{sp['spin_left_safe_at_start']}, right {sp['spin_right_safe_at_start']}; at "
-          f"{sp['spin_left_safe_fraction']:.0%} (left) / {sp['spin_right_safe_fraction']:.0%} "
-          f"(right) of {sp['poses']} free poses")
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -451,42 +302,9 @@ def main(argv=None) -> int:
         return cli.interrupted("avoid.py", f"nothing written to {out}")
     except cli.OutputRefused as err:
         return cli.fail("avoid.py", err)
-    print_table(summary, result.names)
+    figures.print_table(summary, result.names)
     print(f"\nwrote {', '.join(summary['files'])} to {out}")
     return 0
-
-
-def start_in_child(draw, *args):
-    """Run ``draw(*args)`` (a figure drawn into the staging folder) in a forked child, while
-    this process goes on with the statistics and the other figures: the same files, on a second
-    core. Serially (returns None) where fork is not available or there is one CPU."""
-    if "fork" not in multiprocessing.get_all_start_methods() or (os.cpu_count() or 1) < 2:
-        draw(*args)
-        return None
-    child = multiprocessing.get_context("fork").Process(target=_draw_in_child, args=(draw, args),
-                                                        name=f"avoid-{draw.__name__}")
-    child.start()
-    return child
-
-
-def _draw_in_child(draw, args) -> None:
-    """A child's body: Ctrl-C (which the terminal sends to the child too) ends it with status
-    130 and no traceback; the parent prints the one line."""
-    try:
-        draw(*args)
-    except KeyboardInterrupt:
-        sys.exit(130)
-
-
-def finish_children(children) -> None:
-    """Wait for :func:`start_in_child`'s children; RuntimeError if one failed (its traceback is
-    on stderr), so that no run without its figures counts as finished."""
-    for child in children:
-        if child is None:
-            continue
-        child.join()
-        if child.exitcode != 0:
-            raise RuntimeError(f"{child.name} failed (exit status {child.exitcode})")
 
 
 def import_report_modules() -> threading.Thread:
@@ -526,16 +344,18 @@ def print_header(args: Args, arena, out: Path) -> None:
 def write_outputs(result, args: Args, staging: Path) -> dict:
     """Every file into ``staging`` (summary.json last); returns the summary, whose "files" names
     them."""
+    spec = figures.FigureSpec(agent_labels(args), args.bin, args.travel_cells, args.arena)
     # The route figures (Figs. 6-8) and Fig. 9 need only the result: each in a child of its
     # own, beside the statistics and Fig. 10 here (together about half of the report's time).
-    children = [start_in_child(plot_routes, result, args, staging),
-                start_in_child(plot_fig9, result, args, staging / "fig9_proportion.png")]
+    children = [figures.start_in_child(figures.plot_routes, result, spec, staging),
+                figures.start_in_child(figures.plot_fig9, result, spec,
+                                       staging / "fig9_proportion.png")]
     write_rows_csv(staging / "per_trial.csv", per_trial_rows(result, args.travel_cells))
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
-                        *(route_file(n) for n in result.names), "summary.json"]
-    plot_fig10(result, summary, args, staging / "fig10_last30.png")
-    finish_children(children)
+                        *(figures.route_file(n) for n in result.names), "summary.json"]
+    figures.plot_fig10(result, summary, spec, staging / "fig10_last30.png")
+    figures.finish_children(children)
     with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     return summary

@@ -69,9 +69,9 @@ def test_same_seed_same_csv(tmp_path):
 @pytest.mark.parametrize("argv, needle", [
     (["--agents", "zl,dqn"], "unknown agent"),
     (["--arena", "maze"], "invalid choice"),
-    (["--reps", "0"], "--reps must be a positive integer"),
-    (["--trials", "-3"], "--trials must be a positive integer"),
-    (["--moves", "0"], "--moves must be a positive integer"),
+    (["--reps", "0"], "--reps 0: expected >= 1"),
+    (["--trials", "-3"], "--trials -3: expected >= 1"),
+    (["--moves", "0"], "--moves 0: expected >= 1"),
     (["--layout", "no-such-layout"], "cannot build"),
 ])
 def test_bad_input_exits_2(argv, needle, tmp_path, capsys):
@@ -261,13 +261,13 @@ def test_ctrl_c_exits_130_with_one_line_and_no_finished_looking_folder(tmp_path,
 
 @pytest.mark.parametrize("existed", [False, True])
 def test_interrupt_while_writing_leaves_no_per_trial_csv(tmp_path, monkeypatch, capsys, existed):
-    """Interrupted after per_trial.csv is written but before Fig. 10 and summary.json (while the
-    other figures are drawn in children): the CSV is not left in --out on its own."""
+    """Interrupted after per_trial.csv is written but before the figures and summary.json: the
+    CSV is not left in --out on its own."""
     avoid = load_script("experiments/avoid.py")
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(avoid, "plot_fig10", interrupted)
+    monkeypatch.setattr(avoid, "summarise", interrupted)
     out = tmp_path / "run"
     if existed:
         out.mkdir()
