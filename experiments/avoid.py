@@ -345,14 +345,17 @@ def write_outputs(result, args: Args, staging: Path) -> dict:
     """Every file into ``staging`` (summary.json last); returns the summary, whose "files" names
     them."""
     spec = figures.FigureSpec(agent_labels(args), args.bin, args.travel_cells, args.arena)
-    routes = figures.start_route_figures(result, spec, staging)
+    # The route figures (Figs. 6-8) and Fig. 9 need only the result: each in a child of its
+    # own, beside the statistics and Fig. 10 here (together about half of the report's time).
+    children = [figures.start_in_child(figures.plot_routes, result, spec, staging),
+                figures.start_in_child(figures.plot_fig9, result, spec,
+                                       staging / "fig9_proportion.png")]
     write_rows_csv(staging / "per_trial.csv", per_trial_rows(result, args.travel_cells))
     summary = summarise(result, args)
     summary["files"] = ["per_trial.csv", "fig9_proportion.png", "fig10_last30.png",
                         *(figures.route_file(n) for n in result.names), "summary.json"]
-    figures.plot_fig9(result, spec, staging / "fig9_proportion.png")
     figures.plot_fig10(result, summary, spec, staging / "fig10_last30.png")
-    figures.finish_route_figures(routes)
+    figures.finish_children(children)
     with open(staging / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     return summary

@@ -1,14 +1,16 @@
 """The avoidance experiment's figures (Figs. 6-10 of Gutnisky & Zanutto 2004) and printed
 table, as experiments/avoid.py draws and prints them from a run's result and summary.
 
-The route figures take a third to a half of the report's time, so :func:`start_route_figures`
-draws them in a forked child while the parent computes the statistics and the other figures."""
+The route figures take a third to a half of the report's time and Fig. 9 a quarter, so
+:func:`start_in_child` draws each in a forked child while the parent computes the statistics and
+draws Fig. 10."""
 
 from __future__ import annotations
 
 import math
 import multiprocessing
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +20,7 @@ from .. import stats
 from .report import travelled
 
 __all__ = ["ROUTE_FIGS", "FigureSpec", "plot_fig9", "plot_fig10", "route_file", "plot_routes",
-           "start_route_figures", "finish_route_figures", "print_table"]
+           "start_in_child", "finish_children", "print_table"]
 
 ROUTE_FIGS = {"q32": "fig6_route_q32.png", "q4": "fig7_route_q4.png", "zl": "fig8_route_zl.png"}
 
@@ -148,27 +150,37 @@ def plot_routes(result, spec: FigureSpec, out: Path) -> list[str]:
     return written
 
 
-def start_route_figures(result, spec: FigureSpec, staging: Path):
-    """Draw the route figures (Figs. 6-8; a third to a half of the report's time) in a forked
-    child while this process computes the statistics and draws Figs. 9-10: the same files, on a
-    second core. Serially (returns None) where fork is not available or there is one CPU."""
+def start_in_child(draw, *args):
+    """Run ``draw(*args)`` (a figure drawn into the staging folder) in a forked child, while
+    this process goes on with the statistics and the other figures: the same files, on a second
+    core. Serially (returns None) where fork is not available or there is one CPU."""
     if "fork" not in multiprocessing.get_all_start_methods() or (os.cpu_count() or 1) < 2:
-        plot_routes(result, spec, staging)
+        draw(*args)
         return None
-    child = multiprocessing.get_context("fork").Process(
-        target=plot_routes, args=(result, spec, staging), name="avoid-route-figures")
+    child = multiprocessing.get_context("fork").Process(target=_draw_in_child, args=(draw, args),
+                                                        name=f"avoid-{draw.__name__}")
     child.start()
     return child
 
 
-def finish_route_figures(child) -> None:
-    """Wait for :func:`start_route_figures`' child; RuntimeError if it failed (its traceback is
+def _draw_in_child(draw, args) -> None:
+    """A child's body: Ctrl-C (which the terminal sends to the child too) ends it with status
+    130 and no traceback; the parent prints the one line."""
+    try:
+        draw(*args)
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+def finish_children(children) -> None:
+    """Wait for :func:`start_in_child`'s children; RuntimeError if one failed (its traceback is
     on stderr), so that no run without its figures counts as finished."""
-    if child is None:
-        return
-    child.join()
-    if child.exitcode != 0:
-        raise RuntimeError(f"drawing the route figures failed (exit status {child.exitcode})")
+    for child in children:
+        if child is None:
+            continue
+        child.join()
+        if child.exitcode != 0:
+            raise RuntimeError(f"{child.name} failed (exit status {child.exitcode})")
 
 
 def print_table(summary: dict, names: list[str]) -> None:
