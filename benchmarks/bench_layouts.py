@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Speed of a search round over many layouts (issue 22, item 2): 64 ZL parameter sets x 16
 layouts x 4 repetitions x 150 trials x 400 moves in ONE batch (``MultiRaycastArena``; target
-<= 90 s on this 2-core machine), on --threads threads (the compiled loop's moves,
+<= 90 s on two cores), on --threads threads (the compiled loop's moves,
 zltorch/kernels/zl_loop_par.h), beside references in the same run:
 
 * the same round on ONE thread (the serial loop; --ref-trials trials, so its agent-move rate
