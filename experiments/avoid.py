@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import threading
 from dataclasses import dataclass, fields
@@ -361,9 +362,20 @@ def write_outputs(result, args: Args, staging: Path) -> dict:
     return summary
 
 
+def exit_now(status: int) -> None:
+    """End the process with ``status`` without the interpreter's teardown of torch, scipy and
+    matplotlib (0.8-1.1 s of the default run's wall time, after the last file is written):
+    every file of the run is closed by then (staged, moved into --out), so only the standard
+    streams are left to flush."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
     try:
-        sys.exit(main())
+        status = main()
     except KeyboardInterrupt:                 # before main's own handler (e.g. while importing)
         print("avoid.py: interrupted", file=sys.stderr)
-        sys.exit(130)
+        status = 130
+    exit_now(status)
