@@ -19,7 +19,7 @@ the end), so the build is timed in this run; without it, the default cache decid
 build is reported as cached, with its 0 s and the cache hit's time beside it). --rounds R runs
 the two samplers in the order Stan, zltorch, zltorch, Stan, ... (R of each; the later Stan rounds
 hit the cache), so that a load that drifts weighs on both; every wall time is reported with the
-CPU seconds it took and the 1-minute load average before and after it.
+CPU seconds it took and the 1-minute loadavg (os.getloadavg) before and after it.
 
 Reports: the seconds to compile zltorch's rw kernel (delta_fit.c, into an empty cache) and per
 potential + gradient of zltorch's NUTS (the closed-form potential on that kernel, against
