@@ -46,13 +46,9 @@ class Args:
 
 
 def check(a: Args) -> None:
-    from zltorch.fit.models.zl.model import model_names
+    from zltorch.fit.models.zl.model import model_list
 
-    names = [m.strip() for m in a.models.split(",") if m.strip()]
-    unknown = [m for m in names if m not in model_names()]
-    if not names or unknown:
-        raise ValueError(f"--models {a.models!r}: unknown {unknown}; known: "
-                         f"{', '.join(model_names())}")
+    model_list(a.models)                    # ValueError naming a bad or repeated name
     for name in ("replications", "subjects", "trials", "draws", "thin"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name} must be >= 1")
@@ -98,11 +94,11 @@ def main(argv=None) -> int:
     import torch
 
     from zltorch.fit.inference.bayes.calibration import SbcSpec, run_sbc
-    from zltorch.fit.models.zl.model import get_any_model
+    from zltorch.fit.models.zl.model import get_any_model, model_list
 
     torch.set_num_threads(1)
     t0 = time.time()
-    names = [m.strip() for m in args.models.split(",") if m.strip()]
+    names = model_list(args.models)          # checked by parse_args
     results, summary = {}, {"settings": asdict(args), "models": {}}
     try:
         with cli.staged(args.out, PROG) as tmp:

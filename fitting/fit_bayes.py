@@ -62,13 +62,9 @@ class Args:
 
 
 def check(a: Args) -> None:
-    from zltorch.fit.models.zl.model import model_names
+    from zltorch.fit.models.zl.model import model_list
 
-    names = [m.strip() for m in a.models.split(",") if m.strip()]
-    unknown = [m for m in names if m not in model_names()]
-    if not names or unknown:
-        raise ValueError(f"--models {a.models!r}: unknown {unknown}; known: "
-                         f"{', '.join(model_names())}")
+    model_list(a.models)                    # ValueError naming a bad or repeated name
     for name in ("chains", "draws", "steps", "ppc_sims", "max_tree_depth"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1")

@@ -213,18 +213,14 @@ def _models(args: Args, data):
     the data."""
     from zltorch.fit.models.zl.gng_variants import gng_model
     from zltorch.fit.models.zl.likelihood import TaskMapping
-    from zltorch.fit.models.zl.model import ALL_MODELS, ZLModel
+    from zltorch.fit.models.zl.model import ALL_MODELS, ZLModel, model_list
 
     explicit = args.models is not None
     spec = args.models if explicit else DEFAULT_MODELS[data.task]
-    names = [s.strip() for s in spec.split(",") if s.strip()]
-    if not names:
-        raise BadInput(f"--models {spec!r}: no model named; known: {', '.join(ALL_MODELS)}")
-    for n in names:
-        if n not in ALL_MODELS:
-            raise BadInput(f"--models: unknown model {n!r}; known: {', '.join(ALL_MODELS)}")
-    if len(set(names)) != len(names):
-        raise BadInput(f"--models {spec!r}: a model is named twice")
+    try:
+        names = model_list(spec)
+    except ValueError as err:
+        raise BadInput(err) from None
     zl_torch_only = data.task != "gng" and data.n_responses > 2   # ZL's own rule: torch path
     if not explicit and zl_torch_only and "zl" in names:
         names.remove("zl")   # too slow here

@@ -40,7 +40,7 @@ from .rt_model import ZLTimeModel
 from .scores import score_fgh
 from .spec import ZLChoiceSpec, check_names
 
-__all__ = ["ZLModel", "ALL_MODELS", "model_names", "get_any_model", "reward_table",
+__all__ = ["ZLModel", "ALL_MODELS", "model_names", "model_list", "get_any_model", "reward_table",
            "simulate_zl_gng"]
 
 
@@ -198,6 +198,20 @@ ALL_MODELS: dict[str, ChoiceModel] = {"zl": ZLModel("zl"), "zl_softmax": ZLModel
 
 def model_names() -> tuple[str, ...]:
     return tuple(ALL_MODELS)
+
+
+def model_list(spec: str, flag: str = "--models") -> list[str]:
+    """The model names of a comma-separated ``spec`` (a command's --models), each of
+    ALL_MODELS and named once; ValueError naming the flag, the bad name and the known ones."""
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if not names:
+        raise ValueError(f"{flag} {spec!r}: no model named; known: {', '.join(ALL_MODELS)}")
+    for n in names:
+        if n not in ALL_MODELS:
+            raise ValueError(f"{flag}: unknown model {n!r}; known: {', '.join(ALL_MODELS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"{flag} {spec!r}: a model is named twice")
+    return names
 
 
 def get_any_model(name) -> ChoiceModel:
