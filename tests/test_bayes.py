@@ -310,7 +310,7 @@ def test_fit_bayes_bad_input_exits_2_naming_it(tmp_path, small_bandit, capsys):
     assert "no value for subject 'sim1'" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "out.partial").exists()
     assert _fit_bayes([data, "--models", "rw,nope", "--out", out]) == 2
-    assert "unknown ['nope']" in capsys.readouterr().err
+    assert "unknown model 'nope'" in capsys.readouterr().err
 
 
 @pytest.mark.slow
